@@ -1,0 +1,30 @@
+# torchsph: the two commands a newcomer needs are `make demo` and `make test`.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: venv demo test bench clean
+
+# Set-up: a virtualenv with the CPU build of torch 2.13.0, ninja (so torch-cluster compiles
+# on all cores) and torch-cluster built from source against that torch.
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+	$(BIN)/pip install torch==2.13.0
+	$(BIN)/pip install ninja wheel setuptools
+	$(BIN)/python -c "import torch_cluster" 2>/dev/null || MAX_JOBS=$$(nproc) $(BIN)/pip install --no-build-isolation torch-cluster
+	$(BIN)/pip install --no-build-isolation -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+# The main job on its embedded default: a 2D dam break -> HDF5 -> GIF + PNG.
+demo: $(STAMP)
+	$(BIN)/torchsph demo --out runs/demo
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf runs .pytest_cache

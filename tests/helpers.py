@@ -1,0 +1,45 @@
+"""Small scene builders shared by the tests."""
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from torchsph.config import load_config
+
+
+def tank_scene(nx=8, ny=16, s=0.05, eta=2.0, dt=0.002, **over) -> dict:
+    """PHYSICS I2: a nx × ny water column in a 2-layer open-top tank of the same width."""
+    w, hgt = nx * s, ny * s
+    raw = {
+        "dim": 2, "method": "dfsph_ev", "particle_radius": s / 2, "dt": dt, "t_end": 1.0, "frame_dt": 0.1,
+        "domain": {"min": [-0.2, -0.2], "max": [w + 0.2, hgt + 0.5]},
+        "solver": {"max_volume_error": 1e-4, "max_divergence_error": 1e-3},
+        "phases": [{"name": "water", "density": 1000.0, "viscosity": 0.01}],
+        "viscosity": eta,
+        "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": [w, hgt + 2 * s], "open_top": True}],
+        "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [w, hgt]}],
+    }
+    raw.update(copy.deepcopy(over))
+    return raw
+
+
+def dam_scene(col=(0.3, 0.3), tank=(0.8, 0.5), r=0.01, dt=0.001, t_end=0.3, **over) -> dict:
+    raw = {
+        "dim": 2, "method": "dfsph_ev", "particle_radius": r, "dt": dt, "t_end": t_end, "frame_dt": 0.05,
+        "domain": {"min": [-0.1, -0.1], "max": [tank[0] + 0.1, tank[1] + 0.5]},
+        "phases": [{"name": "water", "density": 1000.0, "viscosity": 0.01}],
+        "viscosity": 0.01,
+        "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": list(tank), "open_top": True}],
+        "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": list(col)}],
+    }
+    raw.update(copy.deepcopy(over))
+    return raw
+
+
+def resolved(raw: dict) -> list[dict]:
+    return load_config(raw)
+
+
+def f64():
+    return dict(dtype=torch.float64)

@@ -1,0 +1,127 @@
+"""Method dfsph_ev end to end: hydrostatic tank (I2), dam break, batching, periodic axes, moving walls."""
+import numpy as np
+import pytest
+import torch
+
+from torchsph.simulate import Simulator, simulate
+
+from .helpers import dam_scene, resolved, tank_scene
+
+
+def _fit_slope(y, p):
+    A = np.stack([y, np.ones_like(y)], 1)
+    return np.linalg.lstsq(A, p, rcond=None)[0][0]
+
+
+@pytest.mark.slow
+def test_i2_hydrostatic_column():
+    """PHYSICS I2: 8 × 16 column, s = 0.05, η = 2 Pa s, dt = 2 ms; 400 damped + 100 free steps.
+
+    Morris viscosity, as PHYSICS §1.2 asks for the analytic viscous tests (the prototype's 0.022 m/s
+    mean speed is reproduced with it; Monaghan's lattice error gives ≈ 0.04).
+    """
+    s = 0.05
+    solver = {"max_volume_error": 1e-4, "max_divergence_error": 1e-3, "visc_operator": "morris"}
+    sim = Simulator(resolved(tank_scene(solver=solver)), dtype=torch.float64)
+    f = sim.batch.fluid
+    for _ in range(400):
+        sim.step(0.002)
+        f.v_phase = f.v_phase * 0.98
+    errs, maxs, speeds = [], [], []
+    for _ in range(100):
+        info = sim.step(0.002)
+        errs.append(float(info.mean_volume_error[0]))
+        maxs.append(float(info.max_volume_error[0]))
+        speeds.append(float(f.v.norm(dim=1).mean()))
+    assert sim.status() == ["ok"]
+    assert np.mean(errs) <= 1.5e-4, np.mean(errs)
+    assert max(maxs) <= 2e-3, max(maxs)
+    assert np.mean(speeds) <= 0.03, np.mean(speeds)
+    # pressure slope of the Step-5 pressure: ≥ 2 rows from walls, ≥ 3 rows below the surface
+    x, y, P = f.x[:, 0].numpy(), f.x[:, 1].numpy(), f.pressure.numpy()
+    top = y.max()
+    sel = (x > 2 * s) & (x < 8 * s - 2 * s) & (y > 2 * s) & (y < top - 3 * s)
+    # Step-5 pressure is accumulated as p = r/(dt² V0 A) with r in volume units; convert with 1/dt-consistent P
+    slope = _fit_slope(y[sel], P[sel])
+    assert abs(slope / (-1000.0 * 9.81) - 1.0) <= 0.10, slope
+
+
+def test_dam_break_stays_inside_and_incompressible():
+    """A short 2D dam break: no particle leaves the tank, mean volume error within the tolerance."""
+    cfg = resolved(dam_scene(r=0.01, t_end=0.4, solver={"max_volume_error": 5e-4}))
+    res = simulate(cfg, dtype=torch.float32, keep_frames=True)
+    assert res.status == ["ok"]
+    fluid = res.frames[0][0][0]["alpha"].sum(1) > 0.5  # boundary rows carry α = 0
+    assert fluid.sum() == 15 * 15
+    for arr, diag in res.frames:
+        x = arr[0]["position"][fluid]
+        assert (x[:, 0] > 0).all() and (x[:, 0] < 0.8).all() and (x[:, 1] > 0).all()
+        assert diag[0]["mean_volume_error"] <= 5e-4 * 1.5  # mean over the steps of the start-of-step error
+        assert diag[0]["max_volume_error"] <= 0.05
+    # the front moved: the column collapsed
+    x_end = res.frames[-1][0][0]["position"][fluid]
+    assert x_end[:, 0].max() > 0.5
+
+
+def test_batch_equals_scenes_alone():
+    """Two different scenes batched give the same trajectories as each run alone (float64)."""
+    a = dam_scene(col=(0.2, 0.3), t_end=0.1, name="a")
+    b = dam_scene(col=(0.3, 0.2), t_end=0.1, name="b", viscosity=0.5, gravity=[0.0, -5.0])
+    both = simulate(resolved({"scenes": [a, b]}), dtype=torch.float64, keep_frames=True)
+    alone = [simulate(resolved(s), dtype=torch.float64, keep_frames=True) for s in (a, b)]
+    for k in range(len(both.frames)):
+        for sidx in range(2):
+            xa = both.frames[k][0][sidx]["position"]
+            xs = alone[sidx].frames[k][0][0]["position"]
+            np.testing.assert_allclose(xa, xs, rtol=0, atol=1e-6)
+
+
+def test_periodic_box_at_rest_and_wrapping():
+    """A fully periodic lattice (no walls, no gravity) stays at rest; a uniform drift wraps around."""
+    s = 0.05
+    raw = {"dim": 2, "method": "dfsph_ev", "particle_radius": s / 2, "dt": 0.002, "t_end": 0.2, "frame_dt": 0.1,
+           "gravity": [0.0, 0.0], "periodic": [True, True], "domain": {"min": [0, 0], "max": [0.5, 0.5]},
+           "viscosity": 0.1, "solver": {"max_volume_error": 1e-4},
+           "fluids": [{"shape": "box", "min": [0, 0], "max": [0.5, 0.5], "velocity": [1.0, 0.0]}]}
+    sim = Simulator(resolved(raw), dtype=torch.float64)
+    x0 = sim.batch.fluid.x.clone()
+    geo = sim.geometry()
+    torch.testing.assert_close(geo.phi, torch.ones_like(geo.phi), rtol=0, atol=1e-12)
+    for _ in range(100):
+        sim.step(0.002)
+    assert sim.status() == ["ok"]
+    v = sim.batch.fluid.v
+    torch.testing.assert_close(v, torch.tensor([1.0, 0.0], dtype=v.dtype).expand_as(v), rtol=0, atol=1e-9)
+    x = sim.batch.fluid.x
+    assert float(x[:, 0].min()) >= 0.0 and float(x[:, 0].max()) <= 0.5
+    # moved 0.2 m in x (mod 0.5)
+    dx = torch.remainder(x[:, 0] - x0[:, 0], 0.5)
+    torch.testing.assert_close(dx, torch.full_like(dx, 0.2), rtol=0, atol=1e-9)
+
+
+def test_leaving_domain_is_reported_not_dropped():
+    """A scene whose particle leaves the domain is frozen and reported with the scene's time."""
+    raw = dam_scene(t_end=0.2, domain={"min": [-0.1, -0.1], "max": [0.9, 0.45]},
+                    fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.3], "velocity": [0.0, 3.0]}])
+    res = simulate(resolved(raw), dtype=torch.float32)
+    assert res.status[0].startswith("unstable: a particle left the domain at t=")
+
+
+def test_moving_wall_pushes_fluid():
+    """A translating plate (kinematic, velocity entering the solver) pushes the fluid along."""
+    raw = dam_scene(col=(0.4, 0.2), tank=(0.8, 0.5), t_end=0.2, gravity=[0.0, -9.81],
+                    boundaries=[{"shape": "box", "min": [0.0, 0.0], "max": [0.8, 0.5], "open_top": True},
+                                {"shape": "plate", "center": [0.05, 0.3], "size": [0.02, 0.6], "angle_deg": 0.0,
+                                 "motion": {"translate": {"velocity": [1.0, 0.0], "start": 0.0, "stop": 0.15}}}],
+                    fluids=[{"shape": "box", "min": [0.12, 0.0], "max": [0.5, 0.2]}])
+    cfg = resolved(raw)
+    sim = Simulator(cfg, dtype=torch.float32)
+    assert int((sim.batch.boundary.ptype == 2).sum()) > 0
+    x0 = sim.batch.fluid.x[:, 0].mean().item()
+    for _ in range(150):
+        sim.step(0.001)
+    bd = sim.batch.boundary
+    moved = bd.x[bd.ptype == 2][:, 0].mean().item() - bd.x0[bd.ptype == 2][:, 0].mean().item()
+    assert abs(moved - 0.15) < 1e-5
+    assert sim.batch.fluid.x[:, 0].mean().item() > x0 + 0.02
+    assert sim.status() == ["ok"]

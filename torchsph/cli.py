@@ -1,0 +1,153 @@
+"""The ``torchsph`` command: run, render, export, demo.
+
+Every subcommand exits non-zero with a one-line message (no traceback) on bad input.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+EXAMPLES = """examples:
+  torchsph run configs/scenes/dam_break_2d.yaml --out runs/dam.h5
+  torchsph run configs/scenes/dam_break_2d.yaml --out runs/dam.h5 --set t_end=0.5 --set dt=cfl
+  torchsph render runs/dam.h5 --out runs/dam.gif --color speed
+  torchsph export runs/dam.h5 --vtk runs/dam_vtk
+  torchsph demo --out runs/demo
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="torchsph", description="Batched PyTorch SPH for multiphase viscoelastic "
+                                "non-Newtonian fluids (Zhang, Shen et al., SCA 2024) and its baselines.",
+                                epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="simulate a scene file (one scene or scenes: [...]) into an HDF5 trajectory")
+    r.add_argument("config", help="scene YAML (DESIGN §8)")
+    r.add_argument("--out", required=True, help="output trajectory .h5")
+    r.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (default cpu)")
+    r.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set t_end=0.5 --set material.C_d0=0.3 (repeatable)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    d = sub.add_parser("render", help="draw a trajectory: PNG of a frame, GIF/MP4 of the run")
+    d.add_argument("trajectory")
+    d.add_argument("--out", required=True, help=".png, .gif or .mp4")
+    d.add_argument("--color", default="speed", choices=("speed", "alpha", "viscosity", "drag"))
+    d.add_argument("--frame", type=int, default=None, help="frame index for PNG (default last; negative ok)")
+    d.add_argument("--scene", default=None, help="scene name or index (default: all, tiled)")
+    d.add_argument("--fps", type=int, default=20)
+    d.add_argument("--max-frames", type=int, default=200, help="subsample long runs to at most this many frames")
+    e = sub.add_parser("export", help="export a trajectory for ParaView")
+    e.add_argument("trajectory")
+    e.add_argument("--vtk", required=True, metavar="DIR", help="output folder (.vtp per frame + .pvd)")
+    e.add_argument("--scene", default=None)
+    m = sub.add_parser("demo", help="the main job on its embedded default: 2D dam break -> HDF5 -> GIF + PNG")
+    m.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    m.add_argument("--device", default="cpu")
+    m.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    return p
+
+
+def _fail(msg: str) -> int:
+    print(f"torchsph: {msg}", file=sys.stderr)
+    return 2
+
+
+def _dtype(name: str):
+    import torch
+
+    return {"float32": torch.float32, "float64": torch.float64}[name]
+
+
+def _check_device(dev: str):
+    import torch
+
+    try:
+        d = torch.device(dev)
+    except RuntimeError:
+        raise ValueError(f"--device {dev!r}: not a torch device (cpu, cuda, cuda:N)") from None
+    if d.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {dev}: CUDA is not available on this machine")
+    return d
+
+
+def cmd_run(args) -> int:
+    from .config import load_config, to_yaml
+    from .simulate import simulate
+
+    configs = load_config(args.config, args.overrides)
+    dev = _check_device(args.device)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res = simulate(configs, device=dev, dtype=_dtype(args.dtype), out=out, progress=not args.quiet,
+                   config_yaml=to_yaml(configs))
+    nfl = None
+    bad = [(c["name"], s) for c, s in zip(configs, res.status) if s != "ok"]
+    print(f"wrote {out}: {len(configs)} scene(s), {res.steps} steps in {res.seconds:.1f} s")
+    if bad:
+        for name, s in bad:
+            print(f"torchsph: scene {name}: {s}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_render(args) -> int:
+    from .render import render
+
+    scene = args.scene
+    if scene is not None and scene.lstrip("-").isdigit():
+        scene = int(scene)
+    out = render(args.trajectory, args.out, color=args.color, frame=args.frame, scene=scene, fps=args.fps,
+                 max_frames=args.max_frames)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .export import export_vtk
+
+    files = export_vtk(args.trajectory, args.vtk, scene=args.scene)
+    print(f"wrote {len(files)} files to {args.vtk}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from importlib import resources
+
+    from .config import load_config, to_yaml
+    from .render import render
+    from .simulate import simulate
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = resources.files("torchsph") / "data" / "dam_break_2d.yaml"
+    configs = load_config(str(cfg_path), args.overrides)
+    traj = out / "dam_break_2d.h5"
+    res = simulate(configs, device=_check_device(args.device), out=traj, progress=True, config_yaml=to_yaml(configs))
+    png = render(traj, out / "dam_break_2d.png", color="speed")
+    gif = render(traj, out / "dam_break_2d.gif", color="speed", max_frames=120)
+    print(f"dam break: {sum(1 for s in res.status if s == 'ok')}/{len(res.status)} scene(s) ok, "
+          f"{res.steps} steps in {res.seconds:.1f} s")
+    print(f"wrote {traj}\nwrote {png}\nwrote {gif}")
+    return 0 if all(s == "ok" for s in res.status) else 1
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from .config import ConfigError
+
+    try:
+        return {"run": cmd_run, "render": cmd_render, "export": cmd_export, "demo": cmd_demo}[args.cmd](args)
+    except ConfigError as e:
+        return _fail(str(e))
+    except (ValueError, FileNotFoundError, OSError) as e:
+        return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    except KeyboardInterrupt:
+        return _fail("interrupted; finished frames are in the output file")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,279 @@
+"""Turn resolved scene configurations into one batched particle state (DESIGN §2).
+
+All fluid particles of all scenes come first (scene after scene), boundary particles after,
+in separate tensors; ``scene`` ids say which scene a particle belongs to. Per-scene
+parameters are (S,) / (S, K) / (S, D) tensors gathered per particle in the physics.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from . import geometry
+from .boundary import BoundarySet, Motion, akinci_volumes
+from .config import ConfigError
+from .kernels import cubic_spline
+
+__all__ = ["FluidState", "Batch", "build_batch", "lattice_volume"]
+
+
+def lattice_volume(s: float, h: float, dim: int) -> float:
+    """Calibrated rest volume V0 = 1/Σ_j W(x_j) over an infinite square/cubic lattice (PHYSICS §0)."""
+    n = int(math.ceil(h / s)) + 1
+    ax = np.arange(-n, n + 1) * s
+    mesh = np.meshgrid(*([ax] * dim), indexing="ij")
+    r = np.sqrt(sum(m ** 2 for m in mesh)).reshape(-1)
+    w = cubic_spline(torch.from_numpy(r), h, dim).sum().item()
+    return 1.0 / w
+
+
+@dataclass
+class FluidState:
+    """Fluid particle state. Shapes: x (N,D), v_phase (N,K,D), alpha (N,K), C (N,D,D), scene (N,)."""
+
+    x: torch.Tensor
+    v_phase: torch.Tensor
+    alpha: torch.Tensor
+    C: torch.Tensor
+    scene: torch.Tensor
+    pressure: torch.Tensor  # (N,) accumulated Step-5 pressure, Pa
+    pressure_div: torch.Tensor  # (N,) accumulated Step-2 pressure, Pa
+
+    @property
+    def v(self) -> torch.Tensor:
+        """Mixture velocity v̄ = Σ_k α_k v_k (eq. 5)."""
+        return torch.einsum("nk,nkd->nd", self.alpha, self.v_phase)
+
+
+@dataclass
+class Batch:
+    """A batch of scenes ready to simulate."""
+
+    configs: list
+    dim: int
+    num_phases: int
+    s: float  # particle spacing 2r
+    h: float  # support radius 4r
+    V0: float
+    fluid: FluidState
+    boundary: BoundarySet
+    params: dict  # per-scene tensors
+    fluid_counts: list  # particles per scene
+    boundary_counts: list
+    periodic: list
+    box_min: torch.Tensor  # (D,) shared periodic box (domain of scene 0)
+    box_max: torch.Tensor
+    t: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def num_scenes(self) -> int:
+        return len(self.configs)
+
+    def to(self, device=None, dtype=None) -> "Batch":
+        def cv(t):
+            if not isinstance(t, torch.Tensor):
+                return t
+            if t.is_floating_point():
+                return t.to(device=device, dtype=dtype)
+            return t.to(device=device)
+
+        f = self.fluid
+        self.fluid = FluidState(*(cv(getattr(f, k)) for k in
+                                  ("x", "v_phase", "alpha", "C", "scene", "pressure", "pressure_div")))
+        b = self.boundary
+        self.boundary = BoundarySet(cv(b.x0), cv(b.x), cv(b.v), cv(b.volume), cv(b.scene), cv(b.body),
+                                    cv(b.ptype), b.motions)
+        self.params = {k: cv(v) for k, v in self.params.items()}
+        self.box_min, self.box_max = cv(self.box_min), cv(self.box_max)
+        return self
+
+
+def _sample_fluid(body: dict, s: float, origin, dim: int) -> np.ndarray:
+    sh = body["shape"]
+    if sh == "box":
+        return geometry.lattice_box(body["min"], body["max"], s, origin)
+    if sh == "sphere":
+        return geometry.sphere_fluid(body["center"], body["radius"], s, origin)
+    if sh == "polygon":
+        return geometry.polygon_fill(body["vertices"], s, origin)
+    if sh == "text":
+        return geometry.text_fill(body["text"], body["origin"], body["height"], s, origin)
+    raise AssertionError(sh)
+
+
+def _sample_boundary(body: dict, s: float, origin, dim: int) -> tuple[np.ndarray, bool]:
+    """Returns (points, lattice_aligned)."""
+    sh, L = body["shape"], body["layers"]
+    if sh == "box":
+        return geometry.container_walls(body["min"], body["max"], s, L, body["open_top"]), True
+    if sh == "plate":
+        return geometry.plate(body["center"], body["size"], body["angle_deg"], s, L, body.get("axis")), True
+    if sh == "sphere":
+        return geometry.sphere_shell(body["center"], body["radius"], s, L, body.get("solid", True)), False
+    if sh == "polygon":
+        return geometry.polygon_wall(body["vertices"], s, L), False
+    if sh == "text":
+        pts = geometry.text_fill(body["text"], body["origin"], body["height"], s, origin)
+        return pts, False
+    raise AssertionError(sh)
+
+
+def _brute_pairs(x: torch.Tensor, r: float, group: torch.Tensor):
+    """Small brute-force radius search used for boundary volumes when no search is passed."""
+    from .neighbors import radius_pairs
+
+    return radius_pairs(x, r, group)
+
+
+def build_batch(configs: list[dict], device=None, dtype=torch.float64, pair_fn=None) -> Batch:
+    """Sample every scene, check it (inside the domain, no fluid inside a wall) and batch it."""
+    pair_fn = pair_fn or _brute_pairs
+    c0 = configs[0]
+    dim = c0["dim"]
+    r = c0["particle_radius"]
+    s, h = 2.0 * r, 4.0 * r
+    K = len(c0["phases"])
+    V0 = lattice_volume(s, h, dim) if c0["calibrate_V0"] else s ** dim
+    xs, vs, als, scs = [], [], [], []
+    bx, bsc, bbody, bptype, bvol_kind, motions = [], [], [], [], [], []
+    fluid_counts, boundary_counts = [], []
+    body_id = 0
+    for si, cfg in enumerate(configs):
+        where = f"scenes[{si}]" if len(configs) > 1 else "scene"
+        origin = cfg["domain"]["min"]
+        dmin = np.asarray(cfg["domain"]["min"])
+        dmax = np.asarray(cfg["domain"]["max"])
+        rng = np.random.default_rng(cfg["seed"])
+        fpts = []
+        for n, body in enumerate(cfg["fluids"]):
+            p = _sample_fluid(body, s, origin, dim)
+            if len(p) == 0:
+                raise ConfigError(f"config error: {where}.fluids[{n}]: shape holds no particle at spacing {s} "
+                                  f"(particle_radius {r}); make it larger or the particles smaller")
+            fpts.append((p, body))
+        scene_x = np.concatenate([p for p, _ in fpts])
+        if cfg["jitter"] > 0:
+            scene_x = scene_x + rng.uniform(-cfg["jitter"] * s, cfg["jitter"] * s, scene_x.shape)
+        # where fluid bodies overlap, the earlier body keeps its particles
+        keep = np.ones(len(scene_x), bool)
+        off = len(fpts[0][0])
+        for p, _ in fpts[1:]:
+            keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]]) > 0.5 * s
+            off += len(p)
+        alpha = np.concatenate([np.tile(np.asarray(b["alpha"])[None], (len(p), 1)) for p, b in fpts])
+        vel = np.concatenate([np.tile(np.asarray(b["velocity"])[None], (len(p), 1)) for p, b in fpts])
+        scene_x, alpha, vel = scene_x[keep], alpha[keep], vel[keep]
+        out = np.any((scene_x < dmin) | (scene_x > dmax), axis=1)
+        if out.any():
+            k = int(np.argmax(out))
+            raise ConfigError(f"config error: {where}.fluids: particle at {scene_x[k].round(6).tolist()} lies outside "
+                              f"the domain [{dmin.tolist()}, {dmax.tolist()}]")
+        # boundaries
+        bpts_scene = []
+        for n, body in enumerate(cfg["boundaries"]):
+            p, aligned = _sample_boundary(body, s, origin, dim)
+            if len(p) == 0:
+                raise ConfigError(f"config error: {where}.boundaries[{n}]: shape holds no particle at spacing {s}")
+            kind = body["volume"]
+            if kind == "auto":
+                kind = "lattice" if aligned else "akinci"
+            mo = Motion.from_config(body["motion"])
+            if mo is not None:
+                motions.append((body_id, mo))
+            bx.append(p)
+            bsc.append(np.full(len(p), si))
+            bbody.append(np.full(len(p), body_id))
+            bptype.append(np.full(len(p), 2 if mo is not None else 1))
+            bvol_kind.append(np.full(len(p), kind == "akinci"))
+            bpts_scene.append((n, p))
+            body_id += 1
+        for n, p in bpts_scene:
+            if len(scene_x):
+                d = _min_dist(p, scene_x)
+                bad = d < 0.5 * s
+                if bad.any():
+                    k = int(np.argmax(bad))
+                    raise ConfigError(
+                        f"config error: {where}.boundaries[{n}] overlaps the fluid near {p[k].round(6).tolist()}: "
+                        f"fluid and wall particles closer than half a spacing ({0.5 * s:g})")
+        xs.append(scene_x)
+        vs.append(vel)
+        als.append(alpha)
+        scs.append(np.full(len(scene_x), si))
+        fluid_counts.append(len(scene_x))
+        boundary_counts.append(sum(len(p) for _, p in bpts_scene))
+
+    tt = dict(device=device, dtype=dtype)
+    x = torch.tensor(np.concatenate(xs), **tt)
+    N = x.shape[0]
+    vel = torch.tensor(np.concatenate(vs), **tt)
+    alpha = torch.tensor(np.concatenate(als), **tt)
+    v_phase = vel.unsqueeze(1).repeat(1, K, 1)
+    C = torch.eye(dim, **tt).expand(N, dim, dim).clone()
+    scene = torch.tensor(np.concatenate(scs), device=device, dtype=torch.long)
+    fluid = FluidState(x=x, v_phase=v_phase, alpha=alpha, C=C, scene=scene,
+                       pressure=torch.zeros(N, **tt), pressure_div=torch.zeros(N, **tt))
+    if bx:
+        xb = torch.tensor(np.concatenate(bx), **tt)
+        body = torch.tensor(np.concatenate(bbody), device=device, dtype=torch.long)
+        akin = torch.tensor(np.concatenate(bvol_kind), device=device)
+        vol = torch.full((xb.shape[0],), V0, **tt)
+        if bool(akin.any()):
+            psi = akinci_volumes(xb, body, h, dim, pair_fn)
+            vol = torch.where(akin, psi, vol)
+        bscene = torch.tensor(np.concatenate(bsc), device=device, dtype=torch.long)
+        bptype = torch.tensor(np.concatenate(bptype), device=device, dtype=torch.long)
+    else:
+        xb = torch.zeros((0, dim), **tt)
+        body = torch.zeros(0, device=device, dtype=torch.long)
+        vol = torch.zeros(0, **tt)
+        bscene = torch.zeros(0, device=device, dtype=torch.long)
+        bptype = torch.zeros(0, device=device, dtype=torch.long)
+    boundary = BoundarySet(x0=xb.clone(), x=xb.clone(), v=torch.zeros_like(xb), volume=vol, scene=bscene,
+                           body=body, ptype=bptype, motions=motions)
+    boundary.move_to(0.0)
+    params = _scene_params(configs, dim, K, tt)
+    periodic = list(c0["periodic"])
+    if any(periodic):
+        for n, cfg in enumerate(configs[1:], 1):
+            if cfg["periodic"] != periodic or cfg["domain"] != c0["domain"]:
+                raise ConfigError(f"config error: scenes[{n}].domain: periodic scenes of a batch share one domain")
+    return Batch(configs=configs, dim=dim, num_phases=K, s=s, h=h, V0=V0, fluid=fluid, boundary=boundary,
+                 params=params, fluid_counts=fluid_counts, boundary_counts=boundary_counts, periodic=periodic,
+                 box_min=torch.tensor(c0["domain"]["min"], **tt), box_max=torch.tensor(c0["domain"]["max"], **tt))
+
+
+def _min_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from each point of ``a`` to its nearest point of ``b`` (chunked brute force)."""
+    ta = torch.from_numpy(np.ascontiguousarray(a))
+    tb = torch.from_numpy(np.ascontiguousarray(b))
+    out = []
+    for k in range(0, len(ta), 4096):
+        out.append(torch.cdist(ta[k:k + 4096], tb).min(dim=1).values)
+    return torch.cat(out).numpy() if out else np.zeros(0)
+
+
+MATERIAL_KEYS = ("C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time", "cross_l", "cross_N",
+                 "kappa_n", "kappa_delta", "epsilon")
+
+
+def _scene_params(configs, dim, K, tt) -> dict:
+    p = {}
+    p["gravity"] = torch.tensor([c["gravity"] for c in configs], **tt)
+    p["rho0"] = torch.tensor([[ph["density"] for ph in c["phases"]] for c in configs], **tt)
+    p["phase_viscosity"] = torch.tensor([[ph["viscosity"] for ph in c["phases"]] for c in configs], **tt)
+    for k in MATERIAL_KEYS:
+        p[k] = torch.tensor([c["material"][k] for c in configs], **tt)
+    for k in ("eta", "eta_zero", "eta_inf", "cross_l", "cross_N"):
+        p["visc_" + k] = torch.tensor([c["viscosity"][k] for c in configs], **tt)
+    p["domain_min"] = torch.tensor([c["domain"]["min"] for c in configs], **tt)
+    p["domain_max"] = torch.tensor([c["domain"]["max"] for c in configs], **tt)
+    sts = configs[0]["material"]["stress_time_scale"]
+    p["stress_time_scale"] = torch.tensor(
+        [c["material"]["relaxation_time"] if sts == "lambda" else float(c["material"]["stress_time_scale"])
+         for c in configs], **tt)
+    return p

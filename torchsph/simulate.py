@@ -1,0 +1,382 @@
+"""The driver: neighbours, time stepping, boundaries, failure detection, frames and output.
+
+Physics lives in the method step functions (:mod:`torchsph.methods`); this module owns what
+happens around them. A scene that fails (non-finite state, runaway speed, a particle leaving
+the domain) is frozen at its last good state and marked with the reason and time while the
+other scenes of the batch go on — never dropped silently.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from . import methods as _methods  # noqa: F401  (registers the methods)
+from .kernels import cubic_spline
+from .neighbors import NeighborList, default_backend, minimum_image
+from .pressure import PairOperator, dfsph_factor, volume_ratio
+from .scene import Batch, build_batch
+from .sph import make_pairs, scatter_sum
+
+__all__ = ["Simulator", "Geometry", "simulate", "RunResult"]
+
+
+@dataclass
+class Geometry:
+    """Everything computed once per step at x^n and shared by the sub-steps."""
+
+    ff: object
+    fb: object
+    op: PairOperator
+    phi: torch.Tensor
+    n_neighbors: torch.Tensor
+    rho: torch.Tensor
+    A: torch.Tensor
+    A_min: torch.Tensor
+    scene: torch.Tensor
+    counts: torch.Tensor
+    W0: float
+
+
+@dataclass
+class RunResult:
+    """What :func:`simulate` returns."""
+
+    status: list
+    num_frames: int
+    steps: int
+    seconds: float
+    frames: list = field(default_factory=list)  # per-frame list of per-scene dicts when kept in memory
+
+
+class Simulator:
+    """A batch of scenes and the machinery to advance it.
+
+    Args:
+        configs: resolved scene configurations (``config.load_config``), all sharing ``dim``,
+            particle radius, method, ``dt``, ``frame_dt`` and ``t_end``.
+        device, dtype: where and in which precision to simulate.
+    """
+
+    def __init__(self, configs: list[dict], device="cpu", dtype=torch.float32, batch: Batch | None = None):
+        self.device = torch.device(device)
+        self.dtype = dtype
+        c0 = configs[0]
+        self.configs = configs
+        self.method_name = c0["method"]
+        self.step_fn = _methods.get_method(self.method_name)
+        nb = c0["neighbors"]
+        self.backend = default_backend(self.device) if nb["backend"] == "auto" else nb["backend"]
+        if batch is None:
+            from .neighbors import radius_pairs
+
+            batch = build_batch(configs, device=self.device, dtype=dtype,
+                                pair_fn=lambda x, r, grp: radius_pairs(x, r, grp, backend=self.backend))
+        self.batch = batch
+        self.num_scenes = batch.num_scenes
+        self.solver_cfg = c0["solver"]
+        b = batch
+        periodic = b.periodic if any(b.periodic) else None
+        self.nlist = NeighborList(b.h, skin=nb["skin"] * b.h, backend=self.backend, periodic=periodic,
+                                  box_min=b.box_min if periodic else None, box_max=b.box_max if periodic else None)
+        self._wrap = (lambda dx: minimum_image(dx, b.periodic, b.box_min, b.box_max)) if periodic else None
+        self.W0 = float(cubic_spline(torch.zeros((), dtype=torch.float64), b.h, b.dim))
+        self.counts = torch.tensor(b.fluid_counts, device=self.device, dtype=dtype).clamp_min(1)
+        self.alive = torch.ones(self.num_scenes, dtype=torch.bool, device=self.device)
+        self.fail_time = torch.full((self.num_scenes,), -1.0, dtype=torch.float64, device=self.device)
+        self.fail_code = torch.zeros(self.num_scenes, dtype=torch.long, device=self.device)
+        self.max_speed_allowed = float(c0["solver"].get("max_speed", 100.0))
+        self.steps = 0
+        # A_ref: geometric part of the factor for a full interior lattice particle (PHYSICS Step 1.6)
+        self.A_ref_geom = _lattice_factor(b.s, b.h, b.dim, b.V0)
+        self._acc = None
+        self.reset_frame_stats()
+
+    # ---------------------------------------------------------------- geometry
+    def geometry(self) -> Geometry:
+        """Pairs at x^n, φ, neighbour counts, ρ̄ and the factor (Step 1 items 1, 2 and 6)."""
+        b = self.batch
+        f, bd = b.fluid, b.boundary
+        N = f.x.shape[0]
+        x_all = torch.cat([f.x, bd.x]) if bd.num else f.x
+        s_all = torch.cat([f.scene, bd.scene]) if bd.num else f.scene
+        i, j = self.nlist.update(x_all, s_all)
+        keep = i < N
+        i, j = i[keep], j[keep]
+        isf = j < N
+        ff = make_pairs(i[isf], j[isf], f.x, f.x, N, b.h, b.dim, self._wrap)
+        fb = make_pairs(i[~isf], j[~isf] - N, f.x, bd.x, N, b.h, b.dim, self._wrap) if bd.num else None
+        op = PairOperator(ff, fb, b.V0, bd.volume if bd.num else None)
+        phi = volume_ratio(ff, fb, b.V0, bd.volume if bd.num else None, self.W0)
+        nn = torch.bincount(i, minlength=N)
+        rho = torch.einsum("nk,nk->n", f.alpha, b.params["rho0"][f.scene])
+        A = dfsph_factor(op, rho, torch.ones_like(rho))
+        A_min = 1e-6 * self.A_ref_geom / (rho * b.V0)
+        return Geometry(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, rho=rho, A=A, A_min=A_min, scene=f.scene,
+                        counts=self.counts, W0=self.W0)
+
+    # ---------------------------------------------------------------- time step
+    def stable_dt(self) -> float:
+        """dt from the config, or the CFL step (PHYSICS §B.1–2), shared by the batch."""
+        c0 = self.configs[0]
+        if c0["dt"] != "cfl":
+            return float(c0["dt"])
+        vmax = float(torch.linalg.vector_norm(self.batch.fluid.v_phase, dim=-1).max()) if self.batch.fluid.x.numel() else 0.0
+        s = self.batch.s
+        dt = c0["dt_max"]
+        if vmax > 0:
+            dt = min(dt, c0["cfl_factor"] * s / vmax)
+        if self.method_name == "dfsph_ev":
+            p = self.batch.params
+            nu = float((p["visc_eta"] / p["rho0"].min(dim=1).values).max())
+            if nu > 0:
+                coef = 0.153 if self.batch.dim == 2 else 0.140
+                if self.solver_cfg["visc_operator"] == "morris":
+                    coef = 0.381 if self.batch.dim == 2 else 0.344
+                dt = min(dt, 0.8 * coef * s * s / nu)
+        return max(dt, c0["dt_min"])
+
+    def step(self, dt: float):
+        """Advance every live scene by dt; failed scenes stay frozen."""
+        b = self.batch
+        f = b.fluid
+        old = (f.x, f.v_phase, f.alpha, f.C)
+        g = self.geometry()
+        info = self.step_fn(self, g, dt)
+        # Step 6: positions (the method may have moved phase fractions already)
+        f.x = f.x + dt * f.v
+        if any(b.periodic):
+            f.x = _wrap_positions(f.x, b.periodic, b.box_min, b.box_max)
+        b.t += dt
+        self.steps += 1
+        if b.boundary.moving:
+            b.boundary.move_to(b.t)
+        self._check(old, b.t)
+        self._accumulate(info, g)
+        return info
+
+    def _check(self, old, t: float) -> None:
+        """Per-scene failure flags, no host sync: 1 non-finite, 2 runaway speed, 3 left the domain."""
+        b = self.batch
+        f = b.fluid
+        S = self.num_scenes
+        sc = f.scene
+        finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
+            torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
+        speed = torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1)
+        dmin = b.params["domain_min"][sc]
+        dmax = b.params["domain_max"][sc]
+        outside = ((f.x < dmin) | (f.x > dmax)).any(1)
+        code = torch.where(~finite, 1, torch.where(speed > self.max_speed_allowed, 2, torch.where(outside, 3, 0)))
+        worst = torch.zeros(S, dtype=torch.long, device=self.device).scatter_reduce(0, sc, code, reduce="amax")
+        newly = (worst > 0) & self.alive
+        self.fail_code = torch.where(newly, worst, self.fail_code)
+        self.fail_time = torch.where(newly, torch.full_like(self.fail_time, t), self.fail_time)
+        self.alive = self.alive & ~newly
+        dead = ~self.alive[sc]
+        f.x = torch.where(dead.unsqueeze(1), old[0], f.x)
+        f.v_phase = torch.where(dead.view(-1, 1, 1), torch.zeros_like(old[1]), f.v_phase)
+        f.alpha = torch.where(dead.unsqueeze(1), old[2], f.alpha)
+        f.C = torch.where(dead.view(-1, 1, 1), old[3], f.C)
+
+    # ---------------------------------------------------------------- diagnostics
+    def reset_frame_stats(self):
+        S = self.num_scenes
+        z = lambda: torch.zeros(S, dtype=torch.float64, device=self.device)  # noqa: E731
+        self._acc = {"steps": 0, "pressure_iterations": z(), "divergence_iterations": z(),
+                     "mean_volume_error": z(), "max_volume_error": torch.full((S,), -1.0, dtype=torch.float64,
+                                                                               device=self.device),
+                     "pressure_capped": z()}
+
+    def _accumulate(self, info, g):
+        a = self._acc
+        a["steps"] += 1
+        a["pressure_iterations"] += info.inc.iterations.double()
+        if info.div is not None:
+            a["divergence_iterations"] += info.div.iterations.double()
+        a["mean_volume_error"] += info.mean_volume_error.double()
+        a["max_volume_error"] = torch.maximum(a["max_volume_error"], info.max_volume_error.double())
+        a["pressure_capped"] += info.inc.capped.double()
+
+    def frame_diagnostics(self) -> list[dict]:
+        """Per-scene diagnostics of the frame just finished (one host transfer)."""
+        b = self.batch
+        f = b.fluid
+        S = self.num_scenes
+        sc = f.scene
+        rho_k = b.params["rho0"][sc]
+        m = torch.einsum("nk,nk->n", f.alpha, rho_k) * b.V0
+        v = f.v
+        ek = scatter_sum(0.5 * m * (v * v).sum(1), sc, S)
+        vmax = torch.zeros(S, dtype=v.dtype, device=self.device).scatter_reduce(
+            0, sc, torch.linalg.vector_norm(v, dim=1), reduce="amax")
+        pv = scatter_sum(b.V0 * f.alpha, sc, S)
+        n = max(self._acc["steps"], 1)
+        stats = {
+            "time": torch.full((S,), b.t, dtype=torch.float64),
+            "mean_volume_error": self._acc["mean_volume_error"] / n,
+            "max_volume_error": self._acc["max_volume_error"],
+            "pressure_iterations": self._acc["pressure_iterations"] / n,
+            "divergence_iterations": self._acc["divergence_iterations"] / n,
+            "pressure_capped_steps": self._acc["pressure_capped"],
+            "kinetic_energy": ek, "max_speed": vmax,
+        }
+        host = {k: t.detach().double().cpu().numpy() for k, t in stats.items()}
+        pv = pv.detach().double().cpu().numpy()
+        out = []
+        for s in range(S):
+            d = {k: float(v[s]) for k, v in host.items()}
+            d["phase_volume"] = pv[s]
+            out.append(d)
+        self.reset_frame_stats()
+        return out
+
+    def frame_arrays(self) -> list[dict]:
+        """Per-scene numpy arrays of the current state, fluid particles first then boundary."""
+        b = self.batch
+        f, bd = b.fluid, b.boundary
+        x = f.x.detach().cpu().float().numpy()
+        v = f.v.detach().cpu().float().numpy()
+        al = f.alpha.detach().cpu().float().numpy()
+        xb = bd.x.detach().cpu().float().numpy()
+        vb = bd.v.detach().cpu().float().numpy()
+        out = []
+        fo = bo = 0
+        K = b.num_phases
+        for s in range(self.num_scenes):
+            nf, nb = b.fluid_counts[s], b.boundary_counts[s]
+            d = {
+                "position": np.concatenate([x[fo:fo + nf], xb[bo:bo + nb]]),
+                "velocity": np.concatenate([v[fo:fo + nf], vb[bo:bo + nb]]),
+                "alpha": np.concatenate([al[fo:fo + nf], np.zeros((nb, K), np.float32)]),
+            }
+            out.append(d)
+            fo += nf
+            bo += nb
+        return out
+
+    def particle_types(self) -> list[np.ndarray]:
+        b = self.batch
+        pt = b.boundary.ptype.cpu().numpy()
+        out = []
+        bo = 0
+        for s in range(self.num_scenes):
+            nf, nb = b.fluid_counts[s], b.boundary_counts[s]
+            out.append(np.concatenate([np.zeros(nf, np.int8), pt[bo:bo + nb].astype(np.int8)]))
+            bo += nb
+        return out
+
+    def status(self) -> list[str]:
+        codes = self.fail_code.cpu().tolist()
+        times = self.fail_time.cpu().tolist()
+        reasons = {1: "non-finite state", 2: f"speed above solver.max_speed = {self.max_speed_allowed} m/s",
+                   3: "a particle left the domain"}
+        return ["ok" if c == 0 else f"unstable: {reasons[c]} at t={t:.6g} s" for c, t in zip(codes, times)]
+
+
+def _lattice_factor(s: float, h: float, dim: int, V0: float) -> float:
+    """Σ_j V0² |∇W_ij|² for an interior lattice particle (|g_i| = 0 there)."""
+    from .kernels import cubic_spline_grad
+
+    n = int(math.ceil(h / s)) + 1
+    ax = np.arange(-n, n + 1) * s
+    mesh = np.meshgrid(*([ax] * dim), indexing="ij")
+    x = torch.from_numpy(np.stack([m.reshape(-1) for m in mesh], 1))
+    r = torch.linalg.vector_norm(x, dim=1)
+    gw = cubic_spline_grad(x, r, h, dim)
+    return float((V0 * V0 * (gw * gw).sum(1)).sum())
+
+
+def _wrap_positions(x, periodic, box_min, box_max):
+    L = box_max - box_min
+    wrapped = box_min + torch.remainder(x - box_min, L)
+    mask = torch.tensor(periodic, device=x.device)
+    return torch.where(mask, wrapped, x)
+
+
+def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None, progress=False,
+             keep_frames=False, t_end=None, config_yaml: str | None = None) -> RunResult:
+    """Run a batch of resolved scenes to ``t_end``, writing frames to ``out`` (HDF5) if given.
+
+    Frames are written every ``frame_dt`` (the first at t = 0). Steps land exactly on frame
+    times. Returns a :class:`RunResult`.
+    """
+    from .config import to_yaml
+
+    sim = Simulator(configs, device=device, dtype=dtype)
+    c0 = configs[0]
+    t_end = c0["t_end"] if t_end is None else t_end
+    frame_dt = c0["frame_dt"]
+    n_frames = int(math.floor(t_end / frame_dt + 1e-9)) + 1
+    writer = None
+    if out is not None:
+        from .io import SceneInfo, TrajectoryWriter
+
+        scenes = [SceneInfo(name=c["name"] if c["name"] else f"{n:05d}", particle_type=pt,
+                            num_phases=sim.batch.num_phases, attrs=_scene_attrs(c, sim.batch))
+                  for n, (c, pt) in enumerate(zip(configs, sim.particle_types()))]
+        writer = TrajectoryWriter(out, dim=c0["dim"], dt=c0["dt"] if c0["dt"] != "cfl" else -1.0, frame_dt=frame_dt,
+                                  method=c0["method"], config_yaml=config_yaml or to_yaml(configs), seed=c0["seed"],
+                                  scenes=scenes)
+    frames = []
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{c0['method']} x{sim.num_scenes}", dynamic_ncols=True)
+    try:
+        def emit():
+            arr = sim.frame_arrays()
+            diag = sim.frame_diagnostics()
+            if writer is not None:
+                writer.write_frame(arr, diag)
+            if keep_frames:
+                frames.append((arr, diag))
+
+        emit()
+        for k in range(1, n_frames):
+            t_target = k * frame_dt
+            while sim.batch.t < t_target - 1e-9 * frame_dt:
+                dt = min(sim.stable_dt(), t_target - sim.batch.t)
+                sim.step(dt)
+            emit()
+            if bar is not None:
+                npart = sum(sim.batch.fluid_counts)
+                el = time.perf_counter() - t0
+                bar.set_postfix_str(f"t={sim.batch.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e6:.2f}M p-steps/s")
+                bar.update(1)
+            if not bool(sim.alive.any()):
+                break
+    finally:
+        status = sim.status()
+        if writer is not None:
+            for n, st in enumerate(status):
+                writer.set_status(n, st)
+            writer.close()
+        if bar is not None:
+            bar.close()
+    return RunResult(status=status, num_frames=len(frames) if keep_frames else n_frames, steps=sim.steps,
+                     seconds=time.perf_counter() - t0, frames=frames)
+
+
+def _scene_attrs(cfg: dict, batch: Batch) -> dict:
+    """Scene parameters stored as HDF5 attrs (flat scalars + the scene YAML)."""
+    import yaml
+
+    a = {"name": cfg["name"], "method": cfg["method"], "particle_radius": cfg["particle_radius"],
+         "spacing": batch.s, "support_radius": batch.h, "V0": batch.V0,
+         "domain_min": cfg["domain"]["min"], "domain_max": cfg["domain"]["max"],
+         "gravity": cfg["gravity"], "periodic": [int(p) for p in cfg["periodic"]],
+         "phase_names": [ph["name"] for ph in cfg["phases"]],
+         "rho0": [ph["density"] for ph in cfg["phases"]],
+         "phase_viscosity": [ph["viscosity"] for ph in cfg["phases"]],
+         "viscosity": cfg["viscosity"]["eta"], "seed": cfg["seed"],
+         "config": yaml.safe_dump(cfg, sort_keys=False)}
+    for k, v in cfg["material"].items():
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            a[k] = float(v)
+    return a

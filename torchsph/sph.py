@@ -1,0 +1,158 @@
+"""Edge-level SPH operators: gather over pairs, ``index_add_`` over targets.
+
+Conventions (PyG-like, DESIGN §2): a :class:`Pairs` holds ordered pairs ``(i, j)`` — ``i`` the
+target (the particle whose quantity is being computed), ``j`` the source — with cached
+``x_ij = x_i − x_j`` (minimum image on periodic axes), ``r = |x_ij|``, ``W = W(r, h)`` and
+``gradW = ∇_{x_i} W(x_ij, h)``. Fluid–fluid pairs index fluid particles on both sides;
+fluid–boundary pairs index fluid particles with ``i`` and boundary particles with ``j``.
+
+Every operator scatters with an explicit ``dim_size`` (``Pairs.n``) so no device sync is needed.
+Operators take tensors and return new tensors; inputs are never modified.
+
+References:
+    [Mon92] Monaghan 1992, doi:10.1146/annurev.aa.30.090192.002551 (viscosity operator).
+    [MFZ97] Morris, Fox, Zhu 1997, doi:10.1006/jcph.1997.5776 (Laplacian).
+    [ZLS24] Zhang, Shen et al. 2024 (eq. 2: SPH gradient; eq. 15: volume ratio).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .kernels import cubic_spline, cubic_spline_grad
+
+__all__ = [
+    "Pairs",
+    "make_pairs",
+    "scatter_sum",
+    "interpolate",
+    "gradient_diff",
+    "divergence_rel",
+    "laplacian_morris",
+    "laplacian_monaghan",
+    "divergence_symmetric",
+]
+
+#: regulariser of the Laplacian denominators, r² + ETA2·h² (PHYSICS.md §1.2).
+ETA2 = 0.01
+
+
+@dataclass
+class Pairs:
+    """Ordered pairs with cached geometry. Shapes: (E,) and (E, D)."""
+
+    i: torch.Tensor
+    j: torch.Tensor
+    x_ij: torch.Tensor
+    r: torch.Tensor
+    W: torch.Tensor
+    gradW: torch.Tensor
+    n: int  # number of target particles (dim_size of every scatter)
+    h: float
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.i.shape[0])
+
+
+def make_pairs(i: torch.Tensor, j: torch.Tensor, x_i: torch.Tensor, x_j: torch.Tensor, n: int,
+               h: float, dim: int, wrap=None) -> Pairs:
+    """Build :class:`Pairs` from index tensors and the two position sets.
+
+    Args:
+        i, j: (E,) target and source indices into ``x_i`` and ``x_j``.
+        x_i: (N_i, D) target positions; x_j: (N_j, D) source positions.
+        n: number of targets (``N_i``).
+        h: kernel support radius.
+        dim: spatial dimension.
+        wrap: optional callable applied to ``x_i[i] − x_j[j]`` (minimum image for periodic axes).
+    """
+    x_ij = x_i[i] - x_j[j]
+    if wrap is not None:
+        x_ij = wrap(x_ij)
+    r = torch.linalg.vector_norm(x_ij, dim=-1)
+    return Pairs(i=i, j=j, x_ij=x_ij, r=r, W=cubic_spline(r, h, dim),
+                 gradW=cubic_spline_grad(x_ij, r, h, dim), n=n, h=h)
+
+
+def scatter_sum(values: torch.Tensor, index: torch.Tensor, n: int) -> torch.Tensor:
+    """Σ over edges grouped by ``index``: (E, ...) → (n, ...)."""
+    out = values.new_zeros((n,) + tuple(values.shape[1:]))
+    return out.index_add_(0, index, values)
+
+
+def _edge_weight(V, p: Pairs):
+    """Per-edge source volume from a Python/0-d scalar or a per-source (N_j,) tensor."""
+    if isinstance(V, torch.Tensor) and V.dim() > 0:
+        return V[p.j]
+    return V
+
+
+def _col(w, like: torch.Tensor):
+    """Broadcast a per-edge weight (E,) or scalar against an (E, ...) tensor."""
+    if isinstance(w, torch.Tensor) and w.dim() > 0:
+        return w.view(-1, *([1] * (like.dim() - 1)))
+    return w
+
+
+def interpolate(p: Pairs, f_j: torch.Tensor, V_j) -> torch.Tensor:
+    """Σ_j V_j f_j W_ij (eq. 2 for values; eq. 15 with f ≡ 1). ``f_j`` is per source (N_j, ...)."""
+    w = p.W * _edge_weight(V_j, p)
+    fj = f_j[p.j]
+    return scatter_sum(fj * _col(w, fj), p.i, p.n)
+
+
+def gradient_diff(p: Pairs, f_i: torch.Tensor, f_j: torch.Tensor, V_j) -> torch.Tensor:
+    """Difference-form gradient Σ_j V_j (f_j − f_i) ⊗ ∇W_ij (eq. 2, exact for constants).
+
+    Args:
+        f_i: (N_i, F) target values; f_j: (N_j, F) source values (F may be D for a vector field).
+
+    Returns:
+        (N_i, F, D): ``out[n, a, b] = ∂f_a/∂x_b`` (for a velocity field this is L of PHYSICS §0).
+    """
+    dv = f_j[p.j] - f_i[p.i]
+    g = p.gradW * _col(_edge_weight(V_j, p), p.gradW)
+    return scatter_sum(dv.unsqueeze(-1) * g.unsqueeze(-2), p.i, p.n)
+
+
+def divergence_rel(p: Pairs, u_i: torch.Tensor, u_j: torch.Tensor, V_j) -> torch.Tensor:
+    """Σ_j V_j (u_i − u_j)·∇W_ij  — the rate Dφ_i/Dt of the volume ratio (= −∇·u). (N_i,)."""
+    w = _edge_weight(V_j, p)
+    s = ((u_i[p.i] - u_j[p.j]) * p.gradW).sum(-1)
+    return scatter_sum(s * w, p.i, p.n)
+
+
+def laplacian_morris(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j) -> torch.Tensor:
+    """Morris/Brookshaw Laplacian 2 Σ_j V_j (v_i − v_j)(x_ij·∇W_ij)/(r² + 0.01h²) [MFZ97].
+
+    Works for scalar (N,) or vector (N, F) fields.
+    """
+    w = _edge_weight(V_j, p)
+    c = 2.0 * w * (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)
+    dv = v_i[p.i] - v_j[p.j]
+    return scatter_sum(dv * _col(c, dv), p.i, p.n)
+
+
+def laplacian_monaghan(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, dim: int) -> torch.Tensor:
+    """Monaghan's vector Laplacian 2(d+2) Σ_j V_j (v_ij·x_ij)/(r² + 0.01h²) ∇W_ij [Mon92].
+
+    Central pair force (conserves angular momentum); ~35 % low for shear on 2D lattices
+    (PHYSICS.md §1.2).
+    """
+    w = _edge_weight(V_j, p)
+    vx = ((v_i[p.i] - v_j[p.j]) * p.x_ij).sum(-1)
+    c = 2.0 * (dim + 2) * w * vx / (p.r * p.r + ETA2 * p.h * p.h)
+    return scatter_sum(c.unsqueeze(-1) * p.gradW, p.i, p.n)
+
+
+def divergence_symmetric(p: Pairs, s_i: torch.Tensor, s_j: torch.Tensor, V_j) -> torch.Tensor:
+    """Σ_j V_j (s_i + s_j)·∇W_ij for a tensor field s (N, D, D): (s·∇W)_a = s_ab ∂_b W.
+
+    The momentum-conserving symmetric divergence of eqs. 20/25 (PHYSICS.md §1.2). Pass
+    ``s_j = s_i`` gathered on the boundary side for stress mirroring.
+    """
+    ssum = s_i[p.i] + s_j[p.j]
+    g = p.gradW * _col(_edge_weight(V_j, p), p.gradW)
+    return scatter_sum(torch.einsum("eab,eb->ea", ssum, g), p.i, p.n)
