@@ -194,12 +194,12 @@ def build_batch(configs: list[dict], device=None, dtype=torch.float64, pair_fn=N
         for n, p in bpts_scene:
             if len(scene_x):
                 d = _min_dist(p, scene_x)
-                bad = d < 0.5 * s
+                bad = d < 0.75 * s
                 if bad.any():
                     k = int(np.argmax(bad))
                     raise ConfigError(
                         f"config error: {where}.boundaries[{n}] overlaps the fluid near {p[k].round(6).tolist()}: "
-                        f"fluid and wall particles closer than half a spacing ({0.5 * s:g})")
+                        f"fluid and wall particles closer than 0.75 spacing ({0.75 * s:g} m)")
         xs.append(scene_x)
         vs.append(vel)
         als.append(alpha)

@@ -347,7 +347,7 @@ def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None
             if bar is not None:
                 npart = sum(sim.batch.fluid_counts)
                 el = time.perf_counter() - t0
-                bar.set_postfix_str(f"t={sim.batch.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e6:.2f}M p-steps/s")
+                bar.set_postfix_str(f"t={sim.batch.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k particle-steps/s")
                 bar.update(1)
             if not bool(sim.alive.any()):
                 break
