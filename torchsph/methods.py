@@ -8,7 +8,14 @@ detection.
 
 Registered methods:
     ``dfsph_ev``  DFSPH (volume form) with explicit Laplacian viscosity — the paper's DFSPH_ev.
-    ``ours``, ``imm``, ``dfsph_iv`` are registered by their issues as they land.
+    ``ours``      Algorithm 1 of the paper: implicit mixture model + VFSPH + conformation tensor.
+    ``imm``       the IMM baseline: same mixture model, Newtonian phase viscosities, constant C_d.
+
+References:
+    [BK17] Bender, Koschier 2017, doi:10.1109/TVCG.2016.2578335 (DFSPH).
+    [XWW+23] Y. Xu, X. Wang, J. Wang et al., "An Implicitly Stable Mixture Model for Dynamic
+        Multi-fluid Simulations" (IMM), SIGGRAPH Asia 2023 Conference Papers.
+    [ZLS24] Zhang, Shen et al., "Multiphase Viscoelastic Non-Newtonian Fluid Simulation", CGF 2024.
 """
 from __future__ import annotations
 
@@ -45,6 +52,8 @@ class StepInfo:
     inc: pressure.SolveInfo
     mean_volume_error: torch.Tensor
     max_volume_error: torch.Tensor
+    v_move: torch.Tensor | None = None  # velocity that moves the particles in Step 6 (default: v̄ after the step)
+    extra: dict | None = None  # per-particle fields (viscosity, drag) and transport/C diagnostics
 
 
 # --------------------------------------------------------------------------------------------
@@ -133,3 +142,141 @@ def step_dfsph_ev(sim, g, dt: float) -> StepInfo:
     v = v + dt * a_inc
     f.v_phase = v.unsqueeze(1).expand_as(f.v_phase).clone()
     return _finish(sim, g, info_div, info_inc)
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's method (Algorithm 1) and the IMM baseline
+# --------------------------------------------------------------------------------------------
+
+def _mixture_precompute(sim, g, dynamic_drag: bool):
+    """Algorithm 1 Step 1: v̄ (eq. 5), ρ̄ (eq. 6), C_d (eq. 32), f_k and ζ (eqs. 11, 26), factor A."""
+    from . import bonding, mixture
+
+    b = sim.batch
+    f, p, m = b.fluid, b.params, b.configs[0]["material"]
+    sc = g.scene
+    rho0 = p["rho0"][sc]
+    rho = mixture.mixture_density(f.alpha, rho0)
+    alpha2 = f.alpha[:, 1]
+    Cd = bonding.drag_coefficient(g.ff, alpha2, b.V0, p["C_d0"][sc], normalise=m["bond_normalise"],
+                                  dynamic=dynamic_drag)
+    fk = mixture.distribution_factor(f.alpha, rho0, Cd, rho_bar=rho)
+    zeta = mixture.mobility(f.alpha, fk) if sim.solver_cfg["mobility_correction"] else torch.ones_like(rho)
+    A = pressure.dfsph_factor(g.op, rho, zeta)
+    g.A, g.rho = A, rho
+    return rho, rho0, alpha2, Cd, fk, zeta
+
+
+def _pressure_pass(sim, g, which: str, rho, zeta, fk, dt):
+    """Steps 2 / 5: solve on v̄, then distribute the pressure acceleration to the phases (eq. 11)."""
+    from . import mixture
+
+    f = sim.batch.fluid
+    v = mixture.mixture_velocity(f.alpha, f.v_phase)
+    if which == "div":
+        a, info = divergence_free_solve(sim, g, v, rho, zeta, dt)
+    else:
+        a, info = incompressibility_solve(sim, g, v, rho, zeta, dt)
+    f.v_phase = mixture.distribute(f.v_phase, a, fk, dt)
+    return info
+
+
+def _transport(sim, g, dt):
+    """Step 6: phase transfer (eqs. 13–14) with the conservative limiter; returns the Step-5 v̄."""
+    from . import mixture
+
+    b = sim.batch
+    f = b.fluid
+    v5 = mixture.mixture_velocity(f.alpha, f.v_phase)
+    f.alpha, f.v_phase, diag = mixture.phase_transport(
+        g.ff, f.alpha, f.v_phase, v5, b.V0, b.params["C_f"][g.scene], dt,
+        limiter=sim.solver_cfg["transport_limiter"])
+    return v5, diag
+
+
+@register("ours")
+def step_ours(sim, g, dt: float) -> StepInfo:
+    """One step of Algorithm 1 [ZLS24]: mixture model + VFSPH + conformation-tensor viscoelasticity.
+
+    1. precompute v̄, ρ̄, C_d (bonding network, eq. 32), β (eq. 27), f_k, ζ, factor A;
+    2. divergence-free solve, distribute by eq. 11;
+    3. gravity and the IMM-form solvent viscosity η_f (PHYSICS §3.3b);
+    4. velocity gradient, shear rate, η_s (eqs. 29–31), conformation update (eq. 18),
+       polymer stress (eqs. 16, 19, 20) and its symmetric divergence (eq. 25), distributed by eq. 26;
+    5. incompressibility solve, distribute by eq. 11;
+    6. phase transport (eqs. 13–14); positions move with the Step-5 v̄ (driver).
+    """
+    from . import mixture, rheology, viscoelastic
+
+    b = sim.batch
+    f, p, m = b.fluid, b.params, b.configs[0]["material"]
+    sc = g.scene
+    bd = b.boundary
+    Vb = bd.volume if bd.num else None
+    wall_bc = sim.solver_cfg["wall_bc"]
+    # Step 1
+    rho, rho0, alpha2, Cd, fk, zeta = _mixture_precompute(sim, g, m["dynamic_drag"])
+    beta = rheology.thinning_factor(alpha2, p["beta0"][sc], p["alpha0"][sc], p["epsilon"][sc])
+    # Step 2
+    info_div = _pressure_pass(sim, g, "div", rho, zeta, fk, dt)
+    # Step 3: solvent viscosity from the post-Step-2 velocities, then gravity
+    if m["solvent_visc"] == "imm":
+        v = mixture.mixture_velocity(f.alpha, f.v_phase)
+        a_f = mixture.solvent_viscosity_accel(g.ff, g.fb, f.v_phase, v, bd.v if bd.num else None, rho, Cd,
+                                              p["phase_viscosity"][sc, 0], b.V0, Vb, dim=b.dim, wall_bc=wall_bc,
+                                              viscosity_units=m["viscosity_units"])
+        f.v_phase = f.v_phase + dt * a_f
+    f.v_phase = f.v_phase + dt * p["gravity"][sc].unsqueeze(1)
+    # Step 4: viscoelastic solver
+    v = mixture.mixture_velocity(f.alpha, f.v_phase)
+    L = viscoelastic.velocity_gradient(g.ff, g.fb, v, bd.v if bd.num else None, b.V0, Vb, wall_bc,
+                                       grad_correction=sim.solver_cfg["grad_correction"])
+    gamma = rheology.shear_rate(L)
+    eta_s = rheology.effective_viscosity(alpha2, gamma, p["eta0"][sc], p["eta_max"][sc], p["alpha0"][sc],
+                                         p["cross_l"][sc], p["cross_N"][sc], p["kappa_n"][sc], p["epsilon"][sc],
+                                         delta_kappa=p["kappa_delta"][sc], variant=m["rheology_variant"])
+    f.C, n_clamped = viscoelastic.update_conformation(
+        f.C, L, dt, p["relaxation_time"][sc], beta, integrator=m["ct_integrator"],
+        convected_form=m["convected_form"], beta_scaling=m["beta_scaling"])
+    sigma = viscoelastic.polymer_stress(f.C, alpha2, eta_s, p["stress_time_scale"][sc])
+    M = viscoelastic.stress_divergence(g.ff, g.fb, sigma, b.V0, Vb, wall_bc)
+    f.v_phase = mixture.distribute(f.v_phase, M / rho.unsqueeze(1), fk, dt)
+    # Step 5
+    info_inc = _pressure_pass(sim, g, "inc", rho, zeta, fk, dt)
+    # Step 6
+    v5, tdiag = _transport(sim, g, dt)
+    out = _finish(sim, g, info_div, info_inc)
+    out.v_move = v5
+    out.extra = {"viscosity": eta_s, "drag": Cd, "clamps": n_clamped, **tdiag}
+    return out
+
+
+@register("imm")
+def step_imm(sim, g, dt: float) -> StepInfo:
+    """One step of the IMM baseline [XWW+23] as the paper compares against it (§3.2, eq. 12).
+
+    The same mixture model, VFSPH and phase transport as ``ours``, with constant C_d = C_d0 and
+    each phase's own Newtonian viscosity μ_k (``phases[k].viscosity``, eq. 12 in the IMM-code form
+    of PHYSICS §3.3b) instead of the viscoelastic stress. No conformation tensor.
+    """
+    from . import mixture
+
+    b = sim.batch
+    f, p, m = b.fluid, b.params, b.configs[0]["material"]
+    sc = g.scene
+    bd = b.boundary
+    Vb = bd.volume if bd.num else None
+    rho, rho0, alpha2, Cd, fk, zeta = _mixture_precompute(sim, g, dynamic_drag=False)
+    info_div = _pressure_pass(sim, g, "div", rho, zeta, fk, dt)
+    v = mixture.mixture_velocity(f.alpha, f.v_phase)
+    a_v = mixture.phase_viscosity_accel(g.ff, g.fb, f.v_phase, v, bd.v if bd.num else None, rho0,
+                                        p["phase_viscosity"][sc], Cd, b.V0, Vb, dim=b.dim,
+                                        wall_bc=sim.solver_cfg["wall_bc"], viscosity_units=m["viscosity_units"])
+    f.v_phase = f.v_phase + dt * (a_v + p["gravity"][sc].unsqueeze(1))
+    info_inc = _pressure_pass(sim, g, "inc", rho, zeta, fk, dt)
+    v5, tdiag = _transport(sim, g, dt)
+    out = _finish(sim, g, info_div, info_inc)
+    out.v_move = v5
+    visc = (f.alpha * p["phase_viscosity"][sc]).sum(1)
+    out.extra = {"viscosity": visc, "drag": Cd, "clamps": torch.zeros((), dtype=torch.long), **tdiag}
+    return out

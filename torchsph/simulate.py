@@ -146,8 +146,8 @@ class Simulator:
         old = (f.x, f.v_phase, f.alpha, f.C)
         g = self.geometry()
         info = self.step_fn(self, g, dt)
-        # Step 6: positions (the method may have moved phase fractions already)
-        f.x = f.x + dt * f.v
+        # Step 6: positions (with the Step-5 v̄ when the method transported α already)
+        f.x = f.x + dt * (info.v_move if info.v_move is not None else f.v)
         if any(b.periodic):
             f.x = _wrap_positions(f.x, b.periodic, b.box_min, b.box_max)
         b.t += dt
@@ -189,7 +189,8 @@ class Simulator:
         self._acc = {"steps": 0, "pressure_iterations": z(), "divergence_iterations": z(),
                      "mean_volume_error": z(), "max_volume_error": torch.full((S,), -1.0, dtype=torch.float64,
                                                                                device=self.device),
-                     "pressure_capped": z()}
+                     "pressure_capped": z(), "alpha_guard_max": z(), "limited_fraction": z(),
+                     "conformation_clamps": z()}
 
     def _accumulate(self, info, g):
         a = self._acc
@@ -200,6 +201,14 @@ class Simulator:
         a["mean_volume_error"] += info.mean_volume_error.double()
         a["max_volume_error"] = torch.maximum(a["max_volume_error"], info.max_volume_error.double())
         a["pressure_capped"] += info.inc.capped.double()
+        ex = info.extra
+        if ex:
+            self.batch.extra["viscosity"] = ex["viscosity"]
+            self.batch.extra["drag"] = ex["drag"]
+            # transport/C figures are batch-wide scalars (one tensor op, no sync)
+            a["alpha_guard_max"] = torch.maximum(a["alpha_guard_max"], ex["max_guard_correction"].double())
+            a["limited_fraction"] += ex["frac_limited"].double()
+            a["conformation_clamps"] += torch.as_tensor(ex["clamps"], device=self.device).double()
 
     def frame_diagnostics(self) -> list[dict]:
         """Per-scene diagnostics of the frame just finished (one host transfer)."""
@@ -222,6 +231,9 @@ class Simulator:
             "pressure_iterations": self._acc["pressure_iterations"] / n,
             "divergence_iterations": self._acc["divergence_iterations"] / n,
             "pressure_capped_steps": self._acc["pressure_capped"],
+            "alpha_guard_max": self._acc["alpha_guard_max"],
+            "limited_fraction": self._acc["limited_fraction"] / n,
+            "conformation_clamps": self._acc["conformation_clamps"],
             "kinetic_energy": ek, "max_speed": vmax,
         }
         host = {k: t.detach().double().cpu().numpy() for k, t in stats.items()}
@@ -246,6 +258,14 @@ class Simulator:
         out = []
         fo = bo = 0
         K = b.num_phases
+        extra = {}
+        if self.method_fields:
+            if "viscosity" not in b.extra:
+                self._initial_fields()
+            extra = {"conformation": f.C.detach().cpu().float().numpy(),
+                     "viscosity": b.extra["viscosity"].detach().cpu().float().numpy(),
+                     "drag": b.extra["drag"].detach().cpu().float().numpy()}
+        D = b.dim
         for s in range(self.num_scenes):
             nf, nb = b.fluid_counts[s], b.boundary_counts[s]
             d = {
@@ -253,10 +273,40 @@ class Simulator:
                 "velocity": np.concatenate([v[fo:fo + nf], vb[bo:bo + nb]]),
                 "alpha": np.concatenate([al[fo:fo + nf], np.zeros((nb, K), np.float32)]),
             }
+            if extra:
+                d["conformation"] = np.concatenate([extra["conformation"][fo:fo + nf],
+                                                    np.broadcast_to(np.eye(D, dtype=np.float32), (nb, D, D))])
+                d["viscosity"] = np.concatenate([extra["viscosity"][fo:fo + nf], np.zeros(nb, np.float32)])
+                d["drag"] = np.concatenate([extra["drag"][fo:fo + nf], np.zeros(nb, np.float32)])
             out.append(d)
             fo += nf
             bo += nb
         return out
+
+    @property
+    def method_fields(self) -> bool:
+        """Whether the method writes conformation, viscosity (η_s) and drag (C_d) per frame."""
+        return self.method_name in ("ours", "imm")
+
+    def _initial_fields(self) -> None:
+        """η_s and C_d at t = 0 (before any step): eq. 32 on the initial pairs, eqs. 29–31 at γ = 0."""
+        from . import bonding, rheology
+
+        b = self.batch
+        f, p, m = b.fluid, b.params, b.configs[0]["material"]
+        g = self.geometry()
+        sc = f.scene
+        a2 = f.alpha[:, 1]
+        dyn = m["dynamic_drag"] and self.method_name == "ours"
+        b.extra["drag"] = bonding.drag_coefficient(g.ff, a2, b.V0, p["C_d0"][sc], normalise=m["bond_normalise"],
+                                                   dynamic=dyn)
+        if self.method_name == "ours":
+            b.extra["viscosity"] = rheology.effective_viscosity(
+                a2, torch.zeros_like(a2), p["eta0"][sc], p["eta_max"][sc], p["alpha0"][sc], p["cross_l"][sc],
+                p["cross_N"][sc], p["kappa_n"][sc], p["epsilon"][sc], delta_kappa=p["kappa_delta"][sc],
+                variant=m["rheology_variant"])
+        else:
+            b.extra["viscosity"] = (f.alpha * p["phase_viscosity"][sc]).sum(1)
 
     def particle_types(self) -> list[np.ndarray]:
         b = self.batch
@@ -320,7 +370,8 @@ def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None
                   for n, (c, pt) in enumerate(zip(configs, sim.particle_types()))]
         writer = TrajectoryWriter(out, dim=c0["dim"], dt=c0["dt"] if c0["dt"] != "cfl" else -1.0, frame_dt=frame_dt,
                                   method=c0["method"], config_yaml=config_yaml or to_yaml(configs), seed=c0["seed"],
-                                  scenes=scenes)
+                                  scenes=scenes,
+                                  optional_fields=("conformation", "viscosity", "drag") if sim.method_fields else ())
     frames = []
     t0 = time.perf_counter()
     bar = None

@@ -1,0 +1,11 @@
+"""Stable Python entry points for other tools (datagen, surrogate, notebooks).
+
+    from torchsph.api import load_config, simulate, Simulator
+    scenes = load_config("configs/scenes/dam_break_2d.yaml", ["t_end=0.5"])
+    result = simulate(scenes, device="cpu", out="run.h5")      # RunResult: status, steps, seconds, ...
+"""
+from .config import ConfigError, load_config, resolve_batch, resolve_scene, to_yaml  # noqa: F401
+from .simulate import RunResult, Simulator, simulate  # noqa: F401
+
+__all__ = ["ConfigError", "load_config", "resolve_batch", "resolve_scene", "to_yaml", "RunResult", "Simulator",
+           "simulate"]
