@@ -1,0 +1,384 @@
+"""Conformation tensor, polymer stress and its SPH operators: PHYSICS.md §D.2 U10–U15, §1.2."""
+import math
+
+import pytest
+import torch
+
+from torchsph import viscoelastic as ve
+from torchsph.rheology import shear_rate
+from torchsph.sph import make_pairs
+
+DT = torch.float64
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # tiny tensors: intra-op threads only add contention on the shared 2-core CI machine
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+# ------------------------------------------------------------------ helpers (brute-force pairs)
+def lattice(n, s, dim, offset=0.5):
+    g = torch.meshgrid(*[torch.arange(m, dtype=DT) for m in n], indexing="ij")
+    return (torch.stack([a.reshape(-1) for a in g], -1) + offset) * s
+
+
+def make_wrap(box, periodic):
+    box = torch.as_tensor(box, dtype=DT)
+    axes = [a for a, p in enumerate(periodic) if p]
+
+    def wrap(d):
+        out = d.clone()
+        for a in axes:
+            out[..., a] = d[..., a] - box[a] * torch.round(d[..., a] / box[a])
+        return out
+    return wrap
+
+
+def brute_pairs(x_i, x_j, h, dim, wrap=None, same=True):
+    d = x_i[:, None, :] - x_j[None, :, :]
+    if wrap is not None:
+        d = wrap(d)
+    r = d.norm(dim=-1)
+    mask = r < h
+    if same:
+        mask &= ~torch.eye(x_i.shape[0], dtype=torch.bool)
+    i, j = mask.nonzero(as_tuple=True)
+    return make_pairs(i, j, x_i, x_j, x_i.shape[0], h, dim, wrap=wrap)
+
+
+def eye(n, d):
+    return torch.eye(d, dtype=DT).expand(n, d, d).clone()
+
+
+def shear_L(gdots, d=3):
+    L = torch.zeros(len(gdots), d, d, dtype=DT)
+    L[:, 0, 1] = torch.as_tensor(gdots, dtype=DT)
+    return L
+
+
+def integrate(C, L, dt, steps, lam, beta, **kw):
+    for _ in range(steps):
+        C, _ = ve.update_conformation(C, L, dt, lam, beta, **kw)
+    return C
+
+
+# ------------------------------------------------------------------ U10 relaxation
+def test_u10_relaxation_linear():
+    C0 = torch.diag(torch.tensor([2.0, 0.5, 1.0], dtype=DT))[None]
+    L = torch.zeros(1, 3, 3, dtype=DT)
+    exact = torch.eye(3, dtype=DT) + (C0 - torch.eye(3, dtype=DT)) * math.exp(-2.0)
+    Ce = integrate(C0, L, 1e-3, 2000, 1.0, 0.0)
+    err = (Ce - exact).norm() / (exact - torch.eye(3, dtype=DT)).norm()
+    assert err <= 2e-3
+    Cs, _ = ve.update_conformation(C0, L, 2.0, 1.0, 0.0, integrator="split_exact")
+    err = (Cs - exact).norm() / (exact - torch.eye(3, dtype=DT)).norm()
+    assert err <= 1e-10
+
+
+def test_u10_relaxation_bernoulli():
+    C0 = torch.diag(torch.tensor([2.0, 0.5, 4.0], dtype=DT))[None]
+    L = torch.zeros(1, 3, 3, dtype=DT)
+    ref = torch.tensor([1.113097, 0.919717, 1.243362], dtype=DT)
+    Cs, n = ve.update_conformation(C0, L, 0.7, 0.5, 0.8, integrator="split_exact")
+    assert n.item() == 0
+    assert torch.allclose(torch.diagonal(Cs[0]), ref, atol=6e-7)
+    # split_exact is exact for L = 0: 7 steps equal 1 step to round-off
+    C7 = integrate(C0, L, 0.1, 7, 0.5, 0.8, integrator="split_exact")
+    assert torch.allclose(C7, Cs, atol=1e-12)
+    Ce = integrate(C0, L, 5e-4, 1400, 0.5, 0.8)  # spec: dt = 1e-4; the error is O(dt) ≈ 2e-4 here
+    assert torch.allclose(torch.diagonal(Ce[0]), ref, rtol=1e-3)
+
+
+# ------------------------------------------------------------------ U11 steady shear
+GD = [0.5, 1.0, 2.0, 5.0]
+
+
+def test_u11_oldroyd_b_steady_shear_euler():
+    # Explicit Euler's fixed point is the exact steady state for any stable dt, so dt = λ/50
+    # (instead of the spec's λ/1000) reaches t = 30λ at the same accuracy, 20× cheaper.
+    L = shear_L(GD)
+    C = integrate(eye(4, 3), L, 2e-2, 1500, 1.0, 0.0)
+    g = torch.tensor(GD, dtype=DT)
+    assert torch.allclose(C[:, 0, 0], 1 + 2 * g * g, rtol=1e-3)
+    assert torch.allclose(C[:, 0, 1], g, rtol=1e-3)
+    assert torch.allclose(C[:, 1, 1], torch.ones(4, dtype=DT), rtol=1e-3)
+    assert torch.allclose(C[:, 2, 2], torch.ones(4, dtype=DT), rtol=1e-3)
+
+
+def test_u11_steady_shear_split_exact_and_literal():
+    L = shear_L(GD)
+    g = torch.tensor(GD, dtype=DT)
+    C = integrate(eye(4, 3), L, 2e-2, 1500, 1.0, 0.0, integrator="split_exact")
+    assert torch.allclose(C[:, 0, 0], 1 + 2 * g * g, rtol=1e-3)
+    assert torch.allclose(C[:, 0, 1], g, rtol=1e-3)
+    # the literal reading of eq. 17 puts the normal stress in C_yy (A1): the test must fail for it
+    Cl = integrate(eye(4, 3), L, 2e-2, 1500, 1.0, 0.0, convected_form="paper_literal")
+    assert torch.allclose(Cl[:, 0, 0], torch.ones(4, dtype=DT), rtol=1e-3)
+    assert torch.allclose(Cl[:, 1, 1], 1 + 2 * g * g, rtol=1e-3)
+    assert not torch.allclose(Cl[:, 0, 0], 1 + 2 * g * g, rtol=1e-3)
+
+
+# ------------------------------------------------------------------ U12 start-up transient
+def test_u12_startup():
+    lam, gd, steps = 1.0, 2.0, 2000
+    dt = 10 * lam / steps
+    L = shear_L([gd])
+    C = eye(1, 3)
+    err_xy = err_xx = 0.0
+    for n in range(1, steps + 1):
+        C, _ = ve.update_conformation(C, L, dt, lam, 0.0)
+        tt = n * dt
+        e = math.exp(-tt / lam)
+        err_xy = max(err_xy, abs(C[0, 0, 1].item() - lam * gd * (1 - e)))
+        err_xx = max(err_xx, abs(C[0, 0, 0].item() - 1 - 2 * (lam * gd) ** 2 * (1 - (1 + tt / lam) * e)))
+    assert err_xy <= 0.01 * lam * gd
+    assert err_xx <= 0.01 * (1 + 2 * (lam * gd) ** 2)
+
+
+# ------------------------------------------------------------------ U13 rigid rotation
+def _principal_angle(C):
+    w, Q = torch.linalg.eigh(C[0])
+    v = Q[:, -1]
+    ang = math.degrees(math.atan2(v[1].item(), v[0].item()))
+    return (ang + 90) % 180 - 90
+
+
+def test_u13_rigid_rotation():
+    om = 2 * math.pi
+    N = 10_000
+    dt = 1.0 / N
+    L = torch.tensor([[[0.0, -om], [om, 0.0]]], dtype=DT)
+    assert shear_rate(L).abs().item() <= 1e-12
+    C0 = torch.diag(torch.tensor([2.0, 0.5], dtype=DT))[None]
+    ev0 = torch.tensor([0.5, 2.0], dtype=DT)
+    inf = float("inf")
+    Ce = integrate(C0, L, dt, N // 8, inf, 0.0)
+    assert abs(_principal_angle(Ce) - 45.0) <= 1.0
+    Ce = integrate(Ce, L, dt, N - N // 8, inf, 0.0)
+    rel = (torch.linalg.eigvalsh(Ce[0]) - ev0).abs() / ev0
+    assert rel.max() <= 1.5e-2
+    # Cayley is an exact rotation for any dt: 1/5 of the steps suffice
+    Cs = integrate(C0, L, 5 * dt, N // 40, inf, 0.0, integrator="split_exact")
+    assert abs(_principal_angle(Cs) - 45.0) <= 1.0
+    Cs = integrate(Cs, L, 5 * dt, (N - N // 8) // 5, inf, 0.0, integrator="split_exact")
+    assert (torch.linalg.eigvalsh(Cs[0]) - ev0).abs().max() <= 1e-8
+    Cl = integrate(C0, L, dt, N // 8, inf, 0.0, convected_form="paper_literal")
+    assert abs(_principal_angle(Cl) + 45.0) <= 1.0
+
+
+# ------------------------------------------------------------------ U15 β term
+U15 = [  # λ, β, γ̇, C_xx, C_xy, C_yy, η/η0
+    (1, 0.5, 0.5, 1.165059, 0.308929, 0.967843, 0.6179),
+    (1, 0.5, 1, 1.520657, 0.527945, 0.904021, 0.5279),
+    (1, 0.5, 2, 2.296757, 0.770735, 0.786844, 0.3854),
+    (1, 0.5, 5, 4.164734, 1.028364, 0.592002, 0.2057),
+    (1, 1.0, 1, 1.287189, math.sqrt(2) - 1, 0.910180, 0.4142),
+    (1, 1.0, 2, 1.757888, (math.sqrt(5) - 1) / 2, 0.786151, 0.3090),
+    (0.006, 0.25, 100, 1.715390, 0.598140, 0.999464, 0.9969),
+    (0.006, 0.25, 1000, 59.16764, 5.280995, 0.958227, 0.8802),
+    (0.006, 0.25, 5000, 464.7245, 13.12065, 0.742060, 0.4374),
+]
+
+
+def test_u15_beta_steady_shear():
+    lam, beta, g = (torch.tensor([r[k] for r in U15], dtype=DT) for k in range(3))
+    ref = torch.tensor([r[3:6] for r in U15], dtype=DT)
+    C = ve.steady_shear_conformation(g, lam, beta)
+    got = torch.stack([C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]], -1)
+    assert torch.allclose(got, ref, rtol=1e-4)
+    # the root is a zero of conformation_rate
+    L = shear_L(g.tolist())
+    R = ve.conformation_rate(C, L, lam, beta)
+    assert R.abs().max() <= 1e-9 * C.abs().max()
+    eta = C[:, 0, 1] / (lam * g)
+    assert torch.allclose(eta, torch.tensor([r[6] for r in U15], dtype=DT), atol=1e-4)
+    for sl in (slice(0, 4), slice(6, 9)):
+        assert torch.all(eta[sl][1:] < eta[sl][:-1])
+    assert torch.all(C[:, 0, 0] - C[:, 1, 1] > 0)
+    # time integration converges to the same steady state (row 2)
+    Ct = integrate(eye(1, 3), shear_L([1.0]), 2e-2, 1500, 1.0, 0.5)
+    assert torch.allclose(Ct[0], C[1], rtol=1e-6, atol=1e-8)
+
+
+def test_beta_giesekus_zero_shear_viscosity():
+    beta, lam = 0.5, 0.2
+    g = torch.tensor([1e-4], dtype=DT)
+    C = ve.steady_shear_conformation(g, lam, beta, beta_scaling="giesekus")
+    assert abs(C[0, 0, 1].item() / (lam * g.item()) - 1 / (1 + beta)) < 1e-6
+    with pytest.raises(ValueError):
+        ve.conformation_rate(eye(1, 2), torch.zeros(1, 2, 2, dtype=DT), 1.0, 0.1, beta_scaling="x")
+
+
+# ------------------------------------------------------------------ SPD safeguard
+def test_spd_safeguard_and_inputs_untouched():
+    C = eye(3, 3)
+    C[1] = torch.diag(torch.tensor([1.0, -0.5, 2.0], dtype=DT))
+    C[2] = torch.diag(torch.tensor([1.0, 5e-5, 2.0], dtype=DT))
+    Cc = C.clone()
+    out, n = ve.spd_safeguard(C)
+    assert torch.equal(C, Cc)
+    assert n.item() == 2
+    assert torch.equal(out[0], C[0])
+    assert torch.linalg.eigvalsh(out).min() >= 1e-4 - 1e-15
+    # an Euler step that overshoots (dt > λ) is repaired and counted
+    C0 = torch.diag(torch.tensor([0.2, 3.0], dtype=DT))[None]
+    Cn, n = ve.update_conformation(C0, torch.zeros(1, 2, 2, dtype=DT), 3.0, 1.0, 0.0)
+    assert n.item() == 1 and torch.linalg.eigvalsh(Cn).min() >= 1e-4 - 1e-15
+    Cs, n = ve.update_conformation(C0, torch.zeros(1, 2, 2, dtype=DT), 3.0, 1.0, 0.0,
+                                   integrator="split_exact")
+    assert n.item() == 0 and torch.linalg.eigvalsh(Cs).min() > 0
+
+
+# ------------------------------------------------------------------ SPH operators
+def periodic_box(n, s, dim, jitter=0.0, seed=0):
+    x = lattice([n] * dim, s, dim)
+    if jitter:
+        gen = torch.Generator().manual_seed(seed)
+        x = x + (torch.rand(x.shape, generator=gen, dtype=DT) - 0.5) * 2 * jitter * s
+    box = [n * s] * dim
+    wrap = make_wrap(box, [True] * dim)
+    return x, wrap
+
+
+def test_velocity_gradient_lattice_and_correction():
+    s, dim = 0.1, 2
+    h = 2 * s
+    A = torch.tensor([[0.3, -1.2], [0.7, 0.4]], dtype=DT)
+    # linear field on an interior lattice block (non-periodic, interior particles only)
+    x = lattice([12, 12], s, dim)
+    p = brute_pairs(x, x, h, dim)
+    v = x @ A.T + torch.tensor([1.0, -2.0], dtype=DT)
+    L = ve.velocity_gradient(p, None, v, None, s * s)
+    inner = ((x > 2.5 * s) & (x < 9.5 * s)).all(-1)
+    assert torch.allclose(L[inner], (1.013099 * A).expand(int(inner.sum()), 2, 2), atol=1e-6)
+    # kernel-gradient correction recovers A exactly, also on a jittered set
+    Lc = ve.velocity_gradient(p, None, v, None, s * s, grad_correction=True)
+    assert torch.allclose(Lc[inner], A.expand(int(inner.sum()), 2, 2), atol=1e-10)
+    gen = torch.Generator().manual_seed(1)
+    xj = x + (torch.rand(x.shape, generator=gen, dtype=DT) - 0.5) * 0.4 * s
+    pj = brute_pairs(xj, xj, h, dim)
+    vj = xj @ A.T
+    Lj = ve.velocity_gradient(pj, None, vj, None, s * s, grad_correction=True)
+    assert torch.allclose(Lj[inner], A.expand(int(inner.sum()), 2, 2), atol=1e-10)
+    Lu = ve.velocity_gradient(pj, None, vj, None, s * s)
+    err = (Lu[inner] - A).norm(dim=(-1, -2)) / A.norm()
+    assert err.mean() < 0.15  # ≈ 0.10 (max ≈ 0.2)
+
+
+def _wall_scene(nx=6, ny=6, layers=2, s=0.1):
+    """Fluid rows y = (k + ½)s, k ≥ 0, above `layers` lattice boundary rows; periodic in x."""
+    dim, h = 2, 2 * s
+    xf = lattice([nx, ny], s, dim)
+    xb = lattice([nx, layers], s, dim)
+    xb[:, 1] -= layers * s
+    wrap = make_wrap([nx * s, 1.0], [True, False])
+    pff = brute_pairs(xf, xf, h, dim, wrap)
+    pfb = brute_pairs(xf, xb, h, dim, wrap, same=False)
+    return xf, xb, pff, pfb, s
+
+
+def test_velocity_gradient_noslip_wall():
+    xf, xb, pff, pfb, s = _wall_scene()
+    gd = 1.7
+    vf = torch.stack([gd * xf[:, 1], torch.zeros_like(xf[:, 1])], -1)
+    vb = torch.stack([gd * xb[:, 1], torch.zeros_like(xb[:, 1])], -1)
+    V0 = s * s
+    L = ve.velocity_gradient(pff, pfb, vf, vb, V0, torch.full((xb.shape[0],), V0, dtype=DT), "noslip")
+    bottom = xf[:, 1] < 3 * s  # the rows next to the wall, away from the top surface
+    ref = torch.zeros(2, 2, dtype=DT)
+    ref[0, 1] = 1.013099 * gd
+    assert torch.allclose(L[bottom], ref.expand(int(bottom.sum()), 2, 2), atol=1e-6)
+    Ls = ve.velocity_gradient(pff, pfb, vf, vb, V0, V0, "slip")
+    assert not torch.allclose(Ls[bottom], L[bottom], atol=1e-3)
+
+
+def test_stress_divergence_mirroring_constant_stress():
+    xf, xb, pff, pfb, s = _wall_scene()
+    sig = torch.tensor([[2.0, 0.5], [0.5, -1.0]], dtype=DT).expand(xf.shape[0], 2, 2)
+    V0 = s * s
+    f = ve.stress_divergence(pff, pfb, sig, V0, V0, "noslip")
+    bottom = xf[:, 1] < 3 * s
+    assert f[bottom].abs().max() < 1e-9
+    fs = ve.stress_divergence(pff, pfb, sig, V0, V0, "slip")
+    assert fs[bottom].abs().max() > 1.0
+
+
+def test_stress_divergence_momentum_random_periodic():
+    dim, n, s = 2, 8, 0.05
+    x, wrap = periodic_box(n, s, dim, jitter=0.3, seed=3)
+    p = brute_pairs(x, x, 2 * s, dim, wrap)
+    N = x.shape[0]
+    gen = torch.Generator().manual_seed(4)
+    B = torch.randn(N, dim, dim, generator=gen, dtype=DT)
+    C = eye(N, dim) + 0.2 * (B @ B.transpose(-1, -2))
+    c = torch.rand(N, generator=gen, dtype=DT)
+    sig = ve.polymer_stress(C, c, 7.0 * torch.ones(N, dtype=DT), 0.006)
+    V0 = s * s
+    f = ve.stress_divergence(p, None, sig, V0)
+    total = (V0 * f).sum(0)
+    scale = (V0 * f).abs().sum()
+    assert total.abs().max() <= 1e-12 * scale
+    # 3D too
+    x3, wrap3 = periodic_box(5, s, 3, jitter=0.3, seed=5)
+    p3 = brute_pairs(x3, x3, 2 * s, 3, wrap3)
+    B3 = torch.randn(x3.shape[0], 3, 3, generator=gen, dtype=DT)
+    f3 = ve.stress_divergence(p3, None, B3 + B3.transpose(-1, -2), s ** 3)
+    assert (s ** 3 * f3).sum(0).abs().max() <= 1e-12 * (s ** 3 * f3).abs().sum()
+
+
+def test_polymer_stress():
+    C = torch.diag(torch.tensor([3.0, 1.0], dtype=DT))[None].repeat(2, 1, 1)
+    sig = ve.polymer_stress(C, torch.tensor([0.5, 1.0], dtype=DT), torch.tensor([2.0, 2.0], dtype=DT), 0.1)
+    assert torch.allclose(sig[0], torch.diag(torch.tensor([20.0, 0.0], dtype=DT)))
+    assert torch.allclose(sig[1], torch.diag(torch.tensor([40.0, 0.0], dtype=DT)))
+    assert torch.all(ve.polymer_stress(eye(2, 3), 1.0, 5.0, 0.01) == 0)
+
+
+# ------------------------------------------------------------------ U14 ordering
+def test_u14_stress_from_updated_C():
+    dim, n, s = 2, 8, 0.05
+    x, wrap = periodic_box(n, s, dim)
+    p = brute_pairs(x, x, 2 * s, dim, wrap)
+    N = x.shape[0]
+    k = 2 * math.pi / (n * s)
+    v = torch.stack([0.1 * torch.sin(k * x[:, 1]), torch.zeros(N, dtype=DT)], -1)
+    V0 = s * s
+    L = ve.velocity_gradient(p, None, v, None, V0)
+    C_old = eye(N, dim)
+    C_new, _ = ve.update_conformation(C_old, L, 1e-3, 0.006, 0.0)
+    sig_old = ve.polymer_stress(C_old, 1.0, 5.0, 0.006)
+    sig_new = ve.polymer_stress(C_new, 1.0, 5.0, 0.006)
+    f_old = ve.stress_divergence(p, None, sig_old, V0)
+    f_new = ve.stress_divergence(p, None, sig_new, V0)
+    assert f_old.abs().max() == 0
+    assert f_new.abs().max() > 1e-3
+    # the force opposes the shear wave (viscous-like): negative projection on v
+    assert (f_new * v).sum() < 0
+
+
+# ------------------------------------------------------------------ batching over scenes
+@pytest.mark.parametrize("integrator", ["euler", "split_exact"])
+def test_per_particle_parameters_match_separate_calls(integrator):
+    gen = torch.Generator().manual_seed(9)
+    N = 6
+    B = torch.randn(N, 3, 3, generator=gen, dtype=DT)
+    C = eye(N, 3) + 0.1 * B @ B.transpose(-1, -2)
+    L = 0.5 * torch.randn(N, 3, 3, generator=gen, dtype=DT)
+    scene = torch.tensor([0, 1, 0, 1, 1, 0])
+    dt = torch.tensor([1e-3, 2e-3], dtype=DT)[scene]
+    lam = torch.tensor([0.006, 0.05], dtype=DT)[scene]
+    beta = torch.tensor([0.25, 0.0], dtype=DT)[scene]
+    Cc = C.clone()
+    out, _ = ve.update_conformation(C, L, dt, lam, beta, integrator=integrator)
+    assert torch.equal(C, Cc)
+    for sc, (d, l, b) in enumerate([(1e-3, 0.006, 0.25), (2e-3, 0.05, 0.0)]):
+        m = scene == sc
+        ref, _ = ve.update_conformation(C[m], L[m], d, l, b, integrator=integrator)
+        assert torch.allclose(out[m], ref, rtol=1e-14, atol=1e-14)
+    # float32 runs and keeps its dtype
+    o32, _ = ve.update_conformation(C.float(), L.float(), 1e-3, 0.006, 0.1, integrator=integrator)
+    assert o32.dtype == torch.float32

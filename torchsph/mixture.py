@@ -1,0 +1,395 @@
+"""Implicit mixture model ([XWW23] as used by [ZLS24] §3.2): mixture quantities, distribution of
+mixture forces to the phases, IMM-form viscosity and phase transport (PHYSICS.md §2, §3 Steps 3, 6).
+
+Shapes: ``alpha (N, K)``, ``v_phase (N, K, D)``, ``vbar (N, D)``, ``rho0 (K,)`` or ``(N, K)``.
+Per-scene parameters (C_d, η_f, C_f, dt, V0) are floats or tensors broadcastable to (N,).
+Phase 0 = water, phase 1 = polymer. All functions are pure; inputs are never modified in place.
+
+References:
+    [ZLS24] Y. Zhang, L. Shen et al., "Multiphase Viscoelastic Non-Newtonian Fluid Simulation",
+        Computer Graphics Forum (SCA 2024), eqs. 4–6, 10–14, 24–26.
+    [XWW23] Y. Xu, X. Wang, J. Wang et al., "An Implicitly Stable Mixture Model for Dynamic
+        Multi-fluid Simulations", SIGGRAPH Asia 2023 Conference Papers, 1–11.
+    [Mon92] J. J. Monaghan, "Smoothed particle hydrodynamics", Annu. Rev. Astron. Astrophys. 30
+        (1992) 543–574. doi:10.1146/annurev.aa.30.090192.002551 (the viscosity operator).
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional, Tuple, Union
+
+import torch
+
+from .sph import ETA2, Pairs, laplacian_monaghan, scatter_sum
+
+__all__ = [
+    "mixture_velocity",
+    "drift_velocity",
+    "mixture_density",
+    "distribution_factor",
+    "mobility",
+    "distribute",
+    "solvent_viscosity_accel",
+    "phase_viscosity_accel",
+    "phase_fluxes",
+    "phase_transport",
+]
+
+Scalar = Union[float, torch.Tensor]
+
+#: α below which a phase's velocity is released to v̄ (PHYSICS.md Step 6.4).
+EPS_ALPHA = 1e-6
+
+
+def _t(x: Scalar, like: torch.Tensor) -> torch.Tensor:
+    return torch.as_tensor(x, dtype=like.dtype, device=like.device)
+
+
+def _col(x: Scalar, like: torch.Tensor, extra: int) -> torch.Tensor:
+    """Tensor of ``like``'s dtype with ``extra`` trailing singleton dims if it is not 0-d."""
+    t = _t(x, like)
+    return t.reshape(t.shape + (1,) * extra) if t.dim() > 0 else t
+
+
+def _edge(V: Scalar, idx: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    t = _t(V, like)
+    return t[idx] if t.dim() > 0 else t
+
+
+# --------------------------------------------------------------------------------------------
+# mixture quantities (PHYSICS.md §2)
+
+
+def mixture_velocity(alpha: torch.Tensor, v_phase: torch.Tensor) -> torch.Tensor:
+    """Volume-averaged mixture velocity v̄ = Σ_k α_k v_k (eq. 5).
+
+    Args:
+        alpha: (N, K) volume fractions.
+        v_phase: (N, K, D) phase velocities.
+
+    Returns:
+        (N, D) v̄.
+    """
+    return torch.einsum("nk,nkd->nd", alpha, v_phase)
+
+
+def drift_velocity(v_phase: torch.Tensor, vbar: torch.Tensor) -> torch.Tensor:
+    """Drift velocities v_k^d = v_k − v̄ (eq. 4); Σ_k α_k v_k^d = 0 when v̄ is eq. 5.
+
+    Args:
+        v_phase: (N, K, D) phase velocities.
+        vbar: (N, D) mixture velocity.
+
+    Returns:
+        (N, K, D) v_k^d.
+    """
+    return v_phase - vbar.unsqueeze(-2)
+
+
+def mixture_density(alpha: torch.Tensor, rho0: torch.Tensor) -> torch.Tensor:
+    """Mixture rest density ρ̄ = Σ_k α_k ρ_k^0 (eq. 6). The particle mass is m = ρ̄ V0.
+
+    Args:
+        alpha: (N, K) volume fractions.
+        rho0: (K,) or (N, K) phase rest densities [kg/m³].
+
+    Returns:
+        (N,) ρ̄.
+    """
+    return (alpha * _t(rho0, alpha)).sum(-1)
+
+
+def distribution_factor(alpha: torch.Tensor, rho0: torch.Tensor, C_d: Scalar,
+                        rho_bar: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Distribution factor f_k = C_d + (1 − C_d) ρ̄/ρ_k^0 (eqs. 11, 26; PHYSICS.md §2).
+
+    Σ_k α_k ρ_k f_k = ρ̄ exactly (mass-weighted momentum of a mixture force is preserved);
+    C_d = 1 gives f_k = 1 (no drift), C_d = 0 gives f_k = ρ̄/ρ_k (free drift).
+
+    Args:
+        alpha: (N, K) volume fractions.
+        rho0: (K,) or (N, K) phase rest densities.
+        C_d: (N,) or float drag coefficient (eq. 32).
+        rho_bar: optional precomputed (N,) ρ̄.
+
+    Returns:
+        (N, K) f_k.
+    """
+    rb = mixture_density(alpha, rho0) if rho_bar is None else rho_bar
+    cd = _col(C_d, alpha, 1)
+    return cd + (1.0 - cd) * rb.unsqueeze(-1) / _t(rho0, alpha)
+
+
+def mobility(alpha: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """Phase mobility ζ = Σ_k α_k f_k ≥ 1 (PHYSICS.md §2, A14): v̄ changes by ζ a dt under eq. 11.
+
+    Args:
+        alpha: (N, K) volume fractions.
+        f: (N, K) distribution factors.
+
+    Returns:
+        (N,) ζ.
+    """
+    return (alpha * f).sum(-1)
+
+
+def distribute(v_phase: torch.Tensor, accel: torch.Tensor, f: torch.Tensor,
+               dt: Scalar) -> torch.Tensor:
+    """Distribute a mixture acceleration to the phases: v_k += dt f_k a (eqs. 11, 24 + 26).
+
+    Args:
+        v_phase: (N, K, D) phase velocities.
+        accel: (N, D) mixture acceleration a = M̄/ρ̄ (pressure or ∇·σ̄).
+        f: (N, K) distribution factors (:func:`distribution_factor`).
+        dt: time step, float or (N,).
+
+    Returns:
+        (N, K, D) new phase velocities.
+    """
+    return v_phase + _col(dt, accel, 2) * f.unsqueeze(-1) * accel.unsqueeze(-2)
+
+
+# --------------------------------------------------------------------------------------------
+# IMM-form viscosity (PHYSICS.md §3.3b, A8)
+
+
+def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
+                   vbar: torch.Tensor, v_b: Optional[torch.Tensor], C_d: Scalar, nu: torch.Tensor,
+                   V0: Scalar, Vb: Optional[Scalar], dim: int, wall_bc: str) -> torch.Tensor:
+    """Shared operator of eqs. 10/12 in IMM-code form, with per-particle-and-phase ν (N, K) or (N, 1):
+
+        a_k,i = 2(d+2) ν_k,i Σ_j V0 [(1 − C_d^i)(v_k^i − v̄_j) + C_d^i (v̄_i − v̄_j)]·x_ij/(r² + 0.01h²) ∇W_ij
+              + 2(d+2) ν_k,i Σ_b V_b (v̄_i − v_b)·x_ib/(r² + 0.01h²) ∇W_ib        (noslip only).
+
+    Written as v_k^i − v̄_j = v_k^{d,i} + (v̄_i − v̄_j), so that
+    a_k = ν_k [Δ_Mon v̄ + (1 − C_d) T_i v_k^{d,i}] with T_i = 2(d+2) Σ_j V0 ∇W_ij ⊗ x_ij/(r² + 0.01h²).
+    """
+    if wall_bc not in ("noslip", "slip"):
+        raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
+    lap = laplacian_monaghan(pairs_ff, vbar, vbar, V0, dim)  # (N, D)
+    if wall_bc == "noslip" and pairs_fb is not None and pairs_fb.num_edges > 0:
+        if v_b is None or Vb is None:
+            raise ValueError("viscosity: v_b and Vb are required with boundary pairs")
+        lap = lap + laplacian_monaghan(pairs_fb, vbar, v_b, Vb, dim)
+    p = pairs_ff
+    w = 2.0 * (dim + 2) * _edge(V0, p.j, vbar) / (p.r * p.r + ETA2 * p.h * p.h)
+    T = scatter_sum((w.unsqueeze(-1) * p.gradW).unsqueeze(-1) * p.x_ij.unsqueeze(-2), p.i, p.n)
+    vd = v_phase - vbar.unsqueeze(-2)
+    drift_term = torch.einsum("nab,nkb->nka", T, vd)
+    cd = _col(C_d, vbar, 2)
+    return nu.unsqueeze(-1) * (lap.unsqueeze(-2) + (1.0 - cd) * drift_term)
+
+
+def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
+                            vbar: torch.Tensor, v_b: Optional[torch.Tensor], rho_bar: torch.Tensor,
+                            C_d: Scalar, eta_f: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
+                            dim: int = 3, wall_bc: str = "noslip",
+                            viscosity_units: str = "dynamic") -> torch.Tensor:
+    """Solvent (water) viscosity acceleration of PHYSICS.md §3.3b (eqs. 10/12 as IMM-code, A8):
+
+        a_k,i^f = (2(d+2) η_f/ρ̄_i) Σ_j V0 [(1 − C_d^i)(v_k^i − v̄_j) + C_d^i (v̄_i − v̄_j)]·x_ij/(r² + 0.01h²) ∇W_ij
+                + (2(d+2) η_f/ρ̄_i) Σ_b V_b (v̄_i − v_b)·x_ib/(r² + 0.01h²) ∇W_ib      (no-slip walls only).
+
+    Deviation: the paper lists η_f (Table 1) but never uses it; eq. 12's garbled
+    "∇²(v̄ + Σ_j v_k^d W_ij)" is read as phase velocity at i against mixture velocity at j (A8).
+    The (1 − C_d) part is the only drag on drift. For C_d = 1 the pair forces are antisymmetric.
+    ``viscosity_units="dynamic"`` (default, A6): η_f in Pa·s, ν = η_f/ρ̄. ``"kinematic"``: η_f is
+    used directly as ν (the codes). Apply as v_k += dt a_k (no distribution factor).
+
+    Args:
+        pairs_ff: fluid–fluid pairs. pairs_fb: fluid–boundary pairs or None.
+        v_phase: (N, K, D) phase velocities. vbar: (N, D) mixture velocity (Σ_k α_k v_k).
+        v_b: (M, D) boundary velocities or None.
+        rho_bar: (N,) mixture density.
+        C_d: (N,) or float drag coefficient.
+        eta_f: solvent viscosity, float or (N,).
+        V0: rest volume, float or (N,). Vb: boundary volumes, float or (M,).
+        dim: spatial dimension. wall_bc: ``"noslip"`` or ``"slip"``.
+        viscosity_units: ``"dynamic"`` or ``"kinematic"``.
+
+    Returns:
+        (N, K, D) acceleration of each phase [m/s²].
+    """
+    if viscosity_units == "dynamic":
+        nu = _t(eta_f, vbar) / rho_bar
+    elif viscosity_units == "kinematic":
+        nu = _t(eta_f, vbar).expand(vbar.shape[0])
+    else:
+        raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
+    return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu.unsqueeze(-1), V0, Vb,
+                          dim, wall_bc)
+
+
+def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
+                          vbar: torch.Tensor, v_b: Optional[torch.Tensor], rho0: torch.Tensor,
+                          mu: torch.Tensor, C_d: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
+                          dim: int = 3, wall_bc: str = "noslip",
+                          viscosity_units: str = "dynamic") -> torch.Tensor:
+    """IMM baseline phase viscosity (eq. 12 with eq. 10; PHYSICS.md §3.3b and the §B IMM protocol).
+
+    The same operator as :func:`solvent_viscosity_accel`, with each phase's own viscosity μ_k:
+    ν_k = μ_k/ρ_k^0 (``"dynamic"``, default; IMM-code's k_vis_inner = k_vis_inter = ν_k) or
+    ν_k = μ_k (``"kinematic"``). As the paper notes after eq. 12, Σ_k of the phase momenta is not
+    conservative unless all μ_k/ρ_k are equal.
+
+    Args:
+        pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, V0, Vb, dim, wall_bc: as in
+            :func:`solvent_viscosity_accel`.
+        rho0: (K,) or (N, K) phase rest densities.
+        mu: (K,) or (N, K) phase viscosities μ_k [Pa·s] (or m²/s with ``"kinematic"``).
+        viscosity_units: ``"dynamic"`` or ``"kinematic"``.
+
+    Returns:
+        (N, K, D) acceleration of each phase [m/s²].
+    """
+    mu_t = _t(mu, vbar)
+    if viscosity_units == "dynamic":
+        nu = mu_t / _t(rho0, vbar)
+    elif viscosity_units == "kinematic":
+        nu = mu_t
+    else:
+        raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
+    nu = nu.expand(vbar.shape[0], v_phase.shape[1])
+    return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu, V0, Vb, dim, wall_bc)
+
+
+# --------------------------------------------------------------------------------------------
+# phase transport (eqs. 13-14; PHYSICS.md Step 6)
+
+
+def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vbar: torch.Tensor,
+                 V0: Scalar, C_f: Scalar, dt: Scalar) -> torch.Tensor:
+    """Pair volume-fraction fluxes over one step (eqs. 13, 14 times dt; PHYSICS.md Step 6.1–6.2):
+
+        u_k^i = α_k^i (v_k^i − v̄_i)  (computed as Σ_l α_k α_l (v_k − v_l), see below),
+        F_k,ij = −dt V0 (u_k^i + u_k^j)·∇W_ij + dt C_f V0 (α_k^i − α_k^j)(x_ij·∇W_ij)/(r² + 0.01h²).
+
+    Deviation (A9): eq. 14 is written as "∇²α" without V_j or dt; restored here, so the effective
+    diffusivity is D = C_f/2 [m²/s]. F_k,ji = −F_k,ij and Σ_k F_k,ij = 0 (when Σ_k α_k = 1).
+    Self pairs get zero flux. ``C_f``, ``dt`` and ``V0`` are taken at the target i (pairs never
+    cross scenes).
+
+    Args:
+        pairs_ff: fluid–fluid pairs (both orientations).
+        alpha: (N, K). v_phase: (N, K, D). vbar: (N, D) the Step-5 mixture velocity.
+        V0, C_f, dt: floats or (N,).
+
+    Returns:
+        (E, K) F_k,ij, the change of α_k^i due to pair (i, j).
+    """
+    p = pairs_ff
+    # u_k = α_k (v_k − v̄) written as Σ_l (α_k α_l)(v_k − v_l), equal when Σ_l α_l = 1. This form is
+    # exactly zero when the phase velocities are equal (no round-off drift from Σα ≠ 1 in the last
+    # bit, so C_d = 1 keeps α bit-identical, PHYSICS I3) and, for K = 2, Σ_k u_k = 0 exactly.
+    w = alpha.unsqueeze(-1) * alpha.unsqueeze(-2)  # (N, K, K), symmetric
+    dv = v_phase.unsqueeze(-2) - v_phase.unsqueeze(-3)  # (N, K, K, D): v_k − v_l
+    u = (w.unsqueeze(-1) * dv).sum(-2)  # (N, K, D)
+    adv = ((u[p.i] + u[p.j]) * p.gradW.unsqueeze(-2)).sum(-1)  # (E, K)
+    lap_w = (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)  # (E,)
+    diff = (alpha[p.i] - alpha[p.j]) * lap_w.unsqueeze(-1)
+    scale = (_edge(dt, p.i, alpha) * _edge(V0, p.i, alpha))
+    scale = scale.unsqueeze(-1) if scale.dim() > 0 else scale
+    cf = _edge(C_f, p.i, alpha)
+    cf = cf.unsqueeze(-1) if cf.dim() > 0 else cf
+    F = scale * (cf * diff - adv)
+    return F * (p.i != p.j).to(F.dtype).unsqueeze(-1)
+
+
+def _theta_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor):
+    """One-pass conservative positivity limiter (PHYSICS.md Step 6.3): θ_i, per-pair θ_ij."""
+    p = pairs_ff
+    O = scatter_sum(torch.clamp(F, max=0.0), p.i, p.n)  # (N, K) outflow ≤ 0
+    neg = O < 0
+    ratio = torch.where(neg, alpha / torch.where(neg, -O, torch.ones_like(O)),
+                        torch.full_like(O, float("inf")))
+    theta = torch.clamp(ratio.min(dim=-1).values, max=1.0)  # (N,)
+    theta = torch.clamp(theta, min=0.0)
+    return theta, torch.minimum(theta[p.i], theta[p.j])
+
+
+def _exclusion_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor, max_iter: int = 20):
+    """Pair-exclusion limiter in the spirit of IMM-code (our reading, not a copy): repeatedly drop
+    every pair that touches a particle whose update would make some α_k < 0, until none does.
+    Dropping pairs symmetrically keeps the update conservative; it always terminates (after at
+    most ``max_iter`` rounds all remaining offending pairs are dropped)."""
+    p = pairs_ff
+    active = torch.ones(p.i.shape[0], dtype=torch.bool, device=alpha.device)
+    for it in range(max_iter + 1):
+        dA = scatter_sum(F * active.to(F.dtype).unsqueeze(-1), p.i, p.n)
+        bad = ((alpha + dA) < 0).any(dim=-1)
+        if not bool(bad.any()):
+            break
+        active = active & ~bad[p.i] & ~bad[p.j]
+    theta = torch.ones_like(alpha[:, 0])
+    # θ_i = 0 marks particles that lost at least one pair (diagnostic only).
+    lost = scatter_sum((~active).to(alpha.dtype), p.i, p.n) > 0
+    theta = torch.where(lost, torch.zeros_like(theta), theta)
+    return theta, active.to(F.dtype)
+
+
+def phase_transport(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor,
+                    vbar: torch.Tensor, V0: Scalar, C_f: Scalar, dt: Scalar,
+                    limiter: str = "pairwise_theta", eps_alpha: float = EPS_ALPHA
+                    ) -> Tuple[torch.Tensor, torch.Tensor, Dict[str, torch.Tensor]]:
+    """Volume-fraction transport by drift and diffusion (eqs. 13–14; PHYSICS.md Step 6.1–6.4).
+
+    1. Pair fluxes F_k,ij (:func:`phase_fluxes`) at the pre-transport α and the Step-5 v̄.
+    2. Limiter (``transport_limiter``):
+       * ``"pairwise_theta"`` (default, replaces IMM-code's iterative exclusion):
+         O_k^i = Σ_j min(F_k,ij, 0), θ_i = min(1, min_{k: O<0} α_k^i/(−O_k^i)),
+         θ_ij = min(θ_i, θ_j), α_k^i += Σ_j θ_ij F_k,ij. Conserves every phase volume, keeps
+         Σ_k α_k and guarantees α ≥ 0 (up to round-off).
+       * ``"imm_exclusion"``: drop all pairs of particles that would go negative, iterate
+         (our reading of IMM-code; conservative).
+       * ``"none"``: α_k^i += Σ_j F_k,ij.
+    3. Round-off guard: α ← max(α, 0), α ← α/Σ_k α on particles whose α changed (particles with
+       no net flux are returned bit-identical). With ``"none"`` this guard is where
+       non-conservation shows up (``max_guard_correction``).
+    4. Release of drift: where α_k^new < ε_α, v_k ← v̄ (IMM-code's zero_out_small_drift).
+    The driver then moves x with v̄ and recomputes ρ̄, m and v̄ = Σ_k α_k^new v_k.
+
+    Args:
+        pairs_ff: fluid–fluid pairs (both orientations) at x^n.
+        alpha: (N, K) pre-transport fractions.
+        v_phase: (N, K, D) phase velocities.
+        vbar: (N, D) Step-5 mixture velocity.
+        V0: rest volume, float or (N,).
+        C_f: diffusion coefficient, float or (N,) (D = C_f/2).
+        dt: time step, float or (N,).
+        limiter: ``"pairwise_theta"``, ``"imm_exclusion"`` or ``"none"``.
+        eps_alpha: drift-release threshold ε_α.
+
+    Returns:
+        alpha_new (N, K), v_phase_new (N, K, D), and a dict of 0-d tensors:
+        ``max_guard_correction`` (largest |α change| made by step 3), ``frac_limited`` (fraction
+        of particles with θ_i < 1), ``theta_min``.
+    """
+    p = pairs_ff
+    F = phase_fluxes(p, alpha, v_phase, vbar, V0, C_f, dt)
+    if limiter == "pairwise_theta":
+        theta, w = _theta_limiter(p, alpha, F)
+        Fl = F * w.unsqueeze(-1)
+    elif limiter == "imm_exclusion":
+        theta, w = _exclusion_limiter(p, alpha, F)
+        Fl = F * w.unsqueeze(-1)
+    elif limiter == "none":
+        theta = torch.ones_like(alpha[:, 0])
+        Fl = F
+    else:
+        raise ValueError(f"limiter must be 'pairwise_theta', 'imm_exclusion' or 'none', got {limiter!r}")
+    dA = scatter_sum(Fl, p.i, p.n)
+    raw = alpha + dA
+    touched = (dA != 0).any(dim=-1, keepdim=True)
+    clamped = torch.clamp(raw, min=0.0)
+    s = clamped.sum(-1, keepdim=True)
+    guarded = clamped / torch.where(s > 0, s, torch.ones_like(s))
+    alpha_new = torch.where(touched, guarded, alpha)
+    release = (alpha_new < eps_alpha).unsqueeze(-1)
+    v_new = torch.where(release, vbar.unsqueeze(-2).expand_as(v_phase), v_phase)
+    n = max(alpha.shape[0], 1)
+    zero = alpha.new_zeros(())
+    diag = {
+        "max_guard_correction": (alpha_new - raw).abs().max() if alpha.numel() else zero,
+        "frac_limited": (theta < 1).to(alpha.dtype).sum() / n,
+        "theta_min": theta.min() if theta.numel() else alpha.new_ones(()),
+    }
+    return alpha_new, v_new, diag
