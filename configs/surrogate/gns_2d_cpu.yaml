@@ -1,11 +1,13 @@
-# CPU-sized GNS (about one hour on 2 cores for ~1-2k particles per scene; see the step-time
-# note in the report of the surrogate issue): latent 64, 5 layers, 1-layer MLPs.
+# CPU-sized GNS: latent 64, 5 layers, 1-layer MLPs, 5 input velocities.
+# Measured on the shared 2-core CPU: ~0.2 s per training step (batch 2, ~1000 particles per
+# scene, 625 fluid), so 16k steps ~ 55 min; max_time stops it at 65 min whatever the size.
+# With more particles per scene lower max_steps (the run stops at max_time anyway).
 #   surrogate fit --config configs/surrogate/gns_2d_cpu.yaml --data.root DIR
 seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 20000
+  max_steps: 16000
   max_time: "00:01:05:00"
   val_check_interval: 2000
   check_val_every_n_epoch: null
@@ -30,7 +32,7 @@ model:
   alpha_loss_weight: 1.0
   lr: 1.0e-3
   lr_final: 1.0e-5
-  lr_decay_steps: 20000
+  lr_decay_steps: 16000
   pushforward_probs: [8, 1, 1]
   pushforward_start_step: 5000
 data:

@@ -1,0 +1,321 @@
+"""GNS-style learned simulator for multiphase particle flows (plain PyTorch, no Lightning).
+
+Encode–process–decode graph network after Sanchez-Gonzalez et al. 2020, extended with phase
+fractions α as node inputs *and* outputs:
+
+* nodes: the last ``history`` velocities (finite differences of stored frames, unit step,
+  normalised with the widened dataset statistics), α, a particle-type embedding, optionally
+  the clipped distances to the domain bounds / R, and the normalised per-scene material
+  parameters (concatenated to the node inputs, or as FiLM modulation of every processor layer);
+* edges: relative displacement (x_sender − x_receiver)/R and its norm, radius graph of radius R
+  (``default_connectivity_radius``) with self edges, built per scene with torch-cluster;
+* processor: ``num_layers`` *unshared* interaction-network layers; each updates edge latents
+  from (edge, sender, receiver) and node latents from (node, Σ incoming edges), both with
+  residual connections and LayerNorm;
+* decoder: normalised acceleration (D) and a normalised phase-fraction rate (K). The rate is
+  projected onto Σ_k dα_k = 0, and the α update is clamped to [0, 1] and renormalised, so every
+  predicted α is a valid partition of unity.
+
+Wall and moving-wall particles are kinematic nodes: they take part in message passing, but
+the caller replaces their predicted state with the ground truth (see :func:`rollout`).
+
+References:
+    [SGGP20] A. Sanchez-Gonzalez, J. Godwin, T. Pfaff, R. Ying, J. Leskovec, P. Battaglia,
+        "Learning to Simulate Complex Physics with Graph Networks", ICML 2020, arXiv:2002.09405.
+    [TPL23] A. Toshev, G. Galletti, F. Fritz, S. Adami, N. Adams, "LagrangeBench: A Lagrangian
+        Fluid Mechanics Benchmarking Suite", NeurIPS 2023, arXiv:2309.16342 (pushforward).
+    [PSD18] E. Perez, F. Strub, H. de Vries, V. Dumoulin, A. Courville, "FiLM: Visual Reasoning
+        with a General Conditioning Layer", AAAI 2018, arXiv:1709.07871.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from torch import nn
+
+__all__ = ["MLP", "InteractionLayer", "LearnedSimulator", "build_radius_graph", "rollout",
+           "project_alpha"]
+
+FLUID = 0
+
+
+class MLP(nn.Sequential):
+    """``layers`` hidden Linear+ReLU blocks, a Linear output, optional LayerNorm."""
+
+    def __init__(self, d_in: int, d_hidden: int, d_out: int, layers: int = 2,
+                 layer_norm: bool = True):
+        mods: list[nn.Module] = []
+        d = d_in
+        for _ in range(layers):
+            mods += [nn.Linear(d, d_hidden), nn.ReLU()]
+            d = d_hidden
+        mods.append(nn.Linear(d, d_out))
+        if layer_norm:
+            mods.append(nn.LayerNorm(d_out))
+        super().__init__(*mods)
+
+
+class InteractionLayer(nn.Module):
+    r"""One interaction-network step with residuals [SGGP20].
+
+    .. math::
+        e'_{ij} = e_{ij} + \phi_e([e_{ij}, v_j, v_i]),\qquad
+        v'_i = v_i + \phi_v([v_i, \textstyle\sum_j \phi_e(\cdot)_{ij}])\,(1+\gamma) + \beta
+
+    (γ, β from FiLM when a conditioning vector is given, else γ = β = 0).
+
+    Shapes:
+        v: (|V|, L), e: (|E|, L), senders/receivers: (|E|,), film: (|V|, 2L) or None.
+    """
+
+    def __init__(self, latent: int, hidden: int, mlp_layers: int, cond_dim: int = 0):
+        super().__init__()
+        self.edge_mlp = MLP(3 * latent, hidden, latent, mlp_layers)
+        self.node_mlp = MLP(2 * latent, hidden, latent, mlp_layers)
+        self.film = nn.Linear(cond_dim, 2 * latent) if cond_dim else None
+        if self.film is not None:
+            nn.init.zeros_(self.film.weight)
+            nn.init.zeros_(self.film.bias)
+
+    def forward(self, v, e, senders, receivers, cond=None):
+        msg = self.edge_mlp(torch.cat([e, v[senders], v[receivers]], dim=-1))
+        agg = torch.zeros_like(v).index_add_(0, receivers, msg)
+        dv = self.node_mlp(torch.cat([v, agg], dim=-1))
+        if self.film is not None and cond is not None:
+            gamma, beta = self.film(cond).chunk(2, dim=-1)
+            dv = dv * (1.0 + gamma) + beta
+        return v + dv, e + msg
+
+
+def build_radius_graph(x: torch.Tensor, radius: float, batch: Optional[torch.Tensor],
+                       max_num_neighbors: int = 32, loop: bool = True):
+    """Radius graph with torch-cluster that never truncates silently.
+
+    ``torch_cluster.radius_graph`` keeps at most ``max_num_neighbors`` neighbours per node
+    (counting the self edge when ``loop``). A node that reaches the cap may have lost edges,
+    so the graph is rebuilt with a doubled cap until no node is at the cap.
+
+    Args:
+        x: (N, D) positions; batch: (N,) sorted scene index or None.
+
+    Returns:
+        (senders, receivers, cap): LongTensors (E,) and the cap that sufficed.
+    """
+    from torch_cluster import radius_graph
+
+    cap = max(int(max_num_neighbors), 2)
+    n = x.shape[0]
+    while True:
+        ei = radius_graph(x, r=radius, batch=batch, loop=loop, max_num_neighbors=cap,
+                          flow="source_to_target")
+        deg = torch.bincount(ei[1], minlength=n)
+        if n == 0 or int(deg.max()) < cap:
+            return ei[0], ei[1], cap
+        cap *= 2
+
+
+def project_alpha(alpha: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """Clamp to α ≥ 0 and renormalise so Σ_k α_k = 1 (then also α ≤ 1)."""
+    a = alpha.clamp(min=0.0)
+    return a / a.sum(-1, keepdim=True).clamp(min=eps)
+
+
+class LearnedSimulator(nn.Module):
+    """GNS encode–process–decode network predicting acceleration and dα/dt.
+
+    Args:
+        dim: spatial dimension D.
+        num_phases: K.
+        num_params: P per-scene material parameters.
+        connectivity_radius: R (dataset units).
+        history: number of past velocities in the node inputs (C in [SGGP20]; positions = C+1).
+        stats: normalisation statistics: ``vel_mean, vel_std, acc_mean, acc_std`` (D),
+            ``param_mean, param_std`` (P), ``alpha_rate_std`` (scalar). Missing entries default
+            to zero mean / unit std.
+        noise_std: training noise std; the velocity and acceleration stds are widened to
+            sqrt(std² + noise_std²) as in [SGGP20].
+        bounds: [[min, max]] per axis for wall-distance features (None disables them).
+        latent, hidden, num_layers, mlp_layers: network sizes (GNS: 128, 128, 10, 2).
+        type_embedding: size of the particle-type embedding (GNS: 16).
+        num_types: number of particle types (0 fluid, 1 wall, 2 moving wall).
+        conditioning: ``"concat"`` (params appended to node inputs) or ``"film"``.
+        wall_distance: include clipped distances to ``bounds``.
+        max_num_neighbors: initial cap for the radius graph (grown automatically).
+    """
+
+    def __init__(self, dim: int, num_phases: int, num_params: int, connectivity_radius: float,
+                 history: int = 5, stats: Optional[dict] = None, noise_std: float = 0.0,
+                 bounds=None, latent: int = 128, hidden: int = 128, num_layers: int = 10,
+                 mlp_layers: int = 2, type_embedding: int = 16, num_types: int = 3,
+                 conditioning: str = "concat", wall_distance: bool = True,
+                 max_num_neighbors: int = 32):
+        super().__init__()
+        if conditioning not in ("concat", "film"):
+            raise ValueError(f"conditioning must be 'concat' or 'film', got {conditioning!r}")
+        self.dim, self.num_phases, self.num_params = dim, num_phases, num_params
+        self.radius = float(connectivity_radius)
+        self.history = int(history)
+        self.conditioning = conditioning
+        self.max_num_neighbors = int(max_num_neighbors)
+        stats = stats or {}
+
+        def vec(name, n, default):
+            val = stats.get(name)
+            t = torch.full((n,), float(default)) if val is None else torch.as_tensor(
+                val, dtype=torch.float32).reshape(-1).expand(n).clone()
+            return t
+
+        widen = lambda s: torch.sqrt(s ** 2 + noise_std ** 2)  # noqa: E731
+        self.register_buffer("vel_mean", vec("vel_mean", dim, 0.0))
+        self.register_buffer("vel_std", widen(vec("vel_std", dim, 1.0)).clamp(min=1e-12))
+        self.register_buffer("acc_mean", vec("acc_mean", dim, 0.0))
+        self.register_buffer("acc_std", widen(vec("acc_std", dim, 1.0)).clamp(min=1e-12))
+        pstd = vec("param_std", num_params, 1.0)
+        self.register_buffer("param_mean", vec("param_mean", num_params, 0.0))
+        self.register_buffer("param_std", torch.where(pstd > 1e-12, pstd, torch.ones_like(pstd)))
+        ars = float(stats.get("alpha_rate_std") or 1.0)
+        self.register_buffer("alpha_rate_std", torch.tensor(ars if ars > 1e-12 else 1.0))
+        self.use_bounds = bool(wall_distance and bounds is not None)
+        b = torch.as_tensor(bounds if bounds is not None else [[0.0, 1.0]] * dim,
+                            dtype=torch.float32)
+        self.register_buffer("bounds", b)
+
+        self.type_embedding = nn.Embedding(num_types, type_embedding)
+        d_node = history * dim + num_phases + type_embedding
+        d_node += 2 * dim if self.use_bounds else 0
+        d_node += num_params if conditioning == "concat" else 0
+        cond_dim = num_params if conditioning == "film" and num_params > 0 else 0
+        self.node_encoder = MLP(d_node, hidden, latent, mlp_layers)
+        self.edge_encoder = MLP(dim + 1, hidden, latent, mlp_layers)
+        self.processor = nn.ModuleList(
+            InteractionLayer(latent, hidden, mlp_layers, cond_dim) for _ in range(num_layers))
+        self.decoder = MLP(latent, hidden, dim + num_phases, mlp_layers, layer_norm=False)
+
+    # ---------------------------------------------------------------- graph and features
+    def graph(self, x: torch.Tensor, batch: Optional[torch.Tensor]):
+        """Radius graph (senders, receivers); the neighbour cap grows and is remembered."""
+        s, r, cap = build_radius_graph(x, self.radius, batch, self.max_num_neighbors)
+        self.max_num_neighbors = cap
+        return s, r
+
+    def node_features(self, positions, alpha, particle_type, batch, params):
+        n = positions.shape[0]
+        vel = positions[:, 1:] - positions[:, :-1]                         # (N, C, D)
+        vel = (vel - self.vel_mean) / self.vel_std
+        feats = [vel.reshape(n, -1), alpha, self.type_embedding(particle_type)]
+        if self.use_bounds:
+            x = positions[:, -1]
+            lo = (x - self.bounds[:, 0]) / self.radius
+            hi = (self.bounds[:, 1] - x) / self.radius
+            feats += [lo.clamp(-1.0, 1.0), hi.clamp(-1.0, 1.0)]
+        cond = None
+        if self.num_params:
+            p = ((params - self.param_mean) / self.param_std)
+            p = p[batch] if batch is not None else p.expand(n, -1)
+            if self.conditioning == "concat":
+                feats.append(p)
+            else:
+                cond = p
+        return torch.cat(feats, dim=-1), cond
+
+    def edge_features(self, x, senders, receivers):
+        d = (x[senders] - x[receivers]) / self.radius
+        return torch.cat([d, d.norm(dim=-1, keepdim=True)], dim=-1)
+
+    # ---------------------------------------------------------------- network
+    def forward(self, positions: torch.Tensor, alpha: torch.Tensor,
+                particle_type: torch.Tensor, batch: Optional[torch.Tensor] = None,
+                params: Optional[torch.Tensor] = None, return_latents: bool = False):
+        """Normalised acceleration and phase-fraction rate.
+
+        Args:
+            positions: (N, C+1, D) the last C+1 positions of every particle.
+            alpha: (N, K) current phase fractions.
+            particle_type: (N,) int.
+            batch: (N,) sorted scene index (None: one scene).
+            params: (S, P) per-scene material parameters (raw units).
+
+        Returns:
+            acc_norm (N, D), rate_norm (N, K) with Σ_k rate_norm = 0; with ``return_latents``
+            also the list of (node, edge) latents after the encoder and every layer.
+        """
+        if positions.shape[1] != self.history + 1:
+            raise ValueError(f"expected {self.history + 1} positions per particle, "
+                             f"got {positions.shape[1]}")
+        if params is None:
+            params = positions.new_zeros(1, self.num_params)
+        x = positions[:, -1]
+        senders, receivers = self.graph(x, batch)
+        nf, cond = self.node_features(positions, alpha, particle_type, batch, params)
+        v = self.node_encoder(nf)
+        e = self.edge_encoder(self.edge_features(x, senders, receivers))
+        lat = [(v, e)]
+        for layer in self.processor:
+            v, e = layer(v, e, senders, receivers, cond)
+            lat.append((v, e))
+        out = self.decoder(v)
+        acc, rate = out[:, : self.dim], out[:, self.dim:]
+        rate = rate - rate.mean(-1, keepdim=True)
+        return (acc, rate, lat) if return_latents else (acc, rate)
+
+    # ---------------------------------------------------------------- physics-space helpers
+    def target_acc_norm(self, positions: torch.Tensor, next_position: torch.Tensor):
+        """Normalised acceleration that maps ``positions`` (N, C+1, D) to ``next_position``."""
+        acc = next_position - 2 * positions[:, -1] + positions[:, -2]
+        return (acc - self.acc_mean) / self.acc_std
+
+    def target_rate_norm(self, alpha: torch.Tensor, next_alpha: torch.Tensor):
+        return (next_alpha - alpha) / self.alpha_rate_std
+
+    def decode_state(self, positions, alpha, acc_norm, rate_norm):
+        """Semi-implicit Euler with unit step: v' = v + a, x' = x + v'; α' = Π(α + dα)."""
+        acc = acc_norm * self.acc_std + self.acc_mean
+        vel = positions[:, -1] - positions[:, -2] + acc
+        return positions[:, -1] + vel, project_alpha(alpha + rate_norm * self.alpha_rate_std)
+
+    def step(self, positions, alpha, particle_type, batch=None, params=None):
+        """Predicted next positions (N, D) and α (N, K) for every node."""
+        acc, rate = self(positions, alpha, particle_type, batch, params)
+        return self.decode_state(positions, alpha, acc, rate)
+
+
+@torch.no_grad()
+def rollout(model: LearnedSimulator, position: torch.Tensor, alpha: torch.Tensor,
+            particle_type: torch.Tensor, batch: Optional[torch.Tensor] = None,
+            params: Optional[torch.Tensor] = None, num_steps: Optional[int] = None):
+    """Autoregressive rollout; kinematic particles (type ≠ 0) follow the ground truth.
+
+    Args:
+        position: (N, T, D) ground truth; the first C+1 frames seed the rollout and frames
+            C+1… give the kinematic particles' motion.
+        alpha: (N, T, K) ground truth (first C+1 frames used; kinematic particles follow it).
+        num_steps: predicted frames (default T − C − 1).
+
+    Returns:
+        position (N, C+1+num_steps, D) and alpha (N, C+1+num_steps, K): seed frames followed
+        by predictions.
+    """
+    c1 = model.history + 1
+    n_t = position.shape[1]
+    num_steps = n_t - c1 if num_steps is None else int(num_steps)
+    if num_steps > n_t - c1:
+        raise ValueError(f"need {c1 + num_steps} ground-truth frames, have {n_t}")
+    kin = (particle_type != FLUID).unsqueeze(-1)
+    pos = [position[:, t] for t in range(c1)]
+    al = alpha[:, c1 - 1]
+    alphas = [alpha[:, t] for t in range(c1)]
+    for s in range(num_steps):
+        window = torch.stack(pos[-c1:], dim=1)
+        nxt, nal = model.step(window, al, particle_type, batch, params)
+        t = c1 + s
+        nxt = torch.where(kin, position[:, t], nxt)
+        nal = torch.where(kin, alpha[:, t], nal)
+        pos.append(nxt)
+        alphas.append(nal)
+        al = nal
+    return torch.stack(pos, dim=1), torch.stack(alphas, dim=1)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

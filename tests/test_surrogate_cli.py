@@ -1,0 +1,165 @@
+"""Surrogate CLI end to end (fit → rollout → evaluate) and its one-line errors."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from surrogate.cli import main
+from surrogate.evaluate import METRIC_KEYS
+from surrogate.synthetic import make_synthetic_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+SMOKE = str(REPO / "configs" / "surrogate" / "smoke.yaml")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny graphs: one intra-op thread is ~10x faster than two on a shared 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """Fit the smoke config briefly on a tiny synthetic dataset; return (root, ckpt, workdir)."""
+    work = tmp_path_factory.mktemp("cli")
+    root = make_synthetic_dataset(work / "data", n_train=2, n_valid=1, n_test=2, n_frames=20)
+    rc = main(["fit", "--config", SMOKE, "--data.root", str(root),
+               "--trainer.max_steps", "40", "--trainer.val_check_interval", "20",
+               "--trainer.default_root_dir", str(work / "run"),
+               "--trainer.logger.init_args.save_dir", str(work / "run"),
+               "--checkpoint.dirpath", str(work / "ckpt"),
+               "--data.val_rollout_steps", "5"])
+    assert rc == 0
+    ckpts = sorted((work / "ckpt").glob("best-*.ckpt"))
+    assert ckpts and (work / "ckpt" / "last.ckpt").is_file()
+    assert list((work / "run" / "logs").glob("version_*/metrics.csv"))
+    return root, ckpts[0], work
+
+
+def test_rollout_writes_solver_trajectory_format(fitted):
+    root, ckpt, work = fitted
+    out = work / "roll.h5"
+    assert main(["rollout", "--ckpt", str(ckpt), "--data", str(root), "--split", "test",
+                 "--out", str(out)]) == 0
+    with h5py.File(out, "r") as f:
+        assert f.attrs["format"] == "torchsph-trajectory"
+        assert sorted(f.keys()) == ["00000", "00001"]
+        g = f["00000"]
+        t, n, d = g["position"].shape
+        assert t == 20 and d == 2
+        assert g["velocity"].shape == (t, n, d) and g["alpha"].shape == (t, n, 2)
+        assert g["particle_type"].shape == (n,)
+        assert len(g["diagnostics/time"]) == t
+        a = g["alpha"][()][:, g["particle_type"][()] == 0]
+        assert a.min() >= 0 and a.max() <= 1
+        np.testing.assert_allclose(a.sum(-1), 1.0, atol=1e-5)
+
+
+def test_evaluate_writes_all_metric_keys_and_plots(fitted):
+    root, ckpt, work = fitted
+    out = work / "metrics.json"
+    assert main(["evaluate", "--ckpt", str(ckpt), "--data", str(root), "--out", str(out),
+                 "--plots", str(work / "plots"), "--solver-timing", "attr"]) == 0
+    m = json.loads(out.read_text())
+    for key in METRIC_KEYS:
+        assert key in m, key
+    for key in ("mse5", "mse20", "mse_full", "alpha_mae20", "sinkhorn20", "ekin_mse",
+                "volume_error", "surrogate_s_per_frame"):
+        assert np.isfinite(m[key]), key
+    assert m["solver_s_per_frame"] == pytest.approx(0.05)
+    assert m["speedup"] > 0
+    assert m["held_out"]["num_trajectories"] == 1
+    assert m["in_distribution"]["num_trajectories"] == 1
+    for key in METRIC_KEYS:
+        assert key in m["held_out"]
+    for png in ("error_vs_step.png", "alpha_error_vs_step.png", "frames.png"):
+        assert (work / "plots" / png).stat().st_size > 1000
+
+
+def _err(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    return err
+
+
+def test_not_a_dataset(tmp_path, capsys):
+    assert main(["fit", "--config", SMOKE, "--data.root", str(tmp_path)]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and err[0].startswith("surrogate: error:") and "not a dataset" in err[0]
+
+
+def test_unknown_config_key(fitted, tmp_path, capsys):
+    root, _, _ = fitted
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(Path(SMOKE).read_text() + "\nbogus_key: 1\n")
+    assert main(["fit", "--config", str(bad), "--data.root", str(root)]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "bogus_key" in err[0]
+    assert main(["fit", "--config", SMOKE, "--data.root", str(root),
+                 "--model.no_such_option", "3"]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "no_such_option" in err[0]
+
+
+def test_checkpoint_of_other_dimension_or_phase_count(fitted, tmp_path, capsys):
+    _, ckpt, _ = fitted
+    d3 = make_synthetic_dataset(tmp_path / "d3", dim=3, n_train=1, n_valid=1, n_test=1,
+                                n_frames=8, particle_radius=0.05, fluid_hi=[0.3, 0.3, 0.3])
+    assert main(["evaluate", "--ckpt", str(ckpt), "--data", str(d3),
+                 "--out", str(tmp_path / "m.json")]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "dimension" in err[0]
+    k3 = make_synthetic_dataset(tmp_path / "k3", n_train=1, n_valid=1, n_test=1, n_frames=8)
+    meta = json.loads((k3 / "metadata.json").read_text())
+    meta["num_phases"] = 3
+    (k3 / "metadata.json").write_text(json.dumps(meta))
+    assert main(["rollout", "--ckpt", str(ckpt), "--data", str(k3),
+                 "--out", str(tmp_path / "r.h5")]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "phase count" in err[0]
+
+
+def test_empty_split(fitted, tmp_path, capsys):
+    _, ckpt, _ = fitted
+    root = make_synthetic_dataset(tmp_path / "e", n_train=1, n_valid=1, n_test=0, n_frames=8)
+    assert main(["rollout", "--ckpt", str(ckpt), "--data", str(root),
+                 "--out", str(tmp_path / "r.h5")]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "no trajectories" in err[0]
+
+
+def test_missing_checkpoint(fitted, tmp_path, capsys):
+    root, _, _ = fitted
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"not a checkpoint")
+    assert main(["evaluate", "--ckpt", str(junk), "--data", str(root),
+                 "--out", str(tmp_path / "m.json")]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "cannot load checkpoint" in err[0]
+
+
+def test_python_m_surrogate_bad_root_no_traceback(tmp_path):
+    """Through LightningCLI in a fresh process: the error is the only line on stderr."""
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    p = subprocess.run([sys.executable, "-m", "surrogate", "fit", "--config", SMOKE,
+                        "--data.root", str(tmp_path)],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert "not a dataset" in lines[0]
+
+
+def test_fit_with_empty_valid_split(tmp_path, capsys):
+    root = make_synthetic_dataset(tmp_path / "nv", n_train=1, n_valid=0, n_test=1, n_frames=8)
+    assert main(["fit", "--config", SMOKE, "--data.root", str(root)]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "'valid'" in err[0] and "no trajectories" in err[0]
