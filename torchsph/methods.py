@@ -10,6 +10,7 @@ Registered methods:
     ``dfsph_ev``  DFSPH (volume form) with explicit Laplacian viscosity — the paper's DFSPH_ev.
     ``ours``      Algorithm 1 of the paper: implicit mixture model + VFSPH + conformation tensor.
     ``imm``       the IMM baseline: same mixture model, Newtonian phase viscosities, constant C_d.
+    ``dfsph_iv``  DFSPH with the implicit viscosity of Weiler et al. 2018 (the paper's DFSPH_iv).
 
 References:
     [BK17] Bender, Koschier 2017, doi:10.1109/TVCG.2016.2578335 (DFSPH).
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 import torch
 
 from . import pressure
-from .sph import laplacian_monaghan, laplacian_morris
+from .viscosity import explicit_viscosity_accel, implicit_viscosity_solve
 
 __all__ = ["METHODS", "register", "StepInfo", "get_method"]
 
@@ -54,6 +55,7 @@ class StepInfo:
     max_volume_error: torch.Tensor
     v_move: torch.Tensor | None = None  # velocity that moves the particles in Step 6 (default: v̄ after the step)
     extra: dict | None = None  # per-particle fields (viscosity, drag) and transport/C diagnostics
+    viscosity_iterations: torch.Tensor | None = None  # (S,) CG iterations of an implicit viscosity solve
 
 
 # --------------------------------------------------------------------------------------------
@@ -85,23 +87,28 @@ def incompressibility_solve(sim, g, v: torch.Tensor, rho, zeta, dt: float):
     return a, info
 
 
-def explicit_viscosity_accel(sim, g, v: torch.Tensor, nu: torch.Tensor) -> torch.Tensor:
-    """ν ∇²v with the configured operator (Monaghan or Morris, PHYSICS §1.2), fluid and walls.
+def baseline_viscosity(sim, g, v: torch.Tensor) -> torch.Tensor:
+    """μ_i (Pa s) of the single-phase baselines from the scene's ``viscosity`` block.
 
-    Walls enter with their prescribed velocity (no-slip, ``wall_bc="noslip"``) or not at all
-    (``"slip"``). ``nu`` is per particle (N,), m²/s.
+    Newtonian: ``viscosity.eta``; Cross (eq. 28): shear rate from the velocity gradient of v
+    (with the walls' velocities under no-slip), γ = sqrt(½ tr((L + Lᵀ)²)).
     """
+    from .rheology import shear_rate
+    from .viscoelastic import velocity_gradient
+    from .viscosity import particle_viscosity
+
     b = sim.batch
-    op = sim.solver_cfg["visc_operator"]
-    if op == "monaghan":
-        lap = laplacian_monaghan(g.ff, v, v, b.V0, b.dim)
-        if g.fb is not None and g.fb.num_edges and sim.solver_cfg["wall_bc"] == "noslip":
-            lap = lap + laplacian_monaghan(g.fb, v, b.boundary.v, b.boundary.volume, b.dim)
-    else:
-        lap = laplacian_morris(g.ff, v, v, b.V0)
-        if g.fb is not None and g.fb.num_edges and sim.solver_cfg["wall_bc"] == "noslip":
-            lap = lap + laplacian_morris(g.fb, v, b.boundary.v, b.boundary.volume)
-    return nu.unsqueeze(1) * lap
+    p = b.params
+    sc = g.scene
+    model = b.configs[0]["viscosity"]["model"]
+    gamma = None
+    if model == "cross":
+        bd = b.boundary
+        L = velocity_gradient(g.ff, g.fb, v, bd.v if bd.num else None, b.V0, bd.volume if bd.num else None,
+                              sim.solver_cfg["wall_bc"])
+        gamma = shear_rate(L)
+    return particle_viscosity(model, p["visc_eta"][sc], gamma, p["visc_eta_zero"][sc], p["visc_eta_inf"][sc],
+                              p["visc_cross_l"][sc], p["visc_cross_N"][sc])
 
 
 def _finish(sim, g, info_div, info_inc) -> StepInfo:
@@ -122,7 +129,7 @@ def step_dfsph_ev(sim, g, dt: float) -> StepInfo:
     """One DFSPH_ev step [BK17] in volume form, single phase (K phases moving together).
 
     1. precompute (done by the driver: pairs, φ, A);  2. divergence-free solve;
-    3. gravity + explicit Newtonian viscosity ν∇²v;  5. incompressibility solve;
+    3. gravity + explicit viscosity (Newtonian or Cross, eq. 28);  5. incompressibility solve;
     6. positions (by the driver).
     """
     f = sim.batch.fluid
@@ -133,15 +140,49 @@ def step_dfsph_ev(sim, g, dt: float) -> StepInfo:
     # Step 2
     a_div, info_div = divergence_free_solve(sim, g, v, rho, zeta, dt)
     v = v + dt * a_div
-    # Step 3: gravity and viscosity (viscosity from the post-Step-2 velocity)
+    # Step 3: gravity, then the explicit viscosity of the predicted velocity
     v = v + dt * p["gravity"][g.scene]
-    nu = p["visc_eta"][g.scene] / rho
-    v = v + dt * explicit_viscosity_accel(sim, g, v, nu)
+    bd = sim.batch.boundary
+    mu = baseline_viscosity(sim, g, v)
+    v = v + dt * explicit_viscosity_accel(g.ff, g.fb, v, bd.v if bd.num else None, sim.batch.V0,
+                                          bd.volume if bd.num else None, mu, rho, sim.batch.dim,
+                                          sim.solver_cfg["visc_operator"], sim.solver_cfg["wall_bc"])
     # Step 5
     a_inc, info_inc = incompressibility_solve(sim, g, v, rho, zeta, dt)
     v = v + dt * a_inc
     f.v_phase = v.unsqueeze(1).expand_as(f.v_phase).clone()
     return _finish(sim, g, info_div, info_inc)
+
+
+@register("dfsph_iv")
+def step_dfsph_iv(sim, g, dt: float) -> StepInfo:
+    """One DFSPH_iv step: DFSPH [BK17] with the implicit viscosity of Weiler et al. 2018.
+
+    1. precompute;  2. divergence-free solve;  3. gravity, then the backward-Euler viscosity
+    solve by CG (:func:`torchsph.viscosity.implicit_viscosity_solve`);  5. incompressibility;
+    6. positions (driver). Unconditionally stable in the viscosity, so no viscous dt limit.
+    """
+    b = sim.batch
+    f, p = b.fluid, b.params
+    rho = g.rho
+    zeta = torch.ones_like(rho)
+    v = f.v
+    a_div, info_div = divergence_free_solve(sim, g, v, rho, zeta, dt)
+    v = v + dt * a_div
+    v = v + dt * p["gravity"][g.scene]
+    bd = b.boundary
+    mu = baseline_viscosity(sim, g, v)
+    sc = sim.solver_cfg
+    v, cg = implicit_viscosity_solve(g.ff, g.fb, v, bd.v if bd.num else None, b.V0, bd.volume if bd.num else None,
+                                     mu, rho, dt, b.dim, g.scene, sim.num_scenes, tol=sc["cg_tolerance"],
+                                     max_iter=sc["cg_max_iterations"], wall_bc=sc["wall_bc"],
+                                     operator=sc["visc_operator"])
+    a_inc, info_inc = incompressibility_solve(sim, g, v, rho, zeta, dt)
+    v = v + dt * a_inc
+    f.v_phase = v.unsqueeze(1).expand_as(f.v_phase).clone()
+    out = _finish(sim, g, info_div, info_inc)
+    out.viscosity_iterations = cg.iterations
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -224,7 +265,8 @@ def step_ours(sim, g, dt: float) -> StepInfo:
         v = mixture.mixture_velocity(f.alpha, f.v_phase)
         a_f = mixture.solvent_viscosity_accel(g.ff, g.fb, f.v_phase, v, bd.v if bd.num else None, rho, Cd,
                                               p["phase_viscosity"][sc, 0], b.V0, Vb, dim=b.dim, wall_bc=wall_bc,
-                                              viscosity_units=m["viscosity_units"])
+                                              viscosity_units=m["viscosity_units"],
+                                              operator=sim.solver_cfg["visc_operator"])
         f.v_phase = f.v_phase + dt * a_f
     f.v_phase = f.v_phase + dt * p["gravity"][sc].unsqueeze(1)
     # Step 4: viscoelastic solver
@@ -271,7 +313,8 @@ def step_imm(sim, g, dt: float) -> StepInfo:
     v = mixture.mixture_velocity(f.alpha, f.v_phase)
     a_v = mixture.phase_viscosity_accel(g.ff, g.fb, f.v_phase, v, bd.v if bd.num else None, rho0,
                                         p["phase_viscosity"][sc], Cd, b.V0, Vb, dim=b.dim,
-                                        wall_bc=sim.solver_cfg["wall_bc"], viscosity_units=m["viscosity_units"])
+                                        wall_bc=sim.solver_cfg["wall_bc"], viscosity_units=m["viscosity_units"],
+                                        operator=sim.solver_cfg["visc_operator"])
     f.v_phase = f.v_phase + dt * (a_v + p["gravity"][sc].unsqueeze(1))
     info_inc = _pressure_pass(sim, g, "inc", rho, zeta, fk, dt)
     v5, tdiag = _transport(sim, g, dt)

@@ -19,7 +19,7 @@ from typing import Dict, Optional, Tuple, Union
 
 import torch
 
-from .sph import ETA2, Pairs, laplacian_monaghan, scatter_sum
+from .sph import ETA2, Pairs, laplacian_monaghan, laplacian_morris, scatter_sum
 
 __all__ = [
     "mixture_velocity",
@@ -154,7 +154,8 @@ def distribute(v_phase: torch.Tensor, accel: torch.Tensor, f: torch.Tensor,
 
 def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
                    vbar: torch.Tensor, v_b: Optional[torch.Tensor], C_d: Scalar, nu: torch.Tensor,
-                   V0: Scalar, Vb: Optional[Scalar], dim: int, wall_bc: str) -> torch.Tensor:
+                   V0: Scalar, Vb: Optional[Scalar], dim: int, wall_bc: str,
+                   operator: str = "monaghan") -> torch.Tensor:
     """Shared operator of eqs. 10/12 in IMM-code form, with per-particle-and-phase ν (N, K) or (N, 1):
 
         a_k,i = 2(d+2) ν_k,i Σ_j V0 [(1 − C_d^i)(v_k^i − v̄_j) + C_d^i (v̄_i − v̄_j)]·x_ij/(r² + 0.01h²) ∇W_ij
@@ -162,14 +163,25 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
 
     Written as v_k^i − v̄_j = v_k^{d,i} + (v̄_i − v̄_j), so that
     a_k = ν_k [Δ_Mon v̄ + (1 − C_d) T_i v_k^{d,i}] with T_i = 2(d+2) Σ_j V0 ∇W_ij ⊗ x_ij/(r² + 0.01h²).
+
+    ``operator="morris"`` replaces the mixture part Δ_Mon v̄ by the Morris Laplacian (accurate for
+    shear on lattices, PHYSICS §1.2; used by the analytic flow tests); the drift drag keeps T_i.
     """
     if wall_bc not in ("noslip", "slip"):
         raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
-    lap = laplacian_monaghan(pairs_ff, vbar, vbar, V0, dim)  # (N, D)
+    if operator == "monaghan":
+        lap = laplacian_monaghan(pairs_ff, vbar, vbar, V0, dim)  # (N, D)
+    elif operator == "morris":
+        lap = laplacian_morris(pairs_ff, vbar, vbar, V0)
+    else:
+        raise ValueError(f"operator must be 'monaghan' or 'morris', got {operator!r}")
     if wall_bc == "noslip" and pairs_fb is not None and pairs_fb.num_edges > 0:
         if v_b is None or Vb is None:
             raise ValueError("viscosity: v_b and Vb are required with boundary pairs")
-        lap = lap + laplacian_monaghan(pairs_fb, vbar, v_b, Vb, dim)
+        if operator == "monaghan":
+            lap = lap + laplacian_monaghan(pairs_fb, vbar, v_b, Vb, dim)
+        else:
+            lap = lap + laplacian_morris(pairs_fb, vbar, v_b, Vb)
     p = pairs_ff
     w = 2.0 * (dim + 2) * _edge(V0, p.j, vbar) / (p.r * p.r + ETA2 * p.h * p.h)
     T = scatter_sum((w.unsqueeze(-1) * p.gradW).unsqueeze(-1) * p.x_ij.unsqueeze(-2), p.i, p.n)
@@ -183,7 +195,7 @@ def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase:
                             vbar: torch.Tensor, v_b: Optional[torch.Tensor], rho_bar: torch.Tensor,
                             C_d: Scalar, eta_f: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
                             dim: int = 3, wall_bc: str = "noslip",
-                            viscosity_units: str = "dynamic") -> torch.Tensor:
+                            viscosity_units: str = "dynamic", operator: str = "monaghan") -> torch.Tensor:
     """Solvent (water) viscosity acceleration of PHYSICS.md §3.3b (eqs. 10/12 as IMM-code, A8):
 
         a_k,i^f = (2(d+2) η_f/ρ̄_i) Σ_j V0 [(1 − C_d^i)(v_k^i − v̄_j) + C_d^i (v̄_i − v̄_j)]·x_ij/(r² + 0.01h²) ∇W_ij
@@ -216,14 +228,14 @@ def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase:
     else:
         raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
     return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu.unsqueeze(-1), V0, Vb,
-                          dim, wall_bc)
+                          dim, wall_bc, operator)
 
 
 def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
                           vbar: torch.Tensor, v_b: Optional[torch.Tensor], rho0: torch.Tensor,
                           mu: torch.Tensor, C_d: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
                           dim: int = 3, wall_bc: str = "noslip",
-                          viscosity_units: str = "dynamic") -> torch.Tensor:
+                          viscosity_units: str = "dynamic", operator: str = "monaghan") -> torch.Tensor:
     """IMM baseline phase viscosity (eq. 12 with eq. 10; PHYSICS.md §3.3b and the §B IMM protocol).
 
     The same operator as :func:`solvent_viscosity_accel`, with each phase's own viscosity μ_k:
@@ -249,7 +261,7 @@ def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: t
     else:
         raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
     nu = nu.expand(vbar.shape[0], v_phase.shape[1])
-    return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu, V0, Vb, dim, wall_bc)
+    return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu, V0, Vb, dim, wall_bc, operator)
 
 
 # --------------------------------------------------------------------------------------------

@@ -131,7 +131,10 @@ class Simulator:
             dt = min(dt, c0["cfl_factor"] * s / vmax)
         if self.method_name == "dfsph_ev":
             p = self.batch.params
-            nu = float((p["visc_eta"] / p["rho0"].min(dim=1).values).max())
+            eta = p["visc_eta"]
+            if c0["viscosity"]["model"] == "cross":
+                eta = torch.maximum(p["visc_eta_zero"], p["visc_eta_inf"])
+            nu = float((eta / p["rho0"].min(dim=1).values).max())
             if nu > 0:
                 coef = 0.153 if self.batch.dim == 2 else 0.140
                 if self.solver_cfg["visc_operator"] == "morris":
@@ -190,7 +193,7 @@ class Simulator:
                      "mean_volume_error": z(), "max_volume_error": torch.full((S,), -1.0, dtype=torch.float64,
                                                                                device=self.device),
                      "pressure_capped": z(), "alpha_guard_max": z(), "limited_fraction": z(),
-                     "conformation_clamps": z()}
+                     "conformation_clamps": z(), "viscosity_iterations": z()}
 
     def _accumulate(self, info, g):
         a = self._acc
@@ -201,6 +204,8 @@ class Simulator:
         a["mean_volume_error"] += info.mean_volume_error.double()
         a["max_volume_error"] = torch.maximum(a["max_volume_error"], info.max_volume_error.double())
         a["pressure_capped"] += info.inc.capped.double()
+        if info.viscosity_iterations is not None:
+            a["viscosity_iterations"] += info.viscosity_iterations.double()
         ex = info.extra
         if ex:
             self.batch.extra["viscosity"] = ex["viscosity"]
@@ -234,6 +239,7 @@ class Simulator:
             "alpha_guard_max": self._acc["alpha_guard_max"],
             "limited_fraction": self._acc["limited_fraction"] / n,
             "conformation_clamps": self._acc["conformation_clamps"],
+            "viscosity_iterations": self._acc["viscosity_iterations"] / n,
             "kinetic_energy": ek, "max_speed": vmax,
         }
         host = {k: t.detach().double().cpu().numpy() for k, t in stats.items()}

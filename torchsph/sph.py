@@ -124,24 +124,30 @@ def divergence_rel(p: Pairs, u_i: torch.Tensor, u_j: torch.Tensor, V_j) -> torch
     return scatter_sum(s * w, p.i, p.n)
 
 
-def laplacian_morris(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j) -> torch.Tensor:
+def laplacian_morris(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, edge_weight=None) -> torch.Tensor:
     """Morris/Brookshaw Laplacian 2 Σ_j V_j (v_i − v_j)(x_ij·∇W_ij)/(r² + 0.01h²) [MFZ97].
 
-    Works for scalar (N,) or vector (N, F) fields.
+    Works for scalar (N,) or vector (N, F) fields. ``edge_weight`` (E,) multiplies each pair term
+    (e.g. a pair viscosity μ_ij for non-Newtonian flow).
     """
     w = _edge_weight(V_j, p)
+    if edge_weight is not None:
+        w = w * edge_weight
     c = 2.0 * w * (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)
     dv = v_i[p.i] - v_j[p.j]
     return scatter_sum(dv * _col(c, dv), p.i, p.n)
 
 
-def laplacian_monaghan(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, dim: int) -> torch.Tensor:
+def laplacian_monaghan(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, dim: int,
+                       edge_weight=None) -> torch.Tensor:
     """Monaghan's vector Laplacian 2(d+2) Σ_j V_j (v_ij·x_ij)/(r² + 0.01h²) ∇W_ij [Mon92].
 
     Central pair force (conserves angular momentum); ~35 % low for shear on 2D lattices
-    (PHYSICS.md §1.2).
+    (PHYSICS.md §1.2). ``edge_weight`` (E,) multiplies each pair term.
     """
     w = _edge_weight(V_j, p)
+    if edge_weight is not None:
+        w = w * edge_weight
     vx = ((v_i[p.i] - v_j[p.j]) * p.x_ij).sum(-1)
     c = 2.0 * (dim + 2) * w * vx / (p.r * p.r + ETA2 * p.h * p.h)
     return scatter_sum(c.unsqueeze(-1) * p.gradW, p.i, p.n)

@@ -1,0 +1,132 @@
+"""Implicit viscosity after Weiler et al. 2018 [WKBB18], the paper's DFSPH_iv baseline.
+
+Solves the backward-Euler viscosity step for the mixture velocity,
+
+    m_i v_i − dt Σ_j k_ij B_ij (v_i − v_j) − dt Σ_b k_ib B_ib (v_i − v_b) = m_i v*_i,
+
+with B_ij = ∇W_ij x_ijᵀ/(r_ij² + 0.01h²) (symmetric in i, j and negative semi-definite) and
+k_ij = 2(d+2) V0² μ_ij (the Monaghan-form operator of [WKBB18], μ_ij = (μ_i + μ_j)/2), k_ib =
+2(d+2) V0 V_b μ_i for no-slip walls. The matrix A = M − dt K is symmetric positive definite, so
+matrix-free conjugate gradients with the block-Jacobi (D×D per particle) preconditioner of
+[WKBB18] apply; warm start from v*. Scenes of a batch converge independently: a scene whose
+residual fell below ``tol`` times its initial residual ‖b − A v*‖ stops updating.
+
+Deviation: [WKBB18] writes the system per unit mass with ρ_j in the neighbour volume; with the
+volume-based solver all fluid particles have volume V0, which makes the mass-weighted form
+above exactly symmetric even when densities differ.
+
+References:
+    [WKBB18] M. Weiler, D. Koschier, M. Brand, J. Bender, "A Physically Consistent Implicit
+        Viscosity Solver for SPH Fluids", Computer Graphics Forum 37(2), 2018.
+        doi:10.1111/cgf.13349
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..sph import ETA2, Pairs, scatter_sum
+
+__all__ = ["implicit_viscosity_solve", "CGInfo"]
+
+
+@dataclass
+class CGInfo:
+    """Per-scene CG outcome: iterations (S,), final relative residual (S,)."""
+
+    iterations: torch.Tensor
+    residual: torch.Tensor
+
+
+def _edge_coeff(p: Pairs) -> torch.Tensor:
+    return 1.0 / (p.r * p.r + ETA2 * p.h * p.h)
+
+
+def _apply_B(p: Pairs, k: torch.Tensor, dv: torch.Tensor, operator: str) -> torch.Tensor:
+    """Per-edge k_e B_e dv (E, D): Monaghan B = ∇W xᵀ/(r² + ε); Morris B = (x·∇W)/(r² + ε) I."""
+    if operator == "monaghan":
+        return ((dv * p.x_ij).sum(1) * k).unsqueeze(1) * p.gradW
+    return (k * (p.x_ij * p.gradW).sum(1)).unsqueeze(1) * dv
+
+
+def _block(p: Pairs, k: torch.Tensor, operator: str, D: int) -> torch.Tensor:
+    """Per-edge k_e B_e as (E, D, D) for the block-Jacobi preconditioner."""
+    if operator == "monaghan":
+        return k.view(-1, 1, 1) * p.gradW.unsqueeze(2) * p.x_ij.unsqueeze(1)
+    eye = torch.eye(D, dtype=k.dtype, device=k.device)
+    return (k * (p.x_ij * p.gradW).sum(1)).view(-1, 1, 1) * eye
+
+
+def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, vb: torch.Tensor | None,
+                             V0: float, Vb: torch.Tensor | None, mu: torch.Tensor, rho: torch.Tensor, dt: float,
+                             dim: int, scene: torch.Tensor, num_scenes: int, tol: float = 1e-4,
+                             max_iter: int = 100, wall_bc: str = "noslip", operator: str = "monaghan"):
+    """Backward-Euler viscosity step by preconditioned CG. Returns (v_new (N, D), CGInfo).
+
+    Args:
+        ff, fb: fluid–fluid and fluid–boundary pairs.  v_star: (N, D) velocity before viscosity.
+        vb: (M, D) boundary velocities.  mu: (N,) dynamic viscosity μ_i (Pa s).  rho: (N,) density.
+        tol: residual reduction per scene (‖r‖ ≤ tol ‖r_0‖).  max_iter: CG iteration cap.
+        operator: ``"monaghan"`` ([WKBB18]'s operator, 2(d+2) factor; ≈ 35 % low for shear on
+            lattices, PHYSICS §1.2) or ``"morris"`` (componentwise, factor 2; same CG machinery —
+            its B_ij is a symmetric scalar multiple of I, so A stays SPD).
+    """
+    N, D = v_star.shape
+    c = 2.0 * (dim + 2) if operator == "monaghan" else 2.0
+    kf = c * V0 * V0 * 0.5 * (mu[ff.i] + mu[ff.j]) * _edge_coeff(ff)  # (E,)
+    use_wall = fb is not None and fb.num_edges and wall_bc == "noslip"
+    if use_wall:
+        kb = c * V0 * Vb[fb.j] * mu[fb.i] * _edge_coeff(fb)
+    m = rho * V0
+
+    def A(v):
+        Kv = scatter_sum(_apply_B(ff, kf, v[ff.i] - v[ff.j], operator), ff.i, N)
+        if use_wall:
+            Kv = Kv + scatter_sum(_apply_B(fb, kb, v[fb.i], operator), fb.i, N)
+        return m.unsqueeze(1) * v - dt * Kv
+
+    b = m.unsqueeze(1) * v_star
+    if use_wall:
+        b = b - dt * scatter_sum(_apply_B(fb, kb, vb[fb.j], operator), fb.i, N)
+    # block-Jacobi preconditioner: P_i = m_i I − dt (Σ_j k_ij B_ij + Σ_b k_ib B_ib)
+    P = m.view(-1, 1, 1) * torch.eye(D, dtype=v_star.dtype, device=v_star.device) - \
+        dt * scatter_sum(_block(ff, kf, operator, D), ff.i, N)
+    if use_wall:
+        P = P - dt * scatter_sum(_block(fb, kb, operator, D), fb.i, N)
+    Pinv = torch.linalg.inv(P)
+
+    def precond(r):
+        return torch.einsum("nab,nb->na", Pinv, r)
+
+    def sdot(a, bb):
+        return scatter_sum((a * bb).sum(1), scene, num_scenes)
+
+    v = v_star.clone()
+    r = b - A(v)
+    # residual relative to the initial one (= dt K v*, the viscous change): relative to ‖b‖ = ‖M v*‖
+    # the tolerance would be loose exactly where viscous changes per step are small.
+    bnorm = sdot(r, r).sqrt().clamp_min(1e-300)
+    z = precond(r)
+    p = z
+    rz = sdot(r, z)
+    iters = torch.zeros(num_scenes, dtype=torch.long, device=v.device)
+    active = (sdot(r, r).sqrt() / bnorm) > tol
+    for _ in range(max_iter):
+        if not bool(active.any()):
+            break
+        Ap = A(p)
+        pAp = sdot(p, Ap)
+        alpha = torch.where(active, rz / pAp.clamp_min(1e-300), torch.zeros_like(rz))
+        v = v + alpha[scene].unsqueeze(1) * p
+        r = r - alpha[scene].unsqueeze(1) * Ap
+        iters = iters + active.long()
+        res = sdot(r, r).sqrt() / bnorm
+        active = active & (res > tol)
+        z = precond(r)
+        rz_new = sdot(r, z)
+        beta = torch.where(active, rz_new / rz.clamp_min(1e-300), torch.zeros_like(rz))
+        p = z + beta[scene].unsqueeze(1) * p
+        rz = rz_new
+    res = sdot(r, r).sqrt() / bnorm
+    return v, CGInfo(iterations=iters, residual=res)
