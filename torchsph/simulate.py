@@ -157,6 +157,8 @@ class Simulator:
         self.steps += 1
         if b.boundary.moving:
             b.boundary.move_to(b.t)
+            if any(b.periodic):
+                b.boundary.x = _wrap_positions(b.boundary.x, b.periodic, b.box_min, b.box_max)
         self._check(old, b.t)
         self._accumulate(info, g)
         return info
