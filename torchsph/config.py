@@ -110,7 +110,7 @@ VISC_BLOCK = {
 
 NEIGHBORS = {
     "backend": F("str", "auto", choices=("auto", "cell", "torch_cluster"), desc="pair search backend"),
-    "skin": _num(0.0, 10.0, 0.0, desc="Verlet skin as a fraction of the support radius h"),
+    "skin": _num(0.0, 10.0, 0.25, desc="Verlet skin as a fraction of the support radius h (pairs are exact for any skin; larger = fewer rebuilds, more candidates)"),
 }
 
 TOP = {

@@ -35,8 +35,8 @@ class PairOperator:
 
     Attributes:
         gF: (N, D) Σ_j V0 ∇W_ij over fluid neighbours.  gB: (N, D) Σ_b V_b ∇W_ib.
-        Gstack: CSR (D·N, N) with rows d·N + i holding V0 ∂_d W_ij.
-        Gcat: CSR (N, D·N) with row i holding V0 ∂_d W_ij at column d·N + j.
+        Gstack: CSR (D·N, N) with rows d·N + i holding V0 ∂_d W_ij (both sums use it: G p for the
+            pressure force, the block trace of G u for the divergence).
     """
 
     def __init__(self, ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None, use_csr: bool = True):
@@ -66,24 +66,11 @@ class PairOperator:
         crow = torch.zeros(N + 1, dtype=torch.long, device=i.device)
         crow[1:] = torch.cumsum(counts, 0)
         E = i.numel()
-        # Gstack: D blocks of the same pattern
+        # D blocks of the same pattern
         crow_s = torch.cat([crow[:-1] + d * E for d in range(D)] + [crow[-1:] + (D - 1) * E])
         col_s = j.repeat(D)
         val_s = g.t().reshape(-1)
         self.Gstack = torch.sparse_csr_tensor(crow_s, col_s, val_s, size=(D * N, N))
-        # Gcat: row i = [d = 0 entries, d = 1 entries, ...]
-        e = torch.arange(E, device=i.device)
-        within = e - crow[i]
-        ci = counts[i]
-        base = D * crow[i]
-        pos = torch.cat([base + d * ci + within for d in range(D)])
-        cols = torch.cat([d * N + j for d in range(D)])
-        vals = torch.cat([g[:, d] for d in range(D)])
-        col_c = torch.empty_like(cols)
-        val_c = torch.empty_like(vals)
-        col_c[pos] = cols
-        val_c[pos] = vals
-        self.Gcat = torch.sparse_csr_tensor(D * crow, col_c, val_c, size=(N, D * N))
 
     def pressure_sum(self, p: torch.Tensor) -> torch.Tensor:
         """Σ_j V0 (p_i + p_j) ∇W_ij + Σ_b V_b p_i ∇W_ib (boundary one-sided, p_b := 0). (N, D)."""
@@ -99,7 +86,8 @@ class PairOperator:
         ``ub_term`` is the precomputed Σ_b V_b v_b·∇W_ib (constant during the iterations).
         """
         if self.use_csr:
-            Gu = (self.Gcat @ u.t().reshape(-1, 1)).squeeze(1)
+            # one SpMM (D·N × N) @ (N × D); Σ_d (G_d u_d) is the trace of the D × D blocks
+            Gu = (self.Gstack @ u).view(self.D, self.N, self.D).diagonal(dim1=0, dim2=2).sum(-1)
         else:
             Gu = scatter_sum((self.V0 * self.ff.gradW * u[self.ff.j]).sum(-1), self.ff.i, self.N)
         out = (u * self.g).sum(-1) - Gu

@@ -1,0 +1,354 @@
+"""The dataset directory (DESIGN §5): split files, trajectory groups, ``metadata.json``, checks.
+
+Layout, readable as is by LagrangeBench-style loaders::
+
+    DIR/train.h5, valid.h5, test.h5    groups "00000", "00001", … (complete trajectories only)
+        position      (T, N, D) float32   fluid particles first, then boundary particles
+        velocity      (T, N, D) float32   mixture velocity (boundary: kinematic)
+        alpha         (T, N, K) float32   phase volume fractions (boundary rows are 0)
+        particle_type (N,)      int32     0 fluid, 1 static wall, 2 moving wall
+        diagnostics/  per-frame time, mean/max volume error, solver iterations, kinetic energy, max speed
+        attrs: C_d0 C_f beta0 alpha0 eta0 eta_max relaxation_time rho_0 … rho_{K-1} particle_radius
+               eta_f, alpha_init_<body> (K,), alpha_init_mean (K,), held_out 0/1, config (resolved scene
+               YAML), solver_s_per_frame, status, family, split, sweep_index, draw, seed, sweep values
+    DIR/metadata.json                  LagrangeBench keys + num_phases, phase_names, param_names,
+                                       param_mean/std, alpha_mean/std, alpha_rate_std, frame_dt, …
+
+Datasets are gzip-compressed and chunked one frame per chunk. ``solver_s_per_frame`` is the
+wall time of the trajectory's solver batch divided by (T − 1) simulated frames and by the
+batch size. Statistics in ``metadata.json`` come from the training split only; ``*_std``
+entries that would be 0 (a constant parameter) are written as 1 so normalising is safe.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .errors import DatagenError
+
+__all__ = ["write_trajectory", "compute_metadata", "validate_dataset", "dataset_summary", "atomic_write_text",
+           "fsync_dir", "SPLITS", "PARAM_BASE", "param_names_for"]
+
+SPLITS = ("train", "valid", "test")
+PARAM_BASE = ["C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time"]
+ARRAYS = ("position", "velocity", "alpha")
+DIAG_KEYS = ("time", "mean_volume_error", "max_volume_error", "pressure_iterations", "divergence_iterations",
+             "kinetic_energy", "max_speed", "pressure_capped_steps")
+STATS_KEYS = ("vel_mean", "vel_std", "acc_mean", "acc_std", "param_mean", "param_std", "alpha_mean", "alpha_std",
+              "alpha_rate_std")
+
+
+def param_names_for(num_phases: int) -> list[str]:
+    return PARAM_BASE + [f"rho_{k}" for k in range(num_phases)] + ["particle_radius"]
+
+
+def fsync_dir(path: Path):
+    try:
+        fd = os.open(str(path), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_text(path: Path, text: str):
+    """Write via a temporary file, fsync, rename, fsync the directory."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+def fsync_file(path: Path):
+    with open(path, "rb+") as fh:
+        os.fsync(fh.fileno())
+
+
+def _attr(v):
+    if isinstance(v, (list, tuple)):
+        return np.asarray(v, dtype=np.float64)
+    if isinstance(v, bool):
+        return int(v)
+    return v
+
+
+def write_trajectory(parent: h5py.Group, name: str, arrays: dict, particle_type: np.ndarray, attrs: dict,
+                     diagnostics: dict | None = None):
+    """One trajectory group: stacked (T, N, ·) float32 arrays, chunked per frame, gzip-compressed."""
+    g = parent.create_group(name)
+    for key in ARRAYS:
+        a = np.ascontiguousarray(arrays[key], dtype=np.float32)
+        g.create_dataset(key, data=a, chunks=(1,) + a.shape[1:], compression="gzip", compression_opts=4,
+                         shuffle=True)
+    g.create_dataset("particle_type", data=np.asarray(particle_type, dtype=np.int32))
+    if diagnostics:
+        d = g.create_group("diagnostics")
+        for k, v in diagnostics.items():
+            d.create_dataset(k, data=np.asarray(v, dtype=np.float64))
+    for k, v in attrs.items():
+        g.attrs[k] = _attr(v)
+    return g
+
+
+def _plain(v):
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _group_names(f: h5py.File) -> list[str]:
+    return sorted(k for k in f.keys() if isinstance(f[k], h5py.Group))
+
+
+class _Moments:
+    """Streaming per-column mean and std in float64 (sum, sum of squares, count)."""
+
+    def __init__(self, width: int):
+        self.s = np.zeros(width)
+        self.s2 = np.zeros(width)
+        self.n = 0
+
+    def add(self, x: np.ndarray):
+        x = np.asarray(x, np.float64).reshape(-1, self.s.shape[0])
+        self.s += x.sum(0)
+        self.s2 += (x * x).sum(0)
+        self.n += x.shape[0]
+
+    def result(self, floor_zero=True):
+        if self.n == 0:
+            return [0.0] * len(self.s), [1.0] * len(self.s)
+        m = self.s / self.n
+        var = np.maximum(self.s2 / self.n - m * m, 0.0)
+        sd = np.sqrt(var)
+        if floor_zero:
+            sd = np.where(sd > 1e-12 * np.maximum(np.abs(m), 1.0), sd, 1.0)
+        return [float(x) for x in m], [float(x) for x in sd]
+
+
+def compute_metadata(root: Path, base: dict) -> dict:
+    """Statistics of the training split plus counts of every split, merged into ``base``.
+
+    vel = x[t+1] − x[t] and acc = vel[t+1] − vel[t] over stored frames (unit step, as
+    LagrangeBench), fluid particles only; α statistics over fluid particles of every frame.
+    """
+    root = Path(root)
+    dim, K = int(base["dim"]), int(base["num_phases"])
+    pnames = base["param_names"]
+    vel, acc, al, ar = _Moments(dim), _Moments(dim), _Moments(K), _Moments(K)
+    par = _Moments(len(pnames))
+    counts, lengths, nmax, held = {}, {}, 0, 0
+    for split in SPLITS:
+        p = root / f"{split}.h5"
+        counts[split], lengths[split] = 0, 0
+        if not p.is_file():
+            continue
+        with h5py.File(p, "r") as f:
+            for name in _group_names(f):
+                g = f[name]
+                T, N, _ = g["position"].shape
+                counts[split] += 1
+                lengths[split] = max(lengths[split], int(T))
+                nmax = max(nmax, int(N))
+                if split == "test":
+                    held += int(_plain(g.attrs.get("held_out", 0)))
+                if split != "train":
+                    continue
+                fl = np.asarray(g["particle_type"][()]) == 0
+                x = np.asarray(g["position"][()], np.float64)[:, fl]
+                v = x[1:] - x[:-1]
+                vel.add(v)
+                acc.add(v[1:] - v[:-1])
+                a = np.asarray(g["alpha"][()], np.float64)[:, fl]
+                al.add(a)
+                ar.add(a[1:] - a[:-1])
+                par.add(np.asarray([float(_plain(g.attrs[k])) for k in pnames]))
+    meta = dict(base)
+    meta["vel_mean"], meta["vel_std"] = vel.result()
+    meta["acc_mean"], meta["acc_std"] = acc.result()
+    meta["alpha_mean"], meta["alpha_std"] = al.result()
+    meta["alpha_rate_std"] = ar.result()[1]
+    meta["param_mean"], meta["param_std"] = par.result()
+    for split in SPLITS:
+        meta[f"sequence_length_{split}"] = lengths[split]
+        meta[f"num_trajs_{split}"] = counts[split]
+    meta["num_particles_max"] = nmax
+    meta["num_trajs_held_out"] = held
+    return meta
+
+
+def read_metadata(root: Path) -> dict:
+    p = Path(root) / "metadata.json"
+    if not p.is_file():
+        raise DatagenError(f"{root}: not a dataset (no metadata.json)")
+    try:
+        m = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise DatagenError(f"{p}: cannot read ({e})") from None
+    if not isinstance(m, dict):
+        raise DatagenError(f"{p}: not a JSON object")
+    return m
+
+
+REQUIRED_META = ("dim", "dt", "write_every", "bounds", "periodic_boundary_conditions", "default_connectivity_radius",
+                 "vel_mean", "vel_std", "acc_mean", "acc_std", "sequence_length_train", "num_trajs_train",
+                 "sequence_length_test", "num_trajs_test", "num_particles_max", "num_phases", "phase_names",
+                 "param_names", "param_mean", "param_std", "alpha_mean", "alpha_std", "frame_dt")
+
+
+def validate_dataset(root, max_problems: int = 50) -> list[str]:
+    """Every problem found in a dataset directory (empty list: valid)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatagenError(f"{root}: no such directory")
+    problems: list[str] = []
+
+    def bad(msg):
+        problems.append(msg)
+
+    meta = read_metadata(root)
+    for k in REQUIRED_META:
+        if k not in meta:
+            bad(f"metadata.json: missing key {k!r}")
+    if problems:
+        return problems
+    dim, K = int(meta["dim"]), int(meta["num_phases"])
+    bounds = np.asarray(meta["bounds"], np.float64)
+    if bounds.shape != (dim, 2):
+        bad(f"metadata.json: bounds has shape {bounds.shape}, expected ({dim}, 2)")
+        return problems
+    tol = 1e-5 * (bounds[:, 1] - bounds[:, 0])
+    pnames = list(meta["param_names"])
+    if abs(float(meta["dt"]) * int(meta["write_every"]) - float(meta["frame_dt"])) > 1e-9 * float(meta["frame_dt"]):
+        bad("metadata.json: dt × write_every != frame_dt")
+    if not any((root / f"{s}.h5").is_file() for s in SPLITS):
+        bad("no split file (train.h5, valid.h5, test.h5)")
+    if not (root / "train.h5").is_file():
+        bad("train.h5 is missing")
+    for split in SPLITS:
+        p = root / f"{split}.h5"
+        if not p.is_file():
+            if int(meta.get(f"num_trajs_{split}", 0)):
+                bad(f"{split}.h5 is missing but metadata says {meta[f'num_trajs_{split}']} trajectories")
+            continue
+        try:
+            f = h5py.File(p, "r")
+        except OSError as e:
+            bad(f"{split}.h5: cannot open ({e})")
+            continue
+        with f:
+            for name in _group_names(f):
+                if len(problems) >= max_problems:
+                    return problems + ["(more problems not listed)"]
+                g = f[name]
+                w = f"{split}.h5:{name}"
+                miss = [k for k in ARRAYS + ("particle_type",) if k not in g]
+                if miss:
+                    bad(f"{w}: missing datasets {', '.join(miss)}")
+                    continue
+                x, v, a, pt = g["position"], g["velocity"], g["alpha"], g["particle_type"]
+                if x.ndim != 3 or x.shape[2] != dim:
+                    bad(f"{w}: position shape {x.shape}, expected (T, N, {dim})")
+                    continue
+                T, N, _ = x.shape
+                if v.shape != (T, N, dim):
+                    bad(f"{w}: velocity shape {v.shape}, expected {(T, N, dim)}")
+                if a.shape != (T, N, K):
+                    bad(f"{w}: alpha shape {a.shape}, expected {(T, N, K)}")
+                if pt.shape != (N,):
+                    bad(f"{w}: particle_type shape {pt.shape}, expected ({N},)")
+                    continue
+                for k, ds in (("position", x), ("velocity", v), ("alpha", a)):
+                    if ds.dtype != np.float32:
+                        bad(f"{w}: {k} dtype {ds.dtype}, expected float32")
+                if not np.issubdtype(pt.dtype, np.integer):
+                    bad(f"{w}: particle_type dtype {pt.dtype}, expected an integer type")
+                ptv = np.asarray(pt[()])
+                if not np.isin(ptv, (0, 1, 2)).all():
+                    bad(f"{w}: particle_type holds values other than 0, 1, 2")
+                fl = ptv == 0
+                if not fl.any():
+                    bad(f"{w}: no fluid particle")
+                if x.shape != v.shape or a.shape[:2] != (T, N):
+                    continue
+                X, V, A = x[()], v[()], a[()]
+                for k, arr in (("position", X), ("velocity", V), ("alpha", A)):
+                    if not np.isfinite(arr).all():
+                        bad(f"{w}: {k} has non-finite values")
+                Af = A[:, fl].astype(np.float64)
+                if Af.size:
+                    err = np.abs(Af.sum(-1) - 1.0).max()
+                    if err > 1e-4:
+                        bad(f"{w}: sum of alpha over phases deviates from 1 by {err:.3g} on fluid particles")
+                    if Af.min() < -1e-6 or Af.max() > 1 + 1e-6:
+                        bad(f"{w}: alpha outside [0, 1] (min {Af.min():.3g}, max {Af.max():.3g})")
+                out = (X < bounds[:, 0] - tol) | (X > bounds[:, 1] + tol)
+                if np.isfinite(X).all() and out.any():
+                    t, n, d = np.argwhere(out)[0]
+                    bad(f"{w}: particle {n} at frame {t} lies outside bounds on axis {d} ({X[t, n, d]:.6g})")
+                amiss = [k for k in pnames + ["held_out", "config", "solver_s_per_frame"] if k not in g.attrs]
+                if amiss:
+                    bad(f"{w}: missing attrs {', '.join(amiss)}")
+                if split != "test" and int(_plain(g.attrs.get("held_out", 0))):
+                    bad(f"{w}: a held-out trajectory outside the test split")
+    base = {k: meta[k] for k in meta if k not in STATS_KEYS}
+    try:
+        re = compute_metadata(root, base)
+    except (OSError, KeyError, ValueError) as e:
+        return problems + [f"cannot recompute the statistics from train.h5 ({e})"]
+    for k in STATS_KEYS + tuple(f"{a}_{s}" for s in SPLITS for a in ("num_trajs", "sequence_length")) + \
+            ("num_particles_max",):
+        if k not in meta:
+            if k in ("alpha_rate_std", "num_trajs_valid", "sequence_length_valid"):
+                continue
+            bad(f"metadata.json: missing key {k!r}")
+            continue
+        want, got = np.asarray(re[k], np.float64), np.asarray(meta[k], np.float64)
+        if want.shape != got.shape or not np.allclose(got, want, rtol=1e-5, atol=1e-12):
+            bad(f"metadata.json: {k} = {meta[k]} but the split files give {re[k]}")
+    return problems
+
+
+def dataset_summary(root) -> dict:
+    """Counts, frames, particles, mixtures and parameter ranges per split (for ``datagen info``)."""
+    root = Path(root)
+    meta = read_metadata(root)
+    K = int(meta["num_phases"])
+    pnames = list(meta["param_names"])
+    out = {"meta": meta, "splits": {}}
+    for split in SPLITS:
+        p = root / f"{split}.h5"
+        rows = []
+        if p.is_file():
+            with h5py.File(p, "r") as f:
+                for name in _group_names(f):
+                    g = f[name]
+                    T, N, _ = g["position"].shape
+                    pt = np.asarray(g["particle_type"][()])
+                    a0 = g.attrs.get("alpha_init_mean")
+                    if a0 is None:
+                        a0 = np.asarray(g["alpha"][0], np.float64)[pt == 0].mean(0)
+                    rows.append({
+                        "name": name, "T": int(T), "N": int(N), "fluid": int((pt == 0).sum()),
+                        "alpha": [float(x) for x in np.asarray(a0).reshape(-1)[:K]],
+                        "held_out": int(_plain(g.attrs.get("held_out", 0))),
+                        "family": str(_plain(g.attrs.get("family", ""))),
+                        "params": {k: float(_plain(g.attrs[k])) for k in pnames if k in g.attrs},
+                        "s_per_frame": float(_plain(g.attrs.get("solver_s_per_frame", math.nan))),
+                    })
+        out["splits"][split] = rows
+    return out

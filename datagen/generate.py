@@ -1,0 +1,635 @@
+"""``datagen generate``: run a sweep in solver batches, crash-safe and resumable, optionally sharded.
+
+How a run is organised (every step is a pure function of the sweep config, so an interrupted,
+resumed or sharded run produces the same trajectories and arrays as one uninterrupted run):
+
+* **Jobs.** Per split, sweep indices are cut into batches of ``batch_size`` in order; batch
+  ``k`` (counted over train, valid, test) belongs to shard ``k mod N``. Job ``<split>-<b>-d0``
+  runs batch ``b`` in one solver pass. Scenes found unstable (``res.status``, or more than
+  ``unstable.max_capped_steps`` steps whose pressure solve hit ``solver.max_iterations``) are,
+  with ``policy: redraw``, re-drawn (draw + 1: fresh sampler point and particle seed) and run
+  together as job ``<split>-<b>-d1``, and so on up to ``max_redraws``; otherwise they are left
+  out. Either way the manifest records every failed draw with its reason.
+* **Parts.** A finished job writes its stable trajectories to ``parts/.<job>.h5.tmp``, fsyncs,
+  renames it to ``parts/<job>.h5``, and only then records the job in ``manifest.json``
+  (written atomically by rename). A job without a manifest record is re-run from scratch.
+* **Assembly.** When every job is recorded, the split files are rebuilt from the parts in
+  sweep-index order (each written to a temporary name and renamed), then ``metadata.json``,
+  then the manifest is marked complete and the parts are removed. Split files therefore only
+  ever hold complete trajectories, and assembly is idempotent.
+
+``DATAGEN_CRASH_AT=<point>:<n>`` (testing only) SIGKILLs the process at the n-th pass through
+a named point: ``part`` (part renamed, job not yet recorded), ``job`` (job recorded),
+``split`` (a split file renamed), ``meta`` (metadata written, manifest not complete).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import yaml
+
+from .dataset import (SPLITS, atomic_write_text, compute_metadata, fsync_dir, fsync_file, param_names_for,
+                      write_trajectory)
+from .errors import DatagenError
+from .sweep import Sweep
+
+__all__ = ["generate", "merge", "shard_from_env", "parse_shard"]
+
+MANIFEST = "manifest.json"
+_crash_counts: dict = {}
+
+
+def _crash_point(name: str):
+    spec = os.environ.get("DATAGEN_CRASH_AT")
+    if not spec:
+        return
+    point, _, n = spec.partition(":")
+    if point != name:
+        return
+    _crash_counts[name] = _crash_counts.get(name, 0) + 1
+    if _crash_counts[name] == int(n or 1):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+# ----------------------------------------------------------------------------- shards and dirs
+def parse_shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(p) for p in text.split("/"))
+    except ValueError:
+        raise DatagenError(f"--shard {text!r}: expected I/N, e.g. 0/4") from None
+    if n < 1 or not 0 <= i < n:
+        raise DatagenError(f"--shard {text!r}: need 0 <= I < N")
+    return i, n
+
+
+def shard_from_env() -> tuple[int, int] | None:
+    """(RANK, WORLD_SIZE) from torchrun's environment, or None."""
+    if "WORLD_SIZE" not in os.environ:
+        return None
+    try:
+        n = int(os.environ["WORLD_SIZE"])
+        i = int(os.environ.get("RANK", "0"))
+    except ValueError:
+        raise DatagenError("RANK/WORLD_SIZE in the environment are not integers") from None
+    if n < 1 or not 0 <= i < n:
+        raise DatagenError(f"RANK={i} WORLD_SIZE={n}: need 0 <= RANK < WORLD_SIZE")
+    return i, n
+
+
+def shard_dir(out: Path, i: int, n: int) -> Path:
+    return out if n == 1 else out / f"shard-{i:03d}-of-{n:03d}"
+
+
+def _ensure_writable(d: Path):
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise DatagenError(f"cannot create output directory {d}: {e.strerror or e}") from None
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise DatagenError(f"output directory {d} is not writable")
+    probe = d / f".write-probe-{os.getpid()}"
+    try:
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise DatagenError(f"output directory {d} is not writable: {e.strerror or e}") from None
+
+
+def _read_manifest(d: Path) -> dict | None:
+    p = d / MANIFEST
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise DatagenError(f"{p}: unreadable manifest ({e}); remove the directory to start over") from None
+
+
+def _resolve_device(device: str, sharded: bool):
+    import torch
+
+    dev = device or "cpu"
+    if dev.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise DatagenError(f"--device {dev}: CUDA is not available on this machine")
+        if dev == "cuda" and sharded and "LOCAL_RANK" in os.environ:
+            dev = f"cuda:{int(os.environ['LOCAL_RANK'])}"
+    elif dev != "cpu":
+        raise DatagenError(f"--device {dev!r}: expected cpu, cuda or cuda:N")
+    return dev
+
+
+# ----------------------------------------------------------------------------- jobs
+def plan_batches(sweep: Sweep) -> list[tuple[str, int, list[int]]]:
+    """All first-draw batches as (split, batch number, sweep indices), in global order."""
+    out = []
+    B = sweep.batch_size
+    for split in SPLITS:
+        n = sweep.totals[split]
+        for b in range(math.ceil(n / B)):
+            out.append((split, b, list(range(b * B, min(n, (b + 1) * B)))))
+    return out
+
+
+def _scene_attrs(sc: dict, info: dict, K: int) -> dict:
+    m = sc["material"]
+    a = {k: float(m[k]) for k in ("C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time")}
+    for k, ph in enumerate(sc["phases"]):
+        a[f"rho_{k}"] = float(ph["density"])
+    a["particle_radius"] = float(sc["particle_radius"])
+    a["eta_f"] = float(sc["phases"][0]["viscosity"])
+    for b, fl in enumerate(sc["fluids"]):
+        a[f"alpha_init_{b}"] = [float(x) for x in fl["alpha"]]
+    a["held_out"] = int(info["held_out"])
+    a["family"] = info["family"]
+    a["draw"] = int(info["draw"])
+    a["seed"] = int(sc["seed"])
+    a["method"] = sc["method"]
+    a["config"] = yaml.safe_dump(sc, sort_keys=False)
+    for k, v in info["values"].items():
+        if k.startswith(("sweep:", "size_", "offset_", "radius_", "viscosity_")) and isinstance(v, (int, float)):
+            a[k] = float(v)
+    return a
+
+
+def _isolate_invalid(scenes: list[dict]) -> dict:
+    """Which scenes fail to build on their own (geometry errors found by the solver's sampler)."""
+    import torch
+
+    from torchsph.config import ConfigError
+    from torchsph.scene import build_batch
+
+    bad = {}
+    for n, sc in enumerate(scenes):
+        try:
+            build_batch([sc], device="cpu", dtype=torch.float64)
+        except ConfigError as e:
+            bad[n] = f"invalid: {str(e)}"
+    return bad
+
+
+def _simulate(scenes: list[dict], device: str, dtype, on_frame=None):
+    """The driver loop of ``torchsph.simulate`` on a :class:`Simulator` we keep (for particle types).
+
+    Returns (frames, status, steps, seconds, particle_types, fluid_counts).
+    """
+    from torchsph.api import Simulator
+
+    t0 = time.perf_counter()
+    sim = Simulator(scenes, device=device, dtype=dtype)
+    c0 = scenes[0]
+    frame_dt = c0["frame_dt"]
+    n_frames = int(math.floor(c0["t_end"] / frame_dt + 1e-9)) + 1
+    frames = [(sim.frame_arrays(), sim.frame_diagnostics())]
+    for k in range(1, n_frames):
+        t_target = k * frame_dt
+        while sim.batch.t < t_target - 1e-9 * frame_dt:
+            sim.step(min(sim.stable_dt(), t_target - sim.batch.t))
+        frames.append((sim.frame_arrays(), sim.frame_diagnostics()))
+        if on_frame is not None:
+            on_frame(k, n_frames, sum(sim.batch.fluid_counts) * sim.steps, time.perf_counter() - t0)
+        if not bool(sim.alive.any()):
+            break
+    return (frames, sim.status(), sim.steps, time.perf_counter() - t0, sim.particle_types(),
+            list(sim.batch.fluid_counts))
+
+
+def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part_path: Path, on_frame=None):
+    """Simulate one batch in one solver pass; write its stable trajectories to ``part_path`` atomically.
+
+    Returns (records, stats, part file name or None); one record {split, index, draw, status, ok} per entry.
+    """
+    import torch
+
+    from torchsph.api import ConfigError
+
+    built = [sweep.scene(sp, g, d) for sp, g, d in entries]
+    scenes = [s for s, _ in built]
+    dtype = torch.float64 if sweep.dtype == "float64" else torch.float32
+    invalid: dict = {}
+    run_idx = list(range(len(scenes)))
+    out = None
+    for attempt in range(2):
+        todo = [scenes[n] for n in run_idx]
+        if not todo:
+            break
+        try:
+            out = _simulate(todo, device, dtype, on_frame)
+            break
+        except ConfigError as e:
+            if attempt:
+                raise DatagenError(f"solver refused the batch: {e}") from None
+            invalid = _isolate_invalid(scenes)
+            if not invalid:
+                raise DatagenError(f"solver refused the batch: {e}") from None
+            run_idx = [n for n in run_idx if n not in invalid]
+        except ValueError as e:
+            raise DatagenError(f"solver: {str(e).splitlines()[0]}") from None
+    K = sweep.num_phases
+    frames, status, steps, seconds, ptypes, nfluid = out if out is not None else ([], [], 0, 0.0, [], [])
+    T = len(frames)
+    records, kept = [], []
+    for n, (sp, g, d) in enumerate(entries):
+        rec = {"split": sp, "index": g, "draw": d}
+        if n in invalid:
+            rec.update(status=invalid[n], ok=False)
+            records.append(rec)
+            continue
+        k = run_idx.index(n)
+        st = status[k]
+        if st == "ok":
+            capped = sum(float(diag[k].get("pressure_capped_steps", 0.0)) for _, diag in frames)
+            if capped > sweep.max_capped_steps:
+                st = (f"unstable: the pressure solve hit solver.max_iterations in {int(capped)} steps "
+                      f"(allowed: unstable.max_capped_steps = {sweep.max_capped_steps})")
+        expected = int(math.floor(scenes[n]["t_end"] / scenes[n]["frame_dt"] + 1e-9)) + 1
+        if st == "ok" and T != expected:
+            st = f"unstable: only {T} of {expected} frames"
+        rec.update(status=st, ok=st == "ok")
+        records.append(rec)
+        if st == "ok":
+            kept.append((n, k))
+    stats = {"seconds": seconds, "steps": steps, "particle_steps": sum(nfluid) * steps}
+    part_name = None
+    if kept:
+        tmp = part_path.with_name(f".{part_path.name}.tmp")
+        per_frame = seconds / max(T - 1, 1) / max(len(run_idx), 1)
+        with h5py.File(tmp, "w") as f:
+            for n, k in kept:
+                sp, g, d = entries[n]
+                sc, info = built[n]
+                arrays = {key: np.stack([fr[0][k][key] for fr in frames])
+                          for key in ("position", "velocity", "alpha")}
+                pt = ptypes[k].astype(np.int32)
+                attrs = _scene_attrs(sc, info, K)
+                attrs["alpha_init_mean"] = [float(x) for x in
+                                            arrays["alpha"][0][pt == 0].astype(np.float64).mean(0)]
+                attrs["solver_s_per_frame"] = float(per_frame)
+                attrs["status"] = "ok"
+                attrs["split"] = sp
+                attrs["sweep_index"] = int(g)
+                diag = {key: [fr[1][k].get(key, math.nan) for fr in frames] for key in
+                        ("time", "mean_volume_error", "max_volume_error", "pressure_iterations",
+                         "divergence_iterations", "kinetic_energy", "max_speed", "pressure_capped_steps")}
+                diag["phase_volume"] = np.stack([np.asarray(fr[1][k]["phase_volume"], np.float64) for fr in frames])
+                write_trajectory(f, f"{sp}-{g:05d}", arrays, pt, attrs, diag)
+        fsync_file(tmp)
+        os.replace(tmp, part_path)
+        fsync_dir(part_path.parent)
+        part_name = part_path.name
+    return records, stats, part_name
+
+
+# ----------------------------------------------------------------------------- generate
+def _base_metadata(sweep: Sweep) -> dict:
+    lo = np.full(sweep.dim, np.inf)
+    hi = np.full(sweep.dim, -np.inf)
+    per = [False] * sweep.dim
+    for f in sweep.families:
+        lo = np.minimum(lo, f.template["domain"]["min"])
+        hi = np.maximum(hi, f.template["domain"]["max"])
+        per = [a or b for a, b in zip(per, f.template["periodic"])]
+    return {
+        "format": "torchsph-dataset", "version": 1,
+        "name": sweep.name, "config_hash": sweep.hash,
+        "dim": sweep.dim, "dt": sweep.dt, "write_every": sweep.write_every, "frame_dt": sweep.frame_dt,
+        "bounds": [[float(a), float(b)] for a, b in zip(lo, hi)],
+        "periodic_boundary_conditions": per,
+        "default_connectivity_radius": sweep.connectivity_factor * sweep.particle_radius,
+        "particle_radius": sweep.particle_radius,
+        "method": sweep.families[0].template["method"],
+        "num_phases": sweep.num_phases, "phase_names": sweep.phase_names,
+        "param_names": param_names_for(sweep.num_phases),
+    }
+
+
+def _final_entries(sweep: Sweep, jobs_done: dict, my_batches) -> dict:
+    """(split, index) → the record that settles it (ok draw, or the last failed draw)."""
+    out = {}
+    for split, b, idx in my_batches:
+        r = 0
+        while True:
+            jid = f"{split}-{b:05d}-d{r}"
+            if jid not in jobs_done:
+                return None
+            for rec in jobs_done[jid]["records"]:
+                out[(rec["split"], rec["index"])] = dict(rec, job=jid)
+            retry = [rec for rec in jobs_done[jid]["records"] if not rec["ok"]]
+            if not retry or sweep.policy != "redraw" or r >= sweep.max_redraws:
+                break
+            r += 1
+    return out
+
+
+def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None, sweep_set=(), scene_set=(),
+             progress=True, log=None) -> dict:
+    """Run (or resume) a sweep into ``out``; returns a summary dict."""
+    from .sweep import load_sweep
+
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    raw, base_dir = _load_raw(config)
+    raw = _apply_sets(raw, sweep_set, scene_set)
+    sweep = load_sweep(raw, base_dir=base_dir)
+    env_shard = shard_from_env()
+    i, n = shard if shard is not None else (env_shard or (0, 1))
+    out = Path(out)
+    d = shard_dir(out, i, n)
+    _ensure_writable(d)
+    dev = _resolve_device(device, n > 1)
+    man = _read_manifest(d)
+    if man is None:
+        stray = [p.name for p in d.iterdir() if not p.name.startswith(".")]
+        if stray:
+            raise DatagenError(f"output directory {d} is not empty and holds no datagen manifest ({stray[0]}, ...)")
+        man = {"format": "torchsph-datagen-manifest", "version": 1, "kind": "generate", "config_hash": sweep.hash,
+               "sweep": sweep.canonical, "shard": [i, n], "device_type": dev.split(":")[0], "dtype": sweep.dtype,
+               "jobs": {}, "complete": False}
+        atomic_write_text(d / MANIFEST, json.dumps(man, indent=1))
+    else:
+        if man.get("kind") != "generate":
+            raise DatagenError(f"{d} holds a {man.get('kind')!r} dataset, not a generate run; use a new --out")
+        if man.get("config_hash") != sweep.hash:
+            raise DatagenError(f"{d} was generated from a different sweep config (hash {man.get('config_hash')}, "
+                               f"this one {sweep.hash}); use a new --out")
+        if list(man.get("shard", [0, 1])) != [i, n]:
+            raise DatagenError(f"{d} belongs to shard {man.get('shard')}, not {[i, n]}")
+        if man.get("device_type") != dev.split(":")[0]:
+            raise DatagenError(f"{d} was started on {man.get('device_type')}; resume with --device "
+                               f"{man.get('device_type')} so the arrays match")
+    parts = d / "parts"
+    parts.mkdir(exist_ok=True)
+    for p in list(parts.glob(".*.tmp")) + list(d.glob(".*.tmp")):
+        p.unlink(missing_ok=True)
+    all_batches = plan_batches(sweep)
+    mine = [bt for k, bt in enumerate(all_batches) if k % n == i]
+    total = sum(len(idx) for _, _, idx in mine)
+    jobs = man["jobs"]
+    if man.get("complete"):
+        _cleanup_parts(parts)
+        log(f"datagen: {d} is complete ({total} sweep points); nothing to do")
+        summary = _summary(man)
+        if n > 1:
+            _maybe_merge_shards(out, n, log)
+        return summary
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="traj", desc=f"datagen {sweep.name}" + (f" [{i}/{n}]" if n > 1 else ""),
+                   dynamic_ncols=True, file=sys.stderr)
+    t_run, psteps = 0.0, 0
+
+    def note(rec):
+        if bar is not None:
+            bar.write(f"  {rec['split']}/{rec['index']:05d} draw {rec['draw']}: {rec['status']}", file=sys.stderr)
+
+    try:
+        for split, b, idx in mine:
+            entries = [(split, g, 0) for g in idx]
+            r = 0
+            while entries:
+                jid = f"{split}-{b:05d}-d{r}"
+                rec = jobs.get(jid)
+                if rec is not None and (rec["part"] is None or (parts / rec["part"]).is_file()):
+                    records = rec["records"]
+                else:
+                    def on_frame(k, nf, ps, el, done=psteps, spent=t_run):
+                        if bar is not None and el > 0:
+                            bar.set_postfix_str(f"{jid} frame {k}/{nf - 1}, "
+                                                f"{(done + ps) / (spent + el) / 1e3:.0f}k particle-steps/s")
+                    records, st, part = run_job(sweep, entries, dev, parts / f"{jid}.h5", on_frame)
+                    _crash_point("part")
+                    jobs[jid] = {"records": records, "part": part, "seconds": st["seconds"], "steps": st["steps"]}
+                    atomic_write_text(d / MANIFEST, json.dumps(man, indent=1))
+                    _crash_point("job")
+                    t_run += st["seconds"]
+                    psteps += st["particle_steps"]
+                    for x in records:
+                        note(x)
+                failed = [x for x in records if not x["ok"]]
+                last = not failed or sweep.policy != "redraw" or r >= sweep.max_redraws
+                settled = len(records) if last else len(records) - len(failed)
+                if bar is not None:
+                    bar.update(settled)
+                    if t_run > 0:
+                        bar.set_postfix_str(f"{psteps / t_run / 1e3:.0f}k particle-steps/s")
+                if last:
+                    break
+                r += 1
+                entries = [(x["split"], x["index"], x["draw"] + 1) for x in failed]
+    finally:
+        if bar is not None:
+            bar.close()
+    final = _final_entries(sweep, jobs, mine)
+    _assemble(sweep, d, jobs, final)
+    _crash_point("meta")
+    man["complete"] = True
+    man["trajectories"] = _traj_table(final, jobs)
+    atomic_write_text(d / MANIFEST, json.dumps(man, indent=1))
+    _cleanup_parts(parts)
+    summary = _summary(man)
+    left = summary["left_out"]
+    log(f"datagen: wrote {summary['kept']} trajectories to {d}" + (f"; {len(left)} left out: " +
+        "; ".join(f"{x['split']}/{x['index']:05d} ({x['status']})" for x in left[:5]) if left else ""))
+    if n > 1:
+        _maybe_merge_shards(out, n, log)
+    return summary
+
+
+def _cleanup_parts(parts: Path):
+    if parts.is_dir():
+        for p in parts.iterdir():
+            p.unlink(missing_ok=True)
+        try:
+            parts.rmdir()
+        except OSError:
+            pass
+
+
+def _traj_table(final: dict, jobs: dict) -> list:
+    rows = []
+    for (split, g), rec in sorted(final.items(), key=lambda kv: (SPLITS.index(kv[0][0]), kv[0][1])):
+        fails = []
+        for jid, j in jobs.items():
+            for x in j["records"]:
+                if x["split"] == split and x["index"] == g and not x["ok"]:
+                    fails.append({"draw": x["draw"], "status": x["status"]})
+        rows.append({"split": split, "index": g, "draw": rec["draw"], "ok": rec["ok"], "status": rec["status"],
+                     "failed_draws": sorted(fails, key=lambda f: f["draw"])})
+    return rows
+
+
+def _summary(man: dict) -> dict:
+    rows = man.get("trajectories", [])
+    return {"kept": sum(1 for r in rows if r["ok"]), "left_out": [r for r in rows if not r["ok"]],
+            "redrawn": sum(1 for r in rows if r["ok"] and r["draw"] > 0)}
+
+
+def _assemble(sweep: Sweep, d: Path, jobs: dict, final: dict):
+    """Rebuild split files from the parts (sweep-index order, contiguous names), then metadata."""
+    parts = d / "parts"
+    for split in SPLITS:
+        keys = sorted(g for (sp, g), rec in final.items() if sp == split and rec["ok"])
+        tmp = d / f".{split}.h5.tmp"
+        dst = d / f"{split}.h5"
+        handles = {}
+        try:
+            with h5py.File(tmp, "w") as f:
+                f.attrs["format"] = "torchsph-dataset"
+                f.attrs["split"] = split
+                for k, g in enumerate(keys):
+                    rec = final[(split, g)]
+                    part = jobs[rec["job"]]["part"]
+                    if part not in handles:
+                        handles[part] = h5py.File(parts / part, "r")
+                    f.copy(handles[part][f"{split}-{g:05d}"], f, name=f"{k:05d}")
+        finally:
+            for h in handles.values():
+                h.close()
+        fsync_file(tmp)
+        os.replace(tmp, dst)
+        fsync_dir(d)
+        _crash_point("split")
+    meta = compute_metadata(d, _base_metadata(sweep))
+    atomic_write_text(d / "metadata.json", json.dumps(meta, indent=2))
+
+
+def _load_raw(config):
+    if isinstance(config, dict):
+        return config, None
+    p = Path(config)
+    if not p.is_file():
+        raise DatagenError(f"sweep error: {p}: no such file")
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise DatagenError(f"sweep error: {p}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(raw, dict):
+        raise DatagenError(f"sweep error: {p}: expected a mapping at top level")
+    return raw, p.parent
+
+
+def _apply_sets(raw: dict, sweep_set, scene_set) -> dict:
+    """``--set`` edits the sweep mapping; ``--scene-set`` is appended to every family's ``set``."""
+    import copy
+
+    from torchsph.config import ConfigError, apply_overrides
+
+    raw = copy.deepcopy(raw)
+    if sweep_set:
+        try:
+            raw = apply_overrides(raw, list(sweep_set))
+        except ConfigError as e:
+            raise DatagenError(str(e).replace("config error", "sweep error")) from None
+    if scene_set:
+        fams = raw.get("families")
+        for fr in (fams if isinstance(fams, list) else [raw]):
+            if isinstance(fr, dict):
+                fr["set"] = list(fr.get("set") or []) + list(scene_set)
+    return raw
+
+
+# ----------------------------------------------------------------------------- merge
+def _maybe_merge_shards(out: Path, n: int, log):
+    dirs = [shard_dir(out, k, n) for k in range(n)]
+    for dd in dirs:
+        m = _read_manifest(dd) if dd.is_dir() else None
+        if m is None or not m.get("complete"):
+            log(f"datagen: shard done; {out} is merged when all {n} shards have finished "
+                f"(or run: datagen merge {out}/shard-*-of-{n:03d} --out DIR)")
+            return
+    merge(dirs, out, log=log, allow_shard_dirs=True)
+
+
+def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
+    """Join finished datasets (shards of one sweep, or compatible datasets) into ``out``.
+
+    Shards of one sweep (same config hash) are ordered by sweep index, so merging the shards
+    of a sweep gives the same files as one unsharded run. Other datasets are concatenated in
+    the order given. Statistics are recomputed from the merged training split.
+    """
+    from .dataset import read_metadata
+
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    inputs = [Path(p) for p in inputs]
+    if not inputs:
+        raise DatagenError("merge: give at least one dataset directory")
+    out = Path(out)
+    metas = []
+    for p in inputs:
+        if not p.is_dir():
+            raise DatagenError(f"merge: {p}: no such directory")
+        if p.resolve() == out.resolve():
+            raise DatagenError(f"merge: {p} is also the output")
+        m = _read_manifest(p)
+        if m is not None and m.get("kind") == "generate" and not m.get("complete"):
+            raise DatagenError(f"merge: {p} is an unfinished generate run; finish it first (rerun generate)")
+        metas.append(read_metadata(p))
+    m0 = metas[0]
+    for p, m in zip(inputs[1:], metas[1:]):
+        for k in ("dim", "dt", "write_every", "num_phases", "phase_names", "param_names", "particle_radius",
+                  "periodic_boundary_conditions", "default_connectivity_radius"):
+            if m.get(k) != m0.get(k):
+                raise DatagenError(f"merge: {p} has {k} = {m.get(k)!r} but {inputs[0]} has {m0.get(k)!r}")
+    _ensure_writable(out)
+    existing = _read_manifest(out)
+    if existing is not None and existing.get("kind") != "merge":
+        raise DatagenError(f"merge: {out} holds a generate run; choose a new --out")
+    if existing is None:
+        stray = [p.name for p in out.iterdir() if not p.name.startswith(".")
+                 and not (allow_shard_dirs and p.is_dir() and p.name.startswith("shard-"))]
+        if stray:
+            raise DatagenError(f"merge: output directory {out} is not empty ({stray[0]}, ...)")
+    same_sweep = len({m.get("config_hash") for m in metas}) == 1 and m0.get("config_hash") is not None
+    for split in SPLITS:
+        items = []
+        for p in inputs:
+            sp = p / f"{split}.h5"
+            if not sp.is_file():
+                continue
+            with h5py.File(sp, "r") as f:
+                for name in sorted(k for k in f.keys() if isinstance(f[k], h5py.Group)):
+                    key = int(f[name].attrs.get("sweep_index", -1)) if same_sweep else len(items)
+                    items.append((key, p, name))
+        if same_sweep:
+            items.sort(key=lambda t: t[0])
+            seen = {}
+            for key, p, name in items:
+                if key in seen:
+                    raise DatagenError(f"merge: {split} sweep index {key} is in both {seen[key]} and {p} "
+                                       f"(the same shard twice?)")
+                seen[key] = p
+        tmp = out / f".{split}.h5.{os.getpid()}.tmp"
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = "torchsph-dataset"
+            f.attrs["split"] = split
+            for k, (_, p, name) in enumerate(items):
+                with h5py.File(p / f"{split}.h5", "r") as src:
+                    src.copy(src[name], f, name=f"{k:05d}")
+        fsync_file(tmp)
+        os.replace(tmp, out / f"{split}.h5")
+        fsync_dir(out)
+    base = {k: v for k, v in m0.items() if not k.startswith(("vel_", "acc_", "param_mean", "param_std", "alpha_",
+                                                             "num_trajs", "sequence_length", "num_particles"))}
+    lo = np.min([np.asarray(m["bounds"])[:, 0] for m in metas], axis=0)
+    hi = np.max([np.asarray(m["bounds"])[:, 1] for m in metas], axis=0)
+    base["bounds"] = [[float(a), float(b)] for a, b in zip(lo, hi)]
+    if not same_sweep:
+        base["config_hash"] = None
+        base["name"] = "+".join(str(m.get("name", "")) for m in metas)
+    meta = compute_metadata(out, base)
+    atomic_write_text(out / "metadata.json", json.dumps(meta, indent=2))
+    man = {"format": "torchsph-datagen-manifest", "version": 1, "kind": "merge",
+           "merged_from": [str(p) for p in inputs], "config_hash": base.get("config_hash")}
+    atomic_write_text(out / MANIFEST, json.dumps(man, indent=1))
+    log(f"datagen: merged {len(inputs)} datasets into {out}: " +
+        ", ".join(f"{s} {meta[f'num_trajs_{s}']}" for s in SPLITS))
+    return meta
