@@ -46,7 +46,7 @@ def blocking_factor(pairs_ff: Pairs, alpha2: torch.Tensor, V0: Scalar,
         (N,) B.
     """
     w = pairs_ff.W * _edge(V0, pairs_ff.j, alpha2) * (pairs_ff.i != pairs_ff.j).to(alpha2.dtype)
-    num = scatter_sum(w * alpha2[pairs_ff.j], pairs_ff.i, pairs_ff.n)
+    num = scatter_sum(w * alpha2.index_select(0, pairs_ff.j), pairs_ff.i, pairs_ff.n)
     if not normalise:
         return num
     den = scatter_sum(w, pairs_ff.i, pairs_ff.n)

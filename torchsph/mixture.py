@@ -295,9 +295,9 @@ def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vb
     w = alpha.unsqueeze(-1) * alpha.unsqueeze(-2)  # (N, K, K), symmetric
     dv = v_phase.unsqueeze(-2) - v_phase.unsqueeze(-3)  # (N, K, K, D): v_k − v_l
     u = (w.unsqueeze(-1) * dv).sum(-2)  # (N, K, D)
-    adv = ((u[p.i] + u[p.j]) * p.gradW.unsqueeze(-2)).sum(-1)  # (E, K)
+    adv = ((u.index_select(0, p.i) + u.index_select(0, p.j)) * p.gradW.unsqueeze(-2)).sum(-1)  # (E, K)
     lap_w = (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)  # (E,)
-    diff = (alpha[p.i] - alpha[p.j]) * lap_w.unsqueeze(-1)
+    diff = (alpha.index_select(0, p.i) - alpha.index_select(0, p.j)) * lap_w.unsqueeze(-1)
     scale = (_edge(dt, p.i, alpha) * _edge(V0, p.i, alpha))
     scale = scale.unsqueeze(-1) if scale.dim() > 0 else scale
     cf = _edge(C_f, p.i, alpha)
@@ -315,7 +315,7 @@ def _theta_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor):
                         torch.full_like(O, float("inf")))
     theta = torch.clamp(ratio.min(dim=-1).values, max=1.0)  # (N,)
     theta = torch.clamp(theta, min=0.0)
-    return theta, torch.minimum(theta[p.i], theta[p.j])
+    return theta, torch.minimum(theta.index_select(0, p.i), theta.index_select(0, p.j))
 
 
 def _exclusion_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor, max_iter: int = 20):
@@ -330,7 +330,7 @@ def _exclusion_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor, ma
         bad = ((alpha + dA) < 0).any(dim=-1)
         if not bool(bad.any()):
             break
-        active = active & ~bad[p.i] & ~bad[p.j]
+        active = active & ~bad.index_select(0, p.i) & ~bad.index_select(0, p.j)
     theta = torch.ones_like(alpha[:, 0])
     # θ_i = 0 marks particles that lost at least one pair (diagnostic only).
     lost = scatter_sum((~active).to(alpha.dtype), p.i, p.n) > 0

@@ -47,7 +47,7 @@ class PairOperator:
         g = V0 * ff.gradW
         self.gF = scatter_sum(g, ff.i, N)
         if fb is not None and fb.num_edges:
-            self.gB = scatter_sum(Vb[fb.j].unsqueeze(-1) * fb.gradW, fb.i, N)
+            self.gB = scatter_sum(Vb.index_select(0, fb.j).unsqueeze(-1) * fb.gradW, fb.i, N)
         else:
             self.gB = torch.zeros_like(self.gF)
         self.g = self.gF + self.gB
@@ -100,7 +100,7 @@ class PairOperator:
         fb = self.fb
         if fb is None or fb.num_edges == 0:
             return None
-        return scatter_sum(self.Vb[fb.j] * (vb[fb.j] * fb.gradW).sum(-1), fb.i, self.N)
+        return scatter_sum(self.Vb.index_select(0, fb.j) * (vb.index_select(0, fb.j) * fb.gradW).sum(-1), fb.i, self.N)
 
 
 def volume_ratio(ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None, W0: float) -> torch.Tensor:
@@ -108,7 +108,7 @@ def volume_ratio(ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None
     phi = torch.full((ff.n,), V0 * W0, dtype=ff.W.dtype, device=ff.W.device)
     phi = phi + scatter_sum(V0 * ff.W, ff.i, ff.n)
     if fb is not None and fb.num_edges:
-        phi = phi + scatter_sum(Vb[fb.j] * fb.W, fb.i, ff.n)
+        phi = phi + scatter_sum(Vb.index_select(0, fb.j) * fb.W, fb.i, ff.n)
     return phi
 
 

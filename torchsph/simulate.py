@@ -16,10 +16,11 @@ import torch
 
 from . import methods as _methods  # noqa: F401  (registers the methods)
 from .kernels import cubic_spline
-from .neighbors import NeighborList, default_backend, minimum_image
+from .kernels import cubic_spline_grad
+from .neighbors import default_backend, minimum_image, radius_pairs
 from .pressure import PairOperator, dfsph_factor, volume_ratio
 from .scene import Batch, build_batch
-from .sph import make_pairs, scatter_sum
+from .sph import Pairs, scatter_sum
 
 __all__ = ["Simulator", "Geometry", "simulate", "RunResult"]
 
@@ -71,8 +72,6 @@ class Simulator:
         nb = c0["neighbors"]
         self.backend = default_backend(self.device) if nb["backend"] == "auto" else nb["backend"]
         if batch is None:
-            from .neighbors import radius_pairs
-
             batch = build_batch(configs, device=self.device, dtype=dtype,
                                 pair_fn=lambda x, r, grp: radius_pairs(x, r, grp, backend=self.backend))
         self.batch = batch
@@ -80,8 +79,10 @@ class Simulator:
         self.solver_cfg = c0["solver"]
         b = batch
         periodic = b.periodic if any(b.periodic) else None
-        self.nlist = NeighborList(b.h, skin=nb["skin"] * b.h, backend=self.backend, periodic=periodic,
-                                  box_min=b.box_min if periodic else None, box_max=b.box_max if periodic else None)
+        self._periodic = periodic
+        self.skin = nb["skin"] * b.h
+        self._cand = None
+        self.rebuilds = 0
         self._wrap = (lambda dx: minimum_image(dx, b.periodic, b.box_min, b.box_max)) if periodic else None
         self.W0 = float(cubic_spline(torch.zeros((), dtype=torch.float64), b.h, b.dim))
         self.counts = torch.tensor(b.fluid_counts, device=self.device, dtype=dtype).clamp_min(1)
@@ -96,6 +97,45 @@ class Simulator:
         self.reset_frame_stats()
 
     # ---------------------------------------------------------------- geometry
+    def _candidates(self, x_all: torch.Tensor, s_all: torch.Tensor, N: int):
+        """Fluid–fluid and fluid–boundary candidate pairs within h + skin (Verlet list, DESIGN §3).
+
+        Rebuilt when no list exists or some particle (fluid or moving wall) moved more than
+        skin/2 since the build (one host sync per step); boundary rows are dropped at the build.
+        """
+        c = self._cand
+        if c is not None and self.skin > 0:
+            dx = x_all - c["x_ref"]
+            if self._wrap is not None:
+                dx = self._wrap(dx)
+            if not bool((dx * dx).sum(1).max() > (0.5 * self.skin) ** 2):
+                return c
+        r = self.batch.h + self.skin
+        i, j = radius_pairs(x_all, r, s_all, self.backend, periodic=self._periodic, box_min=self.batch.box_min,
+                            box_max=self.batch.box_max)
+        keep = i < N
+        i, j = i[keep], j[keep]
+        isf = j < N
+        self._cand = c = {"x_ref": x_all.clone(), "ff": (i[isf], j[isf]), "fb": (i[~isf], j[~isf] - N)}
+        self.rebuilds += 1
+        return c
+
+    def _pairs(self, cand, x_i, x_j, N):
+        """Exact pairs |x_ij| < h from a candidate list, with their kernel values (one gather)."""
+        b = self.batch
+        ci, cj = cand
+        x_ij = x_i.index_select(0, ci) - x_j.index_select(0, cj)
+        if self._wrap is not None:
+            x_ij = self._wrap(x_ij)
+        r2 = (x_ij * x_ij).sum(1)
+        if self.skin > 0:
+            keep = torch.nonzero(r2 < b.h * b.h).squeeze(1)  # index_select beats boolean masks (×2-4 on CPU)
+            ci, cj, x_ij, r2 = ci.index_select(0, keep), cj.index_select(0, keep), x_ij.index_select(0, keep), \
+                r2.index_select(0, keep)
+        r = r2.sqrt()
+        return Pairs(i=ci, j=cj, x_ij=x_ij, r=r, W=cubic_spline(r, b.h, b.dim),
+                     gradW=cubic_spline_grad(x_ij, r, b.h, b.dim), n=N, h=b.h)
+
     def geometry(self) -> Geometry:
         """Pairs at x^n, φ, neighbour counts, ρ̄ and the factor (Step 1 items 1, 2 and 6)."""
         b = self.batch
@@ -103,15 +143,14 @@ class Simulator:
         N = f.x.shape[0]
         x_all = torch.cat([f.x, bd.x]) if bd.num else f.x
         s_all = torch.cat([f.scene, bd.scene]) if bd.num else f.scene
-        i, j = self.nlist.update(x_all, s_all)
-        keep = i < N
-        i, j = i[keep], j[keep]
-        isf = j < N
-        ff = make_pairs(i[isf], j[isf], f.x, f.x, N, b.h, b.dim, self._wrap)
-        fb = make_pairs(i[~isf], j[~isf] - N, f.x, bd.x, N, b.h, b.dim, self._wrap) if bd.num else None
+        cand = self._candidates(x_all, s_all, N)
+        ff = self._pairs(cand["ff"], f.x, f.x, N)
+        fb = self._pairs(cand["fb"], f.x, bd.x, N) if bd.num else None
         op = PairOperator(ff, fb, b.V0, bd.volume if bd.num else None)
         phi = volume_ratio(ff, fb, b.V0, bd.volume if bd.num else None, self.W0)
-        nn = torch.bincount(i, minlength=N)
+        nn = torch.bincount(ff.i, minlength=N)
+        if fb is not None:
+            nn = nn + torch.bincount(fb.i, minlength=N)
         rho = torch.einsum("nk,nk->n", f.alpha, b.params["rho0"][f.scene])
         A = dfsph_factor(op, rho, torch.ones_like(rho))
         A_min = 1e-6 * self.A_ref_geom / (rho * b.V0)

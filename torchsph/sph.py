@@ -85,7 +85,7 @@ def scatter_sum(values: torch.Tensor, index: torch.Tensor, n: int) -> torch.Tens
 def _edge_weight(V, p: Pairs):
     """Per-edge source volume from a Python/0-d scalar or a per-source (N_j,) tensor."""
     if isinstance(V, torch.Tensor) and V.dim() > 0:
-        return V[p.j]
+        return V.index_select(0, p.j)
     return V
 
 
@@ -99,7 +99,7 @@ def _col(w, like: torch.Tensor):
 def interpolate(p: Pairs, f_j: torch.Tensor, V_j) -> torch.Tensor:
     """Σ_j V_j f_j W_ij (eq. 2 for values; eq. 15 with f ≡ 1). ``f_j`` is per source (N_j, ...)."""
     w = p.W * _edge_weight(V_j, p)
-    fj = f_j[p.j]
+    fj = f_j.index_select(0, p.j)
     return scatter_sum(fj * _col(w, fj), p.i, p.n)
 
 
@@ -112,7 +112,7 @@ def gradient_diff(p: Pairs, f_i: torch.Tensor, f_j: torch.Tensor, V_j) -> torch.
     Returns:
         (N_i, F, D): ``out[n, a, b] = ∂f_a/∂x_b`` (for a velocity field this is L of PHYSICS §0).
     """
-    dv = f_j[p.j] - f_i[p.i]
+    dv = f_j.index_select(0, p.j) - f_i.index_select(0, p.i)
     g = p.gradW * _col(_edge_weight(V_j, p), p.gradW)
     return scatter_sum(dv.unsqueeze(-1) * g.unsqueeze(-2), p.i, p.n)
 
@@ -120,7 +120,7 @@ def gradient_diff(p: Pairs, f_i: torch.Tensor, f_j: torch.Tensor, V_j) -> torch.
 def divergence_rel(p: Pairs, u_i: torch.Tensor, u_j: torch.Tensor, V_j) -> torch.Tensor:
     """Σ_j V_j (u_i − u_j)·∇W_ij  — the rate Dφ_i/Dt of the volume ratio (= −∇·u). (N_i,)."""
     w = _edge_weight(V_j, p)
-    s = ((u_i[p.i] - u_j[p.j]) * p.gradW).sum(-1)
+    s = ((u_i.index_select(0, p.i) - u_j.index_select(0, p.j)) * p.gradW).sum(-1)
     return scatter_sum(s * w, p.i, p.n)
 
 
@@ -134,7 +134,7 @@ def laplacian_morris(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, edge_w
     if edge_weight is not None:
         w = w * edge_weight
     c = 2.0 * w * (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)
-    dv = v_i[p.i] - v_j[p.j]
+    dv = v_i.index_select(0, p.i) - v_j.index_select(0, p.j)
     return scatter_sum(dv * _col(c, dv), p.i, p.n)
 
 
@@ -148,7 +148,7 @@ def laplacian_monaghan(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, dim:
     w = _edge_weight(V_j, p)
     if edge_weight is not None:
         w = w * edge_weight
-    vx = ((v_i[p.i] - v_j[p.j]) * p.x_ij).sum(-1)
+    vx = ((v_i.index_select(0, p.i) - v_j.index_select(0, p.j)) * p.x_ij).sum(-1)
     c = 2.0 * (dim + 2) * w * vx / (p.r * p.r + ETA2 * p.h * p.h)
     return scatter_sum(c.unsqueeze(-1) * p.gradW, p.i, p.n)
 
@@ -159,6 +159,6 @@ def divergence_symmetric(p: Pairs, s_i: torch.Tensor, s_j: torch.Tensor, V_j) ->
     The momentum-conserving symmetric divergence of eqs. 20/25 (PHYSICS.md §1.2). Pass
     ``s_j = s_i`` gathered on the boundary side for stress mirroring.
     """
-    ssum = s_i[p.i] + s_j[p.j]
+    ssum = s_i.index_select(0, p.i) + s_j.index_select(0, p.j)
     g = p.gradW * _col(_edge_weight(V_j, p), p.gradW)
     return scatter_sum(torch.einsum("eab,eb->ea", ssum, g), p.i, p.n)

@@ -266,7 +266,7 @@ def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.T
         if pairs_fb is not None and pairs_fb.num_edges > 0:
             if Vb is None:
                 raise ValueError("stress_divergence: Vb is required with boundary pairs")
-            w = pairs_fb.gradW * (Vb[pairs_fb.j].unsqueeze(-1)
+            w = pairs_fb.gradW * (Vb.index_select(0, pairs_fb.j).unsqueeze(-1)
                                   if isinstance(Vb, torch.Tensor) and Vb.dim() > 0 else Vb)
             gb = scatter_sum(w, pairs_fb.i, pairs_fb.n)  # Σ_b V_b ∇W_ib, (N, D)
             out = out + 2.0 * torch.einsum("nab,nb->na", sigma, gb)
@@ -314,7 +314,7 @@ def velocity_gradient(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v: torch.Tenso
         return L
 
     def _G(p: Pairs, V) -> torch.Tensor:
-        w = V[p.j] if isinstance(V, torch.Tensor) and V.dim() > 0 else V
+        w = V.index_select(0, p.j) if isinstance(V, torch.Tensor) and V.dim() > 0 else V
         g = p.gradW * (w.unsqueeze(-1) if isinstance(w, torch.Tensor) and w.dim() > 0 else w)
         return scatter_sum((-p.x_ij).unsqueeze(-1) * g.unsqueeze(-2), p.i, p.n)
 

@@ -32,7 +32,7 @@ def particle_viscosity(model: str, eta: torch.Tensor, shear_rate: torch.Tensor |
 
 def pair_viscosity(p: Pairs, mu_i: torch.Tensor, mu_j: torch.Tensor) -> torch.Tensor:
     """μ_ij = (μ_i + μ_j)/2 per edge (symmetric, so pair forces stay antisymmetric)."""
-    return 0.5 * (mu_i[p.i] + mu_j[p.j])
+    return 0.5 * (mu_i.index_select(0, p.i) + mu_j.index_select(0, p.j))
 
 
 def explicit_viscosity_accel(ff: Pairs, fb: Pairs | None, v: torch.Tensor, vb: torch.Tensor | None,
@@ -52,7 +52,7 @@ def explicit_viscosity_accel(ff: Pairs, fb: Pairs | None, v: torch.Tensor, vb: t
     else:
         raise ValueError(f"visc_operator {operator!r}: allowed monaghan, morris")
     if fb is not None and fb.num_edges and wall_bc == "noslip":
-        mu_fb = mu[fb.i]
+        mu_fb = mu.index_select(0, fb.i)
         if operator == "monaghan":
             lap = lap + laplacian_monaghan(fb, v, vb, Vb, dim, edge_weight=mu_fb)
         else:

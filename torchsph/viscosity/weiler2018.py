@@ -74,21 +74,21 @@ def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, 
     """
     N, D = v_star.shape
     c = 2.0 * (dim + 2) if operator == "monaghan" else 2.0
-    kf = c * V0 * V0 * 0.5 * (mu[ff.i] + mu[ff.j]) * _edge_coeff(ff)  # (E,)
+    kf = c * V0 * V0 * 0.5 * (mu.index_select(0, ff.i) + mu.index_select(0, ff.j)) * _edge_coeff(ff)  # (E,)
     use_wall = fb is not None and fb.num_edges and wall_bc == "noslip"
     if use_wall:
-        kb = c * V0 * Vb[fb.j] * mu[fb.i] * _edge_coeff(fb)
+        kb = c * V0 * Vb.index_select(0, fb.j) * mu.index_select(0, fb.i) * _edge_coeff(fb)
     m = rho * V0
 
     def A(v):
-        Kv = scatter_sum(_apply_B(ff, kf, v[ff.i] - v[ff.j], operator), ff.i, N)
+        Kv = scatter_sum(_apply_B(ff, kf, v.index_select(0, ff.i) - v.index_select(0, ff.j), operator), ff.i, N)
         if use_wall:
-            Kv = Kv + scatter_sum(_apply_B(fb, kb, v[fb.i], operator), fb.i, N)
+            Kv = Kv + scatter_sum(_apply_B(fb, kb, v.index_select(0, fb.i), operator), fb.i, N)
         return m.unsqueeze(1) * v - dt * Kv
 
     b = m.unsqueeze(1) * v_star
     if use_wall:
-        b = b - dt * scatter_sum(_apply_B(fb, kb, vb[fb.j], operator), fb.i, N)
+        b = b - dt * scatter_sum(_apply_B(fb, kb, vb.index_select(0, fb.j), operator), fb.i, N)
     # block-Jacobi preconditioner: P_i = m_i I − dt (Σ_j k_ij B_ij + Σ_b k_ib B_ib)
     P = m.view(-1, 1, 1) * torch.eye(D, dtype=v_star.dtype, device=v_star.device) - \
         dt * scatter_sum(_block(ff, kf, operator, D), ff.i, N)
