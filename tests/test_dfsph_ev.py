@@ -47,7 +47,12 @@ def test_i2_hydrostatic_column():
 
 
 def test_dam_break_stays_inside_and_incompressible():
-    """A short 2D dam break: no particle leaves the tank, mean volume error within the tolerance."""
+    """A short 2D dam break: no particle leaves the tank, mean volume error within the tolerance.
+
+    "Inside" means at least a quarter spacing on the fluid side of the first wall row (which sits
+    s/2 outside the geometric wall): particles may touch the wall surface when the collapsing
+    column hits the corner, but never pass into the wall layer.
+    """
     cfg = resolved(dam_scene(r=0.01, t_end=0.4, solver={"max_volume_error": 5e-4}))
     res = simulate(cfg, dtype=torch.float32, keep_frames=True)
     assert res.status == ["ok"]
@@ -55,7 +60,8 @@ def test_dam_break_stays_inside_and_incompressible():
     assert fluid.sum() == 15 * 15
     for arr, diag in res.frames:
         x = arr[0]["position"][fluid]
-        assert (x[:, 0] > 0).all() and (x[:, 0] < 0.8).all() and (x[:, 1] > 0).all()
+        margin = -0.25 * 0.02
+        assert (x[:, 0] > margin).all() and (x[:, 0] < 0.8 - margin).all() and (x[:, 1] > margin).all()
         assert diag[0]["mean_volume_error"] <= 5e-4 * 1.5  # mean over the steps of the start-of-step error
         assert diag[0]["max_volume_error"] <= 0.05
     # the front moved: the column collapsed

@@ -134,3 +134,16 @@ def test_u4_laplacians_of_quadratic_shear(dim, morris_ref, monaghan_ref):
     assert abs(mo - morris_ref) < 1e-3
     assert abs(mn - monaghan_ref) < 1e-3
     assert abs(mo - 2.0) / 2.0 < 0.03
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_fused_kernel_matches_separate(dim):
+    from torchsph.kernels import cubic_spline_and_grad
+
+    g = torch.Generator().manual_seed(7)
+    x = (torch.rand(500, dim, generator=g, dtype=torch.float64) * 2 - 1) * H / math.sqrt(dim)
+    x[0] = 0.0
+    r = x.norm(dim=1)
+    W, gW = cubic_spline_and_grad(x, r, H, dim)
+    torch.testing.assert_close(W, cubic_spline(r, H, dim), rtol=1e-13, atol=1e-13)
+    torch.testing.assert_close(gW, cubic_spline_grad(x, r, H, dim), rtol=1e-13, atol=1e-13)

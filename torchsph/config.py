@@ -52,7 +52,8 @@ def _num(lo=None, hi=None, default=None, lo_open=False, desc="", kind="float", r
 SOLVER = {
     "max_volume_error": _num(1e-7, 0.1, 5e-4, desc="incompressibility tolerance: mean (φ−1)+ (η_inc)"),
     "max_divergence_error": _num(1e-7, 1.0, 1e-3, desc="divergence tolerance: mean (dt Dφ/Dt)+ (η_div)"),
-    "min_iterations": _num(0, 1000, 2, kind="int", desc="minimum Jacobi iterations per pass"),
+    "min_iterations": _num(0, 1000, 2, kind="int", desc="minimum Jacobi iterations of the incompressibility pass"),
+    "min_iterations_div": _num(0, 1000, 1, kind="int", desc="minimum Jacobi iterations of the divergence pass (PHYSICS Step 2: ℓ ≥ 1)"),
     "max_iterations": _num(1, 100000, 100, kind="int", desc="maximum Jacobi iterations per pass"),
     "warm_start": F("bool", False, desc="start each pass from 0.5 x the previous step's pressure"),
     "divergence_solve": F("bool", True, desc="run the divergence-free pass (Step 2)"),

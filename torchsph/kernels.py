@@ -16,7 +16,7 @@ import math
 
 import torch
 
-__all__ = ["cubic_spline", "cubic_spline_grad", "cubic_spline_dw", "kernel_norm"]
+__all__ = ["cubic_spline", "cubic_spline_grad", "cubic_spline_dw", "cubic_spline_and_grad", "kernel_norm"]
 
 
 def kernel_norm(h: float, dim: int) -> float:
@@ -76,3 +76,20 @@ def cubic_spline_grad(x_ij: torch.Tensor, r: torch.Tensor, h: float, dim: int) -
     safe = torch.where(r > 0, r, torch.ones_like(r))
     scale = torch.where(r > 0, dw / safe, torch.zeros_like(r))
     return scale.unsqueeze(-1) * x_ij
+
+
+def cubic_spline_and_grad(x_ij: torch.Tensor, r: torch.Tensor, h: float, dim: int):
+    """W and ∇W of eq. 1 in one pass (shares q and the branch masks; the per-step hot path).
+
+    Same values as :func:`cubic_spline` and :func:`cubic_spline_grad`; r must be < h.
+    """
+    lam = kernel_norm(h, dim)
+    q = r * (1.0 / h)
+    inner = q <= 0.5
+    om = 1.0 - q
+    om2 = om * om
+    q2 = q * q
+    w = torch.where(inner, 6.0 * (q2 * q - q2) + 1.0, 2.0 * om2 * om) * lam
+    dw = torch.where(inner, 6.0 * (3.0 * q2 - 2.0 * q), -6.0 * om2) * (lam / h)
+    scale = torch.where(r > 0, dw / torch.where(r > 0, r, torch.ones_like(r)), torch.zeros_like(r))
+    return w, scale.unsqueeze(-1) * x_ij

@@ -70,7 +70,7 @@ def divergence_free_solve(sim, g, v: torch.Tensor, rho, zeta, dt: float):
     p_init = 0.5 * sim.batch.fluid.pressure_div if sc["warm_start"] else None
     _, a, P, info = pressure.solve_divergence(
         g.op, v, sim.batch.boundary.v, dt, g.A, rho, zeta, g.n_neighbors, sc["n_min"], g.scene,
-        sim.num_scenes, g.counts, sc["max_divergence_error"], sc["min_iterations"], sc["max_iterations"],
+        sim.num_scenes, g.counts, sc["max_divergence_error"], sc["min_iterations_div"], sc["max_iterations"],
         p_init=p_init, phi=g.phi, mode=sc["div_pass"], A_min=g.A_min)
     sim.batch.fluid.pressure_div = P
     return a, info

@@ -16,7 +16,7 @@ import torch
 
 from . import methods as _methods  # noqa: F401  (registers the methods)
 from .kernels import cubic_spline
-from .kernels import cubic_spline_grad
+from .kernels import cubic_spline_and_grad, cubic_spline_grad
 from .neighbors import default_backend, minimum_image, radius_pairs
 from .pressure import PairOperator, dfsph_factor, volume_ratio
 from .scene import Batch, build_batch
@@ -133,8 +133,8 @@ class Simulator:
             ci, cj, x_ij, r2 = ci.index_select(0, keep), cj.index_select(0, keep), x_ij.index_select(0, keep), \
                 r2.index_select(0, keep)
         r = r2.sqrt()
-        return Pairs(i=ci, j=cj, x_ij=x_ij, r=r, W=cubic_spline(r, b.h, b.dim),
-                     gradW=cubic_spline_grad(x_ij, r, b.h, b.dim), n=N, h=b.h)
+        W, gradW = cubic_spline_and_grad(x_ij, r, b.h, b.dim)
+        return Pairs(i=ci, j=cj, x_ij=x_ij, r=r, W=W, gradW=gradW, n=N, h=b.h)
 
     def geometry(self) -> Geometry:
         """Pairs at x^n, φ, neighbour counts, ρ̄ and the factor (Step 1 items 1, 2 and 6)."""
@@ -376,7 +376,7 @@ class Simulator:
 
 def _lattice_factor(s: float, h: float, dim: int, V0: float) -> float:
     """Σ_j V0² |∇W_ij|² for an interior lattice particle (|g_i| = 0 there)."""
-    from .kernels import cubic_spline_grad
+    from .kernels import cubic_spline_and_grad, cubic_spline_grad
 
     n = int(math.ceil(h / s)) + 1
     ax = np.arange(-n, n + 1) * s

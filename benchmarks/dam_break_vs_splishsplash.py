@@ -1,0 +1,432 @@
+"""2D dam break: torchsph ``dfsph_ev`` (1 scene and a batch) against SPlisHSPlasH's DFSPH.
+
+The same scene on both sides: tank 1.6 m x 1.0 m, water column 0.6 m x 0.6 m in the lower
+left corner (74 x 74 = 5476 fluid particles on both sides), particle radius r = 0.004 m
+(spacing 2r, support 4r), fixed dt = 0.5 ms, density solve to a mean error of 0.05 %
+(torchsph ``max_volume_error = 5e-4``, SPlisHSPlasH ``maxError = 0.05`` %), divergence solve
+0.1 %, min 2 / max 100 iterations, Akinci 2012 boundary particles, viscosity 0.01 Pa s
+(ν = 1e-5 m²/s: torchsph explicit Laplacian, SPlisHSPlasH "Standard" with ν).
+
+Both start at t = 0 (the column at rest, then collapsing); each side runs ``--warmup`` steps
+untimed and then ``--steps`` timed steps. Figures: fluid particles, s/step, particle-steps/s
+(**fluid particles only**, as SPlisHSPlasH counts them; the boundary counts are reported
+separately), mean pressure / divergence iterations of the timed steps, and the surge-front
+position x_max (and column height y_max) of the fluid at the end, as a check that both
+sides simulate the same flow.
+
+SPlisHSPlasH runs in a subprocess of its own venv (``--sph-venv``, created with
+``python3 -m venv`` and ``pip install pysplishsplash`` when missing, reused otherwise), with
+``LD_PRELOAD`` of the libGLdispatch / libGLX it bundles in ``pysplishsplash.libs`` (without it
+the import segfaults here), ``OMP_NUM_THREADS = --threads``; its libraries never meet torch's.
+Its stepping is timed inside that process from a per-step callback (``base.setTimeStepCB``),
+so scene loading, boundary sampling and the first ``--warmup`` steps are excluded. If it
+cannot be installed or run, one line says why (JSON ``splishsplash_error``) and the torchsph
+figures are still reported.
+
+``OMP_WAIT_POLICY`` defaults to PASSIVE for both sides (``--omp-wait-policy``, '' leaves the
+environment alone): on this shared 2-core machine busy-waiting OpenMP threads make 2-thread
+runs of either solver 5-50x slower whenever another process is running.
+
+    python benchmarks/dam_break_vs_splishsplash.py [--steps 200] [--warmup 20] [--batch 8]
+        [--threads T] [--torchsph-boundary akinci|lattice] [--skin 0.0] [--sph-venv DIR]
+        [--no-splishsplash] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Scene constants shared by both sides.
+R = 0.004
+DT = 0.0005
+TANK = (1.6, 1.0)
+COLUMN = (0.6, 0.6)
+RHO0 = 1000.0
+ETA = 0.01  # Pa s
+MAX_ERROR_PCT = 0.05  # mean density error, percent
+MAX_ERROR_V_PCT = 0.1  # divergence error, percent
+
+
+def torchsph_scene(boundary: str, skin: float, name: str = "00000") -> dict:
+    box = {"shape": "box", "min": [0.0, 0.0], "max": list(TANK), "open_top": True}
+    if boundary == "akinci":
+        box["volume"] = "akinci"
+    return {
+        "name": name,
+        "dim": 2,
+        "method": "dfsph_ev",
+        "particle_radius": R,
+        "dt": DT,
+        "t_end": 1.0,
+        "frame_dt": 0.01,
+        "domain": {"min": [-0.1, -0.1], "max": [1.7, 1.6]},
+        "solver": {"max_volume_error": MAX_ERROR_PCT / 100.0, "max_divergence_error": MAX_ERROR_V_PCT / 100.0,
+                   "min_iterations": 2, "max_iterations": 100},
+        "neighbors": {"skin": skin},
+        "phases": [{"name": "water", "density": RHO0, "viscosity": ETA}],
+        "viscosity": ETA,
+        "boundaries": [box],
+        "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": list(COLUMN)}],
+    }
+
+
+# ------------------------------------------------------------------------------------ torchsph
+def run_torchsph(num_scenes: int, args) -> dict:
+    import torch
+    from torchsph.api import Simulator, load_config
+
+    base = torchsph_scene(args.torchsph_boundary, args.skin)
+    raw = {"scenes": [dict(base, name=f"{k:05d}") for k in range(num_scenes)]} if num_scenes > 1 else base
+    configs = load_config(raw)
+    t0 = time.perf_counter()
+    sim = Simulator(configs, device=args.device, dtype=torch.float32)
+    init_s = time.perf_counter() - t0
+    b = sim.batch
+
+    def sync():
+        if sim.device.type == "cuda":
+            torch.cuda.synchronize()
+
+    for _ in range(args.warmup):
+        sim.step(DT)
+    sync()
+    p_it = torch.zeros(sim.num_scenes, dtype=torch.float64, device=sim.device)
+    d_it = torch.zeros_like(p_it)
+    p_max = torch.zeros_like(p_it)
+    t0 = time.perf_counter()
+    for _ in range(args.steps):
+        info = sim.step(DT)
+        p_it += info.inc.iterations.double()
+        p_max = torch.maximum(p_max, info.inc.iterations.double())
+        if info.div is not None:
+            d_it += info.div.iterations.double()
+    sync()
+    seconds = time.perf_counter() - t0
+    nf = int(sum(b.fluid_counts))
+    nb = int(sum(b.boundary_counts))
+    x0 = b.fluid.x[: b.fluid_counts[0]].detach().cpu()
+    status = sim.status()
+    return {
+        "scenes": sim.num_scenes,
+        "fluid_particles": nf,
+        "boundary_particles": nb,
+        "steps": args.steps,
+        "seconds": seconds,
+        "s_per_step": seconds / args.steps,
+        "psps": nf * args.steps / seconds,
+        "psps_incl_boundary": (nf + nb) * args.steps / seconds,
+        "pressure_iterations": float(p_it.mean()) / args.steps,
+        "pressure_iterations_max": float(p_max.max()),
+        "divergence_iterations": float(d_it.mean()) / args.steps,
+        "x_max": float(x0[:, 0].max()),
+        "y_max": float(x0[:, 1].max()),
+        "t_end": (args.warmup + args.steps) * DT,
+        "init_s": init_s,
+        "neighbor_rebuilds": _rebuilds(sim),
+        "status": status[0] if len(set(status)) == 1 else status,
+    }
+
+
+def _rebuilds(sim) -> int:
+    """Neighbour-list builds so far (-1 if this torchsph version does not count them)."""
+    for obj in (sim, getattr(sim, "nlist", None)):
+        n = getattr(obj, "rebuilds", None)
+        if isinstance(n, int):
+            return n
+    return -1
+
+
+# ------------------------------------------------------------------------------- SPlisHSPlasH
+def _box_obj(lo, hi) -> str:
+    """An axis-aligned box (z from -0.5 to 0.5) as OBJ; SPlisHSPlasH's 2D sampling cuts it at z = 0."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    v = [(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0), (x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)]
+    f = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5),
+         (4, 8, 7), (4, 7, 3), (1, 5, 8), (1, 8, 4), (2, 3, 7), (2, 7, 6)]
+    return "".join(f"v {a} {b} {c}\n" for a, b, c in v) + "".join(f"f {a} {b} {c}\n" for a, b, c in f)
+
+
+def splishsplash_scene(obj_path: str) -> dict:
+    """The dam break as a SPlisHSPlasH scene: DFSPH, fixed dt, Akinci boundary, 2D cubic kernel."""
+    return {
+        "Configuration": {
+            "pause": False,
+            "sim2D": True,
+            "particleRadius": R,
+            "timeStepSize": DT,
+            "cflMethod": 0,  # fixed time step
+            "simulationMethod": 4,  # DFSPH
+            "boundaryHandlingMethod": 0,  # Akinci et al. 2012 particles
+            "kernel": 0, "gradKernel": 0,  # 2D cubic spline
+            "gravitation": [0.0, -9.81, 0.0],
+            "density0": RHO0,
+            "maxIterations": 100,
+            "maxError": MAX_ERROR_PCT,
+            "maxIterationsV": 100,
+            "maxErrorV": MAX_ERROR_V_PCT,
+            "enableDivergenceSolver": True,
+            "enablePartioExport": False,
+            "enableVTKExport": False,
+        },
+        "Materials": [{"id": "Fluid", "density0": RHO0, "viscosityMethod": 1, "viscosity": ETA / RHO0,
+                       "surfaceTensionMethod": 0, "vorticityMethod": 0}],
+        "RigidBodies": [{"geometryFile": obj_path, "translation": [0, 0, 0], "scale": [1, 1, 1],
+                         "isDynamic": False, "isWall": True}],
+        # start + 2r .. : 74 x 74 particles from 0.008 to 0.592, as torchsph places them
+        "FluidBlocks": [{"id": "Fluid", "denseMode": 0, "start": [0.0, 0.0, -0.5], "end": [COLUMN[0], COLUMN[1], 0.5]}],
+    }
+
+
+# Runs inside the SPlisHSPlasH venv; prints one JSON line prefixed with RESULT.
+_SPH_WORKER = r'''
+import json, sys, time
+import numpy as np
+import pysplishsplash as sph
+
+scene, outdir, warmup, steps, dt = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5])
+base = sph.Exec.SimulatorBase()
+base.init(useGui=False, outputDir=outdir, sceneFile=scene, initialPause=False, useCache=False,
+          stopAt=(warmup + steps - 0.5) * dt)
+stamps, its, itsv = [], [], []
+
+def cb():
+    stamps.append(time.perf_counter())
+    ts = sph.Simulation.getCurrent().getTimeStep()
+    its.append(ts.getValueInt(sph.TimeStepDFSPH.SOLVER_ITERATIONS))
+    itsv.append(ts.getValueInt(sph.TimeStepDFSPH.SOLVER_ITERATIONS_V))
+
+base.setTimeStepCB(cb)
+t0 = time.perf_counter()
+base.initSimulation()
+base.setValueFloat(base.STOP_AT, (warmup + steps - 0.5) * dt)
+t1 = time.perf_counter()
+base.runSimulation()
+sim = sph.Simulation.getCurrent()
+fm = sim.getFluidModel(0)
+n = fm.numActiveParticles()
+x = np.array(fm.getFieldBuffer("position"), copy=True)[:n]
+nb = sum(sim.getBoundaryModel(k).numberOfParticles() for k in range(sim.numberOfBoundaryModels()))
+done = len(stamps)
+w = min(warmup, done - 1)
+start = stamps[w - 1] if w > 0 else t1
+timed = done - w
+sec = stamps[-1] - start
+res = {"fluid_particles": int(n), "boundary_particles": int(nb), "steps": timed, "seconds": sec,
+       "s_per_step": sec / timed, "psps": n * timed / sec, "psps_incl_boundary": (n + nb) * timed / sec,
+       "pressure_iterations": float(np.mean(its[w:])), "pressure_iterations_max": int(max(its[w:])),
+       "divergence_iterations": float(np.mean(itsv[w:])),
+       "pressure_iterations_first_steps": its[:10],
+       "x_max": float(x[:, 0].max()), "y_max": float(x[:, 1].max()), "x_min": float(x[:, 0].min()),
+       "t_end": float(sph.TimeManager.getCurrent().getTime()), "init_s": t1 - t0,
+       "warmup_s": start - t1, "finite": bool(np.isfinite(x).all())}
+print("RESULT " + json.dumps(res), flush=True)
+base.cleanup()
+'''
+
+
+def _sph_env(venv: Path, threads: int, wait_policy: str):
+    libs = sorted(glob.glob(str(venv / "lib" / "python*" / "site-packages" / "pysplishsplash.libs")))
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    env["OMP_NUM_THREADS"] = str(threads)
+    if wait_policy:
+        env["OMP_WAIT_POLICY"] = wait_policy
+    pre = []
+    if libs:
+        for pat in ("libGLdispatch*.so*", "libGLX*.so*"):
+            pre += sorted(glob.glob(os.path.join(libs[0], pat)))
+    if pre:
+        env["LD_PRELOAD"] = ":".join(pre + ([env["LD_PRELOAD"]] if env.get("LD_PRELOAD") else []))
+    return env, pre
+
+
+def _signal_text(rc: int) -> str:
+    if rc < 0:
+        import signal
+        try:
+            return f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"killed by signal {-rc}"
+    return f"exit status {rc}"
+
+
+def ensure_sph_venv(venv: Path, python: str, env) -> None:
+    py = venv / "bin" / "python"
+    if not py.exists():
+        print(f"[splishsplash] creating {venv} and installing pysplishsplash (one time) ...", flush=True)
+        r = subprocess.run([python, "-m", "venv", str(venv)], capture_output=True, text=True)
+        if r.returncode != 0:
+            tail = (r.stderr or r.stdout).strip().splitlines()
+            raise RuntimeError(f"{python} -m venv {venv} failed: {tail[-1] if tail else _signal_text(r.returncode)}")
+    chk = subprocess.run([str(py), "-c", "import importlib.util as u; print(u.find_spec('pysplishsplash') is not None)"],
+                         capture_output=True, text=True)
+    if chk.stdout.strip() != "True":
+        r = subprocess.run([str(py), "-m", "pip", "install", "-q", "pysplishsplash"], capture_output=True, text=True)
+        if r.returncode != 0:
+            tail = (r.stderr or r.stdout).strip().splitlines()
+            raise RuntimeError(f"pip install pysplishsplash failed: {tail[-1] if tail else r.returncode}")
+
+
+def run_splishsplash(args) -> dict:
+    venv = Path(args.sph_venv)
+    env, pre = _sph_env(venv, args.threads, args.omp_wait_policy)
+    ensure_sph_venv(venv, args.sph_python, env)
+    env, pre = _sph_env(venv, args.threads, args.omp_wait_policy)  # the libs exist now
+    with tempfile.TemporaryDirectory(prefix="sph_dambreak_") as tmp:
+        obj = os.path.join(tmp, "tank.obj")
+        Path(obj).write_text(_box_obj((0.0, 0.0, -0.5), (TANK[0], TANK[1], 0.5)))
+        scene = os.path.join(tmp, "dam_break_2d.json")
+        Path(scene).write_text(json.dumps(splishsplash_scene(obj), indent=1))
+        worker = os.path.join(tmp, "worker.py")
+        Path(worker).write_text(_SPH_WORKER)
+        cmd = [str(venv / "bin" / "python"), worker, scene, os.path.join(tmp, "out"), str(args.warmup),
+               str(args.steps), repr(DT)]
+        try:
+            r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.sph_timeout, cwd=tmp)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"SPlisHSPlasH ran past --sph-timeout {args.sph_timeout} s")
+    line = [s for s in r.stdout.splitlines() if s.startswith("RESULT ")]
+    if r.returncode != 0 or not line:
+        hint = "" if pre else " (no pysplishsplash.libs/libGL* found to LD_PRELOAD)"
+        tail = [s for s in (r.stderr + r.stdout).strip().splitlines() if s.strip()][-1:]
+        raise RuntimeError(f"SPlisHSPlasH worker {_signal_text(r.returncode)}{hint}"
+                           + (f": {tail[0][:200]}" if tail else ""))
+    res = json.loads(line[-1][len("RESULT "):])
+    res["ld_preload"] = [os.path.basename(p) for p in pre]
+    ver = [s for s in r.stdout.splitlines() if "SPlisHSPlasH version" in s]
+    if ver:
+        res["version"] = ver[0].split(":")[-1].strip()
+    return res
+
+
+# ------------------------------------------------------------------------------------- report
+def _fmt_table(rows) -> str:
+    hdr = ["solver", "fluid", "bnd", "steps", "ms/step", "M psps", "vs SPlisH", "p-iter", "div-iter", "x_max", "y_max"]
+    out = [hdr]
+    for r in rows:
+        out.append([r["label"], str(r["fluid_particles"]), str(r["boundary_particles"]), str(r["steps"]),
+                    f"{1e3 * r['s_per_step']:.2f}", f"{r['psps'] / 1e6:.3f}",
+                    "-" if r.get("ratio") is None else f"{r['ratio']:.3f}",
+                    f"{r['pressure_iterations']:.2f}", f"{r['divergence_iterations']:.2f}",
+                    f"{r['x_max']:.3f}", f"{r['y_max']:.3f}"])
+    w = [max(len(row[k]) for row in out) for k in range(len(hdr))]
+    lines = ["  ".join(c.rjust(w[k]) if k else c.ljust(w[k]) for k, c in enumerate(row)) for row in out]
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=200, help="timed steps per run (default 200)")
+    ap.add_argument("--warmup", type=int, default=20, help="untimed steps from t = 0 first (default 20)")
+    ap.add_argument("--batch", type=int, default=8, help="scenes in the torchsph batch run (default 8; 0 skips)")
+    ap.add_argument("--threads", type=int, default=os.cpu_count(), help="torch / OpenMP threads (default: all cores)")
+    ap.add_argument("--device", default="cpu", help="torchsph device (SPlisHSPlasH is CPU only)")
+    ap.add_argument("--torchsph-boundary", choices=("akinci", "lattice"), default="akinci",
+                    help="torchsph wall volumes: Akinci psi = 1/sum W (default, as SPlisHSPlasH) or lattice V_b = V0")
+    ap.add_argument("--skin", type=float, default=0.0,
+                    help="torchsph neighbors.skin (Verlet skin / h; 0 = rebuild every step, the config default)")
+    ap.add_argument("--sph-venv", default="/tmp/sph_venv", help="venv for pysplishsplash (created when missing)")
+    ap.add_argument("--sph-python", default="python3", help="interpreter that creates --sph-venv")
+    ap.add_argument("--sph-timeout", type=float, default=600.0, help="seconds allowed for the SPlisHSPlasH run")
+    ap.add_argument("--no-splishsplash", action="store_true", help="torchsph figures only")
+    ap.add_argument("--omp-wait-policy", default="PASSIVE",
+                    help="OMP_WAIT_POLICY for both solvers (default PASSIVE; '' leaves the environment as is)")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures as one JSON object")
+    args = ap.parse_args(argv)
+    if args.steps < 1 or args.warmup < 0 or args.batch < 0 or args.threads < 1:
+        ap.error("need --steps >= 1, --warmup >= 0, --batch >= 0, --threads >= 1")
+
+    if args.omp_wait_policy:
+        os.environ["OMP_WAIT_POLICY"] = args.omp_wait_policy  # before torch (and its OpenMP) loads
+    sys.path.insert(0, str(ROOT))
+    import warnings
+
+    import torch
+
+    warnings.filterwarnings("ignore", message="Sparse (CSR tensor support|invariant checks)")
+    torch.set_num_threads(args.threads)
+    load0 = os.getloadavg()
+
+    result = {"dt": DT, "steps": args.steps, "warmup": args.warmup, "threads": args.threads,
+              "device": args.device, "torchsph_boundary": args.torchsph_boundary, "skin": args.skin,
+              "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""), "psps_counts": "fluid particles only",
+              "scene": {"tank": list(TANK), "column": list(COLUMN), "particle_radius": R, "max_error_pct": MAX_ERROR_PCT,
+                        "max_error_v_pct": MAX_ERROR_V_PCT, "viscosity_Pa_s": ETA},
+              "torch_version": torch.__version__}
+    rows = []
+
+    # SPlisHSPlasH first (short), then torchsph.
+    sph = None
+    if args.no_splishsplash:
+        result["splishsplash_error"] = "skipped (--no-splishsplash)"
+    else:
+        try:
+            sph = run_splishsplash(args)
+        except Exception as exc:  # noqa: BLE001 - any failure is reported in one line
+            result["splishsplash_error"] = str(exc)
+            print(f"SPlisHSPlasH not measured: {exc}", flush=True)
+    ts1 = run_torchsph(1, args)
+    tsb = run_torchsph(args.batch, args) if args.batch > 0 else None
+
+    ref = sph["psps"] if sph else None
+    ts1["label"] = "torchsph dfsph_ev x1"
+    rows.append(ts1)
+    if tsb:
+        tsb["label"] = f"torchsph dfsph_ev x{args.batch}"
+        rows.append(tsb)
+    if sph:
+        sph["label"] = "SPlisHSPlasH DFSPH x1"
+        rows.append(sph)
+    for r in rows:
+        r["ratio"] = r["psps"] / ref if ref else None
+
+    result.update({
+        "num_fluid_particles": ts1["fluid_particles"],
+        "torchsph_psps": ts1["psps"],
+        "torchsph_batch8_psps": tsb["psps"] if tsb else None,
+        "batch": args.batch,
+        "splishsplash_psps": ref,
+        "ratio": ts1["ratio"],
+        "ratio_batch8": tsb["ratio"] if tsb else None,
+        "torchsph": {k: v for k, v in ts1.items() if k != "label"},
+        "torchsph_batch": {k: v for k, v in tsb.items() if k != "label"} if tsb else None,
+        "splishsplash": {k: v for k, v in sph.items() if k != "label"} if sph else None,
+        "loadavg_before": list(load0),
+        "loadavg_after": list(os.getloadavg()),
+    })
+
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2))
+    t_end = (args.warmup + args.steps) * DT
+    print(f"2D dam break, {ts1['fluid_particles']} fluid particles per scene, r = {R}, dt = {DT * 1e3:g} ms, "
+          f"{args.warmup} warm-up + {args.steps} timed steps (t_end = {t_end:.3f} s), threads = {args.threads}, "
+          f"OMP_WAIT_POLICY = {result['omp_wait_policy'] or '(unset)'}, torchsph walls: {args.torchsph_boundary}, "
+          f"skin = {args.skin}")
+    print(_fmt_table(rows))
+    print("psps = fluid particles x steps / s (boundary particles not counted); x_max / y_max: fluid front and "
+          "height of scene 0 at t_end")
+    if sph:
+        print(f"SPlisHSPlasH {sph.get('version', '?')}: pressure iterations of the first steps "
+              f"{sph['pressure_iterations_first_steps']}; setup + boundary sampling + warm-up "
+              f"{sph['init_s'] + sph['warmup_s']:.2f} s (not timed)")
+    else:
+        print(f"SPlisHSPlasH: {result['splishsplash_error']}")
+    if ts1["status"] != "ok" or (tsb and tsb["status"] != "ok"):
+        print(f"torchsph status: x1 {ts1['status']}" + (f", x{args.batch} {tsb['status']}" if tsb else ""))
+    print(f"load average before/after: {load0[0]:.2f} / {result['loadavg_after'][0]:.2f} "
+          f"(other processes share the {os.cpu_count()} cores: timings vary run to run)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
