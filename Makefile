@@ -19,9 +19,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The main job on its embedded default: a 2D dam break -> HDF5 -> GIF + PNG.
+# The main job on its embedded default (about 10 minutes on 2 CPU cores): solve a paper scene with
+# the paper's method -> generate the smoke alpha-sweep -> train the smoke surrogate -> evaluate it
+# against the solver -> runs/demo/report.md (metrics table and plots).
 demo: $(STAMP)
-	$(BIN)/torchsph demo --out runs/demo
+	$(BIN)/surrogate pipeline --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -172,6 +172,11 @@ def _own_command(argv: list[str]) -> int:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
+    argv0 = sys.argv[1:] if argv is None else argv
+    if argv0 and argv0[0] == "pipeline":
+        from .pipeline import main as pipeline_main
+
+        return pipeline_main(argv0[1:])
     cli_args = None if argv is None else list(argv)   # None: LightningCLI reads sys.argv
     argv = sys.argv[1:] if argv is None else list(argv)
     try:

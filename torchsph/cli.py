@@ -32,6 +32,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set t_end=0.5 --set material.C_d0=0.3 (repeatable)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's choice; 1 is often fastest on a busy machine)")
     d = sub.add_parser("render", help="draw a trajectory: PNG of a frame, GIF/MP4 of the run")
     d.add_argument("trajectory")
     d.add_argument("--out", required=True, help=".png, .gif or .mp4")
@@ -44,7 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("trajectory")
     e.add_argument("--vtk", required=True, metavar="DIR", help="output folder (.vtp per frame + .pvd)")
     e.add_argument("--scene", default=None)
-    m = sub.add_parser("demo", help="the main job on its embedded default: 2D dam break -> HDF5 -> GIF + PNG")
+    m = sub.add_parser("demo", help="the solver's embedded default: 2D dam break -> HDF5 -> GIF + PNG "
+                       "(the whole pipeline with data generation and the surrogate: `surrogate pipeline`)")
     m.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     m.add_argument("--device", default="cpu")
     m.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -78,6 +81,12 @@ def cmd_run(args) -> int:
     from .config import load_config, to_yaml
     from .simulate import simulate
 
+    if args.threads is not None:
+        import torch
+
+        if args.threads < 1:
+            raise ValueError(f"--threads {args.threads}: must be >= 1")
+        torch.set_num_threads(args.threads)
     configs = load_config(args.config, args.overrides)
     dev = _check_device(args.device)
     out = Path(args.out)

@@ -1,0 +1,166 @@
+"""The main job end to end on its embedded default (``make demo``, ``surrogate pipeline``):
+
+1. solve a paper-style scene with the paper's method (``ours``: a polymer-rich column collapsing
+   into water, the mixture model transporting α) → trajectory HDF5, GIF and PNG coloured by α;
+2. generate the smoke α-sweep dataset (``datagen generate configs/datagen/smoke.yaml``);
+3. train the smoke surrogate (``surrogate fit --config configs/surrogate/smoke.yaml``);
+4. evaluate it against the solver (``surrogate evaluate``: rollout errors, Sinkhorn, α error,
+   volume error, speed against the solver re-run on the same device);
+5. write ``report.md`` with the metrics table and the plots, and print where it is.
+
+Each stage runs as its own process (the same commands a user types), so a failure names the
+stage and the command; finished stages are skipped when their outputs exist (rerun to resume).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+
+__all__ = ["main", "run_pipeline"]
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cfg(rel: str) -> Path:
+    """A shipped config: ``configs/...`` next to the package (source checkout)."""
+    p = ROOT / rel
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: shipped config not found (run from a source checkout)")
+    return p
+
+
+_ENV: dict = {}
+
+
+def _run(stage: str, cmd: list[str], log: Path) -> float:
+    print(f"[{stage}] {' '.join(shlex.quote(c) for c in cmd)}", flush=True)
+    t0 = time.perf_counter()
+    env = dict(os.environ, **_ENV)
+    with open(log, "w") as fh:
+        r = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env)
+    dt = time.perf_counter() - t0
+    if r.returncode != 0:
+        tail = log.read_text().strip().splitlines()[-1:] or ["(no output)"]
+        raise RuntimeError(f"stage {stage} failed (exit {r.returncode}): {tail[0]} — full log: {log}")
+    print(f"[{stage}] done in {dt:.0f} s", flush=True)
+    return dt
+
+
+def run_pipeline(out: Path, device: str = "cpu", threads: int = 1, fit_steps: int | None = None) -> Path:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    py = sys.executable
+    times = {}
+    env_threads = ["--threads", str(threads)] if threads else []
+    if threads:
+        # every stage's OpenMP pool: small models and small scenes are fastest on one thread, and a
+        # busy 2-core machine slows spinning OpenMP threads by 10x or more
+        _ENV.update(OMP_NUM_THREADS=str(threads), OMP_WAIT_POLICY="PASSIVE")
+
+    # 1. a paper scene with `ours`
+    scene = resources.files("torchsph") / "data" / "mixing_2d.yaml"
+    traj = out / "mixing_2d.h5"
+    if not traj.exists():
+        times["solve"] = _run("solve", [py, "-m", "torchsph", "run", str(scene), "--out", str(traj), "--quiet",
+                                        "--device", device] + env_threads, logs / "solve.log")
+    for color in ("alpha", "viscosity"):
+        png = out / f"mixing_2d_{color}.png"
+        if not png.exists():
+            _run("render", [py, "-m", "torchsph", "render", str(traj), "--out", str(png), "--color", color],
+                 logs / f"render_{color}.log")
+    gif = out / "mixing_2d_alpha.gif"
+    if not gif.exists():
+        _run("render", [py, "-m", "torchsph", "render", str(traj), "--out", str(gif), "--color", "alpha",
+                        "--max-frames", "60"], logs / "render_gif.log")
+
+    # 2. the smoke α-sweep
+    data = out / "smoke_dataset"
+    if not (data / "metadata.json").exists():
+        times["datagen"] = _run("datagen", [py, "-m", "datagen", "generate", str(_cfg("configs/datagen/smoke.yaml")),
+                                            "--out", str(data), "--device", device, "--quiet"] + env_threads,
+                                logs / "datagen.log")
+    _run("validate", [py, "-m", "datagen", "validate", str(data)], logs / "validate.log")
+
+    # 3. train the smoke surrogate
+    fit_dir = out / "surrogate"
+    ckpt = fit_dir / "checkpoints" / "last.ckpt"
+    if not ckpt.exists():
+        cmd = [py, "-m", "surrogate", "fit", "--config", str(_cfg("configs/surrogate/smoke.yaml")),
+               "--data.root", str(data), "--trainer.default_root_dir", str(fit_dir),
+               "--trainer.logger.init_args.save_dir", str(fit_dir),
+               "--checkpoint.dirpath", str(fit_dir / "checkpoints")]
+        if fit_steps:
+            cmd += ["--trainer.max_steps", str(fit_steps)]
+        times["fit"] = _run("fit", cmd, logs / "fit.log")
+
+    # 4. evaluate against the solver
+    metrics = out / "metrics.json"
+    plots = out / "plots"
+    times["evaluate"] = _run("evaluate", [py, "-m", "surrogate", "evaluate", "--ckpt", str(ckpt), "--data", str(data),
+                                          "--out", str(metrics), "--plots", str(plots), "--device", device,
+                                          "--rollout-out", str(out / "rollout_test.h5")], logs / "evaluate.log")
+
+    # 5. the report
+    report = out / "report.md"
+    report.write_text(_report(out, json.loads(metrics.read_text()), plots, times))
+    print(f"report: {report}")
+    return report
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def _report(out: Path, m: dict, plots: Path, times: dict) -> str:
+    keys = ["mse5", "mse20", "mse_full", "alpha_mae20", "sinkhorn20", "ekin_mse", "volume_error",
+            "volume_error_solver", "surrogate_s_per_frame", "solver_s_per_frame", "speedup"]
+    lines = ["# torchsph main job — report", "",
+             "Solver scene (`ours`, polymer-rich column collapsing into water), coloured by polymer fraction α "
+             "and by the effective viscosity η_s:", "",
+             "![alpha](mixing_2d_alpha.png) ![viscosity](mixing_2d_viscosity.png)", "",
+             "Animation: [mixing_2d_alpha.gif](mixing_2d_alpha.gif)", "",
+             "## Surrogate vs solver on the smoke dataset (test split)", "",
+             "| metric | all test | held-out mixtures |", "| --- | --- | --- |"]
+    held = m.get("held_out") or {}
+    for k in keys:
+        if k in m:
+            lines.append(f"| {k} | {_fmt(m[k])} | {_fmt(held.get(k, '–'))} |")
+    lines += ["", "The smoke surrogate is tiny and trained for a few hundred steps: these figures check the "
+              "pipeline, not the model (see `configs/surrogate/gns_2d_cpu.yaml` for the real one).", ""]
+    pngs = sorted(p.name for p in plots.glob("*.png")) if plots.exists() else []
+    if pngs:
+        lines += ["## Plots", ""] + [f"![{p}](plots/{p})" for p in pngs] + [""]
+    if times:
+        lines += ["## Wall time per stage (s)", "", "| stage | s |", "| --- | --- |"]
+        lines += [f"| {k} | {v:.0f} |" for k, v in times.items()] + [""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="surrogate pipeline", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per stage on CPU (default 1)")
+    p.add_argument("--fit-steps", type=int, default=None, help="override the smoke training steps")
+    a = p.parse_args(argv)
+    try:
+        run_pipeline(Path(a.out), a.device, a.threads, a.fit_steps)
+    except (RuntimeError, FileNotFoundError) as e:
+        print(f"surrogate pipeline: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
