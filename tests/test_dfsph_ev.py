@@ -131,3 +131,31 @@ def test_moving_wall_pushes_fluid():
     assert abs(moved - 0.15) < 1e-5
     assert sim.batch.fluid.x[:, 0].mean().item() > x0 + 0.02
     assert sim.status() == ["ok"]
+
+
+@pytest.mark.parametrize("method", ["dfsph_ev", "dfsph_iv"])
+def test_cross_model_thins_and_thickens_in_couette_flow(method):
+    """The Cross model (eq. 28) in the baselines, Couette flow at γ ≈ U/L_e ≈ 0.9/s with l = 10 s, N = 1
+    (lγ ≈ 9): a shear-thinning fluid (η0 = 2 > η∞ = 0.2) runs at ≈ 0.38 Pa s, a shear-thickening one
+    (η0 = 0.2 < η∞ = 2) at ≈ 1.82 Pa s. Interior viscosities within 25 % of eq. 28 at γ = U/L_e."""
+    from torchsph.methods import baseline_viscosity
+    from torchsph.rheology import cross_viscosity
+
+    from .flows import channel_scene
+
+    gd = 1.0 / 1.1  # U / L_e for ny = 10 (s = 0.1)
+    for e0, einf in ((2.0, 0.2), (0.2, 2.0)):
+        raw = channel_scene(method, ny=10, force=0.0, top_velocity=1.0, dt=5e-4, t_end=0.6,
+                            viscosity={"model": "cross", "eta_zero": e0, "eta_inf": einf, "cross_l": 10.0,
+                                       "cross_N": 1.0})
+        sim = Simulator(resolved(raw), dtype=torch.float64)
+        f = sim.batch.fluid
+        f.v_phase[:, :, 0] = (gd * (f.x[:, 1] + 0.05)).unsqueeze(1)  # start from the linear profile
+        for _ in range(400):
+            sim.step(5e-4)
+        assert sim.status() == ["ok"]
+        mu = baseline_viscosity(sim, sim.geometry(), f.v)
+        interior = (f.x[:, 1] > 0.25) & (f.x[:, 1] < 0.75)
+        expected = float(cross_viscosity(torch.tensor([gd]), einf, e0, 10.0, 1.0))
+        assert abs(float(mu[interior].mean()) / expected - 1.0) < 0.25, (e0, einf, float(mu[interior].mean()))
+        assert float(mu.min()) >= min(e0, einf) - 1e-9 and float(mu.max()) <= max(e0, einf) + 1e-9

@@ -207,3 +207,16 @@ def test_ours_writes_material_fields(tmp_path):
     assert (drag >= 0.6 - 1e-6).all() and (drag <= 1.0 + 1e-6).all()
     C = sc["conformation"][-1][fl]
     np.testing.assert_allclose(C, np.transpose(C, (0, 2, 1)), atol=1e-6)
+
+
+def test_material_warnings():
+    """PHYSICS A5 (eq. 31 thins where η_max > κη0) and §3.3b (η_f ≪ η_p) warn at configuration time."""
+    raw = dam_scene(method="ours", r=0.02, t_end=0.1, phases=copy.deepcopy(TWO_PHASES),
+                    material={"alpha0": 0.5, "eta0": 1.0, "eta_max": 10.0},
+                    fluids=[{"shape": "box", "min": [0, 0], "max": [0.3, 0.3], "alpha": [0.4, 0.6]}])
+    with pytest.warns(UserWarning, match="thins"):
+        Simulator(resolved(raw))
+    raw["material"] = {"alpha0": 0.5, "eta0": 20.0, "eta_max": 10.0}
+    raw["phases"][0]["viscosity"] = 0.0
+    with pytest.warns(UserWarning, match="checkerboard"):
+        Simulator(resolved(raw))

@@ -95,6 +95,33 @@ class Simulator:
         self.A_ref_geom = _lattice_factor(b.s, b.h, b.dim, b.V0)
         self._acc = None
         self.reset_frame_stats()
+        if self.method_name == "ours":
+            self._material_warnings()
+
+    def _material_warnings(self) -> None:
+        """Config-time warnings of PHYSICS A5 (eq. 31 thinning where it should thicken) and §3.3b
+        (solvent viscosity too small against the polymer viscosity: checkerboard modes)."""
+        import warnings
+
+        from .rheology import thickening_warning
+
+        b = self.batch
+        p = b.params
+        sc = b.fluid.scene
+        a2 = b.fluid.alpha[:, 1].double().cpu()
+        sc_cpu = sc.cpu()
+        pc = {k: p[k].double().cpu()[sc_cpu] for k in ("eta0", "eta_max", "alpha0", "kappa_n", "kappa_delta")}
+        msg = thickening_warning(pc["eta0"], pc["eta_max"], pc["alpha0"], pc["kappa_n"], pc["kappa_delta"], alpha2=a2)
+        if msg:
+            warnings.warn(msg, stacklevel=3)
+        eta_f = p["phase_viscosity"][:, 0].double().cpu()
+        eta_p = p["eta0"].double().cpu()
+        low = (eta_f < 1e-3 * eta_p)
+        if bool(low.any()):
+            s = int(torch.nonzero(low)[0])
+            warnings.warn(f"scene {self.configs[s]['name']}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
+                          f"Pa s is below 1e-3 x eta0 = {float(eta_p[s]):g} Pa s; the polymer stress alone leaves "
+                          "checkerboard modes undamped (PHYSICS §3.3b)", stacklevel=3)
 
     # ---------------------------------------------------------------- geometry
     def _candidates(self, x_all: torch.Tensor, s_all: torch.Tensor, N: int):
