@@ -220,3 +220,19 @@ def test_material_warnings():
     raw["phases"][0]["viscosity"] = 0.0
     with pytest.warns(UserWarning, match="checkerboard"):
         Simulator(resolved(raw))
+
+
+def test_imm_with_unequal_phase_viscosities_keeps_alpha_at_cd_one():
+    """C_d = 1 ⇒ no drift (U21) also with μ_water ≠ μ_polymer: α stays bit-identical (C_f = 0)."""
+    raw = dam_scene(method="imm", r=0.02, t_end=0.1,
+                    phases=[{"name": "water", "density": 1000.0, "viscosity": 0.01},
+                            {"name": "polymer", "density": 1200.0, "viscosity": 5.0}],
+                    material={"C_d0": 1.0, "C_f": 0.0},
+                    fluids=[{"shape": "box", "min": [0, 0], "max": [0.3, 0.3], "alpha": [0.35, 0.65]}])
+    sim = Simulator(resolved(raw), dtype=torch.float64)
+    a0 = sim.batch.fluid.alpha.clone()
+    for _ in range(50):
+        sim.step(1e-3)
+    assert torch.equal(sim.batch.fluid.alpha, a0)
+    v = sim.batch.fluid.v_phase
+    assert float((v[:, 0] - v[:, 1]).abs().max()) == 0.0

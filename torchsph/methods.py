@@ -314,7 +314,7 @@ def step_imm(sim, g, dt: float) -> StepInfo:
     a_v = mixture.phase_viscosity_accel(g.ff, g.fb, f.v_phase, v, bd.v if bd.num else None, rho0,
                                         p["phase_viscosity"][sc], Cd, b.V0, Vb, dim=b.dim,
                                         wall_bc=sim.solver_cfg["wall_bc"], viscosity_units=m["viscosity_units"],
-                                        operator=sim.solver_cfg["visc_operator"])
+                                        operator=sim.solver_cfg["visc_operator"], alpha=f.alpha)
     f.v_phase = f.v_phase + dt * (a_v + p["gravity"][sc].unsqueeze(1))
     info_inc = _pressure_pass(sim, g, "inc", rho, zeta, fk, dt)
     v5, tdiag = _transport(sim, g, dt)

@@ -155,7 +155,7 @@ def distribute(v_phase: torch.Tensor, accel: torch.Tensor, f: torch.Tensor,
 def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
                    vbar: torch.Tensor, v_b: Optional[torch.Tensor], C_d: Scalar, nu: torch.Tensor,
                    V0: Scalar, Vb: Optional[Scalar], dim: int, wall_bc: str,
-                   operator: str = "monaghan") -> torch.Tensor:
+                   operator: str = "monaghan", nu_mix: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Shared operator of eqs. 10/12 in IMM-code form, with per-particle-and-phase ν (N, K) or (N, 1):
 
         a_k,i = 2(d+2) ν_k,i Σ_j V0 [(1 − C_d^i)(v_k^i − v̄_j) + C_d^i (v̄_i − v̄_j)]·x_ij/(r² + 0.01h²) ∇W_ij
@@ -166,6 +166,10 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
 
     ``operator="morris"`` replaces the mixture part Δ_Mon v̄ by the Morris Laplacian (accurate for
     shear on lattices, PHYSICS §1.2; used by the analytic flow tests); the drift drag keeps T_i.
+
+    ``nu_mix`` (N, 1): the viscosity of the C_d-weighted (mixture) part, a_k = (1 − C_d) ν_k [Δv̄ +
+    T v_k^d] + C_d ν_mix Δv̄. With one viscosity for all phases (the solvent term) ν_mix = ν_k and
+    this is the formula above; with per-phase μ_k (IMM) it keeps "C_d = 1 ⇒ no drift" (U21).
     """
     if wall_bc not in ("noslip", "slip"):
         raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
@@ -188,7 +192,10 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
     vd = v_phase - vbar.unsqueeze(-2)
     drift_term = torch.einsum("nab,nkb->nka", T, vd)
     cd = _col(C_d, vbar, 2)
-    return nu.unsqueeze(-1) * (lap.unsqueeze(-2) + (1.0 - cd) * drift_term)
+    if nu_mix is None:
+        return nu.unsqueeze(-1) * (lap.unsqueeze(-2) + (1.0 - cd) * drift_term)
+    nk = nu.unsqueeze(-1)
+    return (1.0 - cd) * nk * (lap.unsqueeze(-2) + drift_term) + cd * nu_mix.unsqueeze(-1) * lap.unsqueeze(-2)
 
 
 def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
@@ -235,13 +242,19 @@ def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: t
                           vbar: torch.Tensor, v_b: Optional[torch.Tensor], rho0: torch.Tensor,
                           mu: torch.Tensor, C_d: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
                           dim: int = 3, wall_bc: str = "noslip",
-                          viscosity_units: str = "dynamic", operator: str = "monaghan") -> torch.Tensor:
+                          viscosity_units: str = "dynamic", operator: str = "monaghan",
+                          alpha: Optional[torch.Tensor] = None) -> torch.Tensor:
     """IMM baseline phase viscosity (eq. 12 with eq. 10; PHYSICS.md §3.3b and the §B IMM protocol).
 
     The same operator as :func:`solvent_viscosity_accel`, with each phase's own viscosity μ_k:
     ν_k = μ_k/ρ_k^0 (``"dynamic"``, default; IMM-code's k_vis_inner = k_vis_inter = ν_k) or
     ν_k = μ_k (``"kinematic"``). As the paper notes after eq. 12, Σ_k of the phase momenta is not
     conservative unless all μ_k/ρ_k are equal.
+
+    Deviation (with ``alpha`` given, as the ``imm`` method does): the C_d-weighted mixture part
+    uses the mixture viscosity ν̄ = Σ_k α_k μ_k / ρ̄ for every phase, and only the (1 − C_d) part
+    the phase's own ν_k — the distribution rule of eq. 11 applied to viscosity. Otherwise phases
+    with different μ_k/ρ_k drift apart even at C_d = 1 (no drag blocking), contradicting U21.
 
     Args:
         pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, V0, Vb, dim, wall_bc: as in
@@ -261,7 +274,16 @@ def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: t
     else:
         raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
     nu = nu.expand(vbar.shape[0], v_phase.shape[1])
-    return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu, V0, Vb, dim, wall_bc, operator)
+    nu_mix = None
+    if alpha is not None:
+        mu_n = mu_t.expand_as(alpha) if mu_t.dim() else mu_t
+        rho_n = _t(rho0, vbar).expand_as(alpha)
+        if viscosity_units == "dynamic":
+            nu_mix = ((alpha * mu_n).sum(-1) / (alpha * rho_n).sum(-1)).unsqueeze(-1)
+        else:
+            nu_mix = (alpha * mu_n).sum(-1, keepdim=True)
+    return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu, V0, Vb, dim, wall_bc, operator,
+                          nu_mix)
 
 
 # --------------------------------------------------------------------------------------------
