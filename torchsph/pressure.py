@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .sph import Pairs, scatter_sum
+from .sph import Pairs, rowdot, scatter_sum
 
 __all__ = ["PairOperator", "volume_ratio", "dfsph_factor", "solve_divergence", "solve_incompressibility",
            "SolveInfo"]
@@ -35,8 +35,8 @@ class PairOperator:
 
     Attributes:
         gF: (N, D) Σ_j V0 ∇W_ij over fluid neighbours.  gB: (N, D) Σ_b V_b ∇W_ib.
-        Gstack: CSR (D·N, N) with rows d·N + i holding V0 ∂_d W_ij (both sums use it: G p for the
-            pressure force, the block trace of G u for the divergence).
+        G: D CSR matrices (N, N), G[d][i, j] = V0 ∂_d W_ij, sharing row pointers and columns (both
+            sums use them: G p for the pressure force, Σ_d G_d u_d for the divergence).
     """
 
     def __init__(self, ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None, use_csr: bool = True):
@@ -65,17 +65,13 @@ class PairOperator:
         counts = torch.bincount(i, minlength=N)
         crow = torch.zeros(N + 1, dtype=torch.long, device=i.device)
         crow[1:] = torch.cumsum(counts, 0)
-        E = i.numel()
-        # D blocks of the same pattern
-        crow_s = torch.cat([crow[:-1] + d * E for d in range(D)] + [crow[-1:] + (D - 1) * E])
-        col_s = j.repeat(D)
-        val_s = g.t().reshape(-1)
-        self.Gstack = torch.sparse_csr_tensor(crow_s, col_s, val_s, size=(D * N, N))
+        # one CSR matrix per component, sharing the row pointers and column indices
+        self.G = [torch.sparse_csr_tensor(crow, j, g[:, d].contiguous(), size=(N, N)) for d in range(D)]
 
     def pressure_sum(self, p: torch.Tensor) -> torch.Tensor:
         """Σ_j V0 (p_i + p_j) ∇W_ij + Σ_b V_b p_i ∇W_ib (boundary one-sided, p_b := 0). (N, D)."""
         if self.use_csr:
-            Gp = (self.Gstack @ p.unsqueeze(1)).view(self.D, self.N).t()
+            Gp = torch.stack([torch.mv(G, p) for G in self.G], dim=1)
         else:
             Gp = scatter_sum(self.V0 * self.ff.gradW * p[self.ff.j].unsqueeze(-1), self.ff.i, self.N)
         return p.unsqueeze(1) * self.g + Gp
@@ -86,11 +82,12 @@ class PairOperator:
         ``ub_term`` is the precomputed Σ_b V_b v_b·∇W_ib (constant during the iterations).
         """
         if self.use_csr:
-            # one SpMM (D·N × N) @ (N × D); Σ_d (G_d u_d) is the trace of the D × D blocks
-            Gu = (self.Gstack @ u).view(self.D, self.N, self.D).diagonal(dim1=0, dim2=2).sum(-1)
+            Gu = torch.mv(self.G[0], u[:, 0].contiguous())
+            for d in range(1, self.D):
+                Gu = Gu + torch.mv(self.G[d], u[:, d].contiguous())
         else:
             Gu = scatter_sum((self.V0 * self.ff.gradW * u[self.ff.j]).sum(-1), self.ff.i, self.N)
-        out = (u * self.g).sum(-1) - Gu
+        out = rowdot(u, self.g) - Gu
         if ub_term is not None:
             out = out - ub_term
         return out

@@ -20,7 +20,7 @@ from .kernels import cubic_spline_and_grad, cubic_spline_grad
 from .neighbors import default_backend, minimum_image, radius_pairs
 from .pressure import PairOperator, dfsph_factor, volume_ratio
 from .scene import Batch, build_batch
-from .sph import Pairs, scatter_sum
+from .sph import Pairs, rowdot, scatter_sum
 
 __all__ = ["Simulator", "Geometry", "simulate", "RunResult"]
 
@@ -154,7 +154,7 @@ class Simulator:
         x_ij = x_i.index_select(0, ci) - x_j.index_select(0, cj)
         if self._wrap is not None:
             x_ij = self._wrap(x_ij)
-        r2 = (x_ij * x_ij).sum(1)
+        r2 = rowdot(x_ij, x_ij)
         if self.skin > 0:
             keep = torch.nonzero(r2 < b.h * b.h).squeeze(1)  # index_select beats boolean masks (×2-4 on CPU)
             ci, cj, x_ij, r2 = ci.index_select(0, keep), cj.index_select(0, keep), x_ij.index_select(0, keep), \

@@ -32,6 +32,7 @@ __all__ = [
     "laplacian_morris",
     "laplacian_monaghan",
     "divergence_symmetric",
+    "rowdot",
 ]
 
 #: regulariser of the Laplacian denominators, r² + ETA2·h² (PHYSICS.md §1.2).
@@ -74,6 +75,14 @@ def make_pairs(i: torch.Tensor, j: torch.Tensor, x_i: torch.Tensor, x_j: torch.T
     r = torch.linalg.vector_norm(x_ij, dim=-1)
     return Pairs(i=i, j=j, x_ij=x_ij, r=r, W=cubic_spline(r, h, dim),
                  gradW=cubic_spline_grad(x_ij, r, h, dim), n=n, h=h)
+
+
+def rowdot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Σ over the last (small, D ≤ 3) axis of a·b: component adds beat a generic reduction (×2 on CPU)."""
+    out = a[..., 0] * b[..., 0]
+    for d in range(1, a.shape[-1]):
+        out = out + a[..., d] * b[..., d]
+    return out
 
 
 def scatter_sum(values: torch.Tensor, index: torch.Tensor, n: int) -> torch.Tensor:
@@ -120,7 +129,7 @@ def gradient_diff(p: Pairs, f_i: torch.Tensor, f_j: torch.Tensor, V_j) -> torch.
 def divergence_rel(p: Pairs, u_i: torch.Tensor, u_j: torch.Tensor, V_j) -> torch.Tensor:
     """Σ_j V_j (u_i − u_j)·∇W_ij  — the rate Dφ_i/Dt of the volume ratio (= −∇·u). (N_i,)."""
     w = _edge_weight(V_j, p)
-    s = ((u_i.index_select(0, p.i) - u_j.index_select(0, p.j)) * p.gradW).sum(-1)
+    s = rowdot(u_i.index_select(0, p.i) - u_j.index_select(0, p.j), p.gradW)
     return scatter_sum(s * w, p.i, p.n)
 
 
@@ -133,7 +142,7 @@ def laplacian_morris(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, edge_w
     w = _edge_weight(V_j, p)
     if edge_weight is not None:
         w = w * edge_weight
-    c = 2.0 * w * (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)
+    c = 2.0 * w * rowdot(p.x_ij, p.gradW) / (p.r * p.r + ETA2 * p.h * p.h)
     dv = v_i.index_select(0, p.i) - v_j.index_select(0, p.j)
     return scatter_sum(dv * _col(c, dv), p.i, p.n)
 
@@ -148,7 +157,7 @@ def laplacian_monaghan(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, dim:
     w = _edge_weight(V_j, p)
     if edge_weight is not None:
         w = w * edge_weight
-    vx = ((v_i.index_select(0, p.i) - v_j.index_select(0, p.j)) * p.x_ij).sum(-1)
+    vx = rowdot(v_i.index_select(0, p.i) - v_j.index_select(0, p.j), p.x_ij)
     c = 2.0 * (dim + 2) * w * vx / (p.r * p.r + ETA2 * p.h * p.h)
     return scatter_sum(c.unsqueeze(-1) * p.gradW, p.i, p.n)
 
