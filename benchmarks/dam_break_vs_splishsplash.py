@@ -28,7 +28,7 @@ environment alone): on this shared 2-core machine busy-waiting OpenMP threads ma
 runs of either solver 5-50x slower whenever another process is running.
 
     python benchmarks/dam_break_vs_splishsplash.py [--steps 200] [--warmup 20] [--batch 8]
-        [--threads T] [--torchsph-boundary akinci|lattice] [--skin 0.0] [--sph-venv DIR]
+        [--threads T] [--torchsph-boundary akinci|lattice] [--skin 0.25] [--sph-venv DIR]
         [--no-splishsplash] [--json out.json]
 """
 from __future__ import annotations
@@ -56,7 +56,7 @@ MAX_ERROR_PCT = 0.05  # mean density error, percent
 MAX_ERROR_V_PCT = 0.1  # divergence error, percent
 
 
-def torchsph_scene(boundary: str, skin: float, name: str = "00000") -> dict:
+def torchsph_scene(boundary: str, skin: float, name: str = "00000", warm_start: bool = True) -> dict:
     box = {"shape": "box", "min": [0.0, 0.0], "max": list(TANK), "open_top": True}
     if boundary == "akinci":
         box["volume"] = "akinci"
@@ -70,7 +70,7 @@ def torchsph_scene(boundary: str, skin: float, name: str = "00000") -> dict:
         "frame_dt": 0.01,
         "domain": {"min": [-0.1, -0.1], "max": [1.7, 1.6]},
         "solver": {"max_volume_error": MAX_ERROR_PCT / 100.0, "max_divergence_error": MAX_ERROR_V_PCT / 100.0,
-                   "min_iterations": 2, "max_iterations": 100},
+                   "min_iterations": 2, "max_iterations": 100, "warm_start": warm_start},
         "neighbors": {"skin": skin},
         "phases": [{"name": "water", "density": RHO0, "viscosity": ETA}],
         "viscosity": ETA,
@@ -84,7 +84,7 @@ def run_torchsph(num_scenes: int, args) -> dict:
     import torch
     from torchsph.api import Simulator, load_config
 
-    base = torchsph_scene(args.torchsph_boundary, args.skin)
+    base = torchsph_scene(args.torchsph_boundary, args.skin, warm_start=not args.no_warm_start)
     raw = {"scenes": [dict(base, name=f"{k:05d}") for k in range(num_scenes)]} if num_scenes > 1 else base
     configs = load_config(raw)
     t0 = time.perf_counter()
@@ -332,8 +332,11 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu", help="torchsph device (SPlisHSPlasH is CPU only)")
     ap.add_argument("--torchsph-boundary", choices=("akinci", "lattice"), default="akinci",
                     help="torchsph wall volumes: Akinci psi = 1/sum W (default, as SPlisHSPlasH) or lattice V_b = V0")
-    ap.add_argument("--skin", type=float, default=0.0,
-                    help="torchsph neighbors.skin (Verlet skin / h; 0 = rebuild every step, the config default)")
+    ap.add_argument("--no-warm-start", action="store_true",
+                    help="torchsph without the DFSPH warm start (SPlisHSPlasH warm-starts; torchsph's config "
+                         "default is off, as in the IMM codes)")
+    ap.add_argument("--skin", type=float, default=0.25,
+                    help="torchsph neighbors.skin (Verlet skin / h; the config default 0.25; 0 = rebuild every step)")
     ap.add_argument("--sph-venv", default="/tmp/sph_venv", help="venv for pysplishsplash (created when missing)")
     ap.add_argument("--sph-python", default="python3", help="interpreter that creates --sph-venv")
     ap.add_argument("--sph-timeout", type=float, default=600.0, help="seconds allowed for the SPlisHSPlasH run")
@@ -411,7 +414,7 @@ def main(argv=None) -> int:
     print(f"2D dam break, {ts1['fluid_particles']} fluid particles per scene, r = {R}, dt = {DT * 1e3:g} ms, "
           f"{args.warmup} warm-up + {args.steps} timed steps (t_end = {t_end:.3f} s), threads = {args.threads}, "
           f"OMP_WAIT_POLICY = {result['omp_wait_policy'] or '(unset)'}, torchsph walls: {args.torchsph_boundary}, "
-          f"skin = {args.skin}")
+          f"skin = {args.skin}, warm start = {not args.no_warm_start}")
     print(_fmt_table(rows))
     print("psps = fluid particles x steps / s (boundary particles not counted); x_max / y_max: fluid front and "
           "height of scene 0 at t_end")

@@ -28,7 +28,7 @@ Checks (columns):
    Blocks start 0.02 m above the floor; "stable" here means no blow-up (§B criteria 1, 2, 5, 7, 8).
    Pass iff stable and some block is thinning or thickening.
 4. **Easy mixing but separation blocked.** PHYSICS V2 scaled down: a 0.6 × 0.5 m tank (s = 0.01) of a
-   uniform 50/50 mixture of ρ = (1000, 1500), C_d0 = 0.3, C_f = 0.0005, λ = 4 ms, α0 = 0,
+   uniform 50/50 mixture of ρ = (900, 1000) (PHYSICS V2's default densities), C_d0 = 0.3, C_f = 0.0005, λ = 4 ms, α0 = 0,
    η0 = η_max = 1, T = 1 s, dt = 1 ms. ``ours``: bonding network; ``imm``: constant C_d = 0.3 (the
    reference) with both phase viscosities = the water's 0.01 Pa s, so that the drift drag (the
    (1 − C_d) viscous term) is the same in both and only C_d differs; ``dfsph_*``: single phase with the same α labels. Pass iff check 2 passed (easy
@@ -257,16 +257,16 @@ def check_rheology(m, device, dtype):
 
 def check_separation(m, device, dtype, T=1.0):
     if m.startswith("dfsph"):
-        raw = S.settle_scene("imm", dt=1e-3, t_end=T, s=0.01, rho=(1000.0, 1500.0), alpha=(0.5, 0.5))
+        raw = S.settle_scene("imm", dt=1e-3, t_end=T, s=0.01, rho=(900.0, 1000.0), alpha=(0.5, 0.5))
         raw.update(method=m, viscosity=1.0)
-        raw["phases"] = [{"name": "water", "density": 1000.0, "viscosity": 0.01},
-                         {"name": "heavy", "density": 1500.0, "viscosity": 1.0}]
+        raw["phases"] = [{"name": "water", "density": 900.0, "viscosity": 0.01},
+                         {"name": "heavy", "density": 1000.0, "viscosity": 1.0}]
         raw.pop("material")
     else:
         # the drift of both methods is damped only by the water viscosity (the (1 − C_d) term of
         # PHYSICS §3.3b): IMM gets μ_polymer = μ_water, so the comparison isolates C_d (constant vs
         # the bonding network); ours' polymer viscosity η0 acts on the mixture only
-        raw = S.settle_scene(m, dt=1e-3, t_end=T, s=0.01, rho=(1000.0, 1500.0), alpha=(0.5, 0.5),
+        raw = S.settle_scene(m, dt=1e-3, t_end=T, s=0.01, rho=(900.0, 1000.0), alpha=(0.5, 0.5),
                              eta=S.WATER if m == "imm" else 1.0)
     raw["neighbors"] = {"skin": 0.2}
     sim = S.make_sim([raw], device, dtype)
