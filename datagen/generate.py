@@ -505,16 +505,9 @@ def _assemble(sweep: Sweep, d: Path, jobs: dict, final: dict):
 def _load_raw(config):
     if isinstance(config, dict):
         return config, None
-    p = Path(config)
-    if not p.is_file():
-        raise DatagenError(f"sweep error: {p}: no such file")
-    try:
-        raw = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise DatagenError(f"sweep error: {p}: not valid YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(raw, dict):
-        raise DatagenError(f"sweep error: {p}: expected a mapping at top level")
-    return raw, p.parent
+    from .sweep import read_sweep_yaml
+
+    return read_sweep_yaml(config), Path(config).parent
 
 
 def _apply_sets(raw: dict, sweep_set, scene_set) -> dict:

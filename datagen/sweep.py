@@ -761,17 +761,25 @@ class Sweep:
         return sc, info
 
 
+def read_sweep_yaml(path) -> dict:
+    """A sweep file's top-level mapping; one-line DatagenError for a missing, invalid or empty file."""
+    p = Path(path)
+    if not p.is_file():
+        raise _err(f"{p}: no such file")
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise _err(f"{p}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if raw is None:
+        raise _err(f"{p}: empty file")
+    if not isinstance(raw, dict):
+        raise _err(f"{p}: expected a mapping at top level")
+    return raw
+
+
 def load_sweep(path_or_dict, base_dir=None) -> Sweep:
     """Read and validate a sweep file (or mapping); raises DatagenError with a one-line message."""
     if isinstance(path_or_dict, (str, Path)):
         p = Path(path_or_dict)
-        if not p.is_file():
-            raise _err(f"{p}: no such file")
-        try:
-            raw = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as e:
-            raise _err(f"{p}: not valid YAML ({str(e).splitlines()[0]})") from None
-        if raw is None:
-            raise _err(f"{p}: empty file")
-        return Sweep(raw, base_dir or p.parent, str(p))
+        return Sweep(read_sweep_yaml(p), base_dir or p.parent, str(p))
     return Sweep(path_or_dict, base_dir)

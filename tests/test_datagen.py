@@ -21,7 +21,6 @@ from datagen.generate import generate, merge
 from datagen.sweep import load_sweep, lhs_points, sobol_points
 from torchsph import methods as _m  # noqa: F401
 
-torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "datagen" / "smoke.yaml"

@@ -13,13 +13,6 @@ except Exception:  # pragma: no cover - torch-cluster is a declared dependency
     BACKENDS = ["cell"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Many small ops: on a shared 2-core machine intra-op threads only add barrier waits."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def brute(x, r, scene=None, periodic=None, box_min=None, box_max=None):

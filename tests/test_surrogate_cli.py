@@ -18,13 +18,6 @@ REPO = Path(__file__).resolve().parents[1]
 SMOKE = str(REPO / "configs" / "surrogate" / "smoke.yaml")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny graphs: one intra-op thread is ~10x faster than two on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")

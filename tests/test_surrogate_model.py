@@ -7,13 +7,6 @@ from surrogate.model import LearnedSimulator, build_radius_graph, project_alpha,
 from surrogate.synthetic import PARAM_NAMES, make_synthetic_dataset
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny graphs: one intra-op thread is ~10x faster than two on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")

@@ -13,13 +13,6 @@ from surrogate.synthetic import make_synthetic_dataset
 TINY = dict(latent_size=32, hidden_size=32, num_layers=2, mlp_layers=1, type_embedding_size=4)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny graphs: one intra-op thread is ~10x faster than two on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
