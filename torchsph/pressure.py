@@ -20,6 +20,7 @@ References:
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -66,7 +67,10 @@ class PairOperator:
         crow = torch.zeros(N + 1, dtype=torch.long, device=i.device)
         crow[1:] = torch.cumsum(counts, 0)
         # one CSR matrix per component, sharing the row pointers and column indices
-        self.G = [torch.sparse_csr_tensor(crow, j, g[:, d].contiguous(), size=(N, N)) for d in range(D)]
+        with warnings.catch_warnings():  # "CSR support is in beta": a one-time notice, not for our users
+            warnings.simplefilter("ignore", UserWarning)
+            self.G = [torch.sparse_csr_tensor(crow, j, g[:, d].contiguous(), size=(N, N), check_invariants=False)
+                      for d in range(D)]
 
     def pressure_sum(self, p: torch.Tensor) -> torch.Tensor:
         """Σ_j V0 (p_i + p_j) ∇W_ij + Σ_b V_b p_i ∇W_ib (boundary one-sided, p_b := 0). (N, D)."""
