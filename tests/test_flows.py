@@ -113,6 +113,21 @@ def test_poiseuille_oldroyd_b_profile_and_conformation():
 
 
 @pytest.mark.slow
+def test_poiseuille_oldroyd_b_moving_particles_difference_form():
+    """Moving particles, Oldroyd-B (λ = 0.05): with ``material.stress_form: difference`` the channel stays
+    free of transverse motion (|v_y| < 0.02 m/s, vs ≈ 0.08 with the symmetric form) and the steady
+    profile is within 5 % at 0.6, 0.8, 1.0 and 1.2 s."""
+    dt = 5e-4
+    raw = _ours_newtonian_channel(0.05)
+    raw["material"]["stress_form"] = "difference"
+    sim, snaps = _run(raw, 1.2, dt, sample=(1200, 1600, 2000, 2400))
+    for k, (x, v, _, t) in snaps.items():
+        err = _rel_l2(v[:, 0].numpy(), poiseuille_series(x[:, 1].numpy() + S / 2, t, 8.0, 1.0, LE))
+        assert err <= 0.05, (t, err)
+        assert float(v[:, 1].abs().max()) < 0.02, t
+
+
+@pytest.mark.slow
 def test_couette_startup_dfsph_ev():
     """Top wall moving at U = 1 m/s from t = 0: the series solution within 2 % at 0.05, 0.2 and 0.6 s."""
     dt = 5e-4

@@ -90,6 +90,9 @@ MATERIAL = {
     "rheology_variant": F("str", "paper", choices=("paper", "vtphysics"), desc="PHYSICS A5"),
     "bond_normalise": F("bool", True, desc="PHYSICS A12"),
     "ct_integrator": F("str", "euler", choices=("euler", "split_exact"), desc="conformation update"),
+    "stress_form": F("str", "symmetric", choices=("symmetric", "difference"),
+                     desc="SPH divergence of the polymer stress: momentum-conserving symmetric (eq. 25, PHYSICS §1.2) "
+                          "or the consistent difference form"),
     "solvent_visc": F("str", "imm", choices=("imm", "none"), desc="solvent viscosity term (§3.3b)"),
     "viscosity_units": F("str", "dynamic", choices=("dynamic", "kinematic"), desc="PHYSICS A6"),
 }
@@ -492,7 +495,7 @@ def resolve_batch(raw: dict) -> list[dict]:
             if s[k] != first[k]:
                 raise _err(f"scenes[{n}].{k}", s[k], f"all scenes of a batch share the {k} block")
         for k in ("convected_form", "stress_time_scale", "beta_scaling", "rheology_variant", "bond_normalise",
-                  "ct_integrator", "solvent_visc", "viscosity_units", "dynamic_drag"):
+                  "ct_integrator", "stress_form", "solvent_visc", "viscosity_units", "dynamic_drag"):
             if s["material"][k] != first["material"][k]:
                 raise _err(f"scenes[{n}].material.{k}", s["material"][k], "switches are shared by a batch")
         if s["viscosity"]["model"] != first["viscosity"]["model"]:

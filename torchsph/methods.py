@@ -281,7 +281,7 @@ def step_ours(sim, g, dt: float) -> StepInfo:
         f.C, L, dt, p["relaxation_time"][sc], beta, integrator=m["ct_integrator"],
         convected_form=m["convected_form"], beta_scaling=m["beta_scaling"])
     sigma = viscoelastic.polymer_stress(f.C, alpha2, eta_s, p["stress_time_scale"][sc])
-    M = viscoelastic.stress_divergence(g.ff, g.fb, sigma, b.V0, Vb, wall_bc)
+    M = viscoelastic.stress_divergence(g.ff, g.fb, sigma, b.V0, Vb, wall_bc, form=m["stress_form"])
     f.v_phase = mixture.distribute(f.v_phase, M / rho.unsqueeze(1), fk, dt)
     # Step 5
     info_inc = _pressure_pass(sim, g, "inc", rho, zeta, fk, dt)

@@ -240,7 +240,7 @@ def polymer_stress(C: torch.Tensor, c: Scalar, eta_s: Scalar, tau: Scalar) -> to
 
 def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.Tensor,
                       V0: Scalar, Vb: Optional[Scalar] = None,
-                      wall_bc: str = "noslip") -> torch.Tensor:
+                      wall_bc: str = "noslip", form: str = "symmetric") -> torch.Tensor:
     """Force density M̄^vise = ∇·σ̄ (eq. 25), symmetric volume form of PHYSICS.md §1.2:
 
         (∇·σ)_i = Σ_{j∈F} V0 (σ_i + σ_j)·∇W_ij + Σ_{b∈B} V_b (2σ_i)·∇W_ib,   (σ·∇W)_a = σ_ab ∂_b W.
@@ -261,6 +261,17 @@ def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.T
     Returns:
         (N, D) force density [N/m³].
     """
+    if form == "difference":
+        # Σ_j V0 (σ_j − σ_i)·∇W_ij: exact for constant stress on any particle arrangement, so no
+        # spurious σ_i Σ_j ∇W_ij force on disordered particles; not momentum-conserving; walls
+        # drop out under mirroring (σ_b = σ_i). Measured: removes the transverse instability of the
+        # symmetric form in a moving-particle Oldroyd-B channel (issue note).
+        p = pairs_ff
+        ds = sigma.index_select(0, p.j) - sigma.index_select(0, p.i)
+        g = p.gradW * (V0.index_select(0, p.j).unsqueeze(-1) if isinstance(V0, torch.Tensor) and V0.dim() else V0)
+        return scatter_sum(torch.einsum("eab,eb->ea", ds, g), p.i, p.n)
+    if form != "symmetric":
+        raise ValueError(f"form must be 'symmetric' or 'difference', got {form!r}")
     out = divergence_symmetric(pairs_ff, sigma, sigma, V0)
     if wall_bc == "noslip":
         if pairs_fb is not None and pairs_fb.num_edges > 0:
