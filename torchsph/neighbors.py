@@ -656,20 +656,37 @@ class NeighborList:
             :func:`radius_pairs`).
         """
         x, scene = _check_x_scene(x, scene)
+        ci, cj, _ = self.candidates(x, scene)
+        if self.skin == 0.0:
+            return ci, cj
+        per, _, length = _check_geometry(x.shape[1], None, self.periodic, self.box_min, self.box_max)
+        d2 = _sq_dist(x, ci, cj, per, length)
+        keep = d2 < self.r * self.r
+        return ci[keep], cj[keep]
+
+    def candidates(self, x: torch.Tensor, scene: Optional[torch.Tensor] = None):
+        """The candidate pairs (within ``r + skin`` at the last build), rebuilding when needed.
+
+        Returns:
+            ``(ci, cj, rebuilt)``: candidate LongTensors sorted by ``i`` then ``j`` and whether this
+            call rebuilt them. With ``skin = 0`` they are exactly the pairs within ``r``. Callers
+            that filter by distance themselves (the solver, which needs the displacements anyway)
+            use this instead of :meth:`update`.
+        """
+        x, scene = _check_x_scene(x, scene)
         kw = dict(periodic=self.periodic, box_min=self.box_min, box_max=self.box_max)
         if self.skin == 0.0:
             self.rebuilds += 1
-            return radius_pairs(x, self.r, scene, self.backend, **kw)
+            ci, cj = radius_pairs(x, self.r, scene, self.backend, **kw)
+            return ci, cj, True
+        rebuilt = False
         if not self._valid(x, scene):
             self._cand = radius_pairs(x, self.r + self.skin, scene, self.backend, **kw)
             self._x_ref = x.clone()
             self._scene = None if scene is None else scene.clone()
             self.rebuilds += 1
-        ci, cj = self._cand
-        per, _, length = _check_geometry(x.shape[1], None, self.periodic, self.box_min, self.box_max)
-        d2 = _sq_dist(x, ci, cj, per, length)
-        keep = d2 < self.r * self.r
-        return ci[keep], cj[keep]
+            rebuilt = True
+        return self._cand[0], self._cand[1], rebuilt
 
     def _valid(self, x, scene) -> bool:
         ref = self._x_ref

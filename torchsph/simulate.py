@@ -17,7 +17,7 @@ import torch
 from . import methods as _methods  # noqa: F401  (registers the methods)
 from .kernels import cubic_spline
 from .kernels import cubic_spline_and_grad, cubic_spline_grad
-from .neighbors import default_backend, minimum_image, radius_pairs
+from .neighbors import NeighborList, default_backend, minimum_image, radius_pairs
 from .pressure import PairOperator, dfsph_factor, volume_ratio
 from .scene import Batch, build_batch
 from .sph import Pairs, rowdot, scatter_sum
@@ -79,10 +79,10 @@ class Simulator:
         self.solver_cfg = c0["solver"]
         b = batch
         periodic = b.periodic if any(b.periodic) else None
-        self._periodic = periodic
         self.skin = nb["skin"] * b.h
+        self.nlist = NeighborList(b.h, skin=self.skin, backend=self.backend, periodic=periodic,
+                                  box_min=b.box_min if periodic else None, box_max=b.box_max if periodic else None)
         self._cand = None
-        self.rebuilds = 0
         self._wrap = (lambda dx: minimum_image(dx, b.periodic, b.box_min, b.box_max)) if periodic else None
         self.W0 = float(cubic_spline(torch.zeros((), dtype=torch.float64), b.h, b.dim))
         self.counts = torch.tensor(b.fluid_counts, device=self.device, dtype=dtype).clamp_min(1)
@@ -127,25 +127,17 @@ class Simulator:
     def _candidates(self, x_all: torch.Tensor, s_all: torch.Tensor, N: int):
         """Fluid–fluid and fluid–boundary candidate pairs within h + skin (Verlet list, DESIGN §3).
 
-        Rebuilt when no list exists or some particle (fluid or moving wall) moved more than
-        skin/2 since the build (one host sync per step); boundary rows are dropped at the build.
+        :class:`~torchsph.neighbors.NeighborList` decides when to rebuild (a particle — fluid or
+        moving wall — moved more than skin/2; one host sync per step); at a rebuild the candidates
+        are split once into fluid–fluid and fluid–wall lists and boundary rows are dropped.
         """
-        c = self._cand
-        if c is not None and self.skin > 0:
-            dx = x_all - c["x_ref"]
-            if self._wrap is not None:
-                dx = self._wrap(dx)
-            if not bool((dx * dx).sum(1).max() > (0.5 * self.skin) ** 2):
-                return c
-        r = self.batch.h + self.skin
-        i, j = radius_pairs(x_all, r, s_all, self.backend, periodic=self._periodic, box_min=self.batch.box_min,
-                            box_max=self.batch.box_max)
-        keep = i < N
-        i, j = i[keep], j[keep]
-        isf = j < N
-        self._cand = c = {"x_ref": x_all.clone(), "ff": (i[isf], j[isf]), "fb": (i[~isf], j[~isf] - N)}
-        self.rebuilds += 1
-        return c
+        ci, cj, rebuilt = self.nlist.candidates(x_all, s_all)
+        if rebuilt or self._cand is None:
+            keep = torch.nonzero(ci < N).squeeze(1)
+            i, j = ci.index_select(0, keep), cj.index_select(0, keep)
+            isf = j < N
+            self._cand = {"ff": (i[isf], j[isf]), "fb": (i[~isf], j[~isf] - N)}
+        return self._cand
 
     def _pairs(self, cand, x_i, x_j, N):
         """Exact pairs |x_ij| < h from a candidate list, with their kernel values (one gather)."""
