@@ -43,3 +43,37 @@ def resolved(raw: dict) -> list[dict]:
 
 def f64():
     return dict(dtype=torch.float64)
+
+
+# ------------------------------------------------------------ brute-force pairs on small lattices
+def lattice(n, s, dim, offset=0.5, dtype=torch.float64):
+    """Points (idx + offset)·s of an n[0] × … lattice (float64)."""
+    g = torch.meshgrid(*[torch.arange(m, dtype=dtype) for m in n], indexing="ij")
+    return (torch.stack([a.reshape(-1) for a in g], -1) + offset) * s
+
+
+def make_wrap(box, periodic, dtype=torch.float64):
+    """Minimum image on the periodic axes of a box of lengths ``box``."""
+    box = torch.as_tensor(box, dtype=dtype)
+    axes = [a for a, p in enumerate(periodic) if p]
+
+    def wrap(d):
+        out = d.clone()
+        for a in axes:
+            out[..., a] = d[..., a] - box[a] * torch.round(d[..., a] / box[a])
+        return out
+    return wrap
+
+
+def brute_pairs(x_i, x_j, h, dim, wrap=None, same=True):
+    """All pairs |x_ij| < h by brute force (no self pairs when ``same``), as :class:`Pairs`."""
+    from torchsph.sph import make_pairs
+
+    d = x_i[:, None, :] - x_j[None, :, :]
+    if wrap is not None:
+        d = wrap(d)
+    mask = d.norm(dim=-1) < h
+    if same:
+        mask &= ~torch.eye(x_i.shape[0], dtype=torch.bool)
+    i, j = mask.nonzero(as_tuple=True)
+    return make_pairs(i, j, x_i, x_j, x_i.shape[0], h, dim, wrap=wrap)

@@ -1,9 +1,7 @@
 """The torchsph command: a smoke run, render, export, and one-line errors without tracebacks."""
 import subprocess
 import sys
-from pathlib import Path
 
-import pytest
 import yaml
 
 from torchsph.cli import main

@@ -5,40 +5,14 @@ import pytest
 import torch
 
 from torchsph import mixture as mx
-from torchsph.sph import make_pairs
 from torchsph.viscoelastic import polymer_stress, stress_divergence
+
+from .helpers import brute_pairs, lattice, make_wrap
 
 DT = torch.float64
 
 
-
-
 # ------------------------------------------------------------------ helpers
-def lattice(n, s, dim):
-    g = torch.meshgrid(*[torch.arange(m, dtype=DT) for m in n], indexing="ij")
-    return (torch.stack([a.reshape(-1) for a in g], -1) + 0.5) * s
-
-
-def make_wrap(box, periodic):
-    axes = [a for a, p in enumerate(periodic) if p]
-
-    def wrap(d):
-        out = d.clone()
-        for a in axes:
-            out[..., a] = d[..., a] - box[a] * torch.round(d[..., a] / box[a])
-        return out
-    return wrap
-
-
-def brute_pairs(x_i, x_j, h, dim, wrap=None, same=True):
-    d = x_i[:, None, :] - x_j[None, :, :]
-    if wrap is not None:
-        d = wrap(d)
-    m = d.norm(dim=-1) < h
-    if same:
-        m &= ~torch.eye(x_i.shape[0], dtype=torch.bool)
-    i, j = m.nonzero(as_tuple=True)
-    return make_pairs(i, j, x_i, x_j, x_i.shape[0], h, dim, wrap=wrap)
 
 
 def periodic_box(n=12, s=0.05, dim=2, jitter=0.0, seed=0):

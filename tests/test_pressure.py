@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchsph.pressure import PairOperator, dfsph_factor, solve_incompressibility, volume_ratio
+from torchsph.pressure import PairOperator, dfsph_factor, solve_incompressibility
 from torchsph.simulate import Simulator
 from torchsph.sph import scatter_sum
 

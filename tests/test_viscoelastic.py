@@ -6,41 +6,13 @@ import torch
 
 from torchsph import viscoelastic as ve
 from torchsph.rheology import shear_rate
-from torchsph.sph import make_pairs
+
+from .helpers import brute_pairs, lattice, make_wrap
 
 DT = torch.float64
 
 
-
-
 # ------------------------------------------------------------------ helpers (brute-force pairs)
-def lattice(n, s, dim, offset=0.5):
-    g = torch.meshgrid(*[torch.arange(m, dtype=DT) for m in n], indexing="ij")
-    return (torch.stack([a.reshape(-1) for a in g], -1) + offset) * s
-
-
-def make_wrap(box, periodic):
-    box = torch.as_tensor(box, dtype=DT)
-    axes = [a for a, p in enumerate(periodic) if p]
-
-    def wrap(d):
-        out = d.clone()
-        for a in axes:
-            out[..., a] = d[..., a] - box[a] * torch.round(d[..., a] / box[a])
-        return out
-    return wrap
-
-
-def brute_pairs(x_i, x_j, h, dim, wrap=None, same=True):
-    d = x_i[:, None, :] - x_j[None, :, :]
-    if wrap is not None:
-        d = wrap(d)
-    r = d.norm(dim=-1)
-    mask = r < h
-    if same:
-        mask &= ~torch.eye(x_i.shape[0], dtype=torch.bool)
-    i, j = mask.nonzero(as_tuple=True)
-    return make_pairs(i, j, x_i, x_j, x_i.shape[0], h, dim, wrap=wrap)
 
 
 def eye(n, d):

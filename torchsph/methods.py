@@ -124,43 +124,12 @@ def _finish(sim, g, info_div, info_inc) -> StepInfo:
 # DFSPH with explicit viscosity (the paper's DFSPH_ev baseline)
 # --------------------------------------------------------------------------------------------
 
-@register("dfsph_ev")
-def step_dfsph_ev(sim, g, dt: float) -> StepInfo:
-    """One DFSPH_ev step [BK17] in volume form, single phase (K phases moving together).
+def _single_phase_step(sim, g, dt: float, viscous_update) -> StepInfo:
+    """The DFSPH step [BK17] of both single-phase baselines, with the viscosity as a callback.
 
-    1. precompute (done by the driver: pairs, φ, A);  2. divergence-free solve;
-    3. gravity + explicit viscosity (Newtonian or Cross, eq. 28);  5. incompressibility solve;
-    6. positions (by the driver).
-    """
-    f = sim.batch.fluid
-    p = sim.batch.params
-    rho = g.rho
-    zeta = torch.ones_like(rho)
-    v = f.v
-    # Step 2
-    a_div, info_div = divergence_free_solve(sim, g, v, rho, zeta, dt)
-    v = v + dt * a_div
-    # Step 3: gravity, then the explicit viscosity of the predicted velocity
-    v = v + dt * p["gravity"][g.scene]
-    bd = sim.batch.boundary
-    mu = baseline_viscosity(sim, g, v)
-    v = v + dt * explicit_viscosity_accel(g.ff, g.fb, v, bd.v if bd.num else None, sim.batch.V0,
-                                          bd.volume if bd.num else None, mu, rho, sim.batch.dim,
-                                          sim.solver_cfg["visc_operator"], sim.solver_cfg["wall_bc"])
-    # Step 5
-    a_inc, info_inc = incompressibility_solve(sim, g, v, rho, zeta, dt)
-    v = v + dt * a_inc
-    f.v_phase = v.unsqueeze(1).expand_as(f.v_phase).clone()
-    return _finish(sim, g, info_div, info_inc)
-
-
-@register("dfsph_iv")
-def step_dfsph_iv(sim, g, dt: float) -> StepInfo:
-    """One DFSPH_iv step: DFSPH [BK17] with the implicit viscosity of Weiler et al. 2018.
-
-    1. precompute;  2. divergence-free solve;  3. gravity, then the backward-Euler viscosity
-    solve by CG (:func:`torchsph.viscosity.implicit_viscosity_solve`);  5. incompressibility;
-    6. positions (driver). Unconditionally stable in the viscosity, so no viscous dt limit.
+    1. precompute (the driver: pairs, φ, A);  2. divergence-free solve;  3. gravity, then
+    ``viscous_update(v, μ) -> (v_new, iterations or None)`` with μ from the ``viscosity`` block;
+    5. incompressibility solve;  6. positions (the driver). K phases move together.
     """
     b = sim.batch
     f, p = b.fluid, b.params
@@ -170,19 +139,47 @@ def step_dfsph_iv(sim, g, dt: float) -> StepInfo:
     a_div, info_div = divergence_free_solve(sim, g, v, rho, zeta, dt)
     v = v + dt * a_div
     v = v + dt * p["gravity"][g.scene]
-    bd = b.boundary
-    mu = baseline_viscosity(sim, g, v)
-    sc = sim.solver_cfg
-    v, cg = implicit_viscosity_solve(g.ff, g.fb, v, bd.v if bd.num else None, b.V0, bd.volume if bd.num else None,
-                                     mu, rho, dt, b.dim, g.scene, sim.num_scenes, tol=sc["cg_tolerance"],
-                                     max_iter=sc["cg_max_iterations"], wall_bc=sc["wall_bc"],
-                                     operator=sc["visc_operator"])
+    v, visc_iters = viscous_update(v, baseline_viscosity(sim, g, v))
     a_inc, info_inc = incompressibility_solve(sim, g, v, rho, zeta, dt)
     v = v + dt * a_inc
     f.v_phase = v.unsqueeze(1).expand_as(f.v_phase).clone()
     out = _finish(sim, g, info_div, info_inc)
-    out.viscosity_iterations = cg.iterations
+    out.viscosity_iterations = visc_iters
     return out
+
+
+def _walls(sim):
+    bd = sim.batch.boundary
+    return (bd.v, bd.volume) if bd.num else (None, None)
+
+
+@register("dfsph_ev")
+def step_dfsph_ev(sim, g, dt: float) -> StepInfo:
+    """One DFSPH_ev step: DFSPH [BK17] in volume form with explicit viscosity (Newtonian or the
+    Cross model of eq. 28; Monaghan or Morris operator) — the paper's DFSPH_ev baseline."""
+    b, sc = sim.batch, sim.solver_cfg
+    vb, Vb = _walls(sim)
+
+    def explicit(v, mu):
+        a = explicit_viscosity_accel(g.ff, g.fb, v, vb, b.V0, Vb, mu, g.rho, b.dim, sc["visc_operator"],
+                                     sc["wall_bc"])
+        return v + dt * a, None
+    return _single_phase_step(sim, g, dt, explicit)
+
+
+@register("dfsph_iv")
+def step_dfsph_iv(sim, g, dt: float) -> StepInfo:
+    """One DFSPH_iv step: DFSPH [BK17] with the implicit viscosity of Weiler et al. 2018, solved by
+    CG per scene (:func:`torchsph.viscosity.implicit_viscosity_solve`); no viscous dt limit."""
+    b, sc = sim.batch, sim.solver_cfg
+    vb, Vb = _walls(sim)
+
+    def implicit(v, mu):
+        v, cg = implicit_viscosity_solve(g.ff, g.fb, v, vb, b.V0, Vb, mu, g.rho, dt, b.dim, g.scene,
+                                         sim.num_scenes, tol=sc["cg_tolerance"], max_iter=sc["cg_max_iterations"],
+                                         wall_bc=sc["wall_bc"], operator=sc["visc_operator"])
+        return v, cg.iterations
+    return _single_phase_step(sim, g, dt, implicit)
 
 
 # --------------------------------------------------------------------------------------------

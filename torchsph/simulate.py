@@ -395,8 +395,6 @@ class Simulator:
 
 def _lattice_factor(s: float, h: float, dim: int, V0: float) -> float:
     """Σ_j V0² |∇W_ij|² for an interior lattice particle (|g_i| = 0 there)."""
-    from .kernels import cubic_spline_and_grad, cubic_spline_grad
-
     n = int(math.ceil(h / s)) + 1
     ax = np.arange(-n, n + 1) * s
     mesh = np.meshgrid(*([ax] * dim), indexing="ij")
