@@ -30,6 +30,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import h5py
@@ -176,6 +177,9 @@ def _isolate_invalid(scenes: list[dict]) -> dict:
     return bad
 
 
+_WARNED: set = set()
+
+
 def _simulate(scenes: list[dict], device: str, dtype, on_frame=None):
     """The driver loop of ``torchsph.simulate`` on a :class:`Simulator` we keep (for particle types).
 
@@ -184,7 +188,15 @@ def _simulate(scenes: list[dict], device: str, dtype, on_frame=None):
     from torchsph.api import Simulator
 
     t0 = time.perf_counter()
-    sim = Simulator(scenes, device=device, dtype=dtype)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sim = Simulator(scenes, device=device, dtype=dtype)
+    for w in caught:  # material warnings (PHYSICS A5, §3.3b): once per kind and run, not once per batch
+        kind = str(w.message).split(":")[0][:60]
+        if kind not in _WARNED:
+            _WARNED.add(kind)
+            warnings.warn(f"{w.message} (first batch with it; later batches of this run are not reported)",
+                          w.category, stacklevel=2)
     c0 = scenes[0]
     frame_dt = c0["frame_dt"]
     n_frames = int(math.floor(c0["t_end"] / frame_dt + 1e-9)) + 1
