@@ -3,8 +3,11 @@
 #   collapse - two columns of different mixtures collapse towards each other and mix in a tank
 #   incline  - a block falls on an inclined plate (angle swept) and slides into the tank
 #   stir     - a layered pool is stirred by a rotating paddle (angular velocity swept)
-# r = 0.015 (spacing 3 cm, support h = 6 cm), 1.0 s per trajectory stored every 0.02 s (51 frames).
-# Sized for a 2-core CPU in under an hour; on a GPU raise batch_size and the split counts.
+# r = 0.015 (spacing 3 cm, support h = 6 cm), 0.5 s per trajectory stored every 5 ms (101 frames).
+# Frames every 5 ms, not 20: at 20 ms particles move ~1/6 of the connectivity radius per frame and
+# the per-frame acceleration is 36 % of the velocity scale; the CPU-sized GNS then reached a 20-step
+# validation rollout MSE of 5.5e-3 m² after 12k steps, against 1.4e-4 after 2k steps on 5 ms frames.
+# Sized for a 2-core CPU (~5 min here); on a GPU raise batch_size, t_end and the split counts.
 # Run: datagen generate configs/datagen/alpha_sweep_2d.yaml --out data/alpha_sweep_2d
 name: alpha_sweep_2d
 seed: 2024
@@ -20,8 +23,8 @@ families:
       method: ours
       particle_radius: 0.015
       dt: 0.001
-      t_end: 1.0
-      frame_dt: 0.02
+      t_end: 0.5
+      frame_dt: 0.005
       gravity: [0.0, -9.81]
       domain: {min: [-0.12, -0.12], max: [1.32, 2.4]}
       solver: {max_volume_error: 1.0e-3, max_divergence_error: 1.0e-2, min_iterations: 2, max_iterations: 100}
