@@ -116,3 +116,14 @@ def test_overrides_and_scenes_batching(tmp_path):
     path.write_text(yaml.safe_dump({"scenes": [a, c]}))
     with pytest.raises(ConfigError, match=r"scenes\[1\]\.particle_radius"):
         load_config(path)
+
+
+def test_embedded_scenes_are_tracked_and_load():
+    """Every scene the commands embed (torchsph demo, surrogate pipeline) ships with the package."""
+    for name in ("dam_break_2d", "mixing_2d"):
+        p = ROOT / "torchsph" / "data" / f"{name}.yaml"
+        assert p.is_file(), p
+        cfg = load_config(p)
+        assert build_batch(cfg).fluid.x.shape[0] > 100
+    assert (ROOT / "torchsph" / "data" / "mixing_2d.yaml").read_text() == \
+        (ROOT / "configs" / "scenes" / "mixing_2d.yaml").read_text()
