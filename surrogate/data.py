@@ -11,7 +11,6 @@ frames with unit step (LagrangeBench convention), matching ``vel_*``/``acc_*`` o
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -39,15 +38,14 @@ def load_metadata(root) -> dict:
     root = Path(root)
     if not root.is_dir():
         raise SurrogateError(f"data root {str(root)!r} is not a directory")
+    from datagen.dataset import read_metadata
+    from datagen.errors import DatagenError
+
     mpath = root / "metadata.json"
-    if not mpath.is_file():
-        raise SurrogateError(f"{str(root)!r} is not a dataset: no metadata.json")
     try:
-        meta = json.loads(mpath.read_text())
-    except (OSError, ValueError) as exc:
-        raise SurrogateError(f"cannot read {mpath}: {exc}") from None
-    if not isinstance(meta, dict):
-        raise SurrogateError(f"{mpath} does not hold a JSON object")
+        meta = read_metadata(root)  # one reader for datagen and the surrogate
+    except DatagenError as exc:
+        raise SurrogateError(str(exc)) from None
     missing = [k for k in REQUIRED_KEYS if k not in meta]
     if missing:
         raise SurrogateError(f"{mpath} lacks keys: {', '.join(missing)}")
