@@ -763,17 +763,11 @@ class Sweep:
 
 def read_sweep_yaml(path) -> dict:
     """A sweep file's top-level mapping; one-line DatagenError for a missing, invalid or empty file."""
-    p = Path(path)
-    if not p.is_file():
-        raise _err(f"{p}: no such file")
-    try:
-        raw = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise _err(f"{p}: not valid YAML ({str(e).splitlines()[0]})") from None
-    if raw is None:
-        raise _err(f"{p}: empty file")
+    from torchsph.config import read_yaml
+
+    raw = read_yaml(path, _err)
     if not isinstance(raw, dict):
-        raise _err(f"{p}: expected a mapping at top level")
+        raise _err(f"{Path(path)}: expected a mapping at top level")
     return raw
 
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["ConfigError", "load_config", "resolve_scene", "resolve_batch", "apply_overrides",
+__all__ = ["ConfigError", "load_config", "read_yaml", "resolve_scene", "resolve_batch", "apply_overrides",
            "SCHEMA", "METHODS", "to_yaml"]
 
 METHODS = ("ours", "imm", "dfsph_ev", "dfsph_iv")
@@ -558,19 +558,25 @@ def _set_path(d, parts, value, key):
         raise ConfigError(f"config error: --set {key}: {'.'.join(parts[:-1])} is not a mapping")
 
 
+def read_yaml(path, make_error):
+    """A YAML file's content; ``make_error(msg)`` builds the one-line error for a missing, invalid
+    or empty file (shared by scene files and datagen's sweep files)."""
+    path = Path(path)
+    if not path.is_file():
+        raise make_error(f"{path}: no such file")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise make_error(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    if raw is None:
+        raise make_error(f"{path}: empty file")
+    return raw
+
+
 def load_config(path_or_dict, overrides: list[str] | None = None) -> list[dict]:
     """Read, override, fill defaults and validate; returns the list of resolved scenes."""
     if isinstance(path_or_dict, (str, Path)):
-        path = Path(path_or_dict)
-        if not path.is_file():
-            raise ConfigError(f"config error: {path}: no such file")
-        try:
-            raw = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            msg = str(e).replace("\n", " ")
-            raise ConfigError(f"config error: {path}: not valid YAML ({msg})") from None
-        if raw is None:
-            raise ConfigError(f"config error: {path}: empty file")
+        raw = read_yaml(path_or_dict, lambda msg: ConfigError(f"config error: {msg}"))
     else:
         raw = path_or_dict
     raw = apply_overrides(raw, overrides or [])
