@@ -141,7 +141,7 @@ def test_fused_kernel_matches_separate(dim):
     from torchsph.kernels import cubic_spline_and_grad
 
     g = torch.Generator().manual_seed(7)
-    x = (torch.rand(500, dim, generator=g, dtype=torch.float64) * 2 - 1) * H / math.sqrt(dim)
+    x = (torch.rand(500, dim, generator=g, dtype=torch.float64) * 2 - 1) * 1.5 * H  # inside and outside the support
     x[0] = 0.0
     r = x.norm(dim=1)
     W, gW = cubic_spline_and_grad(x, r, H, dim)

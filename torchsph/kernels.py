@@ -81,12 +81,12 @@ def cubic_spline_grad(x_ij: torch.Tensor, r: torch.Tensor, h: float, dim: int) -
 def cubic_spline_and_grad(x_ij: torch.Tensor, r: torch.Tensor, h: float, dim: int):
     """W and ∇W of eq. 1 in one pass (shares q and the branch masks; the per-step hot path).
 
-    Same values as :func:`cubic_spline` and :func:`cubic_spline_grad`; r must be < h.
+    Same values as :func:`cubic_spline` and :func:`cubic_spline_grad` (zero for r ≥ h).
     """
     lam = kernel_norm(h, dim)
     q = r * (1.0 / h)
     inner = q <= 0.5
-    om = 1.0 - q
+    om = (1.0 - q).clamp(min=0.0)
     om2 = om * om
     q2 = q * q
     w = torch.where(inner, 6.0 * (q2 * q - q2) + 1.0, 2.0 * om2 * om) * lam

@@ -16,11 +16,11 @@ import torch
 
 from . import methods as _methods  # noqa: F401  (registers the methods)
 from .kernels import cubic_spline
-from .kernels import cubic_spline_and_grad, cubic_spline_grad
+from .kernels import cubic_spline_grad
 from .neighbors import NeighborList, default_backend, minimum_image, radius_pairs
 from .pressure import PairOperator, dfsph_factor, volume_ratio
 from .scene import Batch, build_batch
-from .sph import Pairs, rowdot, scatter_sum
+from .sph import make_pairs, scatter_sum
 
 __all__ = ["Simulator", "Geometry", "simulate", "RunResult"]
 
@@ -139,22 +139,6 @@ class Simulator:
             self._cand = {"ff": (i[isf], j[isf]), "fb": (i[~isf], j[~isf] - N)}
         return self._cand
 
-    def _pairs(self, cand, x_i, x_j, N):
-        """Exact pairs |x_ij| < h from a candidate list, with their kernel values (one gather)."""
-        b = self.batch
-        ci, cj = cand
-        x_ij = x_i.index_select(0, ci) - x_j.index_select(0, cj)
-        if self._wrap is not None:
-            x_ij = self._wrap(x_ij)
-        r2 = rowdot(x_ij, x_ij)
-        if self.skin > 0:
-            keep = torch.nonzero(r2 < b.h * b.h).squeeze(1)  # index_select beats boolean masks (×2-4 on CPU)
-            ci, cj, x_ij, r2 = ci.index_select(0, keep), cj.index_select(0, keep), x_ij.index_select(0, keep), \
-                r2.index_select(0, keep)
-        r = r2.sqrt()
-        W, gradW = cubic_spline_and_grad(x_ij, r, b.h, b.dim)
-        return Pairs(i=ci, j=cj, x_ij=x_ij, r=r, W=W, gradW=gradW, n=N, h=b.h)
-
     def geometry(self) -> Geometry:
         """Pairs at x^n, φ, neighbour counts, ρ̄ and the factor (Step 1 items 1, 2 and 6)."""
         b = self.batch
@@ -163,8 +147,9 @@ class Simulator:
         x_all = torch.cat([f.x, bd.x]) if bd.num else f.x
         s_all = torch.cat([f.scene, bd.scene]) if bd.num else f.scene
         cand = self._candidates(x_all, s_all, N)
-        ff = self._pairs(cand["ff"], f.x, f.x, N)
-        fb = self._pairs(cand["fb"], f.x, bd.x, N) if bd.num else None
+        cut = b.h if self.skin > 0 else None  # candidates within h + skin: keep the pairs within h
+        ff = make_pairs(*cand["ff"], f.x, f.x, N, b.h, b.dim, self._wrap, cut)
+        fb = make_pairs(*cand["fb"], f.x, bd.x, N, b.h, b.dim, self._wrap, cut) if bd.num else None
         op = PairOperator(ff, fb, b.V0, bd.volume if bd.num else None)
         phi = volume_ratio(ff, fb, b.V0, bd.volume if bd.num else None, self.W0)
         nn = torch.bincount(ff.i, minlength=N)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .kernels import cubic_spline, cubic_spline_grad
+from .kernels import cubic_spline_and_grad
 
 __all__ = [
     "Pairs",
@@ -58,7 +58,7 @@ class Pairs:
 
 
 def make_pairs(i: torch.Tensor, j: torch.Tensor, x_i: torch.Tensor, x_j: torch.Tensor, n: int,
-               h: float, dim: int, wrap=None) -> Pairs:
+               h: float, dim: int, wrap=None, cutoff: float | None = None) -> Pairs:
     """Build :class:`Pairs` from index tensors and the two position sets.
 
     Args:
@@ -68,13 +68,19 @@ def make_pairs(i: torch.Tensor, j: torch.Tensor, x_i: torch.Tensor, x_j: torch.T
         h: kernel support radius.
         dim: spatial dimension.
         wrap: optional callable applied to ``x_i[i] − x_j[j]`` (minimum image for periodic axes).
+        cutoff: keep only pairs with |x_ij| < cutoff (candidate lists of a Verlet skin).
     """
-    x_ij = x_i[i] - x_j[j]
+    x_ij = x_i.index_select(0, i) - x_j.index_select(0, j)
     if wrap is not None:
         x_ij = wrap(x_ij)
-    r = torch.linalg.vector_norm(x_ij, dim=-1)
-    return Pairs(i=i, j=j, x_ij=x_ij, r=r, W=cubic_spline(r, h, dim),
-                 gradW=cubic_spline_grad(x_ij, r, h, dim), n=n, h=h)
+    r2 = rowdot(x_ij, x_ij)
+    if cutoff is not None:
+        keep = torch.nonzero(r2 < cutoff * cutoff).squeeze(1)  # index_select beats boolean masks (×2–4 on CPU)
+        i, j, x_ij, r2 = i.index_select(0, keep), j.index_select(0, keep), x_ij.index_select(0, keep), \
+            r2.index_select(0, keep)
+    r = r2.sqrt()
+    W, gradW = cubic_spline_and_grad(x_ij, r, h, dim)
+    return Pairs(i=i, j=j, x_ij=x_ij, r=r, W=W, gradW=gradW, n=n, h=h)
 
 
 def rowdot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
