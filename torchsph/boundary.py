@@ -88,16 +88,10 @@ class Motion:
 
 
 def _rot(th: float, dim: int, axis, dev, dtype) -> torch.Tensor:
-    import math
+    """:func:`torchsph.geometry.rotation_matrix` as a tensor on ``dev``."""
+    from .geometry import rotation_matrix
 
-    c, s = math.cos(th), math.sin(th)
-    if dim == 2:
-        return torch.tensor([[c, -s], [s, c]], device=dev, dtype=dtype)
-    k = torch.tensor(axis or (0.0, 0.0, 1.0), device=dev, dtype=dtype)
-    k = k / torch.linalg.vector_norm(k)
-    K = torch.zeros(3, 3, device=dev, dtype=dtype)
-    K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = -k[2], k[1], k[2], -k[0], -k[1], k[0]
-    return torch.eye(3, device=dev, dtype=dtype) + s * K + (1 - c) * (K @ K)
+    return torch.as_tensor(rotation_matrix(th, dim, axis), device=dev, dtype=dtype)
 
 
 def akinci_volumes(x: torch.Tensor, body: torch.Tensor, h: float, dim: int, pair_fn) -> torch.Tensor:

@@ -17,17 +17,22 @@ from .boundary import BoundarySet, Motion, akinci_volumes
 from .config import ConfigError
 from .kernels import cubic_spline
 
-__all__ = ["FluidState", "Batch", "build_batch", "lattice_volume"]
+__all__ = ["FluidState", "Batch", "build_batch", "lattice_offsets", "lattice_volume"]
+
+
+def lattice_offsets(s: float, h: float, dim: int) -> torch.Tensor:
+    """(P, D) float64 offsets of every square/cubic lattice point within the support of the origin
+    (the origin included): the neighbourhood of an interior lattice particle."""
+    n = int(math.ceil(h / s)) + 1
+    ax = np.arange(-n, n + 1) * s
+    mesh = np.meshgrid(*([ax] * dim), indexing="ij")
+    return torch.from_numpy(np.stack([m.reshape(-1) for m in mesh], 1))
 
 
 def lattice_volume(s: float, h: float, dim: int) -> float:
     """Calibrated rest volume V0 = 1/Σ_j W(x_j) over an infinite square/cubic lattice (PHYSICS §0)."""
-    n = int(math.ceil(h / s)) + 1
-    ax = np.arange(-n, n + 1) * s
-    mesh = np.meshgrid(*([ax] * dim), indexing="ij")
-    r = np.sqrt(sum(m ** 2 for m in mesh)).reshape(-1)
-    w = cubic_spline(torch.from_numpy(r), h, dim).sum().item()
-    return 1.0 / w
+    r = torch.linalg.vector_norm(lattice_offsets(s, h, dim), dim=1)
+    return 1.0 / cubic_spline(r, h, dim).sum().item()
 
 
 @dataclass
@@ -122,16 +127,10 @@ def _sample_boundary(body: dict, s: float, origin, dim: int) -> tuple[np.ndarray
     raise AssertionError(sh)
 
 
-def _brute_pairs(x: torch.Tensor, r: float, group: torch.Tensor):
-    """Small brute-force radius search used for boundary volumes when no search is passed."""
-    from .neighbors import radius_pairs
-
-    return radius_pairs(x, r, group)
-
-
 def build_batch(configs: list[dict], device=None, dtype=torch.float64, pair_fn=None) -> Batch:
     """Sample every scene, check it (inside the domain, no fluid inside a wall) and batch it."""
-    pair_fn = pair_fn or _brute_pairs
+    if pair_fn is None:
+        from .neighbors import radius_pairs as pair_fn
     c0 = configs[0]
     dim = c0["dim"]
     r = c0["particle_radius"]

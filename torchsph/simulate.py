@@ -19,7 +19,7 @@ from .kernels import cubic_spline
 from .kernels import cubic_spline_grad
 from .neighbors import NeighborList, default_backend, minimum_image, radius_pairs
 from .pressure import PairOperator, dfsph_factor, volume_ratio
-from .scene import Batch, build_batch
+from .scene import Batch, build_batch, lattice_offsets
 from .sph import make_pairs, scatter_sum
 
 __all__ = ["Simulator", "Geometry", "simulate", "RunResult"]
@@ -380,12 +380,8 @@ class Simulator:
 
 def _lattice_factor(s: float, h: float, dim: int, V0: float) -> float:
     """Σ_j V0² |∇W_ij|² for an interior lattice particle (|g_i| = 0 there)."""
-    n = int(math.ceil(h / s)) + 1
-    ax = np.arange(-n, n + 1) * s
-    mesh = np.meshgrid(*([ax] * dim), indexing="ij")
-    x = torch.from_numpy(np.stack([m.reshape(-1) for m in mesh], 1))
-    r = torch.linalg.vector_norm(x, dim=1)
-    gw = cubic_spline_grad(x, r, h, dim)
+    x = lattice_offsets(s, h, dim)
+    gw = cubic_spline_grad(x, torch.linalg.vector_norm(x, dim=1), h, dim)
     return float((V0 * V0 * (gw * gw).sum(1)).sum())
 
 
