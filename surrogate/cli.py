@@ -88,7 +88,14 @@ def _precheck(config) -> None:
 
     sub = config.get("subcommand")
     cfg = config.get(sub) if sub else config
-    if cfg is None or cfg.get("data") is None:
+    if cfg is None:
+        return
+    if "weights_only" in cfg:  # Lightning's own restore path loads safely too, whatever was asked
+        if cfg.get("weights_only") is False:
+            raise SurrogateError("--weights_only false is refused: checkpoints are always loaded with "
+                                 "weights_only=True (a checkpoint must not be able to run code)")
+        cfg["weights_only"] = True
+    if cfg.get("data") is None:
         return
     data = cfg["data"]
     root = data.get("root") if hasattr(data, "get") else None
@@ -104,16 +111,9 @@ def _precheck(config) -> None:
             raise SurrogateError(f"split {split!r} of {str(root)!r} holds no trajectories")
     ckpt = cfg.get("ckpt_path")
     if ckpt and ckpt not in ("last", "best", "hpc", "registry"):
-        import torch
+        from .checkpoint import load_checkpoint_dict
 
-        if not Path(ckpt).is_file():
-            raise SurrogateError(f"checkpoint {str(ckpt)!r} does not exist")
-        try:
-            hp = torch.load(ckpt, map_location="cpu", weights_only=False).get(
-                "hyper_parameters", {})
-        except Exception as exc:  # noqa: BLE001
-            raise SurrogateError(f"cannot load checkpoint {str(ckpt)!r}: "
-                                 f"{_one_line(str(exc), 200)}") from None
+        hp = load_checkpoint_dict(ckpt).get("hyper_parameters", {})  # safe: weights_only=True
         trained = hp.get("dataset_info")
         if trained:
             history = data.get("history") if hasattr(data, "get") else None

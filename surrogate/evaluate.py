@@ -32,6 +32,7 @@ import yaml
 
 from . import metrics as M
 from .data import TrajectoryFile, load_metadata
+from .checkpoint import load_checkpoint_dict
 from .errors import SurrogateError
 from .model import FLUID, rollout
 from .module import SurrogateModule, check_compatible
@@ -46,18 +47,20 @@ METRIC_KEYS = ("mse5", "mse20", "mse_full", "alpha_mae20", "sinkhorn20", "ekin_m
 
 # ---------------------------------------------------------------------------- loading
 def load_checkpoint(path, device="cpu") -> SurrogateModule:
-    path = Path(path)
-    if not path.is_file():
-        raise SurrogateError(f"checkpoint {str(path)!r} does not exist")
+    """A trained :class:`SurrogateModule` from a ``.ckpt``, loaded safely (``weights_only=True``,
+    :func:`surrogate.checkpoint.load_checkpoint_dict`): a checkpoint never runs code."""
+    ckpt = load_checkpoint_dict(path, map_location=device)
+    hp = {k: v for k, v in dict(ckpt.get("hyper_parameters") or {}).items() if not k.startswith("_")}
+    if not hp.get("dataset_info"):
+        raise SurrogateError(f"checkpoint {str(path)!r} holds no dataset_info")
     try:
-        module = SurrogateModule.load_from_checkpoint(str(path), map_location=device)
+        module = SurrogateModule(**hp)
+        module.load_state_dict(ckpt["state_dict"])
     except SurrogateError:
         raise
     except Exception as exc:  # noqa: BLE001 - any failure here is a bad file for the user
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise SurrogateError(f"cannot load checkpoint {str(path)!r}: {msg}") from None
-    if module.model is None:
-        raise SurrogateError(f"checkpoint {str(path)!r} holds no dataset_info")
+        raise SurrogateError(f"cannot load checkpoint {str(path)!r}: {msg[:200]}") from None
     return module.eval().to(device)
 
 

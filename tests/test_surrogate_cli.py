@@ -156,3 +156,40 @@ def test_fit_with_empty_valid_split(tmp_path, capsys):
     assert main(["fit", "--config", SMOKE, "--data.root", str(root)]) == 2
     err = _err(capsys)
     assert len(err) == 1 and "'valid'" in err[0] and "no trajectories" in err[0]
+
+
+class _WritesAFile:
+    """A pickle payload: unpickling it calls open(path, "w") (pickled as io.open), creating a file."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+@pytest.mark.parametrize("how", ["evaluate", "rollout", "resume"])
+def test_checkpoint_with_pickle_payload_is_refused_and_runs_nothing(fitted, tmp_path, capsys, how):
+    root, ckpt, work = fitted
+    good = torch.load(ckpt, map_location="cpu", weights_only=True)
+    marker = tmp_path / "pwned.txt"
+    good["hyper_parameters"]["latent_size"] = _WritesAFile(marker)
+    evil = tmp_path / "evil.ckpt"
+    torch.save(good, evil)
+    if how == "resume":
+        args = ["fit", "--config", SMOKE, "--data.root", str(root), "--ckpt_path", str(evil),
+                "--trainer.max_steps", "41", "--trainer.default_root_dir", str(tmp_path / "run")]
+    else:
+        args = [how, "--ckpt", str(evil), "--data", str(root), "--out", str(tmp_path / "o.json")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert not marker.exists(), "the checkpoint's payload ran"
+    assert len(err) == 1 and "refused" in err[0] and "io.open" in err[0], err
+
+
+def test_weights_only_false_is_refused(fitted, tmp_path, capsys):
+    root, ckpt, work = fitted
+    assert main(["fit", "--config", SMOKE, "--data.root", str(root), "--ckpt_path", str(ckpt),
+                 "--weights_only", "false", "--trainer.default_root_dir", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "weights_only" in err[0], err
