@@ -253,7 +253,7 @@ class StabilityMonitor:
     def _mass(self):
         b = self.sim.batch
         f = b.fluid
-        return torch.einsum("nk,nk->n", f.alpha, b.params["rho0"][f.scene]) * b.V0
+        return torch.einsum("nk,nk->n", f.alpha, b.params.rho0[f.scene]) * b.V0
 
     def _epot(self):
         b = self.sim.batch

@@ -140,21 +140,21 @@ def plan_batches(sweep: Sweep) -> list[tuple[str, int, list[int]]]:
     return out
 
 
-def _scene_attrs(sc: dict, info: dict, K: int) -> dict:
-    m = sc["material"]
-    a = {k: float(m[k]) for k in ("C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time")}
-    for k, ph in enumerate(sc["phases"]):
-        a[f"rho_{k}"] = float(ph["density"])
-    a["particle_radius"] = float(sc["particle_radius"])
-    a["eta_f"] = float(sc["phases"][0]["viscosity"])
-    for b, fl in enumerate(sc["fluids"]):
-        a[f"alpha_init_{b}"] = [float(x) for x in fl["alpha"]]
+def _scene_attrs(sc, info: dict, K: int) -> dict:
+    m = sc.material
+    a = {k: float(getattr(m, k)) for k in ("C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time")}
+    for k, ph in enumerate(sc.phases):
+        a[f"rho_{k}"] = float(ph.density)
+    a["particle_radius"] = float(sc.particle_radius)
+    a["eta_f"] = float(sc.phases[0].viscosity)
+    for b, fl in enumerate(sc.fluids):
+        a[f"alpha_init_{b}"] = [float(x) for x in fl.alpha]
     a["held_out"] = int(info["held_out"])
     a["family"] = info["family"]
     a["draw"] = int(info["draw"])
-    a["seed"] = int(sc["seed"])
-    a["method"] = sc["method"]
-    a["config"] = yaml.safe_dump(sc, sort_keys=False)
+    a["seed"] = int(sc.seed)
+    a["method"] = sc.method
+    a["config"] = yaml.safe_dump(sc.to_dict(), sort_keys=False)
     for k, v in info["values"].items():
         if k.startswith(("sweep:", "size_", "offset_", "radius_", "viscosity_")) and isinstance(v, (int, float)):
             a[k] = float(v)
@@ -198,8 +198,8 @@ def _simulate(scenes: list[dict], device: str, dtype, on_frame=None):
             warnings.warn(f"{w.message} (first batch with it; later batches of this run are not reported)",
                           w.category, stacklevel=2)
     c0 = scenes[0]
-    frame_dt = c0["frame_dt"]
-    n_frames = int(math.floor(c0["t_end"] / frame_dt + 1e-9)) + 1
+    frame_dt = c0.frame_dt
+    n_frames = int(math.floor(c0.t_end / frame_dt + 1e-9)) + 1
     frames = [(sim.frame_arrays(), sim.frame_diagnostics())]
     for k in range(1, n_frames):
         t_target = k * frame_dt
@@ -262,7 +262,7 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
             if capped > sweep.max_capped_steps:
                 st = (f"unstable: the pressure solve hit solver.max_iterations in {int(capped)} steps "
                       f"(allowed: unstable.max_capped_steps = {sweep.max_capped_steps})")
-        expected = int(math.floor(scenes[n]["t_end"] / scenes[n]["frame_dt"] + 1e-9)) + 1
+        expected = int(math.floor(scenes[n].t_end / scenes[n].frame_dt + 1e-9)) + 1
         if st == "ok" and T != expected:
             st = f"unstable: only {T} of {expected} frames"
         rec.update(status=st, ok=st == "ok")

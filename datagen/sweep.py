@@ -50,12 +50,12 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Literal, Optional
 
 import numpy as np
-import yaml
 
-from torchsph.config import MATERIAL, ConfigError, apply_overrides, resolve_batch, resolve_scene
+from torchsph.config import (ConfigError, Material, Model, Spec, apply_overrides, check_number, param, read_yaml,
+                             resolve_batch, resolve_scene, scene_numbers, set_path, spec_of)
 
 from .errors import DatagenError
 
@@ -64,28 +64,99 @@ __all__ = ["Sweep", "load_sweep", "SPLITS", "FORMAT_VERSION", "sobol_points", "l
 FORMAT_VERSION = 1
 SPLITS = ("train", "valid", "test")
 SPLIT_ID = {s: n for n, s in enumerate(SPLITS)}
-SAMPLERS = ("sobol", "lhs", "uniform")
-POLICIES = ("redraw", "drop")
 FAMILY_KEYS = {"name", "scene", "set", "splits", "alpha", "params", "geometry", "held_out"}
-TOP_KEYS = {"name", "seed", "batch_size", "dtype", "sampler", "splits", "unstable", "connectivity_radius",
-            "families"} | FAMILY_KEYS
-MATERIAL_NUMBERS = [k for k, f in MATERIAL.items() if f.kind in ("float", "int")]
+MATERIAL_NUMBERS = scene_numbers(Material)
 
 
 def _err(msg: str) -> DatagenError:
     return DatagenError(f"sweep error: {msg}")
 
 
+def _sweep_error(key, value, allowed) -> DatagenError:
+    return _err(f"{key} = {value!r}: {allowed}")
+
+
 def _num(key: str, v, lo=None, hi=None, integer=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise _err(f"{key} = {v!r}: expected a finite number")
-    if integer and float(v) != int(v):
-        raise _err(f"{key} = {v!r}: expected an integer")
+    """A finite number (or integer) within [lo, hi] (the number checks are torchsph.config's)."""
+    v = check_number(key, v, Spec(), integer=integer, make_error=_sweep_error)
     if lo is not None and v < lo:
         raise _err(f"{key} = {v!r}: must be >= {lo}")
     if hi is not None and v > hi:
         raise _err(f"{key} = {v!r}: must be <= {hi}")
     return int(v) if integer else float(v)
+
+
+# ----------------------------------------------------------------------------- the file's models
+@dataclass
+class Unstable(Model):
+    """``unstable:`` — what to do with a trajectory whose run is not clean."""
+
+    policy: Literal["redraw", "drop"] = param("redraw", desc="redraw the sweep point, or drop it")
+    max_redraws: int = param(3, lo=0, hi=1000, desc="re-draws per sweep point before it is dropped")
+    max_capped_steps: int = param(0, lo=0, hi=10 ** 9, desc="steps allowed to hit solver.max_iterations")
+
+
+@dataclass
+class Splits(Model):
+    """``splits:`` — trajectories per split."""
+
+    train: int = param(0, lo=0, hi=10 ** 7, desc="training trajectories")
+    valid: int = param(0, lo=0, hi=10 ** 7, desc="validation trajectories")
+    test: int = param(0, lo=0, hi=10 ** 7, desc="test trajectories")
+
+
+@dataclass
+class SweepFile(Model):
+    """The top level of a sweep file (module docstring); family keys may sit here for one family."""
+
+    name: Optional[str] = param(None, desc="label (default: the file name)")
+    seed: int = param(0, lo=0, hi=2 ** 31 - 1, desc="master seed")
+    batch_size: int = param(4, lo=1, hi=100000, desc="scenes per solver pass")
+    dtype: Literal["float32", "float64"] = param("float32", desc="solver precision")
+    sampler: Literal["sobol", "lhs", "uniform"] = param("sobol", desc="sampler of the continuous variables")
+    splits: Optional[Splits] = param(None, desc="trajectories per split")
+    unstable: Unstable = param(factory=Unstable, desc="unstable-trajectory policy")
+    connectivity_radius: float = param(4.0, lo=0.0, hi=1e6, lo_open=True,
+                                       desc="metadata default_connectivity_radius, in particle radii")
+    families: Optional[list] = param(None, kind="raw", desc="scene families")
+    scene: Optional[Any] = param(None, kind="raw", desc="one family: the scene template")
+    set: Optional[list] = param(None, kind="raw", desc="one family: --set overrides of the template")
+    alpha: Optional[list] = param(None, kind="raw", desc="one family: initial mixtures")
+    params: Optional[dict] = param(None, kind="raw", desc="one family: swept parameters")
+    geometry: Optional[list] = param(None, kind="raw", desc="one family: body sizes and offsets")
+    held_out: Optional[dict] = param(None, kind="raw", desc="one family: test-only mixtures")
+
+    @classmethod
+    def read(cls, raw: dict) -> "SweepFile":
+        try:
+            vals = cls.parse(raw, "", {}, skip=("splits", "unstable"))
+            if raw.get("unstable") is not None:
+                if not isinstance(raw["unstable"], dict):
+                    raise ConfigError(f"config error: unstable = {raw['unstable']!r}: allowed keys: policy, "
+                                      f"max_redraws, max_capped_steps")
+                vals["unstable"] = Unstable(**Unstable.parse(raw["unstable"], "unstable", {}))
+        except ConfigError as e:
+            raise _err(str(e).removeprefix("config error: ")) from None
+        return cls(**vals)
+
+
+def _splits(key, s, default=None) -> dict:
+    if s is None:
+        if default is None:
+            raise _err(f"{key}splits is required, e.g. {{train: 8, valid: 2, test: 2}}")
+        return dict(default)
+    if not isinstance(s, dict):
+        raise _err(f"{key}splits = {s!r}: expected {{train: N, valid: N, test: N}}")
+    extra = set(s) - set(SPLITS)
+    if extra:
+        raise _err(f"{key}splits.{sorted(extra)[0]}: unknown split; allowed: train, valid, test")
+    try:
+        out = Splits(**Splits.parse(s, f"{key}splits", {})).to_dict()
+    except ConfigError as e:
+        raise _err(str(e).removeprefix("config error: ")) from None
+    if sum(out.values()) == 0:
+        raise _err(f"{key}splits = {s!r}: zero trajectories (give train/valid/test counts > 0)")
+    return out
 
 
 # ----------------------------------------------------------------------------- scalar variables
@@ -217,36 +288,9 @@ def lhs_points(d: int, seed: int, n: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- families
-def _navigate(raw: dict, parts: list[str], key: str):
-    d = raw
-    for q in parts[:-1]:
-        if isinstance(d, list):
-            if not q.lstrip("-").isdigit() or not -len(d) <= int(q) < len(d):
-                raise _err(f"params.{key}: the template has no list element {q!r}")
-            d = d[int(q)]
-        elif isinstance(d, dict):
-            if q not in d or not isinstance(d[q], (dict, list)):
-                raise _err(f"params.{key}: the template has no mapping or list {q!r}")
-            d = d[q]
-        else:
-            raise _err(f"params.{key}: {q!r} is not a mapping or list in the template")
-    last = parts[-1]
-    if isinstance(d, list):
-        if not last.isdigit() or int(last) >= len(d):
-            raise _err(f"params.{key}: the template has no list element {last!r}")
-        return d, int(last)
-    if not isinstance(d, dict) or last not in d:
-        raise _err(f"params.{key}: the template has no key {last!r}")
-    return d, last
-
-
 def _path_setter(parts):
     def apply(raw, value):
-        d = raw
-        for q in parts[:-1]:
-            d = d[int(q)] if isinstance(d, list) else d[q]
-        last = parts[-1]
-        d[int(last) if isinstance(d, list) else last] = value
+        set_path(raw, parts, value, _err)
     return apply
 
 
@@ -401,7 +445,7 @@ def _param_vars(fam_key, params, template) -> list[Var]:
         if not isinstance(name, str):
             raise _err(f"{key}: parameter names are strings")
         if name in MATERIAL_NUMBERS:
-            f = MATERIAL[name]
+            f = spec_of(Material, name)
             reg = parse_region(key, spec, f.lo, f.hi)
             out.append(Var(name, reg, lambda raw, v, n=name: raw["material"].__setitem__(n, v), None, name))
             continue
@@ -417,7 +461,7 @@ def _param_vars(fam_key, params, template) -> list[Var]:
             continue
         if "." in name:
             parts = [p for p in name.split(".") if p]
-            _navigate(template, parts, name)
+            set_path(copy.deepcopy(template), parts, None, lambda msg: _err(f"params.{name}: the template has {msg}"))
             reg = parse_region(key, spec)
             out.append(Var(name, reg, _path_setter(parts), None, f"sweep:{name}"))
             continue
@@ -489,14 +533,14 @@ def _geometry_vars(fam_key, geo, template) -> list[Var]:
     return out
 
 
-def _check_inside(scene: dict, where: str):
-    lo, hi = scene["domain"]["min"], scene["domain"]["max"]
-    for n, f in enumerate(scene["fluids"]):
-        if f["shape"] == "box":
-            a, b = f["min"], f["max"]
-        elif f["shape"] == "sphere":
-            a = [c - f["radius"] for c in f["center"]]
-            b = [c + f["radius"] for c in f["center"]]
+def _check_inside(scene, where: str):
+    lo, hi = scene.domain.min, scene.domain.max
+    for n, f in enumerate(scene.fluids):
+        if f.shape == "box":
+            a, b = f.min, f.max
+        elif f.shape == "sphere":
+            a = [c - f.radius for c in f.center]
+            b = [c + f.radius for c in f.center]
         else:
             continue
         for ax in range(len(lo)):
@@ -512,10 +556,7 @@ def _load_template(key: str, scene, base_dir: Path, overrides) -> dict:
         path = next((c for c in cands if c.is_file()), None)
         if path is None:
             raise _err(f"{key}scene = {scene!r}: no such file (looked in {base_dir} and the current directory)")
-        try:
-            raw = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise _err(f"{key}scene: {path} is not valid YAML ({str(e).splitlines()[0]})") from None
+        raw = read_yaml(path, lambda msg: _err(f"{key}scene: {msg}"))
     elif isinstance(scene, dict):
         raw = copy.deepcopy(scene)
     else:
@@ -529,28 +570,12 @@ def _load_template(key: str, scene, base_dir: Path, overrides) -> dict:
         t = resolve_scene(raw)
     except ConfigError as e:
         raise _err(f"{key}scene: {e}") from None
-    if t["dt"] == "cfl":
+    if t.dt == "cfl":
         raise _err(f"{key}scene: dt = 'cfl': datasets need a fixed dt (write_every steps per stored frame)")
-    we = t["frame_dt"] / t["dt"]
+    we = t.frame_dt / t.dt
     if abs(we - round(we)) > 1e-6 * max(we, 1.0):
-        raise _err(f"{key}scene: frame_dt {t['frame_dt']} is not a whole number of steps dt = {t['dt']}")
-    return t
-
-
-def _splits(key, s, default=None) -> dict:
-    if s is None:
-        if default is None:
-            raise _err(f"{key}splits is required, e.g. {{train: 8, valid: 2, test: 2}}")
-        return dict(default)
-    if not isinstance(s, dict):
-        raise _err(f"{key}splits = {s!r}: expected {{train: N, valid: N, test: N}}")
-    extra = set(s) - set(SPLITS)
-    if extra:
-        raise _err(f"{key}splits.{sorted(extra)[0]}: unknown split; allowed: train, valid, test")
-    out = {sp: _num(f"{key}splits.{sp}", s.get(sp, 0), 0, 10 ** 7, integer=True) for sp in SPLITS}
-    if sum(out.values()) == 0:
-        raise _err(f"{key}splits = {s!r}: zero trajectories (give train/valid/test counts > 0)")
-    return out
+        raise _err(f"{key}scene: frame_dt {t.frame_dt} is not a whole number of steps dt = {t.dt}")
+    return t.to_dict()
 
 
 class Sweep:
@@ -560,30 +585,13 @@ class Sweep:
         if not isinstance(raw, dict):
             raise _err(f"{source}: expected a mapping at top level")
         base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
-        extra = set(raw) - TOP_KEYS
-        if extra:
-            k = sorted(extra)[0]
-            raise _err(f"{k}: unknown key; allowed: {', '.join(sorted(TOP_KEYS))}")
-        self.name = str(raw.get("name", Path(source).stem))
-        self.seed = _num("seed", raw.get("seed", 0), 0, 2 ** 31 - 1, integer=True)
-        self.batch_size = _num("batch_size", raw.get("batch_size", 4), 1, 100000, integer=True)
-        self.dtype = raw.get("dtype", "float32")
-        if self.dtype not in ("float32", "float64"):
-            raise _err(f"dtype = {self.dtype!r}: allowed: float32, float64")
-        self.sampler = raw.get("sampler", "sobol")
-        if self.sampler not in SAMPLERS:
-            raise _err(f"sampler = {self.sampler!r}: allowed: {', '.join(SAMPLERS)}")
-        un = raw.get("unstable", {}) or {}
-        if not isinstance(un, dict) or set(un) - {"policy", "max_redraws", "max_capped_steps"}:
-            raise _err(f"unstable = {un!r}: allowed keys: policy, max_redraws, max_capped_steps")
-        self.policy = un.get("policy", "redraw")
-        if self.policy not in POLICIES:
-            raise _err(f"unstable.policy = {self.policy!r}: allowed: redraw, drop")
-        self.max_redraws = _num("unstable.max_redraws", un.get("max_redraws", 3), 0, 1000, integer=True)
-        self.max_capped_steps = _num("unstable.max_capped_steps", un.get("max_capped_steps", 0), 0, integer=True)
-        self.connectivity_factor = _num("connectivity_radius", raw.get("connectivity_radius", 4.0), 0.0)
-        if self.connectivity_factor <= 0:
-            raise _err("connectivity_radius must be > 0 (in particle radii)")
+        top = SweepFile.read(raw)
+        self.name = str(top.name if top.name is not None else Path(source).stem)
+        self.seed, self.batch_size, self.dtype, self.sampler = top.seed, top.batch_size, top.dtype, top.sampler
+        self.policy = top.unstable.policy
+        self.max_redraws = top.unstable.max_redraws
+        self.max_capped_steps = top.unstable.max_capped_steps
+        self.connectivity_factor = top.connectivity_radius
         top_splits = _splits("", raw["splits"]) if raw.get("splits") is not None else None
         fams = raw.get("families")
         if fams is None:
@@ -763,8 +771,6 @@ class Sweep:
 
 def read_sweep_yaml(path) -> dict:
     """A sweep file's top-level mapping; one-line DatagenError for a missing, invalid or empty file."""
-    from torchsph.config import read_yaml
-
     raw = read_yaml(path, _err)
     if not isinstance(raw, dict):
         raise _err(f"{Path(path)}: expected a mapping at top level")

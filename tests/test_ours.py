@@ -42,7 +42,7 @@ def _randomise(sim, seed=0, vel=1e-2, jitter=0.1):
 def _momentum(sim):
     b = sim.batch
     f = b.fluid
-    rho = b.params["rho0"][f.scene]
+    rho = b.params.rho0[f.scene]
     return (b.V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum((0, 1))
 
 
@@ -68,7 +68,7 @@ def test_u22_momentum_conserved_without_transport(no_transport, mobility, method
     _randomise(sim)
     P0 = _momentum(sim)
     b = sim.batch
-    scale = float((b.V0 * (b.fluid.alpha * b.params["rho0"][b.fluid.scene]).unsqueeze(-1)
+    scale = float((b.V0 * (b.fluid.alpha * b.params.rho0[b.fluid.scene]).unsqueeze(-1)
                    * b.fluid.v_phase.norm(dim=-1, keepdim=True)).sum())
     for _ in range(3):
         sim.step(1e-3)
@@ -127,7 +127,7 @@ def test_i3_drift_settling(no_transport):
     sim = _settled_mixture()
     f = sim.batch.fluid
     assert float((f.v_phase[:, 1] - f.v_phase[:, 0]).abs().max()) < 1e-12  # C_d = 1: no drift at all
-    sim.batch.params["C_d0"].fill_(0.0)
+    sim.batch.params.material.C_d0.fill_(0.0)
     x = f.x
     interior = (x[:, 0] > 0.1) & (x[:, 0] < 0.3) & (x[:, 1] > 0.1) & (x[:, 1] < 0.55)
     drifts = []
@@ -153,7 +153,7 @@ def test_i3_transport_sinks_heavy_phase_and_conserves_volume():
     for _ in range(20):
         sim.step(0.002)
     assert torch.equal(f.alpha, alpha0)  # C_d = 1, C_f = 0: α bit-identical with transport on
-    sim.batch.params["C_d0"].fill_(0.0)
+    sim.batch.params.material.C_d0.fill_(0.0)
     vol0 = (sim.batch.V0 * f.alpha).sum(0)
     ys = []
     for _ in range(150):

@@ -31,7 +31,7 @@ def test_u9_factor_removes_isolated_residual(mobility):
     a1 = torch.rand(f.x.shape[0], generator=g, dtype=torch.float64)
     f.alpha = torch.stack([1 - a1, a1], 1)
     geo = sim.geometry()
-    rho0 = sim.batch.params["rho0"][f.scene]
+    rho0 = sim.batch.params.rho0[f.scene]
     rho = (f.alpha * rho0).sum(1)
     if mobility:
         Cd = 0.3

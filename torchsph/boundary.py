@@ -42,17 +42,18 @@ class Motion:
     r_stop: float = 1e9
 
     @staticmethod
-    def from_config(m: dict | None) -> "Motion | None":
-        if not m:
+    def from_config(m) -> "Motion | None":
+        """From a :class:`torchsph.config.Motion` (None: a static body)."""
+        if m is None:
             return None
         out = Motion()
-        if "translate" in m:
-            t = m["translate"]
-            out.velocity, out.t_start, out.t_stop = tuple(t["velocity"]), t["start"], t["stop"]
-        if "rotate" in m:
-            r = m["rotate"]
-            out.center, out.omega, out.r_start, out.r_stop = tuple(r["center"]), r["omega"], r["start"], r["stop"]
-            out.axis = tuple(r["axis"]) if r.get("axis") else None
+        if m.translate is not None:
+            t = m.translate
+            out.velocity, out.t_start, out.t_stop = tuple(t.velocity), t.start, t.stop
+        if m.rotate is not None:
+            r = m.rotate
+            out.center, out.omega, out.r_start, out.r_stop = tuple(r.center), r.omega, r.start, r.stop
+            out.axis = tuple(r.axis) if r.axis else None
         return out
 
     def evaluate(self, x0: torch.Tensor, t: float) -> tuple[torch.Tensor, torch.Tensor]:

@@ -93,7 +93,7 @@ def cmd_run(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     res = simulate(configs, device=dev, dtype=_dtype(args.dtype), out=out, progress=not args.quiet,
                    config_yaml=to_yaml(configs))
-    bad = [(c["name"], s) for c, s in zip(configs, res.status) if s != "ok"]
+    bad = [(c.name, s) for c, s in zip(configs, res.status) if s != "ok"]
     print(f"wrote {out}: {len(configs)} scene(s), {res.steps} steps in {res.seconds:.1f} s")
     if bad:
         for name, s in bad:

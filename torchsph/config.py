@@ -1,152 +1,88 @@
 """Typed, validated scene configuration (DESIGN §8).
 
-Each parameter is declared once in :data:`SCHEMA` with its type, default, allowed range or
-choices and a one-line description (STYLE §8). :func:`load_config` reads a YAML file (one
-scene, or ``scenes: [...]``), applies ``--set a.b=value`` overrides, fills defaults and
-validates; every problem raises :class:`ConfigError` with a one-line message naming the key,
-the value and what is allowed.
+Every parameter is a field of one of the config models below, declared once with its type,
+default, allowed range or choices, unit, description and *scope* (STYLE §8):
 
-Ranges follow the paper's Table 1 where it gives one (C_f, C_d0, β0, α0 ∈ [0, 1];
-η_f ∈ [0, 0.02]·10 is relaxed to [0, 1] so that the baselines' tests can use other solvents;
-η0, η_max ∈ (0, 20] relaxed to (0, 1e4]; λ ∈ (0, 1] relaxed to (0, 100]) — wider than the
-paper on purpose, so the Table-3 sweeps can leave the paper's range, but never unphysical.
+* ``scope="scene"``: may differ between the scenes of a batch; numbers become (S,) tensors in
+  :class:`torchsph.state.Params` (many materials and mixtures in one pass);
+* ``scope="batch"``: shared by every scene of a batch (a switch, or a number the step is built
+  around, such as ``dt``); :func:`resolve_batch` checks the scenes agree.
+
+:func:`load_config` reads a YAML file (one scene, or ``scenes: [...]``), applies
+``--set a.b=value`` overrides, fills defaults and validates into a list of :class:`Scene`.
+Every problem raises :class:`ConfigError` with one line naming the key, the value and what is
+allowed. The models read like the YAML (``scene.material.C_d0``); for tools that treat a
+resolved scene as a mapping, models also answer ``scene["material"]["C_d0"]`` (read only).
+
+YAML is read strictly (:func:`read_yaml`): numbers such as ``2e-3`` are numbers (YAML 1.2),
+booleans are only ``true``/``false``, and a key given twice in one mapping is an error.
+
+Ranges follow the paper's Table 1 where it gives one (C_f, C_d0, β0, α0 ∈ [0, 1]; η_f relaxed to
+[0, 1e5] so that the baselines' tests can use other solvents; η0, η_max ∈ (0, 20] relaxed to
+(0, 1e4]; λ ∈ (0, 1] relaxed to (0, 100]) — wider than the paper on purpose, so the Table-3
+sweeps can leave the paper's range, but never unphysical.
 """
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
-from dataclasses import dataclass
+import re
+import typing
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Optional, Union
 
 import yaml
 
 __all__ = ["ConfigError", "load_config", "read_yaml", "resolve_scene", "resolve_batch", "apply_overrides",
-           "SCHEMA", "METHODS", "to_yaml"]
-
-METHODS = ("ours", "imm", "dfsph_ev", "dfsph_iv")
+           "set_path", "check_number", "to_yaml", "Scene", "Solver", "Material", "Phase", "Viscosity", "Neighbors",
+           "Domain", "Motion", "Translate", "Rotate", "FluidBody", "BoundaryBody", "Model", "param", "spec_of",
+           "scene_numbers"]
 
 
 class ConfigError(ValueError):
     """A bad configuration value; the message is one line naming key, value and allowed set."""
 
 
-@dataclass
-class F:
-    """One declared parameter."""
+# =============================================================================================
+# The field machinery: one declaration per parameter, one validator for every model
+# =============================================================================================
 
-    kind: str  # float | int | bool | str | vec | list | any | float_or_cfl | visc
-    default: Any = None
-    lo: float | None = None
-    hi: float | None = None
+_REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What a field accepts. ``kind`` refines the annotation where it is not enough:
+    ``vec`` (D numbers), ``boolvec`` (D booleans), ``vec2``/``vec3`` (2 or 3 numbers), ``alpha``
+    (K volume fractions summing to 1), ``raw`` (passed through; its owner validates it)."""
+
+    lo: Optional[float] = None
+    hi: Optional[float] = None
     lo_open: bool = False
-    choices: tuple | None = None
+    unit: str = ""
     desc: str = ""
-    required: bool = False
+    scope: str = "scene"
+    kind: str = ""
 
 
-def _num(lo=None, hi=None, default=None, lo_open=False, desc="", kind="float", required=False):
-    return F(kind, default, lo, hi, lo_open, None, desc, required)
+def param(default=_REQUIRED, *, lo=None, hi=None, lo_open=False, unit="", desc="", scope="scene", kind="",
+          factory=None):
+    """A config field: default (or required), range, unit, description and scope (module docstring)."""
+    meta = {"spec": Spec(lo, hi, lo_open, unit, desc, scope, kind)}
+    if factory is not None:
+        return field(default_factory=factory, metadata=meta)
+    if default is _REQUIRED:
+        return field(default=None, metadata={**meta, "required": True})
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: copy.deepcopy(d), metadata=meta)
+    return field(default=default, metadata=meta)
 
 
-SOLVER = {
-    "max_volume_error": _num(1e-7, 0.1, 5e-4, desc="incompressibility tolerance: mean (φ−1)+ (η_inc)"),
-    "max_divergence_error": _num(1e-7, 1.0, 1e-3, desc="divergence tolerance: mean (dt Dφ/Dt)+ (η_div)"),
-    "min_iterations": _num(0, 1000, 2, kind="int", desc="minimum Jacobi iterations of the incompressibility pass"),
-    "min_iterations_div": _num(0, 1000, 1, kind="int", desc="minimum Jacobi iterations of the divergence pass (PHYSICS Step 2: ℓ ≥ 1)"),
-    "max_iterations": _num(1, 100000, 100, kind="int", desc="maximum Jacobi iterations per pass"),
-    "warm_start": F("bool", False, desc="start each pass from 0.5 x the previous step's pressure"),
-    "divergence_solve": F("bool", True, desc="run the divergence-free pass (Step 2)"),
-    "div_pass": F("str", "dfsph", choices=("dfsph", "imm_code"), desc="PHYSICS A16"),
-    "mobility_correction": F("bool", True, desc="PHYSICS A14 (phase mobility ζ in the factor)"),
-    "wall_bc": F("str", "noslip", choices=("noslip", "slip"), desc="PHYSICS A17"),
-    "transport_limiter": F("str", "pairwise_theta", choices=("pairwise_theta", "imm_exclusion", "none"),
-                           desc="α positivity limiter (PHYSICS Step 6.3)"),
-    "visc_operator": F("str", "monaghan", choices=("monaghan", "morris"), desc="explicit Laplacian (§1.2)"),
-    "grad_correction": F("bool", False, desc="kernel-gradient correction of the velocity gradient"),
-    "cg_tolerance": _num(1e-12, 1.0, 1e-4, desc="relative residual of the implicit-viscosity CG (dfsph_iv)"),
-    "cg_max_iterations": _num(1, 100000, 100, kind="int", desc="maximum CG iterations (dfsph_iv)"),
-    "max_speed": _num(0.0, 1e6, 100.0, lo_open=True, desc="a scene faster than this (m/s) is marked unstable"),
-    "n_min": _num(0, 1000, None, kind="int", desc="neighbour count below which the divergence residual is 0 (default 7 in 2D, 20 in 3D)"),
-}
-
-MATERIAL = {
-    "C_d0": _num(0.0, 1.0, 0.6, desc="rest drag coefficient (Table 1)"),
-    "C_f": _num(0.0, 1.0, 0.015, desc="diffusion coefficient, m²/s (Table 1, eq. 14)"),
-    "beta0": _num(0.0, 1.0e3, 0.25, desc="rest shear-thinning factor, 1/s (eq. 27)"),
-    "alpha0": _num(0.0, 1.0, 0.55, desc="phase volume fraction threshold (eqs. 27, 31)"),
-    "eta0": _num(0.0, 1.0e4, 6.0, lo_open=True, desc="basic viscosity of the solution, Pa s (eq. 30)"),
-    "eta_max": _num(0.0, 1.0e4, 10.0, lo_open=True, desc="max viscosity of the solution, Pa s (eq. 31)"),
-    "relaxation_time": _num(0.0, 100.0, 0.006, lo_open=True, desc="λ, s (eq. 18)"),
-    "cross_l": _num(0.0, 1.0e6, 10.0, desc="l in eqs. 28/31, s"),
-    "cross_N": _num(0.0, 100.0, 5.0, desc="N in eqs. 28/31"),
-    "kappa_n": _num(0.0, 10.0, 1.2, desc="n in eq. 29"),
-    "kappa_delta": _num(1e-6, 1.0, 0.05, desc="clamp of 1−α2 in eq. 29 (PHYSICS A13)"),
-    "epsilon": _num(0.0, 1.0, 1e-6, desc="ε of eqs. 27, 31"),
-    "dynamic_drag": F("bool", True, desc="bonding-effects network (eq. 32); false = constant C_d0"),
-    "convected_form": F("str", "upper", choices=("upper", "paper_literal"), desc="PHYSICS A1"),
-    "stress_time_scale": F("any", "lambda", desc="'lambda' or a time in seconds (PHYSICS A2)"),
-    "beta_scaling": F("str", "rate", choices=("rate", "giesekus"), desc="PHYSICS A4"),
-    "rheology_variant": F("str", "paper", choices=("paper", "vtphysics"), desc="PHYSICS A5"),
-    "bond_normalise": F("bool", True, desc="PHYSICS A12"),
-    "ct_integrator": F("str", "euler", choices=("euler", "split_exact"), desc="conformation update"),
-    "stress_form": F("str", "symmetric", choices=("symmetric", "difference"),
-                     desc="SPH divergence of the polymer stress: momentum-conserving symmetric (eq. 25, PHYSICS §1.2) "
-                          "or the consistent difference form"),
-    "solvent_visc": F("str", "imm", choices=("imm", "none"), desc="solvent viscosity term (§3.3b)"),
-    "viscosity_units": F("str", "dynamic", choices=("dynamic", "kinematic"), desc="PHYSICS A6"),
-}
-
-PHASE = {
-    "name": F("str", None, required=True, desc="phase name"),
-    "density": _num(1.0, 1.0e5, 1000.0, desc="rest density ρ_k, kg/m³"),
-    "viscosity": _num(0.0, 1.0e5, 0.01, desc="phase viscosity, Pa s (η_f for phase 0 in `ours`; μ_k in `imm`)"),
-}
-
-VISC_BLOCK = {
-    "model": F("str", "newtonian", choices=("newtonian", "cross"), desc="viscosity law"),
-    "eta": _num(0.0, 1.0e5, 0.01, desc="Newtonian viscosity, Pa s"),
-    "eta_zero": _num(0.0, 1.0e5, 1.0, desc="Cross: viscosity at zero shear, Pa s"),
-    "eta_inf": _num(0.0, 1.0e5, 0.01, desc="Cross: viscosity at infinite shear, Pa s"),
-    "cross_l": _num(0.0, 1.0e6, 1.0, desc="Cross: l, s"),
-    "cross_N": _num(0.0, 100.0, 1.0, desc="Cross: N"),
-}
-
-NEIGHBORS = {
-    "backend": F("str", "auto", choices=("auto", "cell", "torch_cluster"), desc="pair search backend"),
-    "skin": _num(0.0, 10.0, 0.25, desc="Verlet skin as a fraction of the support radius h (pairs are exact for any skin; larger = fewer rebuilds, more candidates)"),
-}
-
-TOP = {
-    "dim": _num(2, 3, 2, kind="int", desc="spatial dimension"),
-    "method": F("str", "dfsph_ev", choices=METHODS, desc="solver"),
-    "particle_radius": _num(0.0, 10.0, 0.01, lo_open=True, desc="r; spacing 2r; support h = 4r"),
-    "dt": F("float_or_cfl", 0.001, lo=0.0, hi=1.0, lo_open=True, desc="time step, s, or 'cfl'"),
-    "cfl_factor": _num(0.0, 1.0, 0.4, lo_open=True, desc="CFL number: dt ≤ cfl_factor·2r/v_max"),
-    "dt_max": _num(0.0, 1.0, 5e-3, lo_open=True, desc="largest CFL step, s"),
-    "dt_min": _num(0.0, 1.0, 1e-5, lo_open=True, desc="smallest CFL step, s"),
-    "t_end": _num(0.0, 1.0e5, 1.0, lo_open=True, desc="simulated time, s"),
-    "frame_dt": _num(0.0, 1.0e5, 0.01, lo_open=True, desc="output interval, s"),
-    "gravity": F("vec", None, desc="gravity vector, m/s² (default (0, −9.81[, 0]))"),
-    "seed": _num(0, 2 ** 31 - 1, 0, kind="int", desc="random seed"),
-    "periodic": F("boolvec", None, desc="periodic axes"),
-    "domain": F("domain", None, required=True, desc="{min, max}: particles leaving it are an error"),
-    "solver": F("block", SOLVER),
-    "phases": F("phases", None, desc="list of phases {name, density, viscosity}"),
-    "material": F("block", MATERIAL),
-    "viscosity": F("visc", 0.01, desc="dfsph_ev/dfsph_iv viscosity: Pa s or a {model: cross, ...} block"),
-    "boundaries": F("list", [], desc="boundary bodies"),
-    "fluids": F("list", None, required=True, desc="fluid bodies"),
-    "neighbors": F("block", NEIGHBORS),
-    "calibrate_V0": F("bool", None, desc="2D: V0 := 1/Σ W on an interior lattice (default true in 2D)"),
-    "name": F("str", "", desc="scene label"),
-    "jitter": _num(0.0, 0.5, 0.0, desc="uniform random jitter of fluid particles, fraction of spacing"),
-}
-
-SCHEMA = TOP
-
-SHAPES_FLUID = ("box", "sphere", "polygon", "text")
-SHAPES_BOUNDARY = ("box", "plate", "sphere", "polygon", "text")
+def spec_of(cls, name: str) -> Spec:
+    """The :class:`Spec` of field ``name`` of model ``cls``."""
+    return next(f for f in dataclasses.fields(cls) if f.name == name).metadata["spec"]
 
 
 def _fmt(v) -> str:
@@ -158,30 +94,36 @@ def _err(key: str, value, allowed: str) -> ConfigError:
     return ConfigError(f"config error: {key} = {_fmt(value)}: {allowed}")
 
 
-def _check_number(key: str, v, spec: F):
+def check_number(key: str, v, spec: Spec, integer: bool = False, make_error=None):
+    """``v`` as a float (or int) within ``spec``'s range; one-line error naming ``key`` otherwise.
+
+    Shared by the scene models and datagen's sweep files (``make_error(key, value, allowed)``).
+    """
+    mk = make_error or _err
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(key, v, f"expected a number ({spec.desc})" if spec.desc else "expected a number")
-    if spec.kind == "int":
+        return _raise(mk(key, v, f"expected a number ({spec.desc})" if spec.desc else "expected a number"))
+    if not math.isfinite(float(v)):
+        return _raise(mk(key, v, "must be finite"))
+    if integer:
         if float(v) != int(v):
-            raise _err(key, v, "expected an integer")
+            return _raise(mk(key, v, "expected an integer"))
         v = int(v)
     else:
         v = float(v)
-    if not math.isfinite(v):
-        raise _err(key, v, "must be finite")
     lo, hi = spec.lo, spec.hi
-    if lo is not None and (v < lo or (spec.lo_open and v == lo)):
+    if (lo is not None and (v < lo or (spec.lo_open and v == lo))) or (hi is not None and v > hi):
         br = "(" if spec.lo_open else "["
-        raise _err(key, v, f"allowed range {br}{lo}, {hi}]")
-    if hi is not None and v > hi:
-        br = "(" if spec.lo_open else "["
-        raise _err(key, v, f"allowed range {br}{lo}, {hi}]")
+        return _raise(mk(key, v, f"allowed range {br}{lo}, {hi}]"))
     return v
 
 
-def _check_vec(key: str, v, dim: int, kind="float"):
-    if not isinstance(v, (list, tuple)) or len(v) != dim:
-        raise _err(key, v, f"expected a list of {dim} {'booleans' if kind == 'bool' else 'numbers'}")
+def _raise(e: Exception):
+    raise e
+
+
+def _check_vec(key: str, v, n: int, kind="float"):
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise _err(key, v, f"expected a list of {n} {'booleans' if kind == 'bool' else 'numbers'}")
     out = []
     for a, x in enumerate(v):
         if kind == "bool":
@@ -195,282 +137,609 @@ def _check_vec(key: str, v, dim: int, kind="float"):
     return out
 
 
-def _check_block(prefix: str, given, schema: dict) -> dict:
-    if given is None:
-        given = {}
-    if not isinstance(given, dict):
-        raise _err(prefix, given, "expected a mapping")
-    for k in given:
-        if k not in schema:
-            raise _err(f"{prefix}.{k}", given[k], f"unknown key; allowed: {', '.join(sorted(schema))}")
-    out = {}
-    for k, spec in schema.items():
-        key = f"{prefix}.{k}"
-        if k not in given or given[k] is None:
-            if spec.required:
-                raise ConfigError(f"config error: {key} is required ({spec.desc})")
-            out[k] = copy.deepcopy(spec.default)
-            continue
-        v = given[k]
-        if spec.kind in ("float", "int"):
-            out[k] = _check_number(key, v, spec)
-        elif spec.kind == "bool":
-            if not isinstance(v, bool):
-                raise _err(key, v, "expected true or false")
-            out[k] = v
-        elif spec.kind == "str":
-            if not isinstance(v, str):
-                raise _err(key, v, "expected a string" + (f": one of {', '.join(spec.choices)}" if spec.choices else ""))
-            if spec.choices and v not in spec.choices:
-                raise _err(key, v, f"allowed: {', '.join(spec.choices)}")
-            out[k] = v
-        else:
-            out[k] = v
-    return out
+def _choices(tp) -> Optional[tuple]:
+    return typing.get_args(tp) if typing.get_origin(tp) is Literal else None
 
 
-def _check_stress_time_scale(key: str, v):
-    if v == "lambda":
+class Model:
+    """Base of the config models: generic parsing from a mapping, and read access by key."""
+
+    def __getitem__(self, key: str):
+        """Read-only mapping-style access (``scene["material"]["C_d0"]``) for tools that treat a
+        resolved scene as a mapping; the solver itself reads attributes."""
+        if key not in self.__dataclass_fields__:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def get(self, key: str, default=None):
+        return getattr(self, key, default) if key in self.__dataclass_fields__ else default
+
+    def __contains__(self, key) -> bool:
+        return key in self.__dataclass_fields__
+
+    def keys(self):
+        return [f.name for f in dataclasses.fields(self)]
+
+    def to_dict(self) -> dict:
+        """Plain nested dicts/lists (YAML-ready) that :func:`resolve_scene` reads back to an equal
+        model: every default filled in, unset optional keys left out."""
+        return _plain(self)
+
+    @classmethod
+    def parse(cls, raw, where: str, ctx: dict, skip=()):
+        """Validate ``raw`` (a mapping) into ``cls``; ``ctx`` gives ``dim`` and ``K`` for vectors."""
+        if raw is None:
+            raw = {}
+        if not isinstance(raw, dict):
+            raise _err(where, raw, "expected a mapping")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        for k in raw:
+            if k not in fields:
+                raise _err(f"{where}.{k}" if where else str(k), raw[k],
+                           f"unknown key; allowed: {', '.join(sorted(fields))}")
+        hints = typing.get_type_hints(cls)
+        out = {}
+        for name, f in fields.items():
+            if name in skip:
+                continue
+            key = f"{where}.{name}" if where else name
+            if name not in raw or raw[name] is None:
+                if f.metadata.get("required"):
+                    raise ConfigError(f"config error: {key} is required ({f.metadata['spec'].desc})")
+                continue  # the dataclass default
+            out[name] = _parse_value(key, raw[name], hints[name], f.metadata.get("spec", Spec()), ctx)
+        return out
+
+
+def _plain(v):
+    if isinstance(v, Model):  # unset optional keys (other shapes' geometry, no motion) are left out
+        return {f.name: _plain(getattr(v, f.name)) for f in dataclasses.fields(v) if getattr(v, f.name) is not None}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _parse_value(key, v, tp, spec: Spec, ctx):
+    origin = typing.get_origin(tp)
+    if origin is Union:
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return _parse_value(key, v, args[0], spec, ctx)
+    if spec.kind == "raw":  # validated by the owner of the field (e.g. datagen's sweep variables)
         return v
-    if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and math.isfinite(v):
-        return float(v)
-    raise _err(key, v, "allowed: 'lambda' or a positive time in seconds")
+    if spec.kind == "vec":
+        return _check_vec(key, v, ctx["dim"])
+    if spec.kind == "boolvec":
+        return _check_vec(key, v, ctx["dim"], "bool")
+    if spec.kind in ("vec2", "vec3"):
+        return _check_vec(key, v, int(spec.kind[-1]))
+    if spec.kind == "alpha":
+        K = ctx["K"]
+        if not isinstance(v, (list, tuple)):
+            raise _err(key, v, f"expected a list of {K} volume fractions")
+        a = _check_vec(key, v, K)
+        for k, x in enumerate(a):
+            if x < 0 or x > 1:
+                raise _err(f"{key}[{k}]", x, "allowed range [0, 1]")
+        if abs(sum(a) - 1.0) > 1e-6:
+            raise _err(key, a, "volume fractions must sum to 1")
+        return a
+    ch = _choices(tp)
+    if ch is not None:
+        if not isinstance(v, str):
+            raise _err(key, v, f"expected a string: one of {', '.join(ch)}")
+        if v not in ch:
+            raise _err(key, v, f"allowed: {', '.join(ch)}")
+        return v
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise _err(key, v, "expected true or false")
+        return v
+    if tp is int:
+        return check_number(key, v, spec, integer=True)
+    if tp is float:
+        return check_number(key, v, spec)
+    if tp is str:
+        if not isinstance(v, str):
+            raise _err(key, v, "expected a string")
+        return v
+    if isinstance(tp, type) and issubclass(tp, Model):
+        return tp.build(v, key, ctx)
+    raise AssertionError(f"no parser for {key}: {tp}")  # pragma: no cover - a declaration error
 
 
-def _check_body(key: str, body, dim: int, shapes: tuple, fluid: bool, nphases: int) -> dict:
-    if not isinstance(body, dict):
-        raise _err(key, body, "expected a mapping with a 'shape' key")
-    shape = body.get("shape")
-    if shape not in shapes:
-        raise _err(f"{key}.shape", shape, f"allowed: {', '.join(shapes)}")
-    common = {"shape", "name"}
-    if fluid:
-        common |= {"alpha", "velocity"}
-    else:
-        common |= {"motion", "layers", "volume"}
-    per_shape = {
-        "box": {"min", "max"} | (set() if fluid else {"open_top"}),
-        "plate": {"center", "size", "angle_deg", "axis"},
-        "sphere": {"center", "radius"} | (set() if fluid else {"solid"}),
-        "polygon": {"vertices"},
-        "text": {"text", "origin", "height"},
-    }[shape]
-    allowed = common | per_shape
-    for k in body:
-        if k not in allowed:
-            raise _err(f"{key}.{k}", body[k], f"unknown key for shape '{shape}'; allowed: {', '.join(sorted(allowed))}")
-    out = {"shape": shape, "name": str(body.get("name", ""))}
+# =============================================================================================
+# The models
+# =============================================================================================
 
-    def need(k):
-        if k not in body:
-            raise ConfigError(f"config error: {key}.{k} is required for shape '{shape}'")
-        return body[k]
-
-    if shape == "box":
-        lo = _check_vec(f"{key}.min", need("min"), dim)
-        hi = _check_vec(f"{key}.max", need("max"), dim)
-        for a in range(dim):
-            if hi[a] <= lo[a]:
-                raise _err(f"{key}.max[{a}]", hi[a], f"must exceed {key}.min[{a}] = {lo[a]}")
-        out.update(min=lo, max=hi)
-        if not fluid:
-            ot = body.get("open_top", False)
-            if not isinstance(ot, bool):
-                raise _err(f"{key}.open_top", ot, "expected true or false")
-            out["open_top"] = ot
-    elif shape == "plate":
-        out["center"] = _check_vec(f"{key}.center", need("center"), dim)
-        out["size"] = _check_vec(f"{key}.size", need("size"), dim)
-        for a, s in enumerate(out["size"]):
-            if s <= 0:
-                raise _err(f"{key}.size[{a}]", s, "must be > 0")
-        out["angle_deg"] = _check_number(f"{key}.angle_deg", body.get("angle_deg", 0.0), F("float", lo=-360, hi=360))
-        if dim == 3:
-            out["axis"] = _check_vec(f"{key}.axis", body.get("axis", [0.0, 0.0, 1.0]), 3)
-    elif shape == "sphere":
-        out["center"] = _check_vec(f"{key}.center", need("center"), dim)
-        out["radius"] = _check_number(f"{key}.radius", need("radius"), F("float", lo=0.0, hi=1e4, lo_open=True))
-        if not fluid:
-            out["solid"] = bool(body.get("solid", True))
-    elif shape == "polygon":
-        if dim != 2:
-            raise _err(f"{key}.shape", shape, "polygon is 2D only")
-        verts = need("vertices")
-        if not isinstance(verts, list) or len(verts) < 3:
-            raise _err(f"{key}.vertices", verts, "expected a list of at least 3 [x, y] points")
-        out["vertices"] = [_check_vec(f"{key}.vertices[{n}]", p, 2) for n, p in enumerate(verts)]
-    elif shape == "text":
-        if dim != 2:
-            raise _err(f"{key}.shape", shape, "text is 2D only")
-        t = need("text")
-        if not isinstance(t, str) or not t.strip():
-            raise _err(f"{key}.text", t, "expected a non-empty string")
-        out["text"] = t
-        out["origin"] = _check_vec(f"{key}.origin", need("origin"), 2)
-        out["height"] = _check_number(f"{key}.height", need("height"), F("float", lo=0.0, hi=1e4, lo_open=True))
-    if fluid:
-        alpha = body.get("alpha", [1.0] + [0.0] * (nphases - 1))
-        alpha = _check_vec(f"{key}.alpha", alpha, nphases) if isinstance(alpha, (list, tuple)) else alpha
-        if not isinstance(alpha, list):
-            raise _err(f"{key}.alpha", alpha, f"expected a list of {nphases} volume fractions")
-        for k, a in enumerate(alpha):
-            if a < 0 or a > 1:
-                raise _err(f"{key}.alpha[{k}]", a, "allowed range [0, 1]")
-        if abs(sum(alpha) - 1.0) > 1e-6:
-            raise _err(f"{key}.alpha", alpha, "volume fractions must sum to 1")
-        out["alpha"] = alpha
-        out["velocity"] = _check_vec(f"{key}.velocity", body.get("velocity", [0.0] * dim), dim)
-    else:
-        layers = body.get("layers", 2)
-        out["layers"] = int(_check_number(f"{key}.layers", layers, F("int", lo=1, hi=10)))
-        vol = body.get("volume", "auto")
-        if vol not in ("auto", "lattice", "akinci"):
-            raise _err(f"{key}.volume", vol, "allowed: auto, lattice, akinci")
-        out["volume"] = vol
-        out["motion"] = _check_motion(f"{key}.motion", body.get("motion"), dim)
-    return out
+def _batch(default, **kw):
+    return param(default, scope="batch", **kw)
 
 
-def _check_motion(key: str, m, dim: int):
-    if m is None:
-        return None
-    if not isinstance(m, dict) or not m:
-        raise _err(key, m, "expected {translate: {...}} and/or {rotate: {...}}")
-    out = {}
-    for k in m:
-        if k not in ("translate", "rotate"):
-            raise _err(f"{key}.{k}", m[k], "allowed: translate, rotate")
-    if "translate" in m:
-        t = m["translate"]
-        if not isinstance(t, dict):
-            raise _err(f"{key}.translate", t, "expected {velocity, start, stop}")
-        for k in t:
+@dataclass
+class Solver(Model):
+    """``solver:`` — pressure solver, operators, boundary conditions (all shared by a batch)."""
+
+    max_volume_error: float = _batch(5e-4, lo=1e-7, hi=0.1, desc="incompressibility tolerance: mean (φ−1)+ (η_inc)")
+    max_divergence_error: float = _batch(1e-3, lo=1e-7, hi=1.0, desc="divergence tolerance: mean (dt Dφ/Dt)+ (η_div)")
+    min_iterations: int = _batch(2, lo=0, hi=1000, desc="minimum Jacobi iterations of the incompressibility pass")
+    min_iterations_div: int = _batch(1, lo=0, hi=1000,
+                                     desc="minimum Jacobi iterations of the divergence pass (PHYSICS Step 2: ℓ ≥ 1)")
+    max_iterations: int = _batch(100, lo=1, hi=100000, desc="maximum Jacobi iterations per pass")
+    warm_start: bool = _batch(False, desc="start each pass from 0.5 x the previous step's pressure")
+    divergence_solve: bool = _batch(True, desc="run the divergence-free pass (Step 2)")
+    div_pass: Literal["dfsph", "imm_code"] = _batch("dfsph", desc="PHYSICS A16")
+    mobility_correction: bool = _batch(True, desc="PHYSICS A14 (phase mobility ζ in the factor)")
+    wall_bc: Literal["noslip", "slip"] = _batch("noslip", desc="PHYSICS A17")
+    transport_limiter: Literal["pairwise_theta", "imm_exclusion", "none"] = _batch(
+        "pairwise_theta", desc="α positivity limiter (PHYSICS Step 6.3)")
+    visc_operator: Literal["monaghan", "morris"] = _batch("monaghan", desc="explicit Laplacian (§1.2)")
+    grad_correction: bool = _batch(False, desc="kernel-gradient correction of the velocity gradient")
+    cg_tolerance: float = _batch(1e-4, lo=1e-12, hi=1.0, desc="relative residual of the implicit-viscosity CG (dfsph_iv)")
+    cg_max_iterations: int = _batch(100, lo=1, hi=100000, desc="maximum CG iterations (dfsph_iv)")
+    max_speed: float = _batch(100.0, lo=0.0, hi=1e6, lo_open=True, unit="m/s",
+                              desc="a scene faster than this (m/s) is marked unstable")
+    n_min: Optional[int] = _batch(None, lo=0, hi=1000,
+                                  desc="neighbour count below which the divergence residual is 0 (default 7 in 2D, "
+                                       "20 in 3D)")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        s = cls(**cls.parse(raw, where, ctx))
+        if s.n_min is None:
+            s.n_min = 7 if ctx["dim"] == 2 else 20
+        if s.min_iterations > s.max_iterations:
+            raise _err(f"{where}.min_iterations", s.min_iterations,
+                       f"must not exceed solver.max_iterations = {s.max_iterations}")
+        return s
+
+
+@dataclass
+class Material(Model):
+    """``material:`` — the paper's Table 1 numbers (per scene) and the PHYSICS.md switches (per batch)."""
+
+    C_d0: float = param(0.6, lo=0.0, hi=1.0, desc="rest drag coefficient (Table 1)")
+    C_f: float = param(0.015, lo=0.0, hi=1.0, unit="m²/s", desc="diffusion coefficient, m²/s (Table 1, eq. 14)")
+    beta0: float = param(0.25, lo=0.0, hi=1.0e3, unit="1/s", desc="rest shear-thinning factor, 1/s (eq. 27)")
+    alpha0: float = param(0.55, lo=0.0, hi=1.0, desc="phase volume fraction threshold (eqs. 27, 31)")
+    eta0: float = param(6.0, lo=0.0, hi=1.0e4, lo_open=True, unit="Pa s",
+                        desc="basic viscosity of the solution, Pa s (eq. 30)")
+    eta_max: float = param(10.0, lo=0.0, hi=1.0e4, lo_open=True, unit="Pa s",
+                           desc="max viscosity of the solution, Pa s (eq. 31)")
+    relaxation_time: float = param(0.006, lo=0.0, hi=100.0, lo_open=True, unit="s", desc="λ, s (eq. 18)")
+    cross_l: float = param(10.0, lo=0.0, hi=1.0e6, unit="s", desc="l in eqs. 28/31, s")
+    cross_N: float = param(5.0, lo=0.0, hi=100.0, desc="N in eqs. 28/31")
+    kappa_n: float = param(1.2, lo=0.0, hi=10.0, desc="n in eq. 29")
+    kappa_delta: float = param(0.05, lo=1e-6, hi=1.0, desc="clamp of 1−α2 in eq. 29 (PHYSICS A13)")
+    epsilon: float = param(1e-6, lo=0.0, hi=1.0, desc="ε of eqs. 27, 31")
+    dynamic_drag: bool = _batch(True, desc="bonding-effects network (eq. 32); false = constant C_d0")
+    convected_form: Literal["upper", "paper_literal"] = _batch("upper", desc="PHYSICS A1")
+    stress_time_scale: Union[str, float] = _batch("lambda", desc="'lambda' or a time in seconds (PHYSICS A2)")
+    beta_scaling: Literal["rate", "giesekus"] = _batch("rate", desc="PHYSICS A4")
+    rheology_variant: Literal["paper", "vtphysics"] = _batch("paper", desc="PHYSICS A5")
+    bond_normalise: bool = _batch(True, desc="PHYSICS A12")
+    ct_integrator: Literal["euler", "split_exact"] = _batch("euler", desc="conformation update")
+    stress_form: Literal["symmetric", "difference"] = _batch(
+        "symmetric", desc="SPH divergence of the polymer stress: momentum-conserving symmetric (eq. 25, "
+                          "PHYSICS §1.2) or the consistent difference form")
+    solvent_visc: Literal["imm", "none"] = _batch("imm", desc="solvent viscosity term (§3.3b)")
+    viscosity_units: Literal["dynamic", "kinematic"] = _batch("dynamic", desc="PHYSICS A6")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        vals = cls.parse(raw, where, ctx, skip=("stress_time_scale",))
+        sts = (raw or {}).get("stress_time_scale") if isinstance(raw, dict) else None
+        if sts is not None:
+            key = f"{where}.stress_time_scale"
+            if sts != "lambda" and (isinstance(sts, bool) or not isinstance(sts, (int, float))
+                                    or not math.isfinite(sts) or sts <= 0):
+                raise _err(key, sts, "allowed: 'lambda' or a positive time in seconds")
+            vals["stress_time_scale"] = sts if sts == "lambda" else float(sts)
+        return cls(**vals)
+
+    def stress_time(self):
+        """τ_σ of σ = cη_s(C − I)/τ_σ (PHYSICS A2): λ, or the fixed time given."""
+        return self.relaxation_time if self.stress_time_scale == "lambda" else self.stress_time_scale
+
+
+@dataclass
+class Phase(Model):
+    """One entry of ``phases:``."""
+
+    name: str = param(desc="phase name", scope="batch")
+    density: float = param(1000.0, lo=1.0, hi=1.0e5, unit="kg/m³", desc="rest density ρ_k, kg/m³")
+    viscosity: float = param(0.01, lo=0.0, hi=1.0e5, unit="Pa s",
+                             desc="phase viscosity, Pa s (η_f for phase 0 in `ours`; μ_k in `imm`)")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        return cls(**cls.parse(raw, where, ctx))
+
+
+@dataclass
+class Viscosity(Model):
+    """``viscosity:`` of the single-phase baselines: a number (Newtonian, Pa s) or this block."""
+
+    model: Literal["newtonian", "cross"] = _batch("newtonian", desc="viscosity law")
+    eta: float = param(0.01, lo=0.0, hi=1.0e5, unit="Pa s", desc="Newtonian viscosity, Pa s")
+    eta_zero: float = param(1.0, lo=0.0, hi=1.0e5, unit="Pa s", desc="Cross: viscosity at zero shear, Pa s")
+    eta_inf: float = param(0.01, lo=0.0, hi=1.0e5, unit="Pa s", desc="Cross: viscosity at infinite shear, Pa s")
+    cross_l: float = param(1.0, lo=0.0, hi=1.0e6, unit="s", desc="Cross: l, s")
+    cross_N: float = param(1.0, lo=0.0, hi=100.0, desc="Cross: N")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        if isinstance(raw, dict):
+            return cls(**cls.parse(raw, where, ctx))
+        eta = check_number(where, raw, Spec(lo=0.0, hi=1e5, desc="Pa s or a {model: ...} block"))
+        return cls(model="newtonian", eta=eta)
+
+    def max_eta(self):
+        """The largest viscosity the law can reach (for the explicit viscous dt limit)."""
+        return self.eta if self.model == "newtonian" else max(self.eta_zero, self.eta_inf)
+
+
+@dataclass
+class Neighbors(Model):
+    """``neighbors:`` — the pair search."""
+
+    backend: Literal["auto", "cell", "torch_cluster"] = _batch("auto", desc="pair search backend")
+    skin: float = _batch(0.25, lo=0.0, hi=10.0,
+                         desc="Verlet skin as a fraction of the support radius h (pairs are exact for any skin; "
+                              "larger = fewer rebuilds, more candidates)")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        return cls(**cls.parse(raw, where, ctx))
+
+
+@dataclass
+class Domain(Model):
+    """``domain: {min, max}`` — particles leaving it are an error (and the periodic box)."""
+
+    min: list = param(kind="vec", unit="m", desc="lower corner")
+    max: list = param(kind="vec", unit="m", desc="upper corner")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        if not isinstance(raw, dict) or set(raw) - {"min", "max"} or "min" not in raw or "max" not in raw:
+            raise _err(where, raw, "required: {min: [...], max: [...]}")
+        d = cls(**cls.parse(raw, where, ctx))
+        for a in range(ctx["dim"]):
+            if d.max[a] <= d.min[a]:
+                raise _err(f"{where}.max[{a}]", d.max[a], f"must exceed domain.min[{a}] = {d.min[a]}")
+        return d
+
+
+@dataclass
+class Translate(Model):
+    velocity: list = param(kind="vec", unit="m/s", desc="translation velocity", factory=list)
+    start: float = param(0.0, lo=0.0, hi=1e9, unit="s", desc="start time")
+    stop: float = param(1e9, lo=0.0, hi=1e9, unit="s", desc="stop time")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        if not isinstance(raw, dict):
+            raise _err(where, raw, "expected {velocity, start, stop}")
+        for k in raw:
             if k not in ("velocity", "start", "stop"):
-                raise _err(f"{key}.translate.{k}", t[k], "allowed: velocity, start, stop")
-        out["translate"] = {
-            "velocity": _check_vec(f"{key}.translate.velocity", t.get("velocity", [0.0] * dim), dim),
-            "start": _check_number(f"{key}.translate.start", t.get("start", 0.0), F("float", lo=0.0, hi=1e9)),
-            "stop": _check_number(f"{key}.translate.stop", t.get("stop", 1e9), F("float", lo=0.0, hi=1e9)),
-        }
-    if "rotate" in m:
-        t = m["rotate"]
-        if not isinstance(t, dict):
-            raise _err(f"{key}.rotate", t, "expected {center, omega, axis, start, stop}")
-        for k in t:
+                raise _err(f"{where}.{k}", raw[k], "allowed: velocity, start, stop")
+        t = cls(**cls.parse(raw, where, ctx))
+        if not t.velocity:
+            t.velocity = [0.0] * ctx["dim"]
+        return t
+
+
+@dataclass
+class Rotate(Model):
+    center: list = param(kind="vec", unit="m", desc="rotation centre")
+    omega: float = param(lo=-1e4, hi=1e4, unit="rad/s", desc="angular velocity (2D: counter-clockwise)")
+    axis: Optional[list] = param(None, kind="vec3", desc="3D rotation axis (default z)")
+    start: float = param(0.0, lo=0.0, hi=1e9, unit="s", desc="start time")
+    stop: float = param(1e9, lo=0.0, hi=1e9, unit="s", desc="stop time")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        if not isinstance(raw, dict):
+            raise _err(where, raw, "expected {center, omega, axis, start, stop}")
+        for k in raw:
             if k not in ("center", "omega", "axis", "start", "stop"):
-                raise _err(f"{key}.rotate.{k}", t[k], "allowed: center, omega, axis, start, stop")
-        if "center" not in t or "omega" not in t:
-            raise ConfigError(f"config error: {key}.rotate needs center and omega (rad/s)")
-        out["rotate"] = {
-            "center": _check_vec(f"{key}.rotate.center", t["center"], dim),
-            "omega": _check_number(f"{key}.rotate.omega", t["omega"], F("float", lo=-1e4, hi=1e4)),
-            "axis": _check_vec(f"{key}.rotate.axis", t.get("axis", [0.0, 0.0, 1.0]), 3) if dim == 3 else None,
-            "start": _check_number(f"{key}.rotate.start", t.get("start", 0.0), F("float", lo=0.0, hi=1e9)),
-            "stop": _check_number(f"{key}.rotate.stop", t.get("stop", 1e9), F("float", lo=0.0, hi=1e9)),
-        }
-    return out
+                raise _err(f"{where}.{k}", raw[k], "allowed: center, omega, axis, start, stop")
+        if "center" not in raw or "omega" not in raw:
+            raise ConfigError(f"config error: {where} needs center and omega (rad/s)")
+        r = cls(**cls.parse(raw, where, ctx))
+        if ctx["dim"] == 3 and r.axis is None:
+            r.axis = [0.0, 0.0, 1.0]
+        if ctx["dim"] != 3:
+            r.axis = None
+        return r
 
 
-def resolve_scene(raw: dict, where: str = "") -> dict:
+@dataclass
+class Motion(Model):
+    """``motion:`` of a boundary body: translation and/or rotation (kinematic, PHYSICS §C)."""
+
+    translate: Optional[Translate] = param(None, desc="translation {velocity, start, stop}")
+    rotate: Optional[Rotate] = param(None, desc="rotation {center, omega, axis, start, stop}")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        if not isinstance(raw, dict) or not raw:
+            raise _err(where, raw, "expected {translate: {...}} and/or {rotate: {...}}")
+        for k in raw:
+            if k not in ("translate", "rotate"):
+                raise _err(f"{where}.{k}", raw[k], "allowed: translate, rotate")
+        return cls(**cls.parse(raw, where, ctx))
+
+
+#: Keys per body shape (fluid bodies / boundary bodies), beyond the common ones.
+_SHAPE_KEYS = {
+    "box": ({"min", "max"}, {"min", "max", "open_top"}),
+    "plate": (None, {"center", "size", "angle_deg", "axis"}),
+    "sphere": ({"center", "radius"}, {"center", "radius", "solid"}),
+    "polygon": ({"vertices"}, {"vertices"}),
+    "text": ({"text", "origin", "height"}, {"text", "origin", "height"}),
+}
+SHAPES_FLUID = tuple(k for k, v in _SHAPE_KEYS.items() if v[0] is not None)
+SHAPES_BOUNDARY = tuple(_SHAPE_KEYS)
+
+
+@dataclass
+class Body(Model):
+    """A fluid or boundary body: its shape and the shape's geometry (unused keys stay None)."""
+
+    shape: str = param(desc="body shape")
+    name: str = param("", desc="label")
+    min: Optional[list] = param(None, kind="vec", unit="m", desc="box: lower corner")
+    max: Optional[list] = param(None, kind="vec", unit="m", desc="box: upper corner")
+    center: Optional[list] = param(None, kind="vec", unit="m", desc="plate/sphere: centre")
+    radius: Optional[float] = param(None, lo=0.0, hi=1e4, lo_open=True, unit="m", desc="sphere: radius")
+    size: Optional[list] = param(None, kind="vec", unit="m", desc="plate: size along its own axes")
+    angle_deg: Optional[float] = param(None, lo=-360, hi=360, unit="deg", desc="plate: rotation angle")
+    axis: Optional[list] = param(None, kind="vec3", desc="plate (3D): rotation axis")
+    vertices: Optional[list] = param(None, desc="polygon: [[x, y], ...] (2D)")
+    text: Optional[str] = param(None, desc="text: the glyphs (2D)")
+    origin: Optional[list] = param(None, kind="vec2", unit="m", desc="text: lower-left corner")
+    height: Optional[float] = param(None, lo=0.0, hi=1e4, lo_open=True, unit="m", desc="text: glyph height")
+
+    FLUID = False
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        if not isinstance(raw, dict):
+            raise _err(where, raw, "expected a mapping with a 'shape' key")
+        shapes = SHAPES_FLUID if cls.FLUID else SHAPES_BOUNDARY
+        shape = raw.get("shape")
+        if shape not in shapes:
+            raise _err(f"{where}.shape", shape, f"allowed: {', '.join(shapes)}")
+        if shape in ("polygon", "text") and ctx["dim"] != 2:
+            raise _err(f"{where}.shape", shape, f"{shape} is 2D only")
+        allowed = cls._common() | _SHAPE_KEYS[shape][0 if cls.FLUID else 1]
+        for k in raw:
+            if k not in allowed:
+                raise _err(f"{where}.{k}", raw[k], f"unknown key for shape '{shape}'; allowed: "
+                           f"{', '.join(sorted(allowed))}")
+        required = {"box": ("min", "max"), "plate": ("center", "size"), "sphere": ("center", "radius"),
+                    "polygon": ("vertices",), "text": ("text", "origin", "height")}[shape]
+        for k in required:
+            if k not in raw:
+                raise ConfigError(f"config error: {where}.{k} is required for shape '{shape}'")
+        vals = cls.parse({k: v for k, v in raw.items() if k != "vertices"}, where, ctx)
+        if shape == "polygon":
+            verts = raw["vertices"]
+            if not isinstance(verts, list) or len(verts) < 3:
+                raise _err(f"{where}.vertices", verts, "expected a list of at least 3 [x, y] points")
+            vals["vertices"] = [_check_vec(f"{where}.vertices[{n}]", p, 2) for n, p in enumerate(verts)]
+        if shape == "text" and not vals["text"].strip():
+            raise _err(f"{where}.text", vals["text"], "expected a non-empty string")
+        b = cls(**vals)
+        b._check_geometry(where, ctx)
+        return b
+
+    @classmethod
+    def _common(cls) -> set:
+        return {"shape", "name"}
+
+    def _check_geometry(self, where, ctx):
+        if self.shape == "box":
+            for a in range(ctx["dim"]):
+                if self.max[a] <= self.min[a]:
+                    raise _err(f"{where}.max[{a}]", self.max[a], f"must exceed {where}.min[{a}] = {self.min[a]}")
+        if self.shape == "plate":
+            for a, s in enumerate(self.size):
+                if s <= 0:
+                    raise _err(f"{where}.size[{a}]", s, "must be > 0")
+            if self.angle_deg is None:
+                self.angle_deg = 0.0
+            if ctx["dim"] == 3 and self.axis is None:
+                self.axis = [0.0, 0.0, 1.0]
+
+
+@dataclass
+class FluidBody(Body):
+    """One entry of ``fluids:``: a shape filled with fluid of mixture ``alpha``, moving with ``velocity``."""
+
+    alpha: Optional[list] = param(None, kind="alpha", desc="initial volume fractions (K values summing to 1)")
+    velocity: Optional[list] = param(None, kind="vec", unit="m/s", desc="initial velocity")
+
+    FLUID = True
+
+    @classmethod
+    def _common(cls) -> set:
+        return {"shape", "name", "alpha", "velocity"}
+
+    def _check_geometry(self, where, ctx):
+        super()._check_geometry(where, ctx)
+        if self.alpha is None:
+            self.alpha = [1.0] + [0.0] * (ctx["K"] - 1)
+        if self.velocity is None:
+            self.velocity = [0.0] * ctx["dim"]
+
+
+@dataclass
+class BoundaryBody(Body):
+    """One entry of ``boundaries:``: wall particles of a shape, static or moving (``motion``)."""
+
+    open_top: Optional[bool] = param(None, desc="box: no lid")
+    solid: Optional[bool] = param(None, desc="sphere: filled (true) or a shell")
+    layers: int = param(2, lo=1, hi=10, desc="wall particle layers")
+    volume: Literal["auto", "lattice", "akinci"] = param(
+        "auto", desc="boundary volumes: V0 (lattice walls), Akinci ψ, or auto by shape (PHYSICS §C)")
+    motion: Optional[Motion] = param(None, desc="kinematic motion")
+
+    @classmethod
+    def _common(cls) -> set:
+        return {"shape", "name", "motion", "layers", "volume"}
+
+    def _check_geometry(self, where, ctx):
+        super()._check_geometry(where, ctx)
+        if self.shape == "box" and self.open_top is None:
+            self.open_top = False
+        if self.shape == "sphere" and self.solid is None:
+            self.solid = True
+
+
+@dataclass
+class Scene(Model):
+    """One scene (DESIGN §8). Numbers of ``scope="scene"`` fields may differ between the scenes of
+    a batch; the rest must agree (:func:`resolve_batch`)."""
+
+    dim: int = _batch(2, lo=2, hi=3, desc="spatial dimension")
+    method: str = _batch("dfsph_ev", desc="solver (a registered method: torchsph.methods.METHODS)")
+    particle_radius: float = _batch(0.01, lo=0.0, hi=10.0, lo_open=True, unit="m",
+                                    desc="r; spacing s = 2r; support h = 4r (torchsph.schema)")
+    dt: Union[float, str] = _batch(0.001, lo=0.0, hi=1.0, lo_open=True, unit="s", desc="time step, s, or 'cfl'")
+    cfl_factor: float = _batch(0.4, lo=0.0, hi=1.0, lo_open=True, desc="CFL number: dt ≤ cfl_factor·2r/v_max")
+    dt_max: float = _batch(5e-3, lo=0.0, hi=1.0, lo_open=True, unit="s", desc="largest adaptive step, s")
+    dt_min: float = _batch(1e-5, lo=0.0, hi=1.0, lo_open=True, unit="s", desc="smallest adaptive step, s")
+    t_end: float = _batch(1.0, lo=0.0, hi=1.0e5, lo_open=True, unit="s", desc="simulated time, s")
+    frame_dt: float = _batch(0.01, lo=0.0, hi=1.0e5, lo_open=True, unit="s", desc="output interval, s")
+    gravity: Optional[list] = param(None, kind="vec", unit="m/s²",
+                                    desc="gravity vector, m/s² (default (0, −9.81[, 0]))")
+    seed: int = param(0, lo=0, hi=2 ** 31 - 1, desc="random seed")
+    periodic: Optional[list] = _batch(None, kind="boolvec", desc="periodic axes")
+    domain: Optional[Domain] = param(desc="{min, max}: particles leaving it are an error")
+    solver: Solver = param(factory=Solver, scope="batch", desc="pressure solver and operators")
+    phases: Optional[list] = param(None, desc="list of phases {name, density, viscosity}")
+    material: Material = param(factory=Material, desc="the paper's material numbers and switches")
+    viscosity: Viscosity = param(factory=Viscosity,
+                                 desc="dfsph_ev/dfsph_iv viscosity: Pa s or a {model: cross, ...} block")
+    boundaries: list = param(factory=list, desc="boundary bodies")
+    fluids: list = param(desc="fluid bodies")
+    neighbors: Neighbors = param(factory=Neighbors, scope="batch", desc="pair search")
+    calibrate_V0: Optional[bool] = _batch(None, desc="2D: V0 := 1/Σ W on an interior lattice (default true in 2D)")
+    name: str = param("", desc="scene label")
+    jitter: float = param(0.0, lo=0.0, hi=0.5, desc="uniform random jitter of fluid particles, fraction of spacing")
+
+    # ------------------------------------------------------------- derived (torchsph.schema)
+    @property
+    def spacing(self) -> float:
+        from .schema import spacing
+
+        return spacing(self.particle_radius)
+
+    @property
+    def support_radius(self) -> float:
+        from .schema import support_radius
+
+        return support_radius(self.particle_radius)
+
+    @property
+    def num_phases(self) -> int:
+        return len(self.phases)
+
+    @classmethod
+    def build(cls, raw, where="", ctx=None):
+        if not isinstance(raw, dict):
+            raise ConfigError(f"config error: {where or 'scene'} = {_fmt(raw)}: expected a mapping")
+        p = where + "." if where else ""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        for k in raw:
+            if k not in fields:
+                raise _err(f"{p}{k}", raw[k], "unknown key; allowed: " + ", ".join(sorted(fields)))
+        dim = check_number(f"{p}dim", raw.get("dim", 2), spec_of(cls, "dim"), integer=True)
+        method = _parse_value(f"{p}method", raw.get("method", "dfsph_ev"), str, Spec(), {})
+        from .methods import method_info, method_names
+
+        if method not in method_names():
+            raise _err(f"{p}method", method, f"allowed: {', '.join(method_names())}")
+        meth = method_info(method)
+        phases_raw = raw.get("phases")
+        if phases_raw is None:
+            phases_raw = meth.default_phases()
+        if not isinstance(phases_raw, list) or not phases_raw:
+            raise _err(f"{p}phases", phases_raw, "expected a non-empty list of {name, density, viscosity}")
+        ctx = {"dim": dim, "K": len(phases_raw)}
+        simple = {k: raw[k] for k in raw if k not in ("dim", "method", "phases", "dt", "fluids", "boundaries",
+                                                      "domain", "viscosity")}
+        for k in ("solver", "material", "neighbors"):  # built (defaults derived) even when not given
+            if simple.get(k) is None:
+                simple[k] = {}
+        vals = cls.parse(simple, where, ctx, skip=("dim", "method", "phases", "dt", "fluids", "boundaries",
+                                                   "domain", "viscosity"))
+        vals["dim"], vals["method"] = dim, method
+        dt = raw.get("dt", 0.001)
+        vals["dt"] = "cfl" if dt == "cfl" else check_number(
+            f"{p}dt", dt, Spec(lo=0.0, hi=1.0, lo_open=True, desc="seconds or 'cfl'"))
+        vals["domain"] = Domain.build(raw.get("domain"), f"{p}domain", ctx)
+        vals["phases"] = [Phase.build(ph, f"{p}phases[{n}]", ctx) for n, ph in enumerate(phases_raw)]
+        meth.check_phases(vals["phases"], f"{p}phases")
+        vals["viscosity"] = Viscosity.build(raw.get("viscosity", 0.01), f"{p}viscosity", ctx)
+        bnds = raw.get("boundaries", [])
+        if not isinstance(bnds, list):
+            raise _err(f"{p}boundaries", bnds, "expected a list of bodies")
+        vals["boundaries"] = [BoundaryBody.build(b, f"{p}boundaries[{n}]", ctx) for n, b in enumerate(bnds)]
+        fl = raw.get("fluids")
+        if not isinstance(fl, list) or not fl:
+            raise _err(f"{p}fluids", fl, "expected a non-empty list of fluid bodies (empty scene)")
+        vals["fluids"] = [FluidBody.build(b, f"{p}fluids[{n}]", ctx) for n, b in enumerate(fl)]
+        sc = cls(**vals)
+        sc._finish(p)
+        return sc
+
+    def _finish(self, p: str) -> None:
+        dim = self.dim
+        if self.gravity is None:
+            self.gravity = [0.0, -9.81] if dim == 2 else [0.0, -9.81, 0.0]
+        if self.periodic is None:
+            self.periodic = [False] * dim
+        if self.calibrate_V0 is None:
+            self.calibrate_V0 = dim == 2
+        if self.frame_dt > self.t_end:
+            raise _err(f"{p}frame_dt", self.frame_dt, f"must not exceed t_end = {self.t_end}")
+        if self.dt != "cfl" and self.dt > self.frame_dt * (1 + 1e-9):
+            raise _err(f"{p}dt", self.dt, f"must not exceed frame_dt = {self.frame_dt}")
+        h = self.support_radius
+        for a in range(dim):
+            if self.periodic[a] and self.domain.max[a] - self.domain.min[a] < 2 * h:
+                raise _err(f"{p}domain", self.domain.to_dict(), f"periodic axis {a} must be at least 2h = {2 * h} long")
+
+
+def scene_numbers(cls) -> list[str]:
+    """Names of the numeric per-scene fields of a model (these become (S,) tensors in Params)."""
+    hints = typing.get_type_hints(cls)
+    return [f.name for f in dataclasses.fields(cls)
+            if f.metadata.get("spec", Spec()).scope == "scene" and hints[f.name] in (float, int, Optional[float])]
+
+
+# =============================================================================================
+# Batches, overrides, YAML
+# =============================================================================================
+
+def resolve_scene(raw: dict, where: str = "") -> Scene:
     """Validate one scene mapping and return it with every default filled in."""
-    if not isinstance(raw, dict):
-        raise ConfigError(f"config error: {where or 'scene'} = {_fmt(raw)}: expected a mapping")
-    p = where + "." if where else ""
-    for k in raw:
-        if k not in TOP:
-            raise _err(f"{p}{k}", raw[k], "unknown key; allowed: " + ", ".join(sorted(TOP)))
-    cfg = {}
-    dim = _check_number(f"{p}dim", raw.get("dim", 2), TOP["dim"])
-    cfg["dim"] = dim
-    for k, spec in TOP.items():
-        if k in ("dim", "solver", "material", "neighbors", "phases", "boundaries", "fluids", "domain",
-                 "gravity", "periodic", "viscosity", "dt"):
-            continue
-        v = raw.get(k)
-        if v is None:
-            cfg[k] = copy.deepcopy(spec.default)
-        elif spec.kind in ("float", "int"):
-            cfg[k] = _check_number(f"{p}{k}", v, spec)
-        elif spec.kind == "bool":
-            if not isinstance(v, bool):
-                raise _err(f"{p}{k}", v, "expected true or false")
-            cfg[k] = v
-        elif spec.kind == "str":
-            if not isinstance(v, str):
-                raise _err(f"{p}{k}", v, "expected a string")
-            if spec.choices and v not in spec.choices:
-                raise _err(f"{p}{k}", v, f"allowed: {', '.join(spec.choices)}")
-            cfg[k] = v
-    dt = raw.get("dt", TOP["dt"].default)
-    if dt == "cfl":
-        cfg["dt"] = "cfl"
-    else:
-        cfg["dt"] = _check_number(f"{p}dt", dt, F("float", lo=0.0, hi=1.0, lo_open=True, desc="seconds or 'cfl'"))
-    cfg["gravity"] = _check_vec(f"{p}gravity", raw["gravity"], dim) if raw.get("gravity") is not None else \
-        ([0.0, -9.81] if dim == 2 else [0.0, -9.81, 0.0])
-    cfg["periodic"] = _check_vec(f"{p}periodic", raw["periodic"], dim, kind="bool") if raw.get("periodic") is not None \
-        else [False] * dim
-    dom = raw.get("domain")
-    if not isinstance(dom, dict) or set(dom) - {"min", "max"} or "min" not in dom or "max" not in dom:
-        raise _err(f"{p}domain", dom, "required: {min: [...], max: [...]}")
-    dmin = _check_vec(f"{p}domain.min", dom["min"], dim)
-    dmax = _check_vec(f"{p}domain.max", dom["max"], dim)
-    for a in range(dim):
-        if dmax[a] <= dmin[a]:
-            raise _err(f"{p}domain.max[{a}]", dmax[a], f"must exceed domain.min[{a}] = {dmin[a]}")
-    cfg["domain"] = {"min": dmin, "max": dmax}
-    cfg["solver"] = _check_block(f"{p}solver", raw.get("solver"), SOLVER)
-    if cfg["solver"]["n_min"] is None:
-        cfg["solver"]["n_min"] = 7 if dim == 2 else 20
-    if cfg["solver"]["min_iterations"] > cfg["solver"]["max_iterations"]:
-        raise _err(f"{p}solver.min_iterations", cfg["solver"]["min_iterations"],
-                   f"must not exceed solver.max_iterations = {cfg['solver']['max_iterations']}")
-    cfg["material"] = _check_block(f"{p}material", raw.get("material"), MATERIAL)
-    cfg["material"]["stress_time_scale"] = _check_stress_time_scale(
-        f"{p}material.stress_time_scale", cfg["material"]["stress_time_scale"])
-    cfg["neighbors"] = _check_block(f"{p}neighbors", raw.get("neighbors"), NEIGHBORS)
-    phases = raw.get("phases")
-    if phases is None:
-        phases = [{"name": "water", "density": 1000.0, "viscosity": 0.01}]
-        if cfg["method"] in ("ours", "imm"):
-            phases.append({"name": "polymer", "density": 1000.0, "viscosity": 1.0})
-    if not isinstance(phases, list) or not phases:
-        raise _err(f"{p}phases", phases, "expected a non-empty list of {name, density, viscosity}")
-    cfg["phases"] = [_check_block(f"{p}phases[{n}]", ph, PHASE) for n, ph in enumerate(phases)]
-    if cfg["method"] in ("ours", "imm") and len(cfg["phases"]) != 2:
-        raise _err(f"{p}phases", [ph["name"] for ph in cfg["phases"]],
-                   f"method {cfg['method']} needs exactly 2 phases (water, polymer)")
-    visc = raw.get("viscosity", TOP["viscosity"].default)
-    if isinstance(visc, dict):
-        cfg["viscosity"] = _check_block(f"{p}viscosity", visc, VISC_BLOCK)
-    else:
-        eta = _check_number(f"{p}viscosity", visc, F("float", lo=0.0, hi=1e5, desc="Pa s or a {model: ...} block"))
-        cfg["viscosity"] = _check_block(f"{p}viscosity", {"model": "newtonian", "eta": eta}, VISC_BLOCK)
-    K = len(cfg["phases"])
-    bnds = raw.get("boundaries", [])
-    if not isinstance(bnds, list):
-        raise _err(f"{p}boundaries", bnds, "expected a list of bodies")
-    cfg["boundaries"] = [_check_body(f"{p}boundaries[{n}]", b, dim, SHAPES_BOUNDARY, False, K)
-                         for n, b in enumerate(bnds)]
-    fl = raw.get("fluids")
-    if not isinstance(fl, list) or not fl:
-        raise _err(f"{p}fluids", fl, "expected a non-empty list of fluid bodies (empty scene)")
-    cfg["fluids"] = [_check_body(f"{p}fluids[{n}]", b, dim, SHAPES_FLUID, True, K) for n, b in enumerate(fl)]
-    if cfg["calibrate_V0"] is None:
-        cfg["calibrate_V0"] = dim == 2
-    if cfg["frame_dt"] > cfg["t_end"]:
-        raise _err(f"{p}frame_dt", cfg["frame_dt"], f"must not exceed t_end = {cfg['t_end']}")
-    if cfg["dt"] != "cfl" and cfg["dt"] > cfg["frame_dt"] * (1 + 1e-9):
-        raise _err(f"{p}dt", cfg["dt"], f"must not exceed frame_dt = {cfg['frame_dt']}")
-    h = 4.0 * cfg["particle_radius"]
-    for a in range(dim):
-        if cfg["periodic"][a] and dmax[a] - dmin[a] < 2 * h:
-            raise _err(f"{p}domain", cfg["domain"], f"periodic axis {a} must be at least 2h = {2 * h} long")
-    return cfg
+    return Scene.build(raw, where)
 
 
-def resolve_batch(raw: dict) -> list[dict]:
-    """A file's top-level mapping → a list of resolved scenes (``scenes: [...]`` or one scene)."""
+def _batch_fields(model) -> list[str]:
+    return [f.name for f in dataclasses.fields(model) if f.metadata.get("spec", Spec()).scope == "batch"]
+
+
+def resolve_batch(raw: dict) -> list[Scene]:
+    """A file's top-level mapping → a list of resolved scenes (``scenes: [...]`` or one scene).
+
+    Fields declared ``scope="batch"`` must agree between the scenes (the batch shares them).
+    """
     if not isinstance(raw, dict):
         raise ConfigError(f"config error: top level = {_fmt(raw)}: expected a mapping")
     if "scenes" in raw:
@@ -486,29 +755,29 @@ def resolve_batch(raw: dict) -> list[dict]:
         out = [resolve_scene(raw)]
     first = out[0]
     for n, s in enumerate(out[1:], 1):
-        for k in ("dim", "particle_radius", "method", "dt", "frame_dt", "t_end"):
-            if s[k] != first[k]:
-                raise _err(f"scenes[{n}].{k}", s[k], f"all scenes of a batch share {k} (scenes[0] has {first[k]!r})")
-        if len(s["phases"]) != len(first["phases"]):
-            raise _err(f"scenes[{n}].phases", len(s["phases"]), "all scenes of a batch have the same number of phases")
-        for k in ("solver", "neighbors"):
-            if s[k] != first[k]:
-                raise _err(f"scenes[{n}].{k}", s[k], f"all scenes of a batch share the {k} block")
-        for k in ("convected_form", "stress_time_scale", "beta_scaling", "rheology_variant", "bond_normalise",
-                  "ct_integrator", "stress_form", "solvent_visc", "viscosity_units", "dynamic_drag"):
-            if s["material"][k] != first["material"][k]:
-                raise _err(f"scenes[{n}].material.{k}", s["material"][k], "switches are shared by a batch")
-        if s["viscosity"]["model"] != first["viscosity"]["model"]:
-            raise _err(f"scenes[{n}].viscosity.model", s["viscosity"]["model"], "shared by a batch")
+        for k in _batch_fields(Scene):
+            if k in ("solver", "neighbors"):
+                if getattr(s, k) != getattr(first, k):
+                    raise _err(f"scenes[{n}].{k}", getattr(s, k).to_dict(), f"all scenes of a batch share the {k} block")
+            elif getattr(s, k) != getattr(first, k):
+                raise _err(f"scenes[{n}].{k}", getattr(s, k), f"all scenes of a batch share {k} "
+                           f"(scenes[0] has {getattr(first, k)!r})")
+        if len(s.phases) != len(first.phases):
+            raise _err(f"scenes[{n}].phases", len(s.phases), "all scenes of a batch have the same number of phases")
+        for k in _batch_fields(Material):
+            if getattr(s.material, k) != getattr(first.material, k):
+                raise _err(f"scenes[{n}].material.{k}", getattr(s.material, k), "switches are shared by a batch")
+        if s.viscosity.model != first.viscosity.model:
+            raise _err(f"scenes[{n}].viscosity.model", s.viscosity.model, "shared by a batch")
     for n, s in enumerate(out):
-        if not s["name"]:
-            s["name"] = f"{n:05d}"
+        if not s.name:
+            s.name = f"{n:05d}"
     return out
 
 
-def _parse_value(text: str):
+def _parse_value_text(text: str):
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_StrictLoader)
     except yaml.YAMLError:
         return text
 
@@ -518,6 +787,8 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
 
     With ``scenes: [...]`` an override without a ``scenes.N.`` prefix applies to every scene.
     """
+    if not isinstance(raw, dict):
+        raise ConfigError(f"config error: top level = {_fmt(raw)}: expected a mapping (cannot apply --set)")
     raw = copy.deepcopy(raw)
     for ov in overrides or []:
         if "=" not in ov:
@@ -526,46 +797,97 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
         parts = [q for q in key.strip().split(".") if q]
         if not parts:
             raise ConfigError(f"config error: --set {ov!r}: empty key")
-        value = _parse_value(val)
+        value = _parse_value_text(val)
         targets = [raw]
         if "scenes" in raw and parts[0] != "scenes":
-            targets = raw["scenes"]
+            targets = raw["scenes"] if isinstance(raw["scenes"], list) else []
         for t in targets:
-            _set_path(t, parts, value, key)
+            set_path(t, parts, value, lambda msg: ConfigError(f"config error: --set {key}: {msg}"), create=True)
     return raw
 
 
-def _set_path(d, parts, value, key):
-    for n, q in enumerate(parts[:-1]):
+def set_path(d, parts, value, make_error, create: bool = False):
+    """Set ``d[parts[0]][parts[1]]…= value`` (list indices as digits); ``make_error(msg)`` for a path
+    that does not exist. ``create`` adds missing mappings on the way (``--set``); without it every
+    step must exist (datagen's dotted sweep parameters)."""
+    for q in parts[:-1]:
         if isinstance(d, list):
-            try:
-                d = d[int(q)]
-            except (ValueError, IndexError):
-                raise ConfigError(f"config error: --set {key}: no list element {q!r}") from None
-        else:
+            if not q.lstrip("-").isdigit() or not -len(d) <= int(q) < len(d):
+                raise make_error(f"no list element {q!r}")
+            d = d[int(q)]
+        elif isinstance(d, dict):
             if q not in d or d[q] is None:
+                if not create:
+                    raise make_error(f"no mapping or list {q!r}")
                 d[q] = {}
+            elif not isinstance(d[q], (dict, list)):
+                raise make_error(f"{q!r} is {_fmt(d[q])}, not a mapping or list")
             d = d[q]
+        else:
+            raise make_error(f"{'.'.join(parts[:-1])} is not a mapping")
     last = parts[-1]
     if isinstance(d, list):
-        try:
-            d[int(last)] = value
-        except (ValueError, IndexError):
-            raise ConfigError(f"config error: --set {key}: no list element {last!r}") from None
+        if not last.isdigit() or int(last) >= len(d):
+            raise make_error(f"no list element {last!r}")
+        d[int(last)] = value
     elif isinstance(d, dict):
+        if not create and last not in d:
+            raise make_error(f"no key {last!r}")
         d[last] = value
     else:
-        raise ConfigError(f"config error: --set {key}: {'.'.join(parts[:-1])} is not a mapping")
+        raise make_error(f"{'.'.join(parts[:-1])} is not a mapping")
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """YAML with YAML 1.2 numbers and booleans, and no duplicate keys.
+
+    * ``2e-3``, ``1e5``, ``.5`` are floats (YAML 1.1 reads ``2e-3`` as a string);
+    * only ``true``/``false`` (any case) are booleans: ``yes``, ``no``, ``on``, ``off`` are strings,
+      which the config then rejects where it expects a boolean;
+    * a key given twice in one mapping is an error, not "the last one wins".
+    """
+
+
+_StrictLoader.yaml_implicit_resolvers = {k: [r for r in v if r[0] not in ("tag:yaml.org,2002:bool",
+                                                                         "tag:yaml.org,2002:float")]
+                                         for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                 |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                 |[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                 |[-+]?\.(?:inf|Inf|INF)
+                 |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def _no_duplicates(loader, node, deep=False):
+    seen = {}
+    for key_node, _ in node.value:  # the mapping's own keys (merged `<<: *anchor` keys may be overridden)
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r} (line {seen[key] + 1} and line {key_node.start_mark.line + 1})",
+                key_node.start_mark)
+        seen[key] = key_node.start_mark.line
+    return yaml.SafeLoader.construct_mapping(loader, node, deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
 
 
 def read_yaml(path, make_error):
-    """A YAML file's content; ``make_error(msg)`` builds the one-line error for a missing, invalid
-    or empty file (shared by scene files and datagen's sweep files)."""
+    """A YAML file's content, read strictly (:class:`_StrictLoader`); ``make_error(msg)`` builds the
+    one-line error for a missing, invalid or empty file (shared by scene files and datagen's sweeps)."""
     path = Path(path)
     if not path.is_file():
         raise make_error(f"{path}: no such file")
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = yaml.load(path.read_text(), Loader=_StrictLoader)
     except yaml.YAMLError as e:
         raise make_error(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
     if raw is None:
@@ -573,7 +895,7 @@ def read_yaml(path, make_error):
     return raw
 
 
-def load_config(path_or_dict, overrides: list[str] | None = None) -> list[dict]:
+def load_config(path_or_dict, overrides: list[str] | None = None) -> list[Scene]:
     """Read, override, fill defaults and validate; returns the list of resolved scenes."""
     if isinstance(path_or_dict, (str, Path)):
         raw = read_yaml(path_or_dict, lambda msg: ConfigError(f"config error: {msg}"))
@@ -583,7 +905,7 @@ def load_config(path_or_dict, overrides: list[str] | None = None) -> list[dict]:
     return resolve_batch(raw)
 
 
-def to_yaml(scenes: list[dict]) -> str:
+def to_yaml(scenes: list[Scene]) -> str:
     """The resolved configuration as YAML (stored in trajectory files)."""
-    obj = scenes[0] if len(scenes) == 1 else {"scenes": scenes}
+    obj = scenes[0].to_dict() if len(scenes) == 1 else {"scenes": [s.to_dict() for s in scenes]}
     return yaml.safe_dump(obj, sort_keys=False)

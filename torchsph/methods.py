@@ -30,11 +30,35 @@ from .viscosity import explicit_viscosity_accel, implicit_viscosity_solve
 __all__ = ["METHODS", "register", "StepInfo", "get_method"]
 
 METHODS: dict = {}
+INFO: dict = {}
 
 
-def register(name: str):
+@dataclass(frozen=True)
+class MethodInfo:
+    """What the configuration needs to know about a method: its phases."""
+
+    name: str
+    num_phases: int | None  # required number of phases (None: any; all phases move together)
+
+    def default_phases(self) -> list[dict]:
+        water = {"name": "water", "density": 1000.0, "viscosity": 0.01}
+        if self.num_phases == 2:
+            return [water, {"name": "polymer", "density": 1000.0, "viscosity": 1.0}]
+        return [water]
+
+    def check_phases(self, phases, where: str) -> None:
+        from .config import ConfigError
+
+        if self.num_phases is not None and len(phases) != self.num_phases:
+            names = [ph.name for ph in phases]
+            raise ConfigError(f"config error: {where} = {names!r}: method {self.name} needs exactly "
+                              f"{self.num_phases} phases (water, polymer)")
+
+
+def register(name: str, num_phases: int | None = None):
     def deco(fn):
         METHODS[name] = fn
+        INFO[name] = MethodInfo(name, num_phases)
         return fn
     return deco
 
@@ -43,6 +67,14 @@ def get_method(name: str):
     if name not in METHODS:
         raise ValueError(f"method {name!r} is not available; available: {', '.join(sorted(METHODS))}")
     return METHODS[name]
+
+
+def method_names() -> tuple:
+    return tuple(METHODS)
+
+
+def method_info(name: str) -> MethodInfo:
+    return INFO[name]
 
 
 @dataclass
@@ -65,13 +97,13 @@ class StepInfo:
 def divergence_free_solve(sim, g, v: torch.Tensor, rho, zeta, dt: float):
     """Algorithm 1 Step 2: Jacobi on v̄; returns (pressure acceleration to distribute, SolveInfo)."""
     sc = sim.solver_cfg
-    if not sc["divergence_solve"]:
+    if not sc.divergence_solve:
         return torch.zeros_like(v), None
-    p_init = 0.5 * sim.batch.fluid.pressure_div if sc["warm_start"] else None
+    p_init = 0.5 * sim.batch.fluid.pressure_div if sc.warm_start else None
     _, a, P, info = pressure.solve_divergence(
-        g.op, v, sim.batch.boundary.v, dt, g.A, rho, zeta, g.n_neighbors, sc["n_min"], g.scene,
-        sim.num_scenes, g.counts, sc["max_divergence_error"], sc["min_iterations_div"], sc["max_iterations"],
-        p_init=p_init, phi=g.phi, mode=sc["div_pass"], A_min=g.A_min)
+        g.op, v, sim.batch.boundary.v, dt, g.A, rho, zeta, g.n_neighbors, sc.n_min, g.scene,
+        sim.num_scenes, g.counts, sc.max_divergence_error, sc.min_iterations_div, sc.max_iterations,
+        p_init=p_init, phi=g.phi, mode=sc.div_pass, A_min=g.A_min)
     sim.batch.fluid.pressure_div = P
     return a, info
 
@@ -79,10 +111,10 @@ def divergence_free_solve(sim, g, v: torch.Tensor, rho, zeta, dt: float):
 def incompressibility_solve(sim, g, v: torch.Tensor, rho, zeta, dt: float):
     """Algorithm 1 Step 5: Jacobi on φ − 1 + dt Dφ/Dt; returns (pressure acceleration, SolveInfo)."""
     sc = sim.solver_cfg
-    p_init = 0.5 * sim.batch.fluid.pressure if sc["warm_start"] else None
+    p_init = 0.5 * sim.batch.fluid.pressure if sc.warm_start else None
     _, a, P, info = pressure.solve_incompressibility(
         g.op, g.phi, v, sim.batch.boundary.v, dt, g.A, rho, zeta, g.scene, sim.num_scenes, g.counts,
-        sc["max_volume_error"], sc["min_iterations"], sc["max_iterations"], p_init=p_init, A_min=g.A_min)
+        sc.max_volume_error, sc.min_iterations, sc.max_iterations, p_init=p_init, A_min=g.A_min)
     sim.batch.fluid.pressure = P
     return a, info
 
@@ -100,15 +132,16 @@ def baseline_viscosity(sim, g, v: torch.Tensor) -> torch.Tensor:
     b = sim.batch
     p = b.params
     sc = g.scene
-    model = b.configs[0]["viscosity"]["model"]
+    pv = p.viscosity
+    model = pv.model
     gamma = None
     if model == "cross":
         bd = b.boundary
         L = velocity_gradient(g.ff, g.fb, v, bd.v if bd.num else None, b.V0, bd.volume if bd.num else None,
-                              sim.solver_cfg["wall_bc"])
+                              sim.solver_cfg.wall_bc)
         gamma = shear_rate(L)
-    return particle_viscosity(model, p["visc_eta"][sc], gamma, p["visc_eta_zero"][sc], p["visc_eta_inf"][sc],
-                              p["visc_cross_l"][sc], p["visc_cross_N"][sc])
+    return particle_viscosity(model, pv.eta[sc], gamma, pv.eta_zero[sc], pv.eta_inf[sc],
+                              pv.cross_l[sc], pv.cross_N[sc])
 
 
 def _finish(sim, g, info_div, info_inc) -> StepInfo:
@@ -138,7 +171,7 @@ def _single_phase_step(sim, g, dt: float, viscous_update) -> StepInfo:
     v = f.v
     a_div, info_div = divergence_free_solve(sim, g, v, rho, zeta, dt)
     v = v + dt * a_div
-    v = v + dt * p["gravity"][g.scene]
+    v = v + dt * p.gravity[g.scene]
     v, visc_iters = viscous_update(v, baseline_viscosity(sim, g, v))
     a_inc, info_inc = incompressibility_solve(sim, g, v, rho, zeta, dt)
     v = v + dt * a_inc
@@ -161,8 +194,8 @@ def step_dfsph_ev(sim, g, dt: float) -> StepInfo:
     vb, Vb = _walls(sim)
 
     def explicit(v, mu):
-        a = explicit_viscosity_accel(g.ff, g.fb, v, vb, b.V0, Vb, mu, g.rho, b.dim, sc["visc_operator"],
-                                     sc["wall_bc"])
+        a = explicit_viscosity_accel(g.ff, g.fb, v, vb, b.V0, Vb, mu, g.rho, b.dim, sc.visc_operator,
+                                     sc.wall_bc)
         return v + dt * a, None
     return _single_phase_step(sim, g, dt, explicit)
 
@@ -176,8 +209,8 @@ def step_dfsph_iv(sim, g, dt: float) -> StepInfo:
 
     def implicit(v, mu):
         v, cg = implicit_viscosity_solve(g.ff, g.fb, v, vb, b.V0, Vb, mu, g.rho, dt, b.dim, g.scene,
-                                         sim.num_scenes, tol=sc["cg_tolerance"], max_iter=sc["cg_max_iterations"],
-                                         wall_bc=sc["wall_bc"], operator=sc["visc_operator"])
+                                         sim.num_scenes, tol=sc.cg_tolerance, max_iter=sc.cg_max_iterations,
+                                         wall_bc=sc.wall_bc, operator=sc.visc_operator)
         return v, cg.iterations
     return _single_phase_step(sim, g, dt, implicit)
 
@@ -191,15 +224,15 @@ def _mixture_precompute(sim, g, dynamic_drag: bool):
     from . import bonding, mixture
 
     b = sim.batch
-    f, p, m = b.fluid, b.params, b.configs[0]["material"]
+    f, p, m = b.fluid, b.params, b.configs[0].material
     sc = g.scene
-    rho0 = p["rho0"][sc]
+    rho0 = p.rho0[sc]
     rho = mixture.mixture_density(f.alpha, rho0)
     alpha2 = f.alpha[:, 1]
-    Cd = bonding.drag_coefficient(g.ff, alpha2, b.V0, p["C_d0"][sc], normalise=m["bond_normalise"],
+    Cd = bonding.drag_coefficient(g.ff, alpha2, b.V0, p.material.C_d0[sc], normalise=m.bond_normalise,
                                   dynamic=dynamic_drag)
     fk = mixture.distribution_factor(f.alpha, rho0, Cd, rho_bar=rho)
-    zeta = mixture.mobility(f.alpha, fk) if sim.solver_cfg["mobility_correction"] else torch.ones_like(rho)
+    zeta = mixture.mobility(f.alpha, fk) if sim.solver_cfg.mobility_correction else torch.ones_like(rho)
     A = pressure.dfsph_factor(g.op, rho, zeta)
     g.A, g.rho = A, rho
     return rho, rho0, alpha2, Cd, fk, zeta
@@ -227,12 +260,12 @@ def _transport(sim, g, dt):
     f = b.fluid
     v5 = mixture.mixture_velocity(f.alpha, f.v_phase)
     f.alpha, f.v_phase, diag = mixture.phase_transport(
-        g.ff, f.alpha, f.v_phase, v5, b.V0, b.params["C_f"][g.scene], dt,
-        limiter=sim.solver_cfg["transport_limiter"])
+        g.ff, f.alpha, f.v_phase, v5, b.V0, b.params.material.C_f[g.scene], dt,
+        limiter=sim.solver_cfg.transport_limiter)
     return v5, diag
 
 
-@register("ours")
+@register("ours", num_phases=2)
 def step_ours(sim, g, dt: float) -> StepInfo:
     """One step of Algorithm 1 [ZLS24]: mixture model + VFSPH + conformation-tensor viscoelasticity.
 
@@ -247,38 +280,38 @@ def step_ours(sim, g, dt: float) -> StepInfo:
     from . import mixture, rheology, viscoelastic
 
     b = sim.batch
-    f, p, m = b.fluid, b.params, b.configs[0]["material"]
+    f, p, m = b.fluid, b.params, b.configs[0].material
     sc = g.scene
     bd = b.boundary
     Vb = bd.volume if bd.num else None
-    wall_bc = sim.solver_cfg["wall_bc"]
+    wall_bc = sim.solver_cfg.wall_bc
     # Step 1
-    rho, rho0, alpha2, Cd, fk, zeta = _mixture_precompute(sim, g, m["dynamic_drag"])
-    beta = rheology.thinning_factor(alpha2, p["beta0"][sc], p["alpha0"][sc], p["epsilon"][sc])
+    rho, rho0, alpha2, Cd, fk, zeta = _mixture_precompute(sim, g, m.dynamic_drag)
+    beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
     # Step 2
     info_div = _pressure_pass(sim, g, "div", rho, zeta, fk, dt)
     # Step 3: solvent viscosity from the post-Step-2 velocities, then gravity
-    if m["solvent_visc"] == "imm":
+    if m.solvent_visc == "imm":
         v = mixture.mixture_velocity(f.alpha, f.v_phase)
         a_f = mixture.solvent_viscosity_accel(g.ff, g.fb, f.v_phase, v, bd.v if bd.num else None, rho, Cd,
-                                              p["phase_viscosity"][sc, 0], b.V0, Vb, dim=b.dim, wall_bc=wall_bc,
-                                              viscosity_units=m["viscosity_units"],
-                                              operator=sim.solver_cfg["visc_operator"])
+                                              p.phase_viscosity[sc, 0], b.V0, Vb, dim=b.dim, wall_bc=wall_bc,
+                                              viscosity_units=m.viscosity_units,
+                                              operator=sim.solver_cfg.visc_operator)
         f.v_phase = f.v_phase + dt * a_f
-    f.v_phase = f.v_phase + dt * p["gravity"][sc].unsqueeze(1)
+    f.v_phase = f.v_phase + dt * p.gravity[sc].unsqueeze(1)
     # Step 4: viscoelastic solver
     v = mixture.mixture_velocity(f.alpha, f.v_phase)
     L = viscoelastic.velocity_gradient(g.ff, g.fb, v, bd.v if bd.num else None, b.V0, Vb, wall_bc,
-                                       grad_correction=sim.solver_cfg["grad_correction"])
+                                       grad_correction=sim.solver_cfg.grad_correction)
     gamma = rheology.shear_rate(L)
-    eta_s = rheology.effective_viscosity(alpha2, gamma, p["eta0"][sc], p["eta_max"][sc], p["alpha0"][sc],
-                                         p["cross_l"][sc], p["cross_N"][sc], p["kappa_n"][sc], p["epsilon"][sc],
-                                         delta_kappa=p["kappa_delta"][sc], variant=m["rheology_variant"])
+    eta_s = rheology.effective_viscosity(alpha2, gamma, p.material.eta0[sc], p.material.eta_max[sc], p.material.alpha0[sc],
+                                         p.material.cross_l[sc], p.material.cross_N[sc], p.material.kappa_n[sc], p.material.epsilon[sc],
+                                         delta_kappa=p.material.kappa_delta[sc], variant=m.rheology_variant)
     f.C, n_clamped = viscoelastic.update_conformation(
-        f.C, L, dt, p["relaxation_time"][sc], beta, integrator=m["ct_integrator"],
-        convected_form=m["convected_form"], beta_scaling=m["beta_scaling"])
-    sigma = viscoelastic.polymer_stress(f.C, alpha2, eta_s, p["stress_time_scale"][sc])
-    M = viscoelastic.stress_divergence(g.ff, g.fb, sigma, b.V0, Vb, wall_bc, form=m["stress_form"])
+        f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
+        convected_form=m.convected_form, beta_scaling=m.beta_scaling)
+    sigma = viscoelastic.polymer_stress(f.C, alpha2, eta_s, p.stress_time_scale[sc])
+    M = viscoelastic.stress_divergence(g.ff, g.fb, sigma, b.V0, Vb, wall_bc, form=m.stress_form)
     f.v_phase = mixture.distribute(f.v_phase, M / rho.unsqueeze(1), fk, dt)
     # Step 5
     info_inc = _pressure_pass(sim, g, "inc", rho, zeta, fk, dt)
@@ -290,7 +323,7 @@ def step_ours(sim, g, dt: float) -> StepInfo:
     return out
 
 
-@register("imm")
+@register("imm", num_phases=2)
 def step_imm(sim, g, dt: float) -> StepInfo:
     """One step of the IMM baseline [XWW+23] as the paper compares against it (§3.2, eq. 12).
 
@@ -301,7 +334,7 @@ def step_imm(sim, g, dt: float) -> StepInfo:
     from . import mixture
 
     b = sim.batch
-    f, p, m = b.fluid, b.params, b.configs[0]["material"]
+    f, p, m = b.fluid, b.params, b.configs[0].material
     sc = g.scene
     bd = b.boundary
     Vb = bd.volume if bd.num else None
@@ -309,14 +342,14 @@ def step_imm(sim, g, dt: float) -> StepInfo:
     info_div = _pressure_pass(sim, g, "div", rho, zeta, fk, dt)
     v = mixture.mixture_velocity(f.alpha, f.v_phase)
     a_v = mixture.phase_viscosity_accel(g.ff, g.fb, f.v_phase, v, bd.v if bd.num else None, rho0,
-                                        p["phase_viscosity"][sc], Cd, b.V0, Vb, dim=b.dim,
-                                        wall_bc=sim.solver_cfg["wall_bc"], viscosity_units=m["viscosity_units"],
-                                        operator=sim.solver_cfg["visc_operator"], alpha=f.alpha)
-    f.v_phase = f.v_phase + dt * (a_v + p["gravity"][sc].unsqueeze(1))
+                                        p.phase_viscosity[sc], Cd, b.V0, Vb, dim=b.dim,
+                                        wall_bc=sim.solver_cfg.wall_bc, viscosity_units=m.viscosity_units,
+                                        operator=sim.solver_cfg.visc_operator, alpha=f.alpha)
+    f.v_phase = f.v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
     info_inc = _pressure_pass(sim, g, "inc", rho, zeta, fk, dt)
     v5, tdiag = _transport(sim, g, dt)
     out = _finish(sim, g, info_div, info_inc)
     out.v_move = v5
-    visc = (f.alpha * p["phase_viscosity"][sc]).sum(1)
+    visc = (f.alpha * p.phase_viscosity[sc]).sum(1)
     out.extra = {"viscosity": visc, "drag": Cd, "clamps": torch.zeros((), dtype=torch.long), **tdiag}
     return out

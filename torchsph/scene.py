@@ -6,7 +6,6 @@ parameters are (S,) / (S, K) / (S, D) tensors gathered per particle in the physi
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,25 +13,11 @@ import torch
 
 from . import geometry
 from .boundary import BoundarySet, Motion, akinci_volumes
-from .config import ConfigError
-from .kernels import cubic_spline
+from .config import ConfigError, Scene
+from .schema import lattice_offsets, lattice_volume, rest_volume  # noqa: F401  (re-exported)
+from .state import Params
 
 __all__ = ["FluidState", "Batch", "build_batch", "lattice_offsets", "lattice_volume"]
-
-
-def lattice_offsets(s: float, h: float, dim: int) -> torch.Tensor:
-    """(P, D) float64 offsets of every square/cubic lattice point within the support of the origin
-    (the origin included): the neighbourhood of an interior lattice particle."""
-    n = int(math.ceil(h / s)) + 1
-    ax = np.arange(-n, n + 1) * s
-    mesh = np.meshgrid(*([ax] * dim), indexing="ij")
-    return torch.from_numpy(np.stack([m.reshape(-1) for m in mesh], 1))
-
-
-def lattice_volume(s: float, h: float, dim: int) -> float:
-    """Calibrated rest volume V0 = 1/Σ_j W(x_j) over an infinite square/cubic lattice (PHYSICS §0)."""
-    r = torch.linalg.vector_norm(lattice_offsets(s, h, dim), dim=1)
-    return 1.0 / cubic_spline(r, h, dim).sum().item()
 
 
 @dataclass
@@ -57,7 +42,7 @@ class FluidState:
 class Batch:
     """A batch of scenes ready to simulate."""
 
-    configs: list
+    configs: list  # the resolved Scenes
     dim: int
     num_phases: int
     s: float  # particle spacing 2r
@@ -65,7 +50,7 @@ class Batch:
     V0: float
     fluid: FluidState
     boundary: BoundarySet
-    params: dict  # per-scene tensors
+    params: Params  # per-scene tensors
     fluid_counts: list  # particles per scene
     boundary_counts: list
     periodic: list
@@ -92,79 +77,79 @@ class Batch:
         b = self.boundary
         self.boundary = BoundarySet(cv(b.x0), cv(b.x), cv(b.v), cv(b.volume), cv(b.scene), cv(b.body),
                                     cv(b.ptype), b.motions)
-        self.params = {k: cv(v) for k, v in self.params.items()}
+        self.params = self.params.to(device=device, dtype=dtype)
         self.box_min, self.box_max = cv(self.box_min), cv(self.box_max)
         return self
 
 
-def _sample_fluid(body: dict, s: float, origin, dim: int) -> np.ndarray:
-    sh = body["shape"]
+def _sample_fluid(body, s: float, origin, dim: int) -> np.ndarray:
+    sh = body.shape
     if sh == "box":
-        return geometry.lattice_box(body["min"], body["max"], s, origin)
+        return geometry.lattice_box(body.min, body.max, s, origin)
     if sh == "sphere":
-        return geometry.sphere_fluid(body["center"], body["radius"], s, origin)
+        return geometry.sphere_fluid(body.center, body.radius, s, origin)
     if sh == "polygon":
-        return geometry.polygon_fill(body["vertices"], s, origin)
+        return geometry.polygon_fill(body.vertices, s, origin)
     if sh == "text":
-        return geometry.text_fill(body["text"], body["origin"], body["height"], s, origin)
+        return geometry.text_fill(body.text, body.origin, body.height, s, origin)
     raise AssertionError(sh)
 
 
-def _sample_boundary(body: dict, s: float, origin, dim: int) -> tuple[np.ndarray, bool]:
+def _sample_boundary(body, s: float, origin, dim: int) -> tuple[np.ndarray, bool]:
     """Returns (points, lattice_aligned)."""
-    sh, L = body["shape"], body["layers"]
+    sh, L = body.shape, body.layers
     if sh == "box":
-        return geometry.container_walls(body["min"], body["max"], s, L, body["open_top"]), True
+        return geometry.container_walls(body.min, body.max, s, L, body.open_top), True
     if sh == "plate":
-        return geometry.plate(body["center"], body["size"], body["angle_deg"], s, L, body.get("axis")), True
+        return geometry.plate(body.center, body.size, body.angle_deg, s, L, body.axis), True
     if sh == "sphere":
-        return geometry.sphere_shell(body["center"], body["radius"], s, L, body.get("solid", True)), False
+        return geometry.sphere_shell(body.center, body.radius, s, L, body.solid), False
     if sh == "polygon":
-        return geometry.polygon_wall(body["vertices"], s, L), False
+        return geometry.polygon_wall(body.vertices, s, L), False
     if sh == "text":
-        pts = geometry.text_fill(body["text"], body["origin"], body["height"], s, origin)
+        pts = geometry.text_fill(body.text, body.origin, body.height, s, origin)
         return pts, False
     raise AssertionError(sh)
 
 
-def build_batch(configs: list[dict], device=None, dtype=torch.float64, pair_fn=None) -> Batch:
+def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=None) -> Batch:
     """Sample every scene, check it (inside the domain, no fluid inside a wall) and batch it."""
     if pair_fn is None:
         from .neighbors import radius_pairs as pair_fn
     c0 = configs[0]
-    dim = c0["dim"]
-    r = c0["particle_radius"]
-    s, h = 2.0 * r, 4.0 * r
-    K = len(c0["phases"])
-    V0 = lattice_volume(s, h, dim) if c0["calibrate_V0"] else s ** dim
+    dim = c0.dim
+    r = c0.particle_radius
+    s, h = c0.spacing, c0.support_radius
+    K = c0.num_phases
+    V0 = rest_volume(r, dim, c0.calibrate_V0)
     xs, vs, als, scs = [], [], [], []
     bx, bsc, bbody, bptype, bvol_kind, motions = [], [], [], [], [], []
     fluid_counts, boundary_counts = [], []
     body_id = 0
     for si, cfg in enumerate(configs):
         where = f"scenes[{si}]" if len(configs) > 1 else "scene"
-        origin = cfg["domain"]["min"]
-        dmin = np.asarray(cfg["domain"]["min"])
-        dmax = np.asarray(cfg["domain"]["max"])
-        rng = np.random.default_rng(cfg["seed"])
+        origin = cfg.domain.min
+        dmin = np.asarray(cfg.domain.min)
+        dmax = np.asarray(cfg.domain.max)
+        rng = np.random.default_rng(cfg.seed)
         fpts = []
-        for n, body in enumerate(cfg["fluids"]):
+        for n, body in enumerate(cfg.fluids):
             p = _sample_fluid(body, s, origin, dim)
             if len(p) == 0:
                 raise ConfigError(f"config error: {where}.fluids[{n}]: shape holds no particle at spacing {s} "
                                   f"(particle_radius {r}); make it larger or the particles smaller")
             fpts.append((p, body))
         scene_x = np.concatenate([p for p, _ in fpts])
-        if cfg["jitter"] > 0:
-            scene_x = scene_x + rng.uniform(-cfg["jitter"] * s, cfg["jitter"] * s, scene_x.shape)
+        if cfg.jitter > 0:
+            scene_x = scene_x + rng.uniform(-cfg.jitter * s, cfg.jitter * s, scene_x.shape)
         # where fluid bodies overlap, the earlier body keeps its particles
         keep = np.ones(len(scene_x), bool)
         off = len(fpts[0][0])
         for p, _ in fpts[1:]:
             keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]]) > 0.5 * s
             off += len(p)
-        alpha = np.concatenate([np.tile(np.asarray(b["alpha"])[None], (len(p), 1)) for p, b in fpts])
-        vel = np.concatenate([np.tile(np.asarray(b["velocity"])[None], (len(p), 1)) for p, b in fpts])
+        alpha = np.concatenate([np.tile(np.asarray(b.alpha)[None], (len(p), 1)) for p, b in fpts])
+        vel = np.concatenate([np.tile(np.asarray(b.velocity)[None], (len(p), 1)) for p, b in fpts])
         scene_x, alpha, vel = scene_x[keep], alpha[keep], vel[keep]
         out = np.any((scene_x < dmin) | (scene_x > dmax), axis=1)
         if out.any():
@@ -173,14 +158,14 @@ def build_batch(configs: list[dict], device=None, dtype=torch.float64, pair_fn=N
                               f"the domain [{dmin.tolist()}, {dmax.tolist()}]")
         # boundaries
         bpts_scene = []
-        for n, body in enumerate(cfg["boundaries"]):
+        for n, body in enumerate(cfg.boundaries):
             p, aligned = _sample_boundary(body, s, origin, dim)
             if len(p) == 0:
                 raise ConfigError(f"config error: {where}.boundaries[{n}]: shape holds no particle at spacing {s}")
-            kind = body["volume"]
+            kind = body.volume
             if kind == "auto":
                 kind = "lattice" if aligned else "akinci"
-            mo = Motion.from_config(body["motion"])
+            mo = Motion.from_config(body.motion)
             if mo is not None:
                 motions.append((body_id, mo))
             bx.append(p)
@@ -235,15 +220,15 @@ def build_batch(configs: list[dict], device=None, dtype=torch.float64, pair_fn=N
     boundary = BoundarySet(x0=xb.clone(), x=xb.clone(), v=torch.zeros_like(xb), volume=vol, scene=bscene,
                            body=body, ptype=bptype, motions=motions)
     boundary.move_to(0.0)
-    params = _scene_params(configs, dim, K, tt)
-    periodic = list(c0["periodic"])
+    params = Params.from_scenes(configs, **tt)
+    periodic = list(c0.periodic)
     if any(periodic):
         for n, cfg in enumerate(configs[1:], 1):
-            if cfg["periodic"] != periodic or cfg["domain"] != c0["domain"]:
+            if cfg.periodic != periodic or cfg.domain != c0.domain:
                 raise ConfigError(f"config error: scenes[{n}].domain: periodic scenes of a batch share one domain")
     return Batch(configs=configs, dim=dim, num_phases=K, s=s, h=h, V0=V0, fluid=fluid, boundary=boundary,
                  params=params, fluid_counts=fluid_counts, boundary_counts=boundary_counts, periodic=periodic,
-                 box_min=torch.tensor(c0["domain"]["min"], **tt), box_max=torch.tensor(c0["domain"]["max"], **tt))
+                 box_min=torch.tensor(c0.domain.min, **tt), box_max=torch.tensor(c0.domain.max, **tt))
 
 
 def _min_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -254,25 +239,3 @@ def _min_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     for k in range(0, len(ta), 4096):
         out.append(torch.cdist(ta[k:k + 4096], tb).min(dim=1).values)
     return torch.cat(out).numpy() if out else np.zeros(0)
-
-
-MATERIAL_KEYS = ("C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time", "cross_l", "cross_N",
-                 "kappa_n", "kappa_delta", "epsilon")
-
-
-def _scene_params(configs, dim, K, tt) -> dict:
-    p = {}
-    p["gravity"] = torch.tensor([c["gravity"] for c in configs], **tt)
-    p["rho0"] = torch.tensor([[ph["density"] for ph in c["phases"]] for c in configs], **tt)
-    p["phase_viscosity"] = torch.tensor([[ph["viscosity"] for ph in c["phases"]] for c in configs], **tt)
-    for k in MATERIAL_KEYS:
-        p[k] = torch.tensor([c["material"][k] for c in configs], **tt)
-    for k in ("eta", "eta_zero", "eta_inf", "cross_l", "cross_N"):
-        p["visc_" + k] = torch.tensor([c["viscosity"][k] for c in configs], **tt)
-    p["domain_min"] = torch.tensor([c["domain"]["min"] for c in configs], **tt)
-    p["domain_max"] = torch.tensor([c["domain"]["max"] for c in configs], **tt)
-    sts = configs[0]["material"]["stress_time_scale"]
-    p["stress_time_scale"] = torch.tensor(
-        [c["material"]["relaxation_time"] if sts == "lambda" else float(c["material"]["stress_time_scale"])
-         for c in configs], **tt)
-    return p

@@ -19,7 +19,8 @@ from .kernels import cubic_spline
 from .kernels import cubic_spline_grad
 from .neighbors import NeighborList, default_backend, minimum_image, radius_pairs
 from .pressure import PairOperator, dfsph_factor, volume_ratio
-from .scene import Batch, build_batch, lattice_offsets
+from .scene import Batch, build_batch
+from .schema import lattice_offsets
 from .sph import make_pairs, scatter_sum
 
 __all__ = ["Simulator", "Geometry", "simulate", "RunResult"]
@@ -67,19 +68,19 @@ class Simulator:
         self.dtype = dtype
         c0 = configs[0]
         self.configs = configs
-        self.method_name = c0["method"]
+        self.method_name = c0.method
         self.step_fn = _methods.get_method(self.method_name)
-        nb = c0["neighbors"]
-        self.backend = default_backend(self.device) if nb["backend"] == "auto" else nb["backend"]
+        nb = c0.neighbors
+        self.backend = default_backend(self.device) if nb.backend == "auto" else nb.backend
         if batch is None:
             batch = build_batch(configs, device=self.device, dtype=dtype,
                                 pair_fn=lambda x, r, grp: radius_pairs(x, r, grp, backend=self.backend))
         self.batch = batch
         self.num_scenes = batch.num_scenes
-        self.solver_cfg = c0["solver"]
+        self.solver_cfg = c0.solver
         b = batch
         periodic = b.periodic if any(b.periodic) else None
-        self.skin = nb["skin"] * b.h
+        self.skin = nb.skin * b.h
         self.nlist = NeighborList(b.h, skin=self.skin, backend=self.backend, periodic=periodic,
                                   box_min=b.box_min if periodic else None, box_max=b.box_max if periodic else None)
         self._cand = None
@@ -89,7 +90,7 @@ class Simulator:
         self.alive = torch.ones(self.num_scenes, dtype=torch.bool, device=self.device)
         self.fail_time = torch.full((self.num_scenes,), -1.0, dtype=torch.float64, device=self.device)
         self.fail_code = torch.zeros(self.num_scenes, dtype=torch.long, device=self.device)
-        self.max_speed_allowed = float(c0["solver"].get("max_speed", 100.0))
+        self.max_speed_allowed = float(c0.solver.max_speed)
         self.steps = 0
         # A_ref: geometric part of the factor for a full interior lattice particle (PHYSICS Step 1.6)
         self.A_ref_geom = _lattice_factor(b.s, b.h, b.dim, b.V0)
@@ -110,16 +111,19 @@ class Simulator:
         sc = b.fluid.scene
         a2 = b.fluid.alpha[:, 1].double().cpu()
         sc_cpu = sc.cpu()
-        pc = {k: p[k].double().cpu()[sc_cpu] for k in ("eta0", "eta_max", "alpha0", "kappa_n", "kappa_delta")}
-        msg = thickening_warning(pc["eta0"], pc["eta_max"], pc["alpha0"], pc["kappa_n"], pc["kappa_delta"], alpha2=a2)
+        m = p.material
+
+        def pc(t):
+            return t.double().cpu()[sc_cpu]
+        msg = thickening_warning(pc(m.eta0), pc(m.eta_max), pc(m.alpha0), pc(m.kappa_n), pc(m.kappa_delta), alpha2=a2)
         if msg:
             warnings.warn(msg, stacklevel=3)
-        eta_f = p["phase_viscosity"][:, 0].double().cpu()
-        eta_p = p["eta0"].double().cpu()
+        eta_f = p.phase_viscosity[:, 0].double().cpu()
+        eta_p = p.material.eta0.double().cpu()
         low = (eta_f < 1e-3 * eta_p)
         if bool(low.any()):
             s = int(torch.nonzero(low)[0])
-            warnings.warn(f"scene {self.configs[s]['name']}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
+            warnings.warn(f"scene {self.configs[s].name}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
                           f"Pa s is below 1e-3 x eta0 = {float(eta_p[s]):g} Pa s; the polymer stress alone leaves "
                           "checkerboard modes undamped (PHYSICS §3.3b)", stacklevel=3)
 
@@ -155,7 +159,7 @@ class Simulator:
         nn = torch.bincount(ff.i, minlength=N)
         if fb is not None:
             nn = nn + torch.bincount(fb.i, minlength=N)
-        rho = torch.einsum("nk,nk->n", f.alpha, b.params["rho0"][f.scene])
+        rho = torch.einsum("nk,nk->n", f.alpha, b.params.rho0[f.scene])
         A = dfsph_factor(op, rho, torch.ones_like(rho))
         A_min = 1e-6 * self.A_ref_geom / (rho * b.V0)
         return Geometry(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, rho=rho, A=A, A_min=A_min, scene=f.scene,
@@ -165,25 +169,25 @@ class Simulator:
     def stable_dt(self) -> float:
         """dt from the config, or the CFL step (PHYSICS §B.1–2), shared by the batch."""
         c0 = self.configs[0]
-        if c0["dt"] != "cfl":
-            return float(c0["dt"])
+        if c0.dt != "cfl":
+            return float(c0.dt)
         vmax = float(torch.linalg.vector_norm(self.batch.fluid.v_phase, dim=-1).max()) if self.batch.fluid.x.numel() else 0.0
         s = self.batch.s
-        dt = c0["dt_max"]
+        dt = c0.dt_max
         if vmax > 0:
-            dt = min(dt, c0["cfl_factor"] * s / vmax)
+            dt = min(dt, c0.cfl_factor * s / vmax)
         if self.method_name == "dfsph_ev":
             p = self.batch.params
-            eta = p["visc_eta"]
-            if c0["viscosity"]["model"] == "cross":
-                eta = torch.maximum(p["visc_eta_zero"], p["visc_eta_inf"])
-            nu = float((eta / p["rho0"].min(dim=1).values).max())
+            eta = p.viscosity.eta
+            if p.viscosity.model == "cross":
+                eta = torch.maximum(p.viscosity.eta_zero, p.viscosity.eta_inf)
+            nu = float((eta / p.rho0.min(dim=1).values).max())
             if nu > 0:
                 coef = 0.153 if self.batch.dim == 2 else 0.140
-                if self.solver_cfg["visc_operator"] == "morris":
+                if self.solver_cfg.visc_operator == "morris":
                     coef = 0.381 if self.batch.dim == 2 else 0.344
                 dt = min(dt, 0.8 * coef * s * s / nu)
-        return max(dt, c0["dt_min"])
+        return max(dt, c0.dt_min)
 
     def step(self, dt: float):
         """Advance every live scene by dt; failed scenes stay frozen."""
@@ -215,8 +219,8 @@ class Simulator:
         finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
             torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
         speed = torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1)
-        dmin = b.params["domain_min"][sc]
-        dmax = b.params["domain_max"][sc]
+        dmin = b.params.domain_min[sc]
+        dmax = b.params.domain_max[sc]
         outside = ((f.x < dmin) | (f.x > dmax)).any(1)
         code = torch.where(~finite, 1, torch.where(speed > self.max_speed_allowed, 2, torch.where(outside, 3, 0)))
         worst = torch.zeros(S, dtype=torch.long, device=self.device).scatter_reduce(0, sc, code, reduce="amax")
@@ -266,7 +270,7 @@ class Simulator:
         f = b.fluid
         S = self.num_scenes
         sc = f.scene
-        rho_k = b.params["rho0"][sc]
+        rho_k = b.params.rho0[sc]
         m = torch.einsum("nk,nk->n", f.alpha, rho_k) * b.V0
         v = f.v
         ek = scatter_sum(0.5 * m * (v * v).sum(1), sc, S)
@@ -344,20 +348,20 @@ class Simulator:
         from . import bonding, rheology
 
         b = self.batch
-        f, p, m = b.fluid, b.params, b.configs[0]["material"]
+        f, p, m = b.fluid, b.params, b.configs[0].material
         g = self.geometry()
         sc = f.scene
         a2 = f.alpha[:, 1]
-        dyn = m["dynamic_drag"] and self.method_name == "ours"
-        b.extra["drag"] = bonding.drag_coefficient(g.ff, a2, b.V0, p["C_d0"][sc], normalise=m["bond_normalise"],
+        dyn = m.dynamic_drag and self.method_name == "ours"
+        b.extra["drag"] = bonding.drag_coefficient(g.ff, a2, b.V0, p.material.C_d0[sc], normalise=m.bond_normalise,
                                                    dynamic=dyn)
         if self.method_name == "ours":
             b.extra["viscosity"] = rheology.effective_viscosity(
-                a2, torch.zeros_like(a2), p["eta0"][sc], p["eta_max"][sc], p["alpha0"][sc], p["cross_l"][sc],
-                p["cross_N"][sc], p["kappa_n"][sc], p["epsilon"][sc], delta_kappa=p["kappa_delta"][sc],
-                variant=m["rheology_variant"])
+                a2, torch.zeros_like(a2), p.material.eta0[sc], p.material.eta_max[sc], p.material.alpha0[sc],
+                p.material.cross_l[sc], p.material.cross_N[sc], p.material.kappa_n[sc], p.material.epsilon[sc],
+                delta_kappa=p.material.kappa_delta[sc], variant=m.rheology_variant)
         else:
-            b.extra["viscosity"] = (f.alpha * p["phase_viscosity"][sc]).sum(1)
+            b.extra["viscosity"] = (f.alpha * p.phase_viscosity[sc]).sum(1)
 
     def particle_types(self) -> list[np.ndarray]:
         b = self.batch
@@ -403,18 +407,18 @@ def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None
 
     sim = Simulator(configs, device=device, dtype=dtype)
     c0 = configs[0]
-    t_end = c0["t_end"] if t_end is None else t_end
-    frame_dt = c0["frame_dt"]
+    t_end = c0.t_end if t_end is None else t_end
+    frame_dt = c0.frame_dt
     n_frames = int(math.floor(t_end / frame_dt + 1e-9)) + 1
     writer = None
     if out is not None:
         from .io import SceneInfo, TrajectoryWriter
 
-        scenes = [SceneInfo(name=c["name"] if c["name"] else f"{n:05d}", particle_type=pt,
+        scenes = [SceneInfo(name=c.name if c.name else f"{n:05d}", particle_type=pt,
                             num_phases=sim.batch.num_phases, attrs=_scene_attrs(c, sim.batch))
                   for n, (c, pt) in enumerate(zip(configs, sim.particle_types()))]
-        writer = TrajectoryWriter(out, dim=c0["dim"], dt=c0["dt"] if c0["dt"] != "cfl" else -1.0, frame_dt=frame_dt,
-                                  method=c0["method"], config_yaml=config_yaml or to_yaml(configs), seed=c0["seed"],
+        writer = TrajectoryWriter(out, dim=c0.dim, dt=c0.dt if c0.dt != "cfl" else -1.0, frame_dt=frame_dt,
+                                  method=c0.method, config_yaml=config_yaml or to_yaml(configs), seed=c0.seed,
                                   scenes=scenes,
                                   optional_fields=("conformation", "viscosity", "drag") if sim.method_fields else ())
     frames = []
@@ -423,7 +427,7 @@ def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{c0['method']} x{sim.num_scenes}", dynamic_ncols=True)
+        bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{c0.method} x{sim.num_scenes}", dynamic_ncols=True)
     try:
         def emit():
             arr = sim.frame_arrays()
@@ -463,16 +467,16 @@ def _scene_attrs(cfg: dict, batch: Batch) -> dict:
     """Scene parameters stored as HDF5 attrs (flat scalars + the scene YAML)."""
     import yaml
 
-    a = {"name": cfg["name"], "method": cfg["method"], "particle_radius": cfg["particle_radius"],
+    a = {"name": cfg.name, "method": cfg.method, "particle_radius": cfg.particle_radius,
          "spacing": batch.s, "support_radius": batch.h, "V0": batch.V0,
-         "domain_min": cfg["domain"]["min"], "domain_max": cfg["domain"]["max"],
-         "gravity": cfg["gravity"], "periodic": [int(p) for p in cfg["periodic"]],
-         "phase_names": [ph["name"] for ph in cfg["phases"]],
-         "rho0": [ph["density"] for ph in cfg["phases"]],
-         "phase_viscosity": [ph["viscosity"] for ph in cfg["phases"]],
-         "viscosity": cfg["viscosity"]["eta"], "seed": cfg["seed"],
-         "config": yaml.safe_dump(cfg, sort_keys=False)}
-    for k, v in cfg["material"].items():
+         "domain_min": cfg.domain.min, "domain_max": cfg.domain.max,
+         "gravity": cfg.gravity, "periodic": [int(p) for p in cfg.periodic],
+         "phase_names": [ph.name for ph in cfg.phases],
+         "rho0": [ph.density for ph in cfg.phases],
+         "phase_viscosity": [ph.viscosity for ph in cfg.phases],
+         "viscosity": cfg.viscosity.eta, "seed": cfg.seed,
+         "config": yaml.safe_dump(cfg.to_dict(), sort_keys=False)}
+    for k, v in cfg.material.to_dict().items():
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             a[k] = float(v)
     return a
