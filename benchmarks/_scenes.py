@@ -23,7 +23,6 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from torchsph import viscoelastic  # noqa: E402
 from torchsph.api import Simulator, load_config  # noqa: E402
 from torchsph.sph import scatter_sum  # noqa: E402
 
@@ -178,35 +177,6 @@ def make_sim(raws: list[dict], device, dtype) -> Simulator:
 
 
 # ------------------------------------------------------------------------------------------
-# per-particle SPD-clamp capture (the solver reports only a batch-wide count)
-# ------------------------------------------------------------------------------------------
-
-class ClampCapture:
-    """Wraps :func:`torchsph.viscoelastic.spd_safeguard` to keep the per-particle clamp flags of
-    the last call (``flags``, (N,) bool) so that clamps can be attributed to scenes."""
-
-    def __init__(self):
-        self.flags = None
-        self._orig = None
-
-    def __enter__(self):
-        self._orig = viscoelastic.spd_safeguard
-        orig = self._orig
-
-        def wrapped(C, eps_C=viscoelastic.EPS_C):
-            I = torch.eye(C.shape[-1], dtype=C.dtype, device=C.device).expand_as(C)
-            self.flags = torch.linalg.cholesky_ex(C - eps_C * I).info != 0
-            return orig(C, eps_C)
-
-        viscoelastic.spd_safeguard = wrapped
-        return self
-
-    def __exit__(self, *exc):
-        viscoelastic.spd_safeguard = self._orig
-        return False
-
-
-# ------------------------------------------------------------------------------------------
 # stability monitor (PHYSICS §B, criteria 1-8)
 # ------------------------------------------------------------------------------------------
 
@@ -263,9 +233,9 @@ class StabilityMonitor:
     def _seg_max(self, val, init):
         S = self.sim.num_scenes
         out = torch.full((S,), init, dtype=val.dtype, device=val.device)
-        return out.scatter_reduce(0, self.sim.batch.fluid.scene, val, reduce="amax")
+        return out.scatter_reduce(0, self.sim.state.fluid.scene, val, reduce="amax")
 
-    def update(self, info, clamp_flags=None):
+    def update(self, info):
         sim = self.sim
         b = sim.batch
         f = b.fluid
@@ -288,7 +258,7 @@ class StabilityMonitor:
             ep = self._epot().double()
             ex = (ek - (self.ep0 - ep) - 0.05 * self.ep0) / self.ep0.clamp_min(1e-30)
             self.energy_excess = torch.maximum(self.energy_excess, torch.where(alive, ex, -math.inf))
-        if sim.method_name == "ours":
+        if "conformation" in sim.method.fields:
             C = f.C
             tr = C.diagonal(dim1=-2, dim2=-1).sum(-1)
             if C.shape[-1] == 2:
@@ -299,8 +269,7 @@ class StabilityMonitor:
             self.max_trace = torch.maximum(self.max_trace, torch.where(alive, self._seg_max(tr, -math.inf).double(), 0))
             self.min_eig = torch.minimum(self.min_eig, torch.where(alive, -self._seg_max(-lmin, -math.inf).double(),
                                                                    math.inf))
-            if clamp_flags is not None and clamp_flags.shape[0] == sc.shape[0]:
-                self.clamps += torch.where(alive, scatter_sum(clamp_flags.double(), sc, S), 0.0)
+            self.clamps += torch.where(alive, info.clamps.double(), 0.0)
         al = f.alpha
         if al.shape[1] > 1:
             self.alpha_min = torch.minimum(self.alpha_min, torch.where(alive, -self._seg_max(-al.amin(1), -math.inf)
@@ -336,7 +305,7 @@ class StabilityMonitor:
                 bad.append("pressure_cap")
             if self.energy_check and h["energy_excess"][s] > 0:
                 bad.append("energy")
-            if sim.method_name == "ours" and (h["clamps"][s] > 0 or h["max_trace"][s] >= 1e4 or h["min_eig"][s] <= 0):
+            if "conformation" in sim.method.fields and (h["clamps"][s] > 0 or h["max_trace"][s] >= 1e4 or h["min_eig"][s] <= 0):
                 bad.append("conformation")
             if h["alpha_min"][s] < -1e-5 or h["alpha_max"][s] > 1 + 1e-5:
                 bad.append("alpha")
@@ -344,8 +313,8 @@ class StabilityMonitor:
                         "mean_volume_error": mean_vol, "max_volume_error": h["max_vol"][s],
                         "capped_steps": int(h["capped"][s]), "max_speed": h["max_speed"][s],
                         "energy_excess_over_Ep0": h["energy_excess"][s], "clamps": int(h["clamps"][s]),
-                        "max_trace_C": h["max_trace"][s] if sim.method_name == "ours" else None,
-                        "min_eig_C": h["min_eig"][s] if sim.method_name == "ours" else None,
+                        "max_trace_C": h["max_trace"][s] if "conformation" in sim.method.fields else None,
+                        "min_eig_C": h["min_eig"][s] if "conformation" in sim.method.fields else None,
                         "alpha_range": [h["alpha_min"][s], h["alpha_max"][s]]})
         return out
 
@@ -353,7 +322,7 @@ class StabilityMonitor:
         """(S,) bool: scenes already certain to fail (frozen, speed, volume_max, C, α) — cheap check."""
         sim = self.sim
         bad = ~sim.alive | (self.max_speed > self.speed_bound) | (self.max_vol > self.tols[1])
-        if sim.method_name == "ours":
+        if "conformation" in sim.method.fields:
             bad = bad | (self.clamps > 0) | (self.max_trace >= 1e4)
         bad = bad | (self.alpha_min < -1e-5) | (self.alpha_max > 1 + 1e-5)
         if self.energy_check:
@@ -372,11 +341,10 @@ def run_batch(sim: Simulator, dt: float, t_end: float, speed_bound: float, *, bu
     n_steps = int(round(t_end / dt))
     t0 = time.perf_counter()
     timed_out = False
-    with ClampCapture() as cap:
+    if True:
         for k in range(n_steps):
             info = sim.step(dt)
-            mon.update(info, cap.flags)
-            cap.flags = None
+            mon.update(info)
             if on_step is not None:
                 on_step(sim, info)
             if (k + 1) % check_every == 0 or k + 1 == n_steps:
@@ -451,5 +419,5 @@ def relax_positions(raw: dict, device, dtype, steps: int = 40, dt: float = 1e-3)
     sim = make_sim([r], device, dtype)
     for _ in range(steps):
         info = sim.step(dt)
-        sim.batch.fluid.v_phase = torch.zeros_like(sim.batch.fluid.v_phase)
-    return sim.batch.fluid.x.detach().clone(), float(info.max_volume_error[0])
+        sim.state.fluid.v_phase = torch.zeros_like(sim.state.fluid.v_phase)
+    return sim.state.fluid.x.detach().clone(), float(info.max_volume_error[0])

@@ -90,7 +90,7 @@ def run_torchsph(num_scenes: int, args) -> dict:
     t0 = time.perf_counter()
     sim = Simulator(configs, device=args.device, dtype=torch.float32)
     init_s = time.perf_counter() - t0
-    b = sim.batch
+    lay = sim.layout
 
     def sync():
         if sim.device.type == "cuda":
@@ -111,9 +111,9 @@ def run_torchsph(num_scenes: int, args) -> dict:
             d_it += info.div.iterations.double()
     sync()
     seconds = time.perf_counter() - t0
-    nf = int(sum(b.fluid_counts))
-    nb = int(sum(b.boundary_counts))
-    x0 = b.fluid.x[: b.fluid_counts[0]].detach().cpu()
+    nf = int(sum(lay.fluid_counts))
+    nb = int(sum(lay.boundary_counts))
+    x0 = sim.state.fluid.x[: lay.fluid_counts[0]].detach().cpu()
     status = sim.status()
     return {
         "scenes": sim.num_scenes,
@@ -138,7 +138,7 @@ def run_torchsph(num_scenes: int, args) -> dict:
 
 def _rebuilds(sim) -> int:
     """Neighbour-list builds so far (-1 if this torchsph version does not count them)."""
-    for obj in (sim, getattr(sim, "nlist", None)):
+    for obj in (sim, getattr(getattr(sim, "pairs", None), "nlist", None)):
         n = getattr(obj, "rebuilds", None)
         if isinstance(n, int):
             return n

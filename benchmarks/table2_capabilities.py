@@ -83,7 +83,7 @@ def check_high_viscosity(m, device, dtype, s, seeds=(0, 1)):
     sim = S.make_sim(raws, device, dtype)
     xs = [S.relax_positions(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo), device, dtype, steps=20)[0]
           for sd in seeds]
-    sim.batch.fluid.x = torch.cat(xs).clone()
+    sim.state.fluid.x = torch.cat(xs).clone()
     verd, info = S.run_batch(sim, dt, T, sb)
     ok = all(v["stable"] for v in verd)
     failed = sorted({f for v in verd for f in v["failed"]})
@@ -116,11 +116,11 @@ def columns_scene(m, s=0.01, dt=1e-3, T=0.5):
 def check_dynamic_mixing(m, device, dtype):
     raw = columns_scene(m)
     sim = S.make_sim([raw], device, dtype)
-    a0 = sim.batch.fluid.alpha[:, 1].clone()
+    a0 = sim.state.fluid.alpha[:, 1].clone()
     vol0 = S.phase_volumes(sim)[0]
     sb = 2 * math.sqrt(2 * S.G * 0.3) + 1.0
     verd, info = S.run_batch(sim, raw["dt"], raw["t_end"], sb)
-    da = float((sim.batch.fluid.alpha[:, 1] - a0).abs().max())
+    da = float((sim.state.fluid.alpha[:, 1] - a0).abs().max())
     vol = S.phase_volumes(sim)[0]
     drift = max(abs(a - b) / max(abs(b), 1e-30) for a, b in zip(vol, vol0))
     st = verd[0]["stable"]
@@ -190,7 +190,7 @@ def classify(gam, eta):
 def check_rheology(m, device, dtype):
     raw = rheology_scene(m)
     sim = S.make_sim([raw], device, dtype)
-    N = sim.batch.fluid_counts[0]
+    N = sim.layout.fluid_counts[0]
     nA = N // 2  # two equal blocks, A first
     block = np.array([0] * nA + [1] * (N - nA))
     captured = {}
@@ -206,11 +206,11 @@ def check_rheology(m, device, dtype):
     def on_step(sim_, info):
         if sim_.steps % 10 or sim_.steps < 20:
             return
-        b = sim_.batch
-        f, bd = b.fluid, b.boundary
+        f, w = sim_.state.fluid, sim_.walls
         g = sim_.geometry()
-        L = viscoelastic.velocity_gradient(g.ff, g.fb, f.v, bd.v if bd.num else None, b.V0,
-                                           bd.volume if bd.num else None, sim_.solver_cfg["wall_bc"])
+        L = viscoelastic.velocity_gradient(g.ff, g.fb, f.v, sim_.state.boundary.v if w.num else None,
+                                           sim_.layout.V0, w.volume if w.num else None,
+                                           sim_.setup.solver.wall_bc)
         gam = rheology.shear_rate(L).detach().cpu().numpy()
         if m in ("ours", "imm"):
             eta = b.extra["viscosity"]
@@ -274,7 +274,7 @@ def check_separation(m, device, dtype, T=1.0):
 
     def on_step(sim_, info):
         if sim_.steps % 100 == 0:
-            trace.append((round(sim_.batch.t, 4), S.segregation_index(sim_)[0], S.centroid_offset(sim_)[0]))
+            trace.append((round(sim_.state.t, 4), S.segregation_index(sim_)[0], S.centroid_offset(sim_)[0]))
 
     verd, info = S.run_batch(sim, raw["dt"], raw["t_end"], 3 * math.sqrt(2 * S.G * 0.5) + 1.0, on_step=on_step)
     return {"S_end": S.segregation_index(sim)[0], "dy_end": S.centroid_offset(sim)[0], "trace": trace,

@@ -41,7 +41,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _scenes as S  # noqa: E402
-from torchsph import mixture, rheology, viscoelastic  # noqa: E402
+from torchsph import rheology, viscoelastic  # noqa: E402
+from torchsph.methods import imm as imm_method, ours as ours_method  # noqa: E402
 
 LADDER_MS = (0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 3.0)
 PAPER = {"imm": {"visc_s_per_step": 2.71e-5, "s_per_step": 0.009, "s_per_sim_s": 183.351, "dt_ms": 0.1},
@@ -50,8 +51,8 @@ PAPER = {"imm": {"visc_s_per_step": 2.71e-5, "s_per_step": 0.009, "s_per_sim_s":
 TIMED = {"ours": [(viscoelastic, "velocity_gradient"), (viscoelastic, "update_conformation"),
                   (viscoelastic, "polymer_stress"), (viscoelastic, "stress_divergence"),
                   (rheology, "shear_rate"), (rheology, "effective_viscosity"),
-                  (mixture, "solvent_viscosity_accel")],
-         "imm": [(mixture, "phase_viscosity_accel")]}
+                  (ours_method, "solvent_viscosity_accel")],
+         "imm": [(imm_method, "phase_viscosity_accel")]}
 
 
 class SubTimers:
@@ -121,7 +122,7 @@ def run_one(method, dt, args, device, dtype, geo, speed_bound):
 
         def on_step(sim_, info):
             if sim_.steps % trace_every == 0:
-                seg_trace.append((round(sim_.batch.t, 6), S.segregation_index(sim_)[0]))
+                seg_trace.append((round(sim_.state.t, 6), S.segregation_index(sim_)[0]))
 
         last = [time.perf_counter()]
 
@@ -138,12 +139,12 @@ def run_one(method, dt, args, device, dtype, geo, speed_bound):
     n = max(timed_steps, 1)
     return {"method": method, "dt_ms": dt * 1e3, "stable": v["stable"] and not info["timed_out"],
             "timed_out": info["timed_out"], "failed": v["failed"], "status": v["status"],
-            "steps": info["steps"], "wall_s": info["seconds"], "fluid_particles": sim.batch.fluid_counts[0],
-            "boundary_particles": sim.batch.boundary_counts[0],
+            "steps": info["steps"], "wall_s": info["seconds"], "fluid_particles": sim.layout.fluid_counts[0],
+            "boundary_particles": sim.layout.boundary_counts[0],
             "s_per_step": step_s / n, "visc_s_per_step": timers.seconds / n,
             "visc_breakdown_s_per_step": {k: t / n for k, t in timers.by_name.items()},
             "s_per_sim_s": step_s / n / dt, "mixing_index_end": 1.0 - seg, "segregation_end": seg,
-            "t_end_reached": sim.batch.t, "mixing_trace": [(t, 1.0 - s_) for t, s_ in seg_trace],
+            "t_end_reached": sim.state.t, "mixing_trace": [(t, 1.0 - s_) for t, s_ in seg_trace],
             "phase_volume_rel_drift": [abs(a - b) / max(abs(b), 1e-30) for a, b in zip(vol, vol0)],
             "max_speed": v["max_speed"], "mean_volume_error": v["mean_volume_error"],
             "max_volume_error": v["max_volume_error"], "capped_steps": v["capped_steps"],

@@ -203,15 +203,15 @@ def _simulate(scenes: list[dict], device: str, dtype, on_frame=None):
     frames = [(sim.frame_arrays(), sim.frame_diagnostics())]
     for k in range(1, n_frames):
         t_target = k * frame_dt
-        while sim.batch.t < t_target - 1e-9 * frame_dt:
-            sim.step(min(sim.stable_dt(), t_target - sim.batch.t))
+        while sim.state.t < t_target - 1e-9 * frame_dt:
+            sim.step(min(sim.stable_dt(), t_target - sim.state.t))
         frames.append((sim.frame_arrays(), sim.frame_diagnostics()))
         if on_frame is not None:
-            on_frame(k, n_frames, sum(sim.batch.fluid_counts) * sim.steps, time.perf_counter() - t0)
+            on_frame(k, n_frames, sum(sim.layout.fluid_counts) * sim.steps, time.perf_counter() - t0)
         if not bool(sim.alive.any()):
             break
     return (frames, sim.status(), sim.steps, time.perf_counter() - t0, sim.particle_types(),
-            list(sim.batch.fluid_counts))
+            list(sim.layout.fluid_counts))
 
 
 def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part_path: Path, on_frame=None):

@@ -23,22 +23,22 @@ def test_i2_hydrostatic_column():
     s = 0.05
     solver = {"max_volume_error": 1e-4, "max_divergence_error": 1e-3, "visc_operator": "morris"}
     sim = Simulator(resolved(tank_scene(solver=solver)), dtype=torch.float64)
-    f = sim.batch.fluid
     for _ in range(400):
         sim.step(0.002)
-        f.v_phase = f.v_phase * 0.98
+        sim.set_fluid(v_phase=sim.state.fluid.v_phase * 0.98)
     errs, maxs, speeds = [], [], []
     for _ in range(100):
         info = sim.step(0.002)
         errs.append(float(info.mean_volume_error[0]))
         maxs.append(float(info.max_volume_error[0]))
-        speeds.append(float(f.v.norm(dim=1).mean()))
+        speeds.append(float(sim.state.fluid.v.norm(dim=1).mean()))
+    f = sim.state.fluid
     assert sim.status() == ["ok"]
     assert np.mean(errs) <= 1.5e-4, np.mean(errs)
     assert max(maxs) <= 2e-3, max(maxs)
     assert np.mean(speeds) <= 0.03, np.mean(speeds)
     # pressure slope of the Step-5 pressure: ≥ 2 rows from walls, ≥ 3 rows below the surface
-    x, y, P = f.x[:, 0].numpy(), f.x[:, 1].numpy(), f.pressure.numpy()
+    x, y, P = f.x[:, 0].numpy(), f.x[:, 1].numpy(), sim.state.solver.pressure.numpy()
     top = y.max()
     sel = (x > 2 * s) & (x < 8 * s - 2 * s) & (y > 2 * s) & (y < top - 3 * s)
     # Step-5 pressure is accumulated as p = r/(dt² V0 A) with r in volume units; convert with 1/dt-consistent P
@@ -90,15 +90,15 @@ def test_periodic_box_at_rest_and_wrapping():
            "viscosity": 0.1, "solver": {"max_volume_error": 1e-4},
            "fluids": [{"shape": "box", "min": [0, 0], "max": [0.5, 0.5], "velocity": [1.0, 0.0]}]}
     sim = Simulator(resolved(raw), dtype=torch.float64)
-    x0 = sim.batch.fluid.x.clone()
+    x0 = sim.state.fluid.x.clone()
     geo = sim.geometry()
     torch.testing.assert_close(geo.phi, torch.ones_like(geo.phi), rtol=0, atol=1e-12)
     for _ in range(100):
         sim.step(0.002)
     assert sim.status() == ["ok"]
-    v = sim.batch.fluid.v
+    v = sim.state.fluid.v
     torch.testing.assert_close(v, torch.tensor([1.0, 0.0], dtype=v.dtype).expand_as(v), rtol=0, atol=1e-9)
-    x = sim.batch.fluid.x
+    x = sim.state.fluid.x
     assert float(x[:, 0].min()) >= 0.0 and float(x[:, 0].max()) <= 0.5
     # moved 0.2 m in x (mod 0.5)
     dx = torch.remainder(x[:, 0] - x0[:, 0], 0.5)
@@ -122,14 +122,14 @@ def test_moving_wall_pushes_fluid():
                     fluids=[{"shape": "box", "min": [0.12, 0.0], "max": [0.5, 0.2]}])
     cfg = resolved(raw)
     sim = Simulator(cfg, dtype=torch.float32)
-    assert int((sim.batch.boundary.ptype == 2).sum()) > 0
-    x0 = sim.batch.fluid.x[:, 0].mean().item()
+    assert int((sim.walls.ptype == 2).sum()) > 0
+    x0 = sim.state.fluid.x[:, 0].mean().item()
     for _ in range(150):
         sim.step(0.001)
-    bd = sim.batch.boundary
-    moved = bd.x[bd.ptype == 2][:, 0].mean().item() - bd.x0[bd.ptype == 2][:, 0].mean().item()
+    w, xb = sim.walls, sim.state.boundary.x
+    moved = xb[w.ptype == 2][:, 0].mean().item() - w.x0[w.ptype == 2][:, 0].mean().item()
     assert abs(moved - 0.15) < 1e-5
-    assert sim.batch.fluid.x[:, 0].mean().item() > x0 + 0.02
+    assert sim.state.fluid.x[:, 0].mean().item() > x0 + 0.02
     assert sim.status() == ["ok"]
 
 
@@ -138,7 +138,7 @@ def test_cross_model_thins_and_thickens_in_couette_flow(method):
     """The Cross model (eq. 28) in the baselines, Couette flow at γ ≈ U/L_e ≈ 0.9/s with l = 10 s, N = 1
     (lγ ≈ 9): a shear-thinning fluid (η0 = 2 > η∞ = 0.2) runs at ≈ 0.38 Pa s, a shear-thickening one
     (η0 = 0.2 < η∞ = 2) at ≈ 1.82 Pa s. Interior viscosities within 25 % of eq. 28 at γ = U/L_e."""
-    from torchsph.methods import baseline_viscosity
+    from torchsph.methods.common import baseline_viscosity
     from torchsph.rheology import cross_viscosity
 
     from .flows import channel_scene
@@ -149,12 +149,13 @@ def test_cross_model_thins_and_thickens_in_couette_flow(method):
                             viscosity={"model": "cross", "eta_zero": e0, "eta_inf": einf, "cross_l": 10.0,
                                        "cross_N": 1.0})
         sim = Simulator(resolved(raw), dtype=torch.float64)
-        f = sim.batch.fluid
+        f = sim.state.fluid
         f.v_phase[:, :, 0] = (gd * (f.x[:, 1] + 0.05)).unsqueeze(1)  # start from the linear profile
         for _ in range(400):
             sim.step(5e-4)
         assert sim.status() == ["ok"]
-        mu = baseline_viscosity(sim, sim.geometry(), f.v)
+        f = sim.state.fluid
+        mu = baseline_viscosity(sim.setup, sim.state, sim.geometry(), f.v)
         interior = (f.x[:, 1] > 0.25) & (f.x[:, 1] < 0.75)
         expected = float(cross_viscosity(torch.tensor([gd]), einf, e0, 10.0, 1.0))
         assert abs(float(mu[interior].mean()) / expected - 1.0) < 0.25, (e0, einf, float(mu[interior].mean()))

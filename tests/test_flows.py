@@ -23,16 +23,16 @@ KAPPA_HALF = 0.5 ** -1.2  # κ at α2 = 0.5 (eq. 29)
 
 def _run(raw, t_end, dt, static=False, sample=()):
     sim = Simulator(resolved(raw), dtype=torch.float64)
-    f = sim.batch.fluid
-    x0 = f.x.clone()
+    x0 = sim.state.fluid.x.clone()
     out = {}
     n = int(round(t_end / dt))
     for k in range(1, n + 1):
         sim.step(dt)
         if static:
-            f.x = x0.clone()
+            sim.set_fluid(x=x0.clone())
+        f = sim.state.fluid
         if k in sample:
-            out[k] = (f.x.clone(), f.v.clone(), f.C.clone(), sim.batch.t)
+            out[k] = (f.x.clone(), f.v.clone(), f.C.clone(), sim.state.t)
     assert sim.status() == ["ok"]
     return sim, out
 
@@ -147,14 +147,15 @@ def test_oldroyd_b_startup_in_sph_shear_cell():
     lam, U, dt = 0.1, 1.0, 5e-4
     raw = _ours_newtonian_channel(lam, force=0.0, top_velocity=U)
     sim = Simulator(resolved(raw), dtype=torch.float64)
-    f = sim.batch.fluid
+    f = sim.state.fluid
     gd = U / LE
     f.v_phase[:, :, 0] = (gd * (f.x[:, 1] + S / 2)).unsqueeze(1)
     for k in range(1, 1001):
         sim.step(dt)
         if k % 200:
             continue
-        t = sim.batch.t
+        t = sim.state.t
+        f = sim.state.fluid
         y = f.x[:, 1]
         inner = (y > 0.15) & (y < 0.85)
         exy = lam * gd * (1 - math.exp(-t / lam))

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from torchsph import mixture as mx
+from torchsph.viscosity import xu2023
 from torchsph.viscoelastic import polymer_stress, stress_divergence
 
 from .helpers import brute_pairs, lattice, make_wrap
@@ -113,7 +114,7 @@ def test_u22_lite_momentum_of_distributed_pair_forces():
             assert dP.abs().max() <= 1e-12 * scale
     # solvent viscosity with C_d = 1 is antisymmetric too
     vb = mx.mixture_velocity(alpha, v)
-    acc = mx.solvent_viscosity_accel(p, None, v, vb, None, rb, 1.0, 0.5, V0, dim=D)
+    acc = xu2023.solvent_viscosity_accel(p, None, v, vb, None, rb, 1.0, 0.5, V0, dim=D)
     dP = V0 * torch.einsum("nk,k,nkd->d", alpha, rho, acc)
     assert dP.abs().max() <= 1e-12 * (V0 * rb[:, None] * acc.norm(dim=-1)).sum()
 
@@ -129,30 +130,30 @@ def test_solvent_viscosity_forms():
     k = 2 * math.pi / 0.5
     vbar = torch.stack([torch.sin(k * x[:, 1]), torch.zeros(N, dtype=DT)], -1)
     v = vbar[:, None].repeat(1, 2, 1)
-    a = mx.solvent_viscosity_accel(p, None, v, vbar, None, rb, 0.3, 2.0, V0, dim=D)
+    a = xu2023.solvent_viscosity_accel(p, None, v, vbar, None, rb, 0.3, 2.0, V0, dim=D)
     # zero drift: every phase gets (η/ρ̄) ∇²v̄, which opposes the shear wave
     assert torch.allclose(a[:, 0], a[:, 1], atol=1e-12)
     assert (a[:, 0] * vbar).sum() < 0
-    ak = mx.solvent_viscosity_accel(p, None, v, vbar, None, rb, 0.3, 2.0, V0, dim=D,
+    ak = xu2023.solvent_viscosity_accel(p, None, v, vbar, None, rb, 0.3, 2.0, V0, dim=D,
                                     viscosity_units="kinematic")
     assert torch.allclose(ak, a * rb[:, None, None], rtol=1e-12)
     # drift only (uniform v̄): the (1 − C_d) term drags each phase against its drift
     vd = torch.randn(N, 2, D, generator=gen, dtype=DT)
     vd = vd - mx.mixture_velocity(alpha, vd)[:, None]
     vbar0 = torch.zeros(N, D, dtype=DT)
-    ad = mx.solvent_viscosity_accel(p, None, vd, vbar0, None, rb, 0.2, 2.0, V0, dim=D)
+    ad = xu2023.solvent_viscosity_accel(p, None, vd, vbar0, None, rb, 0.2, 2.0, V0, dim=D)
     assert torch.all((ad * vd).sum(-1) < 0)
-    assert torch.all(mx.solvent_viscosity_accel(p, None, vd, vbar0, None, rb, 1.0, 2.0, V0, dim=D) == 0)
+    assert torch.all(xu2023.solvent_viscosity_accel(p, None, vd, vbar0, None, rb, 1.0, 2.0, V0, dim=D) == 0)
     # IMM phase viscosity equals the solvent form when ν_k = μ_k/ρ_k is the same for all phases
     nu = 1e-3
-    aimm = mx.phase_viscosity_accel(p, None, vd, vbar0, None, rho, nu * rho, 0.2, V0, dim=D)
-    asol = mx.solvent_viscosity_accel(p, None, vd, vbar0, None, rb, 0.2, nu, V0, dim=D,
+    aimm = xu2023.phase_viscosity_accel(p, None, vd, vbar0, None, rho, nu * rho, 0.2, V0, dim=D)
+    asol = xu2023.solvent_viscosity_accel(p, None, vd, vbar0, None, rb, 0.2, nu, V0, dim=D,
                                       viscosity_units="kinematic")
     assert torch.allclose(aimm, asol, rtol=1e-12, atol=1e-15)
     # different μ_k: each phase scaled by its own ν_k
     mu = torch.tensor([0.01, 10.0], dtype=DT)
-    aimm = mx.phase_viscosity_accel(p, None, v, vbar, None, rho, mu, 0.2, V0, dim=D)
-    base = mx.solvent_viscosity_accel(p, None, v, vbar, None, rb, 0.2, 1.0, V0, dim=D,
+    aimm = xu2023.phase_viscosity_accel(p, None, v, vbar, None, rho, mu, 0.2, V0, dim=D)
+    base = xu2023.solvent_viscosity_accel(p, None, v, vbar, None, rb, 0.2, 1.0, V0, dim=D,
                                       viscosity_units="kinematic")
     assert torch.allclose(aimm, base * (mu / rho)[None, :, None], rtol=1e-12, atol=1e-15)
 
@@ -172,11 +173,11 @@ def test_solvent_viscosity_noslip_wall():
     vbar = U.expand(N, 2).clone()
     v = vbar[:, None].repeat(1, 2, 1)
     vb = torch.zeros(xb.shape[0], 2, dtype=DT)
-    a = mx.solvent_viscosity_accel(pff, pfb, v, vbar, vb, rb, 1.0, 1.0, s * s, s * s, dim, "noslip")
+    a = xu2023.solvent_viscosity_accel(pff, pfb, v, vbar, vb, rb, 1.0, 1.0, s * s, s * s, dim, "noslip")
     first = xf[:, 1] < s
     assert torch.all(a[first, :, 0] < 0)  # wall friction decelerates the first row
     assert torch.all(a[xf[:, 1] > 2 * s] == 0)  # out of the wall's reach: uniform flow, no force
-    a_slip = mx.solvent_viscosity_accel(pff, pfb, v, vbar, vb, rb, 1.0, 1.0, s * s, s * s, dim, "slip")
+    a_slip = xu2023.solvent_viscosity_accel(pff, pfb, v, vbar, vb, rb, 1.0, 1.0, s * s, s * s, dim, "slip")
     assert a_slip.abs().max() < 1e-12
 
 

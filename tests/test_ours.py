@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 import torch
 
-from torchsph import methods
 from torchsph.simulate import Simulator, simulate
 
 from .helpers import dam_scene, resolved, tank_scene
@@ -28,13 +27,13 @@ def _periodic_box(method="ours", n=12, s=0.05, **material):
 
 def _randomise(sim, seed=0, vel=1e-2, jitter=0.1):
     g = torch.Generator().manual_seed(seed)
-    f = sim.batch.fluid
+    f = sim.state.fluid
     N = f.x.shape[0]
     dt = f.x.dtype
     a2 = 0.2 + 0.6 * torch.rand(N, generator=g, dtype=dt)
     f.alpha = torch.stack([1 - a2, a2], 1)
     f.v_phase = vel * torch.randn(f.v_phase.shape, generator=g, dtype=dt)
-    f.x = f.x + jitter * sim.batch.s * (2 * torch.rand(f.x.shape, generator=g, dtype=dt) - 1)
+    f.x = f.x + jitter * sim.layout.s * (2 * torch.rand(f.x.shape, generator=g, dtype=dt) - 1)
     A = 0.05 * torch.randn(N, 2, 2, generator=g, dtype=dt)
     f.C = torch.eye(2, dtype=dt) + 0.5 * (A + A.transpose(1, 2))
 
@@ -49,12 +48,12 @@ def _momentum(sim):
 @pytest.fixture
 def no_transport(monkeypatch):
     """Steps 1–5 only: Step 6's phase transfer returns α unchanged (PHYSICS U22, I3)."""
-    def fake(sim, g, dt):
-        f = sim.batch.fluid
-        return torch.einsum("nk,nkd->nd", f.alpha, f.v_phase), {
-            "max_guard_correction": torch.zeros((), dtype=f.x.dtype),
-            "frac_limited": torch.zeros((), dtype=f.x.dtype), "theta_min": torch.ones((), dtype=f.x.dtype)}
-    monkeypatch.setattr(methods, "_transport", fake)
+    from torchsph.methods import TransportInfo, common
+
+    def fake(setup, pairs, alpha, v_phase, dt):
+        z = torch.zeros((), dtype=alpha.dtype)
+        return alpha, v_phase, torch.einsum("nk,nkd->nd", alpha, v_phase), TransportInfo(z, z, torch.ones_like(z))
+    monkeypatch.setattr(common, "phase_transfer", fake)
 
 
 @pytest.mark.parametrize("mobility", [True, False])
@@ -86,7 +85,7 @@ def test_u25_galilean_invariance():
         sim = Simulator(resolved(raw), dtype=torch.float64)
         _randomise(sim, seed=3)
         if shift:
-            sim.batch.fluid.v_phase = sim.batch.fluid.v_phase + U
+            sim.state.fluid.v_phase = sim.state.fluid.v_phase + U
         sims.append(sim)
     dt = 1e-3
     for _ in range(50):
@@ -114,10 +113,9 @@ def _settled_mixture():
                      solver={"max_volume_error": 1e-4, "max_divergence_error": 1e-3},
                      fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.8], "alpha": [0.5, 0.5]}])
     sim = Simulator(resolved(raw), dtype=torch.float64)
-    f = sim.batch.fluid
     for _ in range(300):
         sim.step(0.002)
-        f.v_phase = f.v_phase * 0.98
+        sim.set_fluid(v_phase=sim.state.fluid.v_phase * 0.98)
     return sim
 
 
@@ -125,16 +123,18 @@ def _settled_mixture():
 def test_i3_drift_settling(no_transport):
     """PHYSICS I3: after settling at C_d = 1, C_d := 0 gives the analytic hydrostatic drift increment."""
     sim = _settled_mixture()
-    f = sim.batch.fluid
+    f = sim.state.fluid
     assert float((f.v_phase[:, 1] - f.v_phase[:, 0]).abs().max()) < 1e-12  # C_d = 1: no drift at all
-    sim.batch.params.material.C_d0.fill_(0.0)
+    sim.params.material.C_d0.fill_(0.0)
     x = f.x
     interior = (x[:, 0] > 0.1) & (x[:, 0] < 0.3) & (x[:, 1] > 0.1) & (x[:, 1] < 0.55)
     drifts = []
     for _ in range(5):
+        f = sim.state.fluid
         vbar = torch.einsum("nk,nkd->nd", f.alpha, f.v_phase)
         d_before = f.v_phase[:, 1] - vbar
         sim.step(0.002)
+        f = sim.state.fluid
         vbar = torch.einsum("nk,nkd->nd", f.alpha, f.v_phase)
         drifts.append(((f.v_phase[:, 1] - vbar) - d_before)[interior, 1].mean().item())
         light = (f.v_phase[:, 0] - vbar)
@@ -148,19 +148,21 @@ def test_i3_drift_settling(no_transport):
 @pytest.mark.slow
 def test_i3_transport_sinks_heavy_phase_and_conserves_volume():
     sim = _settled_mixture()
-    f = sim.batch.fluid
+    f = sim.state.fluid
     alpha0 = f.alpha.clone()
     for _ in range(20):
         sim.step(0.002)
+    f = sim.state.fluid
     assert torch.equal(f.alpha, alpha0)  # C_d = 1, C_f = 0: α bit-identical with transport on
-    sim.batch.params.material.C_d0.fill_(0.0)
-    vol0 = (sim.batch.V0 * f.alpha).sum(0)
+    sim.params.material.C_d0.fill_(0.0)
+    vol0 = (sim.layout.V0 * f.alpha).sum(0)
     ys = []
     for _ in range(150):
         sim.step(0.002)
+        f = sim.state.fluid
         ys.append(float((f.alpha[:, 1] * f.x[:, 1]).sum() / f.alpha[:, 1].sum()))
     assert sim.status() == ["ok"]
-    vol1 = (sim.batch.V0 * f.alpha).sum(0)
+    vol1 = (sim.layout.V0 * f.alpha).sum(0)
     torch.testing.assert_close(vol1, vol0, rtol=1e-12, atol=0)
     assert float(f.alpha.min()) >= 0.0 and float(f.alpha.max()) <= 1.0
     torch.testing.assert_close(f.alpha.sum(1), torch.ones_like(f.alpha[:, 0]), rtol=0, atol=1e-12)
@@ -230,9 +232,9 @@ def test_imm_with_unequal_phase_viscosities_keeps_alpha_at_cd_one():
                     material={"C_d0": 1.0, "C_f": 0.0},
                     fluids=[{"shape": "box", "min": [0, 0], "max": [0.3, 0.3], "alpha": [0.35, 0.65]}])
     sim = Simulator(resolved(raw), dtype=torch.float64)
-    a0 = sim.batch.fluid.alpha.clone()
+    a0 = sim.state.fluid.alpha.clone()
     for _ in range(50):
         sim.step(1e-3)
-    assert torch.equal(sim.batch.fluid.alpha, a0)
-    v = sim.batch.fluid.v_phase
+    assert torch.equal(sim.state.fluid.alpha, a0)
+    v = sim.state.fluid.v_phase
     assert float((v[:, 0] - v[:, 1]).abs().max()) == 0.0

@@ -16,8 +16,8 @@ def _sim(raw, dtype=torch.float64):
 
 def _jitter(sim, amount, seed=0):
     g = torch.Generator().manual_seed(seed)
-    f = sim.batch.fluid
-    f.x = f.x + amount * sim.batch.s * (2 * torch.rand(f.x.shape, generator=g, dtype=f.x.dtype) - 1)
+    f = sim.state.fluid
+    f.x = f.x + amount * sim.layout.s * (2 * torch.rand(f.x.shape, generator=g, dtype=f.x.dtype) - 1)
 
 
 @pytest.mark.parametrize("mobility", [False, True])
@@ -27,11 +27,11 @@ def test_u9_factor_removes_isolated_residual(mobility):
                                                 {"name": "heavy", "density": 2000.0}]))
     _jitter(sim, 0.2)
     g = torch.Generator().manual_seed(1)
-    f = sim.batch.fluid
+    f = sim.state.fluid
     a1 = torch.rand(f.x.shape[0], generator=g, dtype=torch.float64)
     f.alpha = torch.stack([1 - a1, a1], 1)
     geo = sim.geometry()
-    rho0 = sim.batch.params.rho0[f.scene]
+    rho0 = sim.params.rho0[f.scene]
     rho = (f.alpha * rho0).sum(1)
     if mobility:
         Cd = 0.3
@@ -43,9 +43,9 @@ def test_u9_factor_removes_isolated_residual(mobility):
     op = geo.op
     A = dfsph_factor(op, rho, zeta)
     dt = 1e-3
-    V0 = sim.batch.V0
+    V0 = sim.layout.V0
     u = 0.01 * torch.randn(f.x.shape, generator=g, dtype=torch.float64)
-    vb_term = op.boundary_velocity_term(sim.batch.boundary.v)
+    vb_term = op.boundary_velocity_term(sim.state.boundary.v)
     D0 = op.divergence(u, vb_term)
     # an interior particle and one next to the floor
     y = f.x[:, 1]
@@ -66,41 +66,42 @@ def test_csr_matches_edge_sums():
     _jitter(sim, 0.3)
     geo = sim.geometry()
     op_csr = geo.op
-    op_edge = PairOperator(geo.ff, geo.fb, sim.batch.V0, sim.batch.boundary.volume, use_csr=False)
+    op_edge = PairOperator(geo.ff, geo.fb, sim.layout.V0, sim.walls.volume, use_csr=False)
     g = torch.Generator().manual_seed(3)
-    N = sim.batch.fluid.x.shape[0]
+    N = sim.state.fluid.x.shape[0]
     p = torch.rand(N, generator=g, dtype=torch.float64)
     u = torch.randn(N, 2, generator=g, dtype=torch.float64)
-    vb = torch.randn(sim.batch.boundary.num, 2, generator=g, dtype=torch.float64)
+    vb = torch.randn(sim.walls.num, 2, generator=g, dtype=torch.float64)
     torch.testing.assert_close(op_csr.pressure_sum(p), op_edge.pressure_sum(p), rtol=1e-12, atol=1e-9)
     t = op_csr.boundary_velocity_term(vb)
     torch.testing.assert_close(op_csr.divergence(u, t), op_edge.divergence(u, t), rtol=1e-12, atol=1e-9)
     # and the explicit definitions
     ff = geo.ff
-    D_ref = scatter_sum(sim.batch.V0 * ((u[ff.i] - u[ff.j]) * ff.gradW).sum(1), ff.i, N)
+    D_ref = scatter_sum(sim.layout.V0 * ((u[ff.i] - u[ff.j]) * ff.gradW).sum(1), ff.i, N)
     fb = geo.fb
-    D_ref = D_ref + scatter_sum(sim.batch.boundary.volume[fb.j] * ((u[fb.i] - vb[fb.j]) * fb.gradW).sum(1), fb.i, N)
+    D_ref = D_ref + scatter_sum(sim.walls.volume[fb.j] * ((u[fb.i] - vb[fb.j]) * fb.gradW).sum(1), fb.i, N)
     torch.testing.assert_close(op_csr.divergence(u, t), D_ref, rtol=1e-12, atol=1e-9)
 
 
 def test_i1_compressed_block_converges():
     """PHYSICS I1: a block compressed to φ_max ≈ 1.10 converges to mean (φ−1+dtD)+ ≤ 1e-4 in ≤ 100 iterations."""
     sim = _sim(tank_scene(nx=10, ny=10, eta=0.0))
-    f = sim.batch.fluid
+    f = sim.state.fluid
     c = torch.tensor([0.25, 0.0], dtype=torch.float64)
     scale = 1.0 / np.sqrt(1.10)
     f.x = c + (f.x - c) * scale
     f.x[:, 1] = f.x[:, 1] + 0.5 * 0.05 * (1 - scale)  # keep the first row one spacing above the floor row
     geo = sim.geometry()
     assert float(geo.phi.max()) > 1.05
-    rho = geo.rho
+    rho = (f.alpha * sim.params.rho0[f.scene]).sum(1)
     zeta = torch.ones_like(rho)
+    A = dfsph_factor(geo.op, rho, zeta)
     u = torch.zeros_like(f.x)
-    u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, sim.batch.boundary.v, 1e-3, geo.A, rho, zeta,
+    u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, sim.state.boundary.v, 1e-3, A, rho, zeta,
                                              geo.scene, 1, geo.counts, 1e-4, 2, 100)
     assert int(info.iterations[0]) <= 100
     assert float(info.error[0]) <= 1e-4
-    D = geo.op.divergence(u1, geo.op.boundary_velocity_term(sim.batch.boundary.v))
+    D = geo.op.divergence(u1, geo.op.boundary_velocity_term(sim.state.boundary.v))
     assert float((geo.phi - 1 + 1e-3 * D).clamp_min(0).mean()) <= 1e-4
     assert float(P.min()) >= 0.0  # Jacobi increments are non-negative pressures
 
@@ -109,7 +110,7 @@ def test_volume_ratio_lattice_calibrated():
     """Interior particles of a calibrated 2D lattice have φ = 1 (PHYSICS §0), walls give φ ≈ 1.0009 at most."""
     sim = _sim(tank_scene(nx=12, ny=12))
     geo = sim.geometry()
-    f = sim.batch.fluid
+    f = sim.state.fluid
     interior = (f.x[:, 0] > 0.15) & (f.x[:, 0] < 0.45) & (f.x[:, 1] > 0.15) & (f.x[:, 1] < 0.45)
     torch.testing.assert_close(geo.phi[interior], torch.ones_like(geo.phi[interior]), rtol=0, atol=1e-12)
     assert float(geo.phi.max()) < 1.0 + 1e-3

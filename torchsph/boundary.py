@@ -20,7 +20,7 @@ import torch
 
 from .kernels import cubic_spline
 
-__all__ = ["Motion", "akinci_volumes", "BoundarySet"]
+__all__ = ["Motion", "akinci_volumes", "Walls"]
 
 
 @dataclass
@@ -111,19 +111,18 @@ def akinci_volumes(x: torch.Tensor, body: torch.Tensor, h: float, dim: int, pair
 
 
 @dataclass
-class BoundarySet:
-    """All boundary particles of a batch (flat, ordered by scene then body).
+class Walls:
+    """The static description of all boundary particles of a batch (flat, ordered by scene then body).
+
+    Where the walls are at time t is :meth:`state_at` (prescribed, never integrated).
 
     Attributes:
-        x0: (M, D) initial positions.  x, v: (M, D) current positions and velocities.
-        volume: (M,) V_b.  scene: (M,) scene ids.  body: (M,) global body ids.
-        ptype: (M,) 1 static wall, 2 moving wall.
-        motions: list over bodies of (body_id, Motion) for the moving ones.
+        x0: (M, D) initial positions.  volume: (M,) V_b.  scene: (M,) scene ids.  body: (M,) global
+        body ids.  ptype: (M,) 1 static wall, 2 moving wall.  motions: list of (body_id, Motion) for
+        the moving bodies.
     """
 
     x0: torch.Tensor
-    x: torch.Tensor
-    v: torch.Tensor
     volume: torch.Tensor
     scene: torch.Tensor
     body: torch.Tensor
@@ -133,19 +132,27 @@ class BoundarySet:
 
     @property
     def num(self) -> int:
-        return int(self.x.shape[0])
+        return int(self.x0.shape[0])
 
     @property
     def moving(self) -> bool:
         return bool(self.motions)
 
-    def move_to(self, t: float) -> None:
-        """Set x, v to the prescribed state at time ``t`` (a loop over moving bodies only)."""
+    def state_at(self, t: float):
+        """:class:`~torchsph.state.BoundaryState` (x, v) prescribed at time ``t`` (a loop over moving
+        bodies only)."""
+        from .state import BoundaryState
+
+        x, v = self.x0.clone(), torch.zeros_like(self.x0)
         for bid, motion in self.motions:
             m = self._masks.get(bid)
             if m is None:
                 m = torch.nonzero(self.body == bid).squeeze(1)
                 self._masks[bid] = m
-            xb, vb = motion.evaluate(self.x0[m], t)
-            self.x[m] = xb
-            self.v[m] = vb
+            x[m], v[m] = motion.evaluate(self.x0[m], t)
+        return BoundaryState(x=x, v=v)
+
+    def to(self, device=None, dtype=None) -> "Walls":
+        def cv(t):
+            return t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device=device)
+        return Walls(cv(self.x0), cv(self.volume), cv(self.scene), cv(self.body), cv(self.ptype), self.motions)

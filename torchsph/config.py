@@ -659,11 +659,11 @@ class Scene(Model):
                 raise _err(f"{p}{k}", raw[k], "unknown key; allowed: " + ", ".join(sorted(fields)))
         dim = check_number(f"{p}dim", raw.get("dim", 2), spec_of(cls, "dim"), integer=True)
         method = _parse_value(f"{p}method", raw.get("method", "dfsph_ev"), str, Spec(), {})
-        from .methods import method_info, method_names
+        from .methods import get_method, method_names
 
         if method not in method_names():
             raise _err(f"{p}method", method, f"allowed: {', '.join(method_names())}")
-        meth = method_info(method)
+        meth = get_method(method)
         phases_raw = raw.get("phases")
         if phases_raw is None:
             phases_raw = meth.default_phases()

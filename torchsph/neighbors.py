@@ -36,6 +36,7 @@ __all__ = [
     "BACKENDS",
     "radius_pairs",
     "minimum_image",
+    "wrap_positions",
     "default_backend",
     "NeighborList",
 ]
@@ -171,6 +172,18 @@ def minimum_image(dx: torch.Tensor, periodic=None, box_min: BoxLike = None,
         return dx
     cols = [(_wrap(dx[:, d], length[d]) if per[d] else dx[:, d]) for d in range(dx.shape[1])]
     return torch.stack(cols, dim=1)
+
+
+def wrap_positions(x: torch.Tensor, periodic, box_min: torch.Tensor, box_max: torch.Tensor) -> torch.Tensor:
+    """Positions wrapped into ``[box_min, box_max)`` on the periodic axes (others unchanged).
+
+    Args:
+        x: (N, D) positions.  periodic: D bools.  box_min, box_max: (D,) tensors on ``x``'s device.
+    """
+    L = box_max - box_min
+    wrapped = box_min + torch.remainder(x - box_min, L)
+    mask = torch.tensor(list(periodic), device=x.device)
+    return torch.where(mask, wrapped, x)
 
 
 def _sq_dist(x: torch.Tensor, i: torch.Tensor, j: torch.Tensor, per, length) -> torch.Tensor:

@@ -1,85 +1,75 @@
-"""Turn resolved scene configurations into one batched particle state (DESIGN §2).
+"""Turn resolved scene configurations into one batch: its layout, parameters, walls and initial state.
 
 All fluid particles of all scenes come first (scene after scene), boundary particles after,
-in separate tensors; ``scene`` ids say which scene a particle belongs to. Per-scene
+in separate tensors; ``scene`` ids say which scene a particle belongs to (DESIGN §2). Per-scene
 parameters are (S,) / (S, K) / (S, D) tensors gathered per particle in the physics.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from . import geometry
-from .boundary import BoundarySet, Motion, akinci_volumes
+from .boundary import Motion, Walls, akinci_volumes
 from .config import ConfigError, Scene
 from .schema import lattice_offsets, lattice_volume, rest_volume  # noqa: F401  (re-exported)
-from .state import Params
+from .state import BoundaryState, FluidState, Layout, Params, SolverData, State
 
-__all__ = ["FluidState", "Batch", "build_batch", "lattice_offsets", "lattice_volume"]
-
-
-@dataclass
-class FluidState:
-    """Fluid particle state. Shapes: x (N,D), v_phase (N,K,D), alpha (N,K), C (N,D,D), scene (N,)."""
-
-    x: torch.Tensor
-    v_phase: torch.Tensor
-    alpha: torch.Tensor
-    C: torch.Tensor
-    scene: torch.Tensor
-    pressure: torch.Tensor  # (N,) accumulated Step-5 pressure, Pa
-    pressure_div: torch.Tensor  # (N,) accumulated Step-2 pressure, Pa
-
-    @property
-    def v(self) -> torch.Tensor:
-        """Mixture velocity v̄ = Σ_k α_k v_k (eq. 5)."""
-        return torch.einsum("nk,nkd->nd", self.alpha, self.v_phase)
+__all__ = ["Batch", "build_batch", "lattice_offsets", "lattice_volume"]
 
 
 @dataclass
 class Batch:
-    """A batch of scenes ready to simulate."""
+    """A batch of scenes ready to simulate: the resolved scenes, their fixed :class:`Layout`,
+    per-scene :class:`Params`, the static :class:`~torchsph.boundary.Walls` and the initial
+    :class:`State` (t = 0)."""
 
-    configs: list  # the resolved Scenes
-    dim: int
-    num_phases: int
-    s: float  # particle spacing 2r
-    h: float  # support radius 4r
-    V0: float
-    fluid: FluidState
-    boundary: BoundarySet
-    params: Params  # per-scene tensors
-    fluid_counts: list  # particles per scene
-    boundary_counts: list
-    periodic: list
-    box_min: torch.Tensor  # (D,) shared periodic box (domain of scene 0)
-    box_max: torch.Tensor
-    t: float = 0.0
-    extra: dict = field(default_factory=dict)
+    scenes: list
+    layout: Layout
+    params: Params
+    walls: Walls
+    state: State
+
+    @property
+    def fluid(self) -> FluidState:
+        return self.state.fluid
+
+    @property
+    def V0(self) -> float:
+        return self.layout.V0
+
+    @property
+    def s(self) -> float:
+        return self.layout.s
+
+    @property
+    def t(self) -> float:
+        return self.state.t
+
+    @property
+    def boundary(self) -> Walls:
+        return self.walls
 
     @property
     def num_scenes(self) -> int:
-        return len(self.configs)
+        return len(self.scenes)
 
     def to(self, device=None, dtype=None) -> "Batch":
         def cv(t):
-            if not isinstance(t, torch.Tensor):
-                return t
-            if t.is_floating_point():
-                return t.to(device=device, dtype=dtype)
-            return t.to(device=device)
+            return t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device=device)
 
-        f = self.fluid
-        self.fluid = FluidState(*(cv(getattr(f, k)) for k in
-                                  ("x", "v_phase", "alpha", "C", "scene", "pressure", "pressure_div")))
-        b = self.boundary
-        self.boundary = BoundarySet(cv(b.x0), cv(b.x), cv(b.v), cv(b.volume), cv(b.scene), cv(b.body),
-                                    cv(b.ptype), b.motions)
-        self.params = self.params.to(device=device, dtype=dtype)
-        self.box_min, self.box_max = cv(self.box_min), cv(self.box_max)
-        return self
+        st = self.state
+        f = st.fluid
+        fluid = FluidState(cv(f.x), cv(f.v_phase), cv(f.alpha), cv(f.C), cv(f.scene))
+        lay = self.layout
+        layout = Layout(lay.dim, lay.num_phases, lay.num_scenes, lay.s, lay.h, lay.V0, lay.fluid_counts,
+                        lay.boundary_counts, cv(lay.counts), lay.periodic, cv(lay.box_min), cv(lay.box_max))
+        walls = self.walls.to(device=device, dtype=dtype)
+        state = State(fluid, walls.state_at(st.t), SolverData(cv(st.solver.pressure), cv(st.solver.pressure_div)),
+                      st.t)
+        return Batch(self.scenes, layout, self.params.to(device=device, dtype=dtype), walls, state)
 
 
 def _sample_fluid(body, s: float, origin, dim: int) -> np.ndarray:
@@ -199,8 +189,7 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
     v_phase = vel.unsqueeze(1).repeat(1, K, 1)
     C = torch.eye(dim, **tt).expand(N, dim, dim).clone()
     scene = torch.tensor(np.concatenate(scs), device=device, dtype=torch.long)
-    fluid = FluidState(x=x, v_phase=v_phase, alpha=alpha, C=C, scene=scene,
-                       pressure=torch.zeros(N, **tt), pressure_div=torch.zeros(N, **tt))
+    fluid = FluidState(x=x, v_phase=v_phase, alpha=alpha, C=C, scene=scene)
     if bx:
         xb = torch.tensor(np.concatenate(bx), **tt)
         body = torch.tensor(np.concatenate(bbody), device=device, dtype=torch.long)
@@ -217,18 +206,20 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
         vol = torch.zeros(0, **tt)
         bscene = torch.zeros(0, device=device, dtype=torch.long)
         bptype = torch.zeros(0, device=device, dtype=torch.long)
-    boundary = BoundarySet(x0=xb.clone(), x=xb.clone(), v=torch.zeros_like(xb), volume=vol, scene=bscene,
-                           body=body, ptype=bptype, motions=motions)
-    boundary.move_to(0.0)
+    walls = Walls(x0=xb, volume=vol, scene=bscene, body=body, ptype=bptype, motions=motions)
     params = Params.from_scenes(configs, **tt)
     periodic = list(c0.periodic)
     if any(periodic):
         for n, cfg in enumerate(configs[1:], 1):
             if cfg.periodic != periodic or cfg.domain != c0.domain:
                 raise ConfigError(f"config error: scenes[{n}].domain: periodic scenes of a batch share one domain")
-    return Batch(configs=configs, dim=dim, num_phases=K, s=s, h=h, V0=V0, fluid=fluid, boundary=boundary,
-                 params=params, fluid_counts=fluid_counts, boundary_counts=boundary_counts, periodic=periodic,
-                 box_min=torch.tensor(c0.domain.min, **tt), box_max=torch.tensor(c0.domain.max, **tt))
+    layout = Layout(dim=dim, num_phases=K, num_scenes=len(configs), s=s, h=h, V0=V0, fluid_counts=fluid_counts,
+                    boundary_counts=boundary_counts,
+                    counts=torch.tensor(fluid_counts, **tt).clamp_min(1), periodic=periodic,
+                    box_min=torch.tensor(c0.domain.min, **tt), box_max=torch.tensor(c0.domain.max, **tt))
+    state = State(fluid=fluid, boundary=walls.state_at(0.0),
+                  solver=SolverData(pressure=torch.zeros(N, **tt), pressure_div=torch.zeros(N, **tt)), t=0.0)
+    return Batch(scenes=configs, layout=layout, params=params, walls=walls, state=state)
 
 
 def _min_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:

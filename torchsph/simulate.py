@@ -1,46 +1,29 @@
-"""The driver: neighbours, time stepping, boundaries, failure detection, frames and output.
+"""The driver: a batch's state, its pairs, stepping with failure detection, frames and output.
 
-Physics lives in the method step functions (:mod:`torchsph.methods`); this module owns what
-happens around them. A scene that fails (non-finite state, runaway speed, a particle leaving
-the domain) is frozen at its last good state and marked with the reason and time while the
-other scenes of the batch go on — never dropped silently.
+Physics lives in the registered methods (:mod:`torchsph.methods`), whose pure ``step(state,
+pairs, dt)`` this module calls; it owns what happens around them. A scene that fails
+(non-finite state, runaway speed, a particle leaving the domain) is frozen at its last good
+state and marked with the reason and time while the other scenes of the batch go on — never
+dropped silently.
 """
 from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from . import methods as _methods  # noqa: F401  (registers the methods)
-from .kernels import cubic_spline
-from .kernels import cubic_spline_grad
-from .neighbors import NeighborList, default_backend, minimum_image, radius_pairs
-from .pressure import PairOperator, dfsph_factor, volume_ratio
+from .methods import Setup, get_method
+from .neighbors import default_backend, radius_pairs
+from .pairs import PairBuilder, StepPairs
 from .scene import Batch, build_batch
-from .schema import lattice_offsets
-from .sph import make_pairs, scatter_sum
+from .sph import scatter_sum
+from .state import State
 
-__all__ = ["Simulator", "Geometry", "simulate", "RunResult"]
-
-
-@dataclass
-class Geometry:
-    """Everything computed once per step at x^n and shared by the sub-steps."""
-
-    ff: object
-    fb: object
-    op: PairOperator
-    phi: torch.Tensor
-    n_neighbors: torch.Tensor
-    rho: torch.Tensor
-    A: torch.Tensor
-    A_min: torch.Tensor
-    scene: torch.Tensor
-    counts: torch.Tensor
-    W0: float
+__all__ = ["Simulator", "StepPairs", "simulate", "RunResult"]
 
 
 @dataclass
@@ -58,181 +41,129 @@ class Simulator:
     """A batch of scenes and the machinery to advance it.
 
     Args:
-        configs: resolved scene configurations (``config.load_config``), all sharing ``dim``,
-            particle radius, method, ``dt``, ``frame_dt`` and ``t_end``.
+        configs: resolved scenes (``config.load_config``), all sharing ``dim``, particle radius,
+            method, ``dt``, ``frame_dt`` and ``t_end``.
         device, dtype: where and in which precision to simulate.
+
+    Attributes:
+        state: the current :class:`~torchsph.state.State` (replaced by every step).
+        setup: the fixed :class:`~torchsph.methods.Setup` (scenes, layout, params, walls).
+        method: the registered :class:`~torchsph.methods.Method`.
     """
 
-    def __init__(self, configs: list[dict], device="cpu", dtype=torch.float32, batch: Batch | None = None):
+    def __init__(self, configs: list, device="cpu", dtype=torch.float32, batch: Batch | None = None):
         self.device = torch.device(device)
         self.dtype = dtype
         c0 = configs[0]
         self.configs = configs
-        self.method_name = c0.method
-        self.step_fn = _methods.get_method(self.method_name)
+        self.method = get_method(c0.method)
         nb = c0.neighbors
         self.backend = default_backend(self.device) if nb.backend == "auto" else nb.backend
         if batch is None:
             batch = build_batch(configs, device=self.device, dtype=dtype,
                                 pair_fn=lambda x, r, grp: radius_pairs(x, r, grp, backend=self.backend))
-        self.batch = batch
-        self.num_scenes = batch.num_scenes
-        self.solver_cfg = c0.solver
-        b = batch
-        periodic = b.periodic if any(b.periodic) else None
-        self.skin = nb.skin * b.h
-        self.nlist = NeighborList(b.h, skin=self.skin, backend=self.backend, periodic=periodic,
-                                  box_min=b.box_min if periodic else None, box_max=b.box_max if periodic else None)
-        self._cand = None
-        self._wrap = (lambda dx: minimum_image(dx, b.periodic, b.box_min, b.box_max)) if periodic else None
-        self.W0 = float(cubic_spline(torch.zeros((), dtype=torch.float64), b.h, b.dim))
-        self.counts = torch.tensor(b.fluid_counts, device=self.device, dtype=dtype).clamp_min(1)
-        self.alive = torch.ones(self.num_scenes, dtype=torch.bool, device=self.device)
-        self.fail_time = torch.full((self.num_scenes,), -1.0, dtype=torch.float64, device=self.device)
-        self.fail_code = torch.zeros(self.num_scenes, dtype=torch.long, device=self.device)
+        self.setup = Setup(scenes=configs, layout=batch.layout, params=batch.params, walls=batch.walls)
+        self.state: State = batch.state
+        self.pairs = PairBuilder(batch.layout, batch.walls.volume, batch.walls.scene, self.backend,
+                                 nb.skin * batch.layout.h)
+        self._step = self.method.make_step(self.setup)
+        S = self.num_scenes
+        self.alive = torch.ones(S, dtype=torch.bool, device=self.device)
+        self.fail_time = torch.full((S,), -1.0, dtype=torch.float64, device=self.device)
+        self.fail_code = torch.zeros(S, dtype=torch.long, device=self.device)
         self.max_speed_allowed = float(c0.solver.max_speed)
         self.steps = 0
-        # A_ref: geometric part of the factor for a full interior lattice particle (PHYSICS Step 1.6)
-        self.A_ref_geom = _lattice_factor(b.s, b.h, b.dim, b.V0)
-        self._acc = None
+        self.fields = None  # (viscosity, drag) of the last step, for methods that write them
+        self._static_dt = self.method.dt_limits(self.setup)
         self.reset_frame_stats()
-        if self.method_name == "ours":
-            self._material_warnings()
+        for msg in self.method.config_warnings(self.setup, self.state.fluid.alpha, self.state.fluid.scene):
+            warnings.warn(msg, stacklevel=2)
 
-    def _material_warnings(self) -> None:
-        """Config-time warnings of PHYSICS A5 (eq. 31 thinning where it should thicken) and §3.3b
-        (solvent viscosity too small against the polymer viscosity: checkerboard modes)."""
-        import warnings
+    # ---------------------------------------------------------------- views
+    @property
+    def layout(self):
+        return self.setup.layout
 
-        from .rheology import thickening_warning
+    @property
+    def params(self):
+        return self.setup.params
 
-        b = self.batch
-        p = b.params
-        sc = b.fluid.scene
-        a2 = b.fluid.alpha[:, 1].double().cpu()
-        sc_cpu = sc.cpu()
-        m = p.material
+    @property
+    def walls(self):
+        return self.setup.walls
 
-        def pc(t):
-            return t.double().cpu()[sc_cpu]
-        msg = thickening_warning(pc(m.eta0), pc(m.eta_max), pc(m.alpha0), pc(m.kappa_n), pc(m.kappa_delta), alpha2=a2)
-        if msg:
-            warnings.warn(msg, stacklevel=3)
-        eta_f = p.phase_viscosity[:, 0].double().cpu()
-        eta_p = p.material.eta0.double().cpu()
-        low = (eta_f < 1e-3 * eta_p)
-        if bool(low.any()):
-            s = int(torch.nonzero(low)[0])
-            warnings.warn(f"scene {self.configs[s].name}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
-                          f"Pa s is below 1e-3 x eta0 = {float(eta_p[s]):g} Pa s; the polymer stress alone leaves "
-                          "checkerboard modes undamped (PHYSICS §3.3b)", stacklevel=3)
+    @property
+    def num_scenes(self) -> int:
+        return self.setup.layout.num_scenes
 
-    # ---------------------------------------------------------------- geometry
-    def _candidates(self, x_all: torch.Tensor, s_all: torch.Tensor, N: int):
-        """Fluid–fluid and fluid–boundary candidate pairs within h + skin (Verlet list, DESIGN §3).
+    @property
+    def method_name(self) -> str:
+        return self.method.name
 
-        :class:`~torchsph.neighbors.NeighborList` decides when to rebuild (a particle — fluid or
-        moving wall — moved more than skin/2; one host sync per step); at a rebuild the candidates
-        are split once into fluid–fluid and fluid–wall lists and boundary rows are dropped.
-        """
-        ci, cj, rebuilt = self.nlist.candidates(x_all, s_all)
-        if rebuilt or self._cand is None:
-            keep = torch.nonzero(ci < N).squeeze(1)
-            i, j = ci.index_select(0, keep), cj.index_select(0, keep)
-            isf = j < N
-            self._cand = {"ff": (i[isf], j[isf]), "fb": (i[~isf], j[~isf] - N)}
-        return self._cand
+    @property
+    def batch(self) -> Batch:
+        """The batch as :func:`~torchsph.scene.build_batch` describes it, at the current state."""
+        s = self.setup
+        return Batch(scenes=s.scenes, layout=s.layout, params=s.params, walls=s.walls, state=self.state)
 
-    def geometry(self) -> Geometry:
-        """Pairs at x^n, φ, neighbour counts, ρ̄ and the factor (Step 1 items 1, 2 and 6)."""
-        b = self.batch
-        f, bd = b.fluid, b.boundary
-        N = f.x.shape[0]
-        x_all = torch.cat([f.x, bd.x]) if bd.num else f.x
-        s_all = torch.cat([f.scene, bd.scene]) if bd.num else f.scene
-        cand = self._candidates(x_all, s_all, N)
-        cut = b.h if self.skin > 0 else None  # candidates within h + skin: keep the pairs within h
-        ff = make_pairs(*cand["ff"], f.x, f.x, N, b.h, b.dim, self._wrap, cut)
-        fb = make_pairs(*cand["fb"], f.x, bd.x, N, b.h, b.dim, self._wrap, cut) if bd.num else None
-        op = PairOperator(ff, fb, b.V0, bd.volume if bd.num else None)
-        phi = volume_ratio(ff, fb, b.V0, bd.volume if bd.num else None, self.W0)
-        nn = torch.bincount(ff.i, minlength=N)
-        if fb is not None:
-            nn = nn + torch.bincount(fb.i, minlength=N)
-        rho = torch.einsum("nk,nk->n", f.alpha, b.params.rho0[f.scene])
-        A = dfsph_factor(op, rho, torch.ones_like(rho))
-        A_min = 1e-6 * self.A_ref_geom / (rho * b.V0)
-        return Geometry(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, rho=rho, A=A, A_min=A_min, scene=f.scene,
-                        counts=self.counts, W0=self.W0)
+    def set_fluid(self, **changes) -> None:
+        """Replace fluid fields of the current state (x, v_phase, alpha, C): for scripted set-ups."""
+        self.state = self.state.replace(fluid=self.state.fluid.replace(**changes))
 
-    # ---------------------------------------------------------------- time step
+    def geometry(self) -> StepPairs:
+        """The pairs at the current positions (what the next step will use)."""
+        return self.pairs(self.state)
+
+    # ---------------------------------------------------------------- stepping
     def stable_dt(self) -> float:
-        """dt from the config, or the CFL step (PHYSICS §B.1–2), shared by the batch."""
+        """The fixed dt, or with ``dt: cfl`` the CFL step capped by the method's explicit limits."""
         c0 = self.configs[0]
         if c0.dt != "cfl":
             return float(c0.dt)
-        vmax = float(torch.linalg.vector_norm(self.batch.fluid.v_phase, dim=-1).max()) if self.batch.fluid.x.numel() else 0.0
-        s = self.batch.s
+        vp = self.state.fluid.v_phase
+        vmax = float(torch.linalg.vector_norm(vp, dim=-1).max()) if vp.numel() else 0.0
         dt = c0.dt_max
         if vmax > 0:
-            dt = min(dt, c0.cfl_factor * s / vmax)
-        if self.method_name == "dfsph_ev":
-            p = self.batch.params
-            eta = p.viscosity.eta
-            if p.viscosity.model == "cross":
-                eta = torch.maximum(p.viscosity.eta_zero, p.viscosity.eta_inf)
-            nu = float((eta / p.rho0.min(dim=1).values).max())
-            if nu > 0:
-                coef = 0.153 if self.batch.dim == 2 else 0.140
-                if self.solver_cfg.visc_operator == "morris":
-                    coef = 0.381 if self.batch.dim == 2 else 0.344
-                dt = min(dt, 0.8 * coef * s * s / nu)
+            dt = min(dt, c0.cfl_factor * self.layout.s / vmax)
+        for limit in self._static_dt.values():
+            dt = min(dt, limit)
         return max(dt, c0.dt_min)
 
     def step(self, dt: float):
         """Advance every live scene by dt; failed scenes stay frozen."""
-        b = self.batch
-        f = b.fluid
-        old = (f.x, f.v_phase, f.alpha, f.C)
-        g = self.geometry()
-        info = self.step_fn(self, g, dt)
-        # Step 6: positions (with the Step-5 v̄ when the method transported α already)
-        f.x = f.x + dt * (info.v_move if info.v_move is not None else f.v)
-        if any(b.periodic):
-            f.x = _wrap_positions(f.x, b.periodic, b.box_min, b.box_max)
-        b.t += dt
+        old = self.state
+        new, info = self._step(old, self.pairs(old), dt)
+        self.state = self._check(old, new)
         self.steps += 1
-        if b.boundary.moving:
-            b.boundary.move_to(b.t)
-            if any(b.periodic):
-                b.boundary.x = _wrap_positions(b.boundary.x, b.periodic, b.box_min, b.box_max)
-        self._check(old, b.t)
-        self._accumulate(info, g)
+        if info.viscosity is not None:
+            self.fields = (info.viscosity, info.drag)
+        self._accumulate(info)
         return info
 
-    def _check(self, old, t: float) -> None:
-        """Per-scene failure flags, no host sync: 1 non-finite, 2 runaway speed, 3 left the domain."""
-        b = self.batch
-        f = b.fluid
+    def _check(self, old: State, new: State) -> State:
+        """Per-scene failure flags, no host sync: 1 non-finite, 2 runaway speed, 3 left the domain.
+        Returns ``new`` with the scenes that failed (now or before) frozen at ``old``."""
+        f = new.fluid
         S = self.num_scenes
         sc = f.scene
+        p = self.params
         finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
             torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
         speed = torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1)
-        dmin = b.params.domain_min[sc]
-        dmax = b.params.domain_max[sc]
-        outside = ((f.x < dmin) | (f.x > dmax)).any(1)
+        outside = ((f.x < p.domain_min[sc]) | (f.x > p.domain_max[sc])).any(1)
         code = torch.where(~finite, 1, torch.where(speed > self.max_speed_allowed, 2, torch.where(outside, 3, 0)))
         worst = torch.zeros(S, dtype=torch.long, device=self.device).scatter_reduce(0, sc, code, reduce="amax")
         newly = (worst > 0) & self.alive
         self.fail_code = torch.where(newly, worst, self.fail_code)
-        self.fail_time = torch.where(newly, torch.full_like(self.fail_time, t), self.fail_time)
+        self.fail_time = torch.where(newly, torch.full_like(self.fail_time, new.t), self.fail_time)
         self.alive = self.alive & ~newly
         dead = ~self.alive[sc]
-        f.x = torch.where(dead.unsqueeze(1), old[0], f.x)
-        f.v_phase = torch.where(dead.view(-1, 1, 1), torch.zeros_like(old[1]), f.v_phase)
-        f.alpha = torch.where(dead.unsqueeze(1), old[2], f.alpha)
-        f.C = torch.where(dead.view(-1, 1, 1), old[3], f.C)
+        o = old.fluid
+        fluid = f.replace(x=torch.where(dead.unsqueeze(1), o.x, f.x),
+                          v_phase=torch.where(dead.view(-1, 1, 1), torch.zeros_like(o.v_phase), f.v_phase),
+                          alpha=torch.where(dead.unsqueeze(1), o.alpha, f.alpha),
+                          C=torch.where(dead.view(-1, 1, 1), o.C, f.C))
+        return new.replace(fluid=fluid)
 
     # ---------------------------------------------------------------- diagnostics
     def reset_frame_stats(self):
@@ -244,7 +175,7 @@ class Simulator:
                      "pressure_capped": z(), "alpha_guard_max": z(), "limited_fraction": z(),
                      "conformation_clamps": z(), "viscosity_iterations": z()}
 
-    def _accumulate(self, info, g):
+    def _accumulate(self, info):
         a = self._acc
         a["steps"] += 1
         a["pressure_iterations"] += info.inc.iterations.double()
@@ -253,33 +184,29 @@ class Simulator:
         a["mean_volume_error"] += info.mean_volume_error.double()
         a["max_volume_error"] = torch.maximum(a["max_volume_error"], info.max_volume_error.double())
         a["pressure_capped"] += info.inc.capped.double()
+        a["conformation_clamps"] += info.clamps.double()
         if info.viscosity_iterations is not None:
             a["viscosity_iterations"] += info.viscosity_iterations.double()
-        ex = info.extra
-        if ex:
-            self.batch.extra["viscosity"] = ex["viscosity"]
-            self.batch.extra["drag"] = ex["drag"]
-            # transport/C figures are batch-wide scalars (one tensor op, no sync)
-            a["alpha_guard_max"] = torch.maximum(a["alpha_guard_max"], ex["max_guard_correction"].double())
-            a["limited_fraction"] += ex["frac_limited"].double()
-            a["conformation_clamps"] += torch.as_tensor(ex["clamps"], device=self.device).double()
+        tr = info.transport
+        if tr is not None:  # transport figures are batch-wide scalars (one tensor op, no sync)
+            a["alpha_guard_max"] = torch.maximum(a["alpha_guard_max"], tr.max_guard_correction.double())
+            a["limited_fraction"] += tr.frac_limited.double()
 
     def frame_diagnostics(self) -> list[dict]:
         """Per-scene diagnostics of the frame just finished (one host transfer)."""
-        b = self.batch
-        f = b.fluid
+        f = self.state.fluid
         S = self.num_scenes
         sc = f.scene
-        rho_k = b.params.rho0[sc]
-        m = torch.einsum("nk,nk->n", f.alpha, rho_k) * b.V0
+        V0 = self.layout.V0
+        m = torch.einsum("nk,nk->n", f.alpha, self.params.rho0[sc]) * V0
         v = f.v
         ek = scatter_sum(0.5 * m * (v * v).sum(1), sc, S)
         vmax = torch.zeros(S, dtype=v.dtype, device=self.device).scatter_reduce(
             0, sc, torch.linalg.vector_norm(v, dim=1), reduce="amax")
-        pv = scatter_sum(b.V0 * f.alpha, sc, S)
+        pv = scatter_sum(V0 * f.alpha, sc, S)
         n = max(self._acc["steps"], 1)
         stats = {
-            "time": torch.full((S,), b.t, dtype=torch.float64),
+            "time": torch.full((S,), self.state.t, dtype=torch.float64),
             "mean_volume_error": self._acc["mean_volume_error"] / n,
             "max_volume_error": self._acc["max_volume_error"],
             "pressure_iterations": self._acc["pressure_iterations"] / n,
@@ -303,8 +230,8 @@ class Simulator:
 
     def frame_arrays(self) -> list[dict]:
         """Per-scene numpy arrays of the current state, fluid particles first then boundary."""
-        b = self.batch
-        f, bd = b.fluid, b.boundary
+        st, lay = self.state, self.layout
+        f, bd = st.fluid, st.boundary
         x = f.x.detach().cpu().float().numpy()
         v = f.v.detach().cpu().float().numpy()
         al = f.alpha.detach().cpu().float().numpy()
@@ -312,64 +239,41 @@ class Simulator:
         vb = bd.v.detach().cpu().float().numpy()
         out = []
         fo = bo = 0
-        K = b.num_phases
+        K, D = lay.num_phases, lay.dim
+        fields = self.method.fields
         extra = {}
-        if self.method_fields:
-            if "viscosity" not in b.extra:
-                self._initial_fields()
-            extra = {"conformation": f.C.detach().cpu().float().numpy(),
-                     "viscosity": b.extra["viscosity"].detach().cpu().float().numpy(),
-                     "drag": b.extra["drag"].detach().cpu().float().numpy()}
-        D = b.dim
+        if "conformation" in fields:
+            extra["conformation"] = f.C.detach().cpu().float().numpy()
+        if "viscosity" in fields or "drag" in fields:
+            if self.fields is None:
+                self.fields = self.method.initial_fields(self.setup, st, self.pairs(st))
+            extra["viscosity"] = self.fields[0].detach().cpu().float().numpy()
+            extra["drag"] = self.fields[1].detach().cpu().float().numpy()
         for s in range(self.num_scenes):
-            nf, nb = b.fluid_counts[s], b.boundary_counts[s]
+            nf, nb = lay.fluid_counts[s], lay.boundary_counts[s]
             d = {
                 "position": np.concatenate([x[fo:fo + nf], xb[bo:bo + nb]]),
                 "velocity": np.concatenate([v[fo:fo + nf], vb[bo:bo + nb]]),
                 "alpha": np.concatenate([al[fo:fo + nf], np.zeros((nb, K), np.float32)]),
             }
-            if extra:
+            if "conformation" in extra:
                 d["conformation"] = np.concatenate([extra["conformation"][fo:fo + nf],
                                                     np.broadcast_to(np.eye(D, dtype=np.float32), (nb, D, D))])
-                d["viscosity"] = np.concatenate([extra["viscosity"][fo:fo + nf], np.zeros(nb, np.float32)])
-                d["drag"] = np.concatenate([extra["drag"][fo:fo + nf], np.zeros(nb, np.float32)])
+            for k in ("viscosity", "drag"):
+                if k in extra:
+                    d[k] = np.concatenate([extra[k][fo:fo + nf], np.zeros(nb, np.float32)])
             out.append(d)
             fo += nf
             bo += nb
         return out
 
-    @property
-    def method_fields(self) -> bool:
-        """Whether the method writes conformation, viscosity (η_s) and drag (C_d) per frame."""
-        return self.method_name in ("ours", "imm")
-
-    def _initial_fields(self) -> None:
-        """η_s and C_d at t = 0 (before any step): eq. 32 on the initial pairs, eqs. 29–31 at γ = 0."""
-        from . import bonding, rheology
-
-        b = self.batch
-        f, p, m = b.fluid, b.params, b.configs[0].material
-        g = self.geometry()
-        sc = f.scene
-        a2 = f.alpha[:, 1]
-        dyn = m.dynamic_drag and self.method_name == "ours"
-        b.extra["drag"] = bonding.drag_coefficient(g.ff, a2, b.V0, p.material.C_d0[sc], normalise=m.bond_normalise,
-                                                   dynamic=dyn)
-        if self.method_name == "ours":
-            b.extra["viscosity"] = rheology.effective_viscosity(
-                a2, torch.zeros_like(a2), p.material.eta0[sc], p.material.eta_max[sc], p.material.alpha0[sc],
-                p.material.cross_l[sc], p.material.cross_N[sc], p.material.kappa_n[sc], p.material.epsilon[sc],
-                delta_kappa=p.material.kappa_delta[sc], variant=m.rheology_variant)
-        else:
-            b.extra["viscosity"] = (f.alpha * p.phase_viscosity[sc]).sum(1)
-
     def particle_types(self) -> list[np.ndarray]:
-        b = self.batch
-        pt = b.boundary.ptype.cpu().numpy()
+        lay = self.layout
+        pt = self.walls.ptype.cpu().numpy()
         out = []
         bo = 0
         for s in range(self.num_scenes):
-            nf, nb = b.fluid_counts[s], b.boundary_counts[s]
+            nf, nb = lay.fluid_counts[s], lay.boundary_counts[s]
             out.append(np.concatenate([np.zeros(nf, np.int8), pt[bo:bo + nb].astype(np.int8)]))
             bo += nb
         return out
@@ -380,20 +284,6 @@ class Simulator:
         reasons = {1: "non-finite state", 2: f"speed above solver.max_speed = {self.max_speed_allowed} m/s",
                    3: "a particle left the domain"}
         return ["ok" if c == 0 else f"unstable: {reasons[c]} at t={t:.6g} s" for c, t in zip(codes, times)]
-
-
-def _lattice_factor(s: float, h: float, dim: int, V0: float) -> float:
-    """Σ_j V0² |∇W_ij|² for an interior lattice particle (|g_i| = 0 there)."""
-    x = lattice_offsets(s, h, dim)
-    gw = cubic_spline_grad(x, torch.linalg.vector_norm(x, dim=1), h, dim)
-    return float((V0 * V0 * (gw * gw).sum(1)).sum())
-
-
-def _wrap_positions(x, periodic, box_min, box_max):
-    L = box_max - box_min
-    wrapped = box_min + torch.remainder(x - box_min, L)
-    mask = torch.tensor(periodic, device=x.device)
-    return torch.where(mask, wrapped, x)
 
 
 def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None, progress=False,
@@ -415,12 +305,12 @@ def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None
         from .io import SceneInfo, TrajectoryWriter
 
         scenes = [SceneInfo(name=c.name if c.name else f"{n:05d}", particle_type=pt,
-                            num_phases=sim.batch.num_phases, attrs=_scene_attrs(c, sim.batch))
+                            num_phases=sim.layout.num_phases, attrs=_scene_attrs(c, sim.layout))
                   for n, (c, pt) in enumerate(zip(configs, sim.particle_types()))]
         writer = TrajectoryWriter(out, dim=c0.dim, dt=c0.dt if c0.dt != "cfl" else -1.0, frame_dt=frame_dt,
                                   method=c0.method, config_yaml=config_yaml or to_yaml(configs), seed=c0.seed,
                                   scenes=scenes,
-                                  optional_fields=("conformation", "viscosity", "drag") if sim.method_fields else ())
+                                  optional_fields=sim.method.fields)
     frames = []
     t0 = time.perf_counter()
     bar = None
@@ -440,14 +330,14 @@ def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None
         emit()
         for k in range(1, n_frames):
             t_target = k * frame_dt
-            while sim.batch.t < t_target - 1e-9 * frame_dt:
-                dt = min(sim.stable_dt(), t_target - sim.batch.t)
+            while sim.state.t < t_target - 1e-9 * frame_dt:
+                dt = min(sim.stable_dt(), t_target - sim.state.t)
                 sim.step(dt)
             emit()
             if bar is not None:
-                npart = sum(sim.batch.fluid_counts)
+                npart = sum(sim.layout.fluid_counts)
                 el = time.perf_counter() - t0
-                bar.set_postfix_str(f"t={sim.batch.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k particle-steps/s")
+                bar.set_postfix_str(f"t={sim.state.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k particle-steps/s")
                 bar.update(1)
             if not bool(sim.alive.any()):
                 break
@@ -463,12 +353,12 @@ def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None
                      seconds=time.perf_counter() - t0, frames=frames)
 
 
-def _scene_attrs(cfg: dict, batch: Batch) -> dict:
+def _scene_attrs(cfg, layout) -> dict:
     """Scene parameters stored as HDF5 attrs (flat scalars + the scene YAML)."""
     import yaml
 
     a = {"name": cfg.name, "method": cfg.method, "particle_radius": cfg.particle_radius,
-         "spacing": batch.s, "support_radius": batch.h, "V0": batch.V0,
+         "spacing": layout.s, "support_radius": layout.h, "V0": layout.V0,
          "domain_min": cfg.domain.min, "domain_max": cfg.domain.max,
          "gravity": cfg.gravity, "periodic": [int(p) for p in cfg.periodic],
          "phase_names": [ph.name for ph in cfg.phases],

@@ -1,4 +1,13 @@
-"""Per-scene parameters as tensors (DESIGN §2): the config models stacked over the scenes of a batch.
+"""The explicit state of a batch and its per-scene parameters (DESIGN §2, STYLE §3).
+
+* :class:`State` — what a step changes: the fluid (:class:`FluidState`), the walls' kinematic
+  positions and velocities (:class:`BoundaryState`), the solver's warm starts
+  (:class:`SolverData`) and the time. A step returns a new State; it never writes into the old one.
+* :class:`Layout` — what never changes during a run: dimensions, spacing, V0, particle counts.
+* :class:`Params` — the per-scene parameters as tensors with a leading scene index.
+
+Every per-particle tensor has the particles of all scenes concatenated (fluid particles scene
+after scene; ``scene`` says which scene each belongs to).
 
 :class:`Params` mirrors the config (``params.material.C_d0`` is ``scene.material.C_d0`` of every
 scene, as an (S,) tensor): each numeric field declared ``scope="scene"`` in
@@ -15,7 +24,7 @@ import torch
 
 from .config import Material, Scene, Viscosity, scene_numbers
 
-__all__ = ["Params", "stack_model"]
+__all__ = ["Params", "stack_model", "FluidState", "BoundaryState", "SolverData", "State", "Layout"]
 
 
 def stack_model(instances: list, **tt):
@@ -67,3 +76,79 @@ class Params:
                 return dataclasses.replace(v, **{f.name: cv(getattr(v, f.name)) for f in dataclasses.fields(v)})
             return v
         return cv(self)
+
+
+@dataclass
+class FluidState:
+    """Fluid particles. Shapes: x (N, D), v_phase (N, K, D), alpha (N, K), C (N, D, D), scene (N,)."""
+
+    x: torch.Tensor
+    v_phase: torch.Tensor
+    alpha: torch.Tensor
+    C: torch.Tensor
+    scene: torch.Tensor
+
+    @property
+    def v(self) -> torch.Tensor:
+        """Mixture velocity v̄ = Σ_k α_k v_k (eq. 5)."""
+        return torch.einsum("nk,nkd->nd", self.alpha, self.v_phase)
+
+    def replace(self, **changes) -> "FluidState":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class BoundaryState:
+    """Kinematic wall particles at the current time: x (M, D), v (M, D)."""
+
+    x: torch.Tensor
+    v: torch.Tensor
+
+
+@dataclass
+class SolverData:
+    """The pressure solver's memory between steps: the accumulated pressures (Pa) of the last
+    incompressibility (``pressure``) and divergence (``pressure_div``) passes, (N,) each — the
+    warm starts of ``solver.warm_start`` and the hydrostatic-test observable."""
+
+    pressure: torch.Tensor
+    pressure_div: torch.Tensor
+
+
+@dataclass
+class State:
+    """Everything a step changes. ``t`` is the simulated time (s)."""
+
+    fluid: FluidState
+    boundary: BoundaryState
+    solver: SolverData
+    t: float = 0.0
+
+    def replace(self, **changes) -> "State":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class Layout:
+    """The fixed facts of a batch (never change during a run).
+
+    Attributes:
+        dim: D.  num_phases: K.  num_scenes: S.
+        s: spacing 2r.  h: support radius 4r.  V0: rest volume of a fluid particle.
+        fluid_counts, boundary_counts: particles per scene (lists of S ints).
+        counts: (S,) fluid particles per scene as a float tensor (≥ 1), for per-scene means.
+        periodic: per-axis flags.  box_min, box_max: (D,) the shared periodic box (domain of scene 0).
+    """
+
+    dim: int
+    num_phases: int
+    num_scenes: int
+    s: float
+    h: float
+    V0: float
+    fluid_counts: list
+    boundary_counts: list
+    counts: torch.Tensor
+    periodic: list
+    box_min: torch.Tensor
+    box_max: torch.Tensor

@@ -109,7 +109,8 @@ def conformation_rate(C: torch.Tensor, grad_v: torch.Tensor, relaxation_time: Sc
     return M @ C + C @ M.transpose(-1, -2) - inv_lam * S - b * (S @ C)
 
 
-def spd_safeguard(C: torch.Tensor, eps_C: float = EPS_C) -> Tuple[torch.Tensor, torch.Tensor]:
+def spd_safeguard(C: torch.Tensor, eps_C: float = EPS_C, return_flags: bool = False
+                  ) -> Tuple[torch.Tensor, torch.Tensor]:
     """SPD safeguard of PHYSICS.md Step 4.3 (not in the paper).
 
     Flags tensors with min eig(C) ≤ ε_C cheaply by ``cholesky_ex(C − ε_C I).info``, and only on the
@@ -120,12 +121,13 @@ def spd_safeguard(C: torch.Tensor, eps_C: float = EPS_C) -> Tuple[torch.Tensor, 
         eps_C: smallest eigenvalue kept.
 
     Returns:
-        (C_safe (N, D, D), n_clamped 0-d int64 tensor: number of rebuilt tensors).
+        (C_safe (N, D, D), n_clamped 0-d int64 tensor: number of rebuilt tensors), or with
+        ``return_flags`` the (N,) bool flags of the rebuilt tensors instead of their number.
     """
     I = _eye_like(C)
     info = torch.linalg.cholesky_ex(C - eps_C * I).info
     flag = info != 0
-    n_clamped = flag.sum()
+    n_clamped = flag if return_flags else flag.sum()
     if C.shape[0] == 0 or not bool(flag.any()):
         return C, n_clamped
     idx = flag.nonzero(as_tuple=True)[0]
@@ -166,13 +168,13 @@ def _exact_relaxation(C: torch.Tensor, dt: torch.Tensor, inv_lam: torch.Tensor, 
     c = 1.0 + u
     bad = (c < eps_C).any(dim=-1)
     c = torch.clamp(c, min=eps_C)
-    return _sym((Q * c.unsqueeze(-2)) @ Q.transpose(-1, -2)), bad.sum()
+    return _sym((Q * c.unsqueeze(-2)) @ Q.transpose(-1, -2)), bad
 
 
 def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
                         relaxation_time: Scalar, beta: Scalar, *, integrator: str = "euler",
                         convected_form: str = "upper", beta_scaling: str = "rate",
-                        eps_C: float = EPS_C) -> Tuple[torch.Tensor, torch.Tensor]:
+                        eps_C: float = EPS_C, return_flags: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
     """One conformation step C^n → C^{n+1} of eq. 18 (PHYSICS.md Step 4.3, ``ct_integrator``).
 
     ``integrator="euler"`` (default; the paper's explicit scheme):
@@ -195,6 +197,8 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         beta_scaling: ``"rate"`` or ``"giesekus"``.
         eps_C: SPD safeguard threshold.
 
+        return_flags: return the (N,) bool flags of the clamped tensors instead of their number.
+
     Returns:
         (C_new (N, D, D), n_clamped 0-d int64 tensor: tensors touched by the safeguard).
     """
@@ -202,7 +206,7 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         rate = conformation_rate(C, grad_v, relaxation_time, beta, convected_form=convected_form,
                                  beta_scaling=beta_scaling)
         C_new = _sym(C + _per(dt, C, 2) * rate)
-        return spd_safeguard(C_new, eps_C)
+        return spd_safeguard(C_new, eps_C, return_flags)
     if integrator == "split_exact":
         M = _stretch_gradient(grad_v, convected_form)
         dt3 = _per(dt, C, 2)
@@ -211,8 +215,8 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         b = _beta_rate(beta, relaxation_time, beta_scaling, C)
         b = b.reshape(b.shape + (1,)) if b.dim() > 0 else b
         C1 = _cayley_stretch(C, M, 0.5 * dt3)
-        C2, n_clamped = _exact_relaxation(C1, dt1, inv_lam, b, eps_C)
-        return _cayley_stretch(C2, M, 0.5 * dt3), n_clamped
+        C2, flags = _exact_relaxation(C1, dt1, inv_lam, b, eps_C)
+        return _cayley_stretch(C2, M, 0.5 * dt3), (flags if return_flags else flags.sum())
     raise ValueError(f"integrator must be 'euler' or 'split_exact', got {integrator!r}")
 
 

@@ -1,15 +1,35 @@
-"""Viscosity of the single-phase DFSPH baselines, one module per published method (STYLE §1).
+"""Viscosity: the Laplacian operators, the baselines' explicit and implicit viscosity and IMM's phase
+viscosity — one module per published method, selected by name (STYLE §1).
 
-Selected by name from the scene's ``solver.visc_operator`` (explicit, ``dfsph_ev``) or by the
-method (``dfsph_iv`` uses :mod:`.weiler2018`). The viscosity *law* (Newtonian or the Cross
-model of eq. 28) comes from the scene's ``viscosity`` block and gives a per-particle dynamic
-viscosity μ_i; pairs use μ_ij = (μ_i + μ_j)/2.
+Operators (the scene's ``solver.visc_operator``; :func:`get_operator`):
+    :mod:`.monaghan1992`  ``monaghan`` — central-force operator (IMM-code, SPlisHSPlasH); the default.
+    :mod:`.morris1997`    ``morris`` — componentwise Brookshaw operator (accurate for shear).
 
-Modules:
-    :mod:`.explicit`    explicit Laplacian viscosity (Monaghan 1992 or Morris 1997 operator).
-    :mod:`.weiler2018`  implicit viscosity, matrix-free CG with block-Jacobi preconditioner.
+Viscosity solvers:
+    :mod:`.explicit`    explicit Laplacian viscosity of the ``dfsph_ev`` baseline (Newtonian or the
+                        Cross model of eq. 28, from the scene's ``viscosity`` block).
+    :mod:`.weiler2018`  implicit viscosity, matrix-free CG with block-Jacobi preconditioner (``dfsph_iv``).
+    :mod:`.xu2023`      IMM's phase viscosity (eq. 12, ``imm``) and the solvent viscosity of ``ours``
+                        (PHYSICS §3.3b) in IMM-code form.
+
+Adding an operator is one module with NAME, EULER_DT, laplacian, factor, apply_pair, pair_block,
+listed in :data:`OPERATORS`, plus a test.
 """
-from .explicit import explicit_viscosity_accel, particle_viscosity  # noqa: F401
-from .weiler2018 import implicit_viscosity_solve  # noqa: F401
+from . import monaghan1992, morris1997
 
-__all__ = ["explicit_viscosity_accel", "particle_viscosity", "implicit_viscosity_solve"]
+OPERATORS = {m.NAME: m for m in (monaghan1992, morris1997)}
+
+
+def get_operator(name: str):
+    """The operator module registered as ``name`` (``monaghan`` or ``morris``)."""
+    if name not in OPERATORS:
+        raise ValueError(f"viscosity operator {name!r}: allowed {', '.join(OPERATORS)}")
+    return OPERATORS[name]
+
+
+from .explicit import explicit_viscosity_accel, particle_viscosity  # noqa: E402,F401
+from .weiler2018 import implicit_viscosity_solve  # noqa: E402,F401
+from .xu2023 import phase_viscosity_accel, solvent_viscosity_accel  # noqa: E402,F401
+
+__all__ = ["OPERATORS", "get_operator", "explicit_viscosity_accel", "particle_viscosity",
+           "implicit_viscosity_solve", "phase_viscosity_accel", "solvent_viscosity_accel"]

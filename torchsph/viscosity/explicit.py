@@ -1,5 +1,7 @@
 """Explicit Laplacian viscosity for the DFSPH_ev baseline, and the viscosity law of the baselines.
 
+The operator (Monaghan or Morris) comes from the registry (:func:`torchsph.viscosity.get_operator`).
+
 References:
     [Mon92] J. J. Monaghan, Annu. Rev. Astron. Astrophys. 30 (1992). doi:10.1146/annurev.aa.30.090192.002551
     [MFZ97] J. P. Morris, P. J. Fox, Y. Zhu, J. Comput. Phys. 136 (1997). doi:10.1006/jcph.1997.5776
@@ -9,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from ..sph import Pairs, laplacian_monaghan, laplacian_morris
+from ..sph import Pairs
 
 __all__ = ["particle_viscosity", "pair_viscosity", "explicit_viscosity_accel"]
 
@@ -44,17 +46,10 @@ def explicit_viscosity_accel(ff: Pairs, fb: Pairs | None, v: torch.Tensor, vb: t
     ``"morris"`` [MFZ97]: Δ_ij v = 2 v_ij (x_ij·∇W_ij)/(r² + 0.01h²). With constant μ this is ν∇²v.
     Walls (``wall_bc="noslip"``) enter with their prescribed velocity and μ_ib = μ_i.
     """
-    mu_ff = pair_viscosity(ff, mu, mu)
-    if operator == "monaghan":
-        lap = laplacian_monaghan(ff, v, v, V0, dim, edge_weight=mu_ff)
-    elif operator == "morris":
-        lap = laplacian_morris(ff, v, v, V0, edge_weight=mu_ff)
-    else:
-        raise ValueError(f"visc_operator {operator!r}: allowed monaghan, morris")
+    from . import get_operator
+
+    lap_op = get_operator(operator).laplacian
+    lap = lap_op(ff, v, v, V0, dim, edge_weight=pair_viscosity(ff, mu, mu))
     if fb is not None and fb.num_edges and wall_bc == "noslip":
-        mu_fb = mu.index_select(0, fb.i)
-        if operator == "monaghan":
-            lap = lap + laplacian_monaghan(fb, v, vb, Vb, dim, edge_weight=mu_fb)
-        else:
-            lap = lap + laplacian_morris(fb, v, vb, Vb, edge_weight=mu_fb)
+        lap = lap + lap_op(fb, v, vb, Vb, dim, edge_weight=mu.index_select(0, fb.i))
     return lap / rho.unsqueeze(1)

@@ -43,21 +43,6 @@ def _edge_coeff(p: Pairs) -> torch.Tensor:
     return 1.0 / (p.r * p.r + ETA2 * p.h * p.h)
 
 
-def _apply_B(p: Pairs, k: torch.Tensor, dv: torch.Tensor, operator: str) -> torch.Tensor:
-    """Per-edge k_e B_e dv (E, D): Monaghan B = ∇W xᵀ/(r² + ε); Morris B = (x·∇W)/(r² + ε) I."""
-    if operator == "monaghan":
-        return ((dv * p.x_ij).sum(1) * k).unsqueeze(1) * p.gradW
-    return (k * (p.x_ij * p.gradW).sum(1)).unsqueeze(1) * dv
-
-
-def _block(p: Pairs, k: torch.Tensor, operator: str, D: int) -> torch.Tensor:
-    """Per-edge k_e B_e as (E, D, D) for the block-Jacobi preconditioner."""
-    if operator == "monaghan":
-        return k.view(-1, 1, 1) * p.gradW.unsqueeze(2) * p.x_ij.unsqueeze(1)
-    eye = torch.eye(D, dtype=k.dtype, device=k.device)
-    return (k * (p.x_ij * p.gradW).sum(1)).view(-1, 1, 1) * eye
-
-
 def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, vb: torch.Tensor | None,
                              V0: float, Vb: torch.Tensor | None, mu: torch.Tensor, rho: torch.Tensor, dt: float,
                              dim: int, scene: torch.Tensor, num_scenes: int, tol: float = 1e-4,
@@ -72,8 +57,11 @@ def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, 
             lattices, PHYSICS §1.2) or ``"morris"`` (componentwise, factor 2; same CG machinery —
             its B_ij is a symmetric scalar multiple of I, so A stays SPD).
     """
+    from . import get_operator
+
+    op = get_operator(operator)
     N, D = v_star.shape
-    c = 2.0 * (dim + 2) if operator == "monaghan" else 2.0
+    c = op.factor(dim)
     kf = c * V0 * V0 * 0.5 * (mu.index_select(0, ff.i) + mu.index_select(0, ff.j)) * _edge_coeff(ff)  # (E,)
     use_wall = fb is not None and fb.num_edges and wall_bc == "noslip"
     if use_wall:
@@ -81,19 +69,19 @@ def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, 
     m = rho * V0
 
     def A(v):
-        Kv = scatter_sum(_apply_B(ff, kf, v.index_select(0, ff.i) - v.index_select(0, ff.j), operator), ff.i, N)
+        Kv = scatter_sum(op.apply_pair(ff, kf, v.index_select(0, ff.i) - v.index_select(0, ff.j)), ff.i, N)
         if use_wall:
-            Kv = Kv + scatter_sum(_apply_B(fb, kb, v.index_select(0, fb.i), operator), fb.i, N)
+            Kv = Kv + scatter_sum(op.apply_pair(fb, kb, v.index_select(0, fb.i)), fb.i, N)
         return m.unsqueeze(1) * v - dt * Kv
 
     b = m.unsqueeze(1) * v_star
     if use_wall:
-        b = b - dt * scatter_sum(_apply_B(fb, kb, vb.index_select(0, fb.j), operator), fb.i, N)
+        b = b - dt * scatter_sum(op.apply_pair(fb, kb, vb.index_select(0, fb.j)), fb.i, N)
     # block-Jacobi preconditioner: P_i = m_i I − dt (Σ_j k_ij B_ij + Σ_b k_ib B_ib)
     P = m.view(-1, 1, 1) * torch.eye(D, dtype=v_star.dtype, device=v_star.device) - \
-        dt * scatter_sum(_block(ff, kf, operator, D), ff.i, N)
+        dt * scatter_sum(op.pair_block(ff, kf, D), ff.i, N)
     if use_wall:
-        P = P - dt * scatter_sum(_block(fb, kb, operator, D), fb.i, N)
+        P = P - dt * scatter_sum(op.pair_block(fb, kb, D), fb.i, N)
     Pinv = torch.linalg.inv(P)
 
     def precond(r):

@@ -1,5 +1,10 @@
 """The non-Newtonian mechanism of [ZLS24] §4.2: thinning factor, concentration scaling, Cross blend.
 
+The solution-viscosity law of eq. 31 comes in registered variants (``material.rheology_variant``,
+:data:`VARIANTS`), one module each: :mod:`.zhang2024` (``paper``, eq. 31 literally, the default)
+and :mod:`.vtphysics` (``vtphysics``, VT-code's reading, PHYSICS A5). The classical Cross model
+of eq. 28 (the baselines' non-Newtonian law) is :mod:`.cross1965`.
+
 All functions are pure, element-wise tensor functions. Per-scene parameters are passed either as
 Python floats or as tensors broadcastable against the per-particle inputs (typically ``(N,)``,
 gathered from ``(S,)`` with the particle's scene id). Nothing is modified in place.
@@ -30,9 +35,7 @@ __all__ = [
 
 Scalar = Union[float, torch.Tensor]
 
-#: default Cross parameters l [s] and N (PHYSICS.md §6, Step 4.2; taken from VT-code's 10 and 5).
-CROSS_L = 10.0
-CROSS_N = 5.0
+from .cross1965 import CROSS_L, CROSS_N, cross_viscosity  # noqa: E402,F401  (defaults l [s], N: PHYSICS §6)
 #: default κ exponent n and clamp δ_κ (eq. 29, PHYSICS.md A13).
 KAPPA_N = 1.2
 DELTA_KAPPA = 0.05
@@ -105,28 +108,6 @@ def concentration_scaling(alpha2: torch.Tensor, kappa_n: Scalar = KAPPA_N,
     return base ** (-_as(kappa_n, alpha2))
 
 
-def cross_viscosity(shear_rate: torch.Tensor, eta_inf: Scalar, eta_zero: Scalar,
-                    cross_l: Scalar = CROSS_L, cross_N: Scalar = CROSS_N) -> torch.Tensor:
-    """Classical Cross model μ(γ) = μ∞ + (μ0 − μ∞)/(1 + (lγ)^N) (eq. 28, [Cro65]).
-
-    Used by single-phase non-Newtonian baselines.
-
-    Args:
-        shear_rate: (N,) γ [1/s].
-        eta_inf: μ∞, the γ → ∞ viscosity [Pa·s].
-        eta_zero: μ0, the γ → 0 viscosity [Pa·s].
-        cross_l: time scale l [s].
-        cross_N: exponent N.
-
-    Returns:
-        (N,) viscosity [Pa·s].
-    """
-    ei = _as(eta_inf, shear_rate)
-    e0 = _as(eta_zero, shear_rate)
-    blend = 1.0 / (1.0 + (_as(cross_l, shear_rate) * shear_rate) ** _as(cross_N, shear_rate))
-    return ei + (e0 - ei) * blend
-
-
 def effective_viscosity(alpha2: torch.Tensor, shear_rate: torch.Tensor, eta0: Scalar,
                         eta_max: Scalar, alpha0: Scalar, cross_l: Scalar = CROSS_L,
                         cross_N: Scalar = CROSS_N, kappa_n: Scalar = KAPPA_N,
@@ -161,21 +142,14 @@ def effective_viscosity(alpha2: torch.Tensor, shear_rate: torch.Tensor, eta0: Sc
     Returns:
         (N,) η_s [Pa·s].
     """
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
     a0 = _as(alpha0, alpha2)
     e0 = _as(eta0, alpha2)
-    emax = _as(eta_max, alpha2)
     kappa = concentration_scaling(alpha2, kappa_n, delta_kappa)
     blend = 1.0 / (1.0 + (_as(cross_l, alpha2) * shear_rate) ** _as(cross_N, alpha2))
-    if variant == "paper":
-        es0 = kappa * e0
-        r = torch.clamp(alpha2 - a0, min=0.0) / (1.0 - a0 + _as(epsilon, alpha2))
-        eta = es0 + (emax - es0) * r * blend
-    elif variant == "vtphysics":
-        safe_a0 = torch.where(a0 > 0, a0, torch.ones_like(a0))
-        frac = torch.clamp(alpha2 / safe_a0, max=1.0)
-        eta = e0 + (torch.minimum(kappa * e0, emax) - e0) * frac * blend
-    else:
-        raise ValueError(f"variant must be 'paper' or 'vtphysics', got {variant!r}")
+    eta = VARIANTS[variant].solution_viscosity(alpha2, kappa, blend, e0, _as(eta_max, alpha2), a0,
+                                               _as(epsilon, alpha2))
     return torch.where(a0 > 0, eta, e0.expand_as(eta))
 
 
@@ -219,3 +193,9 @@ def thickening_warning(eta0: Scalar, eta_max: Scalar, alpha0: Scalar,
     return (f"eq. 31 thins instead of thickening where eta_max > kappa*eta0: alpha2 in "
             f"({lo:.4g}, {hi:.4g}), eta_max exceeds kappa*eta0 by up to {worst:.4g} Pa s "
             f"(PHYSICS.md A5)")
+
+
+from . import vtphysics, zhang2024  # noqa: E402
+
+#: The registered variants of eq. 31 (``material.rheology_variant``).
+VARIANTS = {m.NAME: m for m in (zhang2024, vtphysics)}

@@ -1,0 +1,150 @@
+"""The method protocol: what every registered solver declares, and the registry (STYLE §1, §3).
+
+A method is one module with one :class:`Method` subclass registered under its name. The method
+object answers every question the rest of the code would otherwise branch on by name: how many
+phases it needs, which trajectory fields it writes, its explicit time-step limits (PHYSICS §B),
+its initial output fields, its config-time warnings, and ``make_step(setup)``, which fixes the
+batch's switches once and returns a pure ``step(state, pairs, dt) -> (state, StepInfo)``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import torch
+
+from ..pressure import SolveInfo
+
+__all__ = ["Method", "Setup", "StepInfo", "TransportInfo", "register", "get_method", "method_names", "METHODS",
+           "Step"]
+
+
+@dataclass
+class Setup:
+    """Everything fixed for a run that a step is built from (``make_step``'s argument).
+
+    Attributes:
+        scenes: the resolved :class:`~torchsph.config.Scene` of each scene.
+        layout: :class:`~torchsph.state.Layout`.  params: :class:`~torchsph.state.Params`.
+        walls: :class:`~torchsph.boundary.Walls` (static wall particles: volumes, scene ids).
+    """
+
+    scenes: list
+    layout: object
+    params: object
+    walls: object
+
+    @property
+    def solver(self):
+        """The batch's shared :class:`~torchsph.config.Solver` block."""
+        return self.scenes[0].solver
+
+    @property
+    def material(self):
+        """The batch's shared material switches (numbers per scene are in ``params.material``)."""
+        return self.scenes[0].material
+
+
+@dataclass
+class TransportInfo:
+    """Phase-transport figures of one step (0-d tensors, batch-wide): the largest α change made by
+    the round-off guard, the fraction of particles the limiter touched (θ_i < 1), min θ."""
+
+    max_guard_correction: torch.Tensor
+    frac_limited: torch.Tensor
+    theta_min: torch.Tensor
+
+
+@dataclass
+class StepInfo:
+    """Per-scene figures of one step, tensors of shape (S,), and the step's output fields.
+
+    Attributes:
+        div, inc: the divergence and incompressibility passes (:class:`~torchsph.pressure.SolveInfo`).
+        mean_volume_error, max_volume_error: mean (φ − 1)+ and max (φ − 1) at x^n.
+        clamps: SPD-safeguard clamps of the conformation tensor (0 for methods without one).
+        viscosity_iterations: CG iterations of an implicit viscosity solve (or None).
+        viscosity, drag: (N,) η_s (or μ) and C_d of this step, for the trajectory (or None).
+        transport: :class:`TransportInfo` of methods with phase transport (or None).
+    """
+
+    div: Optional[SolveInfo]
+    inc: SolveInfo
+    mean_volume_error: torch.Tensor
+    max_volume_error: torch.Tensor
+    clamps: torch.Tensor
+    viscosity_iterations: Optional[torch.Tensor] = None
+    viscosity: Optional[torch.Tensor] = None
+    drag: Optional[torch.Tensor] = None
+    transport: Optional[TransportInfo] = None
+
+
+#: ``step(state, pairs, dt) -> (state, StepInfo)``
+Step = Callable
+
+
+class Method:
+    """Base of the registered methods. Subclasses set the class attributes and ``make_step``.
+
+    Attributes:
+        name: the config's ``method`` value.
+        num_phases: phases the method needs (None: any number, all moving together).
+        fields: optional per-frame trajectory fields the method writes (``torchsph.schema``).
+    """
+
+    name: str = ""
+    num_phases: Optional[int] = None
+    fields: tuple = ()
+
+    # ------------------------------------------------------------------ configuration
+    def default_phases(self) -> list[dict]:
+        """``phases:`` when a scene gives none."""
+        water = {"name": "water", "density": 1000.0, "viscosity": 0.01}
+        if self.num_phases == 2:
+            return [water, {"name": "polymer", "density": 1000.0, "viscosity": 1.0}]
+        return [water]
+
+    def check_phases(self, phases, where: str) -> None:
+        from ..config import ConfigError
+
+        if self.num_phases is not None and len(phases) != self.num_phases:
+            names = [ph.name for ph in phases]
+            raise ConfigError(f"config error: {where} = {names!r}: method {self.name} needs exactly "
+                              f"{self.num_phases} phases (water, polymer)")
+
+    def config_warnings(self, setup: Setup, alpha: torch.Tensor, scene: torch.Tensor) -> list[str]:
+        """One-line warnings about the material at configuration time (none by default)."""
+        return []
+
+    # ------------------------------------------------------------------ time step
+    def dt_limits(self, setup: Setup) -> dict:
+        """Explicit time-step limits of the method that do not depend on the state (s), by name."""
+        return {}
+
+    # ------------------------------------------------------------------ fields and steps
+    def initial_fields(self, setup: Setup, state, pairs) -> tuple:
+        """(viscosity, drag) per particle before the first step (None where the method has none)."""
+        return None, None
+
+    def make_step(self, setup: Setup) -> Step:  # pragma: no cover - every method overrides it
+        raise NotImplementedError
+
+
+METHODS: dict = {}
+
+
+def register(cls):
+    """Class decorator: register a :class:`Method` subclass under its ``name``."""
+    inst = cls()
+    METHODS[inst.name] = inst
+    return cls
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise ValueError(f"method {name!r} is not available; available: {', '.join(sorted(METHODS))}")
+    return METHODS[name]
+
+
+def method_names() -> tuple:
+    return tuple(METHODS)

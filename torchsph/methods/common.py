@@ -1,0 +1,182 @@
+"""Sub-steps shared by the methods: pressure passes, the single-phase DFSPH step, mixture
+precompute and phase transfer, and the end of every step (positions, walls, time).
+
+Every function takes the run's :class:`~torchsph.methods.base.Setup`, the current
+:class:`~torchsph.state.State` and the step's :class:`~torchsph.pairs.StepPairs`, and returns new
+tensors; nothing is written into its inputs.
+
+References:
+    [BK17] J. Bender, D. Koschier, "Divergence-free SPH for incompressible and viscous fluids",
+        IEEE TVCG 23(3) 2017. doi:10.1109/TVCG.2016.2578335
+    [ZLS24] Zhang, Shen et al., "Multiphase Viscoelastic Non-Newtonian Fluid Simulation", CGF 2024.
+"""
+from __future__ import annotations
+
+import torch
+
+from .. import bonding, mixture, pressure
+from ..neighbors import wrap_positions
+from ..sph import scatter_sum
+from ..state import SolverData, State
+from .base import Setup, StepInfo, TransportInfo
+
+__all__ = ["walls_of", "divergence_free_solve", "incompressibility_solve", "step_info", "advance",
+           "baseline_viscosity", "single_phase_step", "mixture_precompute", "pressure_pass", "phase_transfer"]
+
+
+def walls_of(setup: Setup, state: State):
+    """(v_b, V_b) of the walls, or (None, None) for a batch without walls."""
+    if setup.walls.num == 0:
+        return None, None
+    return state.boundary.v, setup.walls.volume
+
+
+# --------------------------------------------------------------------------------------------
+# pressure passes (Algorithm 1 Steps 2 and 5)
+# --------------------------------------------------------------------------------------------
+
+def divergence_free_solve(setup: Setup, state: State, pairs, v, rho, zeta, A, dt):
+    """Algorithm 1 Step 2: Jacobi on v̄. Returns (pressure acceleration to distribute, SolveInfo or
+    None when ``solver.divergence_solve`` is off, accumulated pressure P (N,) in Pa)."""
+    sv = setup.solver
+    if not sv.divergence_solve:
+        return torch.zeros_like(v), None, state.solver.pressure_div
+    vb, _ = walls_of(setup, state)
+    p_init = 0.5 * state.solver.pressure_div if sv.warm_start else None
+    _, a, P, info = pressure.solve_divergence(
+        pairs.op, v, vb, dt, A, rho, zeta, pairs.n_neighbors, sv.n_min, pairs.scene, setup.layout.num_scenes,
+        pairs.counts, sv.max_divergence_error, sv.min_iterations_div, sv.max_iterations, p_init=p_init,
+        phi=pairs.phi, mode=sv.div_pass, A_min=pairs.factor_floor(rho, setup.layout.V0))
+    return a, info, P
+
+
+def incompressibility_solve(setup: Setup, state: State, pairs, v, rho, zeta, A, dt):
+    """Algorithm 1 Step 5: Jacobi on φ − 1 + dt Dφ/Dt. Returns (pressure acceleration, SolveInfo, P)."""
+    sv = setup.solver
+    vb, _ = walls_of(setup, state)
+    p_init = 0.5 * state.solver.pressure if sv.warm_start else None
+    _, a, P, info = pressure.solve_incompressibility(
+        pairs.op, pairs.phi, v, vb, dt, A, rho, zeta, pairs.scene, setup.layout.num_scenes, pairs.counts,
+        sv.max_volume_error, sv.min_iterations, sv.max_iterations, p_init=p_init,
+        A_min=pairs.factor_floor(rho, setup.layout.V0))
+    return a, info, P
+
+
+def step_info(setup: Setup, pairs, info_div, info_inc, **extra) -> StepInfo:
+    """StepInfo with the per-scene volume errors at x^n: mean (φ − 1)+ and max (φ − 1)."""
+    S = setup.layout.num_scenes
+    over = (pairs.phi - 1.0).clamp_min(0.0)
+    mx = torch.full((S,), -torch.inf, dtype=over.dtype, device=over.device)
+    mx = mx.scatter_reduce(0, pairs.scene, pairs.phi - 1.0, reduce="amax")
+    mean = scatter_sum(over, pairs.scene, S) / pairs.counts
+    extra.setdefault("clamps", torch.zeros(S, dtype=torch.long, device=over.device))
+    return StepInfo(div=info_div, inc=info_inc, mean_volume_error=mean, max_volume_error=mx, **extra)
+
+
+def advance(setup: Setup, state: State, fluid, solver: SolverData, v_move, dt) -> State:
+    """Step 6 positions x += dt v_move (wrapped on periodic axes), the walls prescribed at t + dt."""
+    lay = setup.layout
+    x = fluid.x + dt * v_move
+    if any(lay.periodic):
+        x = wrap_positions(x, lay.periodic, lay.box_min, lay.box_max)
+    t = state.t + float(dt)
+    boundary = state.boundary
+    if setup.walls.moving:
+        boundary = setup.walls.state_at(t)
+        if any(lay.periodic):
+            boundary.x = wrap_positions(boundary.x, lay.periodic, lay.box_min, lay.box_max)
+    return State(fluid=fluid.replace(x=x), boundary=boundary, solver=solver, t=t)
+
+
+# --------------------------------------------------------------------------------------------
+# single-phase DFSPH (the baselines dfsph_ev and dfsph_iv)
+# --------------------------------------------------------------------------------------------
+
+def baseline_viscosity(setup: Setup, state: State, pairs, v) -> torch.Tensor:
+    """μ_i (Pa s) of the single-phase baselines from the scene's ``viscosity`` block.
+
+    Newtonian: ``viscosity.eta``; Cross (eq. 28): shear rate from the velocity gradient of v
+    (with the walls' velocities under no-slip), γ = sqrt(½ tr((L + Lᵀ)²)).
+    """
+    from ..rheology import shear_rate
+    from ..viscoelastic import velocity_gradient
+    from ..viscosity import particle_viscosity
+
+    pv = setup.params.viscosity
+    sc = pairs.scene
+    gamma = None
+    if pv.model == "cross":
+        vb, Vb = walls_of(setup, state)
+        L = velocity_gradient(pairs.ff, pairs.fb, v, vb, setup.layout.V0, Vb, setup.solver.wall_bc)
+        gamma = shear_rate(L)
+    return particle_viscosity(pv.model, pv.eta[sc], gamma, pv.eta_zero[sc], pv.eta_inf[sc],
+                              pv.cross_l[sc], pv.cross_N[sc])
+
+
+def single_phase_step(setup: Setup, viscous_update):
+    """The DFSPH step [BK17] of both single-phase baselines, with the viscosity as a callback.
+
+    1. precompute ρ and the factor A (ζ ≡ 1);  2. divergence-free solve;  3. gravity, then
+    ``viscous_update(state, pairs, v, μ, ρ, dt) -> (v_new, iterations or None)`` with μ from the
+    ``viscosity`` block;  5. incompressibility solve;  6. positions. K phases move together.
+    """
+    params = setup.params
+
+    def step(state: State, pairs, dt):
+        f = state.fluid
+        rho = mixture.mixture_density(f.alpha, params.rho0[pairs.scene])
+        zeta = torch.ones_like(rho)
+        A = pressure.dfsph_factor(pairs.op, rho, zeta)
+        v = f.v
+        a_div, info_div, P_div = divergence_free_solve(setup, state, pairs, v, rho, zeta, A, dt)
+        v = v + dt * a_div
+        v = v + dt * params.gravity[pairs.scene]
+        v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
+        a_inc, info_inc, P = incompressibility_solve(setup, state, pairs, v, rho, zeta, A, dt)
+        v = v + dt * a_inc
+        fluid = f.replace(v_phase=v.unsqueeze(1).expand_as(f.v_phase).clone())
+        new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v, dt)
+        return new, step_info(setup, pairs, info_div, info_inc, viscosity_iterations=visc_iters)
+    return step
+
+
+# --------------------------------------------------------------------------------------------
+# the mixture model (ours, imm)
+# --------------------------------------------------------------------------------------------
+
+def mixture_precompute(setup: Setup, state: State, pairs, dynamic_drag: bool):
+    """Algorithm 1 Step 1: ρ̄ (eq. 6), C_d (eq. 32), f_k and ζ (eqs. 11, 26), factor A (App. A.1).
+
+    Returns (rho, rho0 per particle (N, K), alpha2, Cd, fk, zeta, A).
+    """
+    f, p, m = state.fluid, setup.params, setup.material
+    sc = pairs.scene
+    rho0 = p.rho0[sc]
+    rho = mixture.mixture_density(f.alpha, rho0)
+    alpha2 = f.alpha[:, 1]
+    Cd = bonding.drag_coefficient(pairs.ff, alpha2, setup.layout.V0, p.material.C_d0[sc],
+                                  normalise=m.bond_normalise, dynamic=dynamic_drag)
+    fk = mixture.distribution_factor(f.alpha, rho0, Cd, rho_bar=rho)
+    zeta = mixture.mobility(f.alpha, fk) if setup.solver.mobility_correction else torch.ones_like(rho)
+    A = pressure.dfsph_factor(pairs.op, rho, zeta)
+    return rho, rho0, alpha2, Cd, fk, zeta, A
+
+
+def pressure_pass(setup: Setup, state: State, pairs, solve, alpha, v_phase, rho, zeta, fk, A, dt):
+    """Steps 2 / 5: ``solve`` (a pressure pass above) on v̄, then distribute the pressure acceleration
+    to the phases (eq. 11). Returns (v_phase, SolveInfo, P)."""
+    v = mixture.mixture_velocity(alpha, v_phase)
+    a, info, P = solve(setup, state, pairs, v, rho, zeta, A, dt)
+    return mixture.distribute(v_phase, a, fk, dt), info, P
+
+
+def phase_transfer(setup: Setup, pairs, alpha, v_phase, dt):
+    """Step 6: phase transfer (eqs. 13–14) with the conservative limiter.
+
+    Returns (alpha_new, v_phase_new, v5 the Step-5 v̄ that moves the particles, TransportInfo).
+    """
+    v5 = mixture.mixture_velocity(alpha, v_phase)
+    alpha_new, v_new, diag = mixture.phase_transport(
+        pairs.ff, alpha, v_phase, v5, setup.layout.V0, setup.params.material.C_f[pairs.scene], dt,
+        limiter=setup.solver.transport_limiter)
+    return alpha_new, v_new, v5, TransportInfo(**diag)

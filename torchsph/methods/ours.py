@@ -1,0 +1,122 @@
+"""``ours``: Algorithm 1 of [ZLS24] — implicit mixture model + VFSPH + conformation-tensor
+viscoelasticity with the non-Newtonian mechanism and the bonding-effects network.
+
+References:
+    [ZLS24] Y. Zhang, L. Shen et al., "Multiphase Viscoelastic Non-Newtonian Fluid Simulation",
+        Computer Graphics Forum (SCA 2024), Algorithm 1, eqs. 4–32.
+"""
+from __future__ import annotations
+
+import torch
+
+from .. import bonding, mixture, rheology, viscoelastic
+from ..sph import scatter_sum
+from ..state import SolverData
+from ..viscosity import solvent_viscosity_accel
+from . import common
+from .base import Method, Setup, register
+from .common import advance, divergence_free_solve, incompressibility_solve, mixture_precompute, pressure_pass, \
+    step_info, walls_of
+
+
+@register
+class Ours(Method):
+    name = "ours"
+    num_phases = 2
+    fields = ("conformation", "viscosity", "drag")
+
+    def config_warnings(self, setup: Setup, alpha, scene) -> list[str]:
+        """PHYSICS A5 (eq. 31 thins where it should thicken) and §3.3b (solvent viscosity too small
+        against the polymer viscosity: checkerboard modes)."""
+        out = []
+        m = setup.params.material
+        a2 = alpha[:, 1].double().cpu()
+        sc = scene.cpu()
+
+        def pc(t):
+            return t.double().cpu()[sc]
+        msg = rheology.thickening_warning(pc(m.eta0), pc(m.eta_max), pc(m.alpha0), pc(m.kappa_n), pc(m.kappa_delta),
+                                          alpha2=a2)
+        if msg:
+            out.append(msg)
+        eta_f = setup.params.phase_viscosity[:, 0].double().cpu()
+        eta_p = m.eta0.double().cpu()
+        low = eta_f < 1e-3 * eta_p
+        if bool(low.any()):
+            s = int(torch.nonzero(low)[0])
+            out.append(f"scene {setup.scenes[s].name}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
+                       f"Pa s is below 1e-3 x eta0 = {float(eta_p[s]):g} Pa s; the polymer stress alone leaves "
+                       "checkerboard modes undamped (PHYSICS §3.3b)")
+        return out
+
+    def initial_fields(self, setup: Setup, state, pairs):
+        """η_s and C_d at t = 0: eq. 32 on the initial pairs, eqs. 29–31 at γ = 0."""
+        f, p, m = state.fluid, setup.params.material, setup.material
+        sc = pairs.scene
+        a2 = f.alpha[:, 1]
+        drag = bonding.drag_coefficient(pairs.ff, a2, setup.layout.V0, p.C_d0[sc], normalise=m.bond_normalise,
+                                        dynamic=m.dynamic_drag)
+        return _solution_viscosity(setup, a2, torch.zeros_like(a2), sc), drag
+
+    def make_step(self, setup: Setup):
+        """One step of Algorithm 1 [ZLS24]:
+
+        1. precompute ρ̄, C_d (bonding network, eq. 32), β (eq. 27), f_k, ζ, factor A;
+        2. divergence-free solve, distribute by eq. 11;
+        3. the IMM-form solvent viscosity η_f (PHYSICS §3.3b) from the post-Step-2 velocities, then gravity;
+        4. velocity gradient, shear rate, η_s (eqs. 29–31), conformation update (eq. 18), polymer
+           stress (eqs. 16, 19, 20) from the updated C and its divergence (eq. 25), distributed by eq. 26;
+        5. incompressibility solve, distribute by eq. 11;
+        6. phase transport (eqs. 13–14); positions move with the Step-5 v̄.
+        """
+        p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
+        S = lay.num_scenes
+
+        def step(state, pairs, dt):
+            f = state.fluid
+            sc = pairs.scene
+            vb, Vb = walls_of(setup, state)
+            # Step 1
+            rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, m.dynamic_drag)
+            beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc],
+                                            p.material.epsilon[sc])
+            # Step 2
+            v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha, f.v_phase,
+                                                     rho, zeta, fk, A, dt)
+            # Step 3: solvent viscosity from the post-Step-2 velocities, then gravity
+            if m.solvent_visc == "imm":
+                v = mixture.mixture_velocity(f.alpha, v_phase)
+                v_phase = v_phase + dt * solvent_viscosity_accel(
+                    pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb, dim=lay.dim,
+                    wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units, operator=sv.visc_operator)
+            v_phase = v_phase + dt * p.gravity[sc].unsqueeze(1)
+            # Step 4: viscoelastic solver
+            v = mixture.mixture_velocity(f.alpha, v_phase)
+            L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
+                                               grad_correction=sv.grad_correction)
+            eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
+            C, clamped = viscoelastic.update_conformation(
+                f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
+                convected_form=m.convected_form, beta_scaling=m.beta_scaling, return_flags=True)
+            sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, p.stress_time_scale[sc])
+            M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
+            v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
+            # Step 5
+            v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
+                                                 rho, zeta, fk, A, dt)
+            # Step 6
+            alpha, v_phase, v5, tinfo = common.phase_transfer(setup, pairs, f.alpha, v_phase, dt)
+            fluid = f.replace(v_phase=v_phase, alpha=alpha, C=C)
+            new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v5, dt)
+            clamps = scatter_sum(clamped.long(), sc, S)
+            return new, step_info(setup, pairs, info_div, info_inc, clamps=clamps, viscosity=eta_s, drag=Cd,
+                                  transport=tinfo)
+        return step
+
+
+def _solution_viscosity(setup: Setup, alpha2, gamma, sc):
+    """η_s (eqs. 29–31) with the batch's rheology variant."""
+    p, m = setup.params.material, setup.material
+    return rheology.effective_viscosity(alpha2, gamma, p.eta0[sc], p.eta_max[sc], p.alpha0[sc], p.cross_l[sc],
+                                        p.cross_N[sc], p.kappa_n[sc], p.epsilon[sc], delta_kappa=p.kappa_delta[sc],
+                                        variant=m.rheology_variant)
