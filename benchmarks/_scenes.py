@@ -15,16 +15,13 @@ from __future__ import annotations
 
 import copy
 import math
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from torchsph.api import Simulator, load_config  # noqa: E402
-from torchsph.sph import scatter_sum  # noqa: E402
+from torchsph.api import Simulator, load_config
+from torchsph.simulate import run
+from torchsph.sph import scatter_sum
 
 G = 9.81
 WATER = 0.01  # Pa s, η_f / μ_water
@@ -330,35 +327,49 @@ class StabilityMonitor:
         return bad
 
 
+class _BatchControl:
+    """Hook of :func:`run_batch`: feeds the monitor, reports progress, stops hopeless or over-budget runs."""
+
+    def __init__(self, mon, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step):
+        self.mon, self.n_steps, self.budget_s, self.check_every = mon, n_steps, budget_s, check_every
+        self.progress, self.stop_when_hopeless, self.user_on_step = progress, stop_when_hopeless, on_step
+        self.t0 = time.perf_counter()
+        self.timed_out = False
+
+    def on_step(self, sim, info):
+        self.mon.update(info)
+        if self.user_on_step is not None:
+            self.user_on_step(sim, info)
+
+    def stop(self, sim) -> bool:
+        k = self.mon.steps
+        if k % self.check_every and k != self.n_steps:
+            return False
+        if self.stop_when_hopeless and bool(self.mon.hopeless().all()):
+            return True
+        if time.perf_counter() - self.t0 > self.budget_s:
+            self.timed_out = k < self.n_steps
+            return True
+        if self.progress is not None:
+            self.progress(k, self.n_steps)
+        return False
+
+
 def run_batch(sim: Simulator, dt: float, t_end: float, speed_bound: float, *, budget_s: float = math.inf,
               check_every: int = 50, progress=None, energy_check: bool = True, stop_when_hopeless: bool = True,
-              on_step=None):
-    """Step ``sim`` at fixed ``dt`` to ``t_end`` (or until every scene is hopeless or the budget is spent).
-
-    Returns (verdicts per scene, info dict with seconds, steps, timed_out).
-    """
+              on_step=None, hooks=()):
+    """Run ``sim`` (its scenes' fixed ``dt``) to ``t_end`` with the library's run loop, until every scene
+    is hopeless or the budget is spent. Returns (verdicts per scene, info dict with seconds, steps,
+    timed_out)."""
     mon = StabilityMonitor(sim, speed_bound, energy_check=energy_check)
     n_steps = int(round(t_end / dt))
+    ctl = _BatchControl(mon, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step)
     t0 = time.perf_counter()
-    timed_out = False
-    if True:
-        for k in range(n_steps):
-            info = sim.step(dt)
-            mon.update(info)
-            if on_step is not None:
-                on_step(sim, info)
-            if (k + 1) % check_every == 0 or k + 1 == n_steps:
-                if stop_when_hopeless and bool(mon.hopeless().all()):
-                    break
-                if time.perf_counter() - t0 > budget_s:
-                    timed_out = k + 1 < n_steps
-                    break
-                if progress is not None:
-                    progress(k + 1, n_steps)
+    run(sim, t_end=t_end, frame_dt=t_end, hooks=[ctl, *hooks])
     sync(sim.device)
     verd = mon.verdicts()
     return verd, {"seconds": time.perf_counter() - t0, "steps": mon.steps, "steps_planned": n_steps,
-                  "timed_out": timed_out}
+                  "timed_out": ctl.timed_out}
 
 
 # ------------------------------------------------------------------------------------------

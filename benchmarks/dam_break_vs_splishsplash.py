@@ -350,7 +350,6 @@ def main(argv=None) -> int:
 
     if args.omp_wait_policy:
         os.environ["OMP_WAIT_POLICY"] = args.omp_wait_policy  # before torch (and its OpenMP) loads
-    sys.path.insert(0, str(ROOT))
     import warnings
 
     import torch

@@ -15,14 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from torchsph.neighbors import radius_pairs  # noqa: E402
+from torchsph.neighbors import radius_pairs
 
 
 def fluid_block(n: int, dim: int, s: float, device, dtype=torch.float32, seed: int = 0):

@@ -45,17 +45,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _scenes as S  # noqa: E402
-import torchsph.viscosity as tviscosity  # noqa: E402
-from torchsph import rheology, viscoelastic  # noqa: E402
+import _scenes as S
+import torchsph.viscosity as tviscosity
+from torchsph import rheology, viscoelastic
 
 METHODS = ("ours", "imm", "dfsph_ev", "dfsph_iv")
 LABEL = {"ours": "Ours", "imm": "IMM", "dfsph_ev": "DFSPH_ev", "dfsph_iv": "DFSPH_iv"}

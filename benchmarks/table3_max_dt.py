@@ -44,14 +44,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _scenes as S  # noqa: E402
+import _scenes as S
 
 RANGES = ("eta<=0.001", "0.001-1", "1-10", "10-20")
 RANGE_LABEL = {"eta<=0.001": "η ≤ 0.001", "0.001-1": "η ∈ [0.001, 1]", "1-10": "η ∈ [1, 10]",

@@ -16,12 +16,10 @@ does work) unless ``--dt-ours`` / ``--dt-imm`` fix it (then only that dt is run)
 IMM 0.1 ms, ours 1 ms.
 
 Figures at each method's dt (from that run, after ``--warmup`` untimed steps):
-* seconds per step (synchronised wall time of ``Simulator.step``);
-* viscosity-solver seconds per step — the sub-steps timed by wrapping, inside this script only,
-  ``torchsph.viscoelastic.{velocity_gradient, update_conformation, polymer_stress,
-  stress_divergence}``, ``torchsph.rheology.{shear_rate, effective_viscosity}`` and
-  ``torchsph.mixture.solvent_viscosity_accel`` (ours) and ``torchsph.mixture.phase_viscosity_accel``
-  (IMM);
+* seconds per step (synchronised wall time of ``Simulator.step``, the library's ``PhaseTimers`` hook);
+* viscosity-solver seconds per step — the phases the methods mark ``viscosity`` (IMM's phase
+  viscosity; ours' solvent viscosity) and ``viscoelastic`` (ours' velocity gradient, rheology,
+  conformation update, stress divergence), timed by the same hook;
 * seconds per simulated second = s/step ÷ dt; speedup = IMM ÷ ours of that;
 * mixing index M(T) = 1 − S(T), S = Var_V(α2)/(ᾱ2(1 − ᾱ2)), and phase-volume drift.
 
@@ -33,65 +31,23 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _scenes as S  # noqa: E402
-from torchsph import rheology, viscoelastic  # noqa: E402
-from torchsph.methods import imm as imm_method, ours as ours_method  # noqa: E402
+import _scenes as S
+from torchsph.simulate import PhaseTimers
+
+#: the "viscous solver" of Table 4: the viscosity phase (IMM's phase viscosity; ours' solvent viscosity and
+#: gravity) and the viscoelastic phase (ours: velocity gradient, rheology, conformation, stress), as the
+#: methods mark them (torchsph.simulate.PhaseTimers)
+VISCOUS_PHASES = ("viscosity", "viscoelastic")
 
 LADDER_MS = (0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 3.0)
 PAPER = {"imm": {"visc_s_per_step": 2.71e-5, "s_per_step": 0.009, "s_per_sim_s": 183.351, "dt_ms": 0.1},
          "ours": {"visc_s_per_step": 5.94e-5, "s_per_step": 0.106, "s_per_sim_s": 93.042, "dt_ms": 1.0},
          "speedup": 1.97, "particles": 318000}
-TIMED = {"ours": [(viscoelastic, "velocity_gradient"), (viscoelastic, "update_conformation"),
-                  (viscoelastic, "polymer_stress"), (viscoelastic, "stress_divergence"),
-                  (rheology, "shear_rate"), (rheology, "effective_viscosity"),
-                  (ours_method, "solvent_viscosity_accel")],
-         "imm": [(imm_method, "phase_viscosity_accel")]}
-
-
-class SubTimers:
-    """Monkeypatch the viscosity sub-steps with synchronised timers (restored on exit)."""
-
-    def __init__(self, targets, device):
-        self.targets = targets
-        self.device = device
-        self.seconds = 0.0
-        self.by_name = {}
-        self.on = False
-        self._saved = []
-
-    def __enter__(self):
-        for mod, name in self.targets:
-            orig = getattr(mod, name)
-            self._saved.append((mod, name, orig))
-
-            def wrapped(*a, _orig=orig, _name=name, **k):
-                if not self.on:
-                    return _orig(*a, **k)
-                S.sync(self.device)
-                t0 = time.perf_counter()
-                out = _orig(*a, **k)
-                S.sync(self.device)
-                dt = time.perf_counter() - t0
-                self.seconds += dt
-                self.by_name[_name] = self.by_name.get(_name, 0.0) + dt
-                return out
-
-            setattr(mod, name, wrapped)
-        return self
-
-    def __exit__(self, *exc):
-        for mod, name, orig in self._saved:
-            setattr(mod, name, orig)
-        return False
-
-
 def run_one(method, dt, args, device, dtype, geo, speed_bound):
     raw = S.stir_scene(method, dt=dt, t_end=args.t_end, max_speed=10 * speed_bound, **geo)
     sim = S.make_sim([raw], device, dtype)
@@ -103,36 +59,24 @@ def run_one(method, dt, args, device, dtype, geo, speed_bound):
     timed_steps = 0
     seg_trace = [(0.0, seg0)]
     trace_every = max(1, int(round(0.05 / dt)))
-    orig_step = sim.step
-    with SubTimers(TIMED[method], device) as timers:
-        def timed_step(d):
-            nonlocal step_s, timed_steps
-            k = sim.steps
-            timers.on = k >= warm
-            S.sync(device)
-            t0 = time.perf_counter()
-            info = orig_step(d)
-            S.sync(device)
-            if k >= warm:
-                step_s += time.perf_counter() - t0
-                timed_steps += 1
-            return info
+    timers = PhaseTimers(device, warmup=warm)
 
-        sim.step = timed_step
+    def on_step(sim_, info):
+        if sim_.steps % trace_every == 0:
+            seg_trace.append((round(sim_.state.t, 6), S.segregation_index(sim_)[0]))
 
-        def on_step(sim_, info):
-            if sim_.steps % trace_every == 0:
-                seg_trace.append((round(sim_.state.t, 6), S.segregation_index(sim_)[0]))
+    last = [time.perf_counter()]
 
-        last = [time.perf_counter()]
+    def progress(k, total):
+        if time.perf_counter() - last[0] > 15:
+            last[0] = time.perf_counter()
+            print(f"    {method} dt={dt * 1e3:g} ms: step {k}/{total}", flush=True)
 
-        def progress(k, total):
-            if time.perf_counter() - last[0] > 15:
-                last[0] = time.perf_counter()
-                print(f"    {method} dt={dt * 1e3:g} ms: step {k}/{total}", flush=True)
-
-        verd, info = S.run_batch(sim, dt, args.t_end, speed_bound, energy_check=False, progress=progress,
-                                 on_step=on_step, budget_s=args.budget_s)
+    verd, info = S.run_batch(sim, dt, args.t_end, speed_bound, energy_check=False, progress=progress,
+                             on_step=on_step, budget_s=args.budget_s, hooks=[timers])
+    per_step = timers.per_step()
+    step_s, timed_steps = timers.seconds.get("step", 0.0), timers.timed_steps
+    visc = {k: per_step.get(k, 0.0) for k in VISCOUS_PHASES}
     v = verd[0]
     seg = S.segregation_index(sim)[0]
     vol = S.phase_volumes(sim)[0]
@@ -141,8 +85,8 @@ def run_one(method, dt, args, device, dtype, geo, speed_bound):
             "timed_out": info["timed_out"], "failed": v["failed"], "status": v["status"],
             "steps": info["steps"], "wall_s": info["seconds"], "fluid_particles": sim.layout.fluid_counts[0],
             "boundary_particles": sim.layout.boundary_counts[0],
-            "s_per_step": step_s / n, "visc_s_per_step": timers.seconds / n,
-            "visc_breakdown_s_per_step": {k: t / n for k, t in timers.by_name.items()},
+            "s_per_step": step_s / n, "visc_s_per_step": sum(visc.values()),
+            "visc_breakdown_s_per_step": visc,
             "s_per_sim_s": step_s / n / dt, "mixing_index_end": 1.0 - seg, "segregation_end": seg,
             "t_end_reached": sim.state.t, "mixing_trace": [(t, 1.0 - s_) for t, s_ in seg_trace],
             "phase_volume_rel_drift": [abs(a - b) / max(abs(b), 1e-30) for a, b in zip(vol, vol0)],

@@ -1,6 +1,7 @@
 """The dataset directory (DESIGN §5): split files, trajectory groups, ``metadata.json``, checks.
 
-Layout, readable as is by LagrangeBench-style loaders::
+Layout, readable as is by LagrangeBench-style loaders; each group is a trajectory of the solver's own
+file format (:mod:`torchsph.io`, written by its writer as datagen's part files and copied here)::
 
     DIR/train.h5, valid.h5, test.h5    groups "00000", "00001", … (complete trajectories only)
         position      (T, N, D) float32   fluid particles first, then boundary particles
@@ -29,22 +30,21 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from torchsph.schema import DATASET_PARAMETERS, REQUIRED_FIELDS, dataset_parameter_names
+
 from .errors import DatagenError
 
-__all__ = ["write_trajectory", "compute_metadata", "validate_dataset", "dataset_summary", "atomic_write_text",
+__all__ = ["compute_metadata", "validate_dataset", "dataset_summary", "atomic_write_text",
            "fsync_dir", "SPLITS", "PARAM_BASE", "param_names_for"]
 
 SPLITS = ("train", "valid", "test")
-PARAM_BASE = ["C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time"]
-ARRAYS = ("position", "velocity", "alpha")
-DIAG_KEYS = ("time", "mean_volume_error", "max_volume_error", "pressure_iterations", "divergence_iterations",
-             "kinetic_energy", "max_speed", "pressure_capped_steps")
+PARAM_BASE = list(DATASET_PARAMETERS)
+ARRAYS = REQUIRED_FIELDS
 STATS_KEYS = ("vel_mean", "vel_std", "acc_mean", "acc_std", "param_mean", "param_std", "alpha_mean", "alpha_std",
               "alpha_rate_std")
 
 
-def param_names_for(num_phases: int) -> list[str]:
-    return PARAM_BASE + [f"rho_{k}" for k in range(num_phases)] + ["particle_radius"]
+param_names_for = dataset_parameter_names
 
 
 def fsync_dir(path: Path):
@@ -75,32 +75,6 @@ def atomic_write_text(path: Path, text: str):
 def fsync_file(path: Path):
     with open(path, "rb+") as fh:
         os.fsync(fh.fileno())
-
-
-def _attr(v):
-    if isinstance(v, (list, tuple)):
-        return np.asarray(v, dtype=np.float64)
-    if isinstance(v, bool):
-        return int(v)
-    return v
-
-
-def write_trajectory(parent: h5py.Group, name: str, arrays: dict, particle_type: np.ndarray, attrs: dict,
-                     diagnostics: dict | None = None):
-    """One trajectory group: stacked (T, N, ·) float32 arrays, chunked per frame, gzip-compressed."""
-    g = parent.create_group(name)
-    for key in ARRAYS:
-        a = np.ascontiguousarray(arrays[key], dtype=np.float32)
-        g.create_dataset(key, data=a, chunks=(1,) + a.shape[1:], compression="gzip", compression_opts=4,
-                         shuffle=True)
-    g.create_dataset("particle_type", data=np.asarray(particle_type, dtype=np.int32))
-    if diagnostics:
-        d = g.create_group("diagnostics")
-        for k, v in diagnostics.items():
-            d.create_dataset(k, data=np.asarray(v, dtype=np.float64))
-    for k, v in attrs.items():
-        g.attrs[k] = _attr(v)
-    return g
 
 
 def _plain(v):

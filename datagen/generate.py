@@ -35,10 +35,10 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import yaml
 
-from .dataset import (SPLITS, atomic_write_text, compute_metadata, fsync_dir, fsync_file, param_names_for,
-                      write_trajectory)
+from .dataset import SPLITS, atomic_write_text, compute_metadata, fsync_dir, fsync_file, param_names_for
+from torchsph.schema import rest_volume, spacing, support_radius
+
 from .errors import DatagenError
 from .sweep import Sweep
 
@@ -140,21 +140,13 @@ def plan_batches(sweep: Sweep) -> list[tuple[str, int, list[int]]]:
     return out
 
 
-def _scene_attrs(sc, info: dict, K: int) -> dict:
-    m = sc.material
-    a = {k: float(getattr(m, k)) for k in ("C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time")}
-    for k, ph in enumerate(sc.phases):
-        a[f"rho_{k}"] = float(ph.density)
-    a["particle_radius"] = float(sc.particle_radius)
-    a["eta_f"] = float(sc.phases[0].viscosity)
-    for b, fl in enumerate(sc.fluids):
-        a[f"alpha_init_{b}"] = [float(x) for x in fl.alpha]
+def _labels(sc, info: dict) -> dict:
+    """datagen's own attributes of a trajectory group, beyond the scene's parameters
+    (:func:`torchsph.schema.scene_attributes`): the sweep labels and the initial mixtures."""
+    a = {f"alpha_init_{b}": [float(x) for x in fl.alpha] for b, fl in enumerate(sc.fluids)}
     a["held_out"] = int(info["held_out"])
     a["family"] = info["family"]
     a["draw"] = int(info["draw"])
-    a["seed"] = int(sc.seed)
-    a["method"] = sc.method
-    a["config"] = yaml.safe_dump(sc.to_dict(), sort_keys=False)
     for k, v in info["values"].items():
         if k.startswith(("sweep:", "size_", "offset_", "radius_", "viscosity_")) and isinstance(v, (int, float)):
             a[k] = float(v)
@@ -180,14 +172,31 @@ def _isolate_invalid(scenes: list[dict]) -> dict:
 _WARNED: set = set()
 
 
-def _simulate(scenes: list[dict], device: str, dtype, on_frame=None):
-    """The driver loop of ``torchsph.simulate`` on a :class:`Simulator` we keep (for particle types).
+class _Capped:
+    """Hook: per-scene count of steps whose incompressibility pass hit solver.max_iterations."""
 
-    Returns (frames, status, steps, seconds, particle_types, fluid_counts).
-    """
+    def __init__(self):
+        self.count = None
+
+    def on_step(self, sim, info):
+        c = info.inc.capped.long()
+        self.count = c if self.count is None else self.count + c
+
+
+class _Progress:
+    """Hook: ``report(k, n_frames, particle_steps, seconds)`` after every frame but the first."""
+
+    def __init__(self, report, n_frames):
+        self.report, self.n_frames, self.t0 = report, n_frames, time.perf_counter()
+
+    def on_frame(self, sim, k):
+        if k and self.report is not None:
+            self.report(k, self.n_frames, sum(sim.layout.fluid_counts) * sim.steps, time.perf_counter() - self.t0)
+
+
+def _make_simulator(scenes, device, dtype):
     from torchsph.api import Simulator
 
-    t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sim = Simulator(scenes, device=device, dtype=dtype)
@@ -196,45 +205,48 @@ def _simulate(scenes: list[dict], device: str, dtype, on_frame=None):
         if kind not in _WARNED:
             _WARNED.add(kind)
             warnings.warn(f"{w.message} (first batch with it; later batches of this run are not reported)",
-                          w.category, stacklevel=2)
-    c0 = scenes[0]
-    frame_dt = c0.frame_dt
-    n_frames = int(math.floor(c0.t_end / frame_dt + 1e-9)) + 1
-    frames = [(sim.frame_arrays(), sim.frame_diagnostics())]
-    for k in range(1, n_frames):
-        t_target = k * frame_dt
-        while sim.state.t < t_target - 1e-9 * frame_dt:
-            sim.step(min(sim.stable_dt(), t_target - sim.state.t))
-        frames.append((sim.frame_arrays(), sim.frame_diagnostics()))
-        if on_frame is not None:
-            on_frame(k, n_frames, sum(sim.layout.fluid_counts) * sim.steps, time.perf_counter() - t0)
-        if not bool(sim.alive.any()):
-            break
-    return (frames, sim.status(), sim.steps, time.perf_counter() - t0, sim.particle_types(),
-            list(sim.layout.fluid_counts))
+                          w.category, stacklevel=3)
+    return sim
 
 
 def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part_path: Path, on_frame=None):
-    """Simulate one batch in one solver pass; write its stable trajectories to ``part_path`` atomically.
+    """Simulate one batch in one solver pass, streaming every trajectory to a temporary part file
+    through the solver's own writer (:class:`torchsph.simulate.TrajectoryOutput`); the part is renamed
+    into place only when the job is done and holds a stable trajectory.
 
     Returns (records, stats, part file name or None); one record {split, index, draw, status, ok} per entry.
     """
     import torch
 
     from torchsph.api import ConfigError
+    from torchsph.schema import n_frames as _n_frames
+    from torchsph.simulate import TrajectoryOutput, run
 
     built = [sweep.scene(sp, g, d) for sp, g, d in entries]
     scenes = [s for s, _ in built]
     dtype = torch.float64 if sweep.dtype == "float64" else torch.float32
     invalid: dict = {}
     run_idx = list(range(len(scenes)))
-    out = None
+    tmp = part_path.with_name(f".{part_path.name}.{os.getpid()}.tmp")
+    res = capped = None
     for attempt in range(2):
         todo = [scenes[n] for n in run_idx]
         if not todo:
             break
         try:
-            out = _simulate(todo, device, dtype, on_frame)
+            sim = _make_simulator(todo, device, dtype)
+            out = TrajectoryOutput(tmp, sim, names=[f"{entries[n][0]}-{entries[n][1]:05d}" for n in run_idx],
+                                   extra_attrs=[dict(_labels(*built[n]), split=entries[n][0],
+                                                     sweep_index=int(entries[n][1])) for n in run_idx])
+            capped = _Capped()
+            progress = _Progress(on_frame, _n_frames(todo[0].t_end, todo[0].frame_dt))
+
+            def per_frame(sim_, progress=progress):
+                el = (time.perf_counter() - progress.t0) / max(len(run_idx), 1)
+                T_ = int(sim_.state.t / sim_.configs[0].frame_dt + 1e-6) + 1
+                return [{"solver_s_per_frame": el / max(T_ - 1, 1)} for _ in run_idx]
+            out.final_attrs = per_frame
+            res = run(sim, hooks=[out, capped, progress])
             break
         except ConfigError as e:
             if attempt:
@@ -244,10 +256,11 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
                 raise DatagenError(f"solver refused the batch: {e}") from None
             run_idx = [n for n in run_idx if n not in invalid]
         except ValueError as e:
+            tmp.unlink(missing_ok=True)
             raise DatagenError(f"solver: {str(e).splitlines()[0]}") from None
-    K = sweep.num_phases
-    frames, status, steps, seconds, ptypes, nfluid = out if out is not None else ([], [], 0, 0.0, [], [])
-    T = len(frames)
+    status = res.status if res is not None else []
+    T = res.num_frames if res is not None else 0
+    cap = capped.count.tolist() if capped is not None and capped.count is not None else [0] * len(run_idx)
     records, kept = [], []
     for n, (sp, g, d) in enumerate(entries):
         rec = {"split": sp, "index": g, "draw": d}
@@ -257,46 +270,27 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
             continue
         k = run_idx.index(n)
         st = status[k]
-        if st == "ok":
-            capped = sum(float(diag[k].get("pressure_capped_steps", 0.0)) for _, diag in frames)
-            if capped > sweep.max_capped_steps:
-                st = (f"unstable: the pressure solve hit solver.max_iterations in {int(capped)} steps "
-                      f"(allowed: unstable.max_capped_steps = {sweep.max_capped_steps})")
-        expected = int(math.floor(scenes[n].t_end / scenes[n].frame_dt + 1e-9)) + 1
+        if st == "ok" and cap[k] > sweep.max_capped_steps:
+            st = (f"unstable: the pressure solve hit solver.max_iterations in {int(cap[k])} steps "
+                  f"(allowed: unstable.max_capped_steps = {sweep.max_capped_steps})")
+        expected = _n_frames(scenes[n].t_end, scenes[n].frame_dt)
         if st == "ok" and T != expected:
             st = f"unstable: only {T} of {expected} frames"
         rec.update(status=st, ok=st == "ok")
         records.append(rec)
         if st == "ok":
-            kept.append((n, k))
-    stats = {"seconds": seconds, "steps": steps, "particle_steps": sum(nfluid) * steps}
+            kept.append(n)
+    seconds = res.seconds if res is not None else 0.0
+    stats = {"seconds": seconds, "steps": res.steps if res is not None else 0,
+             "particle_steps": (sum(sim.layout.fluid_counts) * res.steps) if res is not None else 0}
     part_name = None
     if kept:
-        tmp = part_path.with_name(f".{part_path.name}.tmp")
-        per_frame = seconds / max(T - 1, 1) / max(len(run_idx), 1)
-        with h5py.File(tmp, "w") as f:
-            for n, k in kept:
-                sp, g, d = entries[n]
-                sc, info = built[n]
-                arrays = {key: np.stack([fr[0][k][key] for fr in frames])
-                          for key in ("position", "velocity", "alpha")}
-                pt = ptypes[k].astype(np.int32)
-                attrs = _scene_attrs(sc, info, K)
-                attrs["alpha_init_mean"] = [float(x) for x in
-                                            arrays["alpha"][0][pt == 0].astype(np.float64).mean(0)]
-                attrs["solver_s_per_frame"] = float(per_frame)
-                attrs["status"] = "ok"
-                attrs["split"] = sp
-                attrs["sweep_index"] = int(g)
-                diag = {key: [fr[1][k].get(key, math.nan) for fr in frames] for key in
-                        ("time", "mean_volume_error", "max_volume_error", "pressure_iterations",
-                         "divergence_iterations", "kinetic_energy", "max_speed", "pressure_capped_steps")}
-                diag["phase_volume"] = np.stack([np.asarray(fr[1][k]["phase_volume"], np.float64) for fr in frames])
-                write_trajectory(f, f"{sp}-{g:05d}", arrays, pt, attrs, diag)
         fsync_file(tmp)
         os.replace(tmp, part_path)
         fsync_dir(part_path.parent)
         part_name = part_path.name
+    else:
+        tmp.unlink(missing_ok=True)
     return records, stats, part_name
 
 
@@ -317,6 +311,8 @@ def _base_metadata(sweep: Sweep) -> dict:
         "periodic_boundary_conditions": per,
         "default_connectivity_radius": sweep.connectivity_factor * sweep.particle_radius,
         "particle_radius": sweep.particle_radius,
+        "spacing": spacing(sweep.particle_radius), "support_radius": support_radius(sweep.particle_radius),
+        "V0": rest_volume(sweep.particle_radius, sweep.dim, sweep.families[0].template["calibrate_V0"]),
         "method": sweep.families[0].template["method"],
         "num_phases": sweep.num_phases, "phase_names": sweep.phase_names,
         "param_names": param_names_for(sweep.num_phases),

@@ -114,11 +114,8 @@ def rollout_split(module: SurrogateModule, data, split: str = "test", device="cp
 
 # ---------------------------------------------------------------------------- writing
 def write_rollout(path, results: list[dict], frame_dt: float, dim: int, dt, ckpt: str) -> None:
-    """Write rollouts in the solver's trajectory format (``torchsph render`` reads it).
-
-    Uses :class:`torchsph.io.TrajectoryWriter` when available, else :func:`_write_h5` (the
-    same layout written directly with h5py).
-    """
+    """Write rollouts in the solver's trajectory format (``torchsph render`` reads it) with the
+    solver's own writer (:class:`torchsph.io.TrajectoryWriter`)."""
     scenes = []
     for r in results:
         pos = r["pred_position"].transpose(0, 1).cpu().numpy()          # (T, N, D)
@@ -130,11 +127,9 @@ def write_rollout(path, results: list[dict], frame_dt: float, dim: int, dt, ckpt
         attrs.update(source="surrogate", checkpoint=str(ckpt), dataset_group=r["key"])
         scenes.append(dict(name=r["key"], position=pos, velocity=vel, alpha=al,
                            particle_type=r["particle_type"].cpu().numpy(), attrs=attrs))
+    from torchsph.io import SceneInfo, TrajectoryWriter
+
     cfg = yaml.safe_dump({"surrogate_checkpoint": str(ckpt)})
-    try:
-        from torchsph.io import SceneInfo, TrajectoryWriter
-    except ImportError:
-        return _write_h5(path, scenes, frame_dt, dim, dt, cfg)
     infos = [SceneInfo(name=s["name"], particle_type=s["particle_type"],
                        num_phases=s["alpha"].shape[-1], attrs=s["attrs"]) for s in scenes]
     t_max = max(len(s["position"]) for s in scenes)
@@ -152,27 +147,6 @@ def write_rollout(path, results: list[dict], frame_dt: float, dim: int, dt, ckpt
                     frames.append(None)
                     diags.append(None)
             w.write_frame(frames, diags)
-
-
-def _write_h5(path, scenes, frame_dt, dim, dt, cfg):
-    """Fallback writer of the trajectory layout (DESIGN §5) with plain h5py."""
-    import h5py
-
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(path, "w") as f:
-        f.attrs.update(format="torchsph-trajectory", version=1, dim=dim, dt=dt,
-                       frame_dt=frame_dt, method="surrogate", config=cfg, seed=0,
-                       torchsph_version="surrogate")
-        for s in scenes:
-            g = f.create_group(s["name"])
-            for k in ("position", "velocity", "alpha"):
-                g.create_dataset(k, data=s[k].astype(np.float32), compression="gzip")
-            g.create_dataset("particle_type", data=s["particle_type"].astype(np.int32))
-            g.create_dataset("diagnostics/time", data=np.arange(len(s["position"])) * frame_dt)
-            for k, v in s["attrs"].items():
-                g.attrs[k] = v
-            g.attrs["status"] = "ok"
-            g.attrs["num_frames"] = len(s["position"])
 
 
 # ---------------------------------------------------------------------------- solver timing
@@ -219,13 +193,13 @@ def _solver_seconds(r: dict, mode: str, device, t_end, warn) -> tuple[Optional[f
 
 
 # ---------------------------------------------------------------------------- metrics
-def _particle_radius(r: dict, meta: dict) -> float:
-    a = r["attrs"]
-    if "particle_radius" in a:
-        return float(a["particle_radius"])
+def _discretisation(r: dict, meta: dict) -> dict:
+    """r and V0 of a trajectory from its attributes or the dataset metadata (torchsph.schema)."""
+    from torchsph.schema import read_discretisation
+
     try:
-        return float(yaml.safe_load(a.get("config") or "{}")["particle_radius"])
-    except (KeyError, TypeError, ValueError, yaml.YAMLError):
+        return read_discretisation(r["attrs"], meta)
+    except ValueError:
         raise SurrogateError(f"trajectory {r['key']} has no particle_radius attr") from None
 
 
@@ -240,10 +214,10 @@ def trajectory_metrics(r: dict, frame_dt: float, sinkhorn_steps: int = 20) -> di
     sk = torch.stack([M.sinkhorn_divergence(pp[c1 + t, fl], tp[c1 + t, fl]) for t in range(n_sk)])
     ek_p = M.kinetic_energy(pp[c1 - 1:, fl], frame_dt)
     ek_t = M.kinetic_energy(tp[c1 - 1:, fl], frame_dt)
-    rad, dim = r["radius"], pp.shape[-1]
-    vol_p = torch.stack([(M.volume_ratio(pp[t, fl], pp[t, ~fl], rad, dim) - 1).abs().mean()
+    rad, V0, dim = r["radius"], r.get("V0"), pp.shape[-1]
+    vol_p = torch.stack([(M.volume_ratio(pp[t, fl], pp[t, ~fl], rad, dim, V0) - 1).abs().mean()
                          for t in range(c1, len(pp))])
-    vol_t = torch.stack([(M.volume_ratio(tp[t, fl], tp[t, ~fl], rad, dim) - 1).abs().mean()
+    vol_t = torch.stack([(M.volume_ratio(tp[t, fl], tp[t, ~fl], rad, dim, V0) - 1).abs().mean()
                          for t in range(c1, len(tp))])
     return {
         "key": r["key"], "held_out": int(r["attrs"].get("held_out", 0)), "steps": len(mse),
@@ -286,7 +260,8 @@ def evaluate(ckpt, data, out, split: str = "test", device="cpu", plots: Optional
     frame_dt = float(meta["dt"]) * float(meta["write_every"])
     rows, sources = [], set()
     for k, r in enumerate(results):
-        r["radius"] = _particle_radius(r, meta)
+        disc = _discretisation(r, meta)
+        r["radius"], r["V0"] = disc["particle_radius"], disc["V0"]
         row = trajectory_metrics(r, frame_dt)
         mode = solver_timing if k < solver_scenes or solver_timing in ("attr", "none") else "attr"
         t_end = solver_t_end if solver_t_end is not None else 20 * frame_dt

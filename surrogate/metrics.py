@@ -82,18 +82,20 @@ def kinetic_energy(position: torch.Tensor, frame_dt: float) -> torch.Tensor:
 
 
 def volume_ratio(x_fluid: torch.Tensor, x_boundary: torch.Tensor, particle_radius: float,
-                 dim: int) -> torch.Tensor:
+                 dim: int, V0: float | None = None) -> torch.Tensor:
     r"""φ_i = Σ_j V0 W(|x_i − x_j|, h) for fluid particles (PHYSICS eq. 15 with V_b = V0).
 
-    Spacing s = 2r, support h = 4r, rest volume V0 = s^dim; the sum runs over fluid and
-    boundary particles including i itself. Returns (N_fluid,).
+    Support h and rest volume V0 are the solver's (:mod:`torchsph.schema`: h = 4r; V0 as the data
+    records it, else the solver's rule for the dimension); the sum runs over fluid and boundary
+    particles including i itself. Returns (N_fluid,).
     """
     from torchsph.kernels import cubic_spline
+    from torchsph.schema import rest_volume, support_radius
 
     from .model import build_radius_graph
 
-    h = 4.0 * particle_radius
-    v0 = (2.0 * particle_radius) ** dim
+    h = support_radius(particle_radius)
+    v0 = V0 if V0 is not None else rest_volume(particle_radius, dim, calibrate=dim == 2)
     nf = x_fluid.shape[0]
     x = torch.cat([x_fluid, x_boundary]).float()
     src, dst, _ = build_radius_graph(x, h, None, 64, loop=True)

@@ -20,12 +20,11 @@ import h5py
 import numpy as np
 import yaml
 
+from torchsph.schema import dataset_parameter_names
+
 __all__ = ["make_synthetic_dataset", "PARAM_NAMES"]
 
-PARAM_NAMES = [
-    "C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time", "rho_0", "rho_1",
-    "particle_radius",
-]
+PARAM_NAMES = dataset_parameter_names(2)
 
 
 def _lattice(lo, hi, s, dim):

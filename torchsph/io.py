@@ -1,11 +1,12 @@
-"""Trajectory files: the HDF5 written by ``torchsph run`` (schema of DESIGN.md §5).
+"""Trajectory files: the HDF5 written by ``torchsph run`` (schema of DESIGN.md §5, fields and
+diagnostics declared in :mod:`torchsph.schema`).
 
 Layout::
 
-    /                       attrs: format, version, dim, dt, frame_dt, method, config,
-                                   torchsph_version, seed
-    /00000/                 attrs: the scene's parameters (flattened, plus params_json),
-                                   num_phases, status, num_frames
+    /                       attrs: format, version, dim, dt, frame_dt, method, config, torchsph_version,
+                                   seed, particle_radius, spacing, support_radius, V0
+    /00000/                 attrs: the scene's parameters (torchsph.schema.scene_attributes), num_phases,
+                                   num_particles, status, num_frames
         position  (T,N,D)   float32, mixture-particle positions
         velocity  (T,N,D)   float32, mixture velocity
         alpha     (T,N,K)   float32, phase fractions
@@ -15,37 +16,17 @@ Layout::
         diagnostics/time (T,), mean_volume_error (T,), ..., phase_volume (T,K)
     /00001/ ...
 
-Crash safety. The writer uses HDF5's single-writer/multiple-reader (SWMR) mode: the file
-is created with ``libver="latest"``, every group and dataset is created (extendible along
-the frame axis, one chunk per frame) before ``swmr_mode`` is switched on at the first
-frame, and each frame is appended by resize + write + ``flush()``. Within a frame, all data
-of every scene are written and flushed first, and only then the ``diagnostics/time``
-datasets are extended and flushed again, so ``len(diagnostics/time)`` is the authoritative
-frame count of a scene: every frame it counts has all of its data on disk. A process
-killed by SIGKILL leaves a file that opens with ``swmr=True`` (which ``open_trajectory``
-does) and shows every finished frame; a plain ``h5py.File(path)`` refuses such a file
-("file is already open for write", h5clear would reset that flag), as it refuses a file
-still being written.
-
-Attributes are not changed while in SWMR mode. HDF5 2.0 (h5py 3.16) does accept attribute
-changes and even new objects there, but the SWMR contract forbids them (they rewrite object
-headers a concurrent reader may be parsing). So the live status of a scene is the scalar
-byte-string dataset ``status``, overwritten in place; ``close()`` reopens the file
-without SWMR and copies ``status`` and ``num_frames`` into the group attributes. A crashed
-run therefore reads with status "running" (the last value written) and attrs that say
-``num_frames = 0``; readers use the dataset and ``diagnostics/time``. ``scene_status`` is
-read before the frame count, and the writer sets a final status only after a scene's last
-frame, so a final status always comes with all frames.
-
-File locks. A reader (``swmr=True``) and the SWMR writer coexist, but the reopen at
-``close()`` needs the file to itself: it retries for a few seconds, then warns and leaves
-the attrs (the datasets are complete). ``open_trajectory`` likewise retries while the
-writer holds that lock. Verified (h5py 3.16, HDF5 2.0): SIGKILL at random moments of a
-continuous writer (25 trials, 20k + 3k particles, 3D) always left every reported frame
-readable with correct values; a second process reading every 20 ms during a run saw
-monotonically growing, consistent frames.
+Crash safety (SWMR). The file is created with ``libver="latest"``; every group and dataset is
+created (extendible along the frame axis, one chunk per frame) before ``swmr_mode`` is switched on
+at the first frame, and each frame is appended by resize + write + ``flush()``: all data of every
+scene first, then the ``diagnostics/time`` datasets, so ``len(diagnostics/time)`` is the
+authoritative frame count (every frame it counts has all of its data on disk). Attributes are not
+changed while in SWMR mode: the live status of a scene is the scalar byte-string dataset
+``status``, overwritten in place; ``close()`` reopens the file without SWMR and copies ``status``,
+``num_frames`` and any final attributes into the group attributes. A crashed run reads with status
+"running" and ``num_frames = 0`` in the attrs; readers use the dataset and ``diagnostics/time``.
+How this was verified is in ``docs/trajectory_format.md``.
 """
-
 from __future__ import annotations
 
 import json
@@ -59,32 +40,14 @@ from typing import Any, Iterable, Mapping, Sequence
 import h5py
 import numpy as np
 
+from .schema import DIAGNOSTICS, FIELDS, OPTIONAL_FIELDS, REQUIRED_FIELDS
+
 FORMAT = "torchsph-trajectory"
 VERSION = 1
 
-#: Per-frame fields with their per-particle trailing shapes; "D" is the dimension, "K" the
-#: number of phases.
-FIELD_SHAPES: dict[str, tuple[str, ...]] = {
-    "position": ("D",),
-    "velocity": ("D",),
-    "alpha": ("K",),
-    "conformation": ("D", "D"),
-    "viscosity": (),
-    "drag": (),
-    "volume_ratio": (),
-}
-REQUIRED_FIELDS = ("position", "velocity", "alpha")
-OPTIONAL_FIELDS = ("conformation", "viscosity", "drag", "volume_ratio")
-STANDARD_DIAGNOSTICS = (
-    "time",
-    "mean_volume_error",
-    "max_volume_error",
-    "pressure_iterations",
-    "divergence_iterations",
-    "kinetic_energy",
-    "max_speed",
-    "phase_volume",
-)
+#: Per-frame fields with their per-particle trailing shapes (:data:`torchsph.schema.FIELDS`).
+FIELD_SHAPES: dict[str, tuple[str, ...]] = FIELDS
+STANDARD_DIAGNOSTICS = tuple(DIAGNOSTICS)
 PARTICLE_TYPES = {"fluid": 0, "static_wall": 1, "moving_wall": 2}
 _STATUS_BYTES = 256
 
@@ -116,13 +79,15 @@ class SceneInfo:
         num_phases: K, the number of phases (trailing size of ``alpha``).
         attrs: scene parameters. Scalars, strings and small lists become HDF5 attributes;
             nested dicts are flattened with dotted keys (``material.C_d0``); the whole dict
-            is also stored as the JSON string attribute ``params_json``.
+            is also stored as the JSON string attribute ``params_json`` (unless ``params_json`` is
+            false: the solver's own files keep every parameter in the ``config`` attribute instead).
     """
 
     name: str
     particle_type: np.ndarray
     num_phases: int
     attrs: dict = field(default_factory=dict)
+    params_json: bool = True
 
 
 def _flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -187,6 +152,8 @@ class TrajectoryWriter:
             mapping name -> per-particle trailing shape (tuple of ints) for others.
         compression: h5py compression filter (``"gzip"``, ``"lzf"`` or None).
         compression_opts: filter level (gzip: 0..9).
+        root_attrs: further root attributes (the discretisation: ``particle_radius``, ``spacing``,
+            ``support_radius``, ``V0``; :func:`torchsph.schema.discretisation_attrs`).
 
     Example::
 
@@ -212,6 +179,7 @@ class TrajectoryWriter:
         optional_fields: Iterable[str] | Mapping[str, tuple[int, ...]] = (),
         compression: str | None = "gzip",
         compression_opts: int | None = 4,
+        root_attrs: Mapping[str, Any] | None = None,
     ) -> None:
         if dim not in (1, 2, 3):
             raise ValueError(f"dim must be 1, 2 or 3, got {dim}")
@@ -240,6 +208,7 @@ class TrajectoryWriter:
                     )
                 self._field_shapes[name] = FIELD_SHAPES[name]
         self._frames = [0] * len(self.scenes)
+        self._final_attrs: list[dict] = [{} for _ in self.scenes]
         self._stopped = [False] * len(self.scenes)
         self._status = ["running"] * len(self.scenes)
         self._diag_keys: list[str] | None = None
@@ -258,6 +227,8 @@ class TrajectoryWriter:
         f.attrs["config"] = str(config_yaml)
         f.attrs["torchsph_version"] = _torchsph_version()
         f.attrs["seed"] = int(seed)
+        for key, value in (root_attrs or {}).items():
+            f.attrs[key] = value
         for info in self.scenes:
             self._create_scene(info)
         f.flush()
@@ -283,7 +254,8 @@ class TrajectoryWriter:
             attr = _to_attr(value)
             if attr is not None:
                 g.attrs[key] = attr
-        g.attrs["params_json"] = json.dumps(info.attrs, default=_json_default)
+        if info.params_json:
+            g.attrs["params_json"] = json.dumps(info.attrs, default=_json_default)
         g.attrs["num_phases"] = int(info.num_phases)
         g.attrs["num_particles"] = int(n)
         g.attrs["status"] = "running"
@@ -451,6 +423,11 @@ class TrajectoryWriter:
         self._file[info.name]["status"][()] = raw
         self._file.flush()
 
+    def set_final_attrs(self, scene_index: int, attrs: Mapping[str, Any]) -> None:
+        """Attributes of a scene known only at the end (e.g. its stability verdict figures); they
+        are written by :meth:`close` (attributes are not changed in SWMR mode)."""
+        self._final_attrs[scene_index].update(attrs)
+
     @property
     def num_frames(self) -> list[int]:
         """Frames written so far, per scene."""
@@ -484,8 +461,13 @@ class TrajectoryWriter:
             return
         with f:
             for i, info in enumerate(self.scenes):
-                f[info.name].attrs["status"] = self._status[i]
-                f[info.name].attrs["num_frames"] = self._frames[i]
+                g = f[info.name]
+                g.attrs["status"] = self._status[i]
+                g.attrs["num_frames"] = self._frames[i]
+                for key, value in self._final_attrs[i].items():
+                    attr = _to_attr(value)
+                    if attr is not None:
+                        g.attrs[key] = attr
 
     def __enter__(self) -> "TrajectoryWriter":
         return self
@@ -742,10 +724,7 @@ def _read_scene(g: h5py.Group, dim: int, frames: slice) -> SceneData:
                 ds.refresh()
             diagnostics[key] = _read_frames(ds, t, frames)
     attrs = {key: _attr_value(v) for key, v in g.attrs.items()}
-    try:
-        params = json.loads(attrs.get("params_json", "{}"))
-    except (TypeError, json.JSONDecodeError):
-        params = {}
+    params = _scene_params(attrs)
     attrs["status"] = status
     attrs["num_frames"] = t
     return SceneData(
@@ -759,6 +738,23 @@ def _read_scene(g: h5py.Group, dim: int, frames: slice) -> SceneData:
         num_frames=len(range(t)[frames]),
         extras=extras,
     )
+
+
+def _scene_params(attrs: dict) -> dict:
+    """A scene's parameters: ``params_json``, else its resolved YAML ``config`` (the solver's files)."""
+    try:
+        if "params_json" in attrs:
+            return json.loads(attrs["params_json"])
+        if "config" in attrs:
+            import yaml
+
+            cfg = yaml.safe_load(attrs["config"])
+            return cfg if isinstance(cfg, dict) else {}
+    except (TypeError, ValueError, json.JSONDecodeError):
+        pass
+    except Exception:  # noqa: BLE001 - a malformed YAML attribute: no parameters, not a crash
+        pass
+    return {}
 
 
 def read_trajectory(

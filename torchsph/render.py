@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -28,6 +29,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from torchsph.io import num_frames, open_trajectory, scene_status, select_scenes
+from torchsph.schema import read_discretisation
 
 #: colour name -> (dataset it needs, colorbar label with units, colormap)
 COLORS: dict[str, tuple[str, str, str]] = {
@@ -259,7 +261,10 @@ def render(
             time = g["diagnostics"]["time"][:t] if t else np.zeros(0)
             scfg = cfg_scenes[int(name)] if cfg_scenes and name.isdigit() and int(name) < len(cfg_scenes) else None
             sources = [g.attrs, f.attrs, scfg, cfg]
-            radius = _lookup(sources, "particle_radius")
+            try:  # the file's own attributes (torchsph.schema); a foreign file without them gets a drawn estimate
+                radius = read_discretisation(f.attrs, g.attrs, scfg, cfg)["particle_radius"]
+            except ValueError:
+                radius = None
             sc = _Scene(
                 name=name,
                 group=g,
@@ -296,6 +301,8 @@ def render(
                 x0 = sc.group["position"][local[0]]
                 pick = sc.fluid if len(sc.fluid) >= 2 else np.arange(len(x0))
                 sc.radius = estimate_radius(x0[pick])
+                warnings.warn(f"{path}: scene {sc.name} carries no particle_radius attribute; markers are sized "
+                              f"from the particle spacing ({2 * sc.radius:.4g} m)", stacklevel=2)
             need_bounds = sc.lo is None
             blo = np.full(2, np.inf)
             bhi = np.full(2, -np.inf)

@@ -52,3 +52,99 @@ def rest_volume(particle_radius: float, dim: int, calibrate: bool) -> float:
     """V0: the calibrated lattice volume when ``calibrate`` (2D default), else s^D."""
     s, h = spacing(particle_radius), support_radius(particle_radius)
     return lattice_volume(s, h, dim) if calibrate else s ** dim
+
+
+# =============================================================================================
+# Trajectory files: fields, diagnostics and the attributes every file carries
+# =============================================================================================
+
+#: Per-frame particle fields with their per-particle trailing shapes ("D": dimension, "K": phases).
+FIELDS: dict = {
+    "position": ("D",),       # m, mixture-particle positions (fluid first, then walls)
+    "velocity": ("D",),       # m/s, mixture velocity v̄ (walls: prescribed)
+    "alpha": ("K",),          # phase volume fractions (wall rows 0)
+    "conformation": ("D", "D"),  # conformation tensor C (wall rows I)
+    "viscosity": (),          # Pa s: η_s (ours) or Σ α_k μ_k (imm)
+    "drag": (),               # C_d (eq. 32)
+    "volume_ratio": (),       # φ (eq. 15)
+}
+REQUIRED_FIELDS = ("position", "velocity", "alpha")
+OPTIONAL_FIELDS = tuple(k for k in FIELDS if k not in REQUIRED_FIELDS)
+
+#: Per-frame diagnostics of each scene (diagnostics/<name>, (T,) unless noted): meaning.
+DIAGNOSTICS: dict = {
+    "time": "simulated time of the frame, s (its length is the scene's frame count)",
+    "mean_volume_error": "mean over the frame's steps of mean_i (φ_i − 1)+",
+    "max_volume_error": "max over the frame's steps of max_i (φ_i − 1)",
+    "pressure_iterations": "mean Jacobi iterations of the incompressibility pass per step",
+    "divergence_iterations": "mean Jacobi iterations of the divergence pass per step",
+    "pressure_capped_steps": "steps of the frame whose incompressibility pass hit solver.max_iterations",
+    "alpha_guard_max": "largest α change made by the transport round-off guard (batch-wide)",
+    "limited_fraction": "mean fraction of particles the transport limiter touched (batch-wide)",
+    "conformation_clamps": "SPD-safeguard clamps of C in the frame's steps",
+    "viscosity_iterations": "mean CG iterations of the implicit viscosity per step (dfsph_iv)",
+    "kinetic_energy": "Σ ½ m v̄², J (per unit depth in 2D)",
+    "max_speed": "max |v̄|, m/s",
+    "phase_volume": "(T, K) Σ_i V0 α_k,i per phase",
+}
+
+#: Root attributes of every trajectory file (and dataset split file).
+ROOT_ATTRS = ("format", "version", "dim", "dt", "frame_dt", "method", "config", "torchsph_version", "seed",
+              "particle_radius", "spacing", "support_radius", "V0")
+
+
+def n_frames(t_end: float, frame_dt: float) -> int:
+    """Frames of a run written every ``frame_dt`` from t = 0 to ``t_end`` (the first at t = 0)."""
+    return int(math.floor(t_end / frame_dt + 1e-9)) + 1
+
+
+def discretisation_attrs(layout) -> dict:
+    """r, s, h and V0 of a batch as file attributes (``particle_radius``, ``spacing``,
+    ``support_radius``, ``V0``)."""
+    return {"particle_radius": 0.5 * layout.s, "spacing": layout.s, "support_radius": layout.h, "V0": layout.V0}
+
+
+def read_discretisation(*attr_sources) -> dict:
+    """``particle_radius``, ``spacing``, ``support_radius`` and ``V0`` from the first of the given
+    attribute mappings (root attrs, group attrs, dataset metadata) that carries them.
+
+    Raises:
+        ValueError: one line, if none carries ``particle_radius`` (a file this version did not write).
+    """
+    for a in attr_sources:
+        if a is not None and "particle_radius" in a:
+            r = float(a["particle_radius"])
+            return {"particle_radius": r, "spacing": float(a.get("spacing", spacing(r))),
+                    "support_radius": float(a.get("support_radius", support_radius(r))),
+                    "V0": float(a["V0"]) if "V0" in a else None}
+    raise ValueError("the file carries no particle_radius attribute (written by an older or foreign tool)")
+
+
+def scene_attributes(scene) -> dict:
+    """The flat attributes of a scene group: its resolved YAML (``config``, every parameter) and, for
+    h5ls/ParaView users and loaders, each per-scene number of the config models as a scalar attribute
+    (``material.*`` by its own name, phase densities ``rho_k`` and viscosities ``viscosity_k``)."""
+    import yaml
+
+    from .config import Material, scene_numbers
+
+    a = {"name": scene.name, "method": scene.method, "particle_radius": scene.particle_radius,
+         "domain_min": list(scene.domain.min), "domain_max": list(scene.domain.max),
+         "gravity": list(scene.gravity), "periodic": [int(p) for p in scene.periodic], "seed": scene.seed,
+         "config": yaml.safe_dump(scene.to_dict(), sort_keys=False)}
+    for k in scene_numbers(Material):
+        a[k] = float(getattr(scene.material, k))
+    for k, ph in enumerate(scene.phases):
+        a[f"rho_{k}"] = float(ph.density)
+        a[f"viscosity_{k}"] = float(ph.viscosity)
+    return a
+
+
+#: The per-scene numbers a dataset records for each trajectory and the surrogate conditions on
+#: (group attributes written by :func:`scene_attributes`; plus ``rho_k`` per phase and ``particle_radius``).
+DATASET_PARAMETERS = ("C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time")
+
+
+def dataset_parameter_names(num_phases: int) -> list[str]:
+    """``param_names`` of a dataset with ``num_phases`` phases (metadata.json)."""
+    return list(DATASET_PARAMETERS) + [f"rho_{k}" for k in range(num_phases)] + ["particle_radius"]

@@ -8,7 +8,7 @@ dropped silently.
 """
 from __future__ import annotations
 
-import math
+import contextlib
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .methods import Setup, get_method
+from .methods import NO_TIMER, Setup, get_method
 from .neighbors import default_backend, radius_pairs
 from .pairs import PairBuilder, StepPairs
 from .scene import Batch, build_batch
 from .sph import scatter_sum
 from .state import State
 
-__all__ = ["Simulator", "StepPairs", "simulate", "RunResult"]
+__all__ = ["Simulator", "StepPairs", "simulate", "run", "RunResult", "PhaseTimers", "TrajectoryOutput"]
 
 
 @dataclass
@@ -132,7 +132,11 @@ class Simulator:
     def step(self, dt: float):
         """Advance every live scene by dt; failed scenes stay frozen."""
         old = self.state
-        new, info = self._step(old, self.pairs(old), dt)
+        timer = self.setup.timer
+        with timer("step"):
+            with timer("neighbours"):
+                pairs = self.pairs(old)
+            new, info = self._step(old, pairs, dt)
         self.state = self._check(old, new)
         self.steps += 1
         if info.viscosity is not None:
@@ -286,87 +290,187 @@ class Simulator:
         return ["ok" if c == 0 else f"unstable: {reasons[c]} at t={t:.6g} s" for c, t in zip(codes, times)]
 
 
-def simulate(configs: list[dict], *, device="cpu", dtype=torch.float32, out=None, progress=False,
-             keep_frames=False, t_end=None, config_yaml: str | None = None) -> RunResult:
-    """Run a batch of resolved scenes to ``t_end``, writing frames to ``out`` (HDF5) if given.
+# ----------------------------------------------------------------------------- the run loop
+class PhaseTimers:
+    """Per-phase wall-clock time of the steps (a hook: ``run(..., hooks=[timers])``).
 
-    Frames are written every ``frame_dt`` (the first at t = 0). Steps land exactly on frame
-    times. Returns a :class:`RunResult`.
+    The methods mark their phases (``neighbours``, ``precompute``, ``divergence``, ``viscosity``,
+    ``viscoelastic``, ``incompressibility``, ``transport``; ``step`` is the whole step) with
+    ``setup.timer(name)``; attaching this object as the timer measures them, synchronising the device
+    around each phase. The first ``warmup`` steps are not timed.
     """
-    from .config import to_yaml
 
-    sim = Simulator(configs, device=device, dtype=dtype)
-    c0 = configs[0]
+    def __init__(self, device="cpu", warmup: int = 0):
+        self.device = torch.device(device)
+        self.seconds: dict = {}
+        self.warmup = warmup
+        self.steps = 0  # steps seen; the first ``warmup`` of them are not timed
+        self._on = warmup == 0
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        if not self._on:
+            yield
+            return
+        _sync(self.device)
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            _sync(self.device)
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+
+    def on_start(self, sim) -> None:
+        sim.setup.timer = self
+
+    def on_step(self, sim, info) -> None:
+        self.steps += 1
+        self._on = self.steps >= self.warmup
+
+    @property
+    def timed_steps(self) -> int:
+        return max(self.steps - self.warmup, 0)
+
+    def on_end(self, sim) -> None:
+        sim.setup.timer = NO_TIMER
+
+    def per_step(self) -> dict:
+        """Seconds per timed step of each phase (``step``: the whole step)."""
+        return {k: v / max(self.timed_steps, 1) for k, v in self.seconds.items()}
+
+
+def _sync(device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = None, *, on_frame=None,
+        hooks=(), progress: bool = False) -> RunResult:
+    """Advance ``sim`` to ``t_end``, calling ``on_frame(k, sim)`` at every frame (k = 0 at the start).
+
+    The one driver loop of ``torchsph run``, datagen and the benchmarks. Steps of ``sim.stable_dt()``
+    land exactly on the frame times ``k · frame_dt``; the loop ends early when no scene is alive or a
+    hook's ``stop(sim)`` says so. ``hooks`` are objects with any of ``on_start(sim)``,
+    ``on_step(sim, info)``, ``on_frame(sim, k)``, ``stop(sim) -> bool`` and ``on_end(sim)``:
+    per-phase timers (:class:`PhaseTimers`), stability monitors, writers.
+
+    Args:
+        t_end, frame_dt: default to the scenes' own.
+        progress: a progress bar (frames, simulated time, particle-steps/s).
+    """
+    from .schema import n_frames as _n_frames
+
+    c0 = sim.configs[0]
     t_end = c0.t_end if t_end is None else t_end
-    frame_dt = c0.frame_dt
-    n_frames = int(math.floor(t_end / frame_dt + 1e-9)) + 1
-    writer = None
-    if out is not None:
-        from .io import SceneInfo, TrajectoryWriter
-
-        scenes = [SceneInfo(name=c.name if c.name else f"{n:05d}", particle_type=pt,
-                            num_phases=sim.layout.num_phases, attrs=_scene_attrs(c, sim.layout))
-                  for n, (c, pt) in enumerate(zip(configs, sim.particle_types()))]
-        writer = TrajectoryWriter(out, dim=c0.dim, dt=c0.dt if c0.dt != "cfl" else -1.0, frame_dt=frame_dt,
-                                  method=c0.method, config_yaml=config_yaml or to_yaml(configs), seed=c0.seed,
-                                  scenes=scenes,
-                                  optional_fields=sim.method.fields)
-    frames = []
+    frame_dt = c0.frame_dt if frame_dt is None else frame_dt
+    n_frames = _n_frames(t_end, frame_dt)
+    calls = {name: [getattr(h, name) for h in hooks if hasattr(h, name)]
+             for name in ("on_start", "on_step", "on_frame", "stop", "on_end")}
     t0 = time.perf_counter()
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{c0.method} x{sim.num_scenes}", dynamic_ncols=True)
-    try:
-        def emit():
-            arr = sim.frame_arrays()
-            diag = sim.frame_diagnostics()
-            if writer is not None:
-                writer.write_frame(arr, diag)
-            if keep_frames:
-                frames.append((arr, diag))
+    frames_done = 0
 
-        emit()
+    def frame(k):
+        nonlocal frames_done
+        if on_frame is not None:
+            on_frame(k, sim)
+        for fn in calls["on_frame"]:
+            fn(sim, k)
+        frames_done = k + 1
+
+    try:
+        for fn in calls["on_start"]:
+            fn(sim)
+        frame(0)
+        stopped = False
         for k in range(1, n_frames):
             t_target = k * frame_dt
             while sim.state.t < t_target - 1e-9 * frame_dt:
-                dt = min(sim.stable_dt(), t_target - sim.state.t)
-                sim.step(dt)
-            emit()
+                info = sim.step(min(sim.stable_dt(), t_target - sim.state.t))
+                for fn in calls["on_step"]:
+                    fn(sim, info)
+                if any(fn(sim) for fn in calls["stop"]):
+                    stopped = True
+                    break
+            frame(k)
             if bar is not None:
-                npart = sum(sim.layout.fluid_counts)
                 el = time.perf_counter() - t0
-                bar.set_postfix_str(f"t={sim.state.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k particle-steps/s")
+                npart = sum(sim.layout.fluid_counts)
+                bar.set_postfix_str(f"t={sim.state.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k "
+                                    f"particle-steps/s")
                 bar.update(1)
-            if not bool(sim.alive.any()):
+            if stopped or not bool(sim.alive.any()):
                 break
     finally:
-        status = sim.status()
-        if writer is not None:
-            for n, st in enumerate(status):
-                writer.set_status(n, st)
-            writer.close()
+        for fn in calls["on_end"]:
+            fn(sim)
         if bar is not None:
             bar.close()
-    return RunResult(status=status, num_frames=len(frames) if keep_frames else n_frames, steps=sim.steps,
-                     seconds=time.perf_counter() - t0, frames=frames)
+    return RunResult(status=sim.status(), num_frames=frames_done, steps=sim.steps,
+                     seconds=time.perf_counter() - t0)
 
 
-def _scene_attrs(cfg, layout) -> dict:
-    """Scene parameters stored as HDF5 attrs (flat scalars + the scene YAML)."""
-    import yaml
+class TrajectoryOutput:
+    """A hook that writes every frame of a run to a trajectory file (:mod:`torchsph.io`) and the scenes'
+    final status at the end.
 
-    a = {"name": cfg.name, "method": cfg.method, "particle_radius": cfg.particle_radius,
-         "spacing": layout.s, "support_radius": layout.h, "V0": layout.V0,
-         "domain_min": cfg.domain.min, "domain_max": cfg.domain.max,
-         "gravity": cfg.gravity, "periodic": [int(p) for p in cfg.periodic],
-         "phase_names": [ph.name for ph in cfg.phases],
-         "rho0": [ph.density for ph in cfg.phases],
-         "phase_viscosity": [ph.viscosity for ph in cfg.phases],
-         "viscosity": cfg.viscosity.eta, "seed": cfg.seed,
-         "config": yaml.safe_dump(cfg.to_dict(), sort_keys=False)}
-    for k, v in cfg.material.to_dict().items():
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            a[k] = float(v)
-    return a
+    Args:
+        path: output ``.h5``.  sim: the simulator.  config_yaml: the resolved configuration.
+        names: group names per scene (default: the scenes' names).  extra_attrs: per-scene attributes
+            beyond :func:`torchsph.schema.scene_attributes` (e.g. datagen's sweep labels).
+        final_attrs: ``final_attrs(sim) -> [dict per scene]``, attributes written when the run ends.
+    """
+
+    def __init__(self, path, sim: "Simulator", config_yaml: str | None = None, names=None, extra_attrs=None,
+                 final_attrs=None):
+        from .config import to_yaml
+        from .io import SceneInfo, TrajectoryWriter
+        from .schema import discretisation_attrs, scene_attributes
+
+        c0 = sim.configs[0]
+        names = names or [c.name if c.name else f"{n:05d}" for n, c in enumerate(sim.configs)]
+        infos = [SceneInfo(name=name, particle_type=pt, num_phases=sim.layout.num_phases,
+                           attrs={**scene_attributes(c), **((extra_attrs or [{}] * len(names))[n])},
+                           params_json=False)
+                 for n, (name, c, pt) in enumerate(zip(names, sim.configs, sim.particle_types()))]
+        self.writer = TrajectoryWriter(path, dim=c0.dim, dt=c0.dt if c0.dt != "cfl" else -1.0, frame_dt=c0.frame_dt,
+                                       method=c0.method, config_yaml=config_yaml or to_yaml(sim.configs),
+                                       seed=c0.seed, scenes=infos, optional_fields=sim.method.fields,
+                                       root_attrs=discretisation_attrs(sim.layout))
+        self.final_attrs = final_attrs
+
+    def on_frame(self, sim, k) -> None:
+        self.writer.write_frame(sim.frame_arrays(), sim.frame_diagnostics())
+
+    def on_end(self, sim) -> None:
+        for n, st in enumerate(sim.status()):
+            self.writer.set_status(n, st)
+        if self.final_attrs is not None:
+            for n, a in enumerate(self.final_attrs(sim)):
+                self.writer.set_final_attrs(n, a)
+        self.writer.close()
+
+
+def simulate(configs: list, *, device="cpu", dtype=torch.float32, out=None, progress=False,
+             keep_frames=False, t_end=None, config_yaml: str | None = None, hooks=()) -> RunResult:
+    """Run a batch of resolved scenes to ``t_end``, writing frames to ``out`` (HDF5) if given.
+
+    Frames are written every ``frame_dt`` (the first at t = 0). Steps land exactly on frame
+    times. Returns a :class:`RunResult` (with ``frames`` when ``keep_frames``).
+    """
+    sim = Simulator(configs, device=device, dtype=dtype)
+    hooks = list(hooks)
+    frames = []
+    if out is not None:
+        hooks.append(TrajectoryOutput(out, sim, config_yaml))
+    on_frame = None
+    if keep_frames:
+        def on_frame(k, sim_):
+            frames.append((sim_.frame_arrays(), sim_.frame_diagnostics()))
+    res = run(sim, t_end=t_end, on_frame=on_frame, hooks=hooks, progress=progress)
+    res.frames = frames
+    return res

@@ -8,6 +8,8 @@ batch's switches once and returns a pure ``step(state, pairs, dt) -> (state, Ste
 """
 from __future__ import annotations
 
+import contextlib
+
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -15,8 +17,18 @@ import torch
 
 from ..pressure import SolveInfo
 
-__all__ = ["Method", "Setup", "StepInfo", "TransportInfo", "register", "get_method", "method_names", "METHODS",
+__all__ = ["NO_TIMER", "Method", "Setup", "StepInfo", "TransportInfo", "register", "get_method", "method_names", "METHODS",
            "Step"]
+
+
+class NullTimer:
+    """The default ``Setup.timer``: marks phases, measures nothing."""
+
+    def __call__(self, name: str):
+        return contextlib.nullcontext()
+
+
+NO_TIMER = NullTimer()
 
 
 @dataclass
@@ -27,12 +39,15 @@ class Setup:
         scenes: the resolved :class:`~torchsph.config.Scene` of each scene.
         layout: :class:`~torchsph.state.Layout`.  params: :class:`~torchsph.state.Params`.
         walls: :class:`~torchsph.boundary.Walls` (static wall particles: volumes, scene ids).
+        timer: ``timer(name)`` is a context manager around each phase of a step (a no-op by default;
+            :class:`torchsph.simulate.PhaseTimers` measures them).
     """
 
     scenes: list
     layout: object
     params: object
     walls: object
+    timer: object = NO_TIMER
 
     @property
     def solver(self):

@@ -123,16 +123,20 @@ def single_phase_step(setup: Setup, viscous_update):
     params = setup.params
 
     def step(state: State, pairs, dt):
-        f = state.fluid
-        rho = mixture.mixture_density(f.alpha, params.rho0[pairs.scene])
-        zeta = torch.ones_like(rho)
-        A = pressure.dfsph_factor(pairs.op, rho, zeta)
-        v = f.v
-        a_div, info_div, P_div = divergence_free_solve(setup, state, pairs, v, rho, zeta, A, dt)
+        f, timer = state.fluid, setup.timer
+        with timer("precompute"):
+            rho = mixture.mixture_density(f.alpha, params.rho0[pairs.scene])
+            zeta = torch.ones_like(rho)
+            A = pressure.dfsph_factor(pairs.op, rho, zeta)
+            v = f.v
+        with timer("divergence"):
+            a_div, info_div, P_div = divergence_free_solve(setup, state, pairs, v, rho, zeta, A, dt)
         v = v + dt * a_div
         v = v + dt * params.gravity[pairs.scene]
-        v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
-        a_inc, info_inc, P = incompressibility_solve(setup, state, pairs, v, rho, zeta, A, dt)
+        with timer("viscosity"):
+            v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
+        with timer("incompressibility"):
+            a_inc, info_inc, P = incompressibility_solve(setup, state, pairs, v, rho, zeta, A, dt)
         v = v + dt * a_inc
         fluid = f.replace(v_phase=v.unsqueeze(1).expand_as(f.v_phase).clone())
         new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v, dt)

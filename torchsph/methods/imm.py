@@ -34,20 +34,26 @@ class Imm(Method):
         p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
 
         def step(state, pairs, dt):
-            f = state.fluid
+            f, timer = state.fluid, setup.timer
             sc = pairs.scene
             vb, Vb = walls_of(setup, state)
-            rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, dynamic_drag=False)
-            v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha, f.v_phase,
+            with timer("precompute"):
+                rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, dynamic_drag=False)
+            with timer("divergence"):
+                v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha,
+                                                         f.v_phase, rho, zeta, fk, A, dt)
+            with timer("viscosity"):
+                v = mixture.mixture_velocity(f.alpha, v_phase)
+                a_v = phase_viscosity_accel(pairs.ff, pairs.fb, v_phase, v, vb, rho0, p.phase_viscosity[sc], Cd,
+                                            lay.V0, Vb, dim=lay.dim, wall_bc=sv.wall_bc,
+                                            viscosity_units=m.viscosity_units, operator=sv.visc_operator,
+                                            alpha=f.alpha)
+                v_phase = v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
+            with timer("incompressibility"):
+                v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
-            v = mixture.mixture_velocity(f.alpha, v_phase)
-            a_v = phase_viscosity_accel(pairs.ff, pairs.fb, v_phase, v, vb, rho0, p.phase_viscosity[sc], Cd, lay.V0,
-                                        Vb, dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units,
-                                        operator=sv.visc_operator, alpha=f.alpha)
-            v_phase = v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
-            v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
-                                                 rho, zeta, fk, A, dt)
-            alpha, v_phase, v5, tinfo = common.phase_transfer(setup, pairs, f.alpha, v_phase, dt)
+            with timer("transport"):
+                alpha, v_phase, v5, tinfo = common.phase_transfer(setup, pairs, f.alpha, v_phase, dt)
             fluid = f.replace(v_phase=v_phase, alpha=alpha)
             new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v5, dt)
             visc = (f.alpha * p.phase_viscosity[sc]).sum(1)

@@ -73,39 +73,41 @@ class Ours(Method):
         S = lay.num_scenes
 
         def step(state, pairs, dt):
-            f = state.fluid
+            f, timer = state.fluid, setup.timer
             sc = pairs.scene
             vb, Vb = walls_of(setup, state)
-            # Step 1
-            rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, m.dynamic_drag)
-            beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc],
-                                            p.material.epsilon[sc])
-            # Step 2
-            v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha, f.v_phase,
-                                                     rho, zeta, fk, A, dt)
-            # Step 3: solvent viscosity from the post-Step-2 velocities, then gravity
-            if m.solvent_visc == "imm":
+            with timer("precompute"):  # Step 1
+                rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, m.dynamic_drag)
+                beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc],
+                                                p.material.epsilon[sc])
+            with timer("divergence"):  # Step 2
+                v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha,
+                                                         f.v_phase, rho, zeta, fk, A, dt)
+            with timer("viscosity"):  # Step 3: solvent viscosity from the post-Step-2 velocities, then gravity
+                if m.solvent_visc == "imm":
+                    v = mixture.mixture_velocity(f.alpha, v_phase)
+                    v_phase = v_phase + dt * solvent_viscosity_accel(
+                        pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb,
+                        dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units,
+                        operator=sv.visc_operator)
+                v_phase = v_phase + dt * p.gravity[sc].unsqueeze(1)
+            with timer("viscoelastic"):  # Step 4
                 v = mixture.mixture_velocity(f.alpha, v_phase)
-                v_phase = v_phase + dt * solvent_viscosity_accel(
-                    pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb, dim=lay.dim,
-                    wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units, operator=sv.visc_operator)
-            v_phase = v_phase + dt * p.gravity[sc].unsqueeze(1)
-            # Step 4: viscoelastic solver
-            v = mixture.mixture_velocity(f.alpha, v_phase)
-            L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
-                                               grad_correction=sv.grad_correction)
-            eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
-            C, clamped = viscoelastic.update_conformation(
-                f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
-                convected_form=m.convected_form, beta_scaling=m.beta_scaling, return_flags=True)
-            sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, p.stress_time_scale[sc])
-            M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
-            v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
-            # Step 5
-            v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
-                                                 rho, zeta, fk, A, dt)
-            # Step 6
-            alpha, v_phase, v5, tinfo = common.phase_transfer(setup, pairs, f.alpha, v_phase, dt)
+                L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
+                                                   grad_correction=sv.grad_correction)
+                eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
+                C, clamped = viscoelastic.update_conformation(
+                    f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
+                    convected_form=m.convected_form, beta_scaling=m.beta_scaling, return_flags=True)
+                sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, p.stress_time_scale[sc])
+                M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc,
+                                                   form=m.stress_form)
+                v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
+            with timer("incompressibility"):  # Step 5
+                v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
+                                                     rho, zeta, fk, A, dt)
+            with timer("transport"):  # Step 6
+                alpha, v_phase, v5, tinfo = common.phase_transfer(setup, pairs, f.alpha, v_phase, dt)
             fluid = f.replace(v_phase=v_phase, alpha=alpha, C=C)
             new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v5, dt)
             clamps = scatter_sum(clamped.long(), sc, S)
