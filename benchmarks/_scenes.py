@@ -20,6 +20,7 @@ import time
 import torch
 
 from torchsph.api import Simulator, load_config
+from torchsph.methods import get_method
 from torchsph.simulate import run
 from torchsph.sph import scatter_sum
 
@@ -93,11 +94,11 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
     }
     if dim == 3:
         raw["gravity"] = [0.0, -G, 0.0]
-    if method in ("ours", "imm"):
+    if get_method(method).num_phases == 2:  # the mixture methods: ours (polymer via C), imm (via μ_polymer)
         raw["phases"] = _two_phases(eta_f, eta if method == "imm" else eta_f, (rho, rho))
         raw["fluids"][0]["alpha"] = [0.0, 1.0]
         raw["material"] = {"C_d0": 1.0, "C_f": 0.0, "beta0": 0.0, "alpha0": 0.0, "eta0": max(eta, 1e-9),
-                           "eta_max": max(eta, 1e-9), "relaxation_time": lam, "dynamic_drag": method == "ours"}
+                           "eta_max": max(eta, 1e-9), "relaxation_time": lam}
     else:
         raw["phases"] = [{"name": "fluid", "density": rho, "viscosity": eta}]
         raw["viscosity"] = eta
@@ -136,7 +137,7 @@ def stir_scene(method: str, *, dt: float, t_end: float, s: float = 0.01, tank=(0
         "neighbors": {"skin": skin},
         "phases": _two_phases(mu_water, mu_polymer, rho),
         "material": {"C_d0": C_d0, "C_f": C_f, "beta0": 0.0, "alpha0": 0.0, "eta0": mu_polymer,
-                     "eta_max": mu_polymer, "relaxation_time": lam, "dynamic_drag": method == "ours"},
+                     "eta_max": mu_polymer, "relaxation_time": lam},
         "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": [Wt, Ht], "open_top": True},
                        {"shape": "polygon", "vertices": verts,
                         "motion": {"rotate": {"center": [cx, cy], "omega": omega}}}],
@@ -163,7 +164,7 @@ def settle_scene(method: str, *, dt: float, t_end: float, s: float = 0.02, size=
         "solver": {"max_volume_error": 5e-4, "max_divergence_error": 1e-3},
         "phases": _two_phases(mu_water, eta, rho),
         "material": {"C_d0": C_d0, "C_f": C_f, "beta0": 0.0, "alpha0": 0.0, "eta0": eta, "eta_max": eta,
-                     "relaxation_time": lam, "dynamic_drag": method == "ours", "bond_normalise": bond_normalise},
+                     "relaxation_time": lam, "bond_normalise": bond_normalise},
         "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": [W, H + 0.1], "open_top": True}],
         "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [W, H], "alpha": list(alpha)}],
     }

@@ -52,6 +52,7 @@ import numpy as np
 import torch
 
 import _scenes as S
+from torchsph.methods import get_method
 import torchsph.viscosity as tviscosity
 from torchsph import rheology, viscoelastic
 
@@ -103,9 +104,9 @@ def columns_scene(m, s=0.01, dt=1e-3, T=0.5):
            "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": [W, H], "open_top": True}],
            "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.3], "alpha": [1.0, 0.0]},
                       {"shape": "box", "min": [0.2, 0.0], "max": [0.4, 0.3], "alpha": [0.0, 1.0]}]}
-    if m in ("ours", "imm"):
+    if get_method(m).num_phases == 2:  # the mixture methods (ours, imm); imm keeps C_d constant
         raw["material"] = {"C_d0": 0.6, "C_f": 0.015, "alpha0": 0.0, "beta0": 0.0, "eta0": 0.5, "eta_max": 0.5,
-                           "relaxation_time": 0.006, "dynamic_drag": m == "ours"}
+                           "relaxation_time": 0.006}
     else:
         raw["viscosity"] = 0.5
     return raw
@@ -210,8 +211,8 @@ def check_rheology(m, device, dtype):
                                            sim_.layout.V0, w.volume if w.num else None,
                                            sim_.setup.solver.wall_bc)
         gam = rheology.shear_rate(L).detach().cpu().numpy()
-        if m in ("ours", "imm"):
-            eta = b.extra["viscosity"]
+        if "viscosity" in sim_.method.fields:  # the method writes its viscosity field
+            eta = sim_.fields[0]
         else:
             eta = captured["mu"]
         eta = torch.as_tensor(eta).expand(N).detach().cpu().numpy()

@@ -193,20 +193,7 @@ class TrajectoryWriter:
         self.scenes = list(scenes)
         self._compression = compression
         self._compression_opts = compression_opts if compression == "gzip" else None
-        self._field_shapes: dict[str, tuple] = {}
-        for name in fields:
-            self._field_shapes[name] = FIELD_SHAPES[name] if name in FIELD_SHAPES else ()
-        if isinstance(optional_fields, Mapping):
-            for name, shape in optional_fields.items():
-                self._field_shapes[name] = tuple(shape)
-        else:
-            for name in optional_fields:
-                if name not in FIELD_SHAPES:
-                    raise ValueError(
-                        f"unknown optional field {name!r}; known: {', '.join(OPTIONAL_FIELDS)} "
-                        "(pass a mapping name -> trailing shape for others)"
-                    )
-                self._field_shapes[name] = FIELD_SHAPES[name]
+        self._field_shapes = _field_shapes(fields, optional_fields)
         self._frames = [0] * len(self.scenes)
         self._final_attrs: list[dict] = [{} for _ in self.scenes]
         self._stopped = [False] * len(self.scenes)
@@ -214,24 +201,16 @@ class TrajectoryWriter:
         self._diag_keys: list[str] | None = None
         self._num_particles: list[int] = []
         self._closed = False
-
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = h5py.File(self.path, "w", libver="latest")
-        f = self._file
-        f.attrs["format"] = FORMAT
-        f.attrs["version"] = VERSION
-        f.attrs["dim"] = self.dim
-        f.attrs["dt"] = dt
-        f.attrs["frame_dt"] = float(frame_dt)
-        f.attrs["method"] = str(method)
-        f.attrs["config"] = str(config_yaml)
-        f.attrs["torchsph_version"] = _torchsph_version()
-        f.attrs["seed"] = int(seed)
-        for key, value in (root_attrs or {}).items():
-            f.attrs[key] = value
+        root = {"format": FORMAT, "version": VERSION, "dim": self.dim, "dt": dt, "frame_dt": float(frame_dt),
+                "method": str(method), "config": str(config_yaml), "torchsph_version": _torchsph_version(),
+                "seed": int(seed), **(root_attrs or {})}
+        for key, value in root.items():
+            self._file.attrs[key] = value
         for info in self.scenes:
             self._create_scene(info)
-        f.flush()
+        self._file.flush()
 
     # ----------------------------------------------------------------------------- set-up
     def _trailing(self, name: str, info: SceneInfo) -> tuple[int, ...]:
@@ -341,7 +320,14 @@ class TrajectoryWriter:
         if self._diag_keys is None:
             self._create_diagnostics(diagnostics)
             self._file.swmr_mode = True  # from here on: no new objects or attributes
-        # Validate everything first so a bad frame writes nothing.
+        rows = self._validated_rows(frames, diagnostics)  # a bad frame writes nothing
+        self._append_data(rows)
+        self._file.flush()
+        self._advance_frame_counters(rows)
+        self._file.flush()
+
+    def _validated_rows(self, frames, diagnostics) -> list:
+        """Per scene: None (stopped) or (field arrays, diagnostic arrays), checked against the shapes."""
         rows = []
         for i, (info, fr, dg) in enumerate(zip(self.scenes, frames, diagnostics)):
             if fr is None:
@@ -377,7 +363,10 @@ class TrajectoryWriter:
                     )
                 diag[k] = arr
             rows.append((data, diag))
-        # Phase 1: all data of the frame, then flush.
+        return rows
+
+    def _append_data(self, rows) -> None:
+        """Phase 1 of a frame: every field and every diagnostic but ``time``."""
         for i, (info, row) in enumerate(zip(self.scenes, rows)):
             if row is None:
                 continue
@@ -395,8 +384,9 @@ class TrajectoryWriter:
                 ds = dgroup[k]
                 ds.resize(t + 1, axis=0)
                 ds[t] = diag.get(k, np.full(ds.shape[1:], np.nan))
-        self._file.flush()
-        # Phase 2: the frame counters (diagnostics/time), then flush again.
+
+    def _advance_frame_counters(self, rows) -> None:
+        """Phase 2 of a frame: ``diagnostics/time``, the authoritative frame count."""
         for i, (info, row) in enumerate(zip(self.scenes, rows)):
             if row is None:
                 continue
@@ -405,7 +395,6 @@ class TrajectoryWriter:
             ds.resize(t + 1, axis=0)
             ds[t] = row[1]["time"]
             self._frames[i] = t + 1
-        self._file.flush()
 
     def set_status(self, scene_index: int, status: str) -> None:
         """Record why a scene stopped, or ``"ok"``; takes effect on disk at once.
@@ -481,6 +470,21 @@ class TrajectoryWriter:
                     except Exception:
                         pass
         self.close()
+
+
+def _field_shapes(fields, optional_fields) -> dict:
+    """Trailing shapes of the required ``fields`` and the ``optional_fields`` (names of
+    :data:`torchsph.schema.FIELDS`, or a mapping name -> shape for others)."""
+    shapes = {name: FIELD_SHAPES.get(name, ()) for name in fields}
+    if isinstance(optional_fields, Mapping):
+        shapes.update({name: tuple(shape) for name, shape in optional_fields.items()})
+        return shapes
+    for name in optional_fields:
+        if name not in FIELD_SHAPES:
+            raise ValueError(f"unknown optional field {name!r}; known: {', '.join(OPTIONAL_FIELDS)} "
+                             "(pass a mapping name -> trailing shape for others)")
+        shapes[name] = FIELD_SHAPES[name]
+    return shapes
 
 
 def _open_retrying(opener, tries: int = 10, wait: float = 0.1):

@@ -244,94 +244,12 @@ def render(
         dim = int(f.attrs["dim"])
         cfg = _parse_config(f)
         axes3 = _view_axes(dim, cfg)
-        names = select_scenes(f, scene)
-        cfg_scenes = cfg.get("scenes") if isinstance(cfg.get("scenes"), list) else None
-        scenes: list[_Scene] = []
-        for i, name in enumerate(names):
-            g = f[name]
-            need = COLORS[color][0]
-            if need not in g:
-                have = sorted(k for k, v in g.items() if isinstance(v, h5py.Dataset))
-                raise ValueError(
-                    f"--color {color} needs dataset {need!r}, which scene {name} lacks; "
-                    f"it has: {', '.join(have)}"
-                )
-            ptype = np.asarray(g["particle_type"][()])
-            t = num_frames(g)
-            time = g["diagnostics"]["time"][:t] if t else np.zeros(0)
-            scfg = cfg_scenes[int(name)] if cfg_scenes and name.isdigit() and int(name) < len(cfg_scenes) else None
-            sources = [g.attrs, f.attrs, scfg, cfg]
-            try:  # the file's own attributes (torchsph.schema); a foreign file without them gets a drawn estimate
-                radius = read_discretisation(f.attrs, g.attrs, scfg, cfg)["particle_radius"]
-            except ValueError:
-                radius = None
-            sc = _Scene(
-                name=name,
-                group=g,
-                num_frames=t,
-                fluid=np.flatnonzero(ptype == 0),
-                static=np.flatnonzero(ptype == 1),
-                moving=np.flatnonzero(ptype == 2),
-                radius=float(radius) if radius is not None else 0.0,
-                status=scene_status(g),
-                time=np.asarray(time),
-            )
-            lo = _lookup(sources, "domain_min", "domain.min")
-            hi = _lookup(sources, "domain_max", "domain.max")
-            if lo is not None and hi is not None and np.size(lo) == dim and np.size(hi) == dim:
-                lo3 = np.asarray(lo, dtype=float).reshape(1, dim)
-                hi3 = np.asarray(hi, dtype=float).reshape(1, dim)
-                sc.lo, sc.hi = _project(lo3, axes3)[0], _project(hi3, axes3)[0]
-            scenes.append(sc)
+        scenes = [_open_scene(f, name, cfg, color, dim, axes3) for name in select_scenes(f, scene)]
         tmax = max(sc.num_frames for sc in scenes)
         if tmax == 0:
             raise ValueError(f"{path}: no finished frames to render")
         frames = _frame_indices(tmax, still, frame, max_frames)
-
-        # Pre-pass: colour limits (fixed over the movie), data bounds, radius estimates.
-        vmin, vmax = np.inf, -np.inf
-        for sc in scenes:
-            if sc.num_frames == 0:
-                if sc.lo is None:
-                    sc.lo, sc.hi = np.zeros(2), np.ones(2)
-                sc.radius = sc.radius or 0.01
-                continue
-            local = sorted({min(k, sc.num_frames - 1) for k in frames})
-            if sc.radius <= 0:
-                x0 = sc.group["position"][local[0]]
-                pick = sc.fluid if len(sc.fluid) >= 2 else np.arange(len(x0))
-                sc.radius = estimate_radius(x0[pick])
-                warnings.warn(f"{path}: scene {sc.name} carries no particle_radius attribute; markers are sized "
-                              f"from the particle spacing ({2 * sc.radius:.4g} m)", stacklevel=2)
-            need_bounds = sc.lo is None
-            blo = np.full(2, np.inf)
-            bhi = np.full(2, -np.inf)
-            for k in local:
-                if color != "alpha" and len(sc.fluid):
-                    c = _colour_values(sc, color, k)
-                    c = c[np.isfinite(c)]
-                    if c.size:
-                        vmin, vmax = min(vmin, float(c.min())), max(vmax, float(c.max()))
-                if need_bounds:
-                    p = _project(np.asarray(sc.group["position"][k], dtype=float), axes3)
-                    p = p[np.isfinite(p).all(1)]
-                    if len(p):
-                        blo, bhi = np.minimum(blo, p.min(0)), np.maximum(bhi, p.max(0))
-            if need_bounds:
-                if not np.isfinite(blo).all():
-                    blo, bhi = np.zeros(2), np.ones(2)
-                pad = 2.0 * sc.radius
-                sc.lo, sc.hi = blo - pad, bhi + pad
-        if color == "alpha":
-            vmin, vmax = 0.0, 1.0
-        elif not np.isfinite(vmin):
-            vmin, vmax = 0.0, 1.0
-        if color == "speed":
-            vmin = 0.0
-        if vmax <= vmin:
-            vmax = vmin + max(abs(vmin) * 1e-3, 1e-9)
-        norm = Normalize(vmin=vmin, vmax=vmax)
-
+        norm = _colour_norm(scenes, frames, color, axes3, path)
         fig = _make_figure(scenes, dim, axes3, color, norm, pixels, dpi)
 
         def draw(k: int) -> None:
@@ -352,6 +270,78 @@ def render(
                     draw(k)
                     writer.grab_frame()
     return out
+
+
+def _open_scene(f: h5py.File, name: str, cfg: dict, color: str, dim: int, axes3) -> _Scene:
+    """One scene group: particle kinds, frames, the particle radius (the file's attributes, torchsph.schema)
+    and the domain (projected to the view plane)."""
+    g = f[name]
+    need = COLORS[color][0]
+    if need not in g:
+        have = sorted(k for k, v in g.items() if isinstance(v, h5py.Dataset))
+        raise ValueError(f"--color {color} needs dataset {need!r}, which scene {name} lacks; it has: "
+                         f"{', '.join(have)}")
+    ptype = np.asarray(g["particle_type"][()])
+    t = num_frames(g)
+    time = g["diagnostics"]["time"][:t] if t else np.zeros(0)
+    cfg_scenes = cfg.get("scenes") if isinstance(cfg.get("scenes"), list) else None
+    scfg = cfg_scenes[int(name)] if cfg_scenes and name.isdigit() and int(name) < len(cfg_scenes) else None
+    try:  # a foreign file without these attributes gets markers sized from the data (_colour_norm)
+        radius = read_discretisation(f.attrs, g.attrs, scfg, cfg)["particle_radius"]
+    except ValueError:
+        radius = 0.0
+    sc = _Scene(name=name, group=g, num_frames=t, fluid=np.flatnonzero(ptype == 0),
+                static=np.flatnonzero(ptype == 1), moving=np.flatnonzero(ptype == 2), radius=float(radius),
+                status=scene_status(g), time=np.asarray(time))
+    sources = [g.attrs, f.attrs, scfg, cfg]
+    lo = _lookup(sources, "domain_min", "domain.min")
+    hi = _lookup(sources, "domain_max", "domain.max")
+    if lo is not None and hi is not None and np.size(lo) == dim and np.size(hi) == dim:
+        sc.lo = _project(np.asarray(lo, dtype=float).reshape(1, dim), axes3)[0]
+        sc.hi = _project(np.asarray(hi, dtype=float).reshape(1, dim), axes3)[0]
+    return sc
+
+
+def _colour_norm(scenes: list, frames: list, color: str, axes3, path) -> Normalize:
+    """Colour limits fixed over the movie; view bounds (and marker sizes of foreign files) from the data."""
+    vmin, vmax = np.inf, -np.inf
+    for sc in scenes:
+        if sc.num_frames == 0:
+            if sc.lo is None:
+                sc.lo, sc.hi = np.zeros(2), np.ones(2)
+            sc.radius = sc.radius or 0.01
+            continue
+        local = sorted({min(k, sc.num_frames - 1) for k in frames})
+        if sc.radius <= 0:
+            x0 = sc.group["position"][local[0]]
+            pick = sc.fluid if len(sc.fluid) >= 2 else np.arange(len(x0))
+            sc.radius = estimate_radius(x0[pick])
+            warnings.warn(f"{path}: scene {sc.name} carries no particle_radius attribute; markers are sized "
+                          f"from the particle spacing ({2 * sc.radius:.4g} m)", stacklevel=3)
+        need_bounds = sc.lo is None
+        blo, bhi = np.full(2, np.inf), np.full(2, -np.inf)
+        for k in local:
+            if color != "alpha" and len(sc.fluid):
+                c = _colour_values(sc, color, k)
+                c = c[np.isfinite(c)]
+                if c.size:
+                    vmin, vmax = min(vmin, float(c.min())), max(vmax, float(c.max()))
+            if need_bounds:
+                p = _project(np.asarray(sc.group["position"][k], dtype=float), axes3)
+                p = p[np.isfinite(p).all(1)]
+                if len(p):
+                    blo, bhi = np.minimum(blo, p.min(0)), np.maximum(bhi, p.max(0))
+        if need_bounds:
+            if not np.isfinite(blo).all():
+                blo, bhi = np.zeros(2), np.ones(2)
+            sc.lo, sc.hi = blo - 2.0 * sc.radius, bhi + 2.0 * sc.radius
+    if color == "alpha" or not np.isfinite(vmin):
+        vmin, vmax = 0.0, 1.0
+    if color == "speed":
+        vmin = 0.0
+    if vmax <= vmin:
+        vmax = vmin + max(abs(vmin) * 1e-3, 1e-9)
+    return Normalize(vmin=vmin, vmax=vmax)
 
 
 def _save_gif(fig: Figure, out: Path, frames: Sequence[int], draw, fps: int, cmap) -> None:

@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .frames import FrameDiagnostics, frame_arrays, particle_types
 from .methods import NO_TIMER, Setup, get_method
 from .neighbors import default_backend, radius_pairs
 from .pairs import PairBuilder, StepPairs
 from .scene import Batch, build_batch
-from .sph import scatter_sum
 from .state import State
 
 __all__ = ["Simulator", "StepPairs", "simulate", "run", "RunResult", "PhaseTimers", "TrajectoryOutput"]
@@ -75,7 +75,7 @@ class Simulator:
         self.steps = 0
         self.fields = None  # (viscosity, drag) of the last step, for methods that write them
         self._static_dt = self.method.dt_limits(self.setup)
-        self.reset_frame_stats()
+        self.diagnostics = FrameDiagnostics(S, self.device)
         for msg in self.method.config_warnings(self.setup, self.state.fluid.alpha, self.state.fluid.scene):
             warnings.warn(msg, stacklevel=2)
 
@@ -141,7 +141,7 @@ class Simulator:
         self.steps += 1
         if info.viscosity is not None:
             self.fields = (info.viscosity, info.drag)
-        self._accumulate(info)
+        self.diagnostics.add(info)
         return info
 
     def _check(self, old: State, new: State) -> State:
@@ -169,118 +169,19 @@ class Simulator:
                           C=torch.where(dead.view(-1, 1, 1), o.C, f.C))
         return new.replace(fluid=fluid)
 
-    # ---------------------------------------------------------------- diagnostics
-    def reset_frame_stats(self):
-        S = self.num_scenes
-        z = lambda: torch.zeros(S, dtype=torch.float64, device=self.device)  # noqa: E731
-        self._acc = {"steps": 0, "pressure_iterations": z(), "divergence_iterations": z(),
-                     "mean_volume_error": z(), "max_volume_error": torch.full((S,), -1.0, dtype=torch.float64,
-                                                                               device=self.device),
-                     "pressure_capped": z(), "alpha_guard_max": z(), "limited_fraction": z(),
-                     "conformation_clamps": z(), "viscosity_iterations": z()}
-
-    def _accumulate(self, info):
-        a = self._acc
-        a["steps"] += 1
-        a["pressure_iterations"] += info.inc.iterations.double()
-        if info.div is not None:
-            a["divergence_iterations"] += info.div.iterations.double()
-        a["mean_volume_error"] += info.mean_volume_error.double()
-        a["max_volume_error"] = torch.maximum(a["max_volume_error"], info.max_volume_error.double())
-        a["pressure_capped"] += info.inc.capped.double()
-        a["conformation_clamps"] += info.clamps.double()
-        if info.viscosity_iterations is not None:
-            a["viscosity_iterations"] += info.viscosity_iterations.double()
-        tr = info.transport
-        if tr is not None:  # transport figures are batch-wide scalars (one tensor op, no sync)
-            a["alpha_guard_max"] = torch.maximum(a["alpha_guard_max"], tr.max_guard_correction.double())
-            a["limited_fraction"] += tr.frac_limited.double()
-
+    # ---------------------------------------------------------------- frames
     def frame_diagnostics(self) -> list[dict]:
-        """Per-scene diagnostics of the frame just finished (one host transfer)."""
-        f = self.state.fluid
-        S = self.num_scenes
-        sc = f.scene
-        V0 = self.layout.V0
-        m = torch.einsum("nk,nk->n", f.alpha, self.params.rho0[sc]) * V0
-        v = f.v
-        ek = scatter_sum(0.5 * m * (v * v).sum(1), sc, S)
-        vmax = torch.zeros(S, dtype=v.dtype, device=self.device).scatter_reduce(
-            0, sc, torch.linalg.vector_norm(v, dim=1), reduce="amax")
-        pv = scatter_sum(V0 * f.alpha, sc, S)
-        n = max(self._acc["steps"], 1)
-        stats = {
-            "time": torch.full((S,), self.state.t, dtype=torch.float64),
-            "mean_volume_error": self._acc["mean_volume_error"] / n,
-            "max_volume_error": self._acc["max_volume_error"],
-            "pressure_iterations": self._acc["pressure_iterations"] / n,
-            "divergence_iterations": self._acc["divergence_iterations"] / n,
-            "pressure_capped_steps": self._acc["pressure_capped"],
-            "alpha_guard_max": self._acc["alpha_guard_max"],
-            "limited_fraction": self._acc["limited_fraction"] / n,
-            "conformation_clamps": self._acc["conformation_clamps"],
-            "viscosity_iterations": self._acc["viscosity_iterations"] / n,
-            "kinetic_energy": ek, "max_speed": vmax,
-        }
-        host = {k: t.detach().double().cpu().numpy() for k, t in stats.items()}
-        pv = pv.detach().double().cpu().numpy()
-        out = []
-        for s in range(S):
-            d = {k: float(v[s]) for k, v in host.items()}
-            d["phase_volume"] = pv[s]
-            out.append(d)
-        self.reset_frame_stats()
-        return out
+        """Per-scene diagnostics of the frame just finished (:mod:`torchsph.frames`); starts the next frame."""
+        return self.diagnostics.collect(self)
 
     def frame_arrays(self) -> list[dict]:
         """Per-scene numpy arrays of the current state, fluid particles first then boundary."""
-        st, lay = self.state, self.layout
-        f, bd = st.fluid, st.boundary
-        x = f.x.detach().cpu().float().numpy()
-        v = f.v.detach().cpu().float().numpy()
-        al = f.alpha.detach().cpu().float().numpy()
-        xb = bd.x.detach().cpu().float().numpy()
-        vb = bd.v.detach().cpu().float().numpy()
-        out = []
-        fo = bo = 0
-        K, D = lay.num_phases, lay.dim
-        fields = self.method.fields
-        extra = {}
-        if "conformation" in fields:
-            extra["conformation"] = f.C.detach().cpu().float().numpy()
-        if "viscosity" in fields or "drag" in fields:
-            if self.fields is None:
-                self.fields = self.method.initial_fields(self.setup, st, self.pairs(st))
-            extra["viscosity"] = self.fields[0].detach().cpu().float().numpy()
-            extra["drag"] = self.fields[1].detach().cpu().float().numpy()
-        for s in range(self.num_scenes):
-            nf, nb = lay.fluid_counts[s], lay.boundary_counts[s]
-            d = {
-                "position": np.concatenate([x[fo:fo + nf], xb[bo:bo + nb]]),
-                "velocity": np.concatenate([v[fo:fo + nf], vb[bo:bo + nb]]),
-                "alpha": np.concatenate([al[fo:fo + nf], np.zeros((nb, K), np.float32)]),
-            }
-            if "conformation" in extra:
-                d["conformation"] = np.concatenate([extra["conformation"][fo:fo + nf],
-                                                    np.broadcast_to(np.eye(D, dtype=np.float32), (nb, D, D))])
-            for k in ("viscosity", "drag"):
-                if k in extra:
-                    d[k] = np.concatenate([extra[k][fo:fo + nf], np.zeros(nb, np.float32)])
-            out.append(d)
-            fo += nf
-            bo += nb
-        return out
+        if self.fields is None and any(k in self.method.fields for k in ("viscosity", "drag")):
+            self.fields = self.method.initial_fields(self.setup, self.state, self.pairs(self.state))
+        return frame_arrays(self.state, self.layout, self.method.fields, self.fields)
 
     def particle_types(self) -> list[np.ndarray]:
-        lay = self.layout
-        pt = self.walls.ptype.cpu().numpy()
-        out = []
-        bo = 0
-        for s in range(self.num_scenes):
-            nf, nb = lay.fluid_counts[s], lay.boundary_counts[s]
-            out.append(np.concatenate([np.zeros(nf, np.int8), pt[bo:bo + nb].astype(np.int8)]))
-            bo += nb
-        return out
+        return particle_types(self.layout, self.walls)
 
     def status(self) -> list[str]:
         codes = self.fail_code.cpu().tolist()

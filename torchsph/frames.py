@@ -1,0 +1,133 @@
+"""What a frame of a run holds: per-scene particle arrays and per-scene diagnostics (:mod:`torchsph.schema`).
+
+:class:`FrameDiagnostics` accumulates the steps of a frame on the device (no host sync per step) and
+:meth:`~FrameDiagnostics.collect` turns them into one dict per scene with one host transfer;
+:func:`frame_arrays` cuts the batch's state into per-scene arrays (fluid first, then walls).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .sph import scatter_sum
+
+__all__ = ["FrameDiagnostics", "frame_arrays", "particle_types"]
+
+
+class FrameDiagnostics:
+    """Per-scene figures of the steps since the last frame (names: :data:`torchsph.schema.DIAGNOSTICS`)."""
+
+    def __init__(self, num_scenes: int, device):
+        self.S, self.device = num_scenes, device
+        self.reset()
+
+    def reset(self) -> None:
+        S, dev = self.S, self.device
+
+        def z():
+            return torch.zeros(S, dtype=torch.float64, device=dev)
+        self.steps = 0
+        self.pressure_iterations, self.divergence_iterations, self.mean_volume_error = z(), z(), z()
+        self.max_volume_error = torch.full((S,), -1.0, dtype=torch.float64, device=dev)
+        self.pressure_capped, self.alpha_guard_max, self.limited_fraction = z(), z(), z()
+        self.conformation_clamps, self.viscosity_iterations = z(), z()
+
+    def add(self, info) -> None:
+        """One step's :class:`~torchsph.methods.StepInfo`."""
+        self.steps += 1
+        self.pressure_iterations += info.inc.iterations.double()
+        if info.div is not None:
+            self.divergence_iterations += info.div.iterations.double()
+        self.mean_volume_error += info.mean_volume_error.double()
+        self.max_volume_error = torch.maximum(self.max_volume_error, info.max_volume_error.double())
+        self.pressure_capped += info.inc.capped.double()
+        self.conformation_clamps += info.clamps.double()
+        if info.viscosity_iterations is not None:
+            self.viscosity_iterations += info.viscosity_iterations.double()
+        tr = info.transport
+        if tr is not None:  # transport figures are batch-wide scalars (one tensor op, no sync)
+            self.alpha_guard_max = torch.maximum(self.alpha_guard_max, tr.max_guard_correction.double())
+            self.limited_fraction += tr.frac_limited.double()
+
+    def collect(self, sim) -> list[dict]:
+        """One dict per scene for the frame just finished (one host transfer), then :meth:`reset`."""
+        f = sim.state.fluid
+        S, sc, V0 = self.S, f.scene, sim.layout.V0
+        m = torch.einsum("nk,nk->n", f.alpha, sim.params.rho0[sc]) * V0
+        v = f.v
+        n = max(self.steps, 1)
+        stats = {
+            "time": torch.full((S,), sim.state.t, dtype=torch.float64),
+            "mean_volume_error": self.mean_volume_error / n,
+            "max_volume_error": self.max_volume_error,
+            "pressure_iterations": self.pressure_iterations / n,
+            "divergence_iterations": self.divergence_iterations / n,
+            "pressure_capped_steps": self.pressure_capped,
+            "alpha_guard_max": self.alpha_guard_max,
+            "limited_fraction": self.limited_fraction / n,
+            "conformation_clamps": self.conformation_clamps,
+            "viscosity_iterations": self.viscosity_iterations / n,
+            "kinetic_energy": scatter_sum(0.5 * m * (v * v).sum(1), sc, S),
+            "max_speed": torch.zeros(S, dtype=v.dtype, device=v.device).scatter_reduce(
+                0, sc, torch.linalg.vector_norm(v, dim=1), reduce="amax"),
+        }
+        host = {k: t.detach().double().cpu().numpy() for k, t in stats.items()}
+        pv = scatter_sum(V0 * f.alpha, sc, S).detach().double().cpu().numpy()
+        out = []
+        for s in range(S):
+            d = {k: float(val[s]) for k, val in host.items()}
+            d["phase_volume"] = pv[s]
+            out.append(d)
+        self.reset()
+        return out
+
+
+def frame_arrays(state, layout, fields: tuple, values) -> list[dict]:
+    """Per-scene numpy arrays of ``state``: position, velocity (v̄), alpha, and the method's optional
+    ``fields`` (conformation from the state; viscosity and drag from ``values = (viscosity, drag)``).
+    Fluid particles first, then the scene's walls (α 0, C = I, viscosity and drag 0)."""
+    f, bd = state.fluid, state.boundary
+    x = f.x.detach().cpu().float().numpy()
+    v = f.v.detach().cpu().float().numpy()
+    al = f.alpha.detach().cpu().float().numpy()
+    xb = bd.x.detach().cpu().float().numpy()
+    vb = bd.v.detach().cpu().float().numpy()
+    K, D = layout.num_phases, layout.dim
+    extra = {}
+    if "conformation" in fields:
+        extra["conformation"] = f.C.detach().cpu().float().numpy()
+    if values is not None:
+        for k, val in zip(("viscosity", "drag"), values):
+            if k in fields:
+                extra[k] = val.detach().cpu().float().numpy()
+    out = []
+    fo = bo = 0
+    for s in range(layout.num_scenes):
+        nf, nb = layout.fluid_counts[s], layout.boundary_counts[s]
+        d = {
+            "position": np.concatenate([x[fo:fo + nf], xb[bo:bo + nb]]),
+            "velocity": np.concatenate([v[fo:fo + nf], vb[bo:bo + nb]]),
+            "alpha": np.concatenate([al[fo:fo + nf], np.zeros((nb, K), np.float32)]),
+        }
+        if "conformation" in extra:
+            d["conformation"] = np.concatenate([extra["conformation"][fo:fo + nf],
+                                                np.broadcast_to(np.eye(D, dtype=np.float32), (nb, D, D))])
+        for k in ("viscosity", "drag"):
+            if k in extra:
+                d[k] = np.concatenate([extra[k][fo:fo + nf], np.zeros(nb, np.float32)])
+        out.append(d)
+        fo += nf
+        bo += nb
+    return out
+
+
+def particle_types(layout, walls) -> list[np.ndarray]:
+    """Per-scene (N,) particle types: 0 fluid, then the walls' 1 (static) or 2 (moving)."""
+    pt = walls.ptype.cpu().numpy()
+    out = []
+    bo = 0
+    for s in range(layout.num_scenes):
+        nf, nb = layout.fluid_counts[s], layout.boundary_counts[s]
+        out.append(np.concatenate([np.zeros(nf, np.int8), pt[bo:bo + nb].astype(np.int8)]))
+        bo += nb
+    return out
