@@ -1,0 +1,124 @@
+"""Scene builders and small drivers shared by the spec tests of ``tests/torchsph`` (issue 15).
+
+Everything that touches the :class:`~torchsph.simulate.Simulator`'s attributes (``sim.batch.fluid``
+and friends) lives here, so that a rename in the driver is ported in one place.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import warnings
+
+import numpy as np
+import torch
+
+from torchsph.config import load_config
+from torchsph.simulate import Simulator
+
+DT = torch.float64
+
+
+# ------------------------------------------------------------------ driver access
+def make_sim(raw: dict, dtype=DT, quiet: bool = True) -> Simulator:
+    """A Simulator of one raw scene (config warnings silenced unless ``quiet`` is false)."""
+    with warnings.catch_warnings():
+        if quiet:
+            warnings.simplefilter("ignore")
+        return Simulator(load_config(raw), dtype=dtype)
+
+
+def fluid(sim):
+    """The fluid state (x, v_phase, alpha, C, v, pressure)."""
+    return sim.batch.fluid
+
+
+def boundary(sim):
+    return sim.batch.boundary
+
+
+def masses(sim) -> torch.Tensor:
+    """m_i = V0 Σ_k α_k ρ_k (PHYSICS §2)."""
+    f = fluid(sim)
+    return sim.batch.V0 * (f.alpha * sim.batch.params["rho0"][f.scene]).sum(1)
+
+
+def set_velocity(sim, v: torch.Tensor) -> None:
+    """Every phase velocity := v (no drift)."""
+    f = fluid(sim)
+    f.v_phase = v.to(f.v_phase.dtype).unsqueeze(1).expand_as(f.v_phase).clone()
+
+
+# ------------------------------------------------------------------ scenes
+def periodic_box(method: str, nx: int, ny: int, s: float, rho=1.0, **over) -> dict:
+    """Fully periodic 2D box of nx × ny lattice particles, no gravity, no walls."""
+    W, H = nx * s, ny * s
+    raw = {"dim": 2, "method": method, "particle_radius": s / 2, "dt": 1e-3, "t_end": 1.0, "frame_dt": 1.0,
+           "gravity": [0.0, 0.0], "periodic": [True, True], "domain": {"min": [0.0, 0.0], "max": [W, H]},
+           "phases": [{"name": "water", "density": rho, "viscosity": 0.0}],
+           "solver": {"max_volume_error": 1e-4, "max_divergence_error": 1e-3},
+           "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [W, H]}]}
+    raw.update(copy.deepcopy(over))
+    return raw
+
+
+def polymer_material(eta_p: float, lam: float, **extra) -> dict:
+    """`ours` material for a pure polymer (α = (0, 1)) with polymer viscosity η_p and relaxation time λ.
+
+    α0 = 0 ⇒ η_s = η0 (eq. 30, "we simply set η_s = η0") and β = 0 (eq. 27); with c = α_2 = 1 and
+    stress_time_scale = lambda the stress is σ = η_p (C − I)/λ: Oldroyd-B with G = η_p/λ.
+    Constant C_d = 1 and C_f = 0 (no drift, no diffusion).
+    """
+    m = {"alpha0": 0.0, "eta0": eta_p, "eta_max": eta_p, "relaxation_time": lam, "beta0": 0.0,
+         "C_d0": 1.0, "C_f": 0.0, "dynamic_drag": False}
+    m.update(extra)
+    return m
+
+
+def polymer_phases(eta_f: float, rho: float = 1.0) -> list:
+    """Water (solvent viscosity η_f, PHYSICS §3.3b) and polymer phases of equal density."""
+    return [{"name": "water", "density": rho, "viscosity": eta_f},
+            {"name": "polymer", "density": rho, "viscosity": 0.0}]
+
+
+# ------------------------------------------------------------------ I4: shear wave
+SHEAR_K = 2 * math.pi  # k of I4 (L_y = 1)
+SHEAR_A0 = 0.01
+
+
+def shear_wave_scene(method: str, op: str = "morris", **over) -> dict:
+    """PHYSICS I4: periodic 2D, Nx = 8, Ny = 20, L_y = 1, ρ = 1."""
+    raw = periodic_box(method, 8, 20, 0.05, rho=1.0, **over)
+    raw["solver"]["visc_operator"] = op
+    return raw
+
+
+def oldroyd_shear_wave_scene(eta_p: float, lam: float, eta_f: float, **material) -> dict:
+    raw = shear_wave_scene("ours", phases=polymer_phases(eta_f), material=polymer_material(eta_p, lam, **material))
+    raw["fluids"][0]["alpha"] = [0.0, 1.0]
+    return raw
+
+
+def shear_wave_amplitudes(raw: dict, dt: float, steps: int, A0: float = SHEAR_A0):
+    """Run the wave u_x = A0 sin(k y) and return (t, A(t), max |v_y|, status).
+
+    A is the projection of v̄_x on sin(k y) at the current positions.
+    """
+    sim = make_sim(raw)
+    f = fluid(sim)
+    set_velocity(sim, torch.stack([A0 * torch.sin(SHEAR_K * f.x[:, 1]), torch.zeros_like(f.x[:, 1])], 1))
+    amps = []
+    for _ in range(steps):
+        sim.step(dt)
+        b = torch.sin(SHEAR_K * f.x[:, 1])
+        amps.append(float((f.v[:, 0] * b).sum() / (b * b).sum()))
+    t = dt * np.arange(1, steps + 1)
+    return t, np.array(amps), float(f.v[:, 1].abs().max()), sim.status()[0]
+
+
+def maxwell_mode(t, A0, nu_f, G, lam, rho=1.0, k=SHEAR_K):
+    """First component of exp(M t)(A0, 0), M = [[−ν_f k², −Gk/ρ], [k, −1/λ]] (PHYSICS I4)."""
+    M = np.array([[-nu_f * k * k, -G * k / rho], [k, -1.0 / lam]])
+    w, V = np.linalg.eig(M)
+    c = np.linalg.solve(V, np.array([A0, 0.0], dtype=complex))
+    out = (V[0][None, :] * c[None, :] * np.exp(np.outer(np.asarray(t), w))).sum(1)
+    return out.real
