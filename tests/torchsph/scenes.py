@@ -122,3 +122,32 @@ def maxwell_mode(t, A0, nu_f, G, lam, rho=1.0, k=SHEAR_K):
     c = np.linalg.solve(V, np.array([A0, 0.0], dtype=complex))
     out = (V[0][None, :] * c[None, :] * np.exp(np.outer(np.asarray(t), w))).sum(1)
     return out.real
+
+
+# ------------------------------------------------------------------ random mixture states
+TWO_PHASES = [{"name": "water", "density": 1000.0, "viscosity": 0.01},
+              {"name": "polymer", "density": 2000.0, "viscosity": 0.01}]
+
+
+def mixture_box(method="ours", n=12, s=0.05, **material) -> dict:
+    """PHYSICS U22/U25's periodic 2D box of n × n particles, two phases ρ = (1000, 2000), no gravity."""
+    mat = {"C_d0": 0.5, "C_f": 0.01, "alpha0": 0.4, "beta0": 0.5, "eta0": 1.0, "eta_max": 2.0,
+           "relaxation_time": 0.05, "cross_l": 1.0, "cross_N": 2.0}
+    mat.update(material)
+    return periodic_box(method, n, n, s, phases=copy.deepcopy(TWO_PHASES), material=mat,
+                        fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [n * s, n * s], "alpha": [0.5, 0.5]}])
+
+
+def randomise(sim, seed=0, vel=1e-2, jitter=0.1, drift=True):
+    """Random α2 ∈ [0.2, 0.8], phase velocities (with drift unless ``drift`` is false), jitter, SPD C near I."""
+    g = torch.Generator().manual_seed(seed)
+    f = fluid(sim)
+    N, D = f.x.shape
+    dt = f.x.dtype
+    a2 = 0.2 + 0.6 * torch.rand(N, generator=g, dtype=dt)
+    f.alpha = torch.stack([1 - a2, a2], 1)
+    v = vel * torch.randn(f.v_phase.shape, generator=g, dtype=dt)
+    f.v_phase = v if drift else v[:, :1].expand_as(v).clone()
+    f.x = f.x + jitter * sim.batch.s * (2 * torch.rand(f.x.shape, generator=g, dtype=dt) - 1)
+    A = 0.05 * torch.randn(N, D, D, generator=g, dtype=dt)
+    f.C = torch.eye(D, dtype=dt) + 0.5 * (A + A.transpose(1, 2))
