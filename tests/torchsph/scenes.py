@@ -15,6 +15,8 @@ import torch
 from torchsph.config import load_config
 from torchsph.simulate import Simulator
 
+from ..flows import channel_scene, poiseuille_series
+
 DT = torch.float64
 
 
@@ -151,3 +153,47 @@ def randomise(sim, seed=0, vel=1e-2, jitter=0.1, drift=True):
     f.x = f.x + jitter * sim.batch.s * (2 * torch.rand(f.x.shape, generator=g, dtype=dt) - 1)
     A = 0.05 * torch.randn(N, D, D, generator=g, dtype=dt)
     f.C = torch.eye(D, dtype=dt) + 0.5 * (A + A.transpose(1, 2))
+
+
+# ------------------------------------------------------------------ I5: channel flows
+CH_S = 0.05  # spacing of tests/flows.py's channel (20 rows across L = 1)
+CH_LE = 1.0 + CH_S  # effective width: no-slip at the first wall row (PHYSICS I5)
+
+
+def oldroyd_channel(eta_p: float, eta_f: float, lam: float, stress_form: str = "symmetric", dt: float = 5e-4,
+                    t_end: float = 1.2) -> dict:
+    """PHYSICS I5 Oldroyd-B Poiseuille (tests/flows.py channel: F = 8, ρ = 1, Morris) as a pure polymer."""
+    raw = channel_scene("ours", dt=dt, t_end=t_end, phases=polymer_phases(eta_f),
+                        material=polymer_material(eta_p, lam, stress_form=stress_form))
+    raw["fluids"][0]["alpha"] = [0.0, 1.0]
+    return raw
+
+
+def run_channel(raw: dict, dt: float, sample_times, quiet: bool = True):
+    """Step a channel with moving particles; returns the simulator and {t: (y, u, v_y, C)} at the samples."""
+    sim = make_sim(raw, quiet=quiet)
+    f = fluid(sim)
+    marks = {int(round(t / dt)): t for t in sample_times}
+    out = {}
+    for k in range(1, max(marks) + 1):
+        sim.step(dt)
+        if k in marks:
+            out[marks[k]] = (f.x[:, 1].numpy().copy(), f.v[:, 0].numpy().copy(), f.v[:, 1].numpy().copy(),
+                             f.C.numpy().copy())
+    return sim, out
+
+
+def channel_errors(y, u, vy, C, t, lam, force=8.0, nu=1.0):
+    """I5 figures: profile rel-L2 against the Morris series (L_e, y_e), |v_y|/peak, and away from the wall rows
+    the max-norm errors of C_xy vs λ du/dy and C_xx − 1 vs 2(λ du/dy)², relative to their peaks."""
+    ye = y + CH_S / 2
+    ua = poiseuille_series(ye, t, force, nu, CH_LE)
+    prof = float(np.linalg.norm(u - ua) / np.linalg.norm(ua))
+    vy_rel = float(np.abs(vy).max() / ua.max())
+    dudy = force / nu * (CH_LE / 2 - ye)
+    inner = (y > 1.5 * CH_S) & (y < 1.0 - 1.5 * CH_S)
+    cxy_ref = lam * dudy[inner]
+    cxx_ref = 2 * (lam * dudy[inner]) ** 2
+    cxy = float(np.abs(C[inner, 0, 1] - cxy_ref).max() / np.abs(cxy_ref).max())
+    cxx = float(np.abs(C[inner, 0, 0] - 1 - cxx_ref).max() / np.abs(cxx_ref).max())
+    return {"profile": prof, "vy": vy_rel, "cxy": cxy, "cxx": cxx}
