@@ -19,7 +19,7 @@ TOL = {torch.float64: 1e-12, torch.float32: 1e-5}
 def _tiny(method):
     s = 0.04
     return {"dim": 2, "method": method, "particle_radius": s / 2, "dt": 1e-3, "t_end": 0.1, "frame_dt": 0.01,
-            "domain": {"min": [-0.1, -0.1], "max": [0.5, 0.5]},
+            "domain": {"min": [-0.12, -0.12], "max": [0.52, 0.52]},  # a multiple of s: lattice-aligned
             "phases": [{"name": "water", "density": 1000.0, "viscosity": 0.01},
                        {"name": "polymer", "density": 1500.0, "viscosity": 0.5}],
             "material": {"C_d0": 0.5, "C_f": 0.01, "alpha0": 0.3, "beta0": 0.2, "eta0": 1.0, "eta_max": 2.0},
