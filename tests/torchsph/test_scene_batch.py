@@ -168,3 +168,28 @@ def test_periodic_scenes_must_share_the_domain():
     b = _scene(name="b", **dict(per, domain={"min": [0.0, -0.2], "max": [0.6, 0.8]}))
     with pytest.raises(ConfigError, match="share one domain"):
         _batch(a, b)
+
+
+
+def _wall_gap(dmin, s=0.04):
+    raw = _scene(particle_radius=s / 2, domain={"min": [dmin, dmin], "max": [0.8, 0.8]},
+                 fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [0.24, 0.24]}])
+    bt = _batch(raw)
+    return float(torch.cdist(bt.fluid.x, bt.boundary.x).min(dim=1).values.min()), s
+
+
+def test_fluid_block_lines_up_with_box_walls_aligned_origin():
+    gap, s = _wall_gap(-0.2)  # box.min − domain.min = 5 s
+    assert abs(gap - s) <= 1e-9 * s
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug: fluid bodies are sampled on a lattice anchored at domain.min (scene._sample_fluid passes the domain "
+    "origin) but box walls on one anchored at the box's own min (geometry.container_walls(lo, …) → "
+    "_grid(…, origin=lo)); when box.min − domain.min is not a multiple of s the first wall row is not one "
+    "spacing from the first fluid row, contrary to geometry.py's docstring. Measured for domain.min = −0.1, "
+    "s = 0.04: the fluid lattice is offset by (s/2, s/2) from the wall lattice, the first fluid row/column sits "
+    "1.5 s from the first wall row/column (nearest wall particle 1.58 s); no error or warning."))
+def test_fluid_block_lines_up_with_box_walls_any_origin():
+    gap, s = _wall_gap(-0.1)  # box.min − domain.min = 2.5 s
+    assert abs(gap - s) <= 1e-9 * s, gap / s
