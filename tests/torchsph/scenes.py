@@ -197,3 +197,31 @@ def channel_errors(y, u, vy, C, t, lam, force=8.0, nu=1.0):
     cxy = float(np.abs(C[inner, 0, 1] - cxy_ref).max() / np.abs(cxy_ref).max())
     cxx = float(np.abs(C[inner, 0, 0] - 1 - cxx_ref).max() / np.abs(cxx_ref).max())
     return {"profile": prof, "vy": vy_rel, "cxy": cxy, "cxx": cxx}
+
+
+# ------------------------------------------------------------------ sub-step switches
+def freeze_transport(monkeypatch) -> None:
+    """Steps 1–5 only: Step 6's phase transfer returns α unchanged (PHYSICS U22, I3), and the particles move
+    with the Step-5 v̄ as they would with transport."""
+    from torchsph import methods
+
+    def no_transport(sim, g, dt):
+        f = sim.batch.fluid
+        z = torch.zeros((), dtype=f.x.dtype)
+        return torch.einsum("nk,nkd->nd", f.alpha, f.v_phase), {
+            "max_guard_correction": z, "frac_limited": z, "theta_min": torch.ones((), dtype=f.x.dtype)}
+    monkeypatch.setattr(methods, "_transport", no_transport)
+
+
+def momentum(sim) -> torch.Tensor:
+    """Mass-weighted momentum P = Σ_i V0 Σ_k α_k ρ_k v_k (PHYSICS §2)."""
+    f = fluid(sim)
+    rho = sim.batch.params["rho0"][f.scene]
+    return (sim.batch.V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum((0, 1))
+
+
+def momentum_scale(sim) -> float:
+    """Σ_i m_i |v_i| over phases: Σ_i V0 Σ_k α_k ρ_k |v_k|."""
+    f = fluid(sim)
+    rho = sim.batch.params["rho0"][f.scene]
+    return float((sim.batch.V0 * f.alpha * rho * f.v_phase.norm(dim=-1)).sum())
