@@ -9,7 +9,6 @@ moving particles (I5 as written), the difference form against all I5 tolerances,
 The profile is compared with the Newtonian series (ν = (η_p + η_f)/ρ = 1) only at t ≥ 0.6 s: the
 Oldroyd-B start-up overshoots (elastic), so early times are not the Newtonian transient.
 """
-import numpy as np
 import pytest
 
 from .scenes import channel_errors, oldroyd_channel, run_channel

@@ -13,7 +13,7 @@ from torchsph import rheology as rh
 from torchsph import viscoelastic as ve
 from torchsph.pressure import solve_divergence, solve_incompressibility
 
-from ..helpers import resolved, tank_scene
+from ..helpers import tank_scene
 from .scenes import (DT, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
                      oldroyd_shear_wave_scene, randomise, set_velocity)
 

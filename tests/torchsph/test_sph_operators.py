@@ -155,7 +155,8 @@ def test_pair_sums_conserve_momentum(dim):
 
         vx = rowdot(v[p.i] - v[p.j], p.x_ij)
         mon_edge = (2 * (dim + 2) * V0 * V0 * vx / (p.r ** 2 + 0.01 * p.h ** 2)).unsqueeze(1) * p.gradW
-        mor_edge = (2 * V0 * V0 * rowdot(p.x_ij, p.gradW) / (p.r ** 2 + 0.01 * p.h ** 2)).unsqueeze(1) * (v[p.i] - v[p.j])
+        mor_w = 2 * V0 * V0 * rowdot(p.x_ij, p.gradW) / (p.r ** 2 + 0.01 * p.h ** 2)
+        mor_edge = mor_w.unsqueeze(1) * (v[p.i] - v[p.j])
         # the edge forms are the operators' own terms
         torch.testing.assert_close(scatter_sum(mon_edge, p.i, N), V0 * laplacian_monaghan(p, v, v, V0, dim),
                                    rtol=1e-12, atol=1e-12)
@@ -192,7 +193,8 @@ def test_make_pairs_geometry_cutoff_and_wrap():
     torch.testing.assert_close(p.x_ij, wrap(x[p.i] - x[p.j]), rtol=0, atol=0)
     torch.testing.assert_close(p.W, cubic_spline(p.r, 2 * s, dim), rtol=1e-14, atol=0)
     torch.testing.assert_close(p.gradW, cubic_spline_grad(p.x_ij, p.r, 2 * s, dim), rtol=1e-13, atol=1e-13)
-    # pairs at r = 2s that round-off lets in (0.1·k is inexact: r = 0.19999999999999996 < h) carry W, ∇W ≈ 0 (round-off³, round-off²)
+    # pairs at r = 2s that round-off lets in (0.1·k is inexact: r = 0.19999999999999996 < h) carry
+    # W, ∇W ≈ 0 (of order round-off³, round-off²)
     edge = p.r > 2 * s * (1 - 1e-12)
     assert int(edge.sum()) > 0
     assert float(p.W[edge].abs().max()) <= 1e-20 * float(p.W.max())

@@ -4,8 +4,9 @@ A small jittered 2D fluid set (6 × 5 particles, ±0.2 s) above a 2-layer wall t
 random per-particle μ and ρ. The backward-Euler system of the module docstring,
 
     m_i v_i − dt Σ_j k_ij B_ij (v_i − v_j) − dt Σ_b k_ib B_ib (v_i − v_b) = m_i v*_i,
-    Monaghan: k_ij = 2(d+2) V0² μ_ij/(r² + 0.01h²), B_ij = ∇W_ij x_ijᵀ;   Morris: k_ij = 2 V0² μ_ij/(r² + 0.01h²),
-    B_ij = (x_ij·∇W_ij) I;   μ_ij = (μ_i + μ_j)/2, walls k_ib = c V0 V_b μ_i/(r² + 0.01h²),
+    Monaghan: k_ij = 2(d+2) V0² μ_ij/(r² + 0.01h²), B_ij = ∇W_ij x_ijᵀ;
+    Morris: k_ij = 2 V0² μ_ij/(r² + 0.01h²), B_ij = (x_ij·∇W_ij) I;
+    μ_ij = (μ_i + μ_j)/2, walls k_ib = c V0 V_b μ_i/(r² + 0.01h²),
 
 is assembled here as a dense (N·D × N·D) matrix from that formula (independently of the module's
 matrix-free code), solved with torch.linalg.solve, and compared with the CG result at a tight CG
@@ -104,4 +105,5 @@ def test_weiler2018_cg_equals_dense_solve(operator):
     a = explicit_viscosity_accel(sc["ff"], sc["fb"], v, sc["vb"], sc["V0"], sc["Vb"], sc["mu"], sc["rho"], sc["D"],
                                  operator=operator)
     Kv = (K @ v.reshape(-1)).reshape(sc["N"], sc["D"]) - wall_rhs
-    torch.testing.assert_close(Kv, (sc["rho"] * sc["V0"]).unsqueeze(1) * a, rtol=1e-12, atol=1e-12 * float(Kv.abs().max()))
+    torch.testing.assert_close(Kv, (sc["rho"] * sc["V0"]).unsqueeze(1) * a, rtol=1e-12,
+                               atol=1e-12 * float(Kv.abs().max()))
