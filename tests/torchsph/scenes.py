@@ -1,6 +1,6 @@
 """Scene builders and small drivers shared by the spec tests of ``tests/torchsph`` (issue 15).
 
-Everything that touches the :class:`~torchsph.simulate.Simulator`'s attributes (``sim.batch.fluid``
+Everything that touches the :class:`~torchsph.simulate.Simulator`'s attributes (``sim.state.fluid``
 and friends) lives here, so that a rename in the driver is ported in one place.
 """
 from __future__ import annotations
@@ -29,19 +29,58 @@ def make_sim(raw: dict, dtype=DT, quiet: bool = True) -> Simulator:
         return Simulator(load_config(raw), dtype=dtype)
 
 
+class _FluidView:
+    """The simulator's current fluid state, live: reads go to ``sim.state.fluid`` (replaced by every
+    step), writes replace the field through ``sim.set_fluid``; ``pressure`` is the Step-5 pressure."""
+
+    def __init__(self, sim):
+        object.__setattr__(self, "_sim", sim)
+
+    def __getattr__(self, name):
+        sim = object.__getattribute__(self, "_sim")
+        if name == "pressure":
+            return sim.state.solver.pressure
+        return getattr(sim.state.fluid, name)
+
+    def __setattr__(self, name, value):
+        object.__getattribute__(self, "_sim").set_fluid(**{name: value})
+
+
+class _BoundaryView:
+    """The walls, live: static description (x0, volume, body, ptype, num) and the prescribed x, v now."""
+
+    def __init__(self, sim):
+        self._sim = sim
+
+    def __getattr__(self, name):
+        sim = self.__dict__["_sim"]
+        if name in ("x", "v"):
+            return getattr(sim.state.boundary, name)
+        return getattr(sim.walls, name)
+
+
 def fluid(sim):
-    """The fluid state (x, v_phase, alpha, C, v, pressure)."""
-    return sim.batch.fluid
+    """The fluid state (x, v_phase, alpha, C, v, pressure), live across steps."""
+    return _FluidView(sim)
 
 
 def boundary(sim):
-    return sim.batch.boundary
+    return _BoundaryView(sim)
+
+
+def factor(sim, pairs):
+    """(ρ̄, A) of the current state with ζ ≡ 1 (what the single-phase step computes; App. A.1)."""
+    from torchsph.pressure import dfsph_factor
+
+    f = sim.state.fluid
+    rho = (f.alpha * sim.params.rho0[f.scene]).sum(1)
+    return rho, dfsph_factor(pairs.op, rho, torch.ones_like(rho))
 
 
 def masses(sim) -> torch.Tensor:
     """m_i = V0 Σ_k α_k ρ_k (PHYSICS §2)."""
     f = fluid(sim)
-    return sim.batch.V0 * (f.alpha * sim.batch.params["rho0"][f.scene]).sum(1)
+    return sim.layout.V0 * (f.alpha * sim.params.rho0[f.scene]).sum(1)
 
 
 def set_velocity(sim, v: torch.Tensor) -> None:
@@ -150,7 +189,7 @@ def randomise(sim, seed=0, vel=1e-2, jitter=0.1, drift=True):
     f.alpha = torch.stack([1 - a2, a2], 1)
     v = vel * torch.randn(f.v_phase.shape, generator=g, dtype=dt)
     f.v_phase = v if drift else v[:, :1].expand_as(v).clone()
-    f.x = f.x + jitter * sim.batch.s * (2 * torch.rand(f.x.shape, generator=g, dtype=dt) - 1)
+    f.x = f.x + jitter * sim.layout.s * (2 * torch.rand(f.x.shape, generator=g, dtype=dt) - 1)
     A = 0.05 * torch.randn(N, D, D, generator=g, dtype=dt)
     f.C = torch.eye(D, dtype=dt) + 0.5 * (A + A.transpose(1, 2))
 
@@ -201,27 +240,23 @@ def channel_errors(y, u, vy, C, t, lam, force=8.0, nu=1.0):
 
 # ------------------------------------------------------------------ sub-step switches
 def freeze_transport(monkeypatch) -> None:
-    """Steps 1–5 only: Step 6's phase transfer returns α unchanged (PHYSICS U22, I3), and the particles move
-    with the Step-5 v̄ as they would with transport."""
-    from torchsph import methods
+    """Steps 1–5 only: Step 6's phase transfer returns α unchanged (PHYSICS U22, I3)."""
+    from torchsph.methods import TransportInfo, common
 
-    def no_transport(sim, g, dt):
-        f = sim.batch.fluid
-        z = torch.zeros((), dtype=f.x.dtype)
-        return torch.einsum("nk,nkd->nd", f.alpha, f.v_phase), {
-            "max_guard_correction": z, "frac_limited": z, "theta_min": torch.ones((), dtype=f.x.dtype)}
-    monkeypatch.setattr(methods, "_transport", no_transport)
-
+    def no_transport(setup, pairs, alpha, v_phase, dt):
+        z = torch.zeros((), dtype=alpha.dtype)
+        return alpha, v_phase, torch.einsum("nk,nkd->nd", alpha, v_phase), TransportInfo(z, z, torch.ones_like(z))
+    monkeypatch.setattr(common, "phase_transfer", no_transport)
 
 def momentum(sim) -> torch.Tensor:
     """Mass-weighted momentum P = Σ_i V0 Σ_k α_k ρ_k v_k (PHYSICS §2)."""
     f = fluid(sim)
-    rho = sim.batch.params["rho0"][f.scene]
-    return (sim.batch.V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum((0, 1))
+    rho = sim.params.rho0[f.scene]
+    return (sim.layout.V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum((0, 1))
 
 
 def momentum_scale(sim) -> float:
     """Σ_i m_i |v_i| over phases: Σ_i V0 Σ_k α_k ρ_k |v_k|."""
     f = fluid(sim)
-    rho = sim.batch.params["rho0"][f.scene]
-    return float((sim.batch.V0 * f.alpha * rho * f.v_phase.norm(dim=-1)).sum())
+    rho = sim.params.rho0[f.scene]
+    return float((sim.layout.V0 * f.alpha * rho * f.v_phase.norm(dim=-1)).sum())

@@ -271,7 +271,7 @@ def test_simulator_moves_boundaries_analytically():
     u = torch.tensor([0.5, -0.25], dtype=DT)
     for n in range(1, 26):
         sim.step(1e-3)
-        t = sim.batch.t
+        t = sim.state.t
         assert abs(t - n * 1e-3) < 1e-12
         torch.testing.assert_close(bd.x[body == 0], x0[body == 0], rtol=0, atol=0)
         th = 4.0 * (min(max(t - 0.005, 0.0), 0.015))

@@ -48,31 +48,31 @@ def test_two_scenes_layout_counts_ids_and_parameters():
                        {"name": "polymer", "density": 1500.0, "viscosity": 1.0}])
     bt = _batch(a, b)
     f, bd = bt.fluid, bt.boundary
-    assert bt.num_scenes == 2 and bt.fluid_counts == [4 * 6, 5 * 3]
+    assert bt.num_scenes == 2 and bt.layout.fluid_counts == [4 * 6, 5 * 3]
     assert f.x.shape == (39, 2) and f.v_phase.shape == (39, 2, 2) and f.alpha.shape == (39, 2)
     assert f.scene.tolist() == [0] * 24 + [1] * 15  # fluid scene after scene
     # boundary particles: their own tensors, also scene after scene, counts per scene
     walls = geo.container_walls([0, 0], [0.5, 0.5], S, 2, True)
-    assert bt.boundary_counts == [len(walls), len(walls)]
+    assert bt.layout.boundary_counts == [len(walls), len(walls)]
     assert bd.scene.tolist() == [0] * len(walls) + [1] * len(walls)
     # positions are the sampled lattice, anchored at the domain minimum
     ref = geo.lattice_box([0, 0], [0.2, 0.3], S, [-0.2, -0.2])
     np.testing.assert_allclose(np.sort(f.x[:24].numpy(), 0), np.sort(ref, 0), atol=1e-12)
-    np.testing.assert_allclose(np.sort(bd.x[bd.scene == 0].numpy(), 0), np.sort(walls, 0), atol=1e-12)
+    np.testing.assert_allclose(np.sort(bd.x0[bd.scene == 0].numpy(), 0), np.sort(walls, 0), atol=1e-12)
     # state: α and velocity of the body, C = I, pressures 0
     torch.testing.assert_close(f.alpha, torch.tensor([0.3, 0.7], dtype=DT).expand(39, 2), rtol=0, atol=0)
     torch.testing.assert_close(f.v_phase, torch.tensor([0.1, -0.2], dtype=DT).expand(39, 2, 2), rtol=0, atol=0)
     torch.testing.assert_close(f.C, torch.eye(2, dtype=DT).expand(39, 2, 2), rtol=0, atol=0)
-    assert float(f.pressure.abs().max()) == 0.0
+    assert float(bt.state.solver.pressure.abs().max()) == 0.0
     # per-scene parameters: (S,) / (S, K) / (S, D) tensors
     p = bt.params
-    torch.testing.assert_close(p["rho0"], torch.tensor([[1000.0, 1200.0], [900.0, 1500.0]], dtype=DT))
-    torch.testing.assert_close(p["phase_viscosity"][:, 0], torch.tensor([0.01, 0.02], dtype=DT))
-    torch.testing.assert_close(p["gravity"], torch.tensor([[0.0, -9.81], [0.0, -5.0]], dtype=DT))
-    torch.testing.assert_close(p["C_d0"], torch.tensor([0.6, 0.3], dtype=DT))
-    torch.testing.assert_close(p["relaxation_time"], torch.tensor([0.006, 0.02], dtype=DT))
-    torch.testing.assert_close(p["stress_time_scale"], p["relaxation_time"])  # 'lambda'
-    assert bt.s == S and bt.h == 2 * S
+    torch.testing.assert_close(p.rho0, torch.tensor([[1000.0, 1200.0], [900.0, 1500.0]], dtype=DT))
+    torch.testing.assert_close(p.phase_viscosity[:, 0], torch.tensor([0.01, 0.02], dtype=DT))
+    torch.testing.assert_close(p.gravity, torch.tensor([[0.0, -9.81], [0.0, -5.0]], dtype=DT))
+    torch.testing.assert_close(p.material.C_d0, torch.tensor([0.6, 0.3], dtype=DT))
+    torch.testing.assert_close(p.material.relaxation_time, torch.tensor([0.006, 0.02], dtype=DT))
+    torch.testing.assert_close(p.stress_time_scale, p.material.relaxation_time)  # 'lambda'
+    assert bt.layout.s == S and bt.layout.h == 2 * S
 
 
 def test_output_frames_put_fluid_first_then_boundary():
@@ -81,11 +81,11 @@ def test_output_frames_put_fluid_first_then_boundary():
     types = sim.particle_types()
     bt = sim.batch
     for k in range(2):
-        nf, nb = bt.fluid_counts[k], bt.boundary_counts[k]
+        nf, nb = bt.layout.fluid_counts[k], bt.layout.boundary_counts[k]
         assert frames[k]["position"].shape == (nf + nb, 2)
         assert types[k][:nf].tolist() == [0] * nf and set(types[k][nf:].tolist()) == {1}
         np.testing.assert_allclose(frames[k]["position"][:nf], bt.fluid.x[bt.fluid.scene == k].numpy(), atol=1e-6)
-        np.testing.assert_allclose(frames[k]["position"][nf:], bt.boundary.x[bt.boundary.scene == k].numpy(),
+        np.testing.assert_allclose(frames[k]["position"][nf:], bt.state.boundary.x[bt.walls.scene == k].numpy(),
                                    atol=1e-6)
         assert (frames[k]["alpha"][nf:] == 0).all()
 
@@ -121,7 +121,7 @@ def test_boundary_volume_kinds_and_types():
     assert torch.all(bd.volume[bd.body == 0] == bt.V0)  # lattice walls: V_b = V0
     for body in (1, 2):  # sphere: Akinci ψ by default; plate: forced by `volume: akinci`
         xb = bd.x0[bd.body == body]
-        psi = akinci_volumes(xb, torch.zeros(xb.shape[0], dtype=torch.long), bt.h, 2,
+        psi = akinci_volumes(xb, torch.zeros(xb.shape[0], dtype=torch.long), bt.layout.h, 2,
                              lambda x, r, g: radius_pairs(x, r, g))
         torch.testing.assert_close(bd.volume[bd.body == body], psi, rtol=1e-12, atol=0)
         assert float((psi - bt.V0).abs().max()) > 0.1 * bt.V0
@@ -175,7 +175,7 @@ def _wall_gap(dmin, s=0.04):
     raw = _scene(particle_radius=s / 2, domain={"min": [dmin, dmin], "max": [0.8, 0.8]},
                  fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [0.24, 0.24]}])
     bt = _batch(raw)
-    return float(torch.cdist(bt.fluid.x, bt.boundary.x).min(dim=1).values.min()), s
+    return float(torch.cdist(bt.fluid.x, bt.state.boundary.x).min(dim=1).values.min()), s
 
 
 def test_fluid_block_lines_up_with_box_walls_aligned_origin():

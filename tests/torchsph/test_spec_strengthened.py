@@ -14,7 +14,7 @@ from torchsph import viscoelastic as ve
 from torchsph.pressure import solve_divergence, solve_incompressibility
 
 from ..helpers import tank_scene
-from .scenes import (DT, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
+from .scenes import (DT, factor, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
                      oldroyd_shear_wave_scene, randomise, set_velocity)
 
 
@@ -40,8 +40,9 @@ def test_i1_incompressibility_converges_below_the_cap():
     g = sim.geometry()
     assert abs(float(g.phi.max()) - 1.10) <= 0.01
     u = torch.zeros_like(fluid(sim).x)
-    vb = sim.batch.boundary.v
-    u1, a, P, info = solve_incompressibility(g.op, g.phi, u, vb, 1e-3, g.A, g.rho, torch.ones_like(g.rho), g.scene,
+    vb = sim.state.boundary.v
+    rho, A = factor(sim, g)
+    u1, a, P, info = solve_incompressibility(g.op, g.phi, u, vb, 1e-3, A, rho, torch.ones_like(rho), g.scene,
                                              1, g.counts, 1e-4, 2, 100)
     assert int(info.iterations[0]) < 100 and not bool(info.capped[0]), int(info.iterations[0])
     D = g.op.divergence(u1, g.op.boundary_velocity_term(vb))
@@ -56,7 +57,7 @@ def test_i1_divergence_pass_reaches_tolerance_on_a_random_field():
     sim = make_sim(tank_scene(nx=10, ny=10, eta=0.0))
     g = sim.geometry()
     u = 5.0 * torch.randn(fluid(sim).x.shape, generator=torch.Generator().manual_seed(0), dtype=DT)
-    vb = sim.batch.boundary.v
+    vb = sim.state.boundary.v
     dt = 1e-3
     ok = g.n_neighbors >= 7
 
@@ -64,7 +65,8 @@ def test_i1_divergence_pass_reaches_tolerance_on_a_random_field():
         D = g.op.divergence(v, g.op.boundary_velocity_term(vb))
         return torch.where(ok, (dt * D).clamp_min(0), torch.zeros_like(D))
     assert float(resid(u).mean()) > 1e-2
-    u1, a, P, info = solve_divergence(g.op, u, vb, dt, g.A, g.rho, torch.ones_like(g.rho), g.n_neighbors, 7,
+    rho, A = factor(sim, g)
+    u1, a, P, info = solve_divergence(g.op, u, vb, dt, A, rho, torch.ones_like(rho), g.n_neighbors, 7,
                                       g.scene, 1, g.counts, 1e-3, 1, 100)
     assert not bool(info.capped[0]) and int(info.iterations[0]) > 1
     assert float(resid(u1).mean()) <= 1e-3
@@ -131,7 +133,7 @@ def test_u14_ordering_in_a_full_ours_step():
     sim.step(dt)
     dv = f.v - v0
     sigma = ve.polymer_stress(f.C, 1.0, 1.0, 0.2)  # c = 1, η_s = η_p = 1, τ = λ
-    expected = dt * ve.stress_divergence(g.ff, g.fb, sigma, sim.batch.V0) / 1.0
+    expected = dt * ve.stress_divergence(g.ff, g.fb, sigma, sim.layout.V0) / 1.0
     assert float(dv.abs().max()) > 1e-7
     assert float((dv - expected).abs().max()) <= 1e-6 * float(expected.abs().max())
     assert float((dv * v0).sum()) < 0
@@ -229,7 +231,7 @@ def _from_state(state, Cd, mobility=True):
     sim = make_sim(_i3_tank(mobility))
     f = fluid(sim)
     f.x, f.v_phase, f.alpha, f.C = [t.clone() for t in state]
-    sim.batch.params["C_d0"].fill_(Cd)
+    sim.params.material.C_d0.fill_(Cd)
     return sim
 
 
@@ -295,8 +297,8 @@ def test_i3_cd_one_100_steps_and_transport_sinking(settled_state):
     for _ in range(100):
         sim.step(0.002)
     assert torch.equal(f.alpha, a0)
-    sim.batch.params["C_d0"].fill_(0.0)
-    vol0 = (sim.batch.V0 * f.alpha).sum(0)
+    sim.params.material.C_d0.fill_(0.0)
+    vol0 = (sim.layout.V0 * f.alpha).sum(0)
 
     def centroid(k):
         return float((f.alpha[:, k] * f.x[:, 1]).sum() / f.alpha[:, k].sum())
@@ -308,7 +310,7 @@ def test_i3_cd_one_100_steps_and_transport_sinking(settled_state):
     assert np.all(np.diff(ys) < 0), np.diff(ys).max()
     bound = 0.002 ** 2 * 9.81 * (1 - 0.75 / 1.125) * 150 * 151 / 2
     assert 0.01 < ys[0] - ys[-1] <= bound, ys[0] - ys[-1]
-    torch.testing.assert_close((sim.batch.V0 * f.alpha).sum(0), vol0, rtol=1e-12, atol=0)
+    torch.testing.assert_close((sim.layout.V0 * f.alpha).sum(0), vol0, rtol=1e-12, atol=0)
     assert float(f.alpha.min()) >= 0.0 and float(f.alpha.max()) <= 1.0
     assert float((f.alpha.sum(1) - 1).abs().max()) <= 1e-12
     assert centroid(0) > ys[-1]
