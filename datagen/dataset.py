@@ -3,16 +3,23 @@
 Layout, readable as is by LagrangeBench-style loaders::
 
     DIR/train.h5, valid.h5, test.h5    groups "00000", "00001", … (complete trajectories only)
-        position      (T, N, D) float32   fluid particles first, then boundary particles
-        velocity      (T, N, D) float32   mixture velocity (boundary: kinematic)
-        alpha         (T, N, K) float32   phase volume fractions (boundary rows are 0)
-        particle_type (N,)      int32     0 fluid, 1 static wall, 2 moving wall
+        position      (T, N, D) float32   fluid particles first, then boundary particles, then padding;
+                                          container frame (scene position − coordinate_offset)
+        velocity      (T, N, D) float32   mixture velocity (boundary: kinematic; padding: 0)
+        alpha         (T, N, K) float32   phase volume fractions (boundary and padding rows are 0)
+        particle_type (N,)      int32     0 fluid, 1 static wall, 2 moving wall, −1 padding
         diagnostics/  per-frame time, mean/max volume error, solver iterations, kinetic energy, max speed
         attrs: C_d0 C_f beta0 alpha0 eta0 eta_max relaxation_time rho_0 … rho_{K-1} particle_radius
                eta_f, alpha_init_<body> (K,), alpha_init_mean (K,), held_out 0/1, config (resolved scene
-               YAML), solver_s_per_frame, status, family, split, sweep_index, draw, seed, sweep values
-    DIR/metadata.json                  LagrangeBench keys + num_phases, phase_names, param_names,
-                                       param_mean/std, alpha_mean/std, alpha_rate_std, frame_dt, …
+               YAML), solver_s_per_frame, status, family, split, sweep_index, draw, seed, sweep values,
+               coordinate_offset (D,), num_padding
+    DIR/metadata.json                  LagrangeBench keys (dx included) + num_phases, phase_names, param_names,
+                                       param_mean/std, alpha_mean/std, alpha_rate_std, frame_dt,
+                                       coordinate_offset, padding, layout_changes, …
+
+Metadata ``version`` 2 is LagrangeBench's layout (one particle count per dataset through
+padding, container frame with ``bounds[:, 0] = 0``, ``dx``, minimum-image statistics): the
+rules and what changed from version 1 are in :mod:`datagen.lagrangebench`.
 
 Datasets are gzip-compressed and chunked one frame per chunk. ``solver_s_per_frame`` is the
 wall time of the trajectory's solver batch divided by (T − 1) simulated frames and by the
@@ -29,10 +36,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from . import lagrangebench as lb
 from .errors import DatagenError
 
-__all__ = ["write_trajectory", "compute_metadata", "validate_dataset", "dataset_summary", "atomic_write_text",
-           "fsync_dir", "SPLITS", "PARAM_BASE", "param_names_for"]
+__all__ = ["write_trajectory", "copy_trajectory", "compute_metadata", "validate_dataset", "dataset_summary",
+           "atomic_write_text", "fsync_dir", "SPLITS", "PARAM_BASE", "param_names_for"]
 
 SPLITS = ("train", "valid", "test")
 PARAM_BASE = ["C_d0", "C_f", "beta0", "alpha0", "eta0", "eta_max", "relaxation_time"]
@@ -103,6 +111,39 @@ def write_trajectory(parent: h5py.Group, name: str, arrays: dict, particle_type:
     return g
 
 
+def copy_trajectory(src: h5py.Group, parent: h5py.Group, name: str, shift, offset, num_particles: int,
+                    pad_positions: np.ndarray):
+    """Rewrite one trajectory into ``parent[name]`` in the layout of :mod:`datagen.lagrangebench`.
+
+    Real rows (any existing padding is dropped) get positions ``+ shift`` (scene → container
+    frame, or one container frame → another); then rows of type −1 at ``pad_positions[:k]``
+    pad the trajectory to ``num_particles``. Attributes and diagnostics are kept; the attrs
+    ``coordinate_offset`` (the frame's, scene = stored + offset) and ``num_padding`` are set.
+    """
+    pt = np.asarray(src["particle_type"][()])
+    n = lb.real_count(pt)
+    k = int(num_particles) - n
+    if k < 0:
+        raise DatagenError(f"{src.name}: {n} particles, more than num_particles_max = {num_particles}")
+    arrays = {}
+    for key in ARRAYS:
+        a = np.asarray(src[key][()], np.float32)[:, :n]
+        if key == "position":
+            a = lb.shift_positions(a, shift)
+        if k:
+            fill = np.zeros((a.shape[0], k, a.shape[2]), np.float32)
+            if key == "position":
+                fill[:] = np.asarray(pad_positions[:k], np.float32)[None]
+            a = np.concatenate([a, fill], axis=1)
+        arrays[key] = a
+    ptype = np.concatenate([pt[:n].astype(np.int32), np.full(k, lb.PAD_TYPE, np.int32)])
+    diag = {key: src["diagnostics"][key][()] for key in src["diagnostics"]} if "diagnostics" in src else None
+    attrs = {key: src.attrs[key] for key in src.attrs}
+    attrs["coordinate_offset"] = np.asarray(offset, np.float64)
+    attrs["num_padding"] = int(k)
+    return write_trajectory(parent, name, arrays, ptype, attrs, diag)
+
+
 def _plain(v):
     if isinstance(v, bytes):
         return v.decode()
@@ -143,12 +184,15 @@ class _Moments:
 def compute_metadata(root: Path, base: dict) -> dict:
     """Statistics of the training split plus counts of every split, merged into ``base``.
 
-    vel = x[t+1] − x[t] and acc = vel[t+1] − vel[t] over stored frames (unit step, as
-    LagrangeBench), fluid particles only; α statistics over fluid particles of every frame.
+    vel = x[t+1] − x[t] (minimum image on periodic axes, period ``bounds[:, 1] − bounds[:, 0]``)
+    and acc = vel[t+1] − vel[t] over stored frames (unit step, as LagrangeBench), fluid
+    particles only; α statistics over fluid particles of every frame.
     """
     root = Path(root)
     dim, K = int(base["dim"]), int(base["num_phases"])
     pnames = base["param_names"]
+    periodic = [bool(p) for p in base.get("periodic_boundary_conditions") or [False] * dim]
+    bounds = base["bounds"]
     vel, acc, al, ar = _Moments(dim), _Moments(dim), _Moments(K), _Moments(K)
     par = _Moments(len(pnames))
     counts, lengths, nmax, held = {}, {}, 0, 0
@@ -170,7 +214,7 @@ def compute_metadata(root: Path, base: dict) -> dict:
                     continue
                 fl = np.asarray(g["particle_type"][()]) == 0
                 x = np.asarray(g["position"][()], np.float64)[:, fl]
-                v = x[1:] - x[:-1]
+                v = lb.minimum_image(x[1:] - x[:-1], periodic, bounds)
                 vel.add(v)
                 acc.add(v[1:] - v[:-1])
                 a = np.asarray(g["alpha"][()], np.float64)[:, fl]
@@ -210,6 +254,9 @@ REQUIRED_META = ("dim", "dt", "write_every", "bounds", "periodic_boundary_condit
                  "param_names", "param_mean", "param_std", "alpha_mean", "alpha_std", "frame_dt")
 
 
+V2_META = ("dx", "coordinate_offset", "padding", "layout_changes")
+
+
 def validate_dataset(root, max_problems: int = 50) -> list[str]:
     """Every problem found in a dataset directory (empty list: valid)."""
     root = Path(root)
@@ -226,11 +273,20 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
             bad(f"metadata.json: missing key {k!r}")
     if problems:
         return problems
+    v2 = int(meta.get("version", 1)) >= lb.LAYOUT_VERSION
+    if v2:
+        for k in V2_META:
+            if k not in meta:
+                bad(f"metadata.json: missing key {k!r} (layout version {meta['version']})")
+        if problems:
+            return problems
     dim, K = int(meta["dim"]), int(meta["num_phases"])
     bounds = np.asarray(meta["bounds"], np.float64)
     if bounds.shape != (dim, 2):
         bad(f"metadata.json: bounds has shape {bounds.shape}, expected ({dim}, 2)")
         return problems
+    if v2 and np.any(bounds[:, 0] != 0):
+        bad(f"metadata.json: bounds[:, 0] = {bounds[:, 0].tolist()}, expected 0 (container frame)")
     tol = 1e-5 * (bounds[:, 1] - bounds[:, 0])
     pnames = list(meta["param_names"])
     if abs(float(meta["dt"]) * int(meta["write_every"]) - float(meta["frame_dt"])) > 1e-9 * float(meta["frame_dt"]):
@@ -278,8 +334,15 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
                 if not np.issubdtype(pt.dtype, np.integer):
                     bad(f"{w}: particle_type dtype {pt.dtype}, expected an integer type")
                 ptv = np.asarray(pt[()])
-                if not np.isin(ptv, (0, 1, 2)).all():
-                    bad(f"{w}: particle_type holds values other than 0, 1, 2")
+                try:
+                    nreal = lb.real_count(ptv)
+                except DatagenError as e:
+                    bad(f"{w}: {e}")
+                    continue
+                if not np.isin(ptv[:nreal], (0, 1, 2)).all():
+                    bad(f"{w}: particle_type holds values other than 0, 1, 2 (and trailing -1 padding)")
+                if v2 and N != int(meta["num_particles_max"]):
+                    bad(f"{w}: {N} particles (padding included), but num_particles_max is {meta['num_particles_max']}")
                 fl = ptv == 0
                 if not fl.any():
                     bad(f"{w}: no fluid particle")
@@ -296,10 +359,20 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
                         bad(f"{w}: sum of alpha over phases deviates from 1 by {err:.3g} on fluid particles")
                     if Af.min() < -1e-6 or Af.max() > 1 + 1e-6:
                         bad(f"{w}: alpha outside [0, 1] (min {Af.min():.3g}, max {Af.max():.3g})")
-                out = (X < bounds[:, 0] - tol) | (X > bounds[:, 1] + tol)
-                if np.isfinite(X).all() and out.any():
+                Xr = X[:, :nreal]
+                out = (Xr < bounds[:, 0] - tol) | (Xr > bounds[:, 1] + tol)
+                if np.isfinite(Xr).all() and out.any():
                     t, n, d = np.argwhere(out)[0]
-                    bad(f"{w}: particle {n} at frame {t} lies outside bounds on axis {d} ({X[t, n, d]:.6g})")
+                    bad(f"{w}: particle {n} at frame {t} lies outside bounds on axis {d} ({Xr[t, n, d]:.6g})")
+                if v2 and nreal < N:
+                    try:
+                        want = lb.padding_positions(N - nreal, bounds, meta["periodic_boundary_conditions"],
+                                                    float(meta["default_connectivity_radius"])).astype(np.float32)
+                    except DatagenError as e:
+                        bad(f"{w}: {N - nreal} padding rows: {e}")
+                    else:
+                        if not np.array_equal(X[:, nreal:], np.broadcast_to(want, X[:, nreal:].shape)):
+                            bad(f"{w}: padding rows are not at the padding positions of metadata.json")
                 amiss = [k for k in pnames + ["held_out", "config", "solver_s_per_frame"] if k not in g.attrs]
                 if amiss:
                     bad(f"{w}: missing attrs {', '.join(amiss)}")
@@ -343,7 +416,8 @@ def dataset_summary(root) -> dict:
                     if a0 is None:
                         a0 = np.asarray(g["alpha"][0], np.float64)[pt == 0].mean(0)
                     rows.append({
-                        "name": name, "T": int(T), "N": int(N), "fluid": int((pt == 0).sum()),
+                        "name": name, "T": int(T), "N": lb.real_count(pt), "fluid": int((pt == 0).sum()),
+                        "padding": int(N) - lb.real_count(pt),
                         "alpha": [float(x) for x in np.asarray(a0).reshape(-1)[:K]],
                         "held_out": int(_plain(g.attrs.get("held_out", 0))),
                         "family": str(_plain(g.attrs.get("family", ""))),

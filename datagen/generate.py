@@ -37,8 +37,9 @@ import h5py
 import numpy as np
 import yaml
 
-from .dataset import (SPLITS, atomic_write_text, compute_metadata, fsync_dir, fsync_file, param_names_for,
-                      write_trajectory)
+from . import lagrangebench as lb
+from .dataset import (SPLITS, atomic_write_text, compute_metadata, copy_trajectory, fsync_dir, fsync_file,
+                      param_names_for, write_trajectory)
 from .errors import DatagenError
 from .sweep import Sweep
 
@@ -301,26 +302,54 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
 
 
 # ----------------------------------------------------------------------------- generate
-def _base_metadata(sweep: Sweep) -> dict:
-    lo = np.full(sweep.dim, np.inf)
-    hi = np.full(sweep.dim, -np.inf)
-    per = [False] * sweep.dim
+def _frame_scenes(sweep: Sweep) -> list[dict]:
+    """The scenes that fix the dataset's container frame: each family's template, or, where a family
+    sweeps a boundary, the domain or the periodicity, every scene it may draw (redraws too)."""
+    out = []
     for f in sweep.families:
-        lo = np.minimum(lo, f.template["domain"]["min"])
-        hi = np.maximum(hi, f.template["domain"]["max"])
-        per = [a or b for a, b in zip(per, f.template["periodic"])]
-    return {
-        "format": "torchsph-dataset", "version": 1,
+        geometric = any(v.name.startswith(("boundaries.", "domain.", "periodic."))
+                        for v in f.vars)
+        if not geometric:
+            out.append(f.template)
+            continue
+        for split in SPLITS:
+            for g, (fi, _) in enumerate(sweep.slots(split)):
+                if fi == f.index:
+                    out += [sweep.scene(split, g, d)[0] for d in range(sweep.max_redraws + 1)]
+    return out
+
+
+def _base_metadata(sweep: Sweep) -> dict:
+    R = sweep.connectivity_factor * sweep.particle_radius
+    base = {
+        "format": "torchsph-dataset", "version": lb.LAYOUT_VERSION,
         "name": sweep.name, "config_hash": sweep.hash,
         "dim": sweep.dim, "dt": sweep.dt, "write_every": sweep.write_every, "frame_dt": sweep.frame_dt,
-        "bounds": [[float(a), float(b)] for a, b in zip(lo, hi)],
-        "periodic_boundary_conditions": per,
-        "default_connectivity_radius": sweep.connectivity_factor * sweep.particle_radius,
+        "default_connectivity_radius": R,
         "particle_radius": sweep.particle_radius,
         "method": sweep.families[0].template["method"],
         "num_phases": sweep.num_phases, "phase_names": sweep.phase_names,
         "param_names": param_names_for(sweep.num_phases),
     }
+    base.update(lb.layout_metadata(lb.frame(_frame_scenes(sweep), R), R, sweep.particle_radius))
+    return base
+
+
+def _write_split(tmp: Path, split: str, items, fr: dict, R: float, n_max: int):
+    """One split file in the LagrangeBench layout: ``items`` = [(source group, shift)] in order."""
+    pad = lb.padding_positions(n_max - min((lb.real_count(g["particle_type"][()]) for g, _ in items),
+                                           default=n_max), fr["bounds"], fr["periodic"], R)
+    with h5py.File(tmp, "w") as f:
+        f.attrs["format"] = "torchsph-dataset"
+        f.attrs["split"] = split
+        f.attrs["version"] = lb.LAYOUT_VERSION
+        for k, (g, shift) in enumerate(items):
+            copy_trajectory(g, f, f"{k:05d}", shift, fr["offset"], n_max, pad)
+
+
+def _particle_count(groups) -> int:
+    """The one particle count of a dataset: the largest real count over all its trajectories."""
+    return max((lb.real_count(g["particle_type"][()]) for g in groups), default=0)
 
 
 def _final_entries(sweep: Sweep, jobs_done: dict, my_batches) -> dict:
@@ -488,29 +517,32 @@ def _summary(man: dict) -> dict:
 def _assemble(sweep: Sweep, d: Path, jobs: dict, final: dict):
     """Rebuild split files from the parts (sweep-index order, contiguous names), then metadata."""
     parts = d / "parts"
-    for split in SPLITS:
-        keys = sorted(g for (sp, g), rec in final.items() if sp == split and rec["ok"])
-        tmp = d / f".{split}.h5.tmp"
-        dst = d / f"{split}.h5"
-        handles = {}
-        try:
-            with h5py.File(tmp, "w") as f:
-                f.attrs["format"] = "torchsph-dataset"
-                f.attrs["split"] = split
-                for k, g in enumerate(keys):
-                    rec = final[(split, g)]
-                    part = jobs[rec["job"]]["part"]
-                    if part not in handles:
-                        handles[part] = h5py.File(parts / part, "r")
-                    f.copy(handles[part][f"{split}-{g:05d}"], f, name=f"{k:05d}")
-        finally:
-            for h in handles.values():
-                h.close()
-        fsync_file(tmp)
-        os.replace(tmp, dst)
-        fsync_dir(d)
-        _crash_point("split")
-    meta = compute_metadata(d, _base_metadata(sweep))
+    base = _base_metadata(sweep)
+    fr = lb.frame_of_metadata(base)
+    R = float(base["default_connectivity_radius"])
+    handles = {}
+    try:
+        groups = {}
+        for split in SPLITS:
+            keys = sorted(g for (sp, g), rec in final.items() if sp == split and rec["ok"])
+            for g in keys:
+                part = jobs[final[(split, g)]["job"]]["part"]
+                if part not in handles:
+                    handles[part] = h5py.File(parts / part, "r")
+            groups[split] = [handles[jobs[final[(split, g)]["job"]]["part"]][f"{split}-{g:05d}"] for g in keys]
+        n_max = _particle_count([g for gs in groups.values() for g in gs])
+        shift = [-x for x in fr["offset"]]  # parts hold scene coordinates
+        for split in SPLITS:
+            tmp = d / f".{split}.h5.tmp"
+            _write_split(tmp, split, [(g, shift) for g in groups[split]], fr, R, n_max)
+            fsync_file(tmp)
+            os.replace(tmp, d / f"{split}.h5")
+            fsync_dir(d)
+            _crash_point("split")
+    finally:
+        for h in handles.values():
+            h.close()
+    meta = compute_metadata(d, base)
     atomic_write_text(d / "metadata.json", json.dumps(meta, indent=2))
 
 
@@ -559,7 +591,9 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
 
     Shards of one sweep (same config hash) are ordered by sweep index, so merging the shards
     of a sweep gives the same files as one unsharded run. Other datasets are concatenated in
-    the order given. Statistics are recomputed from the merged training split.
+    the order given. Statistics are recomputed from the merged training split. The output is in
+    one container frame covering every input's bounds, every trajectory padded to the largest
+    particle count (:mod:`datagen.lagrangebench`); inputs of layout version 1 are refused.
     """
     from .dataset import read_metadata
 
@@ -584,6 +618,12 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
                   "periodic_boundary_conditions", "default_connectivity_radius"):
             if m.get(k) != m0.get(k):
                 raise DatagenError(f"merge: {p} has {k} = {m.get(k)!r} but {inputs[0]} has {m0.get(k)!r}")
+    frames = []
+    for p, m in zip(inputs, metas):
+        try:
+            frames.append(lb.frame_of_metadata(m))
+        except DatagenError as e:
+            raise DatagenError(f"merge: {p}: {e}") from None
     _ensure_writable(out)
     existing = _read_manifest(out)
     if existing is not None and existing.get("kind") != "merge":
@@ -594,6 +634,7 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
         if stray:
             raise DatagenError(f"merge: output directory {out} is not empty ({stray[0]}, ...)")
     same_sweep = len({m.get("config_hash") for m in metas}) == 1 and m0.get("config_hash") is not None
+    split_items = {}
     for split in SPLITS:
         items = []
         for p in inputs:
@@ -612,21 +653,38 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
                     raise DatagenError(f"merge: {split} sweep index {key} is in both {seen[key]} and {p} "
                                        f"(the same shard twice?)")
                 seen[key] = p
-        tmp = out / f".{split}.h5.{os.getpid()}.tmp"
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = "torchsph-dataset"
-            f.attrs["split"] = split
-            for k, (_, p, name) in enumerate(items):
-                with h5py.File(p / f"{split}.h5", "r") as src:
-                    src.copy(src[name], f, name=f"{k:05d}")
-        fsync_file(tmp)
-        os.replace(tmp, out / f"{split}.h5")
-        fsync_dir(out)
+        split_items[split] = items
+    # one container frame holding every input's bounds; one particle count for every trajectory
+    if all(fr == frames[0] for fr in frames):  # shards of one sweep: their frame, bit for bit
+        fr_out = frames[0]
+    else:
+        lo = np.min([fr["offset"] for fr in frames], axis=0)
+        hi = np.max([np.asarray(fr["offset"]) + np.asarray(fr["bounds"])[:, 1] for fr in frames], axis=0)
+        fr_out = {"offset": [float(x) for x in lo], "bounds": [[0.0, float(h - l)] for l, h in zip(lo, hi)],
+                  "periodic": frames[0]["periodic"]}
+    R = float(m0["default_connectivity_radius"])
+    handles = {}
+    try:
+        for p in inputs:
+            for split in SPLITS:
+                if (p / f"{split}.h5").is_file():
+                    handles[(p, split)] = h5py.File(p / f"{split}.h5", "r")
+        n_max = _particle_count([handles[(p, split)][name] for split in SPLITS
+                                 for _, p, name in split_items[split]])
+        shift = {p: [float(a - b) for a, b in zip(fr["offset"], fr_out["offset"])] for p, fr in zip(inputs, frames)}
+        for split in SPLITS:
+            tmp = out / f".{split}.h5.{os.getpid()}.tmp"
+            _write_split(tmp, split, [(handles[(p, split)][name], shift[p]) for _, p, name in split_items[split]],
+                         fr_out, R, n_max)
+            fsync_file(tmp)
+            os.replace(tmp, out / f"{split}.h5")
+            fsync_dir(out)
+    finally:
+        for h in handles.values():
+            h.close()
     base = {k: v for k, v in m0.items() if not k.startswith(("vel_", "acc_", "param_mean", "param_std", "alpha_",
                                                              "num_trajs", "sequence_length", "num_particles"))}
-    lo = np.min([np.asarray(m["bounds"])[:, 0] for m in metas], axis=0)
-    hi = np.max([np.asarray(m["bounds"])[:, 1] for m in metas], axis=0)
-    base["bounds"] = [[float(a), float(b)] for a, b in zip(lo, hi)]
+    base.update(lb.layout_metadata(fr_out, R, float(m0["particle_radius"])))
     if not same_sweep:
         base["config_hash"] = None
         base["name"] = "+".join(str(m.get("name", "")) for m in metas)

@@ -14,7 +14,8 @@ Top-level keys::
     sampler: sobol                # sobol (scrambled, torch.quasirandom) | lhs | uniform
     splits: {train: 64, valid: 8, test: 8}
     unstable: {policy: redraw, max_redraws: 3, max_capped_steps: 0}
-    connectivity_radius: 4.0      # metadata default_connectivity_radius, in particle radii
+    connectivity_radius: 3.0      # metadata default_connectivity_radius, in particle radii (1.5 spacings;
+                                  # refused within 1 % of a lattice distance: datagen.lagrangebench)
     families:                     # or the family keys below at top level (one family)
       - name: collapse
         scene: ../scenes/x.yaml   # path (relative to this file) or an inline scene mapping
@@ -58,6 +59,7 @@ import yaml
 from torchsph.config import MATERIAL, ConfigError, apply_overrides, resolve_batch, resolve_scene
 
 from .errors import DatagenError
+from .lagrangebench import check_connectivity_factor
 
 __all__ = ["Sweep", "load_sweep", "SPLITS", "FORMAT_VERSION", "sobol_points", "lhs_points"]
 
@@ -581,7 +583,7 @@ class Sweep:
             raise _err(f"unstable.policy = {self.policy!r}: allowed: redraw, drop")
         self.max_redraws = _num("unstable.max_redraws", un.get("max_redraws", 3), 0, 1000, integer=True)
         self.max_capped_steps = _num("unstable.max_capped_steps", un.get("max_capped_steps", 0), 0, integer=True)
-        self.connectivity_factor = _num("connectivity_radius", raw.get("connectivity_radius", 4.0), 0.0)
+        self.connectivity_factor = _num("connectivity_radius", raw.get("connectivity_radius", 3.0), 0.0)
         if self.connectivity_factor <= 0:
             raise _err("connectivity_radius must be > 0 (in particle radii)")
         top_splits = _splits("", raw["splits"]) if raw.get("splits") is not None else None
@@ -649,6 +651,7 @@ class Sweep:
         self.frame_dt = float(t0["frame_dt"])
         self.write_every = int(round(self.frame_dt / self.dt))
         self.particle_radius = float(t0["particle_radius"])
+        check_connectivity_factor(self.connectivity_factor, self.dim)
         self.num_phases = len(t0["phases"])
         self.phase_names = [p["name"] for p in t0["phases"]]
 

@@ -6,8 +6,10 @@ A dataset directory holds ``train.h5``, ``valid.h5``, ``test.h5`` (groups ``"000
 ``history + 1 + horizon`` consecutive frames read from the file when it is asked for; files
 are opened once per worker process.
 
-Units: positions as stored; velocities and accelerations are finite differences over stored
-frames with unit step (LagrangeBench convention), matching ``vel_*``/``acc_*`` of the metadata.
+Units: positions as stored (the container frame of datagen layout v2); velocities and
+accelerations are finite differences over stored frames with unit step (LagrangeBench
+convention), matching ``vel_*``/``acc_*`` of the metadata. Padding rows (``particle_type``
+−1, trailing, written so LagrangeBench sees one particle count) are never read.
 """
 from __future__ import annotations
 
@@ -80,7 +82,7 @@ class TrajectoryFile:
                             raise SurrogateError(f"{self.path}:{k} has no {name!r} dataset")
                     t, n, _ = g["position"].shape
                     self.lengths.append(int(t))
-                    self.num_particles.append(int(n))
+                    self.num_particles.append(_real_count(g["particle_type"][()]))
                     attrs = {a: _plain(g.attrs[a]) for a in g.attrs}
                     absent = [p for p in self.param_names if p not in attrs]
                     if absent:
@@ -109,14 +111,26 @@ class TrajectoryFile:
         """Frames [start, stop) of trajectory ``i`` as particle-major tensors."""
         g = self.file()[self.keys[i]]
         sl = slice(start, stop)
-        pos = torch.from_numpy(np.asarray(g["position"][sl], np.float32)).transpose(0, 1)
-        alpha = torch.from_numpy(np.asarray(g["alpha"][sl], np.float32)).transpose(0, 1)
+        n = self.num_particles[i]  # real particles; LagrangeBench padding rows (type -1) trail them
+        pos = torch.from_numpy(np.asarray(g["position"][sl, :n], np.float32)).transpose(0, 1)
+        alpha = torch.from_numpy(np.asarray(g["alpha"][sl, :n], np.float32)).transpose(0, 1)
         return {
             "position": pos.contiguous(),                     # (N, L, D)
             "alpha": alpha.contiguous(),                      # (N, L, K)
-            "particle_type": torch.from_numpy(np.asarray(g["particle_type"][()], np.int64)),
+            "particle_type": torch.from_numpy(np.asarray(g["particle_type"][:n], np.int64)),
             "params": torch.tensor(self.params[i], dtype=torch.float32),
         }
+
+
+def _real_count(particle_type) -> int:
+    """Real particles of a trajectory (datagen layout v2 pads with trailing type −1 rows)."""
+    from datagen.errors import DatagenError
+    from datagen.lagrangebench import real_count
+
+    try:
+        return real_count(particle_type)
+    except DatagenError as exc:
+        raise SurrogateError(str(exc)) from None
 
 
 def _plain(v):

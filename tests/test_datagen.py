@@ -172,7 +172,7 @@ def test_format_metadata_and_validate(reference, tmp_path, capsys):
     assert meta["dim"] == 2 and meta["num_phases"] == 2
     assert abs(meta["dt"] * meta["write_every"] - meta["frame_dt"]) < 1e-12
     assert meta["num_trajs_train"] == 4 and meta["num_trajs_test"] == 2 and meta["num_trajs_held_out"] == 1
-    assert meta["default_connectivity_radius"] == pytest.approx(4 * 0.02)
+    assert meta["default_connectivity_radius"] == pytest.approx(3 * 0.02)  # smoke.yaml: 3 r, off the lattice
     T = meta["sequence_length_train"]
     assert T == 11
     vels, Ns = [], []
@@ -185,7 +185,9 @@ def test_format_metadata_and_validate(reference, tmp_path, capsys):
             Ns.append(N)
             assert x.shape == (T, N, 2) and x.dtype == np.float32 and x.chunks == (1, N, 2)
             assert x.compression == "gzip" and a.shape == (T, N, 2) and g["velocity"].shape == (T, N, 2)
-            assert set(np.unique(pt)) <= {0, 1, 2} and (pt[: (pt == 0).sum()] == 0).all()
+            real = int((pt != -1).sum())  # layout v2: trailing padding rows of type -1 (datagen.lagrangebench)
+            assert set(np.unique(pt[:real])) <= {0, 1, 2} and (pt[real:] == -1).all()
+            assert (pt[: (pt == 0).sum()] == 0).all()
             for k in meta["param_names"] + ["held_out", "config", "solver_s_per_frame", "alpha_init_0",
                                             "alpha_init_1"]:
                 assert k in g.attrs, k

@@ -4,7 +4,7 @@
 #   incline  - a block falls on an inclined plate (angle swept) and slides into the tank
 #   stir     - a layered pool is stirred by a rotating paddle (angular velocity swept)
 # r = 0.015 (spacing 3 cm, support h = 6 cm), 0.5 s per trajectory stored every 5 ms (101 frames).
-# Frames every 5 ms, not 20: at 20 ms particles move ~1/6 of the connectivity radius per frame and
+# Frames every 5 ms, not 20: at 20 ms particles move ~1/6 of the connectivity radius (4 r then) per frame and
 # the per-frame acceleration is 36 % of the velocity scale; the CPU-sized GNS then reached a 20-step
 # validation rollout MSE of 5.5e-3 m² after 12k steps, against 1.4e-4 after 2k steps on 5 ms frames.
 # Sized for a 2-core CPU (~5 min here); on a GPU raise batch_size, t_end and the split counts.
@@ -15,7 +15,7 @@ batch_size: 6
 sampler: sobol
 splits: {train: 40, valid: 4, test: 8}          # per family: 120 / 12 / 24 trajectories in all
 unstable: {policy: redraw, max_redraws: 3, max_capped_steps: 100}
-connectivity_radius: 4.0                        # default_connectivity_radius = 4 r = h
+connectivity_radius: 3.0                        # default_connectivity_radius = 3 r = 1.5 spacings
 families:
   - name: collapse
     scene: &base

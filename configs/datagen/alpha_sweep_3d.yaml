@@ -9,7 +9,7 @@ batch_size: 8
 sampler: sobol
 splits: {train: 64, valid: 8, test: 16}         # per family
 unstable: {policy: redraw, max_redraws: 3, max_capped_steps: 100}
-connectivity_radius: 4.0
+connectivity_radius: 3.0                        # default_connectivity_radius = 3 r = 1.5 spacings
 families:
   - name: collapse
     scene: &base

@@ -8,7 +8,7 @@ batch_size: 4
 sampler: sobol
 splits: {train: 4, valid: 1, test: 2}
 unstable: {policy: redraw, max_redraws: 2, max_capped_steps: 50}
-connectivity_radius: 4.0          # default_connectivity_radius = 4 r = the SPH support h
+connectivity_radius: 3.0          # default_connectivity_radius = 3 r = 1.5 spacings (LagrangeBench: ~1.45)
 scene:
   dim: 2
   method: ours
