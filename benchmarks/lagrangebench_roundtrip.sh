@@ -47,11 +47,16 @@ STAMP="$VENV/.lagrangebench-0.2.0"
 if [[ ! -f "$STAMP" ]]; then
     echo "== installing LagrangeBench 0.2.0 into $VENV"
     [[ -x "$VENV/bin/python" ]] || python3 -m venv "$VENV"
-    "$VENV/bin/pip" install -q --only-binary :all: --ignore-requires-python "${PINS[@]}"
-    "$VENV/bin/pip" install -q --no-deps --only-binary :all: --ignore-requires-python \
-        lagrangebench==0.2.0 jax-sph==0.0.3
-    "$VENV/bin/pip" install -q wget==3.2
+    LOG="$VENV/install.log"
+    {
+        "$VENV/bin/pip" install --only-binary :all: --ignore-requires-python "${PINS[@]}" &&
+        "$VENV/bin/pip" install --no-deps --only-binary :all: --ignore-requires-python \
+            lagrangebench==0.2.0 jax-sph==0.0.3 &&
+        "$VENV/bin/pip" install wget==3.2
+    } > "$LOG" 2>&1 || { tail -n 20 "$LOG" >&2; echo "lagrangebench_roundtrip: install failed (log: $LOG)" >&2; exit 1; }
     "$VENV/bin/python" -c "import lagrangebench, jax; assert lagrangebench.__version__ == '0.2.0', lagrangebench.__version__"
+    "$VENV/bin/pip" freeze > "$VENV/freeze.txt"
+    echo "   installed: $(grep -E '^(lagrangebench|jax|jaxlib|jax-sph|dm-haiku|ott-jax|numpy|torch)==' "$VENV/freeze.txt" | tr '\n' ' ')"
     printf '%s\n' "${PINS[@]}" > "$STAMP"
 fi
 
