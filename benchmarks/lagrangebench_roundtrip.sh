@@ -11,10 +11,13 @@
 #    one-file source distribution, so it is the one package not installed from a wheel.
 # 2. `datagen generate configs/datagen/smoke.yaml` into a new temporary folder, with this
 #    checkout's datagen ($TORCHSPH_PY, default .venv/bin/python).
-# 3. LagrangeBench's GNS trained with its defaults (default neighbour backend jaxmd_vmap,
+# 3. LagrangeBench's own neighbour list checked against the real radius graph (no padding edge);
+#    LagrangeBench's GNS trained with its defaults (default neighbour backend jaxmd_vmap,
 #    input_seq_length 6, noise, pushforward schedule, batch size, optimiser) except the length
 #    of training and how often it logs/evaluates, then its inference on the test split; its
 #    rollout metrics are printed (MSE5, MSE20 = the 20-step rollout loss, Sinkhorn, e_kin).
+#    (With jax-sph 0.0.3, LagrangeBench 0.2.0's case_builder calls jax-md's cell-list
+#    neighbor_list, which swallows the backend name as an unused keyword: that is the path.)
 #
 # Minutes on 2 CPU cores (the venv install once, several GB). Never run in CI: it needs
 # the network for the first install and is a benchmark, not a test.
@@ -90,6 +93,34 @@ print(f"lagrangebench {lagrangebench.__version__}; dataset: {meta['num_trajs_tra
       f"{meta['num_trajs_valid']} valid / {meta['num_trajs_test']} test trajectories, "
       f"{meta['num_particles_max']} particles each, {meta['sequence_length_train']} frames, "
       f"R = {meta['default_connectivity_radius']}, bounds {meta['bounds']}, dx {meta['dx']}")
+# LagrangeBench's own neighbour list (default backend) on the first window of every training
+# trajectory: exactly the real pairs within R (self-loops included), no edge touching padding.
+import jax
+import numpy as np
+from lagrangebench import case_builder
+from lagrangebench.data import H5Dataset
+
+data_train = H5Dataset("train", dataset_path=os.path.join(work, "data"), name="torchsph_smoke",
+                       input_seq_length=defaults.model.input_seq_length,
+                       extra_seq_length=defaults.train.pushforward.unrolls[-1])
+bounds = np.asarray(meta["bounds"])
+case = case_builder(box=bounds[:, 1] - bounds[:, 0], metadata=meta,
+                    input_seq_length=defaults.model.input_seq_length)
+R, per_traj = meta["default_connectivity_radius"], data_train.num_samples // len(data_train.traj_keys)
+for t in range(len(data_train.traj_keys)):
+    pos, ptype = data_train[t * per_traj]
+    _, _, _, nbrs = case.allocate(jax.random.PRNGKey(0), (pos, ptype))
+    recv, send = (np.asarray(a) for a in nbrs.idx)
+    keep = recv < ptype.shape[0]
+    recv, send, pad = recv[keep], send[keep], ptype == -1
+    x = np.asarray(pos[:, defaults.model.input_seq_length - 1], np.float64)[~pad]
+    brute = int((np.linalg.norm(x[:, None] - x[None], axis=-1) < R).sum())
+    touching = int((pad[recv] | pad[send]).sum())
+    print(f"neighbour list, train trajectory {t}: {int(pad.sum())} padding nodes, {len(recv)} edges "
+          f"({touching} touching padding); real pairs within R: {brute}")
+    if touching or len(recv) != brute:
+        sys.exit("LagrangeBench's neighbour list differs from the real radius graph")
+
 # LagrangeBench's defaults, except: how long to train and how often to log/evaluate/checkpoint,
 # evaluation on every (few) valid/test trajectory, and the test split for the final inference.
 cfg = OmegaConf.merge(defaults, OmegaConf.create({
