@@ -26,7 +26,11 @@ What version 2 changed against version 1 (also recorded in ``metadata.json`` und
   where the domain is the only guaranteed bound (torchsph stops a scene whose particle
   leaves its domain). In a dataset with a periodic axis, the upper bound of every other axis
   is raised by ``2R`` (R: connectivity radius), because LagrangeBench then wraps that axis
-  too and the walls at both ends must stay more than R apart across the wrap.
+  too and the walls at both ends must stay more than R apart across the wrap. (Its
+  wall-distance feature is clipped at R: with two wall layers, fluid sits at least ~2.5
+  spacings inside a walled bound, so the feature varies for wall particles and near the
+  domain bound of open sides only — as on LagrangeBench's own datasets, whose bounds also
+  enclose their three wall layers.)
 * **padding**: every trajectory is padded to ``num_particles_max`` with trailing rows of
   ``particle_type`` −1 (velocity and α 0, fixed in time). Padding slot k of every trajectory
   sits at the same place (:func:`padding_positions`): layers of a square lattice of spacing
@@ -68,7 +72,7 @@ LAYOUT_CHANGES = {
         "bounds": "periodic axis: the domain; else the outer wall extent of the static box boundaries, the "
                   "domain on open sides; +2R on non-periodic axes of a dataset with a periodic axis",
         "padding": "trajectories padded to num_particles_max with trailing particle_type -1 rows at "
-                   "padding.positions (v1: one count per trajectory, no padding)",
+                   "the slots of padding.placement (v1: one count per trajectory, no padding)",
         "dx": "added: the particle spacing 2r",
         "statistics": "vel/acc from minimum-image displacements on periodic axes (v1: raw differences)",
         "default_connectivity_radius": "3 r by default (v1: 4 r, lattice neighbours on the cutoff)",
