@@ -14,7 +14,8 @@ Top-level keys::
     sampler: sobol                # sobol (scrambled, torch.quasirandom) | lhs | uniform
     splits: {train: 64, valid: 8, test: 8}
     unstable: {policy: redraw, max_redraws: 3, max_capped_steps: 0}
-    connectivity_radius: 4.0      # metadata default_connectivity_radius, in particle radii
+    connectivity_radius: 3.0      # metadata default_connectivity_radius, in particle radii (1.5 spacings;
+                                  # refused within 1 % of a lattice distance: datagen.lagrangebench)
     families:                     # or the family keys below at top level (one family)
       - name: collapse
         scene: ../scenes/x.yaml   # path (relative to this file) or an inline scene mapping
@@ -58,6 +59,7 @@ from torchsph.config import (ConfigError, Material, Model, Spec, apply_overrides
                              resolve_batch, resolve_scene, scene_numbers, set_path, spec_of)
 
 from .errors import DatagenError
+from .lagrangebench import check_connectivity_factor
 
 __all__ = ["Sweep", "load_sweep", "SPLITS", "FORMAT_VERSION", "sobol_points", "lhs_points"]
 
@@ -116,8 +118,9 @@ class SweepFile(Model):
     sampler: Literal["sobol", "lhs", "uniform"] = param("sobol", desc="sampler of the continuous variables")
     splits: Optional[Splits] = param(None, desc="trajectories per split")
     unstable: Unstable = param(factory=Unstable, desc="unstable-trajectory policy")
-    connectivity_radius: float = param(4.0, lo=0.0, hi=1e6, lo_open=True,
-                                       desc="metadata default_connectivity_radius, in particle radii")
+    connectivity_radius: float = param(3.0, lo=0.0, hi=1e6, lo_open=True,
+                                       desc="metadata default_connectivity_radius, in particle radii (1.5 spacings; "
+                                            "refused within 1 % of a lattice distance: datagen.lagrangebench)")
     families: Optional[list] = param(None, kind="raw", desc="scene families")
     scene: Optional[Any] = param(None, kind="raw", desc="one family: the scene template")
     set: Optional[list] = param(None, kind="raw", desc="one family: --set overrides of the template")
@@ -657,6 +660,7 @@ class Sweep:
         self.frame_dt = float(t0["frame_dt"])
         self.write_every = int(round(self.frame_dt / self.dt))
         self.particle_radius = float(t0["particle_radius"])
+        check_connectivity_factor(self.connectivity_factor, self.dim)
         self.num_phases = len(t0["phases"])
         self.phase_names = [p["name"] for p in t0["phases"]]
 

@@ -243,17 +243,7 @@ class TrajectoryWriter:
         status = g.create_dataset("status", shape=(), dtype=f"S{_STATUS_BYTES}")
         status[()] = b"running"
         for name in self._field_shapes:
-            tail = self._trailing(name, info)
-            g.create_dataset(
-                name,
-                shape=(0, n) + tail,
-                maxshape=(None, n) + tail,
-                chunks=(1, max(n, 1)) + tail,
-                dtype=np.float32,
-                compression=self._compression,
-                compression_opts=self._compression_opts,
-                shuffle=self._compression is not None,
-            )
+            _field_dataset(g, name, (0, n) + self._trailing(name, info), self._compression, self._compression_opts)
         g.create_group("diagnostics")
 
     def _create_diagnostics(self, diagnostics: Sequence[Mapping[str, Any]]) -> None:
@@ -470,6 +460,45 @@ class TrajectoryWriter:
                     except Exception:
                         pass
         self.close()
+
+
+def _field_dataset(g: h5py.Group, name: str, shape: tuple, compression="gzip", compression_opts=4, data=None):
+    """A per-frame field dataset: float32, (T, N, ...), extendible along T, one chunk per frame — the
+    one dataset layout of trajectory files, streamed (:class:`TrajectoryWriter`) or whole (:func:`write_scene`)."""
+    n, tail = shape[1], tuple(shape[2:])
+    return g.create_dataset(name, shape=shape, maxshape=(None, n) + tail, chunks=(1, max(n, 1)) + tail,
+                            dtype=np.float32, data=data, compression=compression,
+                            compression_opts=compression_opts if compression == "gzip" else None,
+                            shuffle=compression is not None)
+
+
+def write_scene(parent: h5py.Group, name: str, fields: Mapping[str, np.ndarray], particle_type: np.ndarray,
+                attrs: Mapping[str, Any], diagnostics: Mapping[str, np.ndarray] | None = None,
+                status: str = "ok") -> h5py.Group:
+    """A whole trajectory group (all frames at once) in the layout :class:`TrajectoryWriter` streams:
+    the fields of ``fields`` ((T, N, ...) arrays), ``particle_type``, the ``status`` dataset and attr,
+    ``diagnostics/``, and ``attrs`` as given (already flat). Used to rewrite finished trajectories
+    (datagen's dataset assembly)."""
+    g = parent.create_group(name)
+    T = None
+    for key, arr in fields.items():
+        arr = np.ascontiguousarray(arr, dtype=np.float32)
+        T = arr.shape[0]
+        _field_dataset(g, key, arr.shape, data=arr)
+    g.create_dataset("particle_type", data=np.asarray(particle_type, dtype=np.int32))
+    st = g.create_dataset("status", shape=(), dtype=f"S{_STATUS_BYTES}")
+    st[()] = str(status).encode("utf-8")[:_STATUS_BYTES]
+    d = g.create_group("diagnostics")
+    for key, v in (diagnostics or {}).items():
+        d.create_dataset(key, data=np.asarray(v, dtype=np.float64))
+    for key, value in attrs.items():
+        attr = _to_attr(value)
+        if attr is not None:
+            g.attrs[key] = attr
+    g.attrs["status"] = str(status)
+    if T is not None:
+        g.attrs["num_frames"] = int(T)
+    return g
 
 
 def _field_shapes(fields, optional_fields) -> dict:
