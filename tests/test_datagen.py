@@ -300,7 +300,7 @@ def test_unstable_scenes_are_redrawn_then_left_out_and_recorded(tmp_path):
     assert s["kept"] == 0 and len(s["left_out"]) == 2
     man = json.loads((d / "manifest.json").read_text())
     for row in man["trajectories"]:
-        assert not row["ok"] and "speed above" in row["status"]
+        assert not row["ok"] and row["status"].startswith("unstable: speed (")
         assert [f["draw"] for f in row["failed_draws"]] == [0, 1]
     assert set(man["jobs"]) == {"train-00000-d0", "train-00000-d1"}
     d2 = tmp_path / "c"

@@ -110,7 +110,7 @@ def test_leaving_domain_is_reported_not_dropped():
     raw = dam_scene(t_end=0.2, domain={"min": [-0.1, -0.1], "max": [0.9, 0.45]},
                     fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.3], "velocity": [0.0, 3.0]}])
     res = simulate(resolved(raw), dtype=torch.float32)
-    assert res.status[0].startswith("unstable: a particle left the domain at t=")
+    assert res.status[0].startswith("unstable: domain (a particle ") and " at t=" in res.status[0]
 
 
 def test_moving_wall_pushes_fluid():

@@ -21,7 +21,10 @@ def _periodic_box(method="ours", n=12, s=0.05, **material):
     return {"dim": 2, "method": method, "particle_radius": s / 2, "dt": 1e-3, "t_end": 1.0, "frame_dt": 0.1,
             "gravity": [0.0, 0.0], "periodic": [True, True], "domain": {"min": [0.0, 0.0], "max": [L, L]},
             "phases": copy.deepcopy(TWO_PHASES), "material": mat,
-            "solver": {"max_volume_error": 1e-6, "max_divergence_error": 1e-6, "max_iterations": 200},
+            # the tests jitter this box by 0.1 s (φ errors up to 14 %): a deliberately violent start that the
+            # stability criteria of PHYSICS §B would freeze at once; these tests check identities, not stability
+            "solver": {"max_volume_error": 1e-6, "max_divergence_error": 1e-6, "max_iterations": 200,
+                       "stability": {"enabled": False}},
             "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [L, L], "alpha": [0.5, 0.5]}]}
 
 
@@ -78,7 +81,8 @@ def test_u22_momentum_conserved_without_transport(no_transport, mobility, method
 def test_u25_galilean_invariance():
     raw = _periodic_box("ours", C_f=0.01)
     raw["solver"] = {"max_volume_error": 1e-4, "max_divergence_error": 1e-3, "min_iterations": 3,
-                     "max_iterations": 3}  # fixed iteration counts: convergence tests are not invariant to 1e-10
+                     "max_iterations": 3,  # fixed iteration counts: convergence tests are not invariant to 1e-10
+                     "stability": {"enabled": False}}  # jittered start (see _periodic_box)
     U = torch.tensor([3.0, -2.0], dtype=torch.float64)
     sims = []
     for shift in (False, True):

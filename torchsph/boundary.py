@@ -119,7 +119,7 @@ class Walls:
     Attributes:
         x0: (M, D) initial positions.  volume: (M,) V_b.  scene: (M,) scene ids.  body: (M,) global
         body ids.  ptype: (M,) 1 static wall, 2 moving wall.  motions: list of (body_id, Motion) for
-        the moving bodies.
+        the moving bodies.  gate: (M,) bool, the particles of ``until: settle`` bodies.
     """
 
     x0: torch.Tensor
@@ -128,6 +128,7 @@ class Walls:
     body: torch.Tensor
     ptype: torch.Tensor
     motions: list = field(default_factory=list)
+    gate: torch.Tensor | None = None  # (M,) bool: particles of bodies that exist only while settling
     _masks: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -137,6 +138,23 @@ class Walls:
     @property
     def moving(self) -> bool:
         return bool(self.motions)
+
+    def max_speed_per_scene(self, num_scenes: int) -> torch.Tensor:
+        """(S,) the largest speed any wall particle of each scene reaches under its motion (0 for static walls)."""
+        out = torch.zeros(num_scenes, dtype=torch.float64)
+        for bid, motion in self.motions:
+            m = torch.nonzero(self.body == bid).squeeze(1)
+            if m.numel() == 0:
+                continue
+            sp = 0.0
+            if motion.velocity is not None:
+                sp += float(torch.linalg.vector_norm(torch.tensor(motion.velocity, dtype=torch.float64)))
+            if motion.center is not None and motion.omega:
+                c = torch.tensor(motion.center, dtype=torch.float64)
+                sp += abs(motion.omega) * float(torch.linalg.vector_norm(self.x0[m].double().cpu() - c, dim=1).max())
+            s = int(self.scene[m[0]])
+            out[s] = max(float(out[s]), sp)
+        return out
 
     def state_at(self, t: float):
         """:class:`~torchsph.state.BoundaryState` (x, v) prescribed at time ``t`` (a loop over moving
@@ -155,4 +173,14 @@ class Walls:
     def to(self, device=None, dtype=None) -> "Walls":
         def cv(t):
             return t.to(device=device, dtype=dtype) if t.is_floating_point() else t.to(device=device)
-        return Walls(cv(self.x0), cv(self.volume), cv(self.scene), cv(self.body), cv(self.ptype), self.motions)
+        return Walls(cv(self.x0), cv(self.volume), cv(self.scene), cv(self.body), cv(self.ptype), self.motions,
+                     None if self.gate is None else cv(self.gate))
+
+    def without_gates(self) -> "Walls":
+        """The walls without the ``until: settle`` bodies (their motions dropped too)."""
+        if self.gate is None or not bool(self.gate.any()):
+            return self
+        keep = ~self.gate
+        gone = set(self.body[self.gate].tolist())
+        return Walls(self.x0[keep], self.volume[keep], self.scene[keep], self.body[keep], self.ptype[keep],
+                     [(b, m) for b, m in self.motions if b not in gone], self.gate[keep])

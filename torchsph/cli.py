@@ -15,7 +15,12 @@ EXAMPLES = """examples:
   torchsph run configs/scenes/dam_break_2d.yaml --out runs/dam.h5 --set t_end=0.5 --set dt=cfl
   torchsph render runs/dam.h5 --out runs/dam.gif --color speed
   torchsph export runs/dam.h5 --vtk runs/dam_vtk
+  torchsph repair runs/dam.h5          # a file left by kill -9: make it open with plain h5py
   torchsph demo --out runs/demo
+
+exit status of run: 0 every scene ok; 1 a scene unstable (its status says which criterion, value, bound
+and time); 3 the run stopped on a write error (e.g. a full disk; finished frames stay readable);
+130 interrupted by SIGINT; 143 interrupted by SIGTERM; 2 bad input.
 """
 
 
@@ -42,6 +47,11 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--scene", default=None, help="scene name or index (default: all, tiled)")
     d.add_argument("--fps", type=int, default=20)
     d.add_argument("--max-frames", type=int, default=200, help="subsample long runs to at most this many frames")
+    rp = sub.add_parser("repair", help="rewrite a trajectory left open by a killed writer so that plain "
+                        "h5py/h5ls/ParaView open it (finished frames kept)")
+    rp.add_argument("trajectory")
+    rp.add_argument("--out", default=None, help="write the repaired file here (default: in place, keeping the "
+                    "original as <name>.unrepaired)")
     e = sub.add_parser("export", help="export a trajectory for ParaView")
     e.add_argument("trajectory")
     e.add_argument("--vtk", required=True, metavar="DIR", help="output folder (.vtp per frame + .pvd)")
@@ -94,11 +104,21 @@ def cmd_run(args) -> int:
     res = simulate(configs, device=dev, dtype=_dtype(args.dtype), out=out, progress=not args.quiet,
                    config_yaml=to_yaml(configs))
     bad = [(c.name, s) for c, s in zip(configs, res.status) if s != "ok"]
-    print(f"wrote {out}: {len(configs)} scene(s), {res.steps} steps in {res.seconds:.1f} s")
-    if bad:
-        for name, s in bad:
-            print(f"torchsph: scene {name}: {s}", file=sys.stderr)
-        return 1
+    print(f"wrote {out}: {len(configs)} scene(s), {res.num_frames} frames, {res.steps} steps in {res.seconds:.1f} s")
+    for name, s in bad:
+        print(f"torchsph: scene {name}: {s}", file=sys.stderr)
+    if res.interrupted:
+        return {"SIGINT": 130, "SIGTERM": 143}.get(res.interrupted, 1)
+    if res.error:
+        return 3
+    return 1 if bad else 0
+
+
+def cmd_repair(args) -> int:
+    from .io import repair_trajectory
+
+    out = repair_trajectory(args.trajectory, args.out)
+    print(f"repaired {args.trajectory} -> {out}")
     return 0
 
 
@@ -148,13 +168,15 @@ def main(argv=None) -> int:
     from .config import ConfigError
 
     try:
-        return {"run": cmd_run, "render": cmd_render, "export": cmd_export, "demo": cmd_demo}[args.cmd](args)
+        return {"run": cmd_run, "render": cmd_render, "export": cmd_export, "demo": cmd_demo,
+                "repair": cmd_repair}[args.cmd](args)
     except ConfigError as e:
         return _fail(str(e))
     except (ValueError, FileNotFoundError, OSError) as e:
         return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
-    except KeyboardInterrupt:
-        return _fail("interrupted; finished frames are in the output file")
+    except KeyboardInterrupt:  # before the run loop took over the signal (set-up, settling)
+        print("torchsph: interrupted before the first frame", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

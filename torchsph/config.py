@@ -36,7 +36,7 @@ from typing import Any, Literal, Optional, Union
 import yaml
 
 __all__ = ["ConfigError", "load_config", "read_yaml", "resolve_scene", "resolve_batch", "apply_overrides",
-           "set_path", "check_number", "to_yaml", "Scene", "Solver", "Material", "Phase", "Viscosity", "Neighbors",
+           "set_path", "check_number", "to_yaml", "Scene", "Solver", "Stability", "Settle", "Material", "Phase", "Viscosity", "Neighbors",
            "Domain", "Motion", "Translate", "Rotate", "FluidBody", "BoundaryBody", "Model", "param", "spec_of",
            "scene_numbers"]
 
@@ -257,6 +257,47 @@ def _batch(default, **kw):
 
 
 @dataclass
+class Stability(Model):
+    """``solver.stability:`` — the stability criteria of PHYSICS §B checked on every run (:mod:`torchsph.stability`).
+
+    A scene that breaches one is frozen and marked ``unstable: <criterion> (<value> vs <bound>) at t=…``.
+    """
+
+    enabled: bool = _batch(True, desc="check the criteria (false: only non-finite state and solver.max_speed)")
+    max_speed: Union[str, float] = _batch(
+        "auto", desc="largest |v̄|, m/s; 'auto' = 1.5 sqrt(2|g|H) + 1 m/s + 2 (initial fluid speed + wall speed), "
+                     "H the domain's extent along g (§B criterion 2)")
+    mean_volume_error: float = _batch(1e-3, lo=0.0, hi=1.0, lo_open=True,
+                                      desc="run average of mean_i (φ_i − 1)+ (§B criterion 3)")
+    max_volume_error: float = _batch(0.05, lo=0.0, hi=10.0, lo_open=True,
+                                     desc="max_i φ_i − 1 after grace_steps (§B criterion 3)")
+    grace_steps: int = _batch(10, lo=0, hi=10 ** 6, desc="steps before max_volume_error applies")
+    capped_fraction: float = _batch(0.01, lo=0.0, hi=1.0,
+                                    desc="share of steps allowed to hit solver.max_iterations (§B criterion 4)")
+    average_min_steps: int = _batch(100, lo=1, hi=10 ** 6,
+                                    desc="steps before the run averages (mean volume error, capped share) are judged "
+                                         "during the run; they are always judged at its end")
+    energy_tolerance: float = _batch(0.05, lo=0.0, hi=100.0,
+                                     desc="allowed energy creation, fraction of max(E_kin(0), E_pot(0), wall work) "
+                                          "(§B criterion 6)")
+    energy_floor_speed: float = _batch(0.01, lo=0.0, hi=100.0, unit="m/s",
+                                       desc="absolute floor of the energy tolerance: ½ M v² of the scene at this speed")
+    max_trace: float = _batch(1e4, lo=1.0, hi=1e12, desc="largest tr C (§B criterion 7)")
+    alpha_tolerance: float = _batch(1e-5, lo=0.0, hi=1.0, desc="α may leave [0, 1] by this much (§B criterion 8)")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        vals = cls.parse(raw, where, ctx, skip=("max_speed",))
+        ms = (raw or {}).get("max_speed") if isinstance(raw, dict) else None
+        if ms is not None:
+            if ms != "auto":
+                ms = check_number(f"{where}.max_speed", ms, Spec(lo=0.0, hi=1e6, lo_open=True,
+                                                                 desc="m/s or 'auto'"))
+            vals["max_speed"] = ms
+        return cls(**vals)
+
+
+@dataclass
 class Solver(Model):
     """``solver:`` — pressure solver, operators, boundary conditions (all shared by a batch)."""
 
@@ -282,10 +323,13 @@ class Solver(Model):
     n_min: Optional[int] = _batch(None, lo=0, hi=1000,
                                   desc="neighbour count below which the divergence residual is 0 (default 7 in 2D, "
                                        "20 in 3D)")
+    stability: Stability = param(factory=Stability, scope="batch", desc="stability criteria (PHYSICS §B)")
 
     @classmethod
     def build(cls, raw, where, ctx):
-        s = cls(**cls.parse(raw, where, ctx))
+        if isinstance(raw, dict) and raw.get("stability") is None:
+            raw = {**raw, "stability": {}}
+        s = cls(**cls.parse(raw if raw is not None else {"stability": {}}, where, ctx))
         if s.n_min is None:
             s.n_min = 7 if ctx["dim"] == 2 else 20
         if s.min_iterations > s.max_iterations:
@@ -586,10 +630,11 @@ class BoundaryBody(Body):
     volume: Literal["auto", "lattice", "akinci"] = param(
         "auto", desc="boundary volumes: V0 (lattice walls), Akinci ψ, or auto by shape (PHYSICS §C)")
     motion: Optional[Motion] = param(None, desc="kinematic motion")
+    until: Optional[Literal["settle"]] = param(None, desc="'settle': the body exists only while settling (a gate)")
 
     @classmethod
     def _common(cls) -> set:
-        return {"shape", "name", "motion", "layers", "volume"}
+        return {"shape", "name", "motion", "layers", "volume", "until"}
 
     def _check_geometry(self, where, ctx):
         super()._check_geometry(where, ctx)
@@ -597,6 +642,28 @@ class BoundaryBody(Body):
             self.open_top = False
         if self.shape == "sphere" and self.solid is None:
             self.solid = True
+
+
+@dataclass
+class Settle(Model):
+    """``settle:`` — a damped settling under gravity before t = 0 that brings lattice-sampled fluid to rest.
+
+    Runs ``steps`` steps of size ``dt`` with every phase velocity multiplied by ``damping`` after each
+    step, without phase transport (α neither drifts nor moves between particles), stopping early once
+    the fastest particle is slower than ``until_speed``. Then velocities are set to 0, C to I, the time
+    to 0, the bodies marked ``until: settle`` are removed (a gate), and the frames start.
+    """
+
+    steps: int = _batch(400, lo=1, hi=10 ** 7, desc="settling steps (at most)")
+    damping: float = _batch(0.98, lo=0.0, hi=1.0, desc="velocity factor after each settling step")
+    dt: Optional[float] = _batch(None, lo=0.0, hi=1.0, lo_open=True, unit="s",
+                                 desc="settling step (default: the run's fixed dt, or 1 ms with dt: cfl)")
+    until_speed: float = _batch(0.0, lo=0.0, hi=1e3, unit="m/s",
+                                desc="stop early when max |v| is below this (checked every 20 steps; 0: never)")
+
+    @classmethod
+    def build(cls, raw, where, ctx):
+        return cls(**cls.parse(raw, where, ctx))
 
 
 @dataclass
@@ -630,6 +697,7 @@ class Scene(Model):
     calibrate_V0: Optional[bool] = _batch(None, desc="2D: V0 := 1/Σ W on an interior lattice (default true in 2D)")
     name: str = param("", desc="scene label")
     jitter: float = param(0.0, lo=0.0, hi=0.5, desc="uniform random jitter of fluid particles, fraction of spacing")
+    settle: Optional[Settle] = param(None, scope="batch", desc="damped settling before t = 0 (relaxed initial state)")
 
     # ------------------------------------------------------------- derived (torchsph.schema)
     @property
@@ -709,6 +777,8 @@ class Scene(Model):
             raise _err(f"{p}frame_dt", self.frame_dt, f"must not exceed t_end = {self.t_end}")
         if self.dt != "cfl" and self.dt > self.frame_dt * (1 + 1e-9):
             raise _err(f"{p}dt", self.dt, f"must not exceed frame_dt = {self.frame_dt}")
+        if self.settle is None and any(b.until == "settle" for b in self.boundaries):
+            raise ConfigError(f"config error: {p}boundaries: a body with until: settle needs a settle block")
         h = self.support_radius
         for a in range(dim):
             if self.periodic[a] and self.domain.max[a] - self.domain.min[a] < 2 * h:

@@ -31,10 +31,17 @@ class FrameDiagnostics:
         self.max_volume_error = torch.full((S,), -1.0, dtype=torch.float64, device=dev)
         self.pressure_capped, self.alpha_guard_max, self.limited_fraction = z(), z(), z()
         self.conformation_clamps, self.viscosity_iterations = z(), z()
+        self.dt_sum, self.dt_min, self.dt_limit = 0.0, float("inf"), -1
 
-    def add(self, info) -> None:
-        """One step's :class:`~torchsph.methods.StepInfo`."""
+    def add(self, info, dt: float = 0.0, bound: str | None = None) -> None:
+        """One step's :class:`~torchsph.methods.StepInfo`, its dt and the limit that set it."""
+        from .schema import DT_LIMITS
+
         self.steps += 1
+        self.dt_sum += float(dt)
+        if dt < self.dt_min:
+            self.dt_min = float(dt)
+            self.dt_limit = DT_LIMITS.index(bound) if bound in DT_LIMITS else -1
         self.pressure_iterations += info.inc.iterations.double()
         if info.div is not None:
             self.divergence_iterations += info.div.iterations.double()
@@ -67,6 +74,9 @@ class FrameDiagnostics:
             "limited_fraction": self.limited_fraction / n,
             "conformation_clamps": self.conformation_clamps,
             "viscosity_iterations": self.viscosity_iterations / n,
+            "dt": torch.full((S,), self.dt_sum / n if self.steps else 0.0, dtype=torch.float64),
+            "dt_min": torch.full((S,), self.dt_min if self.steps else 0.0, dtype=torch.float64),
+            "dt_limit": torch.full((S,), float(self.dt_limit), dtype=torch.float64),
             "kinetic_energy": scatter_sum(0.5 * m * (v * v).sum(1), sc, S),
             "max_speed": torch.zeros(S, dtype=v.dtype, device=v.device).scatter_reduce(
                 0, sc, torch.linalg.vector_norm(v, dim=1), reduce="amax"),

@@ -29,8 +29,10 @@ How this was verified is in ``docs/trajectory_format.md``.
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -311,10 +313,21 @@ class TrajectoryWriter:
             self._create_diagnostics(diagnostics)
             self._file.swmr_mode = True  # from here on: no new objects or attributes
         rows = self._validated_rows(frames, diagnostics)  # a bad frame writes nothing
+        self._check_space(rows)
         self._append_data(rows)
         self._file.flush()
         self._advance_frame_counters(rows)
         self._file.flush()
+
+    def _check_space(self, rows) -> None:
+        """Refuse a frame the disk cannot take, before HDF5 writes any of it: a library that runs out of
+        space mid-write can crash and leave a file that opens in no mode; refusing first keeps every
+        finished frame readable (OSError ENOSPC, which the run loop turns into a clean stop)."""
+        need = sum(a.nbytes for row in rows if row is not None for a in row[0].values())
+        free = _free_bytes(self.path)
+        if free < 2 * need + _SPACE_MARGIN:
+            raise OSError(errno.ENOSPC, f"no space left on device for the next frame of {self.path} "
+                          f"({free / 1e6:.1f} MB free, {need / 1e6:.1f} MB needed)")
 
     def _validated_rows(self, frames, diagnostics) -> list:
         """Per scene: None (stopped) or (field arrays, diagnostic arrays), checked against the shapes."""
@@ -460,6 +473,14 @@ class TrajectoryWriter:
                     except Exception:
                         pass
         self.close()
+
+
+_SPACE_MARGIN = 1 << 20  # bytes kept free for the metadata HDF5 writes at close
+
+
+def _free_bytes(path: Path) -> int:
+    """Free bytes on the file system of ``path`` (a function of its own so tests can inject a full disk)."""
+    return shutil.disk_usage(Path(path).parent).free
 
 
 def _field_dataset(g: h5py.Group, name: str, shape: tuple, compression="gzip", compression_opts=4, data=None):
@@ -820,3 +841,44 @@ def read_trajectory(
         dim = int(attrs["dim"])
         scenes = {name: _read_scene(f[name], dim, frames) for name in select_scenes(f, scene)}
     return Trajectory(attrs=attrs, scenes=scenes)
+
+
+def repair_trajectory(path: str | os.PathLike, out: str | os.PathLike | None = None, backup: bool = True) -> Path:
+    """Rewrite a trajectory whose writer did not close it (killed by SIGKILL, power loss) into a file that
+    plain ``h5py.File(path)`` opens: every finished frame (``diagnostics/time``) is copied, a status still
+    ``running`` becomes ``interrupted (writer killed after k frames; repaired)``, and the group attributes
+    ``status``/``num_frames`` are set. HDF5 leaves such a file marked "open for SWMR write", which only
+    ``swmr=True`` readers (and h5clear) get past.
+
+    Args:
+        path: the trajectory.  out: where to write (default: in place, atomically).
+        backup: in place, keep the original as ``<name>.unrepaired`` next to it.
+
+    Returns:
+        The repaired file's path.
+    """
+    src = Path(path)
+    dst = Path(out) if out is not None else src
+    if dst.exists() and dst != src:
+        raise ValueError(f"{dst}: exists; choose a new --out")
+    traj = read_trajectory(src)
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.repair.tmp")
+    try:
+        with h5py.File(tmp, "w", libver="latest") as f:
+            for key, value in traj.attrs.items():
+                attr = _to_attr(value)
+                if attr is not None:
+                    f.attrs[key] = attr
+            for name, sc in traj.scenes.items():
+                status = sc.status
+                if status == "running":
+                    status = f"interrupted (writer killed after {sc.num_frames} frames; repaired)"
+                attrs = {k: v for k, v in sc.attrs.items() if k not in ("status", "num_frames")}
+                write_scene(f, name, sc.fields, sc.particle_type, attrs, sc.diagnostics, status=status)
+        if dst == src and backup:
+            os.replace(src, src.with_name(src.name + ".unrepaired"))
+        os.replace(tmp, dst)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return dst

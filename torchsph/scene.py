@@ -113,7 +113,7 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
     K = c0.num_phases
     V0 = rest_volume(r, dim, c0.calibrate_V0)
     xs, vs, als, scs = [], [], [], []
-    bx, bsc, bbody, bptype, bvol_kind, motions = [], [], [], [], [], []
+    bx, bsc, bbody, bptype, bvol_kind, bgate, motions = [], [], [], [], [], [], []
     fluid_counts, boundary_counts = [], []
     body_id = 0
     for si, cfg in enumerate(configs):
@@ -163,6 +163,7 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
             bbody.append(np.full(len(p), body_id))
             bptype.append(np.full(len(p), 2 if mo is not None else 1))
             bvol_kind.append(np.full(len(p), kind == "akinci"))
+            bgate.append(np.full(len(p), body.until == "settle"))
             bpts_scene.append((n, p))
             body_id += 1
         for n, p in bpts_scene:
@@ -200,13 +201,15 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
             vol = torch.where(akin, psi, vol)
         bscene = torch.tensor(np.concatenate(bsc), device=device, dtype=torch.long)
         bptype = torch.tensor(np.concatenate(bptype), device=device, dtype=torch.long)
+        gate = torch.tensor(np.concatenate(bgate), device=device)
     else:
         xb = torch.zeros((0, dim), **tt)
         body = torch.zeros(0, device=device, dtype=torch.long)
         vol = torch.zeros(0, **tt)
         bscene = torch.zeros(0, device=device, dtype=torch.long)
         bptype = torch.zeros(0, device=device, dtype=torch.long)
-    walls = Walls(x0=xb, volume=vol, scene=bscene, body=body, ptype=bptype, motions=motions)
+        gate = torch.zeros(0, device=device, dtype=torch.bool)
+    walls = Walls(x0=xb, volume=vol, scene=bscene, body=body, ptype=bptype, motions=motions, gate=gate)
     params = Params.from_scenes(configs, **tt)
     periodic = list(c0.periodic)
     if any(periodic):

@@ -86,11 +86,18 @@ DIAGNOSTICS: dict = {
     "kinetic_energy": "Σ ½ m v̄², J (per unit depth in 2D)",
     "max_speed": "max |v̄|, m/s",
     "phase_volume": "(T, K) Σ_i V0 α_k,i per phase",
+    "dt": "mean time step of the frame's steps, s",
+    "dt_min": "smallest time step of the frame, s",
+    "dt_limit": "index into the root attribute dt_limit_names of the limit that set dt_min (torchsph.schema.DT_LIMITS)",
 }
+
+#: The time-step limits the driver picks from (PHYSICS §B; torchsph.timestep): ``fixed`` is a fixed dt.
+DT_LIMITS = ("fixed", "dt_max", "dt_min", "cfl", "force", "viscosity", "oldroyd_b", "euler_conformation", "beta",
+             "diffusion")
 
 #: Root attributes of every trajectory file (and dataset split file).
 ROOT_ATTRS = ("format", "version", "dim", "dt", "frame_dt", "method", "config", "torchsph_version", "seed",
-              "particle_radius", "spacing", "support_radius", "V0")
+              "particle_radius", "spacing", "support_radius", "V0", "dt_limit_names")
 
 
 def n_frames(t_end: float, frame_dt: float) -> int:
@@ -101,7 +108,8 @@ def n_frames(t_end: float, frame_dt: float) -> int:
 def discretisation_attrs(layout) -> dict:
     """r, s, h and V0 of a batch as file attributes (``particle_radius``, ``spacing``,
     ``support_radius``, ``V0``)."""
-    return {"particle_radius": 0.5 * layout.s, "spacing": layout.s, "support_radius": layout.h, "V0": layout.V0}
+    return {"particle_radius": 0.5 * layout.s, "spacing": layout.s, "support_radius": layout.h, "V0": layout.V0,
+            "dt_limit_names": list(DT_LIMITS)}
 
 
 def read_discretisation(*attr_sources) -> dict:

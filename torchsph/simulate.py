@@ -9,6 +9,11 @@ dropped silently.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import errno
+import math
+import signal
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -21,9 +26,17 @@ from .methods import NO_TIMER, Setup, get_method
 from .neighbors import default_backend, radius_pairs
 from .pairs import PairBuilder, StepPairs
 from .scene import Batch, build_batch
-from .state import State
+from .stability import StabilityMonitor
+from .state import SolverData, State
+from .timestep import SAFETY, cfl_limit, force_limit
 
 __all__ = ["Simulator", "StepPairs", "simulate", "run", "RunResult", "PhaseTimers", "TrajectoryOutput"]
+
+
+@dataclass
+class _Fields:
+    viscosity: object = None
+    max_accel: object = None
 
 
 @dataclass
@@ -35,6 +48,8 @@ class RunResult:
     steps: int
     seconds: float
     frames: list = field(default_factory=list)  # per-frame list of per-scene dicts when kept in memory
+    interrupted: str | None = None  # SIGINT / SIGTERM, when a signal ended the run
+    error: str | None = None  # what stopped the run early (e.g. a full disk), else None
 
 
 class Simulator:
@@ -44,6 +59,7 @@ class Simulator:
         configs: resolved scenes (``config.load_config``), all sharing ``dim``, particle radius,
             method, ``dt``, ``frame_dt`` and ``t_end``.
         device, dtype: where and in which precision to simulate.
+        settle: run the scenes' ``settle:`` block now (frames start after it).
 
     Attributes:
         state: the current :class:`~torchsph.state.State` (replaced by every step).
@@ -51,7 +67,8 @@ class Simulator:
         method: the registered :class:`~torchsph.methods.Method`.
     """
 
-    def __init__(self, configs: list, device="cpu", dtype=torch.float32, batch: Batch | None = None):
+    def __init__(self, configs: list, device="cpu", dtype=torch.float32, batch: Batch | None = None,
+                 settle: bool = True):
         self.device = torch.device(device)
         self.dtype = dtype
         c0 = configs[0]
@@ -62,22 +79,75 @@ class Simulator:
         if batch is None:
             batch = build_batch(configs, device=self.device, dtype=dtype,
                                 pair_fn=lambda x, r, grp: radius_pairs(x, r, grp, backend=self.backend))
-        self.setup = Setup(scenes=configs, layout=batch.layout, params=batch.params, walls=batch.walls)
         self.state: State = batch.state
-        self.pairs = PairBuilder(batch.layout, batch.walls.volume, batch.walls.scene, self.backend,
-                                 nb.skin * batch.layout.h)
-        self._step = self.method.make_step(self.setup)
+        self._assemble(batch.layout, batch.params, batch.walls)
         S = self.num_scenes
         self.alive = torch.ones(S, dtype=torch.bool, device=self.device)
         self.fail_time = torch.full((S,), -1.0, dtype=torch.float64, device=self.device)
         self.fail_code = torch.zeros(S, dtype=torch.long, device=self.device)
+        self.fail_value = torch.zeros(S, dtype=torch.float64, device=self.device)
+        self.fail_bound = torch.zeros(S, dtype=torch.float64, device=self.device)
         self.max_speed_allowed = float(c0.solver.max_speed)
-        self.steps = 0
-        self.fields = None  # (viscosity, drag) of the last step, for methods that write them
-        self._static_dt = self.method.dt_limits(self.setup)
-        self.diagnostics = FrameDiagnostics(S, self.device)
+        self.ended = None  # a status for the scenes still running when a run ended early
+        self.settle_steps = 0
+        self._reset_run()
         for msg in self.method.config_warnings(self.setup, self.state.fluid.alpha, self.state.fluid.scene):
             warnings.warn(msg, stacklevel=2)
+        self._check_fixed_dt()
+        if settle and c0.settle is not None:
+            self.settle()
+
+    def _assemble(self, layout, params, walls) -> None:
+        """Setup, pair builder and step function for the batch's (current) walls."""
+        self.setup = Setup(scenes=self.configs, layout=layout, params=params, walls=walls)
+        nb = self.configs[0].neighbors
+        self.pairs = PairBuilder(layout, walls.volume, walls.scene, self.backend, nb.skin * layout.h)
+        self._step = self.method.make_step(self.setup)
+
+    def _reset_run(self) -> None:
+        """Counters, diagnostics and the stability monitor from the current state (a new t = 0)."""
+        self.steps = 0
+        self.dt_bounds: dict = {}
+        self.fields = None  # (viscosity, drag) of the last step, for methods that write them
+        self._last_info = None
+        self.dt_bound = None
+        self.diagnostics = FrameDiagnostics(self.num_scenes, self.device)
+        self.monitor = StabilityMonitor(self)
+
+    def settle(self) -> None:
+        """The scene's ``settle:`` block: damped steps without phase transport (walls held at their t = 0
+        place), then velocities 0, C = I, t = 0, the ``until: settle`` bodies removed. Scenes that go
+        unstable while settling stay frozen and keep that status."""
+        c0 = self.configs[0]
+        st = c0.settle
+        dt = st.dt if st.dt is not None else (float(c0.dt) if c0.dt != "cfl" else 1e-3)
+        held = self.walls.state_at(0.0)
+        held = type(held)(x=held.x, v=torch.zeros_like(held.v))
+        self.state = self.state.replace(boundary=held)
+        self.setup.settling = True
+        try:
+            for n in range(st.steps):
+                self.step(dt)
+                f = self.state.fluid
+                self.state = self.state.replace(fluid=f.replace(v_phase=f.v_phase * st.damping), t=0.0,
+                                                boundary=held)
+                self.settle_steps = n + 1
+                if st.until_speed > 0 and n % 20 == 19 and \
+                        float(torch.linalg.vector_norm(self.state.fluid.v_phase, dim=-1).max()) < st.until_speed:
+                    break
+        finally:
+            self.setup.settling = False
+        f = self.state.fluid
+        eye = torch.eye(f.C.shape[-1], dtype=f.C.dtype, device=f.C.device).expand_as(f.C).clone()
+        fluid = f.replace(v_phase=torch.zeros_like(f.v_phase), C=eye)
+        walls = self.walls.without_gates()
+        if walls is not self.walls:
+            lay = self.layout
+            counts = [int((walls.scene == k).sum()) for k in range(lay.num_scenes)]
+            self._assemble(dataclasses.replace(lay, boundary_counts=counts), self.params, walls)
+        self.state = State(fluid=fluid, boundary=self.walls.state_at(0.0),
+                           solver=SolverData(torch.zeros_like(f.x[:, 0]), torch.zeros_like(f.x[:, 0])), t=0.0)
+        self._reset_run()
 
     # ---------------------------------------------------------------- views
     @property
@@ -116,18 +186,54 @@ class Simulator:
 
     # ---------------------------------------------------------------- stepping
     def stable_dt(self) -> float:
-        """The fixed dt, or with ``dt: cfl`` the CFL step capped by the method's explicit limits."""
+        """The fixed ``dt``, or with ``dt: cfl`` the smallest limit of PHYSICS §B that applies: the CFL on
+        phase velocities, the force criterion, and the method's own (viscosity, Oldroyd-B, Euler
+        conformation, β, diffusion), within [dt_min, dt_max]; one host sync. The scenes of a batch
+        share the step, so the stiffest scene sets it. ``self.dt_bound`` names the limit that bound it."""
         c0 = self.configs[0]
         if c0.dt != "cfl":
+            self.dt_bound = "fixed"
             return float(c0.dt)
+        lay = self.layout
         vp = self.state.fluid.v_phase
-        vmax = float(torch.linalg.vector_norm(vp, dim=-1).max()) if vp.numel() else 0.0
-        dt = c0.dt_max
-        if vmax > 0:
-            dt = min(dt, c0.cfl_factor * self.layout.s / vmax)
-        for limit in self._static_dt.values():
-            dt = min(dt, limit)
-        return max(dt, c0.dt_min)
+        cand = {"vmax": torch.linalg.vector_norm(vp, dim=-1).max() if vp.numel() else torch.zeros(())}
+        if self._last_info is not None and self._last_info.max_accel is not None:
+            cand["amax"] = self._last_info.max_accel.max()
+        info = self._last_info if self._last_info is not None else self._initial_info()
+        cand.update(self.method.dt_limits(self.setup, self.state, info))
+        names = list(cand)
+        vals = torch.stack([torch.as_tensor(cand[k], dtype=torch.float64).to("cpu").reshape(())
+                            if not isinstance(cand[k], torch.Tensor) else cand[k].detach().double().reshape(()).cpu()
+                            for k in names]).tolist()  # one sync
+        got = dict(zip(names, vals))
+        limits = {"dt_max": c0.dt_max, "cfl": cfl_limit(got.pop("vmax"), lay.s, c0.cfl_factor)}
+        if "amax" in got:
+            limits["force"] = SAFETY * force_limit(got.pop("amax"), lay.h)
+        limits.update(got)
+        name = min(limits, key=limits.get)
+        dt = limits[name]
+        if dt < c0.dt_min:
+            name, dt = "dt_min", c0.dt_min
+        self.dt_bound = name
+        return float(dt)
+
+    def _initial_info(self):
+        """The output fields before the first step, as a StepInfo-like object for ``dt_limits``."""
+        if self.fields is None and self.method.fields:
+            self.fields = self.method.initial_fields(self.setup, self.state, self.pairs(self.state))
+        vis = self.fields[0] if self.fields is not None else None
+        return _Fields(viscosity=vis, max_accel=None)
+
+    def _check_fixed_dt(self) -> None:
+        """A fixed dt above one of the method's limits (PHYSICS §B) at t = 0: a one-line warning."""
+        c0 = self.configs[0]
+        if c0.dt == "cfl":
+            return
+        for name, limit in self.method.dt_limits(self.setup, self.state, self._initial_info()).items():
+            limit = float(limit)
+            if c0.dt > limit:
+                warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of PHYSICS §B (safety "
+                              f"factor {SAFETY} included): expect an unstable run, or use dt: cfl", stacklevel=3)
 
     def step(self, dt: float):
         """Advance every live scene by dt; failed scenes stay frozen."""
@@ -137,37 +243,51 @@ class Simulator:
             with timer("neighbours"):
                 pairs = self.pairs(old)
             new, info = self._step(old, pairs, dt)
-        self.state = self._check(old, new)
+        self.state = self._check(old, new, info, dt)
+        self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1
         self.steps += 1
+        self._last_info = info
         if info.viscosity is not None:
             self.fields = (info.viscosity, info.drag)
-        self.diagnostics.add(info)
+        self.diagnostics.add(info, dt, self.dt_bound)
         return info
 
-    def _check(self, old: State, new: State) -> State:
-        """Per-scene failure flags, no host sync: 1 non-finite, 2 runaway speed, 3 left the domain.
-        Returns ``new`` with the scenes that failed (now or before) frozen at ``old``."""
-        f = new.fluid
-        S = self.num_scenes
-        sc = f.scene
-        p = self.params
-        finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
-            torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
-        speed = torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1)
-        outside = ((f.x < p.domain_min[sc]) | (f.x > p.domain_max[sc])).any(1)
-        code = torch.where(~finite, 1, torch.where(speed > self.max_speed_allowed, 2, torch.where(outside, 3, 0)))
-        worst = torch.zeros(S, dtype=torch.long, device=self.device).scatter_reduce(0, sc, code, reduce="amax")
-        newly = (worst > 0) & self.alive
-        self.fail_code = torch.where(newly, worst, self.fail_code)
-        self.fail_time = torch.where(newly, torch.full_like(self.fail_time, new.t), self.fail_time)
-        self.alive = self.alive & ~newly
-        dead = ~self.alive[sc]
-        o = old.fluid
+    def _check(self, old: State, new: State, info, dt: float) -> State:
+        """The stability criteria of PHYSICS §B per scene (:mod:`torchsph.stability`), no host sync.
+        Returns ``new`` with the scenes that breached one (now or before) frozen at ``old``."""
+        code, value, bound = self.monitor.check(old, new, info, dt)
+        self._fail(code, value, bound, new.t)
+        dead = ~self.alive[new.fluid.scene]
+        o, f = old.fluid, new.fluid
         fluid = f.replace(x=torch.where(dead.unsqueeze(1), o.x, f.x),
                           v_phase=torch.where(dead.view(-1, 1, 1), torch.zeros_like(o.v_phase), f.v_phase),
                           alpha=torch.where(dead.unsqueeze(1), o.alpha, f.alpha),
                           C=torch.where(dead.view(-1, 1, 1), o.C, f.C))
         return new.replace(fluid=fluid)
+
+    def _fail(self, code, value, bound, t: float) -> None:
+        newly = (code > 0) & self.alive
+        self.fail_code = torch.where(newly, code, self.fail_code)
+        self.fail_value = torch.where(newly, value, self.fail_value)
+        self.fail_bound = torch.where(newly, bound, self.fail_bound)
+        self.fail_time = torch.where(newly, torch.full_like(self.fail_time, t), self.fail_time)
+        self.alive = self.alive & ~newly
+
+    def end_live(self, status: str) -> None:
+        """The scenes still running end here with ``status`` (interrupted, or an error)."""
+        self.ended = status
+
+    def finish(self) -> None:
+        """The end of a run: the run averages (mean volume error, capped share) are judged."""
+        code, value, bound = self.monitor.final()
+        self._fail(code, value, bound, self.state.t)
+
+    def verdict(self) -> list[dict]:
+        """Per scene: status and the stability figures (:meth:`torchsph.stability.StabilityMonitor.figures`),
+        plus the time-step limit that bound most steps."""
+        fig = self.monitor.figures()
+        common = max(self.dt_bounds, key=self.dt_bounds.get) if self.dt_bounds else "fixed"
+        return [dict(f, status=st, dt_limit=common) for f, st in zip(fig, self.status())]
 
     # ---------------------------------------------------------------- frames
     def frame_diagnostics(self) -> list[dict]:
@@ -184,11 +304,14 @@ class Simulator:
         return particle_types(self.layout, self.walls)
 
     def status(self) -> list[str]:
+        """Per scene ``ok`` or ``unstable: <criterion> (<value> vs <bound>) at t=… s``."""
+        from .stability import describe
+
         codes = self.fail_code.cpu().tolist()
-        times = self.fail_time.cpu().tolist()
-        reasons = {1: "non-finite state", 2: f"speed above solver.max_speed = {self.max_speed_allowed} m/s",
-                   3: "a particle left the domain"}
-        return ["ok" if c == 0 else f"unstable: {reasons[c]} at t={t:.6g} s" for c, t in zip(codes, times)]
+        vals, bnds, times = (t.cpu().tolist() for t in (self.fail_value, self.fail_bound, self.fail_time))
+        live = self.ended or "ok"
+        return [live if c == 0 else f"unstable: {describe(c, v, b)} at t={t:.6g} s"
+                for c, v, b, t in zip(codes, vals, bnds, times)]
 
 
 # ----------------------------------------------------------------------------- the run loop
@@ -245,8 +368,38 @@ def _sync(device) -> None:
         torch.cuda.synchronize(device)
 
 
+class _Signals:
+    """SIGINT and SIGTERM end a run at the next step boundary instead of killing it (main thread only):
+    the scenes still running get the status ``interrupted at t=… (k of n frames)``; a second signal
+    acts at once (the previous handlers are back)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.received = None
+        self._old = {}
+
+    def __enter__(self):
+        if self.enabled:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.received = signal.Signals(signum).name
+        self._restore()
+
+    def _restore(self):
+        for sig, h in self._old.items():
+            signal.signal(sig, h)
+        self._old = {}
+
+    def __exit__(self, *exc):
+        self._restore()
+        return False
+
+
 def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = None, *, on_frame=None,
-        hooks=(), progress: bool = False) -> RunResult:
+        hooks=(), progress: bool = False, handle_signals: bool = True) -> RunResult:
     """Advance ``sim`` to ``t_end``, calling ``on_frame(k, sim)`` at every frame (k = 0 at the start).
 
     The one driver loop of ``torchsph run``, datagen and the benchmarks. Steps of ``sim.stable_dt()``
@@ -254,6 +407,11 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
     hook's ``stop(sim)`` says so. ``hooks`` are objects with any of ``on_start(sim)``,
     ``on_step(sim, info)``, ``on_frame(sim, k)``, ``stop(sim) -> bool`` and ``on_end(sim)``:
     per-phase timers (:class:`PhaseTimers`), stability monitors, writers.
+
+    How a run ends is in the result and the scenes' status: completed (the run averages of the
+    stability criteria are judged, :meth:`Simulator.finish`); ``interrupted`` by SIGINT/SIGTERM
+    (``handle_signals``) at a step boundary; or stopped by an ``error`` of a hook (a full disk while
+    writing a frame): every frame written before stays readable.
 
     Args:
         t_end, frame_dt: default to the scenes' own.
@@ -274,6 +432,7 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
 
         bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{c0.method} x{sim.num_scenes}", dynamic_ncols=True)
     frames_done = 0
+    interrupted = error = None
 
     def frame(k):
         nonlocal frames_done
@@ -283,36 +442,68 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
             fn(sim, k)
         frames_done = k + 1
 
+    def where() -> str:
+        return f"at t={sim.state.t:.6g} s ({frames_done} of {n_frames} frames)"
+
     try:
-        for fn in calls["on_start"]:
-            fn(sim)
-        frame(0)
-        stopped = False
-        for k in range(1, n_frames):
-            t_target = k * frame_dt
-            while sim.state.t < t_target - 1e-9 * frame_dt:
-                info = sim.step(min(sim.stable_dt(), t_target - sim.state.t))
-                for fn in calls["on_step"]:
-                    fn(sim, info)
-                if any(fn(sim) for fn in calls["stop"]):
-                    stopped = True
-                    break
-            frame(k)
-            if bar is not None:
-                el = time.perf_counter() - t0
-                npart = sum(sim.layout.fluid_counts)
-                bar.set_postfix_str(f"t={sim.state.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k "
-                                    f"particle-steps/s")
-                bar.update(1)
-            if stopped or not bool(sim.alive.any()):
-                break
+        with _Signals(handle_signals) as signals:
+            try:
+                for fn in calls["on_start"]:
+                    fn(sim)
+                frame(0)
+                stopped = False
+                for k in range(1, n_frames):
+                    t_target = k * frame_dt
+                    while sim.state.t < t_target - 1e-9 * frame_dt:
+                        info = sim.step(_landing_step(sim.stable_dt(), t_target - sim.state.t))
+                        for fn in calls["on_step"]:
+                            fn(sim, info)
+                        if signals.received or any(fn(sim) for fn in calls["stop"]):
+                            stopped = True
+                            break
+                    if signals.received:
+                        break
+                    frame(k)
+                    if bar is not None:
+                        el = time.perf_counter() - t0
+                        npart = sum(sim.layout.fluid_counts)
+                        bar.set_postfix_str(f"t={sim.state.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k "
+                                            f"particle-steps/s")
+                        bar.update(1)
+                    if stopped or not bool(sim.alive.any()):
+                        break
+            except OSError as exc:  # a write error (disk full): stop cleanly, keep what was written
+                error = f"error: {_os_error_text(exc)} {where()}"
+                sim.end_live(error)
+            if signals.received:
+                interrupted = signals.received
+                sim.end_live(f"interrupted by {signals.received} {where()}")
+            elif error is None and frames_done == n_frames:
+                sim.finish()
     finally:
         for fn in calls["on_end"]:
             fn(sim)
         if bar is not None:
             bar.close()
     return RunResult(status=sim.status(), num_frames=frames_done, steps=sim.steps,
-                     seconds=time.perf_counter() - t0)
+                     seconds=time.perf_counter() - t0, interrupted=interrupted, error=error)
+
+
+def _os_error_text(exc: OSError) -> str:
+    if exc.errno == errno.ENOSPC or "No space" in str(exc) or "ENOSPC" in str(exc):
+        return "no space left on device while writing a frame"
+    return " ".join(str(exc).split())[:200] or type(exc).__name__
+
+
+def _landing_step(dt: float, remaining: float) -> float:
+    """The next step towards a frame time ``remaining`` seconds away: the remaining time split into
+    equal steps no longer than ``dt``. Never a sliver: the incompressibility pass removes the
+    position-level volume error in one step, so a tiny step turns a small residual (φ − 1) into a
+    velocity of order (φ − 1) h/dt (measured: an 8 µs step to a frame time launched a 2D dam break's
+    corner particles at 34 m/s)."""
+    if remaining <= dt:
+        return remaining
+    return remaining / math.ceil(remaining / dt * (1 - 1e-12))
 
 
 class TrajectoryOutput:
@@ -341,19 +532,22 @@ class TrajectoryOutput:
         self.writer = TrajectoryWriter(path, dim=c0.dim, dt=c0.dt if c0.dt != "cfl" else -1.0, frame_dt=c0.frame_dt,
                                        method=c0.method, config_yaml=config_yaml or to_yaml(sim.configs),
                                        seed=c0.seed, scenes=infos, optional_fields=sim.method.fields,
-                                       root_attrs=discretisation_attrs(sim.layout))
+                                       root_attrs={**discretisation_attrs(sim.layout),
+                                                   "settled_steps": int(sim.settle_steps)})
         self.final_attrs = final_attrs
 
     def on_frame(self, sim, k) -> None:
         self.writer.write_frame(sim.frame_arrays(), sim.frame_diagnostics())
 
     def on_end(self, sim) -> None:
-        for n, st in enumerate(sim.status()):
-            self.writer.set_status(n, st)
-        if self.final_attrs is not None:
-            for n, a in enumerate(self.final_attrs(sim)):
-                self.writer.set_final_attrs(n, a)
-        self.writer.close()
+        try:
+            for n, st in enumerate(sim.status()):
+                self.writer.set_status(n, st)
+            if self.final_attrs is not None:
+                for n, a in enumerate(self.final_attrs(sim)):
+                    self.writer.set_final_attrs(n, a)
+        finally:
+            self.writer.close()
 
 
 def simulate(configs: list, *, device="cpu", dtype=torch.float32, out=None, progress=False,

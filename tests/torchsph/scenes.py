@@ -175,8 +175,15 @@ def mixture_box(method="ours", n=12, s=0.05, **material) -> dict:
     mat = {"C_d0": 0.5, "C_f": 0.01, "alpha0": 0.4, "beta0": 0.5, "eta0": 1.0, "eta_max": 2.0,
            "relaxation_time": 0.05, "cross_l": 1.0, "cross_N": 2.0}
     mat.update(material)
-    return periodic_box(method, n, n, s, phases=copy.deepcopy(TWO_PHASES), material=mat,
-                        fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [n * s, n * s], "alpha": [0.5, 0.5]}])
+    raw = periodic_box(method, n, n, s, phases=copy.deepcopy(TWO_PHASES), material=mat,
+                       fluids=[{"shape": "box", "min": [0.0, 0.0], "max": [n * s, n * s], "alpha": [0.5, 0.5]}])
+    raw["solver"]["stability"] = dict(NO_STABILITY)
+    return raw
+
+
+#: the boxes that :func:`randomise` jitters by 0.1 s (φ errors up to 14 %) start deliberately violently: the
+#: stability criteria of PHYSICS §B would freeze them at once, and these tests check identities, not stability
+NO_STABILITY = {"enabled": False}
 
 
 def randomise(sim, seed=0, vel=1e-2, jitter=0.1, drift=True):

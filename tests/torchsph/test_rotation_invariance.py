@@ -20,7 +20,7 @@ same size, but that depends on where the residuals fall relative to the toleranc
 import pytest
 import torch
 
-from .scenes import DT, fluid, make_sim, mixture_box, randomise
+from .scenes import NO_STABILITY, DT, fluid, make_sim, mixture_box, randomise
 
 R = torch.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=DT)
 FIXED = {"max_volume_error": 1e-4, "max_divergence_error": 1e-3, "min_iterations": 4, "min_iterations_div": 4,
@@ -66,7 +66,7 @@ def test_u26_rotation_by_90_degrees(scene):
     else:
         raw, L = _closed_box()
         wrap = None
-    raw["solver"] = dict(FIXED)
+    raw["solver"] = dict(FIXED, stability=dict(NO_STABILITY))  # a jittered start (scenes.NO_STABILITY)
     centre = torch.full((2,), L / 2, dtype=DT)
     a = make_sim(raw)
     randomise(a, seed=5, vel=0.05, jitter=0.1 if scene == "periodic" else 0.05)

@@ -14,7 +14,7 @@ from torchsph import viscoelastic as ve
 from torchsph.pressure import solve_divergence, solve_incompressibility
 
 from ..helpers import tank_scene
-from .scenes import (DT, factor, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
+from .scenes import (DT, NO_STABILITY, factor, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
                      oldroyd_shear_wave_scene, randomise, set_velocity)
 
 
@@ -145,7 +145,7 @@ def _u22_box(term, mobility):
     cd_one = term in ("solvent", "all")  # the solvent term conserves momentum only at C_d = 1 (§3.3b)
     raw = mixture_box("ours", n=12, s=0.05, C_f=0.0, C_d0=1.0 if cd_one else 0.5, dynamic_drag=not cd_one)
     raw["solver"] = {"max_volume_error": 1e-6, "max_divergence_error": 1e-6, "max_iterations": 200,
-                     "mobility_correction": mobility}
+                     "mobility_correction": mobility, "stability": dict(NO_STABILITY)}
     raw["phases"][0]["viscosity"] = 0.5 if term in ("solvent", "all") else 0.0
     if term in ("polymer", "solvent"):  # pressure off: no divergence pass, 0 incompressibility iterations
         raw["solver"].update(divergence_solve=False, min_iterations=0, max_volume_error=0.1)
@@ -186,7 +186,7 @@ def test_u25_galilean_invariance_with_converged_solves():
     U = (3, −2) m/s, tolerance 1e-9 m / 1e-10. The residuals depend on relative velocities only, so the
     iteration counts agree step by step (asserted; measured identical)."""
     raw = mixture_box("ours", n=12, s=0.05)
-    raw["solver"] = {"max_volume_error": 1e-4, "max_divergence_error": 1e-3}
+    raw["solver"] = {"max_volume_error": 1e-4, "max_divergence_error": 1e-3, "stability": dict(NO_STABILITY)}
     U = torch.tensor([3.0, -2.0], dtype=DT)
     sims = []
     for shift in (False, True):

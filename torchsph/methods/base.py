@@ -41,6 +41,7 @@ class Setup:
         walls: :class:`~torchsph.boundary.Walls` (static wall particles: volumes, scene ids).
         timer: ``timer(name)`` is a context manager around each phase of a step (a no-op by default;
             :class:`torchsph.simulate.PhaseTimers` measures them).
+        settling: true while the scene settles before t = 0 (``settle:``): no phase transport.
     """
 
     scenes: list
@@ -48,6 +49,7 @@ class Setup:
     params: object
     walls: object
     timer: object = NO_TIMER
+    settling: bool = False
 
     @property
     def solver(self):
@@ -79,6 +81,8 @@ class StepInfo:
         mean_volume_error, max_volume_error: mean (φ − 1)+ and max (φ − 1) at x^n.
         clamps: SPD-safeguard clamps of the conformation tensor (0 for methods without one).
         viscosity_iterations: CG iterations of an implicit viscosity solve (or None).
+        max_accel: largest non-pressure acceleration |a| (gravity, viscosity, polymer stress), m/s²,
+            for the force criterion of the adaptive step (or None).
         viscosity, drag: (N,) η_s (or μ) and C_d of this step, for the trajectory (or None).
         transport: :class:`TransportInfo` of methods with phase transport (or None).
     """
@@ -89,6 +93,7 @@ class StepInfo:
     max_volume_error: torch.Tensor
     clamps: torch.Tensor
     viscosity_iterations: Optional[torch.Tensor] = None
+    max_accel: Optional[torch.Tensor] = None
     viscosity: Optional[torch.Tensor] = None
     drag: Optional[torch.Tensor] = None
     transport: Optional[TransportInfo] = None
@@ -132,8 +137,14 @@ class Method:
         return []
 
     # ------------------------------------------------------------------ time step
-    def dt_limits(self, setup: Setup) -> dict:
-        """Explicit time-step limits of the method that do not depend on the state (s), by name."""
+    def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
+        """The method's time-step limits of PHYSICS §B (seconds, the §B safety factor applied), by name.
+
+        With ``state`` None only the hard, state-independent limits (for the config-time check of a
+        fixed dt); otherwise also those that depend on the state and on the last step's ``info``
+        (:class:`StepInfo`). Values are floats or 0-d tensors (the driver reads them with one sync).
+        The CFL and force limits, which every method has, are the driver's.
+        """
         return {}
 
     # ------------------------------------------------------------------ fields and steps

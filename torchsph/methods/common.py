@@ -20,8 +20,22 @@ from ..sph import scatter_sum
 from ..state import SolverData, State
 from .base import Setup, StepInfo, TransportInfo
 
-__all__ = ["walls_of", "divergence_free_solve", "incompressibility_solve", "step_info", "advance",
+__all__ = ["scene_max", "walls_of", "divergence_free_solve", "incompressibility_solve", "step_info", "advance",
            "baseline_viscosity", "single_phase_step", "mixture_precompute", "pressure_pass", "phase_transfer"]
+
+
+def scene_max(values: torch.Tensor, scene: torch.Tensor, num_scenes: int) -> torch.Tensor:
+    """(S,) max of per-particle ``values`` (N,) per scene (0 for a scene without particles)."""
+    out = torch.zeros(num_scenes, dtype=values.dtype, device=values.device)
+    return out.scatter_reduce(0, scene, values, reduce="amax")
+
+
+def accel_max(v_after, v_before, dt, scene, num_scenes) -> torch.Tensor:
+    """(S,) largest |Δv|/dt over particles (and phases): the non-pressure acceleration of a step."""
+    dv = torch.linalg.vector_norm(v_after - v_before, dim=-1)
+    if dv.dim() > 1:
+        dv = dv.amax(-1)
+    return scene_max(dv / dt, scene, num_scenes)
 
 
 def walls_of(setup: Setup, state: State):
@@ -132,15 +146,17 @@ def single_phase_step(setup: Setup, viscous_update):
         with timer("divergence"):
             a_div, info_div, P_div = divergence_free_solve(setup, state, pairs, v, rho, zeta, A, dt)
         v = v + dt * a_div
+        v_div = v
         v = v + dt * params.gravity[pairs.scene]
         with timer("viscosity"):
             v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
+        a_max = accel_max(v, v_div, dt, pairs.scene, setup.layout.num_scenes)
         with timer("incompressibility"):
             a_inc, info_inc, P = incompressibility_solve(setup, state, pairs, v, rho, zeta, A, dt)
         v = v + dt * a_inc
         fluid = f.replace(v_phase=v.unsqueeze(1).expand_as(f.v_phase).clone())
         new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v, dt)
-        return new, step_info(setup, pairs, info_div, info_inc, viscosity_iterations=visc_iters)
+        return new, step_info(setup, pairs, info_div, info_inc, viscosity_iterations=visc_iters, max_accel=a_max)
     return step
 
 
@@ -180,6 +196,9 @@ def phase_transfer(setup: Setup, pairs, alpha, v_phase, dt):
     Returns (alpha_new, v_phase_new, v5 the Step-5 v̄ that moves the particles, TransportInfo).
     """
     v5 = mixture.mixture_velocity(alpha, v_phase)
+    if setup.settling:  # a settling scene keeps its mixture (PHYSICS: α neither drifts nor moves)
+        z = alpha.new_zeros(())
+        return alpha, v_phase, v5, TransportInfo(z, z, alpha.new_ones(()))
     alpha_new, v_new, diag = mixture.phase_transport(
         pairs.ff, alpha, v_phase, v5, setup.layout.V0, setup.params.material.C_f[pairs.scene], dt,
         limiter=setup.solver.transport_limiter)

@@ -10,6 +10,7 @@ References:
 """
 from __future__ import annotations
 
+from ..timestep import SAFETY, viscous_limit
 from ..viscosity import explicit_viscosity_accel, get_operator
 from .base import Method, Setup, register
 from .common import single_phase_step, walls_of
@@ -19,16 +20,14 @@ from .common import single_phase_step, walls_of
 class DfsphEv(Method):
     name = "dfsph_ev"
 
-    def dt_limits(self, setup: Setup) -> dict:
+    def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
         """PHYSICS §B.2: dt ≤ 0.8 · c s²/ν, ν = the largest viscosity the law reaches / the lightest phase."""
         p, lay = setup.params, setup.layout
         eta = p.viscosity.eta if p.viscosity.model == "newtonian" else \
             p.viscosity.eta_zero.maximum(p.viscosity.eta_inf)
-        nu = float((eta / p.rho0.min(dim=1).values).max())
-        if nu <= 0:
-            return {}
+        nu = eta / p.rho0.min(dim=1).values
         coef = get_operator(setup.solver.visc_operator).EULER_DT[lay.dim]
-        return {"viscosity": 0.8 * coef * lay.s * lay.s / nu}
+        return {"viscosity": SAFETY * viscous_limit(nu, lay.s, coef).min()}
 
     def make_step(self, setup: Setup):
         sv, lay = setup.solver, setup.layout

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from .. import mixture
 from ..state import SolverData
-from ..viscosity import phase_viscosity_accel
+from ..timestep import SAFETY, diffusion_limit, viscous_limit
+from ..viscosity import get_operator, monaghan1992, phase_viscosity_accel
 from . import common
 from .base import Method, Setup, register
-from .common import advance, divergence_free_solve, incompressibility_solve, mixture_precompute, pressure_pass, \
-    step_info, walls_of
+from .common import accel_max, advance, divergence_free_solve, incompressibility_solve, mixture_precompute, \
+    pressure_pass, step_info, walls_of
 
 
 @register
@@ -24,6 +25,16 @@ class Imm(Method):
     name = "imm"
     num_phases = 2
     fields = ("viscosity", "drag")
+
+    def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
+        """PHYSICS §B.2 for the largest phase viscosity ν_k = μ_k/ρ_k (the operator of ``visc_operator``;
+        the drift drag uses Monaghan's pair tensor, so Monaghan's coefficient when it is smaller) and
+        §B.5 for α diffusion."""
+        p, lay, m = setup.params, setup.layout, setup.material
+        nu = p.phase_viscosity / p.rho0 if m.viscosity_units == "dynamic" else p.phase_viscosity
+        coef = min(get_operator(setup.solver.visc_operator).EULER_DT[lay.dim], monaghan1992.EULER_DT[lay.dim])
+        return {"viscosity": SAFETY * viscous_limit(nu.amax(1), lay.s, coef).min(),
+                "diffusion": SAFETY * diffusion_limit(p.material.C_f, lay.s, lay.dim).min()}
 
     def initial_fields(self, setup: Setup, state, pairs):
         f, p = state.fluid, setup.params
@@ -42,6 +53,7 @@ class Imm(Method):
             with timer("divergence"):
                 v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha,
                                                          f.v_phase, rho, zeta, fk, A, dt)
+            v_div = v_phase
             with timer("viscosity"):
                 v = mixture.mixture_velocity(f.alpha, v_phase)
                 a_v = phase_viscosity_accel(pairs.ff, pairs.fb, v_phase, v, vb, rho0, p.phase_viscosity[sc], Cd,
@@ -49,6 +61,7 @@ class Imm(Method):
                                             viscosity_units=m.viscosity_units, operator=sv.visc_operator,
                                             alpha=f.alpha)
                 v_phase = v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
+            a_max = accel_max(v_phase, v_div, dt, sc, lay.num_scenes)
             with timer("incompressibility"):
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
@@ -57,5 +70,6 @@ class Imm(Method):
             fluid = f.replace(v_phase=v_phase, alpha=alpha)
             new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v5, dt)
             visc = (f.alpha * p.phase_viscosity[sc]).sum(1)
-            return new, step_info(setup, pairs, info_div, info_inc, viscosity=visc, drag=Cd, transport=tinfo)
+            return new, step_info(setup, pairs, info_div, info_inc, viscosity=visc, drag=Cd, transport=tinfo,
+                                  max_accel=a_max)
         return step

@@ -12,11 +12,12 @@ import torch
 from .. import bonding, mixture, rheology, viscoelastic
 from ..sph import scatter_sum
 from ..state import SolverData
-from ..viscosity import solvent_viscosity_accel
+from ..timestep import SAFETY, beta_limit, diffusion_limit, euler_conformation_limit, oldroyd_b_limit, viscous_limit
+from ..viscosity import get_operator, monaghan1992, solvent_viscosity_accel
 from . import common
 from .base import Method, Setup, register
-from .common import advance, divergence_free_solve, incompressibility_solve, mixture_precompute, pressure_pass, \
-    step_info, walls_of
+from .common import accel_max, advance, divergence_free_solve, incompressibility_solve, mixture_precompute, \
+    pressure_pass, step_info, walls_of
 
 
 @register
@@ -47,6 +48,36 @@ class Ours(Method):
             out.append(f"scene {setup.scenes[s].name}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
                        f"Pa s is below 1e-3 x eta0 = {float(eta_p[s]):g} Pa s; the polymer stress alone leaves "
                        "checkerboard modes undamped (PHYSICS §3.3b)")
+        return out
+
+    def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
+        """PHYSICS §B: the solvent viscosity η_f (§B.2; the drift drag uses Monaghan's pair tensor, so
+        Monaghan's coefficient when it is smaller), the Euler conformation update dt ≤ λ (§B.3),
+        α diffusion (§B.5); with a state also the Oldroyd-B mode for the current G = c η_s/τ_σ
+        (§B.3, per particle) and the β term for the current largest eigenvalue of C (§B.4; tr C
+        bounds it)."""
+        p, lay, m = setup.params, setup.layout, setup.material
+        rho_min = p.rho0.min(dim=1).values
+        eta_f = p.phase_viscosity[:, 0]
+        nu_f = eta_f / rho_min if m.viscosity_units == "dynamic" else eta_f
+        coef = min(get_operator(setup.solver.visc_operator).EULER_DT[lay.dim], monaghan1992.EULER_DT[lay.dim])
+        out = {"viscosity": SAFETY * viscous_limit(nu_f, lay.s, coef).min(),
+               "diffusion": SAFETY * diffusion_limit(p.material.C_f, lay.s, lay.dim).min()}
+        if m.ct_integrator == "euler":
+            out["euler_conformation"] = SAFETY * euler_conformation_limit(p.material.relaxation_time).min()
+        if state is None or info is None or info.viscosity is None:
+            return out
+        f = state.fluid
+        sc = f.scene
+        a2 = f.alpha[:, 1]
+        rho = mixture.mixture_density(f.alpha, p.rho0[sc])
+        G = a2 * info.viscosity / p.stress_time_scale[sc]
+        out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, p.material.relaxation_time[sc], rho, lay.s, lay.dim).min()
+        beta = rheology.thinning_factor(a2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
+        if m.beta_scaling == "giesekus":
+            beta = beta / p.material.relaxation_time[sc]
+        c_max = f.C.diagonal(dim1=-2, dim2=-1).sum(-1)
+        out["beta"] = SAFETY * beta_limit(beta, c_max).min()
         return out
 
     def initial_fields(self, setup: Setup, state, pairs):
@@ -83,6 +114,7 @@ class Ours(Method):
             with timer("divergence"):  # Step 2
                 v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha,
                                                          f.v_phase, rho, zeta, fk, A, dt)
+            v_div = v_phase
             with timer("viscosity"):  # Step 3: solvent viscosity from the post-Step-2 velocities, then gravity
                 if m.solvent_visc == "imm":
                     v = mixture.mixture_velocity(f.alpha, v_phase)
@@ -103,6 +135,7 @@ class Ours(Method):
                 M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc,
                                                    form=m.stress_form)
                 v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
+            a_max = accel_max(v_phase, v_div, dt, sc, S)
             with timer("incompressibility"):  # Step 5
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
@@ -112,7 +145,7 @@ class Ours(Method):
             new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v5, dt)
             clamps = scatter_sum(clamped.long(), sc, S)
             return new, step_info(setup, pairs, info_div, info_inc, clamps=clamps, viscosity=eta_s, drag=Cd,
-                                  transport=tinfo)
+                                  transport=tinfo, max_accel=a_max)
         return step
 
 

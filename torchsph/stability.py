@@ -1,0 +1,254 @@
+"""The stability criteria of PHYSICS §B, checked on every step of every run, per scene, on the device.
+
+A scene breaches a criterion when (codes in :data:`CRITERIA`):
+
+1. ``finite``: any state value is not finite;
+2. ``speed``: max |v_k| exceeds the bound: ``solver.stability.max_speed`` ('auto': 1.5 sqrt(2|g|H) + 1 m/s
+   plus twice the largest initial fluid and wall speeds, H the domain's extent along g) or
+   ``solver.max_speed``, whichever is smaller;
+
+(with ``solver.stability.enabled: false`` only 1, 3 and ``solver.max_speed`` are checked: for states that
+are deliberately not physical, such as the jittered boxes of the conservation tests)
+3. ``domain``: a particle left the domain;
+4. ``volume_mean``: the run average of mean_i (φ_i − 1)+ exceeds ``mean_volume_error`` (judged during the
+   run after ``average_min_steps`` steps, and at its end);
+5. ``volume_max``: max_i φ_i − 1 exceeds ``max_volume_error`` after ``grace_steps`` steps;
+6. ``pressure_cap``: more than ``capped_fraction`` of the steps hit ``solver.max_iterations`` (as 4);
+7. ``energy``: the mechanical energy E = E_kin + E_pot exceeds E(0) plus the work W done on the fluid by
+   moving walls plus a tolerance ``energy_tolerance`` · max(E_kin(0), E_pot(0), W) + ½ M v_floor². E_kin
+   counts every phase, Σ V0 Σ_k ½ α_k ρ_k |v_k|²; E_pot = −Σ m g·x with the body force g on *unwrapped*
+   positions (so a periodic driving force is work, not a leak); E_pot(0) is taken from the lowest fluid
+   particle along g. W is bounded above by ∫ |F_walls| max|v_b| dt with F_walls = dP/dt − M g, the part of
+   the momentum change that neither gravity nor the (antisymmetric) inner forces explain;
+8. ``conformation``: an SPD-safeguard clamp of C, or tr C ≥ ``max_trace``;
+9. ``alpha``: some α outside [−tol, 1 + tol].
+
+The monitor keeps no host copy: every figure is a device tensor of shape (S,), read once when a status or
+verdict is asked for.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .neighbors import minimum_image
+
+__all__ = ["CRITERIA", "StabilityMonitor"]
+
+CRITERIA = ("ok", "finite", "speed", "domain", "volume_mean", "volume_max", "pressure_cap", "energy",
+            "conformation", "alpha")
+_UNITS = {"speed": "m/s", "energy": "J", "volume_mean": "", "volume_max": "", "pressure_cap": "", "domain": "m",
+          "finite": "", "conformation": "", "alpha": ""}
+
+
+def _smax(values, scene, S, init=-math.inf):
+    out = torch.full((S,), init, dtype=values.dtype, device=values.device)
+    return out.scatter_reduce(0, scene, values, reduce="amax")
+
+
+def _ssum(values, scene, S):
+    return torch.zeros((S,) + values.shape[1:], dtype=values.dtype, device=values.device).index_add_(0, scene, values)
+
+
+class StabilityMonitor:
+    """Per-scene §B criteria of a :class:`~torchsph.simulate.Simulator` (module docstring)."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        st = sim.configs[0].solver.stability
+        self.cfg = st
+        self.enabled = st.enabled
+        lay, p = sim.layout, sim.params
+        S, dev = lay.num_scenes, sim.device
+        self.S = S
+        f = sim.state.fluid
+        sc = f.scene
+        dd = torch.float64
+        g = p.gravity.to(dd)
+        gnorm = torch.linalg.vector_norm(g, dim=1)
+        ghat = torch.where(gnorm.unsqueeze(1) > 0, g / gnorm.clamp_min(1e-300).unsqueeze(1), torch.zeros_like(g))
+        extent = (p.domain_max - p.domain_min).to(dd).abs()
+        H = (extent * ghat.abs()).sum(1)
+        v0 = _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0)
+        vwall = sim.walls.max_speed_per_scene(S).to(dev)
+        cap = torch.full((S,), float(sim.configs[0].solver.max_speed), dtype=dd, device=dev)
+        if not st.enabled:
+            bound = cap
+        elif st.max_speed == "auto":
+            bound = 1.5 * torch.sqrt(2 * gnorm * H) + 1.0 + 2.0 * (v0 + vwall)
+        else:
+            bound = torch.full((S,), float(st.max_speed), dtype=dd, device=dev)
+        self.speed_bound = torch.minimum(bound, cap)
+        self.g = g
+        self.moving_walls = sim.walls.moving
+        self.x_u = f.x.to(dd).clone()
+        m = self._mass(f)
+        self.M = _ssum(m, sc, S)
+        self.E0 = self._energy(f, self.x_u)
+        along = (self.x_u * ghat[sc]).sum(1)  # height "down" along g
+        low = _smax(along, sc, S)  # the lowest particle along g
+        ep_ref = _ssum(m * gnorm[sc] * (low[sc] - along), sc, S)
+        ek0 = _ssum(self._kinetic(f), sc, S)
+        self.E_scale = torch.maximum(ek0, ep_ref)
+        self.E_floor = 0.5 * self.M * st.energy_floor_speed ** 2
+        self.P = self._momentum(f)
+        self.W = torch.zeros(S, dtype=dd, device=dev)
+        # running figures
+        self.steps = 0
+        self.sum_mean_vol = torch.zeros(S, dtype=dd, device=dev)
+        self.max_vol = torch.full((S,), -1.0, dtype=dd, device=dev)
+        self.capped = torch.zeros(S, dtype=dd, device=dev)
+        self.energy_ratio = torch.full((S,), -math.inf, dtype=dd, device=dev)
+        self.max_trace = torch.zeros(S, dtype=dd, device=dev)
+        self.alpha_range = (torch.full((S,), math.inf, dtype=dd, device=dev),
+                            torch.full((S,), -math.inf, dtype=dd, device=dev))
+
+    # ------------------------------------------------------------------ energy and momentum
+    def _mass(self, f):
+        return self.sim.layout.V0 * (f.alpha * self.sim.params.rho0[f.scene]).sum(1).double()
+
+    def _kinetic(self, f):
+        rho = self.sim.params.rho0[f.scene]
+        return (0.5 * self.sim.layout.V0 * f.alpha * rho * (f.v_phase * f.v_phase).sum(-1)).sum(1).double()
+
+    def _energy(self, f, x_u):
+        S, sc = self.S, f.scene
+        ep = -(self._mass(f) * (self.g[sc] * x_u).sum(1))
+        return _ssum(self._kinetic(f) + ep, sc, S)
+
+    def _momentum(self, f):
+        rho = self.sim.params.rho0[f.scene]
+        p = (self.sim.layout.V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum(1).double()
+        return _ssum(p, f.scene, self.S)
+
+    # ------------------------------------------------------------------ one step
+    def check(self, old, new, info, dt: float):
+        """(code, value, bound), each (S,), of the first criterion each scene breaches this step (code 0: none)."""
+        S, cfg, f = self.S, self.cfg, new.fluid
+        sc = f.scene
+        dd = torch.float64
+        self.steps += 1
+        lay = self.sim.layout
+        finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
+            torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
+        nonfinite = _ssum((~finite).to(dd), sc, S) > 0
+        speed = _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0)
+        p = self.sim.params
+        out_by = torch.maximum((p.domain_min[sc] - f.x).amax(1), (f.x - p.domain_max[sc]).amax(1)).to(dd)
+        outside = _smax(out_by, sc, S)
+        zero = torch.zeros(S, dtype=dd, device=speed.device)
+        codes, values, bounds = [], [], []
+
+        def crit(name, bad, value, bound):
+            codes.append(torch.where(bad, CRITERIA.index(name), 0))
+            values.append(value.to(dd))
+            bounds.append(torch.as_tensor(bound, dtype=dd, device=speed.device).expand(S))
+
+        crit("finite", nonfinite, zero, 0.0)
+        crit("speed", speed > self.speed_bound, speed, self.speed_bound)
+        crit("domain", outside > 0, outside, 0.0)
+        if self.enabled:
+            self.sum_mean_vol += info.mean_volume_error.to(dd)
+            mean_vol = self.sum_mean_vol / self.steps
+            if self.steps > cfg.grace_steps:
+                self.max_vol = torch.maximum(self.max_vol, info.max_volume_error.to(dd))
+            cap = info.inc.capped.to(dd)
+            if info.div is not None:
+                cap = torch.maximum(cap, info.div.capped.to(dd))
+            self.capped += cap
+            judged = self.steps >= cfg.average_min_steps
+            crit("volume_mean", (mean_vol > cfg.mean_volume_error) & judged, mean_vol, cfg.mean_volume_error)
+            crit("volume_max", self.max_vol > cfg.max_volume_error, self.max_vol, cfg.max_volume_error)
+            frac = self.capped / self.steps
+            crit("pressure_cap", (frac > cfg.capped_fraction) & judged, frac, cfg.capped_fraction)
+            excess, tol = self._energy_excess(old, new, dt)
+            crit("energy", excess > tol, excess, tol)
+            tr = _smax(f.C.diagonal(dim1=-2, dim2=-1).sum(-1).to(dd), sc, S, 0.0)
+            self.max_trace = torch.maximum(self.max_trace, tr)
+            clamps = info.clamps.to(dd)
+            crit("conformation", (clamps > 0) | (tr >= cfg.max_trace), torch.where(clamps > 0, clamps, tr),
+                 torch.where(clamps > 0, zero, torch.full_like(zero, cfg.max_trace)))
+            lo = -_smax(-f.alpha.amin(1).to(dd), sc, S)
+            hi = _smax(f.alpha.amax(1).to(dd), sc, S)
+            self.alpha_range = (torch.minimum(self.alpha_range[0], lo), torch.maximum(self.alpha_range[1], hi))
+            dev_a = torch.maximum(-lo, hi - 1.0)
+            crit("alpha", dev_a > cfg.alpha_tolerance, dev_a, cfg.alpha_tolerance)
+        return _first(codes, values, bounds)
+
+    def _energy_excess(self, old, new, dt):
+        """E(t) − E(0) − W and its tolerance (criterion 7), (S,) each; updates the unwrapped positions."""
+        lay = self.sim.layout
+        f = new.fluid
+        dx = (f.x - old.fluid.x).double()
+        if any(lay.periodic):
+            dx = minimum_image(dx, lay.periodic, lay.box_min, lay.box_max)
+        self.x_u = self.x_u + dx
+        if self.moving_walls:
+            P = self._momentum(f)
+            F = (P - self.P) / dt - self.M.unsqueeze(1) * self.g
+            self.P = P
+            w = self.sim.walls
+            vb = torch.zeros(self.S, dtype=torch.float64, device=f.x.device)
+            if w.num:
+                vb = _smax(torch.linalg.vector_norm(new.boundary.v, dim=1).double(), w.scene, self.S, 0.0)
+            self.W = self.W + torch.linalg.vector_norm(F, dim=1) * vb * dt
+        excess = self._energy(f, self.x_u) - self.E0 - self.W
+        scale = torch.maximum(self.E_scale, self.W)
+        self.energy_ratio = torch.maximum(self.energy_ratio, excess / torch.maximum(scale, self.E_floor).clamp_min(1e-300))
+        return excess, self.cfg.energy_tolerance * scale + self.E_floor
+
+    # ------------------------------------------------------------------ the end of a run
+    def final(self):
+        """(code, value, bound) of the run averages judged at the end (volume_mean, pressure_cap)."""
+        S, cfg = self.S, self.cfg
+        dd = torch.float64
+        dev = self.sum_mean_vol.device
+        if not self.enabled or self.steps == 0:
+            z = torch.zeros(S, dtype=torch.long, device=dev)
+            return z, z.to(dd), z.to(dd)
+        mean_vol = self.sum_mean_vol / self.steps
+        frac = self.capped / self.steps
+        codes = [torch.where(mean_vol > cfg.mean_volume_error, CRITERIA.index("volume_mean"), 0),
+                 torch.where(frac > cfg.capped_fraction, CRITERIA.index("pressure_cap"), 0)]
+        values = [mean_vol, frac]
+        bounds = [torch.full((S,), cfg.mean_volume_error, dtype=dd, device=dev),
+                  torch.full((S,), cfg.capped_fraction, dtype=dd, device=dev)]
+        return _first(codes, values, bounds)
+
+    def figures(self) -> list[dict]:
+        """Per-scene verdict figures: max φ − 1, mean volume error, capped-step share, energy ratio
+        ((E − E(0) − W) / max(E_kin(0), E_pot(0), W)), max tr C, α range."""
+        n = max(self.steps, 1)
+        h = {k: v.detach().cpu().tolist() for k, v in (
+            ("max_volume_error", self.max_vol), ("mean_volume_error", self.sum_mean_vol / n),
+            ("capped_fraction", self.capped / n), ("energy_ratio", self.energy_ratio),
+            ("max_trace_C", self.max_trace), ("alpha_min", self.alpha_range[0]), ("alpha_max", self.alpha_range[1]))}
+        return [{k: v[s] for k, v in h.items()} for s in range(self.S)]
+
+
+def _first(codes, values, bounds):
+    """Per scene, the first criterion (in list order) with a nonzero code, its value and bound."""
+    C = torch.stack(codes)
+    V = torch.stack(values)
+    B = torch.stack(bounds)
+    hit = C > 0
+    first = torch.where(hit.any(0), hit.to(torch.int8).argmax(0), 0)
+    idx = first.unsqueeze(0)
+    return C.gather(0, idx)[0], V.gather(0, idx)[0], B.gather(0, idx)[0]
+
+
+def describe(code: int, value: float, bound: float) -> str:
+    """``<criterion> (<value> vs <bound>)`` for a status line."""
+    name = CRITERIA[code]
+    if name == "finite":
+        return "finite (non-finite state)"
+    if name == "domain":
+        return f"domain (a particle {value:.3g} m outside)"
+    if name == "conformation" and bound == 0:
+        return f"conformation ({int(value)} SPD clamps of C vs 0)"
+    if name == "pressure_cap":
+        return f"pressure_cap ({value:.3g} of the steps at solver.max_iterations vs {bound:.3g})"
+    unit = _UNITS.get(name, "")
+    u = f" {unit}" if unit else ""
+    return f"{name} ({value:.4g}{u} vs {bound:.4g}{u})"

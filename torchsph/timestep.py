@@ -1,0 +1,80 @@
+"""Time-step limits of PHYSICS.md §B, one named function each (seconds, per scene or scalar).
+
+The adaptive step (``dt: cfl``) is the smallest of the limits that apply to the method (each method
+lists its own: :meth:`torchsph.methods.Method.dt_limits`), every limit but the CFL multiplied by the
+safety factor 0.8 of §B (``SAFETY``). A fixed ``dt`` that breaks a hard (state-independent) limit is
+reported at configuration time.
+
+References:
+    [Mon92] J. J. Monaghan, Annu. Rev. Astron. Astrophys. 30 (1992) 543–574 (the force criterion
+        dt ≤ 0.25 sqrt(h/|a|)).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = ["SAFETY", "KAPPA_S", "DIFFUSION", "cfl_limit", "force_limit", "viscous_limit", "oldroyd_b_limit",
+           "euler_conformation_limit", "beta_limit", "diffusion_limit"]
+
+#: the safety factor of §B applied to every limit except the CFL.
+SAFETY = 0.8
+#: spectral radius κ_s of the two-first-derivative operator ∇·(∇v + ∇vᵀ) on lattices (§B.3).
+KAPPA_S = {2: 2.16, 3: 2.39}
+#: Morris-operator diffusion limit coefficient: dt ≤ c s²/C_f (§B.5).
+DIFFUSION = {2: 0.76, 3: 0.69}
+
+
+def cfl_limit(v_max, s: float, cfl_factor: float):
+    """§B.1: dt ≤ cfl_factor · s / v_max (v_max over particles and phases; ∞ at rest)."""
+    return cfl_factor * s / v_max if v_max > 0 else math.inf
+
+
+def force_limit(a_max, h: float):
+    """Monaghan's force criterion dt ≤ 0.25 sqrt(h/|a|_max), |a| the largest non-pressure acceleration."""
+    return 0.25 * math.sqrt(h / a_max) if a_max > 0 else math.inf
+
+
+def viscous_limit(nu, s: float, euler_coefficient: float):
+    """§B.2: explicit Newtonian viscosity, dt ≤ c s²/ν (c of the operator: Monaghan 0.153/0.140, Morris
+    0.381/0.344 in 2D/3D, :mod:`torchsph.viscosity`). ``nu`` a float or tensor (∞ where ν = 0)."""
+    nu = torch.as_tensor(nu, dtype=torch.float64)
+    return torch.where(nu > 0, euler_coefficient * s * s / nu.clamp_min(1e-300), torch.full_like(nu, math.inf))
+
+
+def oldroyd_b_limit(G, relaxation_time, rho, s: float, dim: int):
+    """§B.3 with the Algorithm-1 ordering (C first, then v), for the linearised Maxwell shear mode:
+
+        dt ≤ min(2λ, [sqrt(1 + 4 λ ν_p k²) − 1]/(ν_p k²)),   ν_p = G λ/ρ̄,  k² = κ_s/s².
+
+    ``G = c η_s/τ_σ`` (Pa), λ (s) and ρ̄ as floats or tensors (broadcast); ∞ where G = 0.
+    """
+    G, lam, rho = (torch.as_tensor(a, dtype=torch.float64) for a in (G, relaxation_time, rho))
+    G, lam, rho = torch.broadcast_tensors(G, lam, rho)
+    nu_p = G * lam / rho
+    k2 = KAPPA_S[dim] / (s * s)
+    X = lam * nu_p * k2
+    mode = torch.where(X > 1e-12, (torch.sqrt(1 + 4 * X) - 1) / (nu_p * k2).clamp_min(1e-300), 2 * lam)
+    # no polymer stress (G = 0): nothing couples C back into the flow, no limit
+    return torch.where(G > 0, torch.minimum(2 * lam, mode), torch.full_like(G, math.inf))
+
+
+def euler_conformation_limit(relaxation_time):
+    """§B.3: with the explicit Euler conformation update, dt ≤ λ (so 1 − dt/λ ≥ 0 cannot drive the
+    eigenvalues of C negative)."""
+    return torch.as_tensor(relaxation_time, dtype=torch.float64)
+
+
+def beta_limit(beta_max, c_max):
+    """§B.4: the β term with explicit Euler, dt ≤ 1/(β_max (2 c_max − 1)) (∞ without thinning)."""
+    b = torch.as_tensor(beta_max, dtype=torch.float64)
+    c = torch.as_tensor(c_max, dtype=torch.float64)
+    den = b * (2 * c - 1)
+    return torch.where(den > 0, 1.0 / den.clamp_min(1e-300), torch.full_like(den, math.inf))
+
+
+def diffusion_limit(C_f, s: float, dim: int):
+    """§B.5: α diffusion with D = C_f/2 and the Morris operator, dt ≤ 0.76 s²/C_f (2D), 0.69 s²/C_f (3D)."""
+    cf = torch.as_tensor(C_f, dtype=torch.float64)
+    return torch.where(cf > 0, DIFFUSION[dim] * s * s / cf.clamp_min(1e-300), torch.full_like(cf, math.inf))
