@@ -178,6 +178,8 @@ def _coverage_png(s: dict, png: Path):
 
 
 def main(argv=None) -> int:
+    from .generate import Interrupted
+
     parser = build_parser()
     a = parser.parse_args(argv)
     if a.cmd is None:
@@ -189,6 +191,10 @@ def main(argv=None) -> int:
     except DatagenError as e:
         print(f"datagen: {e}", file=sys.stderr)
         return 1
+    except Interrupted as e:  # SIGINT/SIGTERM during a solver batch: that batch is redone on resume
+        print(f"datagen: interrupted by {e} (finished jobs are kept; rerun the same command to resume)",
+              file=sys.stderr)
+        return {"SIGINT": 130, "SIGTERM": 143}.get(str(e), 1)
     except KeyboardInterrupt:
         print("datagen: interrupted (rerun the same command to resume)", file=sys.stderr)
         return 130

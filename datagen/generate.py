@@ -43,7 +43,7 @@ from .dataset import SPLITS, atomic_write_text, compute_metadata, copy_trajector
 from .errors import DatagenError
 from .sweep import Sweep
 
-__all__ = ["generate", "merge", "shard_from_env", "parse_shard"]
+__all__ = ["generate", "merge", "shard_from_env", "parse_shard", "Interrupted"]
 
 MANIFEST = "manifest.json"
 _crash_counts: dict = {}
@@ -173,6 +173,10 @@ def _isolate_invalid(scenes: list[dict]) -> dict:
 _WARNED: set = set()
 
 
+class Interrupted(Exception):
+    """SIGINT or SIGTERM ended a solver batch; the job is not recorded, so a resume redoes it."""
+
+
 class _Capped:
     """Hook: per-scene count of steps whose incompressibility pass hit solver.max_iterations."""
 
@@ -242,11 +246,13 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
             capped = _Capped()
             progress = _Progress(on_frame, _n_frames(todo[0].t_end, todo[0].frame_dt))
 
-            def per_frame(sim_, progress=progress):
+            def final_attrs(sim_, progress=progress):
+                """The stability verdict figures of each trajectory (and its solver time per frame)."""
                 el = (time.perf_counter() - progress.t0) / max(len(run_idx), 1)
                 T_ = int(sim_.state.t / sim_.configs[0].frame_dt + 1e-6) + 1
-                return [{"solver_s_per_frame": el / max(T_ - 1, 1)} for _ in run_idx]
-            out.final_attrs = per_frame
+                return [dict({f"verdict_{k}": v for k, v in vd.items() if k != "status"},
+                             solver_s_per_frame=el / max(T_ - 1, 1)) for vd in sim_.verdict()]
+            out.final_attrs = final_attrs
             res = run(sim, hooks=[out, capped, progress])
             break
         except ConfigError as e:
@@ -259,6 +265,11 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
         except ValueError as e:
             tmp.unlink(missing_ok=True)
             raise DatagenError(f"solver: {str(e).splitlines()[0]}") from None
+    if res is not None and (res.interrupted or res.error):  # nothing of this job is kept: a resume redoes it
+        tmp.unlink(missing_ok=True)
+        if res.interrupted:
+            raise Interrupted(res.interrupted)
+        raise DatagenError(f"solver batch stopped: {res.error}")
     status = res.status if res is not None else []
     T = res.num_frames if res is not None else 0
     cap = capped.count.tolist() if capped is not None and capped.count is not None else [0] * len(run_idx)
@@ -428,7 +439,10 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
         if bar is not None:
             bar.write(f"  {rec['split']}/{rec['index']:05d} draw {rec['draw']}: {rec['status']}", file=sys.stderr)
 
+    from torchsph.simulate import SignalGuard
+
     try:
+        signals = SignalGuard(True).__enter__()  # SIGINT/SIGTERM between batches: stop after the recorded jobs
         for split, b, idx in mine:
             entries = [(split, g, 0) for g in idx]
             r = 0
@@ -451,6 +465,8 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
                     psteps += st["particle_steps"]
                     for x in records:
                         note(x)
+                if signals.received:
+                    raise Interrupted(signals.received)
                 failed = [x for x in records if not x["ok"]]
                 last = not failed or sweep.policy != "redraw" or r >= sweep.max_redraws
                 settled = len(records) if last else len(records) - len(failed)
@@ -462,7 +478,10 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
                     break
                 r += 1
                 entries = [(x["split"], x["index"], x["draw"] + 1) for x in failed]
+        if signals.received:
+            raise Interrupted(signals.received)
     finally:
+        signals.__exit__(None, None, None)
         if bar is not None:
             bar.close()
     final = _final_entries(sweep, jobs, mine)

@@ -269,8 +269,10 @@ class Stability(Model):
                      "H the domain's extent along g (§B criterion 2)")
     mean_volume_error: float = _batch(1e-3, lo=0.0, hi=1.0, lo_open=True,
                                       desc="run average of mean_i (φ_i − 1)+ (§B criterion 3)")
-    max_volume_error: float = _batch(0.05, lo=0.0, hi=10.0, lo_open=True,
-                                     desc="max_i φ_i − 1 after grace_steps (§B criterion 3)")
+    max_volume_error: float = _batch(0.1, lo=0.0, hi=10.0, lo_open=True,
+                                     desc="max_i φ_i − 1 after grace_steps (§B criterion 3 uses 0.05 for its block "
+                                          "drop; a 2D wall impact at CFL 0.4 peaks near 0.07 in stable runs: "
+                                          "docs/physics_decisions.md)")
     grace_steps: int = _batch(10, lo=0, hi=10 ** 6, desc="steps before max_volume_error applies")
     capped_fraction: float = _batch(0.01, lo=0.0, hi=1.0,
                                     desc="share of steps allowed to hit solver.max_iterations (§B criterion 4)")
@@ -301,8 +303,10 @@ class Stability(Model):
 class Solver(Model):
     """``solver:`` — pressure solver, operators, boundary conditions (all shared by a batch)."""
 
-    max_volume_error: float = _batch(5e-4, lo=1e-7, hi=0.1, desc="incompressibility tolerance: mean (φ−1)+ (η_inc)")
-    max_divergence_error: float = _batch(1e-3, lo=1e-7, hi=1.0, desc="divergence tolerance: mean (dt Dφ/Dt)+ (η_div)")
+    max_volume_error: float = _batch(1e-4, lo=1e-7, hi=0.1, desc="incompressibility tolerance: mean (φ−1)+ (η_inc, "
+                                                                   "PHYSICS §6)")
+    max_divergence_error: float = _batch(1e-3, lo=1e-7, hi=1.0,
+                                         desc="divergence tolerance: mean (dt Dφ/Dt)+ (η_div, PHYSICS §6)")
     min_iterations: int = _batch(2, lo=0, hi=1000, desc="minimum Jacobi iterations of the incompressibility pass")
     min_iterations_div: int = _batch(1, lo=0, hi=1000,
                                      desc="minimum Jacobi iterations of the divergence pass (PHYSICS Step 2: ℓ ≥ 1)")

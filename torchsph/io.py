@@ -475,7 +475,7 @@ class TrajectoryWriter:
         self.close()
 
 
-_SPACE_MARGIN = 1 << 20  # bytes kept free for the metadata HDF5 writes at close
+_SPACE_MARGIN = 1 << 18  # bytes kept free for the metadata HDF5 writes at close
 
 
 def _free_bytes(path: Path) -> int:

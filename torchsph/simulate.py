@@ -30,7 +30,7 @@ from .stability import StabilityMonitor
 from .state import SolverData, State
 from .timestep import SAFETY, cfl_limit, force_limit
 
-__all__ = ["Simulator", "StepPairs", "simulate", "run", "RunResult", "PhaseTimers", "TrajectoryOutput"]
+__all__ = ["Simulator", "StepPairs", "simulate", "run", "RunResult", "PhaseTimers", "TrajectoryOutput", "SignalGuard"]
 
 
 @dataclass
@@ -177,8 +177,10 @@ class Simulator:
         return Batch(scenes=s.scenes, layout=s.layout, params=s.params, walls=s.walls, state=self.state)
 
     def set_fluid(self, **changes) -> None:
-        """Replace fluid fields of the current state (x, v_phase, alpha, C): for scripted set-ups."""
+        """Replace fluid fields of the current state (x, v_phase, alpha, C): for scripted set-ups. The
+        stability monitor takes the new state as its energy reference (a scripted state is a new start)."""
         self.state = self.state.replace(fluid=self.state.fluid.replace(**changes))
+        self.monitor.rebaseline(self.state)
 
     def geometry(self) -> StepPairs:
         """The pairs at the current positions (what the next step will use)."""
@@ -368,18 +370,23 @@ def _sync(device) -> None:
         torch.cuda.synchronize(device)
 
 
-class _Signals:
+class SignalGuard:
     """SIGINT and SIGTERM end a run at the next step boundary instead of killing it (main thread only):
     the scenes still running get the status ``interrupted at t=… (k of n frames)``; a second signal
     acts at once (the previous handlers are back)."""
+
+    _active: "SignalGuard | None" = None
 
     def __init__(self, enabled: bool):
         self.enabled = enabled and threading.current_thread() is threading.main_thread()
         self.received = None
         self._old = {}
+        self._outer = None
 
     def __enter__(self):
         if self.enabled:
+            self._outer = SignalGuard._active
+            SignalGuard._active = self
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._handle)
         return self
@@ -387,6 +394,8 @@ class _Signals:
     def _handle(self, signum, frame):
         self.received = signal.Signals(signum).name
         self._restore()
+        if self._outer is not None:  # an enclosing guard (datagen's) learns of it too
+            self._outer.received = self.received
 
     def _restore(self):
         for sig, h in self._old.items():
@@ -395,6 +404,8 @@ class _Signals:
 
     def __exit__(self, *exc):
         self._restore()
+        if self.enabled and SignalGuard._active is self:
+            SignalGuard._active = self._outer
         return False
 
 
@@ -446,7 +457,7 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
         return f"at t={sim.state.t:.6g} s ({frames_done} of {n_frames} frames)"
 
     try:
-        with _Signals(handle_signals) as signals:
+        with SignalGuard(handle_signals) as signals:
             try:
                 for fn in calls["on_start"]:
                     fn(sim)

@@ -80,20 +80,9 @@ class StabilityMonitor:
         else:
             bound = torch.full((S,), float(st.max_speed), dtype=dd, device=dev)
         self.speed_bound = torch.minimum(bound, cap)
-        self.g = g
+        self.g, self.ghat, self.gnorm = g, ghat, gnorm
         self.moving_walls = sim.walls.moving
-        self.x_u = f.x.to(dd).clone()
-        m = self._mass(f)
-        self.M = _ssum(m, sc, S)
-        self.E0 = self._energy(f, self.x_u)
-        along = (self.x_u * ghat[sc]).sum(1)  # height "down" along g
-        low = _smax(along, sc, S)  # the lowest particle along g
-        ep_ref = _ssum(m * gnorm[sc] * (low[sc] - along), sc, S)
-        ek0 = _ssum(self._kinetic(f), sc, S)
-        self.E_scale = torch.maximum(ek0, ep_ref)
-        self.E_floor = 0.5 * self.M * st.energy_floor_speed ** 2
-        self.P = self._momentum(f)
-        self.W = torch.zeros(S, dtype=dd, device=dev)
+        self.rebaseline(sim.state)
         # running figures
         self.steps = 0
         self.sum_mean_vol = torch.zeros(S, dtype=dd, device=dev)
@@ -103,6 +92,24 @@ class StabilityMonitor:
         self.max_trace = torch.zeros(S, dtype=dd, device=dev)
         self.alpha_range = (torch.full((S,), math.inf, dtype=dd, device=dev),
                             torch.full((S,), -math.inf, dtype=dd, device=dev))
+
+    def rebaseline(self, state) -> None:
+        """The energy reference E(0), E_pot(0), unwrapped positions and wall work from ``state`` (at start,
+        and after a scripted change of the state: :meth:`torchsph.simulate.Simulator.set_fluid`)."""
+        f, S, dd = state.fluid, self.S, torch.float64
+        sc = f.scene
+        self.x_u = f.x.to(dd).clone()
+        m = self._mass(f)
+        self.M = _ssum(m, sc, S)
+        self.E0 = self._energy(f, self.x_u)
+        along = (self.x_u * self.ghat[sc]).sum(1)  # height "down" along g
+        low = _smax(along, sc, S)  # the lowest particle along g
+        ep_ref = _ssum(m * self.gnorm[sc] * (low[sc] - along), sc, S)
+        ek0 = _ssum(self._kinetic(f), sc, S)
+        self.E_scale = torch.maximum(ek0, ep_ref)
+        self.E_floor = 0.5 * self.M * self.cfg.energy_floor_speed ** 2
+        self.P = self._momentum(f)
+        self.W = torch.zeros(S, dtype=dd, device=f.x.device)
 
     # ------------------------------------------------------------------ energy and momentum
     def _mass(self, f):

@@ -27,7 +27,7 @@ families:
       frame_dt: 0.005
       gravity: [0.0, -9.81]
       domain: {min: [-0.12, -0.12], max: [1.32, 2.4]}
-      solver: {max_volume_error: 1.0e-3, max_divergence_error: 1.0e-2, min_iterations: 2, max_iterations: 100}
+      solver: {max_volume_error: 1.0e-4, max_divergence_error: 1.0e-3, min_iterations: 2, max_iterations: 100}
       phases:
         - {name: water, density: 1000.0, viscosity: 0.01}
         - {name: polymer, density: 1000.0, viscosity: 1.0}

@@ -18,7 +18,7 @@ scene:
   frame_dt: 0.02
   gravity: [0.0, -9.81]
   domain: {min: [-0.16, -0.16], max: [0.96, 0.92]}
-  solver: {max_volume_error: 1.0e-3, max_divergence_error: 1.0e-2, min_iterations: 2, max_iterations: 50}
+  solver: {max_volume_error: 1.0e-4, max_divergence_error: 1.0e-3, min_iterations: 2, max_iterations: 50}
   phases:
     - {name: water, density: 1000.0, viscosity: 0.01}
     - {name: polymer, density: 1000.0, viscosity: 1.0}

@@ -1,0 +1,90 @@
+"""The adaptive step (issue 9 item 1): the limits of PHYSICS §B against the spec's worked values, each
+method's limits binding where they should, the frame diagnostics naming the limit, the config-time
+warning for a fixed dt that breaks one."""
+import math
+import warnings
+
+import pytest
+import torch
+
+from torchsph import timestep as ts
+from torchsph.config import load_config
+from torchsph.io import read_trajectory
+from torchsph.simulate import Simulator, simulate
+
+from ..helpers import dam_scene
+
+
+def test_limits_reproduce_the_worked_example_of_physics_b3():
+    """PHYSICS §B.3: 3D, s = 1 cm, ρ = 1000, cη = 7 Pa s, λ = 6 ms: Oldroyd-B (Alg-1) 7.4 ms, Morris
+    4.9 ms, Monaghan explicit 2.0 ms; the 2λ bound is 12 ms."""
+    s, rho, ceta, lam = 0.01, 1000.0, 7.0, 0.006
+    nu = ceta / rho
+    assert float(ts.oldroyd_b_limit(ceta / lam, lam, rho, s, 3)) == pytest.approx(7.41e-3, rel=2e-3)
+    assert float(ts.viscous_limit(nu, s, 0.344)) == pytest.approx(4.91e-3, rel=2e-3)
+    assert float(ts.viscous_limit(nu, s, 0.140)) == pytest.approx(2.0e-3, rel=2e-3)
+    assert float(ts.oldroyd_b_limit(1e-9, lam, rho, s, 3)) == pytest.approx(2 * lam, rel=1e-6)  # λν_p k² ≪ 1
+    assert math.isinf(float(ts.oldroyd_b_limit(0.0, lam, rho, s, 3)))
+    assert float(ts.diffusion_limit(0.1, s, 3)) == pytest.approx(0.69 * s * s / 0.1)
+    assert float(ts.beta_limit(0.5, 3.0)) == pytest.approx(1 / (0.5 * 5))
+    assert ts.force_limit(9.81, 0.04) == pytest.approx(0.25 * math.sqrt(0.04 / 9.81))
+    assert ts.cfl_limit(2.0, 0.02, 0.4) == pytest.approx(0.004)
+
+
+def _binding(raw, steps=5):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulator(load_config(dict(raw, dt="cfl")), dtype=torch.float64)
+        for _ in range(steps):
+            dt = sim.stable_dt()
+            sim.step(dt)
+    return sim.dt_bound, dt
+
+
+def test_each_method_binds_by_its_own_limit():
+    # a very viscous baseline: the explicit viscous limit of §B.2
+    name, dt = _binding(dam_scene(r=0.02, viscosity=50.0))
+    assert name == "viscosity" and dt == pytest.approx(0.8 * 0.153 * 0.04 ** 2 / 0.05, rel=1e-6)
+    # IMM with a viscous polymer phase
+    imm = dam_scene(method="imm", r=0.02, phases=[{"name": "water", "density": 1000.0, "viscosity": 0.001},
+                                                   {"name": "polymer", "density": 1000.0, "viscosity": 100.0}],
+                    fluids=[{"shape": "box", "min": [0, 0], "max": [0.3, 0.3], "alpha": [0.5, 0.5]}])
+    assert _binding(imm)[0] == "viscosity"
+    # ours: λ = 1 ms with the Euler conformation update (the issue's case: 5 ms steps before)
+    ours = dam_scene(method="ours", r=0.02, phases=[{"name": "water", "density": 1000.0, "viscosity": 0.01},
+                                                    {"name": "polymer", "density": 1000.0, "viscosity": 0.01}],
+                     material={"relaxation_time": 1e-3, "C_f": 0.0, "alpha0": 0.0, "eta0": 0.01, "eta_max": 0.01},
+                     fluids=[{"shape": "box", "min": [0, 0], "max": [0.3, 0.3], "alpha": [0.0, 1.0]}])
+    name, dt = _binding(ours)
+    assert name == "euler_conformation" and dt == pytest.approx(0.8e-3)
+    # ours: a stiff polymer (G = η/λ large) sets the Oldroyd-B mode limit
+    stiff = dam_scene(**{**ours, "material": {"relaxation_time": 0.05, "C_f": 0.0, "alpha0": 0.0, "eta0": 5000.0,
+                                              "eta_max": 5000.0}})
+    assert _binding(stiff)[0] == "oldroyd_b"
+    # ours: strong diffusion sets §B.5
+    diff = dam_scene(**{**ours, "material": {"relaxation_time": 0.05, "C_f": 1.0, "alpha0": 0.0, "eta0": 0.01,
+                                             "eta_max": 0.01}})
+    name, dt = _binding(diff)
+    assert name == "diffusion" and dt == pytest.approx(0.8 * 0.76 * 0.04 ** 2 / 1.0, rel=1e-6)
+
+
+def test_frames_record_dt_and_the_limit_that_bound_it(tmp_path):
+    out = tmp_path / "d.h5"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        simulate(load_config(dam_scene(r=0.01, dt="cfl", t_end=0.4, frame_dt=0.05)), out=out)
+    t = read_trajectory(out)
+    d = t["00000"].diagnostics
+    names = t.attrs["dt_limit_names"]
+    bound = [names[int(k)] for k in d["dt_limit"][1:]]
+    assert bound[0] == "dt_max" and "cfl" in bound  # at rest the 5 ms cap, then the CFL as the column falls
+    assert (d["dt"][1:] > 0).all() and (d["dt_min"][1:] <= d["dt"][1:] + 1e-15).all()
+
+
+def test_fixed_dt_above_a_hard_limit_warns_at_config_time():
+    raw = dam_scene(r=0.02, viscosity=50.0, dt=0.004, frame_dt=0.04)
+    with pytest.warns(UserWarning, match=r"dt = 0.004 s exceeds the viscosity limit 0.00392 s"):
+        Simulator(load_config(raw))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Simulator(load_config(dam_scene(r=0.02, viscosity=0.01)))  # no warning within the limits
