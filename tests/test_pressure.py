@@ -60,27 +60,45 @@ def test_u9_factor_removes_isolated_residual(mobility):
         assert abs(float(change) + r_i) <= 1e-12 * r_i
 
 
-def test_csr_matches_edge_sums():
-    """The CSR products equal the plain index_add_ pair sums (DESIGN §4)."""
-    sim = _sim(tank_scene(nx=12, ny=10))
+@pytest.mark.parametrize("layout", ["edges", "dense"])
+def test_pair_sums_match_definitions(layout):
+    """The pressure operator's sums (CSR products for edges, gathers for the dense (N, K) layout) equal
+    the explicit pair sums written with index_add_ over an exact radius-h pair list (DESIGN §4)."""
+    raw = tank_scene(nx=12, ny=10)
+    raw["neighbors"] = {"layout": layout}
+    sim = _sim(raw)
     _jitter(sim, 0.3)
     geo = sim.geometry()
-    op_csr = geo.op
-    op_edge = PairOperator(geo.ff, geo.fb, sim.layout.V0, sim.walls.volume, use_csr=False)
     g = torch.Generator().manual_seed(3)
     N = sim.state.fluid.x.shape[0]
     p = torch.rand(N, generator=g, dtype=torch.float64)
     u = torch.randn(N, 2, generator=g, dtype=torch.float64)
     vb = torch.randn(sim.walls.num, 2, generator=g, dtype=torch.float64)
-    torch.testing.assert_close(op_csr.pressure_sum(p), op_edge.pressure_sum(p), rtol=1e-12, atol=1e-9)
-    t = op_csr.boundary_velocity_term(vb)
-    torch.testing.assert_close(op_csr.divergence(u, t), op_edge.divergence(u, t), rtol=1e-12, atol=1e-9)
-    # and the explicit definitions
-    ff = geo.ff
-    D_ref = scatter_sum(sim.layout.V0 * ((u[ff.i] - u[ff.j]) * ff.gradW).sum(1), ff.i, N)
-    fb = geo.fb
-    D_ref = D_ref + scatter_sum(sim.walls.volume[fb.j] * ((u[fb.i] - vb[fb.j]) * fb.gradW).sum(1), fb.i, N)
-    torch.testing.assert_close(op_csr.divergence(u, t), D_ref, rtol=1e-12, atol=1e-9)
+    # references from exact pair lists of radius h (independent of the Verlet skin and the layout)
+    x, bx, h, V0 = sim.state.fluid.x, sim.state.boundary.x, sim.layout.h, sim.layout.V0
+    from torchsph.kernels import cubic_spline_grad
+    from torchsph.neighbors import radius_pairs
+    i, j = radius_pairs(torch.cat([x, bx]), h, torch.cat([sim.state.fluid.scene, sim.walls.scene]))
+    keep = i < N
+    i, j = i[keep], j[keep]
+    isf = j < N
+    fi, fj, bi, bj = i[isf], j[isf], i[~isf], j[~isf] - N
+    xf, xb = x[fi] - x[fj], x[bi] - bx[bj]
+    gf = cubic_spline_grad(xf, xf.norm(dim=1), h, 2)
+    gb = cubic_spline_grad(xb, xb.norm(dim=1), h, 2)
+    Vb = sim.walls.volume
+    P_ref = scatter_sum(V0 * (p[fi] + p[fj]).unsqueeze(1) * gf, fi, N) + \
+        scatter_sum(Vb[bj].unsqueeze(1) * p[bi].unsqueeze(1) * gb, bi, N)
+    torch.testing.assert_close(geo.op.pressure_sum(p), P_ref, rtol=1e-12, atol=1e-9)
+    D_ref = scatter_sum(V0 * ((u[fi] - u[fj]) * gf).sum(1), fi, N) + \
+        scatter_sum(Vb[bj] * ((u[bi] - vb[bj]) * gb).sum(1), bi, N)
+    t = geo.op.boundary_velocity_term(vb)
+    torch.testing.assert_close(geo.op.divergence(u, t), D_ref, rtol=1e-12, atol=1e-9)
+    nn = torch.bincount(fi, minlength=N) + torch.bincount(bi, minlength=N)
+    assert torch.equal(geo.n_neighbors, nn)
+    if layout == "edges":  # CSR products = the plain index_add_ fallback
+        op_edge = PairOperator(geo.ff, geo.fb, V0, Vb, use_csr=False)
+        torch.testing.assert_close(geo.op.pressure_sum(p), op_edge.pressure_sum(p), rtol=1e-12, atol=1e-9)
 
 
 def test_i1_compressed_block_converges():

@@ -12,7 +12,7 @@ from typing import Union
 
 import torch
 
-from .sph import Pairs, scatter_sum
+from .sph import Pairs
 
 __all__ = ["blocking_factor", "drag_coefficient"]
 
@@ -46,10 +46,10 @@ def blocking_factor(pairs_ff: Pairs, alpha2: torch.Tensor, V0: Scalar,
         (N,) B.
     """
     w = pairs_ff.W * _edge(V0, pairs_ff.j, alpha2) * (pairs_ff.i != pairs_ff.j).to(alpha2.dtype)
-    num = scatter_sum(w * alpha2.index_select(0, pairs_ff.j), pairs_ff.i, pairs_ff.n)
+    num = pairs_ff.sum(w * pairs_ff.at_j(alpha2))
     if not normalise:
         return num
-    den = scatter_sum(w, pairs_ff.i, pairs_ff.n)
+    den = pairs_ff.sum(w)
     pos = den > 0
     return torch.where(pos, num / torch.where(pos, den, torch.ones_like(den)), torch.zeros_like(num))
 

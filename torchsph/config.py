@@ -31,7 +31,7 @@ import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Literal, Optional, Union
 
 import yaml
 
@@ -312,6 +312,12 @@ class Solver(Model):
                                      desc="minimum Jacobi iterations of the divergence pass (PHYSICS Step 2: ℓ ≥ 1)")
     max_iterations: int = _batch(100, lo=1, hi=100000, desc="maximum Jacobi iterations per pass")
     warm_start: bool = _batch(False, desc="start each pass from 0.5 x the previous step's pressure")
+    compile: Literal["auto", "on", "off"] = _batch(
+        "auto", desc="torch.compile the step's phases (off = the eager reference path); auto = on CUDA, off on CPU "
+                     "where the compiled step measured slower (docs/performance.md); TORCHSPH_COMPILE=0|1 overrides "
+                     "auto")
+    check_every: int = _batch(0, lo=0, hi=64, desc="Jacobi iterations between host checks of convergence (0 = auto: "
+                                                   "1 on CPU, 4 on CUDA); the result does not depend on it")
     divergence_solve: bool = _batch(True, desc="run the divergence-free pass (Step 2)")
     div_pass: Literal["dfsph", "imm_code"] = _batch("dfsph", desc="PHYSICS A16")
     mobility_correction: bool = _batch(True, desc="PHYSICS A14 (phase mobility ζ in the factor)")
@@ -435,6 +441,10 @@ class Neighbors(Model):
     skin: float = _batch(0.25, lo=0.0, hi=10.0,
                          desc="Verlet skin as a fraction of the support radius h (pairs are exact for any skin; "
                               "larger = fewer rebuilds, more candidates)")
+    layout: Literal["auto", "dense", "edges"] = _batch(
+        "auto", desc="pair layout: dense (N, K) padded neighbour matrices with a fixed shape between rebuilds, "
+                     "edges (pair lists compacted to r < h every step, CSR pressure sums); auto = dense when the "
+                     "step is compiled, edges when eager (the faster layout of each path, docs/performance.md)")
 
     @classmethod
     def build(cls, raw, where, ctx):

@@ -17,8 +17,9 @@ __all__ = ["FrameDiagnostics", "frame_arrays", "particle_types"]
 class FrameDiagnostics:
     """Per-scene figures of the steps since the last frame (names: :data:`torchsph.schema.DIAGNOSTICS`)."""
 
-    def __init__(self, num_scenes: int, device):
+    def __init__(self, num_scenes: int, device, fuse=None):
         self.S, self.device = num_scenes, device
+        self._add = fuse(FrameDiagnostics._add_tensors) if fuse is not None else FrameDiagnostics._add_tensors
         self.reset()
 
     def reset(self) -> None:
@@ -42,6 +43,10 @@ class FrameDiagnostics:
         if dt < self.dt_min:
             self.dt_min = float(dt)
             self.dt_limit = DT_LIMITS.index(bound) if bound in DT_LIMITS else -1
+        self._add(self, info)
+
+    def _add_tensors(self, info) -> None:
+        """The device part of :meth:`add` (compiled with the step's phases when the run compiles)."""
         self.pressure_iterations += info.inc.iterations.double()
         if info.div is not None:
             self.divergence_iterations += info.div.iterations.double()

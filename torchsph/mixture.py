@@ -18,7 +18,7 @@ from typing import Dict, Optional, Tuple, Union
 
 import torch
 
-from .sph import ETA2, Pairs, scatter_sum
+from .sph import ETA2, Pairs
 
 __all__ = [
     "mixture_velocity",
@@ -176,9 +176,9 @@ def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vb
     w = alpha.unsqueeze(-1) * alpha.unsqueeze(-2)  # (N, K, K), symmetric
     dv = v_phase.unsqueeze(-2) - v_phase.unsqueeze(-3)  # (N, K, K, D): v_k − v_l
     u = (w.unsqueeze(-1) * dv).sum(-2)  # (N, K, D)
-    adv = ((u.index_select(0, p.i) + u.index_select(0, p.j)) * p.gradW.unsqueeze(-2)).sum(-1)  # (E, K)
+    adv = ((p.at_i(u) + p.at_j(u)) * p.gradW.unsqueeze(-2)).sum(-1)  # (E, K)
     lap_w = (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)  # (E,)
-    diff = (alpha.index_select(0, p.i) - alpha.index_select(0, p.j)) * lap_w.unsqueeze(-1)
+    diff = (p.at_i(alpha) - p.at_j(alpha)) * lap_w.unsqueeze(-1)
     scale = (_edge(dt, p.i, alpha) * _edge(V0, p.i, alpha))
     scale = scale.unsqueeze(-1) if scale.dim() > 0 else scale
     cf = _edge(C_f, p.i, alpha)
@@ -190,13 +190,13 @@ def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vb
 def _theta_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor):
     """One-pass conservative positivity limiter (PHYSICS.md Step 6.3): θ_i, per-pair θ_ij."""
     p = pairs_ff
-    O = scatter_sum(torch.clamp(F, max=0.0), p.i, p.n)  # (N, K) outflow ≤ 0
+    O = p.sum(torch.clamp(F, max=0.0))  # (N, K) outflow ≤ 0
     neg = O < 0
     ratio = torch.where(neg, alpha / torch.where(neg, -O, torch.ones_like(O)),
                         torch.full_like(O, float("inf")))
     theta = torch.clamp(ratio.min(dim=-1).values, max=1.0)  # (N,)
     theta = torch.clamp(theta, min=0.0)
-    return theta, torch.minimum(theta.index_select(0, p.i), theta.index_select(0, p.j))
+    return theta, torch.minimum(p.at_i(theta), p.at_j(theta))
 
 
 def _exclusion_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor, max_iter: int = 20):
@@ -205,16 +205,17 @@ def _exclusion_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor, ma
     Dropping pairs symmetrically keeps the update conservative; it always terminates (after at
     most ``max_iter`` rounds all remaining offending pairs are dropped)."""
     p = pairs_ff
-    active = torch.ones(p.i.shape[0], dtype=torch.bool, device=alpha.device)
+    valid = p.valid
+    active = valid.clone()
     for it in range(max_iter + 1):
-        dA = scatter_sum(F * active.to(F.dtype).unsqueeze(-1), p.i, p.n)
+        dA = p.sum(F * active.to(F.dtype).unsqueeze(-1))
         bad = ((alpha + dA) < 0).any(dim=-1)
         if not bool(bad.any()):
             break
-        active = active & ~bad.index_select(0, p.i) & ~bad.index_select(0, p.j)
+        active = active & ~p.at_i(bad) & ~p.at_j(bad)
     theta = torch.ones_like(alpha[:, 0])
     # θ_i = 0 marks particles that lost at least one pair (diagnostic only).
-    lost = scatter_sum((~active).to(alpha.dtype), p.i, p.n) > 0
+    lost = p.sum((valid & ~active).to(alpha.dtype)) > 0
     theta = torch.where(lost, torch.zeros_like(theta), theta)
     return theta, active.to(F.dtype)
 
@@ -269,7 +270,7 @@ def phase_transport(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor,
         Fl = F
     else:
         raise ValueError(f"limiter must be 'pairwise_theta', 'imm_exclusion' or 'none', got {limiter!r}")
-    dA = scatter_sum(Fl, p.i, p.n)
+    dA = p.sum(Fl)
     raw = alpha + dA
     touched = (dA != 0).any(dim=-1, keepdim=True)
     clamped = torch.clamp(raw, min=0.0)

@@ -156,22 +156,22 @@ def minimum_image(dx: torch.Tensor, periodic=None, box_min: BoxLike = None,
     axis where ``periodic[d]`` is true; other axes are returned unchanged.
 
     Args:
-        dx: displacements ``x_i − x_j``, shape ``(E, D)``.
+        dx: displacements ``x_i − x_j``, shape ``(..., D)`` (pair lists (E, D) or matrices (N, K, D)).
         periodic: sequence of D bools, or None (no periodic axis: ``dx`` is returned as is).
         box_min: domain minimum, length D (needed where any axis is periodic).
         box_max: domain maximum, length D.
 
     Returns:
-        Wrapped displacements, shape ``(E, D)``, same dtype and device (a new tensor unless no
-        axis is periodic).
+        Wrapped displacements, same shape, dtype and device (a new tensor unless no axis is
+        periodic).
     """
-    if dx.dim() != 2:
-        raise ValueError(f"dx must have shape (E, D), got {tuple(dx.shape)}")
-    per, _, length = _check_geometry(dx.shape[1], None, periodic, box_min, box_max)
+    if dx.dim() < 2:
+        raise ValueError(f"dx must have shape (..., D), got {tuple(dx.shape)}")
+    per, _, length = _check_geometry(dx.shape[-1], None, periodic, box_min, box_max)
     if not any(per):
         return dx
-    cols = [(_wrap(dx[:, d], length[d]) if per[d] else dx[:, d]) for d in range(dx.shape[1])]
-    return torch.stack(cols, dim=1)
+    cols = [(_wrap(dx[..., d], length[d]) if per[d] else dx[..., d]) for d in range(dx.shape[-1])]
+    return torch.stack(cols, dim=-1)
 
 
 def wrap_positions(x: torch.Tensor, periodic, box_min: torch.Tensor, box_max: torch.Tensor) -> torch.Tensor:

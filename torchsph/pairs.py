@@ -6,18 +6,24 @@ once per step at x^n"). :class:`PairBuilder` owns the Verlet neighbour list that
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
 from .kernels import cubic_spline, cubic_spline_grad
-from .neighbors import NeighborList, minimum_image
+from .neighbors import NeighborList, _wrap, minimum_image
 from .pressure import PairOperator, volume_ratio
 from .schema import lattice_offsets
-from .sph import Pairs, make_pairs
+from .sph import Pairs, compact_neighbors, dense_pairs, make_pairs
 from .state import Layout, State
 
-__all__ = ["StepPairs", "PairBuilder", "lattice_factor"]
+__all__ = ["StepPairs", "PairBuilder", "lattice_factor", "dense_neighbors", "assemble", "evaluate_dense", "LAYOUTS"]
+
+#: pair layouts: ``dense`` (N, K) padded neighbour matrices (default), ``edges`` (E,) lists + CSR.
+LAYOUTS = ("dense", "edges")
+#: headroom of a dense neighbour matrix when it is (re)allocated: K = ceil(HEADROOM · K_needed).
+HEADROOM = 1.2
 
 
 @dataclass
@@ -47,6 +53,30 @@ class StepPairs:
         return 1e-6 * self.A_ref / (rho * V0)
 
 
+def dense_neighbors(ci: torch.Tensor, cj: torch.Tensor, n: int, k: int, pad):
+    """(n, k) neighbour matrix of the pairs (ci, cj) sorted by ci, and its padding mask.
+
+    Args:
+        ci, cj: (E,) target and source indices, ``ci`` non-decreasing.
+        n: targets.  k: columns (≥ the largest row count; the caller checks).
+        pad: padding index, an int or an (n,) tensor (a target's own index for fluid–fluid).
+
+    Returns:
+        ``(J, padded)``: (n, k) long and bool tensors on ``ci``'s device.
+    """
+    dev = ci.device
+    counts = torch.bincount(ci, minlength=n)
+    start = torch.cumsum(counts, 0) - counts
+    slot = torch.arange(ci.numel(), device=dev) - start.index_select(0, ci)
+    if isinstance(pad, torch.Tensor):
+        J = pad.view(n, 1).expand(n, k).clone()
+    else:
+        J = torch.full((n, k), int(pad), dtype=torch.long, device=dev)
+    J[ci, slot] = cj
+    padded = torch.arange(k, device=dev).unsqueeze(0) >= counts.unsqueeze(1)
+    return J, padded
+
+
 def lattice_factor(s: float, h: float, dim: int, V0: float) -> float:
     """Σ_j V0² |∇W_ij|² for an interior lattice particle (|g_i| = 0 there)."""
     x = lattice_offsets(s, h, dim)
@@ -61,11 +91,24 @@ class PairBuilder:
         layout: the batch layout (h, V0, periodic box).
         wall_volume: (M,) V_b.  wall_scene: (M,) scene ids of the walls.
         backend: neighbour backend (``cell`` or ``torch_cluster``).  skin: Verlet skin (m).
+        pair_layout: ``dense`` (fixed-shape (N, K) neighbour matrices, in the style of jax-md's
+            ``allocate``/``update``) or ``edges`` (pair lists compacted to r < h every step).
+
+    Dense layout: at a rebuild the candidates (within h + skin) fill (N, Kc) matrices; every step
+    packs those within h into (N, K) matrices (:func:`~torchsph.sph.compact_neighbors`, on the device)
+    that the step's pair passes use. Both widths are allocated with :data:`HEADROOM` and only grow:
+    a rebuild with more candidates, or a step with more pairs than K (the packing's overflow flag,
+    checked once per step), reallocates and redoes the packing — never truncates
+    (:attr:`reallocations` counts the growths). Between growths the shapes do not change, so the
+    compiled step does not recompile.
     """
 
     def __init__(self, layout: Layout, wall_volume: torch.Tensor, wall_scene: torch.Tensor, backend: str,
-                 skin: float):
+                 skin: float, pair_layout: str = "dense", fuse=None):
+        if pair_layout not in LAYOUTS:
+            raise ValueError(f"pair layout must be one of {', '.join(LAYOUTS)}, got {pair_layout!r}")
         self.layout = layout
+        self.pair_layout = pair_layout
         self.wall_volume, self.wall_scene = wall_volume, wall_scene
         periodic = layout.periodic if any(layout.periodic) else None
         self.skin = skin
@@ -77,20 +120,62 @@ class PairBuilder:
         self.W0 = float(cubic_spline(torch.zeros((), dtype=torch.float64), layout.h, layout.dim))
         self.A_ref = lattice_factor(layout.s, layout.h, layout.dim, layout.V0)
         self._cand = None
+        self.capacity = [0, 0]  # allocated Kc of the fluid–fluid and fluid–boundary candidate matrices
+        self.pair_capacity = [0, 0]  # allocated K of the packed pair matrices
+        self.reallocations = 0
+        self.pack = True
+        from .fuse import EAGER
 
-    def _candidates(self, x_all: torch.Tensor, s_all: torch.Tensor, N: int):
+        self._evaluate = (fuse or EAGER)(evaluate_dense)
+        self._lengths = tuple(float(b - a) for a, b in zip(layout.box_min.tolist(), layout.box_max.tolist())) \
+            if periodic else None
+
+    def _split(self, ci, cj, N):
+        """Candidates → fluid–fluid and fluid–wall lists (boundary rows dropped), sorted by i."""
+        keep = torch.nonzero(ci < N).squeeze(1)
+        i, j = ci.index_select(0, keep), cj.index_select(0, keep)
+        isf = j < N
+        return (i[isf], j[isf]), (i[~isf], j[~isf] - N)
+
+    def _grow(self, caps: list, which: int, need: int) -> None:
+        if need > caps[which]:
+            if caps[which]:
+                self.reallocations += 1
+            caps[which] = max(1, math.ceil(HEADROOM * need))
+
+    def _dense(self, cand_ff, cand_fb, N: int, walls: bool, x, bx):
+        """(N, Kc) matrices of both candidate lists, growing a matrix that overflows; the packed widths K
+        start at the pair counts within h at this rebuild."""
+        out = []
+        pads = (torch.arange(N, device=cand_ff[0].device), 0)
+        src = (x, bx)
+        for which, (i, j) in enumerate((cand_ff, cand_fb)):
+            if which == 1 and not walls:
+                out.append(None)
+                continue
+            d = x.index_select(0, i) - src[which].index_select(0, j)
+            if self._wrap is not None:
+                d = self._wrap(d)
+            within = (d * d).sum(1) < self.layout.h ** 2
+            counts = torch.stack([torch.bincount(i, minlength=N), torch.bincount(i[within], minlength=N)])
+            need_c, need_k = counts.amax(1).tolist() if N else (0, 0)  # the rebuild's one sync
+            self._grow(self.capacity, which, need_c)
+            self._grow(self.pair_capacity, which, need_k)
+            out.append(dense_neighbors(i, j, N, self.capacity[which], pads[which]))
+        return tuple(out)
+
+    def _candidates(self, x_all: torch.Tensor, s_all: torch.Tensor, N: int, walls: bool, x, bx):
         """Fluid–fluid and fluid–boundary candidate pairs within h + skin (Verlet list, DESIGN §3).
 
         :class:`~torchsph.neighbors.NeighborList` decides when to rebuild (a particle — fluid or
         moving wall — moved more than skin/2; one host sync per step); at a rebuild the candidates
-        are split once into fluid–fluid and fluid–wall lists and boundary rows are dropped.
+        are split once into fluid–fluid and fluid–wall lists (dense: matrices) and boundary rows
+        are dropped.
         """
         ci, cj, rebuilt = self.nlist.candidates(x_all, s_all)
         if rebuilt or self._cand is None:
-            keep = torch.nonzero(ci < N).squeeze(1)
-            i, j = ci.index_select(0, keep), cj.index_select(0, keep)
-            isf = j < N
-            self._cand = ((i[isf], j[isf]), (i[~isf], j[~isf] - N))
+            cand = self._split(ci, cj, N)
+            self._cand = self._dense(*cand, N, walls, x, bx) if self.pair_layout == "dense" else cand
         return self._cand
 
     def __call__(self, state: State) -> StepPairs:
@@ -100,15 +185,64 @@ class PairBuilder:
         N = f.x.shape[0]
         x_all = torch.cat([f.x, bx]) if walls else f.x
         s_all = torch.cat([f.scene, self.wall_scene]) if walls else f.scene
-        cand_ff, cand_fb = self._candidates(x_all, s_all, N)
-        cut = lay.h if self.skin > 0 else None  # candidates within h + skin: keep the pairs within h
-        ff = make_pairs(*cand_ff, f.x, f.x, N, lay.h, lay.dim, self._wrap, cut)
-        fb = make_pairs(*cand_fb, f.x, bx, N, lay.h, lay.dim, self._wrap, cut) if walls else None
-        Vb = self.wall_volume if walls else None
-        op = PairOperator(ff, fb, lay.V0, Vb)
-        phi = volume_ratio(ff, fb, lay.V0, Vb, self.W0)
-        nn = torch.bincount(ff.i, minlength=N)
-        if fb is not None:
-            nn = nn + torch.bincount(fb.i, minlength=N)
-        return StepPairs(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, scene=f.scene, counts=lay.counts,
-                         A_ref=self.A_ref)
+        cand_ff, cand_fb = self._candidates(x_all, s_all, N, walls, f.x, bx)
+        if self.pair_layout == "dense":
+            per = tuple(lay.periodic) if self._lengths is not None else None
+            while True:
+                pairs, overflow = self._evaluate(f.x, bx, cand_ff, cand_fb, f.scene, lay.counts,
+                                                 self.wall_volume if walls else None, lay.h, lay.dim, lay.V0, self.W0,
+                                                 self.A_ref, per, self._lengths,
+                                                 tuple(self.pair_capacity) if self.pack else None)
+                over = overflow.tolist()  # one sync per step: more pairs than packed columns?
+                if not any(over):
+                    return pairs
+                for which in (0, 1):
+                    if over[which]:
+                        self._grow(self.pair_capacity, which, self.pair_capacity[which] + 1)
+        else:
+            cut = lay.h if self.skin > 0 else None  # candidates within h + skin: keep the pairs within h
+            ff = make_pairs(*cand_ff, f.x, f.x, N, lay.h, lay.dim, self._wrap, cut)
+            fb = make_pairs(*cand_fb, f.x, bx, N, lay.h, lay.dim, self._wrap, cut) if walls else None
+        return assemble(ff, fb, f.scene, lay.counts, self.wall_volume if walls else None, lay.V0, self.W0,
+                        self.A_ref)
+
+
+def assemble(ff: Pairs, fb: Pairs | None, scene, counts, Vb, V0: float, W0: float, A_ref: float) -> StepPairs:
+    """StepPairs of given pair sets: the pressure operator, φ (eq. 15) and the neighbour counts."""
+    op = PairOperator(ff, fb, V0, Vb)
+    phi = volume_ratio(ff, fb, V0, Vb, W0)
+    nn = ff.count()
+    if fb is not None:
+        nn = nn + fb.count()
+    return StepPairs(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, scene=scene, counts=counts, A_ref=A_ref)
+
+
+def evaluate_dense(x, bx, cand_ff, cand_fb, scene, counts, Vb, h: float, dim: int, V0: float, W0: float,
+                   A_ref: float, periodic, lengths, k):
+    """The step's pairs from the dense candidate matrices (a pure function: the compiled phase ``neighbours``):
+    candidates within h packed into ``k = (K_ff, K_fb)`` columns, then kernel values, φ and the operator.
+
+    ``periodic``/``lengths``: per-axis flags and box lengths (None without periodic axes).
+    Returns (StepPairs, overflow (2,) bool: a packed matrix was too narrow; then the pairs are not valid).
+    """
+    wrap = None
+    if periodic is not None:
+        def wrap(dx):
+            return torch.stack([_wrap(dx[..., d], lengths[d]) if periodic[d] else dx[..., d]
+                                for d in range(dx.shape[-1])], dim=-1)
+    N = x.shape[0]
+    no = torch.zeros((), dtype=torch.bool, device=x.device)
+    if k is None:  # every candidate slot (W = ∇W = 0 beyond h)
+        (Jf, padf), over_f = cand_ff, no
+    else:
+        Jf, padf, over_f = compact_neighbors(*cand_ff, x, x, h, k[0], torch.arange(N, device=x.device).unsqueeze(1),
+                                             wrap)
+    ff = dense_pairs(Jf, padf, x, x, h, dim, wrap)
+    fb, over_b = None, no
+    if cand_fb is not None:
+        if k is None:
+            Jb, padb = cand_fb
+        else:
+            Jb, padb, over_b = compact_neighbors(*cand_fb, x, bx, h, k[1], 0, wrap)
+        fb = dense_pairs(Jb, padb, x, bx, h, dim, wrap)
+    return assemble(ff, fb, scene, counts, Vb, V0, W0, A_ref), torch.stack([over_f, over_b])

@@ -6,12 +6,16 @@ Steps 2 and 5). Both passes are Jacobi iterations on pressure increments p_i = r
 with the factor A_i of Appendix A.1 (one update removes an isolated residual exactly, test U9).
 
 Scenes of a batch converge independently: a scene whose mean residual fell below the tolerance
-(after ``min_iterations``) stops updating while the others iterate; one host sync per iteration
-decides whether any scene is still active.
+(after ``min_iterations``) stops updating while the others iterate. The host checks convergence
+every ``check_every`` iterations (1 on the eager CPU path; a chunk of iterations runs on the device
+between checks when compiled, and an iteration after convergence is an exact no-op, so the result
+does not depend on the chunk size).
 
-Pair sums inside the iterations are sparse matrix–vector products with CSR matrices of
-V0 ∇W_ij built once per step (DESIGN §4):
-    Σ_j V0 (p_i + p_j)∇W_ij = p_i g_i^F + G p,     Σ_j V0 (u_i − u_j)·∇W_ij = u_i·g_i^F − Σ_d (G_d u_d)_i.
+Pair sums inside the iterations use V0 ∇W_ij built once per step:
+    Σ_j V0 (p_i + p_j)∇W_ij = p_i g_i^F + G p,     Σ_j V0 (u_i − u_j)·∇W_ij = u_i·g_i^F − Σ_d (G_d u_d)_i,
+with G either D CSR matrices (the edge layout, DESIGN §4: fastest eager on CPU) or gathers over the
+padded (N, K) neighbour matrix (the dense layout: static shapes for the compiled step and
+coalesced GPU loads). docs/performance.md has the measurements behind the choice.
 
 References:
     [BK17] J. Bender, D. Koschier, "Divergence-free SPH for incompressible and viscous fluids",
@@ -32,28 +36,34 @@ __all__ = ["PairOperator", "volume_ratio", "dfsph_factor", "solve_divergence", "
 
 
 class PairOperator:
-    """CSR form of the fluid–fluid ∇W sums, plus the boundary vectors, for one step.
+    """The fluid–fluid ∇W sums of the pressure passes, plus the boundary vectors, for one step.
+
+    Edge layout: D CSR matrices (N, N), ``G[d][i, j] = V0 ∂_d W_ij``, sharing row pointers and
+    columns (G p for the pressure force, Σ_d G_d u_d for the divergence; DESIGN §4).
+    Dense layout: the same sums as gathers over the (N, K) neighbour matrix, Σ_k G[:, k] p[J[:, k]]
+    (no sparse format; static shapes, so the compiled step fuses gather, product and sum).
 
     Attributes:
-        gF: (N, D) Σ_j V0 ∇W_ij over fluid neighbours.  gB: (N, D) Σ_b V_b ∇W_ib.
-        G: D CSR matrices (N, N), G[d][i, j] = V0 ∂_d W_ij, sharing row pointers and columns (both
-            sums use them: G p for the pressure force, Σ_d G_d u_d for the divergence).
+        gF: (N, D) Σ_j V0 ∇W_ij over fluid neighbours.  gB: (N, D) Σ_b V_b ∇W_ib.  g = gF + gB.
     """
 
     def __init__(self, ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None, use_csr: bool = True):
         N = ff.n
-        D = ff.gradW.shape[1]
+        D = ff.gradW.shape[-1]
         self.N, self.D, self.V0 = N, D, V0
         self.ff, self.fb, self.Vb = ff, fb, Vb
         g = V0 * ff.gradW
-        self.gF = scatter_sum(g, ff.i, N)
+        self.gF = ff.sum(g)
         if fb is not None and fb.num_edges:
-            self.gB = scatter_sum(Vb.index_select(0, fb.j).unsqueeze(-1) * fb.gradW, fb.i, N)
+            self.gB = fb.sum(fb.at_j(Vb).unsqueeze(-1) * fb.gradW)
         else:
             self.gB = torch.zeros_like(self.gF)
         self.g = self.gF + self.gB
-        self.use_csr = use_csr and ff.num_edges > 0
-        if self.use_csr:
+        self.dense = ff.dense
+        self.use_csr = use_csr and not ff.dense and ff.num_edges > 0
+        if self.dense:
+            self.Gs = g.permute(2, 0, 1).contiguous()  # (D, N, K): components apart, so gathers vectorise over K
+        elif self.use_csr:
             self._build_csr(g)
 
     def _build_csr(self, g: torch.Tensor) -> None:
@@ -74,7 +84,10 @@ class PairOperator:
 
     def pressure_sum(self, p: torch.Tensor) -> torch.Tensor:
         """Σ_j V0 (p_i + p_j) ∇W_ij + Σ_b V_b p_i ∇W_ib (boundary one-sided, p_b := 0). (N, D)."""
-        if self.use_csr:
+        if self.dense:
+            pj = self.ff.at_j(p)
+            Gp = torch.stack([(self.Gs[d] * pj).sum(1) for d in range(self.D)], dim=1)
+        elif self.use_csr:
             Gp = torch.stack([torch.mv(G, p) for G in self.G], dim=1)
         else:
             Gp = scatter_sum(self.V0 * self.ff.gradW * p[self.ff.j].unsqueeze(-1), self.ff.i, self.N)
@@ -85,7 +98,11 @@ class PairOperator:
 
         ``ub_term`` is the precomputed Σ_b V_b v_b·∇W_ib (constant during the iterations).
         """
-        if self.use_csr:
+        if self.dense:
+            Gu = (self.Gs[0] * self.ff.at_j(u[:, 0])).sum(1)
+            for d in range(1, self.D):
+                Gu = Gu + (self.Gs[d] * self.ff.at_j(u[:, d])).sum(1)
+        elif self.use_csr:
             Gu = torch.mv(self.G[0], u[:, 0].contiguous())
             for d in range(1, self.D):
                 Gu = Gu + torch.mv(self.G[d], u[:, d].contiguous())
@@ -101,15 +118,14 @@ class PairOperator:
         fb = self.fb
         if fb is None or fb.num_edges == 0:
             return None
-        return scatter_sum(self.Vb.index_select(0, fb.j) * (vb.index_select(0, fb.j) * fb.gradW).sum(-1), fb.i, self.N)
+        return fb.sum(fb.at_j(self.Vb) * rowdot(fb.at_j(vb), fb.gradW))
 
 
 def volume_ratio(ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None, W0: float) -> torch.Tensor:
     """φ_i = Σ_{j∈F} V0 W_ij + Σ_{b∈B} V_b W_ib, self included (eq. 15). (N,)."""
-    phi = torch.full((ff.n,), V0 * W0, dtype=ff.W.dtype, device=ff.W.device)
-    phi = phi + scatter_sum(V0 * ff.W, ff.i, ff.n)
+    phi = V0 * W0 + ff.sum(V0 * ff.W)
     if fb is not None and fb.num_edges:
-        phi = phi + scatter_sum(Vb.index_select(0, fb.j) * fb.W, fb.i, ff.n)
+        phi = phi + fb.sum(fb.at_j(Vb) * fb.W)
     return phi
 
 
@@ -121,7 +137,7 @@ def dfsph_factor(op: PairOperator, rho: torch.Tensor, zeta: torch.Tensor) -> tor
     """
     ff, V0 = op.ff, op.V0
     m = rho * V0
-    second = scatter_sum((zeta / m)[ff.j] * (V0 * V0) * (ff.gradW * ff.gradW).sum(-1), ff.i, ff.n)
+    second = ff.sum(ff.at_j(zeta / m) * (V0 * V0) * rowdot(ff.gradW, ff.gradW))
     return zeta * (op.g * op.g).sum(-1) / m + second
 
 
@@ -134,18 +150,23 @@ class SolveInfo:
     capped: torch.Tensor
 
 
-def _jacobi(op: PairOperator, u: torch.Tensor, vb_term, residual_fn, dt: float, A: torch.Tensor,
-            rho: torch.Tensor, zeta: torch.Tensor, scene: torch.Tensor, num_scenes: int, counts: torch.Tensor,
-            tol: float, min_it: int, max_it: int, p_init: torch.Tensor | None, A_min=0.0):
-    """Shared Jacobi loop of both passes. Returns (u, a_total, P_total, SolveInfo).
+def _jacobi_start(op: PairOperator, u: torch.Tensor, vb, dt, A: torch.Tensor, rho: torch.Tensor,
+                  zeta: torch.Tensor, p_init: torch.Tensor | None, A_min, A_ref, num_scenes: int):
+    """The Jacobi state before the first iteration: (u, a_total, P, iterations, error, active, it), inv and
+    the boundary term Σ_b V_b v_b·∇W_ib (None without walls).
 
-    Particles with A_i ≤ A_min (isolated, PHYSICS Step 1.6) get no pressure.
+    Particles with A_i ≤ A_min (isolated, PHYSICS Step 1.6) get no pressure (inv = 0); with ``A_ref`` given,
+    A_min = 1e-6 A_ref/m_i with m_i = ρ_i V0 (:meth:`torchsph.pairs.StepPairs.factor_floor`).
     """
+    vb_term = op.boundary_velocity_term(vb) if vb is not None else None
     V0 = op.V0
+    if A_ref is not None:
+        A_min = 1e-6 * A_ref / (rho * V0)
     inv = torch.where(A > A_min, 1.0 / (dt * dt * V0 * A.clamp_min(1e-300)), torch.zeros_like(A))
     a_total = torch.zeros_like(u)
     P = torch.zeros_like(A)
     if p_init is not None:
+        p_init = 0.5 * p_init  # warm start: half the previous step's pressure
         a = -op.pressure_sum(p_init) / rho.unsqueeze(1)
         u = u + dt * zeta.unsqueeze(1) * a
         a_total = a_total + a
@@ -153,29 +174,70 @@ def _jacobi(op: PairOperator, u: torch.Tensor, vb_term, residual_fn, dt: float, 
     iters = torch.zeros(num_scenes, dtype=torch.long, device=u.device)
     err = torch.zeros(num_scenes, dtype=u.dtype, device=u.device)
     active_s = torch.ones(num_scenes, dtype=torch.bool, device=u.device)
-    for it in range(max_it + 1):
-        r = residual_fn(op.divergence(u, vb_term))
+    it = torch.zeros((), dtype=torch.long, device=u.device)
+    return (u, a_total, P, iters, err, active_s, it), inv, vb_term
+
+
+def _jacobi_iterations(op: PairOperator, carry, inv, vb_term, phi, nn, n_min, dt, rho, zeta, scene, num_scenes: int,
+                       counts, tol, min_it: int, max_it: int, m: int):
+    """``m`` Jacobi iterations on the device, no host sync.
+
+    Iteration ``it``: r_i = max(φ_i − 1 + dt D_i, 0) (``phi`` None: max(dt D_i, 0)), 0 where the neighbour
+    count ``nn`` is below ``n_min`` (``nn`` None: nowhere), the per-scene mean
+    residual; a scene stays active while ``it < min_it`` or its residual exceeds ``tol``, and never past
+    ``max_it``; active scenes take the update p_i = r_i inv_i. An iteration after a scene stopped leaves
+    its state exactly unchanged, so any ``m`` gives the result of checking after every iteration.
+    """
+    u, a_total, P, iters, err, active_s, it = carry
+    for _ in range(m):
+        Dv = dt * op.divergence(u, vb_term)
+        r = (Dv if phi is None else (phi - 1.0) + Dv).clamp_min(0.0)
+        if nn is not None:
+            r = torch.where(nn >= n_min, r, torch.zeros_like(r))
         err = scatter_sum(r, scene, num_scenes) / counts
-        if it >= min_it:
-            active_s = active_s & (err > tol)
-        if it == max_it or not bool(active_s.any()):
-            break
-        active = active_s[scene]
+        active_s = active_s & ((it < min_it) | (err > tol)) & (it < max_it)
+        active = active_s.index_select(0, scene)
         p = torch.where(active, r * inv, torch.zeros_like(r))
         a = -op.pressure_sum(p) / rho.unsqueeze(1)
         u = u + dt * zeta.unsqueeze(1) * a
         a_total = a_total + a
         P = P + p
         iters = iters + active_s.long()
-    capped = err > tol
-    return u, a_total, P, SolveInfo(iterations=iters, error=err, capped=capped)
+        it = it + 1
+    return u, a_total, P, iters, err, active_s, it
+
+
+def _jacobi(op: PairOperator, u: torch.Tensor, vb, phi, nn, n_min, dt, A: torch.Tensor,
+            rho: torch.Tensor, zeta: torch.Tensor, scene: torch.Tensor, num_scenes: int, counts: torch.Tensor,
+            tol: float, min_it: int, max_it: int, p_init: torch.Tensor | None, A_min=0.0, fuse=None, A_ref=None):
+    """Shared Jacobi loop of both passes. Returns (u, a_total, P_total, SolveInfo).
+
+    Residual as in :func:`_jacobi_iterations`.
+    ``fuse`` (:class:`torchsph.fuse.Fuser`) compiles the start and the iterations and sets how many
+    iterations run between host checks of convergence (default: eager, a check after each).
+    """
+    from .fuse import EAGER
+
+    fuse = fuse or EAGER
+    m = max(1, fuse.check_every)
+    carry, inv, vb_term = fuse(_jacobi_start)(op, u, vb, dt, A, rho, zeta, p_init, A_min, A_ref, num_scenes)
+    step = fuse(_jacobi_iterations)
+    done = 0
+    while done <= max_it:
+        carry = step(op, carry, inv, vb_term, phi, nn, n_min, dt, rho, zeta, scene, num_scenes, counts, tol, min_it,
+                     max_it, m)
+        done += m
+        if not bool(carry[5].any()):  # the pass's one host sync per check
+            break
+    u, a_total, P, iters, err, _, _ = carry
+    return u, a_total, P, SolveInfo(iterations=iters, error=err, capped=err > tol)
 
 
 def solve_divergence(op: PairOperator, u: torch.Tensor, vb: torch.Tensor | None, dt: float, A: torch.Tensor,
                      rho: torch.Tensor, zeta: torch.Tensor, n_neighbors: torch.Tensor, n_min: int,
                      scene: torch.Tensor, num_scenes: int, counts: torch.Tensor, tol: float, min_it: int,
                      max_it: int, p_init: torch.Tensor | None = None, phi: torch.Tensor | None = None,
-                     mode: str = "dfsph", A_min=0.0):
+                     mode: str = "dfsph", A_min=0.0, fuse=None, A_ref=None):
     """Divergence-free pass (Algorithm 1 Step 2; PHYSICS §3 Step 2).
 
     Residual r_i = max(dt D_i, 0) where particle i has at least ``n_min`` neighbours, else 0
@@ -185,38 +247,32 @@ def solve_divergence(op: PairOperator, u: torch.Tensor, vb: torch.Tensor | None,
         u: (N, D) mixture velocity v̄ (working copy; not modified).
         vb: (M, D) boundary velocities.
         A: (N,) factor; rho: (N,) ρ̄; zeta: (N,) mobility ζ (ones without mobility correction).
+        p_init: the previous step's pressure (warm start from 0.5 p_init), or None.
+        A_min: particles with A_i ≤ A_min get no pressure; ``A_ref`` (float) instead sets
+            A_min = 1e-6 A_ref/(ρ_i V0) (PHYSICS Step 1.6).
+        fuse: :class:`torchsph.fuse.Fuser` (compiled iterations, checks every ``check_every``); None: eager.
 
     Returns:
         (u_new, a_total (N, D) the summed pressure acceleration to distribute by eq. 11,
         P (N,) accumulated pressure in Pa, SolveInfo).
     """
-    vb_term = op.boundary_velocity_term(vb) if vb is not None else None
     if mode == "imm_code":
         assert phi is not None
-
-        def res(Dv):
-            return (phi - 1.0 + dt * Dv).clamp_min(0.0)
+        nn = None
     else:
-        ok = n_neighbors >= n_min
-
-        def res(Dv):
-            return torch.where(ok, (dt * Dv).clamp_min(0.0), torch.zeros_like(Dv))
-    return _jacobi(op, u, vb_term, res, dt, A, rho, zeta, scene, num_scenes, counts, tol, min_it, max_it, p_init,
-                   A_min)
+        phi, nn = None, n_neighbors
+    return _jacobi(op, u, vb, phi, nn, n_min, dt, A, rho, zeta, scene, num_scenes, counts, tol, min_it, max_it,
+                   p_init, A_min, fuse, A_ref)
 
 
 def solve_incompressibility(op: PairOperator, phi: torch.Tensor, u: torch.Tensor, vb: torch.Tensor | None,
                             dt: float, A: torch.Tensor, rho: torch.Tensor, zeta: torch.Tensor,
                             scene: torch.Tensor, num_scenes: int, counts: torch.Tensor, tol: float, min_it: int,
-                            max_it: int, p_init: torch.Tensor | None = None, A_min=0.0):
+                            max_it: int, p_init: torch.Tensor | None = None, A_min=0.0, fuse=None, A_ref=None):
     """Incompressibility pass (Algorithm 1 Step 5): residual r_i = max(φ_i − 1 + dt D_i, 0).
 
     φ is the volume ratio at the start of the step (positions move only in Step 6); the
     predicted ratio after the step is φ + dt Dφ/Dt. Same returns as :func:`solve_divergence`.
     """
-    vb_term = op.boundary_velocity_term(vb) if vb is not None else None
-
-    def res(Dv):
-        return (phi - 1.0 + dt * Dv).clamp_min(0.0)
-    return _jacobi(op, u, vb_term, res, dt, A, rho, zeta, scene, num_scenes, counts, tol, min_it, max_it, p_init,
-                   A_min)
+    return _jacobi(op, u, vb, phi, None, 0, dt, A, rho, zeta, scene, num_scenes, counts, tol, min_it,
+                   max_it, p_init, A_min, fuse, A_ref)

@@ -15,7 +15,7 @@ from . import geometry
 from .boundary import Motion, Walls, akinci_volumes
 from .config import ConfigError, Scene
 from .schema import lattice_offsets, lattice_volume, rest_volume  # noqa: F401  (re-exported)
-from .state import BoundaryState, FluidState, Layout, Params, SolverData, State
+from .state import FluidState, Layout, Params, SolverData, State
 
 __all__ = ["Batch", "build_batch", "lattice_offsets", "lattice_volume"]
 

@@ -23,7 +23,8 @@ import torch
 
 from .frames import FrameDiagnostics, frame_arrays, particle_types
 from .methods import NO_TIMER, Setup, get_method
-from .neighbors import default_backend, radius_pairs
+from .fuse import Fuser, resolve as resolve_compile
+from .neighbors import default_backend, radius_pairs, wrap_positions
 from .pairs import PairBuilder, StepPairs
 from .scene import Batch, build_batch
 from .stability import StabilityMonitor
@@ -50,6 +51,37 @@ class RunResult:
     frames: list = field(default_factory=list)  # per-frame list of per-scene dicts when kept in memory
     interrupted: str | None = None  # SIGINT / SIGTERM, when a signal ended the run
     error: str | None = None  # what stopped the run early (e.g. a full disk), else None
+
+
+def _dt_candidates(method, setup, state, info) -> dict:
+    """The inputs of the adaptive dt as float64 0-d tensors: vmax, amax (after a step) and the method's limits."""
+    vp = state.fluid.v_phase
+    cand = {"vmax": torch.linalg.vector_norm(vp, dim=-1).max() if vp.numel() else vp.new_zeros(())}
+    if getattr(info, "max_accel", None) is not None:
+        cand["amax"] = info.max_accel.max()
+    for k, v in method.dt_limits(setup, state, info).items():
+        cand[k] = torch.as_tensor(v, device=vp.device)
+    return {k: v.to(torch.float64).reshape(()) for k, v in cand.items()}
+
+
+def _record_failures(code, value, bound, t, alive, fail_code, fail_value, fail_bound, fail_time):
+    """The scenes that breached a criterion now (code > 0 while alive): their code, value, bound and time."""
+    newly = (code > 0) & alive
+    return (alive & ~newly, torch.where(newly, code, fail_code), torch.where(newly, value, fail_value),
+            torch.where(newly, bound, fail_bound), torch.where(newly, t, fail_time))
+
+
+def _freeze_failed(old, new, code, value, bound, t, alive, fail_code, fail_value, fail_bound, fail_time):
+    """Record this step's failures and keep failed scenes at their last state (velocities 0).
+    Returns (fluid, alive, fail_code, fail_value, fail_bound, fail_time)."""
+    alive, fail_code, fail_value, fail_bound, fail_time = _record_failures(
+        code, value, bound, t, alive, fail_code, fail_value, fail_bound, fail_time)
+    dead = ~alive.index_select(0, new.scene)
+    fluid = new.replace(x=torch.where(dead.unsqueeze(1), old.x, new.x),
+                        v_phase=torch.where(dead.view(-1, 1, 1), torch.zeros_like(old.v_phase), new.v_phase),
+                        alpha=torch.where(dead.unsqueeze(1), old.alpha, new.alpha),
+                        C=torch.where(dead.view(-1, 1, 1), old.C, new.C))
+    return fluid, alive, fail_code, fail_value, fail_bound, fail_time
 
 
 class Simulator:
@@ -90,6 +122,8 @@ class Simulator:
         self.max_speed_allowed = float(c0.solver.max_speed)
         self.ended = None  # a status for the scenes still running when a run ended early
         self.settle_steps = 0
+        self._freeze = self.fuser(_freeze_failed)
+        self._dt_fn = self.fuser(_dt_candidates)
         self._reset_run()
         for msg in self.method.config_warnings(self.setup, self.state.fluid.alpha, self.state.fluid.scene):
             warnings.warn(msg, stacklevel=2)
@@ -99,9 +133,16 @@ class Simulator:
 
     def _assemble(self, layout, params, walls) -> None:
         """Setup, pair builder and step function for the batch's (current) walls."""
-        self.setup = Setup(scenes=self.configs, layout=layout, params=params, walls=walls)
-        nb = self.configs[0].neighbors
-        self.pairs = PairBuilder(layout, walls.volume, walls.scene, self.backend, nb.skin * layout.h)
+        c0 = self.configs[0]
+        if not hasattr(self, "fuser"):
+            sv = c0.solver
+            on = resolve_compile(sv.compile, self.device)
+            self.fuser = Fuser(on, sv.check_every or (4 if self.device.type == "cuda" else 1))
+        self.setup = Setup(scenes=self.configs, layout=layout, params=params, walls=walls, fuse=self.fuser)
+        nb = c0.neighbors
+        pair_layout = nb.layout if nb.layout != "auto" else ("dense" if self.fuser.enabled else "edges")
+        self.pairs = PairBuilder(layout, walls.volume, walls.scene, self.backend, nb.skin * layout.h, pair_layout,
+                                 fuse=self.fuser)
         self._step = self.method.make_step(self.setup)
 
     def _reset_run(self) -> None:
@@ -111,7 +152,7 @@ class Simulator:
         self.fields = None  # (viscosity, drag) of the last step, for methods that write them
         self._last_info = None
         self.dt_bound = None
-        self.diagnostics = FrameDiagnostics(self.num_scenes, self.device)
+        self.diagnostics = FrameDiagnostics(self.num_scenes, self.device, self.fuser)
         self.monitor = StabilityMonitor(self)
 
     def settle(self) -> None:
@@ -196,18 +237,12 @@ class Simulator:
         if c0.dt != "cfl":
             self.dt_bound = "fixed"
             return float(c0.dt)
-        lay = self.layout
-        vp = self.state.fluid.v_phase
-        cand = {"vmax": torch.linalg.vector_norm(vp, dim=-1).max() if vp.numel() else torch.zeros(())}
-        if self._last_info is not None and self._last_info.max_accel is not None:
-            cand["amax"] = self._last_info.max_accel.max()
-        info = self._last_info if self._last_info is not None else self._initial_info()
-        cand.update(self.method.dt_limits(self.setup, self.state, info))
+        cand = self._dt_fn(self.method, self.setup, self.state, self._last_info if self._last_info is not None
+                           else self._initial_info())
         names = list(cand)
-        vals = torch.stack([torch.as_tensor(cand[k], dtype=torch.float64).to("cpu").reshape(())
-                            if not isinstance(cand[k], torch.Tensor) else cand[k].detach().double().reshape(()).cpu()
-                            for k in names]).tolist()  # one sync
+        vals = torch.stack([cand[k] for k in names]).tolist()  # one sync
         got = dict(zip(names, vals))
+        lay = self.layout
         limits = {"dt_max": c0.dt_max, "cfl": cfl_limit(got.pop("vmax"), lay.s, c0.cfl_factor)}
         if "amax" in got:
             limits["force"] = SAFETY * force_limit(got.pop("amax"), lay.h)
@@ -244,7 +279,8 @@ class Simulator:
         with timer("step"):
             with timer("neighbours"):
                 pairs = self.pairs(old)
-            new, info = self._step(old, pairs, dt)
+            new, info = self._step(old, pairs, torch.tensor(dt, dtype=self.dtype, device=self.device))
+            new = self._advance_time(new, old.t + dt)
         self.state = self._check(old, new, info, dt)
         self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1
         self.steps += 1
@@ -254,26 +290,30 @@ class Simulator:
         self.diagnostics.add(info, dt, self.dt_bound)
         return info
 
+    def _advance_time(self, new: State, t: float) -> State:
+        """The new state at time t, with the walls prescribed there (moving walls; wrapped on periodic axes)."""
+        boundary = new.boundary
+        if self.walls.moving:
+            boundary = self.walls.state_at(t)
+            lay = self.layout
+            if any(lay.periodic):
+                boundary.x = wrap_positions(boundary.x, lay.periodic, lay.box_min, lay.box_max)
+        return new.replace(boundary=boundary, t=t)
+
     def _check(self, old: State, new: State, info, dt: float) -> State:
         """The stability criteria of PHYSICS §B per scene (:mod:`torchsph.stability`), no host sync.
         Returns ``new`` with the scenes that breached one (now or before) frozen at ``old``."""
         code, value, bound = self.monitor.check(old, new, info, dt)
-        self._fail(code, value, bound, new.t)
-        dead = ~self.alive[new.fluid.scene]
-        o, f = old.fluid, new.fluid
-        fluid = f.replace(x=torch.where(dead.unsqueeze(1), o.x, f.x),
-                          v_phase=torch.where(dead.view(-1, 1, 1), torch.zeros_like(o.v_phase), f.v_phase),
-                          alpha=torch.where(dead.unsqueeze(1), o.alpha, f.alpha),
-                          C=torch.where(dead.view(-1, 1, 1), o.C, f.C))
+        t = torch.tensor(new.t, dtype=torch.float64, device=self.device)
+        fluid, self.alive, self.fail_code, self.fail_value, self.fail_bound, self.fail_time = self._freeze(
+            old.fluid, new.fluid, code, value, bound, t, self.alive, self.fail_code, self.fail_value, self.fail_bound,
+            self.fail_time)
         return new.replace(fluid=fluid)
 
     def _fail(self, code, value, bound, t: float) -> None:
-        newly = (code > 0) & self.alive
-        self.fail_code = torch.where(newly, code, self.fail_code)
-        self.fail_value = torch.where(newly, value, self.fail_value)
-        self.fail_bound = torch.where(newly, bound, self.fail_bound)
-        self.fail_time = torch.where(newly, torch.full_like(self.fail_time, t), self.fail_time)
-        self.alive = self.alive & ~newly
+        t = torch.tensor(t, dtype=torch.float64, device=self.device)
+        self.alive, self.fail_code, self.fail_value, self.fail_bound, self.fail_time = _record_failures(
+            code, value, bound, t, self.alive, self.fail_code, self.fail_value, self.fail_bound, self.fail_time)
 
     def end_live(self, status: str) -> None:
         """The scenes still running end here with ``status`` (interrupted, or an error)."""

@@ -32,7 +32,8 @@ import math
 
 import torch
 
-from .neighbors import minimum_image
+from .neighbors import _wrap
+from .sph import scatter_sum
 
 __all__ = ["CRITERIA", "StabilityMonitor"]
 
@@ -48,7 +49,7 @@ def _smax(values, scene, S, init=-math.inf):
 
 
 def _ssum(values, scene, S):
-    return torch.zeros((S,) + values.shape[1:], dtype=values.dtype, device=values.device).index_add_(0, scene, values)
+    return scatter_sum(values, scene, S)
 
 
 class StabilityMonitor:
@@ -82,9 +83,14 @@ class StabilityMonitor:
         self.speed_bound = torch.minimum(bound, cap)
         self.g, self.ghat, self.gnorm = g, ghat, gnorm
         self.moving_walls = sim.walls.moving
+        # periodic box lengths as host floats (None: no periodic axis; 0 marks a non-periodic axis)
+        self._lengths = tuple(float(b - a) if per else 0.0 for per, a, b in zip(
+            lay.periodic, lay.box_min.tolist(), lay.box_max.tolist())) if any(lay.periodic) else None
         self.rebaseline(sim.state)
         # running figures
         self.steps = 0
+        self.steps_t = torch.zeros((), dtype=dd, device=dev)  # the same count on the device, for compiled checks
+        self._check_step = sim.fuser(StabilityMonitor._check_step)
         self.sum_mean_vol = torch.zeros(S, dtype=dd, device=dev)
         self.max_vol = torch.full((S,), -1.0, dtype=dd, device=dev)
         self.capped = torch.zeros(S, dtype=dd, device=dev)
@@ -132,11 +138,16 @@ class StabilityMonitor:
     # ------------------------------------------------------------------ one step
     def check(self, old, new, info, dt: float):
         """(code, value, bound), each (S,), of the first criterion each scene breaches this step (code 0: none)."""
+        self.steps += 1
+        return self._check_step(self, old, new, info, torch.tensor(dt, dtype=torch.float64, device=self.steps_t.device))
+
+    def _check_step(self, old, new, info, dt: torch.Tensor):
+        """:meth:`check` on the device (dt a 0-d tensor): compiled with the step's phases (no Python number
+        that changes from step to step reaches it)."""
         S, cfg, f = self.S, self.cfg, new.fluid
         sc = f.scene
         dd = torch.float64
-        self.steps += 1
-        lay = self.sim.layout
+        self.steps_t = self.steps_t + 1
         finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
             torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
         nonfinite = _ssum((~finite).to(dd), sc, S) > 0
@@ -156,18 +167,19 @@ class StabilityMonitor:
         crit("speed", speed > self.speed_bound, speed, self.speed_bound)
         crit("domain", outside > 0, outside, 0.0)
         if self.enabled:
-            self.sum_mean_vol += info.mean_volume_error.to(dd)
-            mean_vol = self.sum_mean_vol / self.steps
-            if self.steps > cfg.grace_steps:
-                self.max_vol = torch.maximum(self.max_vol, info.max_volume_error.to(dd))
+            n = self.steps_t
+            self.sum_mean_vol = self.sum_mean_vol + info.mean_volume_error.to(dd)
+            mean_vol = self.sum_mean_vol / n
+            self.max_vol = torch.where(n > cfg.grace_steps, torch.maximum(self.max_vol, info.max_volume_error.to(dd)),
+                                       self.max_vol)
             cap = info.inc.capped.to(dd)
             if info.div is not None:
                 cap = torch.maximum(cap, info.div.capped.to(dd))
-            self.capped += cap
-            judged = self.steps >= cfg.average_min_steps
+            self.capped = self.capped + cap
+            judged = n >= cfg.average_min_steps
             crit("volume_mean", (mean_vol > cfg.mean_volume_error) & judged, mean_vol, cfg.mean_volume_error)
             crit("volume_max", self.max_vol > cfg.max_volume_error, self.max_vol, cfg.max_volume_error)
-            frac = self.capped / self.steps
+            frac = self.capped / n
             crit("pressure_cap", (frac > cfg.capped_fraction) & judged, frac, cfg.capped_fraction)
             excess, tol = self._energy_excess(old, new, dt)
             crit("energy", excess > tol, excess, tol)
@@ -185,11 +197,10 @@ class StabilityMonitor:
 
     def _energy_excess(self, old, new, dt):
         """E(t) − E(0) − W and its tolerance (criterion 7), (S,) each; updates the unwrapped positions."""
-        lay = self.sim.layout
         f = new.fluid
         dx = (f.x - old.fluid.x).double()
-        if any(lay.periodic):
-            dx = minimum_image(dx, lay.periodic, lay.box_min, lay.box_max)
+        if self._lengths is not None:
+            dx = torch.stack([_wrap(dx[:, d], L) if L else dx[:, d] for d, L in enumerate(self._lengths)], dim=1)
         self.x_u = self.x_u + dx
         if self.moving_walls:
             P = self._momentum(f)

@@ -21,9 +21,11 @@ from typing import Optional, Tuple, Union
 
 import torch
 
-from .sph import Pairs, gradient_diff, divergence_symmetric, scatter_sum
+from .sph import Pairs, divergence_symmetric, gradient_diff, matvec
 
 __all__ = [
+    "spd_flags",
+    "spd_repair",
     "conformation_rate",
     "update_conformation",
     "spd_safeguard",
@@ -124,19 +126,27 @@ def spd_safeguard(C: torch.Tensor, eps_C: float = EPS_C, return_flags: bool = Fa
         (C_safe (N, D, D), n_clamped 0-d int64 tensor: number of rebuilt tensors), or with
         ``return_flags`` the (N,) bool flags of the rebuilt tensors instead of their number.
     """
-    I = _eye_like(C)
-    info = torch.linalg.cholesky_ex(C - eps_C * I).info
-    flag = info != 0
-    n_clamped = flag if return_flags else flag.sum()
+    flag = spd_flags(C, eps_C)
+    return spd_repair(C, flag, eps_C), (flag if return_flags else flag.sum())
+
+
+def spd_flags(C: torch.Tensor, eps_C: float = EPS_C) -> torch.Tensor:
+    """(N,) bool: tensors with min eig(C) ≤ ε_C, by ``cholesky_ex(C − ε_C I).info`` (no host sync)."""
+    return torch.linalg.cholesky_ex(C - eps_C * _eye_like(C)).info != 0
+
+
+def spd_repair(C: torch.Tensor, flag: torch.Tensor, eps_C: float = EPS_C) -> torch.Tensor:
+    """C with the flagged tensors rebuilt as Q max(Λ, ε_C) Qᵀ (``eigh`` on the flagged subset only; one host
+    sync to learn whether any is flagged)."""
     if C.shape[0] == 0 or not bool(flag.any()):
-        return C, n_clamped
+        return C
     idx = flag.nonzero(as_tuple=True)[0]
     lam, Q = torch.linalg.eigh(C[idx])
     lam = torch.clamp(lam, min=eps_C)
     fixed = (Q * lam.unsqueeze(-2)) @ Q.transpose(-1, -2)
     out = C.clone()
     out[idx] = _sym(fixed)
-    return out, n_clamped
+    return out
 
 
 def _cayley_stretch(C: torch.Tensor, M: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
@@ -174,7 +184,8 @@ def _exact_relaxation(C: torch.Tensor, dt: torch.Tensor, inv_lam: torch.Tensor, 
 def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
                         relaxation_time: Scalar, beta: Scalar, *, integrator: str = "euler",
                         convected_form: str = "upper", beta_scaling: str = "rate",
-                        eps_C: float = EPS_C, return_flags: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
+                        eps_C: float = EPS_C, return_flags: bool = False,
+                        repair: bool = True) -> Tuple[torch.Tensor, torch.Tensor]:
     """One conformation step C^n → C^{n+1} of eq. 18 (PHYSICS.md Step 4.3, ``ct_integrator``).
 
     ``integrator="euler"`` (default; the paper's explicit scheme):
@@ -198,6 +209,8 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         eps_C: SPD safeguard threshold.
 
         return_flags: return the (N,) bool flags of the clamped tensors instead of their number.
+        repair: ``False`` leaves the Euler safeguard's repair to the caller (:func:`spd_repair` with the
+            returned flags; implies ``return_flags``): the update itself then has no host sync.
 
     Returns:
         (C_new (N, D, D), n_clamped 0-d int64 tensor: tensors touched by the safeguard).
@@ -206,6 +219,8 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         rate = conformation_rate(C, grad_v, relaxation_time, beta, convected_form=convected_form,
                                  beta_scaling=beta_scaling)
         C_new = _sym(C + _per(dt, C, 2) * rate)
+        if not repair:
+            return C_new, spd_flags(C_new, eps_C)
         return spd_safeguard(C_new, eps_C, return_flags)
     if integrator == "split_exact":
         M = _stretch_gradient(grad_v, convected_form)
@@ -216,7 +231,7 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         b = b.reshape(b.shape + (1,)) if b.dim() > 0 else b
         C1 = _cayley_stretch(C, M, 0.5 * dt3)
         C2, flags = _exact_relaxation(C1, dt1, inv_lam, b, eps_C)
-        return _cayley_stretch(C2, M, 0.5 * dt3), (flags if return_flags else flags.sum())
+        return _cayley_stretch(C2, M, 0.5 * dt3), (flags if return_flags or not repair else flags.sum())
     raise ValueError(f"integrator must be 'euler' or 'split_exact', got {integrator!r}")
 
 
@@ -271,9 +286,9 @@ def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.T
         # drop out under mirroring (σ_b = σ_i). Measured: removes the transverse instability of the
         # symmetric form in a moving-particle Oldroyd-B channel (issue note).
         p = pairs_ff
-        ds = sigma.index_select(0, p.j) - sigma.index_select(0, p.i)
-        g = p.gradW * (V0.index_select(0, p.j).unsqueeze(-1) if isinstance(V0, torch.Tensor) and V0.dim() else V0)
-        return scatter_sum(torch.einsum("eab,eb->ea", ds, g), p.i, p.n)
+        ds = p.at_j(sigma) - p.at_i(sigma)
+        g = p.gradW * (p.at_j(V0).unsqueeze(-1) if isinstance(V0, torch.Tensor) and V0.dim() else V0)
+        return p.sum(matvec(ds, g))
     if form != "symmetric":
         raise ValueError(f"form must be 'symmetric' or 'difference', got {form!r}")
     out = divergence_symmetric(pairs_ff, sigma, sigma, V0)
@@ -281,10 +296,10 @@ def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.T
         if pairs_fb is not None and pairs_fb.num_edges > 0:
             if Vb is None:
                 raise ValueError("stress_divergence: Vb is required with boundary pairs")
-            w = pairs_fb.gradW * (Vb.index_select(0, pairs_fb.j).unsqueeze(-1)
+            w = pairs_fb.gradW * (pairs_fb.at_j(Vb).unsqueeze(-1)
                                   if isinstance(Vb, torch.Tensor) and Vb.dim() > 0 else Vb)
-            gb = scatter_sum(w, pairs_fb.i, pairs_fb.n)  # Σ_b V_b ∇W_ib, (N, D)
-            out = out + 2.0 * torch.einsum("nab,nb->na", sigma, gb)
+            gb = pairs_fb.sum(w)  # Σ_b V_b ∇W_ib, (N, D)
+            out = out + 2.0 * matvec(sigma, gb)
     elif wall_bc != "slip":
         raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
     return out
@@ -329,9 +344,9 @@ def velocity_gradient(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v: torch.Tenso
         return L
 
     def _G(p: Pairs, V) -> torch.Tensor:
-        w = V.index_select(0, p.j) if isinstance(V, torch.Tensor) and V.dim() > 0 else V
+        w = p.at_j(V) if isinstance(V, torch.Tensor) and V.dim() > 0 else V
         g = p.gradW * (w.unsqueeze(-1) if isinstance(w, torch.Tensor) and w.dim() > 0 else w)
-        return scatter_sum((-p.x_ij).unsqueeze(-1) * g.unsqueeze(-2), p.i, p.n)
+        return p.sum((-p.x_ij).unsqueeze(-1) * g.unsqueeze(-2))
 
     G = _G(pairs_ff, V0)
     if use_b:

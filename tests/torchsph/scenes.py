@@ -21,12 +21,12 @@ DT = torch.float64
 
 
 # ------------------------------------------------------------------ driver access
-def make_sim(raw: dict, dtype=DT, quiet: bool = True) -> Simulator:
+def make_sim(raw: dict, dtype=DT, quiet: bool = True, device="cpu") -> Simulator:
     """A Simulator of one raw scene (config warnings silenced unless ``quiet`` is false)."""
     with warnings.catch_warnings():
         if quiet:
             warnings.simplefilter("ignore")
-        return Simulator(load_config(raw), dtype=dtype)
+        return Simulator(load_config(raw), dtype=dtype, device=device)
 
 
 class _FluidView:

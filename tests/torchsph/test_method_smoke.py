@@ -35,8 +35,8 @@ def test_every_method_is_covered():
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
 @pytest.mark.parametrize("method", sorted(METHODS))
-def test_method_smoke(method, dtype):
-    sim = make_sim(_tiny(method), dtype=dtype)
+def test_method_smoke(method, dtype, device):
+    sim = make_sim(_tiny(method), dtype=dtype, device=device)
     f = fluid(sim)
     tol = TOL[dtype]
     m0 = masses(sim).double().sum()

@@ -15,6 +15,7 @@ from typing import Callable, Optional
 
 import torch
 
+from ..fuse import EAGER
 from ..pressure import SolveInfo
 
 __all__ = ["NO_TIMER", "Method", "Setup", "StepInfo", "TransportInfo", "register", "get_method", "method_names", "METHODS",
@@ -42,6 +43,8 @@ class Setup:
         timer: ``timer(name)`` is a context manager around each phase of a step (a no-op by default;
             :class:`torchsph.simulate.PhaseTimers` measures them).
         settling: true while the scene settles before t = 0 (``settle:``): no phase transport.
+        fuse: :class:`~torchsph.fuse.Fuser` — ``fuse(fn)`` is ``fn`` compiled (``solver.compile``) or
+            ``fn`` itself; the step's phases go through it.
     """
 
     scenes: list
@@ -50,6 +53,7 @@ class Setup:
     walls: object
     timer: object = NO_TIMER
     settling: bool = False
+    fuse: object = EAGER
 
     @property
     def solver(self):

@@ -20,8 +20,9 @@ from ..sph import scatter_sum
 from ..state import SolverData, State
 from .base import Setup, StepInfo, TransportInfo
 
-__all__ = ["scene_max", "walls_of", "divergence_free_solve", "incompressibility_solve", "step_info", "advance",
-           "baseline_viscosity", "single_phase_step", "mixture_precompute", "pressure_pass", "phase_transfer"]
+__all__ = ["scene_max", "walls_of", "new_state", "divergence_free_solve", "incompressibility_solve", "step_info", "advance",
+           "baseline_viscosity", "single_phase_step", "mixture_precompute", "pressure_pass", "phase_transfer",
+           "phase_transfer_phase"]
 
 
 def scene_max(values: torch.Tensor, scene: torch.Tensor, num_scenes: int) -> torch.Tensor:
@@ -56,11 +57,11 @@ def divergence_free_solve(setup: Setup, state: State, pairs, v, rho, zeta, A, dt
     if not sv.divergence_solve:
         return torch.zeros_like(v), None, state.solver.pressure_div
     vb, _ = walls_of(setup, state)
-    p_init = 0.5 * state.solver.pressure_div if sv.warm_start else None
+    p_init = state.solver.pressure_div if sv.warm_start else None
     _, a, P, info = pressure.solve_divergence(
         pairs.op, v, vb, dt, A, rho, zeta, pairs.n_neighbors, sv.n_min, pairs.scene, setup.layout.num_scenes,
         pairs.counts, sv.max_divergence_error, sv.min_iterations_div, sv.max_iterations, p_init=p_init,
-        phi=pairs.phi, mode=sv.div_pass, A_min=pairs.factor_floor(rho, setup.layout.V0))
+        phi=pairs.phi, mode=sv.div_pass, A_ref=pairs.A_ref, fuse=setup.fuse)
     return a, info, P
 
 
@@ -68,11 +69,11 @@ def incompressibility_solve(setup: Setup, state: State, pairs, v, rho, zeta, A, 
     """Algorithm 1 Step 5: Jacobi on φ − 1 + dt Dφ/Dt. Returns (pressure acceleration, SolveInfo, P)."""
     sv = setup.solver
     vb, _ = walls_of(setup, state)
-    p_init = 0.5 * state.solver.pressure if sv.warm_start else None
+    p_init = state.solver.pressure if sv.warm_start else None
     _, a, P, info = pressure.solve_incompressibility(
         pairs.op, pairs.phi, v, vb, dt, A, rho, zeta, pairs.scene, setup.layout.num_scenes, pairs.counts,
         sv.max_volume_error, sv.min_iterations, sv.max_iterations, p_init=p_init,
-        A_min=pairs.factor_floor(rho, setup.layout.V0))
+        A_ref=pairs.A_ref, fuse=setup.fuse)
     return a, info, P
 
 
@@ -87,19 +88,21 @@ def step_info(setup: Setup, pairs, info_div, info_inc, **extra) -> StepInfo:
     return StepInfo(div=info_div, inc=info_inc, mean_volume_error=mean, max_volume_error=mx, **extra)
 
 
-def advance(setup: Setup, state: State, fluid, solver: SolverData, v_move, dt) -> State:
-    """Step 6 positions x += dt v_move (wrapped on periodic axes), the walls prescribed at t + dt."""
+def advance(setup: Setup, fluid, v_move, dt):
+    """Step 6 positions x += dt v_move (wrapped on periodic axes): the fluid state with the new x.
+
+    Time and the walls prescribed at t + dt are the driver's (:meth:`torchsph.simulate.Simulator.step`):
+    ``t`` is a host float that compiled phases never see; ``dt`` here may be a 0-d tensor."""
     lay = setup.layout
     x = fluid.x + dt * v_move
     if any(lay.periodic):
         x = wrap_positions(x, lay.periodic, lay.box_min, lay.box_max)
-    t = state.t + float(dt)
-    boundary = state.boundary
-    if setup.walls.moving:
-        boundary = setup.walls.state_at(t)
-        if any(lay.periodic):
-            boundary.x = wrap_positions(boundary.x, lay.periodic, lay.box_min, lay.box_max)
-    return State(fluid=fluid.replace(x=x), boundary=boundary, solver=solver, t=t)
+    return fluid.replace(x=x)
+
+
+def new_state(state: State, fluid, P, P_div) -> State:
+    """The state after a step: new fluid and pressures, the boundary and t still those of ``state``."""
+    return State(fluid=fluid, boundary=state.boundary, solver=SolverData(pressure=P, pressure_div=P_div), t=state.t)
 
 
 # --------------------------------------------------------------------------------------------
@@ -127,36 +130,49 @@ def baseline_viscosity(setup: Setup, state: State, pairs, v) -> torch.Tensor:
                               pv.cross_l[sc], pv.cross_N[sc])
 
 
-def single_phase_step(setup: Setup, viscous_update):
+def single_phase_step(setup: Setup, viscous_update, fusable: bool = True):
     """The DFSPH step [BK17] of both single-phase baselines, with the viscosity as a callback.
 
     1. precompute ρ and the factor A (ζ ≡ 1);  2. divergence-free solve;  3. gravity, then
     ``viscous_update(state, pairs, v, μ, ρ, dt) -> (v_new, iterations or None)`` with μ from the
     ``viscosity`` block;  5. incompressibility solve;  6. positions. K phases move together.
+    Each phase goes through ``setup.fuse`` (compiled or eager); ``fusable=False`` keeps the viscosity
+    phase eager (an implicit solve with its own convergence checks).
     """
-    params = setup.params
+    params, fuse, S = setup.params, setup.fuse, setup.layout.num_scenes
+
+    def precompute(f, pairs):
+        rho = mixture.mixture_density(f.alpha, params.rho0[pairs.scene])
+        zeta = torch.ones_like(rho)
+        return rho, zeta, pressure.dfsph_factor(pairs.op, rho, zeta), f.v
+
+    def body_forces(state, pairs, v, a_div, rho, dt):
+        v_div = v + dt * a_div
+        v = v_div + dt * params.gravity[pairs.scene]
+        v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
+        return v, v_div, visc_iters, accel_max(v, v_div, dt, pairs.scene, S)
+
+    def finish(state, pairs, v, a_inc, P, P_div, dt):
+        v = v + dt * a_inc
+        f = state.fluid
+        return advance(setup, f.replace(v_phase=v.unsqueeze(1).expand_as(f.v_phase).clone()), v, dt)
+
+    precompute, finish = fuse(precompute), fuse(finish)
+    body_forces = fuse(body_forces) if fusable else body_forces
+    info_fn = fuse(step_info)
 
     def step(state: State, pairs, dt):
-        f, timer = state.fluid, setup.timer
+        timer = setup.timer
         with timer("precompute"):
-            rho = mixture.mixture_density(f.alpha, params.rho0[pairs.scene])
-            zeta = torch.ones_like(rho)
-            A = pressure.dfsph_factor(pairs.op, rho, zeta)
-            v = f.v
+            rho, zeta, A, v = precompute(state.fluid, pairs)
         with timer("divergence"):
             a_div, info_div, P_div = divergence_free_solve(setup, state, pairs, v, rho, zeta, A, dt)
-        v = v + dt * a_div
-        v_div = v
-        v = v + dt * params.gravity[pairs.scene]
         with timer("viscosity"):
-            v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
-        a_max = accel_max(v, v_div, dt, pairs.scene, setup.layout.num_scenes)
+            v, v_div, visc_iters, a_max = body_forces(state, pairs, v, a_div, rho, dt)
         with timer("incompressibility"):
             a_inc, info_inc, P = incompressibility_solve(setup, state, pairs, v, rho, zeta, A, dt)
-        v = v + dt * a_inc
-        fluid = f.replace(v_phase=v.unsqueeze(1).expand_as(f.v_phase).clone())
-        new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v, dt)
-        return new, step_info(setup, pairs, info_div, info_inc, viscosity_iterations=visc_iters, max_accel=a_max)
+        new = new_state(state, finish(state, pairs, v, a_inc, P, P_div, dt), P, P_div)
+        return new, info_fn(setup, pairs, info_div, info_inc, viscosity_iterations=visc_iters, max_accel=a_max)
     return step
 
 
@@ -185,9 +201,17 @@ def mixture_precompute(setup: Setup, state: State, pairs, dynamic_drag: bool):
 def pressure_pass(setup: Setup, state: State, pairs, solve, alpha, v_phase, rho, zeta, fk, A, dt):
     """Steps 2 / 5: ``solve`` (a pressure pass above) on v̄, then distribute the pressure acceleration
     to the phases (eq. 11). Returns (v_phase, SolveInfo, P)."""
-    v = mixture.mixture_velocity(alpha, v_phase)
+    v = setup.fuse(mixture.mixture_velocity)(alpha, v_phase)
     a, info, P = solve(setup, state, pairs, v, rho, zeta, A, dt)
-    return mixture.distribute(v_phase, a, fk, dt), info, P
+    return setup.fuse(mixture.distribute)(v_phase, a, fk, dt), info, P
+
+
+def phase_transfer_phase(setup: Setup):
+    """:func:`phase_transfer` as a step phase ``(pairs, alpha, v_phase, dt)``: compiled through
+    ``setup.fuse`` unless the limiter iterates with host checks (``imm_exclusion``)."""
+    def transfer(pairs, alpha, v_phase, dt):
+        return phase_transfer(setup, pairs, alpha, v_phase, dt)
+    return transfer if setup.solver.transport_limiter == "imm_exclusion" else setup.fuse(transfer)
 
 
 def phase_transfer(setup: Setup, pairs, alpha, v_phase, dt):

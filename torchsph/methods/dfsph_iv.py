@@ -27,4 +27,4 @@ class DfsphIv(Method):
                                              lay.num_scenes, tol=sv.cg_tolerance, max_iter=sv.cg_max_iterations,
                                              wall_bc=sv.wall_bc, operator=sv.visc_operator)
             return v, cg.iterations
-        return single_phase_step(setup, implicit)
+        return single_phase_step(setup, implicit, fusable=False)

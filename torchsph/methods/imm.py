@@ -11,7 +11,6 @@ References:
 from __future__ import annotations
 
 from .. import mixture
-from ..state import SolverData
 from ..timestep import SAFETY, diffusion_limit, viscous_limit
 from ..viscosity import get_operator, monaghan1992, phase_viscosity_accel
 from . import common
@@ -43,33 +42,47 @@ class Imm(Method):
 
     def make_step(self, setup: Setup):
         p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
+        fuse = setup.fuse
+
+        def precompute(state, pairs):
+            return mixture_precompute(setup, state, pairs, dynamic_drag=False)
+
+        def viscosity(state, pairs, v_phase, v_div, rho0, Cd, dt):
+            f, sc = state.fluid, pairs.scene
+            vb, Vb = walls_of(setup, state)
+            v = mixture.mixture_velocity(f.alpha, v_phase)
+            a_v = phase_viscosity_accel(pairs.ff, pairs.fb, v_phase, v, vb, rho0, p.phase_viscosity[sc], Cd,
+                                        lay.V0, Vb, dim=lay.dim, wall_bc=sv.wall_bc,
+                                        viscosity_units=m.viscosity_units, operator=sv.visc_operator,
+                                        alpha=f.alpha)
+            v_phase = v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
+            return v_phase, accel_max(v_phase, v_div, dt, sc, lay.num_scenes)
+
+        def finish(state, pairs, alpha, v_phase, v5, P, P_div, dt):
+            f = state.fluid
+            return advance(setup, f.replace(v_phase=v_phase, alpha=alpha), v5, dt), \
+                (f.alpha * p.phase_viscosity[pairs.scene]).sum(1)
+
+        precompute, viscosity, finish = fuse(precompute), fuse(viscosity), fuse(finish)
+        transport = common.phase_transfer_phase(setup)
+        info_fn = fuse(step_info)
 
         def step(state, pairs, dt):
             f, timer = state.fluid, setup.timer
-            sc = pairs.scene
-            vb, Vb = walls_of(setup, state)
             with timer("precompute"):
-                rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, dynamic_drag=False)
+                rho, rho0, alpha2, Cd, fk, zeta, A = precompute(state, pairs)
             with timer("divergence"):
                 v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha,
                                                          f.v_phase, rho, zeta, fk, A, dt)
-            v_div = v_phase
             with timer("viscosity"):
-                v = mixture.mixture_velocity(f.alpha, v_phase)
-                a_v = phase_viscosity_accel(pairs.ff, pairs.fb, v_phase, v, vb, rho0, p.phase_viscosity[sc], Cd,
-                                            lay.V0, Vb, dim=lay.dim, wall_bc=sv.wall_bc,
-                                            viscosity_units=m.viscosity_units, operator=sv.visc_operator,
-                                            alpha=f.alpha)
-                v_phase = v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
-            a_max = accel_max(v_phase, v_div, dt, sc, lay.num_scenes)
+                v_phase, a_max = viscosity(state, pairs, v_phase, v_phase, rho0, Cd, dt)
             with timer("incompressibility"):
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
             with timer("transport"):
-                alpha, v_phase, v5, tinfo = common.phase_transfer(setup, pairs, f.alpha, v_phase, dt)
-            fluid = f.replace(v_phase=v_phase, alpha=alpha)
-            new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v5, dt)
-            visc = (f.alpha * p.phase_viscosity[sc]).sum(1)
-            return new, step_info(setup, pairs, info_div, info_inc, viscosity=visc, drag=Cd, transport=tinfo,
-                                  max_accel=a_max)
+                alpha, v_phase, v5, tinfo = transport(pairs, f.alpha, v_phase, dt)
+            fluid, visc = finish(state, pairs, alpha, v_phase, v5, P, P_div, dt)
+            new = common.new_state(state, fluid, P, P_div)
+            return new, info_fn(setup, pairs, info_div, info_inc, viscosity=visc, drag=Cd, transport=tinfo,
+                                max_accel=a_max)
         return step

@@ -11,7 +11,6 @@ import torch
 
 from .. import bonding, mixture, rheology, viscoelastic
 from ..sph import scatter_sum
-from ..state import SolverData
 from ..timestep import SAFETY, beta_limit, diffusion_limit, euler_conformation_limit, oldroyd_b_limit, viscous_limit
 from ..viscosity import get_operator, monaghan1992, solvent_viscosity_accel
 from . import common
@@ -101,51 +100,77 @@ class Ours(Method):
         6. phase transport (eqs. 13–14); positions move with the Step-5 v̄.
         """
         p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
-        S = lay.num_scenes
+        S, fuse = lay.num_scenes, setup.fuse
+
+        def precompute(state, pairs):  # Step 1
+            rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, m.dynamic_drag)
+            sc = pairs.scene
+            beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
+            return rho, rho0, alpha2, Cd, fk, zeta, A, beta
+
+        def viscosity(state, pairs, v_phase, rho, Cd, dt):  # Step 3: solvent viscosity (post-Step-2), gravity
+            f, sc = state.fluid, pairs.scene
+            vb, Vb = walls_of(setup, state)
+            if m.solvent_visc == "imm":
+                v = mixture.mixture_velocity(f.alpha, v_phase)
+                v_phase = v_phase + dt * solvent_viscosity_accel(
+                    pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb,
+                    dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units, operator=sv.visc_operator)
+            return v_phase + dt * p.gravity[sc].unsqueeze(1)
+
+        def conformation(state, pairs, v_phase, alpha2, beta, dt):  # Step 4.1–4.3 (the SPD repair follows)
+            f, sc = state.fluid, pairs.scene
+            vb, Vb = walls_of(setup, state)
+            v = mixture.mixture_velocity(f.alpha, v_phase)
+            L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
+                                               grad_correction=sv.grad_correction)
+            eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
+            C, clamped = viscoelastic.update_conformation(
+                f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
+                convected_form=m.convected_form, beta_scaling=m.beta_scaling, repair=False)
+            return C, clamped, eta_s
+
+        def stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho, alpha2, fk, dt):  # Step 4.4–4.5
+            sc = pairs.scene
+            _, Vb = walls_of(setup, state)
+            sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, p.stress_time_scale[sc])
+            M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
+            v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
+            return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
+
+        def finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt):
+            return advance(setup, state.fluid.replace(v_phase=v_phase, alpha=alpha, C=C), v5, dt)
+
+        precompute, viscosity, finish = fuse(precompute), fuse(viscosity), fuse(finish)
+        conformation, stress = fuse(conformation), fuse(stress)
+        transport = common.phase_transfer_phase(setup)
+        info_fn = fuse(step_info)
 
         def step(state, pairs, dt):
+            """Algorithm 1 Steps 1–6 as phases (see :meth:`make_step`)."""
             f, timer = state.fluid, setup.timer
-            sc = pairs.scene
-            vb, Vb = walls_of(setup, state)
-            with timer("precompute"):  # Step 1
-                rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, m.dynamic_drag)
-                beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc],
-                                                p.material.epsilon[sc])
+            with timer("precompute"):
+                rho, rho0, alpha2, Cd, fk, zeta, A, beta = precompute(state, pairs)
             with timer("divergence"):  # Step 2
                 v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha,
                                                          f.v_phase, rho, zeta, fk, A, dt)
             v_div = v_phase
-            with timer("viscosity"):  # Step 3: solvent viscosity from the post-Step-2 velocities, then gravity
-                if m.solvent_visc == "imm":
-                    v = mixture.mixture_velocity(f.alpha, v_phase)
-                    v_phase = v_phase + dt * solvent_viscosity_accel(
-                        pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb,
-                        dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units,
-                        operator=sv.visc_operator)
-                v_phase = v_phase + dt * p.gravity[sc].unsqueeze(1)
-            with timer("viscoelastic"):  # Step 4
-                v = mixture.mixture_velocity(f.alpha, v_phase)
-                L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
-                                                   grad_correction=sv.grad_correction)
-                eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
-                C, clamped = viscoelastic.update_conformation(
-                    f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
-                    convected_form=m.convected_form, beta_scaling=m.beta_scaling, return_flags=True)
-                sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, p.stress_time_scale[sc])
-                M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc,
-                                                   form=m.stress_form)
-                v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
-            a_max = accel_max(v_phase, v_div, dt, sc, S)
+            with timer("viscosity"):
+                v_phase = viscosity(state, pairs, v_phase, rho, Cd, dt)
+            with timer("viscoelastic"):
+                C, clamped, eta_s = conformation(state, pairs, v_phase, alpha2, beta, dt)
+                if m.ct_integrator == "euler":
+                    C = viscoelastic.spd_repair(C, clamped)
+                v_phase, C, eta_s, clamps, a_max = stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho, alpha2,
+                                                          fk, dt)
             with timer("incompressibility"):  # Step 5
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
             with timer("transport"):  # Step 6
-                alpha, v_phase, v5, tinfo = common.phase_transfer(setup, pairs, f.alpha, v_phase, dt)
-            fluid = f.replace(v_phase=v_phase, alpha=alpha, C=C)
-            new = advance(setup, state, fluid, SolverData(pressure=P, pressure_div=P_div), v5, dt)
-            clamps = scatter_sum(clamped.long(), sc, S)
-            return new, step_info(setup, pairs, info_div, info_inc, clamps=clamps, viscosity=eta_s, drag=Cd,
-                                  transport=tinfo, max_accel=a_max)
+                alpha, v_phase, v5, tinfo = transport(pairs, f.alpha, v_phase, dt)
+            new = common.new_state(state, finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt), P, P_div)
+            return new, info_fn(setup, pairs, info_div, info_inc, clamps=clamps, viscosity=eta_s, drag=Cd,
+                                transport=tinfo, max_accel=a_max)
         return step
 
 

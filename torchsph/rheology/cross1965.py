@@ -6,7 +6,11 @@ References:
 """
 from __future__ import annotations
 
+from typing import Union
+
 import torch
+
+Scalar = Union[float, torch.Tensor]
 
 __all__ = ["cross_viscosity"]
 

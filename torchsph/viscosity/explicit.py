@@ -34,7 +34,7 @@ def particle_viscosity(model: str, eta: torch.Tensor, shear_rate: torch.Tensor |
 
 def pair_viscosity(p: Pairs, mu_i: torch.Tensor, mu_j: torch.Tensor) -> torch.Tensor:
     """μ_ij = (μ_i + μ_j)/2 per edge (symmetric, so pair forces stay antisymmetric)."""
-    return 0.5 * (mu_i.index_select(0, p.i) + mu_j.index_select(0, p.j))
+    return 0.5 * (p.at_i(mu_i) + p.at_j(mu_j))
 
 
 def explicit_viscosity_accel(ff: Pairs, fb: Pairs | None, v: torch.Tensor, vb: torch.Tensor | None,
@@ -51,5 +51,5 @@ def explicit_viscosity_accel(ff: Pairs, fb: Pairs | None, v: torch.Tensor, vb: t
     lap_op = get_operator(operator).laplacian
     lap = lap_op(ff, v, v, V0, dim, edge_weight=pair_viscosity(ff, mu, mu))
     if fb is not None and fb.num_edges and wall_bc == "noslip":
-        lap = lap + lap_op(fb, v, vb, Vb, dim, edge_weight=mu.index_select(0, fb.i))
+        lap = lap + lap_op(fb, v, vb, Vb, dim, edge_weight=fb.at_i(mu))
     return lap / rho.unsqueeze(1)

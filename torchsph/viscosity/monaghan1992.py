@@ -33,9 +33,9 @@ def factor(dim: int) -> float:
 
 def apply_pair(p: Pairs, k: torch.Tensor, dv: torch.Tensor) -> torch.Tensor:
     """k_e B_e dv per edge with B = ∇W xᵀ/(r² + 0.01h²) absorbed in k (the implicit solve's matrix)."""
-    return (rowdot(dv, p.x_ij) * k).unsqueeze(1) * p.gradW
+    return (rowdot(dv, p.x_ij) * k).unsqueeze(-1) * p.gradW
 
 
 def pair_block(p: Pairs, k: torch.Tensor, dim: int) -> torch.Tensor:
     """k_e B_e as (E, D, D) (block-Jacobi preconditioner of the implicit solve)."""
-    return k.view(-1, 1, 1) * p.gradW.unsqueeze(2) * p.x_ij.unsqueeze(1)
+    return k[..., None, None] * p.gradW.unsqueeze(-1) * p.x_ij.unsqueeze(-2)

@@ -33,10 +33,10 @@ def factor(dim: int) -> float:
 
 def apply_pair(p: Pairs, k: torch.Tensor, dv: torch.Tensor) -> torch.Tensor:
     """k_e B_e dv per edge with B = (x·∇W)/(r² + 0.01h²) I absorbed in k."""
-    return (k * rowdot(p.x_ij, p.gradW)).unsqueeze(1) * dv
+    return (k * rowdot(p.x_ij, p.gradW)).unsqueeze(-1) * dv
 
 
 def pair_block(p: Pairs, k: torch.Tensor, dim: int) -> torch.Tensor:
-    """k_e B_e as (E, D, D)."""
+    """k_e B_e as (E, D, D) (or (N, K, D, D))."""
     eye = torch.eye(dim, dtype=k.dtype, device=k.device)
-    return (k * rowdot(p.x_ij, p.gradW)).view(-1, 1, 1) * eye
+    return (k * rowdot(p.x_ij, p.gradW))[..., None, None] * eye

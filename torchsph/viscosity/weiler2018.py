@@ -62,26 +62,26 @@ def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, 
     op = get_operator(operator)
     N, D = v_star.shape
     c = op.factor(dim)
-    kf = c * V0 * V0 * 0.5 * (mu.index_select(0, ff.i) + mu.index_select(0, ff.j)) * _edge_coeff(ff)  # (E,)
+    kf = c * V0 * V0 * 0.5 * (ff.at_i(mu) + ff.at_j(mu)) * _edge_coeff(ff)  # per pair
     use_wall = fb is not None and fb.num_edges and wall_bc == "noslip"
     if use_wall:
-        kb = c * V0 * Vb.index_select(0, fb.j) * mu.index_select(0, fb.i) * _edge_coeff(fb)
+        kb = c * V0 * fb.at_j(Vb) * fb.at_i(mu) * _edge_coeff(fb)
     m = rho * V0
 
     def A(v):
-        Kv = scatter_sum(op.apply_pair(ff, kf, v.index_select(0, ff.i) - v.index_select(0, ff.j)), ff.i, N)
+        Kv = ff.sum(op.apply_pair(ff, kf, ff.at_i(v) - ff.at_j(v)))
         if use_wall:
-            Kv = Kv + scatter_sum(op.apply_pair(fb, kb, v.index_select(0, fb.i)), fb.i, N)
+            Kv = Kv + fb.sum(op.apply_pair(fb, kb, fb.at_i(v)))
         return m.unsqueeze(1) * v - dt * Kv
 
     b = m.unsqueeze(1) * v_star
     if use_wall:
-        b = b - dt * scatter_sum(op.apply_pair(fb, kb, vb.index_select(0, fb.j)), fb.i, N)
+        b = b - dt * fb.sum(op.apply_pair(fb, kb, fb.at_j(vb)))
     # block-Jacobi preconditioner: P_i = m_i I − dt (Σ_j k_ij B_ij + Σ_b k_ib B_ib)
     P = m.view(-1, 1, 1) * torch.eye(D, dtype=v_star.dtype, device=v_star.device) - \
-        dt * scatter_sum(op.pair_block(ff, kf, D), ff.i, N)
+        dt * ff.sum(op.pair_block(ff, kf, D))
     if use_wall:
-        P = P - dt * scatter_sum(op.pair_block(fb, kb, D), fb.i, N)
+        P = P - dt * fb.sum(op.pair_block(fb, kb, D))
     Pinv = torch.linalg.inv(P)
 
     def precond(r):

@@ -17,7 +17,7 @@ from typing import Optional
 import torch
 
 from ..mixture import Scalar, _col, _edge, _t
-from ..sph import ETA2, Pairs, scatter_sum
+from ..sph import ETA2, Pairs
 
 __all__ = ["solvent_viscosity_accel", "phase_viscosity_accel"]
 
@@ -55,7 +55,7 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
         lap = lap + lap_op(pairs_fb, vbar, v_b, Vb, dim)
     p = pairs_ff
     w = 2.0 * (dim + 2) * _edge(V0, p.j, vbar) / (p.r * p.r + ETA2 * p.h * p.h)
-    T = scatter_sum((w.unsqueeze(-1) * p.gradW).unsqueeze(-1) * p.x_ij.unsqueeze(-2), p.i, p.n)
+    T = p.sum((w.unsqueeze(-1) * p.gradW).unsqueeze(-1) * p.x_ij.unsqueeze(-2))
     vd = v_phase - vbar.unsqueeze(-2)
     drift_term = torch.einsum("nab,nkb->nka", T, vd)
     cd = _col(C_d, vbar, 2)
