@@ -225,11 +225,19 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
     return Batch(scenes=configs, layout=layout, params=params, walls=walls, state=state)
 
 
+_CDIST_ELEMENTS = 1 << 20  # distances per block of _min_dist (8 MB in float64)
+
+
 def _min_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from each point of ``a`` to its nearest point of ``b`` (chunked brute force)."""
+    """Distance from each point of ``a`` to its nearest point of ``b`` (blocked brute force).
+
+    Memory stays bounded: blocks of at most ``_CDIST_ELEMENTS`` distances, written into one
+    preallocated result (small results kept between large temporaries fragment glibc's heap:
+    measured, 4 GB for 4000 wall against 125 000 fluid particles)."""
     ta = torch.from_numpy(np.ascontiguousarray(a))
     tb = torch.from_numpy(np.ascontiguousarray(b))
-    out = []
-    for k in range(0, len(ta), 4096):
-        out.append(torch.cdist(ta[k:k + 4096], tb).min(dim=1).values)
-    return torch.cat(out).numpy() if out else np.zeros(0)
+    out = torch.empty(len(ta), dtype=ta.dtype)
+    step = max(1, min(4096, _CDIST_ELEMENTS // max(len(tb), 1)))
+    for k in range(0, len(ta), step):
+        torch.amin(torch.cdist(ta[k:k + step], tb), dim=1, out=out[k:k + step])
+    return out.numpy()
