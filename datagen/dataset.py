@@ -12,23 +12,29 @@ file format (:mod:`torchsph.io`, written by its writer as datagen's part files a
         diagnostics/  per-frame time, mean/max volume error, solver iterations, kinetic energy, max speed
         attrs: C_d0 C_f beta0 alpha0 eta0 eta_max relaxation_time rho_0 … rho_{K-1} particle_radius
                eta_f, alpha_init_<body> (K,), alpha_init_mean (K,), held_out 0/1, config (resolved scene
-               YAML), solver_s_per_frame, status, family, split, sweep_index, draw, seed, sweep values,
+               YAML), status, verdict_*, family, split, sweep_index, draw, seed, sweep values,
                coordinate_offset (D,), num_padding
     DIR/metadata.json                  LagrangeBench keys (dx included) + num_phases, phase_names, param_names,
                                        param_mean/std, alpha_mean/std, alpha_rate_std, frame_dt,
-                                       coordinate_offset, padding, layout_changes, …
+                                       coordinate_offset, padding, layout_changes, config_hash, sweep_hash,
+                                       build, …
+    DIR/manifest.json                  datagen's record: jobs and part checksums, left-out draws, and the
+                                       wall-clock figures (``timing``: solver_s_per_frame per group)
 
 Metadata ``version`` 2 is LagrangeBench's layout (one particle count per dataset through
 padding, container frame with ``bounds[:, 0] = 0``, ``dx``, minimum-image statistics): the
 rules and what changed from version 1 are in :mod:`datagen.lagrangebench`.
 
-Datasets are gzip-compressed and chunked one frame per chunk. ``solver_s_per_frame`` is the
-wall time of the trajectory's solver batch divided by (T − 1) simulated frames and by the
-batch size. Statistics in ``metadata.json`` come from the training split only; ``*_std``
+Datasets are gzip-compressed and chunked one frame per chunk. Two runs of one sweep with one
+build (:func:`datagen.generate.build_info`) write the same split files and ``metadata.json``, byte
+for byte: nothing in them depends on the wall clock. ``solver_s_per_frame`` (the wall time of the
+trajectory's solver batch divided by (T − 1) simulated frames and by the batch size) is therefore in
+``manifest.json`` under ``timing[split][group]``, not in the group's attributes. Statistics in ``metadata.json`` come from the training split only; ``*_std``
 entries that would be 0 (a constant parameter) are written as 1 so normalising is safe.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -86,6 +92,83 @@ def fsync_file(path: Path):
         os.fsync(fh.fileno())
 
 
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes (the checksum of a part in the manifest)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _datasets(g: h5py.Group, prefix: str = "") -> list:
+    """(path within ``g``, dataset) of every dataset below ``g``, in name order."""
+    out = []
+    for k in sorted(g.keys()):
+        obj = g.get(k)
+        if isinstance(obj, h5py.Dataset):
+            out.append((prefix + k, obj))
+        elif isinstance(obj, h5py.Group):
+            out += _datasets(obj, prefix + k + "/")
+    return out
+
+
+def read_dataset_chunks(ds: h5py.Dataset):
+    """Read every chunk of ``ds`` (decompressing it), one chunk at a time; raises what h5py raises."""
+    if ds.shape is None or ds.size == 0:
+        return
+    if ds.chunks is None:
+        ds[()]
+        return
+    for sl in ds.iter_chunks():
+        ds[sl]
+
+
+def unreadable(g: h5py.Group, prefix: str = "") -> list[tuple[str, str]]:
+    """(dataset path, error) of every dataset below ``g`` with a chunk or attribute that cannot be read."""
+    bad = []
+    try:
+        dict(g.attrs)
+    except Exception as e:  # noqa: BLE001 - h5py raises OSError, RuntimeError, KeyError, ValueError
+        bad.append((prefix + "(attributes)", _first_line(e)))
+    try:
+        items = _datasets(g)
+    except Exception as e:  # noqa: BLE001
+        return bad + [(prefix + "(group)", _first_line(e))]
+    for name, ds in items:
+        try:
+            read_dataset_chunks(ds)
+        except Exception as e:  # noqa: BLE001
+            bad.append((prefix + name, _first_line(e)))
+    return bad
+
+
+def _first_line(e: BaseException) -> str:
+    return (str(e).splitlines() or [type(e).__name__])[0]
+
+
+def read_back(path: Path, label: str, group: str | None = None):
+    """Open ``path`` and read every chunk of every dataset (or of ``group``'s); DatagenError naming the
+    file, group and dataset of the first one that cannot be read."""
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise DatagenError(f"{label}: cannot open ({_first_line(e)})") from None
+    with f:
+        names = [group] if group is not None else sorted(f.keys())
+        for name in names:
+            obj = f.get(name)
+            if isinstance(obj, h5py.Dataset):
+                try:
+                    read_dataset_chunks(obj)
+                except Exception as e:  # noqa: BLE001
+                    raise DatagenError(f"{label}:{name}: unreadable ({_first_line(e)})") from None
+                continue
+            bad = unreadable(obj)
+            if bad:
+                raise DatagenError(f"{label}:{name}/{bad[0][0]}: unreadable ({bad[0][1]})")
+
+
 def copy_trajectory(src: h5py.Group, parent: h5py.Group, name: str, shift, offset, num_particles: int,
                     pad_positions: np.ndarray):
     """Rewrite one trajectory into ``parent[name]`` in the layout of :mod:`datagen.lagrangebench`.
@@ -124,6 +207,7 @@ def copy_trajectory(src: h5py.Group, parent: h5py.Group, name: str, shift, offse
     attrs = {key: src.attrs[key] for key in src.attrs}
     attrs["coordinate_offset"] = np.asarray(offset, np.float64)
     attrs["num_padding"] = int(k)
+    attrs = dict(sorted(attrs.items()))  # one attribute order whatever the source (files identical byte for byte)
     status = src["status"][()].decode() if "status" in src else str(attrs.get("status", "ok"))
     return write_scene(parent, name, arrays, ptype, attrs, diag, status=status)
 
@@ -165,12 +249,13 @@ class _Moments:
         return [float(x) for x in m], [float(x) for x in sd]
 
 
-def compute_metadata(root: Path, base: dict) -> dict:
+def compute_metadata(root: Path, base: dict, files: dict | None = None) -> dict:
     """Statistics of the training split plus counts of every split, merged into ``base``.
 
     vel = x[t+1] − x[t] (minimum image on periodic axes, period ``bounds[:, 1] − bounds[:, 0]``)
     and acc = vel[t+1] − vel[t] over stored frames (unit step, as LagrangeBench), fluid
-    particles only; α statistics over fluid particles of every frame.
+    particles only; α statistics over fluid particles of every frame. ``files`` maps a split to the
+    file to read instead of ``root/<split>.h5`` (a merge reads its temporary files).
     """
     root = Path(root)
     dim, K = int(base["dim"]), int(base["num_phases"])
@@ -181,7 +266,7 @@ def compute_metadata(root: Path, base: dict) -> dict:
     par = _Moments(len(pnames))
     counts, lengths, nmax, held = {}, {}, 0, 0
     for split in SPLITS:
-        p = root / f"{split}.h5"
+        p = Path((files or {}).get(split) or root / f"{split}.h5")
         counts[split], lengths[split] = 0, 0
         if not p.is_file():
             continue
@@ -241,8 +326,63 @@ REQUIRED_META = ("dim", "dt", "write_every", "bounds", "periodic_boundary_condit
 V2_META = ("dx", "coordinate_offset", "padding", "layout_changes")
 
 
+def _group_config(g: h5py.Group):
+    """The resolved scene of a trajectory group (its ``config`` attr), or None when absent/unparsable."""
+    import yaml
+
+    text = g.attrs.get("config")
+    if isinstance(text, bytes):
+        text = text.decode(errors="replace")
+    if not isinstance(text, str):
+        return None
+    try:
+        sc = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return None
+    if isinstance(sc, dict) and isinstance(sc.get("scenes"), list) and sc["scenes"]:
+        sc = sc["scenes"][0]
+    return sc if isinstance(sc, dict) else None
+
+
+def _close(a, b, rel=1e-9) -> bool:
+    try:
+        a, b = float(a), float(b)
+    except (TypeError, ValueError):
+        return False
+    return abs(a - b) <= rel * max(abs(a), abs(b), 1e-300)
+
+
+def _config_disagreements(sc: dict, meta: dict) -> list[str]:
+    """'key: metadata X, config Y' for every metadata number the group's scene fixes (dt, write_every,
+    frame_dt, radius, dx, dim)."""
+    from torchsph.schema import spacing, support_radius
+
+    out = []
+    dt, fdt, r = sc.get("dt"), sc.get("frame_dt"), sc.get("particle_radius")
+    want = {"dim": sc.get("dim")}
+    if isinstance(dt, (int, float)) and isinstance(fdt, (int, float)) and dt > 0:
+        want.update(dt=dt, frame_dt=fdt, write_every=int(round(fdt / dt)))
+    if isinstance(r, (int, float)) and r > 0:
+        want.update(particle_radius=r, dx=spacing(r), spacing=spacing(r), support_radius=support_radius(r))
+    for k, v in want.items():
+        if k in meta and v is not None and not _close(meta[k], v):
+            out.append(f"metadata {k} = {meta[k]!r} but its config gives {v!r}")
+    return out
+
+
 def validate_dataset(root, max_problems: int = 50) -> list[str]:
-    """Every problem found in a dataset directory (empty list: valid)."""
+    """Every problem found in a dataset directory (empty list: valid).
+
+    Beyond shapes, dtypes, finite values, Σα = 1, bounds, padding and statistics, it checks what
+    LagrangeBench-style loaders rely on: every split present and not empty; its root holds exactly
+    the groups ``00000`` … ``n−1`` and nothing else; every trajectory has the split's frame count
+    (``sequence_length_<split>``, and the count its own config gives); the metadata's ``dt``,
+    ``write_every``, ``frame_dt``, ``particle_radius``, ``dx`` and ``dim`` agree with every group's
+    config, and the connectivity radius is off the lattice. A chunk that cannot be read is reported
+    with its file, group and dataset, and the check goes on.
+    """
+    from torchsph.schema import n_frames as _n_frames
+
     root = Path(root)
     if not root.is_dir():
         raise DatagenError(f"{root}: no such directory")
@@ -264,6 +404,16 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
                 bad(f"metadata.json: missing key {k!r} (layout version {meta['version']})")
         if problems:
             return problems
+    man = root / "manifest.json"
+    if man.is_file():
+        try:
+            m = json.loads(man.read_text())
+        except (OSError, ValueError) as e:
+            bad(f"manifest.json: unreadable ({e})")
+        else:
+            if isinstance(m, dict) and m.get("complete") is False:
+                bad(f"manifest.json: the {m.get('kind', 'datagen')} run that writes this folder is unfinished "
+                    f"(complete: false); rerun it")
     dim, K = int(meta["dim"]), int(meta["num_phases"])
     bounds = np.asarray(meta["bounds"], np.float64)
     if bounds.shape != (dim, 2):
@@ -275,98 +425,74 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
     pnames = list(meta["param_names"])
     if abs(float(meta["dt"]) * int(meta["write_every"]) - float(meta["frame_dt"])) > 1e-9 * float(meta["frame_dt"]):
         bad("metadata.json: dt × write_every != frame_dt")
-    if not any((root / f"{s}.h5").is_file() for s in SPLITS):
-        bad("no split file (train.h5, valid.h5, test.h5)")
-    if not (root / "train.h5").is_file():
-        bad("train.h5 is missing")
+    if "dx" in meta and "particle_radius" in meta and not _close(meta["dx"], 2 * float(meta["particle_radius"])):
+        bad(f"metadata.json: dx = {meta['dx']!r} is not 2 × particle_radius = {2 * float(meta['particle_radius'])!r}")
+    if "particle_radius" in meta:
+        try:
+            R = float(meta["default_connectivity_radius"])
+            lb.check_connectivity_factor(R / float(meta["particle_radius"]), dim)
+        except (DatagenError, TypeError, ValueError, ZeroDivisionError) as e:
+            bad(f"metadata.json: default_connectivity_radius = {meta['default_connectivity_radius']!r}: {e}")
+    unreadable_train = []
     for split in SPLITS:
         p = root / f"{split}.h5"
         if not p.is_file():
-            if int(meta.get(f"num_trajs_{split}", 0)):
-                bad(f"{split}.h5 is missing but metadata says {meta[f'num_trajs_{split}']} trajectories")
+            bad(f"{split}.h5 is missing (LagrangeBench loads train, valid and test)")
             continue
         try:
             f = h5py.File(p, "r")
         except OSError as e:
-            bad(f"{split}.h5: cannot open ({e})")
+            bad(f"{split}.h5: cannot open ({_first_line(e)})")
+            if split == "train":
+                unreadable_train.append("(file)")
             continue
         with f:
-            for name in _group_names(f):
+            try:
+                keys = sorted(f.keys())
+            except Exception as e:  # noqa: BLE001 - a damaged root group
+                bad(f"{split}.h5: cannot list the root group ({_first_line(e)})")
+                continue
+            names = []
+            for k in keys:
+                try:
+                    is_group = isinstance(f.get(k), h5py.Group)
+                except Exception as e:  # noqa: BLE001
+                    bad(f"{split}.h5:{k}: unreadable object ({_first_line(e)})")
+                    continue
+                if not is_group:
+                    bad(f"{split}.h5: root key {k!r} is not a trajectory group (loaders read every root key as one)")
+                    continue
+                names.append(k)
+            want = [f"{n:05d}" for n in range(len(names))]
+            if names != want:
+                odd = [n for n in names if n not in want] or names
+                bad(f"{split}.h5: trajectory groups must be exactly {want[0] if want else '00000'} … "
+                    f"{want[-1] if want else ''} (contiguous from 00000); found {', '.join(odd[:3])}"
+                    + (" …" if len(odd) > 3 else ""))
+            if not names:
+                bad(f"{split}.h5: empty split (no trajectory; LagrangeBench cannot load it)")
+            T_split = meta.get(f"sequence_length_{split}")
+            for name in names:
                 if len(problems) >= max_problems:
                     return problems + ["(more problems not listed)"]
-                g = f[name]
                 w = f"{split}.h5:{name}"
-                miss = [k for k in ARRAYS + ("particle_type",) if k not in g]
-                if miss:
-                    bad(f"{w}: missing datasets {', '.join(miss)}")
+                g = f[name]
+                broken = unreadable(g)
+                for dsname, err in broken:
+                    bad(f"{w}/{dsname}: unreadable ({err})")
+                if broken:
+                    if split == "train":
+                        unreadable_train.append(name)
                     continue
-                x, v, a, pt = g["position"], g["velocity"], g["alpha"], g["particle_type"]
-                if x.ndim != 3 or x.shape[2] != dim:
-                    bad(f"{w}: position shape {x.shape}, expected (T, N, {dim})")
-                    continue
-                T, N, _ = x.shape
-                if v.shape != (T, N, dim):
-                    bad(f"{w}: velocity shape {v.shape}, expected {(T, N, dim)}")
-                if a.shape != (T, N, K):
-                    bad(f"{w}: alpha shape {a.shape}, expected {(T, N, K)}")
-                if pt.shape != (N,):
-                    bad(f"{w}: particle_type shape {pt.shape}, expected ({N},)")
-                    continue
-                for k, ds in (("position", x), ("velocity", v), ("alpha", a)):
-                    if ds.dtype != np.float32:
-                        bad(f"{w}: {k} dtype {ds.dtype}, expected float32")
-                if not np.issubdtype(pt.dtype, np.integer):
-                    bad(f"{w}: particle_type dtype {pt.dtype}, expected an integer type")
-                ptv = np.asarray(pt[()])
-                try:
-                    nreal = lb.real_count(ptv)
-                except DatagenError as e:
-                    bad(f"{w}: {e}")
-                    continue
-                if not np.isin(ptv[:nreal], (0, 1, 2)).all():
-                    bad(f"{w}: particle_type holds values other than 0, 1, 2 (and trailing -1 padding)")
-                if v2 and N != int(meta["num_particles_max"]):
-                    bad(f"{w}: {N} particles (padding included), but num_particles_max is {meta['num_particles_max']}")
-                fl = ptv == 0
-                if not fl.any():
-                    bad(f"{w}: no fluid particle")
-                if x.shape != v.shape or a.shape[:2] != (T, N):
-                    continue
-                X, V, A = x[()], v[()], a[()]
-                for k, arr in (("position", X), ("velocity", V), ("alpha", A)):
-                    if not np.isfinite(arr).all():
-                        bad(f"{w}: {k} has non-finite values")
-                Af = A[:, fl].astype(np.float64)
-                if Af.size:
-                    err = np.abs(Af.sum(-1) - 1.0).max()
-                    if err > 1e-4:
-                        bad(f"{w}: sum of alpha over phases deviates from 1 by {err:.3g} on fluid particles")
-                    if Af.min() < -1e-6 or Af.max() > 1 + 1e-6:
-                        bad(f"{w}: alpha outside [0, 1] (min {Af.min():.3g}, max {Af.max():.3g})")
-                Xr = X[:, :nreal]
-                out = (Xr < bounds[:, 0] - tol) | (Xr > bounds[:, 1] + tol)
-                if np.isfinite(Xr).all() and out.any():
-                    t, n, d = np.argwhere(out)[0]
-                    bad(f"{w}: particle {n} at frame {t} lies outside bounds on axis {d} ({Xr[t, n, d]:.6g})")
-                if v2 and nreal < N:
-                    try:
-                        want = lb.padding_positions(N - nreal, bounds, meta["periodic_boundary_conditions"],
-                                                    float(meta["default_connectivity_radius"])).astype(np.float32)
-                    except DatagenError as e:
-                        bad(f"{w}: {N - nreal} padding rows: {e}")
-                    else:
-                        if not np.array_equal(X[:, nreal:], np.broadcast_to(want, X[:, nreal:].shape)):
-                            bad(f"{w}: padding rows are not at the padding positions of metadata.json")
-                amiss = [k for k in pnames + ["held_out", "config", "solver_s_per_frame"] if k not in g.attrs]
-                if amiss:
-                    bad(f"{w}: missing attrs {', '.join(amiss)}")
-                if split != "test" and int(_plain(g.attrs.get("held_out", 0))):
-                    bad(f"{w}: a held-out trajectory outside the test split")
+                _check_group(g, w, split, meta, dim, K, bounds, tol, pnames, v2, T_split, _n_frames, bad)
     base = {k: meta[k] for k in meta if k not in STATS_KEYS}
+    if unreadable_train:
+        return problems + [f"statistics not checked: train.h5 has unreadable trajectories "
+                           f"({', '.join(unreadable_train[:3])})"]
     try:
         re = compute_metadata(root, base)
-    except (OSError, KeyError, ValueError) as e:
-        return problems + [f"cannot recompute the statistics from train.h5 ({e})"]
+    except Exception as e:  # noqa: BLE001 - any damage not caught above
+        return problems + [f"cannot recompute the statistics from train.h5 ({_first_line(e)})"]
     for k in STATS_KEYS + tuple(f"{a}_{s}" for s in SPLITS for a in ("num_trajs", "sequence_length")) + \
             ("num_particles_max",):
         if k not in meta:
@@ -380,6 +506,92 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
     return problems
 
 
+def _check_group(g, w, split, meta, dim, K, bounds, tol, pnames, v2, T_split, n_frames, bad):
+    """The checks of one readable trajectory group (:func:`validate_dataset`)."""
+    miss = [k for k in ARRAYS + ("particle_type",) if k not in g]
+    if miss:
+        bad(f"{w}: missing datasets {', '.join(miss)}")
+        return
+    x, v, a, pt = g["position"], g["velocity"], g["alpha"], g["particle_type"]
+    if x.ndim != 3 or x.shape[2] != dim:
+        bad(f"{w}: position shape {x.shape}, expected (T, N, {dim})")
+        return
+    T, N, _ = x.shape
+    if T_split is not None and T != int(T_split):
+        bad(f"{w}: {T} frames, but the split's sequence_length_{split} is {T_split}")
+    sc = _group_config(g)
+    if sc is None:
+        bad(f"{w}: no readable config attr (the resolved scene)")
+    else:
+        try:
+            want_T = n_frames(float(sc["t_end"]), float(sc["frame_dt"]))
+        except (KeyError, TypeError, ValueError, ZeroDivisionError):
+            bad(f"{w}: its config has no usable t_end/frame_dt")
+        else:
+            if T != want_T:
+                bad(f"{w}: {T} frames, but its config (t_end {sc['t_end']}, frame_dt {sc['frame_dt']}) gives "
+                    f"{want_T}: a cut trajectory")
+        for msg in _config_disagreements(sc, meta):
+            bad(f"{w}: {msg}")
+    if v.shape != (T, N, dim):
+        bad(f"{w}: velocity shape {v.shape}, expected {(T, N, dim)}")
+    if a.shape != (T, N, K):
+        bad(f"{w}: alpha shape {a.shape}, expected {(T, N, K)}")
+    if pt.shape != (N,):
+        bad(f"{w}: particle_type shape {pt.shape}, expected ({N},)")
+        return
+    for k, ds in (("position", x), ("velocity", v), ("alpha", a)):
+        if ds.dtype != np.float32:
+            bad(f"{w}: {k} dtype {ds.dtype}, expected float32")
+    if not np.issubdtype(pt.dtype, np.integer):
+        bad(f"{w}: particle_type dtype {pt.dtype}, expected an integer type")
+    ptv = np.asarray(pt[()])
+    try:
+        nreal = lb.real_count(ptv)
+    except DatagenError as e:
+        bad(f"{w}: {e}")
+        return
+    if not np.isin(ptv[:nreal], (0, 1, 2)).all():
+        bad(f"{w}: particle_type holds values other than 0, 1, 2 (and trailing -1 padding)")
+    if v2 and N != int(meta["num_particles_max"]):
+        bad(f"{w}: {N} particles (padding included), but num_particles_max is {meta['num_particles_max']}")
+    fl = ptv == 0
+    if not fl.any():
+        bad(f"{w}: no fluid particle")
+    if x.shape != v.shape or a.shape[:2] != (T, N):
+        return
+    X, V, A = x[()], v[()], a[()]
+    for k, arr in (("position", X), ("velocity", V), ("alpha", A)):
+        if not np.isfinite(arr).all():
+            bad(f"{w}: {k} has non-finite values")
+    Af = A[:, fl].astype(np.float64)
+    if Af.size:
+        err = np.abs(Af.sum(-1) - 1.0).max()
+        if err > 1e-4:
+            bad(f"{w}: sum of alpha over phases deviates from 1 by {err:.3g} on fluid particles")
+        if Af.min() < -1e-6 or Af.max() > 1 + 1e-6:
+            bad(f"{w}: alpha outside [0, 1] (min {Af.min():.3g}, max {Af.max():.3g})")
+    Xr = X[:, :nreal]
+    out = (Xr < bounds[:, 0] - tol) | (Xr > bounds[:, 1] + tol)
+    if np.isfinite(Xr).all() and out.any():
+        t, n, d = np.argwhere(out)[0]
+        bad(f"{w}: particle {n} at frame {t} lies outside bounds on axis {d} ({Xr[t, n, d]:.6g})")
+    if v2 and nreal < N:
+        try:
+            want = lb.padding_positions(N - nreal, bounds, meta["periodic_boundary_conditions"],
+                                        float(meta["default_connectivity_radius"])).astype(np.float32)
+        except DatagenError as e:
+            bad(f"{w}: {N - nreal} padding rows: {e}")
+        else:
+            if not np.array_equal(X[:, nreal:], np.broadcast_to(want, X[:, nreal:].shape)):
+                bad(f"{w}: padding rows are not at the padding positions of metadata.json")
+    amiss = [k for k in pnames + ["held_out", "config"] if k not in g.attrs]
+    if amiss:
+        bad(f"{w}: missing attrs {', '.join(amiss)}")
+    if split != "test" and int(_plain(g.attrs.get("held_out", 0))):
+        bad(f"{w}: a held-out trajectory outside the test split")
+
+
 def dataset_summary(root) -> dict:
     """Counts, frames, particles, mixtures and parameter ranges per split (for ``datagen info``)."""
     root = Path(root)
@@ -387,6 +599,11 @@ def dataset_summary(root) -> dict:
     K = int(meta["num_phases"])
     pnames = list(meta["param_names"])
     out = {"meta": meta, "splits": {}}
+    timing = {}
+    try:  # the solver's wall time per frame lives in the manifest (issue 10 item 6)
+        timing = json.loads((root / "manifest.json").read_text()).get("timing") or {}
+    except (OSError, ValueError, AttributeError):
+        pass
     for split in SPLITS:
         p = root / f"{split}.h5"
         rows = []
@@ -406,7 +623,19 @@ def dataset_summary(root) -> dict:
                         "held_out": int(_plain(g.attrs.get("held_out", 0))),
                         "family": str(_plain(g.attrs.get("family", ""))),
                         "params": {k: float(_plain(g.attrs[k])) for k in pnames if k in g.attrs},
-                        "s_per_frame": float(_plain(g.attrs.get("solver_s_per_frame", math.nan))),
+                        "s_per_frame": _seconds(timing.get(split, {}).get(name),
+                                                g.attrs.get("solver_s_per_frame")),
                     })
         out["splits"][split] = rows
     return out
+
+
+def _seconds(*candidates) -> float:
+    """The first of ``candidates`` that is a number (the manifest's figure, else an old file's attr), or NaN."""
+    for c in candidates:
+        try:
+            if c is not None:
+                return float(_plain(c))
+        except (TypeError, ValueError):
+            pass
+    return math.nan

@@ -24,6 +24,8 @@ a named point: ``part`` (part renamed, job not yet recorded), ``job`` (job recor
 """
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import math
 import os
@@ -39,13 +41,16 @@ import numpy as np
 from torchsph.schema import rest_volume, spacing, support_radius
 
 from . import lagrangebench as lb
-from .dataset import SPLITS, atomic_write_text, compute_metadata, copy_trajectory, fsync_dir, fsync_file, param_names_for
+from .dataset import (SPLITS, atomic_write_text, compute_metadata, copy_trajectory, fsync_dir, fsync_file,
+                      param_names_for, read_back, sha256_file)
 from .errors import DatagenError
+from .lock import LOCK_NAME, DirLock
 from .sweep import Sweep
 
 __all__ = ["generate", "merge", "shard_from_env", "parse_shard", "Interrupted"]
 
 MANIFEST = "manifest.json"
+MANIFEST_VERSION = 2  # 2: part checksums, the build in the config hash, wall-clock figures (timing)
 _crash_counts: dict = {}
 
 
@@ -219,7 +224,9 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
     through the solver's own writer (:class:`torchsph.simulate.TrajectoryOutput`); the part is renamed
     into place only when the job is done and holds a stable trajectory.
 
-    Returns (records, stats, part file name or None); one record {split, index, draw, status, ok} per entry.
+    Returns (records, stats, part file name or None, its sha256 or None); one record
+    {split, index, draw, status, ok[, solver_s_per_frame]} per entry (the wall time of the batch per
+    simulated frame and trajectory, for the ok ones).
     """
     import torch
 
@@ -246,12 +253,10 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
             capped = _Capped()
             progress = _Progress(on_frame, _n_frames(todo[0].t_end, todo[0].frame_dt))
 
-            def final_attrs(sim_, progress=progress):
-                """The stability verdict figures of each trajectory (and its solver time per frame)."""
-                el = (time.perf_counter() - progress.t0) / max(len(run_idx), 1)
-                T_ = int(sim_.state.t / sim_.configs[0].frame_dt + 1e-6) + 1
-                return [dict({f"verdict_{k}": v for k, v in vd.items() if k != "status"},
-                             solver_s_per_frame=el / max(T_ - 1, 1)) for vd in sim_.verdict()]
+            def final_attrs(sim_):
+                """The stability verdict figures of each trajectory (wall-clock figures go to the manifest,
+                so that two identical runs write identical files)."""
+                return [{f"verdict_{k}": v for k, v in vd.items() if k != "status"} for vd in sim_.verdict()]
             out.final_attrs = final_attrs
             res = run(sim, hooks=[out, capped, progress])
             break
@@ -274,6 +279,7 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
     T = res.num_frames if res is not None else 0
     cap = capped.count.tolist() if capped is not None and capped.count is not None else [0] * len(run_idx)
     records, kept = [], []
+    per_frame = (res.seconds / max(len(run_idx), 1) / max(T - 1, 1)) if res is not None else None
     for n, (sp, g, d) in enumerate(entries):
         rec = {"split": sp, "index": g, "draw": d}
         if n in invalid:
@@ -289,21 +295,23 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
         if st == "ok" and T != expected:
             st = f"unstable: only {T} of {expected} frames"
         rec.update(status=st, ok=st == "ok")
-        records.append(rec)
         if st == "ok":
+            rec["solver_s_per_frame"] = per_frame
             kept.append(n)
+        records.append(rec)
     seconds = res.seconds if res is not None else 0.0
     stats = {"seconds": seconds, "steps": res.steps if res is not None else 0,
              "particle_steps": (sum(sim.layout.fluid_counts) * res.steps) if res is not None else 0}
-    part_name = None
+    part_name = digest = None
     if kept:
         fsync_file(tmp)
+        digest = sha256_file(tmp)
         os.replace(tmp, part_path)
         fsync_dir(part_path.parent)
         part_name = part_path.name
     else:
         tmp.unlink(missing_ok=True)
-    return records, stats, part_name
+    return records, stats, part_name, digest
 
 
 # ----------------------------------------------------------------------------- generate
@@ -324,11 +332,11 @@ def _frame_scenes(sweep: Sweep) -> list[dict]:
     return out
 
 
-def _base_metadata(sweep: Sweep) -> dict:
+def _base_metadata(sweep: Sweep, chash: str, build: dict) -> dict:
     R = sweep.connectivity_factor * sweep.particle_radius
     base = {
         "format": "torchsph-dataset", "version": lb.LAYOUT_VERSION,
-        "name": sweep.name, "config_hash": sweep.hash,
+        "name": sweep.name, "config_hash": chash, "sweep_hash": sweep.hash, "build": build,
         "dim": sweep.dim, "dt": sweep.dt, "write_every": sweep.write_every, "frame_dt": sweep.frame_dt,
         "default_connectivity_radius": R,
         "particle_radius": sweep.particle_radius,
@@ -377,9 +385,70 @@ def _final_entries(sweep: Sweep, jobs_done: dict, my_batches) -> dict:
     return out
 
 
+def build_info(device: str, dtype: str) -> dict:
+    """What besides the sweep config changes the bits of a trajectory, for the config hash.
+
+    The solver precision, the device type (and on CUDA the GPU model), the versions of torch, numpy
+    (the samplers and the part files' arrays) and torchsph, and on CPU torch's intra-op thread count
+    (parallel reductions sum in another order with another count: trajectories drift apart by
+    millimetres within a second of simulated time).
+    """
+    import torch
+
+    import torchsph
+
+    kind = device.split(":")[0]
+    b = {"dtype": dtype, "device_type": kind, "torch": torch.__version__, "numpy": np.__version__,
+         "torchsph": getattr(torchsph, "__version__", "?")}
+    if kind == "cpu":
+        b["threads"] = int(torch.get_num_threads())
+    else:
+        b["device_name"] = torch.cuda.get_device_name(torch.device(device))
+    return b
+
+
+_HOW = {"threads": "resume with --threads {old}", "device_type": "resume with --device {old}",
+        "dtype": "resume with dtype {old}", "device_name": "resume on a {old}"}
+
+
+def _build_mismatch(what: str, old: dict | None, new: dict) -> str:
+    """One line: which setting that changes bits differs from the one a run was started with."""
+    if not old:
+        return f"{what} was started by an older datagen that did not record its build (threads, versions); " \
+               f"use a new --out"
+    for k in sorted(set(old) | set(new)):
+        if old.get(k) != new.get(k):
+            how = _HOW.get(k, "use the same {k}").format(old=old.get(k), k=k)
+            return f"{what} was started with {k} = {old.get(k)!r} (this run: {new.get(k)!r}); {how} so the " \
+                   f"arrays match, or use a new --out"
+    return f"{what} has another config hash"
+
+
+def _part_ok(parts: Path, jid: str, rec: dict, log) -> bool:
+    """Whether a recorded job's part is on disk with the checksum the manifest recorded (else it is redone)."""
+    if rec.get("part") is None:
+        return True
+    path = parts / rec["part"]
+    if not path.is_file():
+        log(f"datagen: {path} is missing; redoing job {jid}")
+        return False
+    want = rec.get("sha256")
+    got = sha256_file(path)
+    if want != got:
+        log(f"datagen: {path} does not match its checksum in the manifest (corrupt or foreign part); "
+            f"redoing job {jid}")
+        path.unlink(missing_ok=True)
+        return False
+    return True
+
+
 def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None, sweep_set=(), scene_set=(),
              progress=True, log=None) -> dict:
-    """Run (or resume) a sweep into ``out``; returns a summary dict."""
+    """Run (or resume) a sweep into ``out``; returns a summary dict.
+
+    The shard folder is locked for the whole run (:mod:`datagen.lock`): a second run into it stops with
+    "in use by pid N". With several shards, the last one to finish merges them into ``out``.
+    """
     from .sweep import load_sweep
 
     log = log or (lambda msg: print(msg, file=sys.stderr))
@@ -389,32 +458,45 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
     env_shard = shard_from_env()
     i, n = shard if shard is not None else (env_shard or (0, 1))
     out = Path(out)
+    if isinstance(config, (str, Path)) and out.resolve() == Path(config).resolve():
+        raise DatagenError(f"--out {out} is the sweep config itself; choose a dataset directory")
     d = shard_dir(out, i, n)
-    _ensure_writable(d)
     dev = _resolve_device(device, n > 1)
+    _ensure_writable(d)
+    build = build_info(dev, sweep.dtype)
+    with DirLock(d, "generate"):
+        summary = _generate_locked(sweep, d, i, n, dev, build, progress, log)
+    if n > 1:
+        _maybe_merge_shards(out, n, log)
+    return summary
+
+
+def _generate_locked(sweep: Sweep, d: Path, i: int, n: int, dev: str, build: dict, progress: bool, log) -> dict:
+    chash = sweep.config_hash(build)
     man = _read_manifest(d)
     if man is None:
         stray = [p.name for p in d.iterdir() if not p.name.startswith(".")]
         if stray:
             raise DatagenError(f"output directory {d} is not empty and holds no datagen manifest ({stray[0]}, ...)")
-        man = {"format": "torchsph-datagen-manifest", "version": 1, "kind": "generate", "config_hash": sweep.hash,
+        man = {"format": "torchsph-datagen-manifest", "version": MANIFEST_VERSION, "kind": "generate",
+               "config_hash": chash, "sweep_hash": sweep.hash, "build": build,
                "sweep": sweep.canonical, "shard": [i, n], "device_type": dev.split(":")[0], "dtype": sweep.dtype,
                "jobs": {}, "complete": False}
         atomic_write_text(d / MANIFEST, json.dumps(man, indent=1))
     else:
         if man.get("kind") != "generate":
             raise DatagenError(f"{d} holds a {man.get('kind')!r} dataset, not a generate run; use a new --out")
-        if man.get("config_hash") != sweep.hash:
-            raise DatagenError(f"{d} was generated from a different sweep config (hash {man.get('config_hash')}, "
-                               f"this one {sweep.hash}); use a new --out")
+        if man.get("sweep_hash", man.get("config_hash")) != sweep.hash:
+            raise DatagenError(f"{d} was generated from a different sweep config (hash "
+                               f"{man.get('sweep_hash', man.get('config_hash'))}, this one {sweep.hash}); "
+                               f"use a new --out")
         if list(man.get("shard", [0, 1])) != [i, n]:
             raise DatagenError(f"{d} belongs to shard {man.get('shard')}, not {[i, n]}")
-        if man.get("device_type") != dev.split(":")[0]:
-            raise DatagenError(f"{d} was started on {man.get('device_type')}; resume with --device "
-                               f"{man.get('device_type')} so the arrays match")
+        if not man.get("complete") and man.get("config_hash") != chash:
+            raise DatagenError(_build_mismatch(str(d), man.get("build"), build))
     parts = d / "parts"
     parts.mkdir(exist_ok=True)
-    for p in list(parts.glob(".*.tmp")) + list(d.glob(".*.tmp")):
+    for p in list(parts.glob(".*.tmp")) + list(d.glob(".*.tmp")):  # left by a killed run (we hold the lock)
         p.unlink(missing_ok=True)
     all_batches = plan_batches(sweep)
     mine = [bt for k, bt in enumerate(all_batches) if k % n == i]
@@ -423,10 +505,7 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
     if man.get("complete"):
         _cleanup_parts(parts)
         log(f"datagen: {d} is complete ({total} sweep points); nothing to do")
-        summary = _summary(man)
-        if n > 1:
-            _maybe_merge_shards(out, n, log)
-        return summary
+        return _summary(man)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -449,16 +528,17 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
             while entries:
                 jid = f"{split}-{b:05d}-d{r}"
                 rec = jobs.get(jid)
-                if rec is not None and (rec["part"] is None or (parts / rec["part"]).is_file()):
+                if rec is not None and _part_ok(parts, jid, rec, log):
                     records = rec["records"]
                 else:
                     def on_frame(k, nf, ps, el, done=psteps, spent=t_run):
                         if bar is not None and el > 0:
                             bar.set_postfix_str(f"{jid} frame {k}/{nf - 1}, "
                                                 f"{(done + ps) / (spent + el) / 1e3:.0f}k particle-steps/s")
-                    records, st, part = run_job(sweep, entries, dev, parts / f"{jid}.h5", on_frame)
+                    records, st, part, digest = run_job(sweep, entries, dev, parts / f"{jid}.h5", on_frame)
                     _crash_point("part")
-                    jobs[jid] = {"records": records, "part": part, "seconds": st["seconds"], "steps": st["steps"]}
+                    jobs[jid] = {"records": records, "part": part, "sha256": digest, "seconds": st["seconds"],
+                                 "steps": st["steps"]}
                     atomic_write_text(d / MANIFEST, json.dumps(man, indent=1))
                     _crash_point("job")
                     t_run += st["seconds"]
@@ -485,7 +565,7 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
         if bar is not None:
             bar.close()
     final = _final_entries(sweep, jobs, mine)
-    _assemble(sweep, d, jobs, final)
+    man["timing"] = _assemble(sweep, d, jobs, final, chash, build)
     _crash_point("meta")
     man["complete"] = True
     man["trajectories"] = _traj_table(final, jobs)
@@ -495,8 +575,6 @@ def generate(config, out, *, device="cpu", shard: tuple[int, int] | None = None,
     left = summary["left_out"]
     log(f"datagen: wrote {summary['kept']} trajectories to {d}" + (f"; {len(left)} left out: " +
         "; ".join(f"{x['split']}/{x['index']:05d} ({x['status']})" for x in left[:5]) if left else ""))
-    if n > 1:
-        _maybe_merge_shards(out, n, log)
     return summary
 
 
@@ -519,7 +597,8 @@ def _traj_table(final: dict, jobs: dict) -> list:
                 if x["split"] == split and x["index"] == g and not x["ok"]:
                     fails.append({"draw": x["draw"], "status": x["status"]})
         rows.append({"split": split, "index": g, "draw": rec["draw"], "ok": rec["ok"], "status": rec["status"],
-                     "failed_draws": sorted(fails, key=lambda f: f["draw"])})
+                     "failed_draws": sorted(fails, key=lambda f: f["draw"]),
+                     "solver_s_per_frame": rec.get("solver_s_per_frame")})
     return rows
 
 
@@ -529,13 +608,19 @@ def _summary(man: dict) -> dict:
             "redrawn": sum(1 for r in rows if r["ok"] and r["draw"] > 0)}
 
 
-def _assemble(sweep: Sweep, d: Path, jobs: dict, final: dict):
-    """Rebuild split files from the parts (sweep-index order, contiguous names), then metadata."""
+def _assemble(sweep: Sweep, d: Path, jobs: dict, final: dict, chash: str, build: dict) -> dict:
+    """Rebuild split files from the parts (sweep-index order, contiguous names), then metadata.
+
+    Each split file is written under a temporary name of this process, read back chunk by chunk,
+    then renamed into place. Returns the solver's wall time per frame of every group,
+    {split: {group: seconds}}, for the manifest (never in the files: they stay bitwise reproducible).
+    """
     parts = d / "parts"
-    base = _base_metadata(sweep)
+    base = _base_metadata(sweep, chash, build)
     fr = lb.frame_of_metadata(base)
     R = float(base["default_connectivity_radius"])
     handles = {}
+    timing = {}
     try:
         groups = {}
         for split in SPLITS:
@@ -545,12 +630,18 @@ def _assemble(sweep: Sweep, d: Path, jobs: dict, final: dict):
                 if part not in handles:
                     handles[part] = h5py.File(parts / part, "r")
             groups[split] = [handles[jobs[final[(split, g)]["job"]]["part"]][f"{split}-{g:05d}"] for g in keys]
+            timing[split] = {f"{k:05d}": final[(split, g)].get("solver_s_per_frame") for k, g in enumerate(keys)}
         n_max = _particle_count([g for gs in groups.values() for g in gs])
         shift = [-x for x in fr["offset"]]  # parts hold scene coordinates
         for split in SPLITS:
-            tmp = d / f".{split}.h5.tmp"
-            _write_split(tmp, split, [(g, shift) for g in groups[split]], fr, R, n_max)
-            fsync_file(tmp)
+            tmp = d / f".{split}.h5.{os.getpid()}.tmp"
+            try:
+                _write_split(tmp, split, [(g, shift) for g in groups[split]], fr, R, n_max)
+                fsync_file(tmp)
+                read_back(tmp, f"{split}.h5")
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
             os.replace(tmp, d / f"{split}.h5")
             fsync_dir(d)
             _crash_point("split")
@@ -559,6 +650,7 @@ def _assemble(sweep: Sweep, d: Path, jobs: dict, final: dict):
             h.close()
     meta = compute_metadata(d, base)
     atomic_write_text(d / "metadata.json", json.dumps(meta, indent=2))
+    return timing
 
 
 def _load_raw(config):
@@ -590,25 +682,60 @@ def _apply_sets(raw: dict, sweep_set, scene_set) -> dict:
 
 
 # ----------------------------------------------------------------------------- merge
+def _inputs_digest(dirs) -> str:
+    """sha256 over the metadata and manifest of each input: a merge of the same finished inputs is the same."""
+    h = hashlib.sha256()
+    for p in dirs:
+        h.update(str(Path(p).resolve()).encode())
+        for name in ("metadata.json", MANIFEST):
+            f = Path(p) / name
+            h.update(f.read_bytes() if f.is_file() else b"-")
+    return h.hexdigest()
+
+
 def _maybe_merge_shards(out: Path, n: int, log):
+    """The torchrun path: once every shard is complete, the shard that sees it merges them into ``out``.
+
+    Two ranks that finish together both get here: the output's lock makes the second wait, and it then
+    finds the merge of exactly these shards already in place and leaves it.
+    """
     dirs = [shard_dir(out, k, n) for k in range(n)]
     for dd in dirs:
         m = _read_manifest(dd) if dd.is_dir() else None
         if m is None or not m.get("complete"):
             log(f"datagen: shard done; {out} is merged when all {n} shards have finished "
-                f"(or run: datagen merge {out}/shard-*-of-{n:03d} --out DIR)")
+                f"(or run: datagen merge {out}/shard-*-of-{n:03d} --out {out})")
             return
-    merge(dirs, out, log=log, allow_shard_dirs=True)
+    with DirLock(out, "merge", wait=True):
+        m = _read_manifest(out)
+        if m is not None and m.get("kind") == "merge" and m.get("complete") \
+                and m.get("inputs_sha256") == _inputs_digest(dirs):
+            log(f"datagen: {out} already holds the merge of its {n} shards")
+            return
+        merge(dirs, out, log=log, allow_shard_dirs=True, overwrite=True, _locked=True)
 
 
-def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
+def _same_sweep(metas: list) -> bool:
+    keys = [m.get("sweep_hash", m.get("config_hash")) for m in metas]
+    return keys[0] is not None and len(set(keys)) == 1
+
+
+def merge(inputs, out, *, log=None, allow_shard_dirs=False, overwrite=False, _locked=False) -> dict:
     """Join finished datasets (shards of one sweep, or compatible datasets) into ``out``.
 
-    Shards of one sweep (same config hash) are ordered by sweep index, so merging the shards
-    of a sweep gives the same files as one unsharded run. Other datasets are concatenated in
-    the order given. Statistics are recomputed from the merged training split. The output is in
-    one container frame covering every input's bounds, every trajectory padded to the largest
-    particle count (:mod:`datagen.lagrangebench`); inputs of layout version 1 are refused.
+    Shards of one sweep (same sweep hash) are ordered by sweep index, so merging the shards
+    of a sweep gives the same files as one unsharded run; they must share the build too (the
+    config hash: threads, device type, versions), else the merge is refused. Other datasets are
+    concatenated in the order given. Statistics are recomputed from the merged training split. The
+    output is in one container frame covering every input's bounds, every trajectory padded to the
+    largest particle count (:mod:`datagen.lagrangebench`); inputs of layout version 1 are refused.
+
+    Integrity: the output folder is locked (:mod:`datagen.lock`); every check runs before anything
+    is written; each split file is written under a temporary name of this process and read back
+    chunk by chunk; only then are the files renamed into place (an unreadable input chunk refuses
+    the merge and leaves the output as it was). ``out`` may be the folder that holds the inputs (the
+    shard folders of a sharded run). An output that already holds a merged dataset is replaced only
+    with ``overwrite``.
     """
     from .dataset import read_metadata
 
@@ -617,6 +744,8 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
     if not inputs:
         raise DatagenError("merge: give at least one dataset directory")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise DatagenError(f"merge: --out {out} exists and is not a directory")
     metas = []
     for p in inputs:
         if not p.is_dir():
@@ -624,8 +753,9 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
         if p.resolve() == out.resolve():
             raise DatagenError(f"merge: {p} is also the output")
         m = _read_manifest(p)
-        if m is not None and m.get("kind") == "generate" and not m.get("complete"):
-            raise DatagenError(f"merge: {p} is an unfinished generate run; finish it first (rerun generate)")
+        if m is not None and not m.get("complete", True):
+            raise DatagenError(f"merge: {p} is an unfinished {m.get('kind', 'datagen')} run; finish it first "
+                               f"(rerun the same command)")
         metas.append(read_metadata(p))
     m0 = metas[0]
     for p, m in zip(inputs[1:], metas[1:]):
@@ -639,16 +769,12 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
             frames.append(lb.frame_of_metadata(m))
         except DatagenError as e:
             raise DatagenError(f"merge: {p}: {e}") from None
-    _ensure_writable(out)
-    existing = _read_manifest(out)
-    if existing is not None and existing.get("kind") != "merge":
-        raise DatagenError(f"merge: {out} holds a generate run; choose a new --out")
-    if existing is None:
-        stray = [p.name for p in out.iterdir() if not p.name.startswith(".")
-                 and not (allow_shard_dirs and p.is_dir() and p.name.startswith("shard-"))]
-        if stray:
-            raise DatagenError(f"merge: output directory {out} is not empty ({stray[0]}, ...)")
-    same_sweep = len({m.get("config_hash") for m in metas}) == 1 and m0.get("config_hash") is not None
+    same_sweep = _same_sweep(metas)
+    if same_sweep:
+        for p, m in zip(inputs[1:], metas[1:]):
+            if m.get("config_hash") != m0.get("config_hash"):
+                raise DatagenError("merge: " + _build_mismatch(f"{p} (a shard of the same sweep as {inputs[0]})",
+                                                               m0.get("build"), m.get("build") or {}))
     split_items = {}
     for split in SPLITS:
         items = []
@@ -656,10 +782,13 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
             sp = p / f"{split}.h5"
             if not sp.is_file():
                 continue
-            with h5py.File(sp, "r") as f:
-                for name in sorted(k for k in f.keys() if isinstance(f[k], h5py.Group)):
-                    key = int(f[name].attrs.get("sweep_index", -1)) if same_sweep else len(items)
-                    items.append((key, p, name))
+            try:
+                with h5py.File(sp, "r") as f:
+                    for name in sorted(k for k in f.keys() if isinstance(f[k], h5py.Group)):
+                        key = int(f[name].attrs.get("sweep_index", -1)) if same_sweep else len(items)
+                        items.append((key, p, name))
+            except (OSError, KeyError, RuntimeError) as e:
+                raise DatagenError(f"merge: {sp}: unreadable ({_first_line(e)}); the output is unchanged") from None
         if same_sweep:
             items.sort(key=lambda t: t[0])
             seen = {}
@@ -669,6 +798,53 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
                                        f"(the same shard twice?)")
                 seen[key] = p
         split_items[split] = items
+    created = not out.exists()
+    _ensure_writable(out)
+    lock = contextlib.nullcontext() if _locked else DirLock(out, "merge")
+    tmps: dict = {}
+    try:
+        with lock:
+            meta = _merge_locked(inputs, metas, frames, split_items, same_sweep, out, tmps, allow_shard_dirs,
+                                 overwrite)
+    except BaseException:
+        for t in tmps.values():
+            t.unlink(missing_ok=True)
+        if created:
+            _remove_if_empty(out)
+        raise
+    log(f"datagen: merged {len(inputs)} datasets into {out}: " +
+        ", ".join(f"{s} {meta[f'num_trajs_{s}']}" for s in SPLITS))
+    return meta
+
+
+def _first_line(e: BaseException) -> str:
+    return (str(e).splitlines() or [type(e).__name__])[0]
+
+
+def _remove_if_empty(d: Path):
+    """Remove a folder this merge created, if it holds nothing but the lock (a refused merge leaves nothing)."""
+    try:
+        if all(p.name == LOCK_NAME for p in d.iterdir()):
+            (d / LOCK_NAME).unlink(missing_ok=True)
+            d.rmdir()
+    except OSError:
+        pass
+
+
+def _merge_locked(inputs, metas, frames, split_items, same_sweep, out: Path, tmps: dict, allow_shard_dirs,
+                  overwrite) -> dict:
+    existing = _read_manifest(out)
+    if existing is not None and existing.get("kind") != "merge":
+        raise DatagenError(f"merge: {out} holds a generate run; choose a new --out")
+    inside = {p.resolve() for p in inputs if p.resolve().parent == out.resolve()}
+    if existing is None:
+        stray = [p.name for p in out.iterdir() if not p.name.startswith(".") and p.resolve() not in inside
+                 and not (allow_shard_dirs and p.is_dir() and p.name.startswith("shard-"))]
+        if stray:
+            raise DatagenError(f"merge: output directory {out} is not empty ({stray[0]}, ...)")
+    elif existing.get("complete", True) and not overwrite:
+        raise DatagenError(f"merge: {out} already holds a merged dataset; pass --overwrite to replace it")
+    m0 = metas[0]
     # one container frame holding every input's bounds; one particle count for every trajectory
     if all(fr == frames[0] for fr in frames):  # shards of one sweep: their frame, bit for bit
         fr_out = frames[0]
@@ -678,22 +854,38 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
         fr_out = {"offset": [float(x) for x in lo], "bounds": [[0.0, float(h - l)] for l, h in zip(lo, hi)],
                   "periodic": frames[0]["periodic"]}
     R = float(m0["default_connectivity_radius"])
+    timing_in = {}
+    for p in inputs:
+        m = _read_manifest(p) or {}
+        timing_in[p] = m.get("timing") or {}
+    timing = {}
     handles = {}
     try:
         for p in inputs:
             for split in SPLITS:
                 if (p / f"{split}.h5").is_file():
                     handles[(p, split)] = h5py.File(p / f"{split}.h5", "r")
-        n_max = _particle_count([handles[(p, split)][name] for split in SPLITS
-                                 for _, p, name in split_items[split]])
+        try:
+            n_max = _particle_count([handles[(p, split)][name] for split in SPLITS
+                                     for _, p, name in split_items[split]])
+        except (OSError, KeyError, RuntimeError) as e:
+            raise DatagenError(f"merge: an input particle_type is unreadable ({_first_line(e)}); "
+                               f"the output is unchanged") from None
         shift = {p: [float(a - b) for a, b in zip(fr["offset"], fr_out["offset"])] for p, fr in zip(inputs, frames)}
         for split in SPLITS:
             tmp = out / f".{split}.h5.{os.getpid()}.tmp"
-            _write_split(tmp, split, [(handles[(p, split)][name], shift[p]) for _, p, name in split_items[split]],
-                         fr_out, R, n_max)
+            tmps[split] = tmp
+            items = split_items[split]
+            try:
+                _write_split(tmp, split, [(handles[(p, split)][name], shift[p]) for _, p, name in items],
+                             fr_out, R, n_max)
+            except (OSError, KeyError, RuntimeError) as e:
+                where = _find_unreadable([(p, split, name) for _, p, name in items])
+                raise DatagenError(f"merge: {where or split}: unreadable ({_first_line(e)}); "
+                                   f"the output is unchanged") from None
             fsync_file(tmp)
-            os.replace(tmp, out / f"{split}.h5")
-            fsync_dir(out)
+            read_back(tmp, f"{split}.h5 (merged)")
+            timing[split] = {f"{k:05d}": timing_in[p].get(split, {}).get(name) for k, (_, p, name) in enumerate(items)}
     finally:
         for h in handles.values():
             h.close()
@@ -701,13 +893,27 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False) -> dict:
                                                              "num_trajs", "sequence_length", "num_particles"))}
     base.update(lb.layout_metadata(fr_out, R, float(m0["particle_radius"])))
     if not same_sweep:
-        base["config_hash"] = None
+        base["config_hash"] = base["sweep_hash"] = None
         base["name"] = "+".join(str(m.get("name", "")) for m in metas)
-    meta = compute_metadata(out, base)
+    meta = compute_metadata(out, base, files=tmps)
+    man = {"format": "torchsph-datagen-manifest", "version": MANIFEST_VERSION, "kind": "merge",
+           "merged_from": [str(p) for p in inputs], "config_hash": base.get("config_hash"),
+           "sweep_hash": base.get("sweep_hash"), "inputs_sha256": _inputs_digest(inputs), "complete": False}
+    atomic_write_text(out / MANIFEST, json.dumps(man, indent=1))  # unfinished until every file is in place
+    for split in SPLITS:
+        os.replace(tmps.pop(split), out / f"{split}.h5")
+    fsync_dir(out)
     atomic_write_text(out / "metadata.json", json.dumps(meta, indent=2))
-    man = {"format": "torchsph-datagen-manifest", "version": 1, "kind": "merge",
-           "merged_from": [str(p) for p in inputs], "config_hash": base.get("config_hash")}
+    man.update(complete=True, timing=timing)
     atomic_write_text(out / MANIFEST, json.dumps(man, indent=1))
-    log(f"datagen: merged {len(inputs)} datasets into {out}: " +
-        ", ".join(f"{s} {meta[f'num_trajs_{s}']}" for s in SPLITS))
     return meta
+
+
+def _find_unreadable(items) -> str | None:
+    """'DIR/split.h5:GROUP/dataset' of the first input dataset that cannot be read back, or None."""
+    for p, split, name in items:
+        try:
+            read_back(p / f"{split}.h5", f"{split}.h5", group=name)
+        except DatagenError:
+            return f"{p / f'{split}.h5'}:{name}"
+    return None

@@ -715,6 +715,13 @@ class Sweep:
             out["families"].append(d)
         return json.loads(json.dumps(out, default=str))
 
+    def config_hash(self, build: dict) -> str:
+        """The dataset's config hash: the sweep (:attr:`hash`) and the build that changes its bits
+        (:func:`datagen.generate.build_info`: dtype, device type, threads on CPU, versions), so a resume
+        or a merge cannot mix trajectories computed differently."""
+        blob = json.dumps({"sweep": self.canonical, "build": build}, sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
     def slots(self, split: str) -> list:
         """Sweep index → (family index, index within the family) for one split."""
         return self._slots[split]
@@ -763,7 +770,7 @@ class Sweep:
             uu = float(u[ucols.index(n)]) if n in cont else 0.0
             vals[n] = r.at(uu, gvals.get(n))
         seed = _seed(self.seed, fam.index, SPLIT_ID[split], j, draw, 4) % (2 ** 31)
-        raw = self._build(fam, vals, seed=seed, name=f"{split}/{index:05d}")
+        raw = self._build(fam, vals, seed=seed, name=f"{split}-{index:05d}")  # one HDF5 name
         try:
             sc = resolve_scene(raw)
         except ConfigError as e:

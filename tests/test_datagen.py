@@ -27,7 +27,6 @@ SMOKE = ROOT / "configs" / "datagen" / "smoke.yaml"
 METHOD = "ours" if "ours" in _m.METHODS else "dfsph_ev"
 # short trajectories keep the tests fast; the sweep itself is the shipped smoke.yaml
 SCENE_SET = [f"method={METHOD}", "t_end=0.2"]
-VOLATILE_ATTRS = {"solver_s_per_frame"}
 
 
 def _cli(args, cwd=ROOT, env=None):
@@ -47,26 +46,14 @@ def _gen(out, **kw):
     return generate(SMOKE, out, scene_set=SCENE_SET, progress=False, log=lambda m: None, **kw)
 
 
-def _snapshot(d: Path) -> dict:
-    """Every array and attribute of the split files, plus metadata.json (timings left out)."""
-    snap = {"meta": json.loads((d / "metadata.json").read_text())}
-    for split in ("train", "valid", "test"):
-        with h5py.File(d / f"{split}.h5", "r") as f:
-            for name in f:
-                g = f[name]
-                for k in ("position", "velocity", "alpha", "particle_type"):
-                    snap[f"{split}/{name}/{k}"] = g[k][()].tobytes()
-                for k, v in g.attrs.items():
-                    if k not in VOLATILE_ATTRS:
-                        snap[f"{split}/{name}@{k}"] = np.asarray(v).tobytes() if not isinstance(v, str) else v
-    return snap
+DATASET_FILES = ("train.h5", "valid.h5", "test.h5", "metadata.json")
 
 
 def _assert_same(a: Path, b: Path):
-    sa, sb = _snapshot(a), _snapshot(b)
-    assert sorted(sa) == sorted(sb)
-    for k in sa:
-        assert sa[k] == sb[k], k
+    """The same dataset, byte for byte: split files and metadata.json (wall-clock figures are in the
+    manifest only, issue 10 item 6)."""
+    for name in DATASET_FILES:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
 @pytest.fixture(scope="module")
@@ -188,10 +175,9 @@ def test_format_metadata_and_validate(reference, tmp_path, capsys):
             real = int((pt != -1).sum())  # layout v2: trailing padding rows of type -1 (datagen.lagrangebench)
             assert set(np.unique(pt[:real])) <= {0, 1, 2} and (pt[real:] == -1).all()
             assert (pt[: (pt == 0).sum()] == 0).all()
-            for k in meta["param_names"] + ["held_out", "config", "solver_s_per_frame", "alpha_init_0",
-                                            "alpha_init_1"]:
+            for k in meta["param_names"] + ["held_out", "config", "alpha_init_0", "alpha_init_1"]:
                 assert k in g.attrs, k
-            assert g.attrs["held_out"] == 0 and g.attrs["solver_s_per_frame"] > 0
+            assert g.attrs["held_out"] == 0 and "solver_s_per_frame" not in g.attrs  # wall clock: manifest
             assert "method: " + METHOD in g.attrs["config"]
             fl = pt == 0
             xx = x[()].astype(np.float64)[:, fl]
