@@ -29,6 +29,7 @@ import dataclasses
 import math
 import re
 import typing
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Optional, Union
@@ -781,12 +782,98 @@ class Scene(Model):
             raise _err(f"{p}frame_dt", self.frame_dt, f"must not exceed t_end = {self.t_end}")
         if self.dt != "cfl" and self.dt > self.frame_dt * (1 + 1e-9):
             raise _err(f"{p}dt", self.dt, f"must not exceed frame_dt = {self.frame_dt}")
+        if self.dt != "cfl":
+            _check_whole_steps(f"{p}frame_dt", self.frame_dt, self.dt)
+        _warn_partial_frame(p, self.t_end, self.frame_dt)
+        if self.name and ("/" in self.name or "\0" in self.name or self.name in (".", "..")):
+            raise _err(f"{p}name", self.name, "must be a single HDF5 name (the scene's output group): "
+                                              "no '/' or NUL, not '.' or '..'")
         if self.settle is None and any(b.until == "settle" for b in self.boundaries):
             raise ConfigError(f"config error: {p}boundaries: a body with until: settle needs a settle block")
         h = self.support_radius
         for a in range(dim):
             if self.periodic[a] and self.domain.max[a] - self.domain.min[a] < 2 * h:
                 raise _err(f"{p}domain", self.domain.to_dict(), f"periodic axis {a} must be at least 2h = {2 * h} long")
+        for a in range(dim):
+            if self.periodic[a]:
+                for n, b in enumerate(self.boundaries):
+                    _check_periodic_wall(f"{p}boundaries[{n}]", b, a, self.domain, self.spacing, dim)
+
+
+def _check_whole_steps(key: str, value: float, dt: float) -> None:
+    """With a fixed ``dt``, ``frame_dt`` must be a whole number of steps.
+
+    An error, not a rounding: the run loop would otherwise shorten steps to land on the frame times
+    (a ``dt`` the user did not ask for, and no integer ``write_every`` for a dataset); whether dt or
+    frame_dt should change is the user's choice, so the message names the nearest valid values.
+    """
+    q = value / dt
+    k = round(q)
+    if k >= 1 and abs(q - k) <= 1e-6 + 1e-12 * q:
+        return
+    lo, hi = max(math.floor(q), 1), math.floor(q) + 1
+    raise _err(key, value, f"not a whole number of steps dt = {dt:g} ({q:.4g} steps); use e.g. "
+                           f"{lo * dt:.6g} or {hi * dt:.6g}, or a dt that divides it")
+
+
+def _warn_partial_frame(p: str, t_end: float, frame_dt: float) -> None:
+    """``t_end`` that is not a whole number of frames is rounded down to the last frame, with a warning.
+
+    A rounding, not an error: the run has always ended at the last whole frame (no step changes, and
+    with ``frame_dt`` a whole number of steps that frame is a whole number of steps too), and many
+    configs rely on it; the warning says where the run really ends.
+    """
+    q = t_end / frame_dt
+    k = math.floor(q + 1e-9)
+    if abs(q - round(q)) > 1e-6 + 1e-12 * q:
+        warnings.warn(f"config: {p}t_end = {t_end:g} is not a whole number of frames (frame_dt = {frame_dt:g}): "
+                      f"the run ends at the last frame, t = {k * frame_dt:.6g} ({k + 1} frames)", stacklevel=2)
+
+
+def _wall_extent(b: "BoundaryBody", a: int, s: float, dim: int):
+    """(lo, hi) that the cells of ``b``'s wall particles cover along axis ``a``, from the shape without
+    sampling it (:mod:`torchsph.geometry`'s lattices); None for text."""
+    L = b.layers
+    if b.shape == "box":
+        hi = b.max[a] if (b.open_top and a == 1) else b.max[a] + L * s
+        return b.min[a] - L * s, hi
+    if b.shape == "plate":
+        from .geometry import rotation_matrix
+
+        size = list(b.size)
+        size[1] = max(size[1], L * s)
+        half = [max(1, int(round(size[k] / s))) * s / 2 for k in range(dim)]
+        R = rotation_matrix(math.radians(b.angle_deg or 0.0), dim, b.axis)
+        ext = sum(abs(R[a][k]) * half[k] for k in range(dim))
+        return b.center[a] - ext, b.center[a] + ext
+    if b.shape == "sphere":
+        return b.center[a] - b.radius - 0.5 * s, b.center[a] + b.radius + 0.5 * s
+    if b.shape == "polygon":
+        xs = [v[a] for v in b.vertices]
+        return min(xs) - 0.5 * s, max(xs) + 0.5 * s
+    return None
+
+
+def _check_periodic_wall(key: str, b: "BoundaryBody", a: int, domain: "Domain", s: float, dim: int):
+    """Walls that cross a periodic axis are refused: every wall cell must lie inside the periodic box.
+
+    A wall that reaches beyond ``domain.min[a]`` or ``domain.max[a]`` lands, through the periodic images,
+    on the walls and fluid at the other end (measured: the smoke tank, periodic in x with the domain
+    cut to the tank or to its walls, puts wall particles on top of each other and goes unstable in its
+    first step). Walls that end at the domain's ends are fine: a channel plate spanning exactly the
+    period is continuous across the periodic boundary.
+    """
+    ext = _wall_extent(b, a, s, dim)
+    if ext is None:
+        return
+    e0, e1 = ext
+    lo, hi = domain.min[a], domain.max[a]
+    tol = 1e-6 * s
+    if e0 < lo - tol or e1 > hi + tol:
+        raise _err(key, b.shape, f"its walls cover [{e0:.6g}, {e1:.6g}] on periodic axis {a}, beyond the domain "
+                                 f"[{lo:g}, {hi:g}]: walls may not cross a periodic axis; keep them inside the "
+                                 f"domain (a box adds {b.layers} layers of {s:g} outside its faces) or make axis {a} "
+                                 f"non-periodic")
 
 
 def scene_numbers(cls) -> list[str]:
@@ -846,6 +933,12 @@ def resolve_batch(raw: dict) -> list[Scene]:
     for n, s in enumerate(out):
         if not s.name:
             s.name = f"{n:05d}"
+    seen = {}
+    for n, s in enumerate(out):
+        if s.name in seen:
+            raise _err(f"scenes[{n}].name", s.name, f"scenes[{seen[s.name]}] has this name too (one output group "
+                                                    f"per scene: names must be unique)")
+        seen[s.name] = n
     return out
 
 
