@@ -12,11 +12,15 @@ __all__ = ["main"]
 
 EXAMPLES = """examples:
   torchsph run configs/scenes/dam_break_2d.yaml --out runs/dam.h5
-  torchsph run configs/scenes/dam_break_2d.yaml --out runs/dam.h5 --set t_end=0.5 --set dt=cfl
+  torchsph run configs/scenes/dam_break_2d.yaml --out runs/dam.h5 --overwrite --set t_end=0.5 --set dt=cfl
   torchsph render runs/dam.h5 --out runs/dam.gif --color speed
   torchsph export runs/dam.h5 --vtk runs/dam_vtk
   torchsph repair runs/dam.h5          # a file left by kill -9: make it open with plain h5py
   torchsph demo --out runs/demo
+
+run refuses an --out that exists (pass --overwrite to replace it) or that is the input config, and a
+scene whose particle count, estimated from its geometry before anything is allocated, is above the limit
+(--max-particles N, default: what fits in 80 % of the memory available).
 
 exit status of run: 0 every scene ok; 1 a scene unstable (its status says which criterion, value, bound
 and time); 3 the run stopped on a write error (e.g. a full disk; finished frames stay readable);
@@ -31,7 +35,11 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="simulate a scene file (one scene or scenes: [...]) into an HDF5 trajectory")
     r.add_argument("config", help="scene YAML (DESIGN §8)")
-    r.add_argument("--out", required=True, help="output trajectory .h5")
+    r.add_argument("--out", required=True, help="output trajectory .h5 (must not exist, unless --overwrite)")
+    r.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    r.add_argument("--max-particles", type=int, default=None, metavar="N",
+                   help="refuse scenes estimated above N particles (default: the estimate must fit in 80 %% of "
+                        "the memory available on the device)")
     r.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (default cpu)")
     r.add_argument("--dtype", default="float32", choices=("float32", "float64"))
     r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -87,10 +95,36 @@ def _check_device(dev: str):
     return d
 
 
+def _same_file(a, b) -> bool:
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return a.samefile(b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def _refuse_input_as_output(inp, out, what: str):
+    if _same_file(inp, out):
+        raise ValueError(f"--out {out} is the input {what}; choose another output file")
+
+
 def cmd_run(args) -> int:
+    from . import scene as _scene
     from .config import load_config, to_yaml
     from .simulate import simulate
 
+    out = Path(args.out)
+    _refuse_input_as_output(args.config, out, "config")
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a directory; give a .h5 file")
+    if out.exists() and not args.overwrite:
+        raise ValueError(f"--out {out} exists; pass --overwrite to replace it")
+    if args.max_particles is not None:
+        if args.max_particles < 1:
+            raise ValueError(f"--max-particles {args.max_particles}: must be >= 1")
+        _scene.MAX_PARTICLES = args.max_particles
     if args.threads is not None:
         import torch
 
@@ -99,7 +133,7 @@ def cmd_run(args) -> int:
         torch.set_num_threads(args.threads)
     configs = load_config(args.config, args.overrides)
     dev = _check_device(args.device)
-    out = Path(args.out)
+    _scene.check_size(configs, dev, _dtype(args.dtype), args.max_particles)  # before anything is allocated
     out.parent.mkdir(parents=True, exist_ok=True)
     res = simulate(configs, device=dev, dtype=_dtype(args.dtype), out=out, progress=not args.quiet,
                    config_yaml=to_yaml(configs))
@@ -117,6 +151,8 @@ def cmd_run(args) -> int:
 def cmd_repair(args) -> int:
     from .io import repair_trajectory
 
+    if args.out is not None and _same_file(args.trajectory, args.out):
+        raise ValueError(f"--out {args.out} is the trajectory itself; omit --out to repair it in place")
     out = repair_trajectory(args.trajectory, args.out)
     print(f"repaired {args.trajectory} -> {out}")
     return 0
@@ -125,6 +161,7 @@ def cmd_repair(args) -> int:
 def cmd_render(args) -> int:
     from .render import render
 
+    _refuse_input_as_output(args.trajectory, args.out, "trajectory")
     scene = args.scene
     if scene is not None and scene.lstrip("-").isdigit():
         scene = int(scene)

@@ -6,6 +6,8 @@ parameters are (S,) / (S, K) / (S, D) tensors gathered per particle in the physi
 """
 from __future__ import annotations
 
+import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +19,18 @@ from .config import ConfigError, Scene
 from .schema import lattice_offsets, lattice_volume, rest_volume  # noqa: F401  (re-exported)
 from .state import BoundaryState, FluidState, Layout, Params, SolverData, State
 
-__all__ = ["Batch", "build_batch", "lattice_offsets", "lattice_volume"]
+__all__ = ["Batch", "build_batch", "lattice_offsets", "lattice_volume", "estimate_particles", "estimate_bytes",
+           "check_size"]
+
+#: Peak resident memory per particle of a run at float32 (fluid and wall particles alike), bytes:
+#: measured on CPU with ``ours`` (the heaviest method; dfsph_ev/imm/dfsph_iv use 10-30 % less) on a
+#: half-full box, 33 k-129 k particles in 2D (3.2-4.4 kB) and 95 k-231 k in 3D (7.8-8.2 kB), rounded up.
+BYTES_PER_PARTICLE = {2: 5_000, 3: 10_000}
+FLOAT64_FACTOR = 1.25  # float64 measured 3.95 kB (2D) and 9.9 kB (3D) per particle
+#: The default limit: the estimate may use at most this share of the memory available now.
+MEMORY_FRACTION = 0.8
+#: An explicit particle limit (``torchsph run --max-particles N``); None: the memory limit above.
+MAX_PARTICLES: int | None = None
 
 
 @dataclass
@@ -102,8 +115,144 @@ def _sample_boundary(body, s: float, origin, dim: int) -> tuple[np.ndarray, bool
     raise AssertionError(sh)
 
 
+def _ball(radius: float, dim: int) -> float:
+    return math.pi * radius ** 2 if dim == 2 else 4.0 / 3.0 * math.pi * radius ** 3
+
+
+def _polygon_area(v) -> float:
+    v = np.asarray(v, float)
+    x, y = v[:, 0], v[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _text_area(text: str, height: float) -> float:
+    """Glyph area of ``text`` at cap height ``height`` (geometry.text_fill's outlines, even-odd by orientation)."""
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.path import Path as MPath
+    from matplotlib.textpath import TextPath
+
+    tp = TextPath((0, 0), text, size=1.0, prop=FontProperties(family="DejaVu Sans", weight="bold"))
+    verts = tp.vertices
+    scale = height / max(verts[:, 1].max() - min(0.0, verts[:, 1].min()), 1e-9)
+    rings = MPath(verts * scale, tp.codes).to_polygons()
+    signed = 0.0
+    for ring in rings:
+        x, y = ring[:, 0], ring[:, 1]
+        signed += 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    return abs(signed)
+
+
+def _body_estimate(body, s: float, dim: int, fluid: bool) -> float:
+    """Particles a body samples at spacing ``s``, from its geometry alone (nothing is allocated)."""
+    sh = body.shape
+    if sh == "box":
+        inner = np.maximum(np.asarray(body.max, float) - np.asarray(body.min, float), 0.0)
+        if fluid:
+            return float(np.prod(np.floor(inner / s + 1e-6)))
+        L = body.layers * s
+        outer = inner + 2 * L
+        if body.open_top:
+            outer[1] -= L
+        return float(np.prod(np.round(outer / s)) - np.prod(np.round(inner / s)))
+    if sh == "plate":
+        size = np.asarray(body.size, float).copy()
+        size[1] = max(size[1], body.layers * s)
+        return float(np.prod(np.maximum(1, np.round(size / s))))
+    if sh == "sphere":
+        if fluid or not body.solid:
+            return _ball(body.radius, dim) / s ** dim
+        return (_ball(body.radius, dim) - _ball(max(body.radius - body.layers * s, 0.0), dim)) / s ** dim
+    if sh == "polygon":
+        area = _polygon_area(body.vertices)
+        if fluid:
+            return area / s ** 2
+        v = np.asarray(body.vertices, float)
+        perim = float(np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1).sum())
+        return min(area, perim * body.layers * s) / s ** 2
+    if sh == "text":
+        return _text_area(body.text, body.height) / s ** 2
+    return 0.0
+
+
+def estimate_particles(configs: list[Scene]) -> int:
+    """Fluid plus wall particles of a batch, estimated from the geometry before sampling: exact for
+    boxes (the shipped scenes), within about 15 % for spheres, polygons, plates and text; overlapping
+    fluid bodies are counted twice."""
+    total = 0.0
+    for cfg in configs:
+        s = cfg.spacing
+        total += sum(_body_estimate(b, s, cfg.dim, True) for b in cfg.fluids)
+        total += sum(_body_estimate(b, s, cfg.dim, False) for b in cfg.boundaries)
+    return int(math.ceil(total))
+
+
+def estimate_bytes(n: int, dim: int, dtype=torch.float32) -> int:
+    """Peak memory of a run with ``n`` particles (:data:`BYTES_PER_PARTICLE`)."""
+    f = FLOAT64_FACTOR if dtype == torch.float64 else 1.0
+    return int(n * BYTES_PER_PARTICLE.get(dim, BYTES_PER_PARTICLE[3]) * f)
+
+
+def _available_bytes(device) -> int | None:
+    """Memory available now on ``device`` (CPU: MemAvailable; CUDA: free device memory), or None."""
+    dev = torch.device(device if device is not None else "cpu")
+    if dev.type == "cuda":
+        try:
+            return int(torch.cuda.mem_get_info(dev)[0])
+        except (RuntimeError, AssertionError):
+            return None
+    if dev.type != "cpu":
+        return None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _gb(b: float) -> str:
+    return f"{b / 1e9:.3g} GB"
+
+
+def check_size(configs: list[Scene], device=None, dtype=torch.float32, max_particles: int | None = None) -> int:
+    """Refuse, before anything is sampled, a batch whose estimated size is above the limit.
+
+    The limit is ``max_particles`` (else :data:`MAX_PARTICLES`, set by ``torchsph run --max-particles``),
+    or by default :data:`MEMORY_FRACTION` of the memory available on the device. Raises a one-line
+    :class:`ConfigError` giving the estimate; returns the estimated particle count.
+    """
+    n = estimate_particles(configs)
+    dim = configs[0].dim
+    need = estimate_bytes(n, dim, dtype)
+    limit = max_particles if max_particles is not None else MAX_PARTICLES
+    what = (f"{'the scenes hold' if len(configs) > 1 else 'the scene holds'} about {n:,} particles (estimated from "
+            f"the geometry, "
+            f"before sampling; ~{_gb(need)} at {str(dtype).replace('torch.', '')})")
+    if limit is not None:
+        if n > limit:
+            raise ConfigError(f"config error: {what}, above --max-particles {limit:,}; use a larger particle_radius "
+                              f"or smaller bodies, or raise --max-particles")
+        return n
+    avail = _available_bytes(device)
+    if avail is not None and need > MEMORY_FRACTION * avail:
+        cap = int(MEMORY_FRACTION * avail / max(estimate_bytes(1, dim, dtype), 1))
+        raise ConfigError(f"config error: {what}, above the limit of {cap:,} particles "
+                          f"({MEMORY_FRACTION:.0%} of the {_gb(avail)} of memory available); use a larger "
+                          f"particle_radius or smaller bodies, or set the limit with --max-particles N")
+    return n
+
+
 def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=None) -> Batch:
-    """Sample every scene, check it (inside the domain, no fluid inside a wall) and batch it."""
+    """Sample every scene, check it (inside the domain, no fluid inside a wall) and batch it.
+
+    First the batch's size is estimated from the geometry and refused above the limit
+    (:func:`check_size`), so an impossible scene ends with a one-line error, not a MemoryError."""
+    check_size(configs, device, dtype)
     if pair_fn is None:
         from .neighbors import radius_pairs as pair_fn
     c0 = configs[0]
