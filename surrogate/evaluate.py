@@ -160,8 +160,9 @@ def time_solver(config_yaml: str, device="cpu", dtype="float32",
     divided by ``num_frames − 1`` simulated frames.
 
     Returns None if ``torchsph.api`` is not importable (then the caller falls back to the
-    trajectory attr ``solver_s_per_frame`` that datagen records). Raises whatever the solver
-    raises on a bad scene.
+    trajectory attr ``solver_s_per_frame`` of older datasets; datagen now keeps wall-clock figures
+    in the dataset's manifest, so the attr is usually absent and the figure is then None). Raises
+    whatever the solver raises on a bad scene.
     """
     try:
         from torchsph.api import load_config, simulate
@@ -175,8 +176,11 @@ def time_solver(config_yaml: str, device="cpu", dtype="float32",
 
 
 def _solver_seconds(r: dict, mode: str, device, t_end, warn) -> tuple[Optional[float], str]:
-    attr = r["attrs"].get("solver_s_per_frame")
-    attr = float(attr) if attr is not None else None
+    attr = (r.get("attrs") or {}).get("solver_s_per_frame")  # absent in datasets of datagen >= issue 10
+    try:
+        attr = float(attr) if attr is not None else None
+    except (TypeError, ValueError):
+        attr = None
     if mode in ("auto", "api") and r["attrs"].get("config"):
         try:
             s = time_solver(r["attrs"]["config"], device=device, t_end=t_end)

@@ -9,7 +9,8 @@
 5. write ``report.md`` with the metrics table and the plots, and print where it is.
 
 Each stage runs as its own process (the same commands a user types), so a failure names the
-stage and the command; finished stages are skipped when their outputs exist (rerun to resume).
+stage and the command; finished stages are skipped when their outputs exist (rerun to resume; a
+trajectory left unfinished by an interrupted solve is solved again with ``torchsph run --overwrite``).
 """
 from __future__ import annotations
 
@@ -53,6 +54,23 @@ def _run(stage: str, cmd: list[str], log: Path) -> float:
     return dt
 
 
+def _solved(traj: Path) -> bool:
+    """Whether a solve stage finished ``traj``: it opens and no scene is still "running" or "interrupted"
+    (a file left by a killed or interrupted run is solved again, with ``torchsph run --overwrite``)."""
+    if not traj.exists():
+        return False
+    try:
+        import h5py
+
+        from torchsph.io import scene_names, scene_status
+
+        with h5py.File(traj, "r") as f:
+            status = [scene_status(f[n]) for n in scene_names(f)]
+    except Exception:  # noqa: BLE001 - unreadable (e.g. left open by kill -9): solve again
+        return False
+    return bool(status) and not any(st == "running" or st.startswith("interrupted") for st in status)
+
+
 def run_pipeline(out: Path, device: str = "cpu", threads: int = 1, fit_steps: int | None = None) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -69,9 +87,10 @@ def run_pipeline(out: Path, device: str = "cpu", threads: int = 1, fit_steps: in
     # 1. a paper scene with `ours`
     scene = resources.files("torchsph") / "data" / "mixing_2d.yaml"
     traj = out / "mixing_2d.h5"
-    if not traj.exists():
+    if not _solved(traj):
+        # --overwrite: the stage reruns over a file left by an earlier, interrupted attempt
         times["solve"] = _run("solve", [py, "-m", "torchsph", "run", str(scene), "--out", str(traj), "--quiet",
-                                        "--device", device] + env_threads, logs / "solve.log")
+                                        "--overwrite", "--device", device] + env_threads, logs / "solve.log")
     for color in ("alpha", "viscosity"):
         png = out / f"mixing_2d_{color}.png"
         if not png.exists():
