@@ -3,11 +3,13 @@
     datagen generate CONFIG.yaml --out DIR [--device cpu|cuda|cuda:N] [--shard I/N]
                      [--set sweep.key=value]... [--scene-set scene.key=value]... [--quiet]
     torchrun --nproc_per_node=G -m datagen generate CONFIG.yaml --out DIR --device cuda
-    datagen merge DIR... --out DIR
+    datagen merge DIR... --out DIR [--overwrite]
     datagen validate DIR
     datagen info DIR [--png FILE]
 
-Every command exits non-zero with a one-line message on bad input (no traceback).
+Every command exits non-zero with a one-line message on bad input (no traceback). ``generate`` locks
+its shard folder and ``merge`` its output folder for the whole run: a second run into the same
+folder stops at once with "DIR is in use by pid N (datagen generate)".
 """
 from __future__ import annotations
 
@@ -44,7 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     m = sub.add_parser("merge", help="join finished datasets (e.g. shards) into one")
     m.add_argument("inputs", nargs="+", help="dataset directories")
-    m.add_argument("--out", required=True)
+    m.add_argument("--out", required=True, help="output directory: new, empty, the folder holding the shard "
+                   "folders, or (with --overwrite) an earlier merge")
+    m.add_argument("--overwrite", action="store_true", help="replace the merged dataset already in --out")
     v = sub.add_parser("validate", help="check a dataset; non-zero exit and a list of problems if invalid")
     v.add_argument("dir")
     i = sub.add_parser("info", help="summary table and a PNG of the sampled α/parameter coverage")
@@ -72,7 +76,7 @@ def _cmd_generate(a) -> int:
 def _cmd_merge(a) -> int:
     from .generate import merge
 
-    merge(a.inputs, a.out)
+    merge(a.inputs, a.out, overwrite=a.overwrite)
     return 0
 
 
