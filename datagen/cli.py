@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
     g = sub.add_parser("generate", help="run (or resume) a sweep into a dataset directory")
     g.add_argument("config", help="sweep YAML (configs/datagen/*.yaml)")
-    g.add_argument("--out", required=True, help="dataset directory (resumed if it exists)")
+    g.add_argument("--out", required=True, help="dataset directory (resumed if it exists; locked while this runs)")
     g.add_argument("--device", default="cpu", help="cpu, cuda (cuda:LOCAL_RANK under torchrun) or cuda:N")
     g.add_argument("--shard", default=None, help="I/N: run shard I of N (default: RANK/WORLD_SIZE, else 0/1)")
     g.add_argument("--set", dest="sweep_set", action="append", default=[], metavar="KEY=VALUE",

@@ -53,6 +53,14 @@ def test_a_held_folder_refuses_a_second_generate_and_merge(smoke_reference, tmp_
         pass
 
 
+def test_the_sweep_config_as_out_is_refused(tmp_path, capsys):
+    cfg = tmp_path / "smoke.yaml"
+    cfg.write_text(SMOKE.read_text())
+    assert main(["generate", str(cfg), "--out", str(cfg), "--quiet"]) == 1
+    assert "is the sweep config itself" in capsys.readouterr().err
+    assert cfg.read_text() == SMOKE.read_text()
+
+
 def test_two_generations_into_one_folder_end_clean_or_refused(smoke_reference, tmp_path):
     """One bounded race: two runs started together into one folder. Each ends 0 or with the one-line
     refusal; at least one finishes; the folder is the reference dataset, byte for byte."""
@@ -100,10 +108,15 @@ def test_the_torchrun_merge_waits_for_the_output_lock_and_is_done_once(smoke_ref
     gen(out, shard=(0, 2), log=msgs.append)  # a rank that finishes after the merge
     assert any("already holds the merge of its 2 shards" in m for m in msgs), msgs
     assert {n: (out / n).stat().st_mtime_ns for n in before} == before
-    # datagen merge into the folder that holds the shards: refused without --overwrite, identical with it
+    # datagen merge into the folder that holds the shards: refused over a merge without --overwrite, identical
+    # with it, and into that folder before any merge
     shards = [str(out / "shard-000-of-002"), str(out / "shard-001-of-002")]
     assert main(["merge", *shards, "--out", str(out)]) == 1
     assert main(["merge", *shards, "--out", str(out), "--overwrite"]) == 0
+    same_dataset(smoke_reference, out)
+    for name in ("train.h5", "valid.h5", "test.h5", "metadata.json", "manifest.json"):
+        (out / name).unlink()
+    assert main(["merge", *shards, "--out", str(out)]) == 0
     same_dataset(smoke_reference, out)
     assert main(["validate", str(out)]) == 0
 
