@@ -411,17 +411,25 @@ _HOW = {"threads": "resume with --threads {old}", "device_type": "resume with --
         "dtype": "resume with dtype {old}", "device_name": "resume on a {old}"}
 
 
+def _build_diff(old: dict, new: dict):
+    """The first (key, old, new) where two builds differ, or None."""
+    for k in sorted(set(old) | set(new)):
+        if old.get(k) != new.get(k):
+            return k, old.get(k), new.get(k)
+    return None
+
+
 def _build_mismatch(what: str, old: dict | None, new: dict) -> str:
     """One line: which setting that changes bits differs from the one a run was started with."""
     if not old:
         return f"{what} was started by an older datagen that did not record its build (threads, versions); " \
                f"use a new --out"
-    for k in sorted(set(old) | set(new)):
-        if old.get(k) != new.get(k):
-            how = _HOW.get(k, "use the same {k}").format(old=old.get(k), k=k)
-            return f"{what} was started with {k} = {old.get(k)!r} (this run: {new.get(k)!r}); {how} so the " \
-                   f"arrays match, or use a new --out"
-    return f"{what} has another config hash"
+    diff = _build_diff(old, new)
+    if diff is None:
+        return f"{what} has another config hash; use a new --out"
+    k, a, b = diff
+    how = _HOW.get(k, "use the same {k}").format(old=a, k=k)
+    return f"{what} was started with {k} = {a!r} (this run: {b!r}); {how} so the arrays match, or use a new --out"
 
 
 def _part_ok(parts: Path, jid: str, rec: dict, log) -> bool:
@@ -773,8 +781,11 @@ def merge(inputs, out, *, log=None, allow_shard_dirs=False, overwrite=False, _lo
     if same_sweep:
         for p, m in zip(inputs[1:], metas[1:]):
             if m.get("config_hash") != m0.get("config_hash"):
-                raise DatagenError("merge: " + _build_mismatch(f"{p} (a shard of the same sweep as {inputs[0]})",
-                                                               m0.get("build"), m.get("build") or {}))
+                diff = _build_diff(m0.get("build") or {}, m.get("build") or {})
+                k, a, b = diff if diff is not None else ("config_hash", m0.get("config_hash"), m.get("config_hash"))
+                raise DatagenError(f"merge: {p} and {inputs[0]} hold the same sweep generated with {k} = {b!r} and "
+                                   f"{a!r}: their trajectories would not match one run; regenerate one of them with "
+                                   f"the same {k}")
     split_items = {}
     for split in SPLITS:
         items = []
