@@ -17,7 +17,12 @@ sides simulate the same flow.
 SPlisHSPlasH runs in a subprocess of its own venv (``--sph-venv``, created with
 ``python3 -m venv`` and ``pip install pysplishsplash`` when missing, reused otherwise), with
 ``LD_PRELOAD`` of the libGLdispatch / libGLX it bundles in ``pysplishsplash.libs`` (without it
-the import segfaults here), ``OMP_NUM_THREADS = --threads``; its libraries never meet torch's.
+the import segfaults here), ``OMP_NUM_THREADS = --threads``; its libraries never meet torch's
+(the plumbing is ``benchmarks/_splishsplash.py``). Its tolerances and viscosity go in the
+namespaced blocks SPlisHSPlasH 2.19 reads (``Configuration.DFSPH``, ``"Standard viscosity"``);
+until issue 9 this script wrote them where 2.19 ignores them, so SPlisHSPlasH ran at its defaults
+maxError 0.01 % and ν = 0.01 m²/s. The settings it ran with are read back (JSON
+``splishsplash.settings``, and the last lines of the output).
 Its stepping is timed inside that process from a per-step callback (``base.setTimeStepCB``),
 so scene loading, boundary sampling and the first ``--warmup`` steps are excluded. If it
 cannot be installed or run, one line says why (JSON ``splishsplash_error``) and the torchsph
@@ -34,16 +39,16 @@ runs of either solver 5-50x slower whenever another process is running.
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import os
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _splishsplash as S  # noqa: E402
 
 # Scene constants shared by both sides.
 R = 0.004
@@ -146,165 +151,42 @@ def _rebuilds(sim) -> int:
 
 
 # ------------------------------------------------------------------------------- SPlisHSPlasH
-def _box_obj(lo, hi) -> str:
-    """An axis-aligned box (z from -0.5 to 0.5) as OBJ; SPlisHSPlasH's 2D sampling cuts it at z = 0."""
-    (x0, y0, z0), (x1, y1, z1) = lo, hi
-    v = [(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0), (x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)]
-    f = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5),
-         (4, 8, 7), (4, 7, 3), (1, 5, 8), (1, 8, 4), (2, 3, 7), (2, 7, 6)]
-    return "".join(f"v {a} {b} {c}\n" for a, b, c in v) + "".join(f"f {a} {b} {c}\n" for a, b, c in f)
-
-
 def splishsplash_scene(obj_path: str) -> dict:
-    """The dam break as a SPlisHSPlasH scene: DFSPH, fixed dt, Akinci boundary, 2D cubic kernel."""
-    return {
-        "Configuration": {
-            "pause": False,
-            "sim2D": True,
-            "particleRadius": R,
-            "timeStepSize": DT,
-            "cflMethod": 0,  # fixed time step
-            "simulationMethod": 4,  # DFSPH
-            "boundaryHandlingMethod": 0,  # Akinci et al. 2012 particles
-            "kernel": 0, "gradKernel": 0,  # 2D cubic spline
-            "gravitation": [0.0, -9.81, 0.0],
-            "density0": RHO0,
-            "maxIterations": 100,
-            "maxError": MAX_ERROR_PCT,
-            "maxIterationsV": 100,
-            "maxErrorV": MAX_ERROR_V_PCT,
-            "enableDivergenceSolver": True,
-            "enablePartioExport": False,
-            "enableVTKExport": False,
-        },
-        "Materials": [{"id": "Fluid", "density0": RHO0, "viscosityMethod": 1, "viscosity": ETA / RHO0,
-                       "surfaceTensionMethod": 0, "vorticityMethod": 0}],
-        "RigidBodies": [{"geometryFile": obj_path, "translation": [0, 0, 0], "scale": [1, 1, 1],
-                         "isDynamic": False, "isWall": True}],
-        # start + 2r .. : 74 x 74 particles from 0.008 to 0.592, as torchsph places them
-        "FluidBlocks": [{"id": "Fluid", "denseMode": 0, "start": [0.0, 0.0, -0.5], "end": [COLUMN[0], COLUMN[1], 0.5]}],
-    }
+    """The dam break as a SPlisHSPlasH scene: DFSPH, fixed dt, Akinci boundary, 2D cubic kernel.
 
-
-# Runs inside the SPlisHSPlasH venv; prints one JSON line prefixed with RESULT.
-_SPH_WORKER = r'''
-import json, sys, time
-import numpy as np
-import pysplishsplash as sph
-
-scene, outdir, warmup, steps, dt = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5])
-base = sph.Exec.SimulatorBase()
-base.init(useGui=False, outputDir=outdir, sceneFile=scene, initialPause=False, useCache=False,
-          stopAt=(warmup + steps - 0.5) * dt)
-stamps, its, itsv = [], [], []
-
-def cb():
-    stamps.append(time.perf_counter())
-    ts = sph.Simulation.getCurrent().getTimeStep()
-    its.append(ts.getValueInt(sph.TimeStepDFSPH.SOLVER_ITERATIONS))
-    itsv.append(ts.getValueInt(sph.TimeStepDFSPH.SOLVER_ITERATIONS_V))
-
-base.setTimeStepCB(cb)
-t0 = time.perf_counter()
-base.initSimulation()
-base.setValueFloat(base.STOP_AT, (warmup + steps - 0.5) * dt)
-t1 = time.perf_counter()
-base.runSimulation()
-sim = sph.Simulation.getCurrent()
-fm = sim.getFluidModel(0)
-n = fm.numActiveParticles()
-x = np.array(fm.getFieldBuffer("position"), copy=True)[:n]
-nb = sum(sim.getBoundaryModel(k).numberOfParticles() for k in range(sim.numberOfBoundaryModels()))
-done = len(stamps)
-w = min(warmup, done - 1)
-start = stamps[w - 1] if w > 0 else t1
-timed = done - w
-sec = stamps[-1] - start
-res = {"fluid_particles": int(n), "boundary_particles": int(nb), "steps": timed, "seconds": sec,
-       "s_per_step": sec / timed, "psps": n * timed / sec, "psps_incl_boundary": (n + nb) * timed / sec,
-       "pressure_iterations": float(np.mean(its[w:])), "pressure_iterations_max": int(max(its[w:])),
-       "divergence_iterations": float(np.mean(itsv[w:])),
-       "pressure_iterations_first_steps": its[:10],
-       "x_max": float(x[:, 0].max()), "y_max": float(x[:, 1].max()), "x_min": float(x[:, 0].min()),
-       "t_end": float(sph.TimeManager.getCurrent().getTime()), "init_s": t1 - t0,
-       "warmup_s": start - t1, "finite": bool(np.isfinite(x).all())}
-print("RESULT " + json.dumps(res), flush=True)
-base.cleanup()
-'''
-
-
-def _sph_env(venv: Path, threads: int, wait_policy: str):
-    libs = sorted(glob.glob(str(venv / "lib" / "python*" / "site-packages" / "pysplishsplash.libs")))
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
-    env["OMP_NUM_THREADS"] = str(threads)
-    if wait_policy:
-        env["OMP_WAIT_POLICY"] = wait_policy
-    pre = []
-    if libs:
-        for pat in ("libGLdispatch*.so*", "libGLX*.so*"):
-            pre += sorted(glob.glob(os.path.join(libs[0], pat)))
-    if pre:
-        env["LD_PRELOAD"] = ":".join(pre + ([env["LD_PRELOAD"]] if env.get("LD_PRELOAD") else []))
-    return env, pre
-
-
-def _signal_text(rc: int) -> str:
-    if rc < 0:
-        import signal
-        try:
-            return f"killed by {signal.Signals(-rc).name}"
-        except ValueError:
-            return f"killed by signal {-rc}"
-    return f"exit status {rc}"
-
-
-def ensure_sph_venv(venv: Path, python: str, env) -> None:
-    py = venv / "bin" / "python"
-    if not py.exists():
-        print(f"[splishsplash] creating {venv} and installing pysplishsplash (one time) ...", flush=True)
-        r = subprocess.run([python, "-m", "venv", str(venv)], capture_output=True, text=True)
-        if r.returncode != 0:
-            tail = (r.stderr or r.stdout).strip().splitlines()
-            raise RuntimeError(f"{python} -m venv {venv} failed: {tail[-1] if tail else _signal_text(r.returncode)}")
-    chk = subprocess.run([str(py), "-c", "import importlib.util as u; print(u.find_spec('pysplishsplash') is not None)"],
-                         capture_output=True, text=True)
-    if chk.stdout.strip() != "True":
-        r = subprocess.run([str(py), "-m", "pip", "install", "-q", "pysplishsplash"], capture_output=True, text=True)
-        if r.returncode != 0:
-            tail = (r.stderr or r.stdout).strip().splitlines()
-            raise RuntimeError(f"pip install pysplishsplash failed: {tail[-1] if tail else r.returncode}")
+    The fluid block [0, 0.6]² holds 74 x 74 particles from 0.008 to 0.592 (start + 2r ..), as
+    torchsph places them; the wall surface at 0 is one spacing from the first fluid row.
+    """
+    return S.scene_json(obj_path=obj_path, r=R, dt=DT, fluid_blocks=[((0.0, 0.0), COLUMN)], rho0=RHO0, nu=ETA / RHO0,
+                        viscosity_method="standard", max_error_pct=MAX_ERROR_PCT, max_error_v_pct=MAX_ERROR_V_PCT,
+                        min_iterations=2, max_iterations=100, max_iterations_v=100)
 
 
 def run_splishsplash(args) -> dict:
-    venv = Path(args.sph_venv)
-    env, pre = _sph_env(venv, args.threads, args.omp_wait_policy)
-    ensure_sph_venv(venv, args.sph_python, env)
-    env, pre = _sph_env(venv, args.threads, args.omp_wait_policy)  # the libs exist now
-    with tempfile.TemporaryDirectory(prefix="sph_dambreak_") as tmp:
-        obj = os.path.join(tmp, "tank.obj")
-        Path(obj).write_text(_box_obj((0.0, 0.0, -0.5), (TANK[0], TANK[1], 0.5)))
-        scene = os.path.join(tmp, "dam_break_2d.json")
-        Path(scene).write_text(json.dumps(splishsplash_scene(obj), indent=1))
-        worker = os.path.join(tmp, "worker.py")
-        Path(worker).write_text(_SPH_WORKER)
-        cmd = [str(venv / "bin" / "python"), worker, scene, os.path.join(tmp, "out"), str(args.warmup),
-               str(args.steps), repr(DT)]
-        try:
-            r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.sph_timeout, cwd=tmp)
-        except subprocess.TimeoutExpired:
-            raise RuntimeError(f"SPlisHSPlasH ran past --sph-timeout {args.sph_timeout} s")
-    line = [s for s in r.stdout.splitlines() if s.startswith("RESULT ")]
-    if r.returncode != 0 or not line:
-        hint = "" if pre else " (no pysplishsplash.libs/libGL* found to LD_PRELOAD)"
-        tail = [s for s in (r.stderr + r.stdout).strip().splitlines() if s.strip()][-1:]
-        raise RuntimeError(f"SPlisHSPlasH worker {_signal_text(r.returncode)}{hint}"
-                           + (f": {tail[0][:200]}" if tail else ""))
-    res = json.loads(line[-1][len("RESULT "):])
-    res["ld_preload"] = [os.path.basename(p) for p in pre]
-    ver = [s for s in r.stdout.splitlines() if "SPlisHSPlasH version" in s]
-    if ver:
-        res["version"] = ver[0].split(":")[-1].strip()
-    return res
+    import numpy as np
+
+    t_end = (args.warmup + args.steps) * DT
+    res = S.run_worker(splishsplash_scene("tank.obj"), stop_at=(args.warmup + args.steps - 0.5) * DT,
+                       venv=args.sph_venv, python=args.sph_python, threads=args.threads,
+                       wait_policy=args.omp_wait_policy, record_times=[t_end], timeout=args.sph_timeout,
+                       files={"tank.obj": S.box_obj((0.0, 0.0, -0.5), (TANK[0], TANK[1], 0.5))}, tag="sph_dambreak")
+    stamps, its, itsv = res["stamps"], res["its"], res["itsv"]
+    x = res["x"][-1]
+    n, nb = res["fluid_particles"], res["boundary_particles"]
+    done = len(stamps)
+    w = min(args.warmup, done - 1)
+    start = stamps[w - 1] if w > 0 else res["run_start"]
+    timed = done - w
+    sec = float(stamps[-1] - start)
+    return {"fluid_particles": int(n), "boundary_particles": int(nb), "steps": timed, "seconds": sec,
+            "s_per_step": sec / timed, "psps": n * timed / sec, "psps_incl_boundary": (n + nb) * timed / sec,
+            "pressure_iterations": float(np.mean(its[w:])), "pressure_iterations_max": int(max(its[w:])),
+            "divergence_iterations": float(np.mean(itsv[w:])),
+            "pressure_iterations_first_steps": its[:10].tolist(),
+            "x_max": float(x[:, 0].max()), "y_max": float(x[:, 1].max()), "x_min": float(x[:, 0].min()),
+            "t_end": res["t_end"], "init_s": res["init_s"], "warmup_s": float(start - res["run_start"]),
+            "finite": res["finite"], "ld_preload": res["ld_preload"], "version": res.get("version"),
+            "settings": S.effective_settings(res)}
 
 
 # ------------------------------------------------------------------------------------- report
@@ -421,6 +303,9 @@ def main(argv=None) -> int:
         print(f"SPlisHSPlasH {sph.get('version', '?')}: pressure iterations of the first steps "
               f"{sph['pressure_iterations_first_steps']}; setup + boundary sampling + warm-up "
               f"{sph['init_s'] + sph['warmup_s']:.2f} s (not timed)")
+        st = sph["settings"]
+        print(f"SPlisHSPlasH ran with maxError {st['maxError_pct']:.3g} %, maxErrorV {st['maxErrorV_pct']:.3g} %, "
+              f"viscosityMethod {st['viscosityMethod']}, nu {st['viscosity_nu']:.3g} m^2/s")
     else:
         print(f"SPlisHSPlasH: {result['splishsplash_error']}")
     if ts1["status"] != "ok" or (tsb and tsb["status"] != "ok"):
