@@ -193,7 +193,8 @@ def plot(rows, path: Path) -> None:
         ax.plot([p[0] for p in pts], [p[1] for p in pts], m, mfc="none", color="k", label=f"Martin & Moyce 1952, {name}")
     for r in rows:
         c = np.array(r["curve"])
-        line, = ax.plot(c[:, 0] + r["shift"], c[:, 1], label=f"{r['label']} (+{r['shift']:.2f}; RMS {r['rms_pct']:.1f} %)")
+        note = f"+{r['shift']:.2f}; RMS {r['rms_pct']:.1f} %" if r["covered"] else f"stopped at T = {r['T_end']:.2f}"
+        line, = ax.plot(c[:, 0] + r["shift"], c[:, 1], label=f"{r['label']} ({note})")
         ax.plot(c[:, 0], c[:, 1], ":", color=line.get_color(), lw=0.8)
     ax.axvspan(*T_RANGE, color="0.9", zorder=0)
     ax.set_xlabel("T = t sqrt(2g/a)")
