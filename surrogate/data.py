@@ -28,7 +28,7 @@ from .errors import SurrogateError
 
 __all__ = ["load_metadata", "TrajectoryFile", "WindowDataset", "collate_windows",
            "SurrogateDataModule", "dataset_info_from_metadata", "add_random_walk_noise",
-           "SPLITS"]
+           "SPLITS", "calibrated_noise_std"]
 
 SPLITS = ("train", "valid", "test")
 REQUIRED_KEYS = ("dim", "dt", "write_every", "bounds", "default_connectivity_radius",
@@ -59,7 +59,8 @@ def load_metadata(root) -> dict:
 
 
 class TrajectoryFile:
-    """One split file: trajectory keys, lengths, particle counts and scene attributes.
+    """One split file: trajectory keys, lengths, particle counts (real, and ``num_rows`` with
+    padding) and scene attributes.
 
     The h5py handle is opened lazily and re-opened after a fork (DataLoader workers).
     """
@@ -75,6 +76,7 @@ class TrajectoryFile:
             with h5py.File(self.path, "r") as f:
                 self.keys = sorted(k for k in f.keys() if isinstance(f[k], h5py.Group))
                 self.lengths, self.num_particles, self.params, self.attrs = [], [], [], []
+                self.num_rows = []  # particle rows including LagrangeBench padding
                 for k in self.keys:
                     g = f[k]
                     for name in ("position", "alpha", "particle_type"):
@@ -82,6 +84,7 @@ class TrajectoryFile:
                             raise SurrogateError(f"{self.path}:{k} has no {name!r} dataset")
                     t, n, _ = g["position"].shape
                     self.lengths.append(int(t))
+                    self.num_rows.append(int(n))
                     self.num_particles.append(_real_count(g["particle_type"][()]))
                     attrs = {a: _plain(g.attrs[a]) for a in g.attrs}
                     absent = [p for p in self.param_names if p not in attrs]
@@ -230,6 +233,16 @@ def estimate_alpha_rate_std(traj: TrajectoryFile, max_trajs: int = 8) -> float:
     return math.sqrt(var) if var > 1e-24 else 1.0
 
 
+def calibrated_noise_std(meta: dict, scale: float = 0.5) -> float:
+    """``scale`` × the root-mean-square over axes of the dataset's ``acc_std`` (training split,
+    dataset units per frame²): the random-walk noise std the surrogate trains with by default."""
+    acc = np.asarray(meta["acc_std"], np.float64).reshape(-1)
+    if not np.all(np.isfinite(acc)) or scale < 0:
+        raise SurrogateError(f"cannot calibrate noise_std from acc_std = {acc.tolist()} "
+                             f"(scale {scale})")
+    return float(scale * math.sqrt(float((acc ** 2).mean())))
+
+
 def dataset_info_from_metadata(meta: dict, *, history: int, noise_std: float,
                                alpha_rate_std: float) -> dict:
     """The facts about a dataset that the model needs (stored in the checkpoint)."""
@@ -242,6 +255,9 @@ def dataset_info_from_metadata(meta: dict, *, history: int, noise_std: float,
         "connectivity_radius": float(meta["default_connectivity_radius"]),
         "bounds": [list(map(float, b)) for b in meta["bounds"]],
         "frame_dt": float(meta["dt"]) * float(meta["write_every"]),
+        "particle_radius": (float(meta["particle_radius"]) if meta.get("particle_radius") is not None
+                            else None),
+        "dataset_name": str(meta.get("name", "")), "dataset_hash": str(meta.get("config_hash", "")),
         "history": int(history),
         "noise_std": float(noise_std),
         "stats": {
@@ -265,8 +281,14 @@ class SurrogateDataModule(LightningDataModule):
         pushforward_steps: extra target frames per training window for pushforward unrolls.
         batch_size: windows per training batch (GNS: 2).
         num_workers: DataLoader workers.
-        noise_std: random-walk noise std on input positions (dataset units per frame;
-            GNS: 6.7e-4 for its data). Also widens the model's normalisation stds.
+        noise_std: random-walk noise std on input positions (dataset units per frame); also
+            widens the model's normalisation stds. ``None`` (the default): calibrated from the
+            dataset, ``noise_scale`` × rms(acc_std) of the training split (:func:`calibrated_noise_std`).
+            GNS's 6.7e-4 was tuned for its own data; on ours (5 ms frames, acc_std ≈ 3e-4) it
+            made the widened target std 2.4× the data's own.
+        noise_scale: the calibration factor (default 0.5: the noise on the last input velocity is
+            half a typical per-frame acceleration, and the widened acceleration std is
+            sqrt(1 + 0.5²) = 1.12× the data's).
         alpha_noise_std: optional noise on the input α.
         val_rollout_steps: length of validation/test rollouts (clipped to the trajectories).
         val_windows_per_traj: rollout windows per validation trajectory.
@@ -276,8 +298,8 @@ class SurrogateDataModule(LightningDataModule):
     """
 
     def __init__(self, root: str, history: int = 5, pushforward_steps: int = 0,
-                 batch_size: int = 2, num_workers: int = 0, noise_std: float = 6.7e-4,
-                 alpha_noise_std: float = 0.0, val_rollout_steps: int = 20,
+                 batch_size: int = 2, num_workers: int = 0, noise_std: Optional[float] = None,
+                 noise_scale: float = 0.5, alpha_noise_std: float = 0.0, val_rollout_steps: int = 20,
                  val_windows_per_traj: int = 1, val_batch_size: int = 1, train_stride: int = 1):
         super().__init__()
         self.save_hyperparameters()
@@ -288,7 +310,9 @@ class SurrogateDataModule(LightningDataModule):
             raise SurrogateError(f"data.history must be >= 1, got {history}")
         self.pushforward_steps = int(pushforward_steps)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
-        self.noise_std, self.alpha_noise_std = float(noise_std), float(alpha_noise_std)
+        self.noise_std = (calibrated_noise_std(self.meta, noise_scale) if noise_std is None
+                          else float(noise_std))
+        self.alpha_noise_std = float(alpha_noise_std)
         self.val_rollout_steps = int(val_rollout_steps)
         self.val_windows_per_traj = int(val_windows_per_traj)
         self.val_batch_size = int(val_batch_size)

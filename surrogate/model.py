@@ -5,16 +5,29 @@ fractions α as node inputs *and* outputs:
 
 * nodes: the last ``history`` velocities (finite differences of stored frames, unit step,
   normalised with the widened dataset statistics), α, a particle-type embedding, optionally
-  the clipped distances to the domain bounds / R, and the normalised per-scene material
-  parameters (concatenated to the node inputs, or as FiLM modulation of every processor layer);
+  the nearest-wall features (below), and the normalised per-scene material parameters
+  (concatenated to the node inputs, or as FiLM modulation of every processor layer);
 * edges: relative displacement (x_sender − x_receiver)/R and its norm, radius graph of radius R
   (``default_connectivity_radius``) with self edges, built per scene with torch-cluster;
 * processor: ``num_layers`` *unshared* interaction-network layers; each updates edge latents
   from (edge, sender, receiver) and node latents from (node, Σ incoming edges), both with
   residual connections and LayerNorm;
-* decoder: normalised acceleration (D) and a normalised phase-fraction rate (K). The rate is
-  projected onto Σ_k dα_k = 0, and the α update is clamped to [0, 1] and renormalised, so every
-  predicted α is a valid partition of unity.
+* decoder: normalised acceleration (D) per node;
+* phase fractions **the solver's way** (:mod:`torchsph.mixture` ``phase_transport``): an edge
+  head predicts a pair flux F_ij ∈ R^K on every fluid–fluid edge i ≠ j,
+  ``F_ij = ψ(v_i, v_j, g_ij) − ψ(v_j, v_i, g_ji)`` (g: the edge geometry and α_j − α_i), so
+  ``F_ji = −F_ij`` exactly, projected onto Σ_k F_k,ij = 0. The one-pass θ limiter of the
+  solver keeps α ≥ 0: O_k^i = Σ_j min(F_k,ij, 0), θ_i = min(1, min_{k: O<0} α_k^i / (−O_k^i)),
+  θ_ij = min(θ_i, θ_j), and dα_i = Σ_j θ_ij F_ij. Because θ_ij F_ij is antisymmetric, every
+  phase volume Σ_i α_k^i is conserved exactly (up to float round-off), Σ_k α_k stays 1 and
+  α_k ≥ 0 (hence ≤ 1) without any clamp or renormalisation.
+
+Wall features (``wall_distance``): the displacement d_i from particle i to its nearest wall
+particle (types 1 and 2, the actual container and obstacles; a k-nearest-neighbour search, no
+radius cap), as q_i = min(|d_i| / L, 1) and the direction d_i/|d_i| · (1 − q_i), with
+L = ``wall_feature_radius`` · R (default 4 R, so fluid up to ~6 spacings from a wall sees it;
+the old distance-to-``bounds`` feature, clipped at R, never varied for fluid particles because
+the bounds enclose the wall layers). Every input is invariant under translation.
 
 Wall and moving-wall particles are kinematic nodes: they take part in message passing, but
 the caller replaces their predicted state with the ground truth (see :func:`rollout`).
@@ -35,7 +48,7 @@ import torch
 from torch import nn
 
 __all__ = ["MLP", "InteractionLayer", "LearnedSimulator", "build_radius_graph", "rollout",
-           "project_alpha"]
+           "theta_limited_divergence", "nearest_wall", "FLUID"]
 
 FLUID = 0
 
@@ -115,14 +128,54 @@ def build_radius_graph(x: torch.Tensor, radius: float, batch: Optional[torch.Ten
         cap *= 2
 
 
-def project_alpha(alpha: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
-    """Clamp to α ≥ 0 and renormalise so Σ_k α_k = 1 (then also α ≤ 1)."""
-    a = alpha.clamp(min=0.0)
-    return a / a.sum(-1, keepdim=True).clamp(min=eps)
+def nearest_wall(x: torch.Tensor, particle_type: torch.Tensor, batch: Optional[torch.Tensor]):
+    """Displacement (N, D) from every particle to its nearest wall particle (type ≠ fluid) of the
+    same scene, and a (N,) mask of the particles whose scene has a wall particle at all.
+
+    An exact k-nearest-neighbour search (``torch_cluster.knn``, k = 1): no radius cap.
+    """
+    from torch_cluster import knn
+
+    n = x.shape[0]
+    wall = particle_type != FLUID
+    d = x.new_zeros(x.shape)
+    found = torch.zeros(n, dtype=torch.bool, device=x.device)
+    if n == 0 or not bool(wall.any()):
+        return d, found
+    widx = torch.nonzero(wall, as_tuple=True)[0]
+    bw = batch[widx] if batch is not None else None
+    pair = knn(x[widx], x, 1, batch_x=bw, batch_y=batch)   # pair[0]: query i, pair[1]: index in widx
+    d[pair[0]] = x[widx[pair[1]]] - x[pair[0]]
+    found[pair[0]] = True
+    return d, found
+
+
+def theta_limited_divergence(flux: torch.Tensor, alpha: torch.Tensor, receivers: torch.Tensor,
+                             senders: torch.Tensor):
+    """dα_i = Σ_j θ_ij F_ij with the solver's one-pass θ limiter (``torchsph.mixture``).
+
+    Args:
+        flux: (E, K) F_ij, the change of α_i due to edge (j → i); antisymmetric over the two
+            orientations of a pair and zero-sum over k.
+        alpha: (N, K) current fractions (≥ 0).
+        receivers, senders: (E,) i and j of every edge.
+
+    Returns:
+        (dα (N, K), θ (N,)). With antisymmetric ``flux``, Σ_i dα_i = 0 per phase, and
+        α + dα ≥ 0 (up to round-off).
+    """
+    n = alpha.shape[0]
+    out = torch.zeros_like(alpha).index_add_(0, receivers, flux.clamp(max=0.0))   # O ≤ 0
+    neg = out < 0
+    ratio = torch.where(neg, alpha.clamp(min=0.0) / torch.where(neg, -out, torch.ones_like(out)),
+                        torch.full_like(out, float("inf")))
+    theta = ratio.min(dim=-1).values.clamp(min=0.0, max=1.0) if n else alpha.new_ones(0)
+    w = torch.minimum(theta[receivers], theta[senders]).unsqueeze(-1)
+    return torch.zeros_like(alpha).index_add_(0, receivers, w * flux), theta
 
 
 class LearnedSimulator(nn.Module):
-    """GNS encode–process–decode network predicting acceleration and dα/dt.
+    """GNS encode–process–decode network predicting acceleration and conservative dα.
 
     Args:
         dim: spatial dimension D.
@@ -135,21 +188,22 @@ class LearnedSimulator(nn.Module):
             to zero mean / unit std.
         noise_std: training noise std; the velocity and acceleration stds are widened to
             sqrt(std² + noise_std²) as in [SGGP20].
-        bounds: [[min, max]] per axis for wall-distance features (None disables them).
         latent, hidden, num_layers, mlp_layers: network sizes (GNS: 128, 128, 10, 2).
         type_embedding: size of the particle-type embedding (GNS: 16).
         num_types: number of particle types (0 fluid, 1 wall, 2 moving wall).
         conditioning: ``"concat"`` (params appended to node inputs) or ``"film"``.
-        wall_distance: include clipped distances to ``bounds``.
+        wall_distance: include the nearest-wall features (module docstring).
+        wall_feature_radius: L / R, the distance (in connectivity radii) at which the wall
+            feature saturates.
         max_num_neighbors: initial cap for the radius graph (grown automatically).
     """
 
     def __init__(self, dim: int, num_phases: int, num_params: int, connectivity_radius: float,
                  history: int = 5, stats: Optional[dict] = None, noise_std: float = 0.0,
-                 bounds=None, latent: int = 128, hidden: int = 128, num_layers: int = 10,
+                 latent: int = 128, hidden: int = 128, num_layers: int = 10,
                  mlp_layers: int = 2, type_embedding: int = 16, num_types: int = 3,
                  conditioning: str = "concat", wall_distance: bool = True,
-                 max_num_neighbors: int = 32):
+                 wall_feature_radius: float = 4.0, max_num_neighbors: int = 32):
         super().__init__()
         if conditioning not in ("concat", "film"):
             raise ValueError(f"conditioning must be 'concat' or 'film', got {conditioning!r}")
@@ -158,6 +212,8 @@ class LearnedSimulator(nn.Module):
         self.history = int(history)
         self.conditioning = conditioning
         self.max_num_neighbors = int(max_num_neighbors)
+        self.use_walls = bool(wall_distance)
+        self.wall_length = float(wall_feature_radius) * self.radius
         stats = stats or {}
 
         def vec(name, n, default):
@@ -176,21 +232,19 @@ class LearnedSimulator(nn.Module):
         self.register_buffer("param_std", torch.where(pstd > 1e-12, pstd, torch.ones_like(pstd)))
         ars = float(stats.get("alpha_rate_std") or 1.0)
         self.register_buffer("alpha_rate_std", torch.tensor(ars if ars > 1e-12 else 1.0))
-        self.use_bounds = bool(wall_distance and bounds is not None)
-        b = torch.as_tensor(bounds if bounds is not None else [[0.0, 1.0]] * dim,
-                            dtype=torch.float32)
-        self.register_buffer("bounds", b)
 
         self.type_embedding = nn.Embedding(num_types, type_embedding)
         d_node = history * dim + num_phases + type_embedding
-        d_node += 2 * dim if self.use_bounds else 0
+        d_node += dim + 1 if self.use_walls else 0
         d_node += num_params if conditioning == "concat" else 0
         cond_dim = num_params if conditioning == "film" and num_params > 0 else 0
         self.node_encoder = MLP(d_node, hidden, latent, mlp_layers)
         self.edge_encoder = MLP(dim + 1, hidden, latent, mlp_layers)
         self.processor = nn.ModuleList(
             InteractionLayer(latent, hidden, mlp_layers, cond_dim) for _ in range(num_layers))
-        self.decoder = MLP(latent, hidden, dim + num_phases, mlp_layers, layer_norm=False)
+        self.decoder = MLP(latent, hidden, dim, mlp_layers, layer_norm=False)
+        self.flux_head = MLP(2 * latent + dim + 1 + num_phases, hidden, num_phases, mlp_layers,
+                             layer_norm=False)
 
     # ---------------------------------------------------------------- graph and features
     def graph(self, x: torch.Tensor, batch: Optional[torch.Tensor]):
@@ -199,16 +253,22 @@ class LearnedSimulator(nn.Module):
         self.max_num_neighbors = cap
         return s, r
 
+    def wall_features(self, x, particle_type, batch):
+        """(N, D + 1) nearest-wall features q = min(|d|/L, 1) and d̂ (1 − q) (module docstring)."""
+        d, found = nearest_wall(x, particle_type, batch)
+        dist = d.norm(dim=-1, keepdim=True)
+        q = torch.where(found.unsqueeze(-1), (dist / self.wall_length).clamp(max=1.0),
+                        torch.ones_like(dist))
+        unit = torch.where(dist > 0, d / dist.clamp(min=1e-30), torch.zeros_like(d))
+        return torch.cat([q, unit * (1.0 - q)], dim=-1)
+
     def node_features(self, positions, alpha, particle_type, batch, params):
         n = positions.shape[0]
         vel = positions[:, 1:] - positions[:, :-1]                         # (N, C, D)
         vel = (vel - self.vel_mean) / self.vel_std
         feats = [vel.reshape(n, -1), alpha, self.type_embedding(particle_type)]
-        if self.use_bounds:
-            x = positions[:, -1]
-            lo = (x - self.bounds[:, 0]) / self.radius
-            hi = (self.bounds[:, 1] - x) / self.radius
-            feats += [lo.clamp(-1.0, 1.0), hi.clamp(-1.0, 1.0)]
+        if self.use_walls:
+            feats.append(self.wall_features(positions[:, -1], particle_type, batch))
         cond = None
         if self.num_params:
             p = ((params - self.param_mean) / self.param_std)
@@ -223,11 +283,25 @@ class LearnedSimulator(nn.Module):
         d = (x[senders] - x[receivers]) / self.radius
         return torch.cat([d, d.norm(dim=-1, keepdim=True)], dim=-1)
 
+    def phase_flux(self, v, x, alpha, particle_type, senders, receivers):
+        """(E, K) antisymmetric, zero-sum pair fluxes F_ij (physical α units per frame); zero on
+        self edges and on edges that touch a non-fluid particle."""
+        d = (x[senders] - x[receivers]) / self.radius
+        dn = d.norm(dim=-1, keepdim=True)
+        da = alpha[senders] - alpha[receivers]
+        fwd = self.flux_head(torch.cat([v[receivers], v[senders], d, dn, da], dim=-1))
+        bwd = self.flux_head(torch.cat([v[senders], v[receivers], -d, dn, -da], dim=-1))
+        f = fwd - bwd
+        f = f - f.mean(-1, keepdim=True)
+        keep = (senders != receivers) & (particle_type[senders] == FLUID) & \
+            (particle_type[receivers] == FLUID)
+        return f * keep.unsqueeze(-1).to(f.dtype) * self.alpha_rate_std
+
     # ---------------------------------------------------------------- network
     def forward(self, positions: torch.Tensor, alpha: torch.Tensor,
                 particle_type: torch.Tensor, batch: Optional[torch.Tensor] = None,
                 params: Optional[torch.Tensor] = None, return_latents: bool = False):
-        """Normalised acceleration and phase-fraction rate.
+        """Normalised acceleration and the normalised, limited phase-fraction change.
 
         Args:
             positions: (N, C+1, D) the last C+1 positions of every particle.
@@ -237,8 +311,10 @@ class LearnedSimulator(nn.Module):
             params: (S, P) per-scene material parameters (raw units).
 
         Returns:
-            acc_norm (N, D), rate_norm (N, K) with Σ_k rate_norm = 0; with ``return_latents``
-            also the list of (node, edge) latents after the encoder and every layer.
+            acc_norm (N, D), rate_norm (N, K) = dα / alpha_rate_std with dα = Σ_j θ_ij F_ij
+            (Σ_k dα_k = 0, Σ_i dα_i = 0 per scene and phase, α + dα ≥ 0); with
+            ``return_latents`` also the list of (node, edge) latents after the encoder and
+            every layer.
         """
         if positions.shape[1] != self.history + 1:
             raise ValueError(f"expected {self.history + 1} positions per particle, "
@@ -254,9 +330,10 @@ class LearnedSimulator(nn.Module):
         for layer in self.processor:
             v, e = layer(v, e, senders, receivers, cond)
             lat.append((v, e))
-        out = self.decoder(v)
-        acc, rate = out[:, : self.dim], out[:, self.dim:]
-        rate = rate - rate.mean(-1, keepdim=True)
+        acc = self.decoder(v)
+        flux = self.phase_flux(v, x, alpha, particle_type, senders, receivers)
+        dalpha, _ = theta_limited_divergence(flux, alpha, receivers, senders)
+        rate = dalpha / self.alpha_rate_std
         return (acc, rate, lat) if return_latents else (acc, rate)
 
     # ---------------------------------------------------------------- physics-space helpers
@@ -269,10 +346,11 @@ class LearnedSimulator(nn.Module):
         return (next_alpha - alpha) / self.alpha_rate_std
 
     def decode_state(self, positions, alpha, acc_norm, rate_norm):
-        """Semi-implicit Euler with unit step: v' = v + a, x' = x + v'; α' = Π(α + dα)."""
+        """Semi-implicit Euler with unit step: v' = v + a, x' = x + v'; α' = α + dα (no clamp:
+        the limiter already keeps α ≥ 0 and the fluxes keep Σ_k α_k and every phase volume)."""
         acc = acc_norm * self.acc_std + self.acc_mean
         vel = positions[:, -1] - positions[:, -2] + acc
-        return positions[:, -1] + vel, project_alpha(alpha + rate_norm * self.alpha_rate_std)
+        return positions[:, -1] + vel, alpha + rate_norm * self.alpha_rate_std
 
     def step(self, positions, alpha, particle_type, batch=None, params=None):
         """Predicted next positions (N, D) and α (N, K) for every node."""

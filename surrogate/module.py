@@ -44,7 +44,8 @@ class SurrogateModule(LightningModule):
             they are taken from the trainer's datamodule at ``setup``).
         latent_size, hidden_size, num_layers, mlp_layers, type_embedding_size: network sizes.
         conditioning: ``concat`` or ``film`` for the per-scene material parameters.
-        wall_distance: clipped distances to the domain bounds as node inputs.
+        wall_distance: nearest-wall features as node inputs (:mod:`surrogate.model`).
+        wall_feature_radius: distance, in connectivity radii, at which they saturate.
         max_num_neighbors: initial neighbour cap (grown automatically, never truncates).
         alpha_loss_weight: weight of the α-rate loss.
         lr, lr_final, lr_decay_steps: Adam with lr_final + (lr − lr_final)·0.1^(step/decay).
@@ -57,7 +58,8 @@ class SurrogateModule(LightningModule):
     def __init__(self, dataset_info: Optional[dict] = None, latent_size: int = 128,
                  hidden_size: int = 128, num_layers: int = 10, mlp_layers: int = 2,
                  type_embedding_size: int = 16, conditioning: str = "concat",
-                 wall_distance: bool = True, max_num_neighbors: int = 32,
+                 wall_distance: bool = True, wall_feature_radius: float = 4.0,
+                 max_num_neighbors: int = 32,
                  alpha_loss_weight: float = 1.0, lr: float = 1e-4, lr_final: float = 1e-6,
                  lr_decay_steps: int = 1_000_000, weight_decay: float = 0.0,
                  pushforward_probs: Optional[list[float]] = None,
@@ -77,11 +79,11 @@ class SurrogateModule(LightningModule):
         self.model = LearnedSimulator(
             dim=info["dim"], num_phases=info["num_phases"], num_params=len(info["param_names"]),
             connectivity_radius=info["connectivity_radius"], history=info["history"],
-            stats=info["stats"], noise_std=info.get("noise_std", 0.0), bounds=info["bounds"],
+            stats=info["stats"], noise_std=info.get("noise_std", 0.0),
             latent=h.latent_size, hidden=h.hidden_size, num_layers=h.num_layers,
             mlp_layers=h.mlp_layers, type_embedding=h.type_embedding_size,
             conditioning=h.conditioning, wall_distance=h.wall_distance,
-            max_num_neighbors=h.max_num_neighbors)
+            wall_feature_radius=h.wall_feature_radius, max_num_neighbors=h.max_num_neighbors)
 
     def setup(self, stage: str):
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None

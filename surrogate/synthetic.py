@@ -3,8 +3,9 @@
 This is **not** physics and not training data for real use. It exists so that the learning
 machinery (data loading, training, rollout, evaluation, CLI) can be tested without the solver:
 fluid particles fall under gravity with a per-scene linear drag, bounce off the walls of a unit
-box (restitution 0.6) and repel each other weakly; the polymer fraction α₁ relaxes towards the
-scene's mean mixture with a per-scene time scale. Wall particles (type 1) ring the box.
+box (restitution 0.6) and repel each other weakly; the polymer fraction α₁ diffuses between
+neighbouring fluid particles (a pairwise exchange within 2 spacings at a per-scene rate 1/τ, so
+every phase volume is conserved, as in the solver). Wall particles (type 1) ring the box.
 
 The files follow exactly what ``datagen generate`` writes: ``train.h5``, ``valid.h5``,
 ``test.h5`` with groups ``"00000"``… holding ``position (T,N,D)``, ``velocity (T,N,D)``,
@@ -51,11 +52,10 @@ def _simulate(rng, dim, r, n_frames, write_every, dt, drag, tau, mix, fluid_hi):
     walls = _walls(box_lo, box_hi, s, dim)
     g = np.zeros(dim)
     g[-1] = -9.81
-    a1_0 = np.clip(mix + 0.25 * np.sin(2 * math.pi * x[:, 0]), 0.0, 1.0)
+    a1 = np.clip(mix + 0.25 * np.sin(2 * math.pi * x[:, 0] / 0.3), 0.0, 1.0)
     xs, vs, al = [], [], []
     t = 0.0
     for f in range(n_frames):
-        a1 = mix + (a1_0 - mix) * math.exp(-t / tau)
         xs.append(np.concatenate([x, walls]))
         vs.append(np.concatenate([v, np.zeros_like(walls)]))
         alpha_f = np.stack([1 - a1, a1], axis=-1)
@@ -67,6 +67,8 @@ def _simulate(rng, dim, r, n_frames, write_every, dt, drag, tau, mix, fluid_hi):
             dist = np.linalg.norm(d, axis=-1) + np.eye(len(x))
             w = np.clip(1.0 - dist / (2 * s), 0.0, None) ** 2
             rep = 20.0 * (w[..., None] * d / dist[..., None]).sum(1)
+            # conservative pairwise exchange of α₁ (antisymmetric: Σ_i α₁ is kept)
+            a1 = a1 + dt / tau * (w * (a1[None, :] - a1[:, None])).sum(1)
             v = v + dt * (g + rep - drag * v)
             x = x + dt * v
             lo, hi = box_lo + r, box_hi - r

@@ -3,7 +3,8 @@ import pytest
 import torch
 
 from surrogate.data import TrajectoryFile, load_metadata
-from surrogate.model import LearnedSimulator, build_radius_graph, project_alpha, rollout
+from surrogate.model import (LearnedSimulator, build_radius_graph, nearest_wall, rollout,
+                            theta_limited_divergence)
 from surrogate.synthetic import PARAM_NAMES, make_synthetic_dataset
 
 
@@ -24,7 +25,7 @@ def make_model(meta, **kw):
                 connectivity_radius=meta["default_connectivity_radius"], history=3,
                 stats={k: meta[k] for k in ("vel_mean", "vel_std", "acc_mean", "acc_std",
                                             "param_mean", "param_std")},
-                noise_std=1e-4, bounds=meta["bounds"], latent=16, hidden=16, num_layers=3,
+                noise_std=1e-4, latent=16, hidden=16, num_layers=3,
                 mlp_layers=1, type_embedding=4)
     args.update(kw)
     return LearnedSimulator(**args).eval()
@@ -63,7 +64,7 @@ def test_translation_invariance(traj):
     meta, d = traj
     # radius away from the wall lattice's pair distances (s, s√2, 2s), so rounding after the
     # shift cannot flip an edge in or out of the graph
-    model = make_model(meta, wall_distance=False, connectivity_radius=0.085)
+    model = make_model(meta, connectivity_radius=0.085)
     pos, al, pt, b, par = inputs(d)
     shift = torch.tensor([0.375, -0.25])
     with torch.no_grad():
@@ -96,25 +97,60 @@ def test_model_remembers_grown_cap(traj):
     assert model.max_num_neighbors > 2
 
 
-def test_project_alpha_valid():
-    a = torch.tensor([[-0.2, 1.2], [0.3, 0.7], [2.0, -1.0]])
-    p = project_alpha(a)
-    assert (p >= 0).all() and (p <= 1).all()
-    torch.testing.assert_close(p.sum(-1), torch.ones(3))
+def test_theta_limiter_conserves_and_keeps_alpha_nonnegative():
+    """Hand-built antisymmetric fluxes that would drive particle 0 negative: the limiter scales
+    them so α ≥ 0, every phase volume is unchanged and Σ_k α_k stays 1."""
+    alpha = torch.tensor([[0.1, 0.9], [0.5, 0.5], [1.0, 0.0]])
+    recv = torch.tensor([0, 1, 0, 2])
+    send = torch.tensor([1, 0, 2, 0])
+    f01 = torch.tensor([-0.3, 0.3])
+    f02 = torch.tensor([-0.1, 0.1])
+    flux = torch.stack([f01, -f01, f02, -f02])
+    da, theta = theta_limited_divergence(flux, alpha, recv, send)
+    # O_0 = (-0.4, 0) → θ_0 = 0.1 / 0.4 = 0.25; O_1 = (0, -0.3): θ_1 = min(1, 0.5/0.3) = 1;
+    # O_2 = (0, -0.1): θ_2 = 0 / 0.1 = 0 → edges 0-1 scaled by 0.25, 0-2 by 0
+    torch.testing.assert_close(theta, torch.tensor([0.25, 1.0, 0.0]))
+    torch.testing.assert_close(da, torch.tensor([[-0.075, 0.075], [0.075, -0.075], [0.0, 0.0]]))
+    new = alpha + da
+    assert (new >= 0).all()
+    torch.testing.assert_close(new.sum(0), alpha.sum(0))
+    torch.testing.assert_close(new.sum(-1), torch.ones(3))
 
 
-def test_rollout_keeps_alpha_valid_and_kinematic_exact(traj):
+def test_nearest_wall_is_exact_and_per_scene():
+    x = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 3.0], [10.0, 0.0], [12.0, 0.0]])
+    pt = torch.tensor([0, 1, 1, 0, 0])
+    batch = torch.tensor([0, 0, 0, 1, 1])
+    d, found = nearest_wall(x, pt, batch)
+    torch.testing.assert_close(d[0], torch.tensor([1.0, 0.0]))
+    assert found[:3].all() and not found[3:].any()          # scene 1 has no wall particle
+
+
+def test_wall_features_vary_for_fluid(traj):
+    """The features the model sees near walls are not a constant clip (issue 13 item 4)."""
     meta, d = traj
     model = make_model(meta)
-    with torch.no_grad():  # exaggerate the α rate so the clamp has work to do
+    fl = d["particle_type"] == 0
+    wf = model.wall_features(d["position"][:, 3], d["particle_type"], None)
+    q = wf[fl, 0]
+    assert (q < 1).float().mean() > 0.2 and q.std() > 0.05
+
+
+def test_rollout_keeps_alpha_valid_conservative_and_kinematic_exact(traj):
+    meta, d = traj
+    model = make_model(meta)
+    with torch.no_grad():  # exaggerate the α fluxes so the limiter has work to do
         model.alpha_rate_std.fill_(0.5)
     pos, al = d["position"], d["alpha"]
     p, a = rollout(model, pos, al, d["particle_type"], None, d["params"][None], num_steps=10)
     assert p.shape == (pos.shape[0], 14, 2) and a.shape == (pos.shape[0], 14, 2)
     fl = d["particle_type"] == 0
     af = a[fl]
-    assert (af >= 0).all() and (af <= 1).all()
+    assert (af >= -1e-6).all() and (af <= 1 + 1e-6).all()
     torch.testing.assert_close(af.sum(-1), torch.ones_like(af[..., 0]), atol=1e-5, rtol=0)
+    vol = af[:, 3:].double().sum(0)      # (T, K) phase volumes from the last input frame on
+    assert (vol - vol[:1]).abs().max() < 1e-4 * af.shape[0]
+    assert (af[:, 3:] - af[:, 3:4]).abs().max() > 1e-3    # ... while α did move
     assert not torch.allclose(af[:, -1], al[fl, 13])   # α was actually predicted
     torch.testing.assert_close(p[~fl], pos[~fl, :14])
     torch.testing.assert_close(a[~fl], al[~fl, :14])
