@@ -8,6 +8,8 @@
 # the per-frame acceleration is 36 % of the velocity scale; the CPU-sized GNS then reached a 20-step
 # validation rollout MSE of 5.5e-3 m² after 12k steps, against 1.4e-4 after 2k steps on 5 ms frames.
 # Sized for a 2-core CPU (~5 min here); on a GPU raise batch_size, t_end and the split counts.
+# Held out (test only, attr held_out = 1): polymer fractions in [0.45, 0.55] for *every* body of a family, so
+# no train/valid/in-distribution test scene has any body in that band.
 # Run: datagen generate configs/datagen/alpha_sweep_2d.yaml --out data/alpha_sweep_2d
 name: alpha_sweep_2d
 seed: 2024
@@ -51,10 +53,11 @@ families:
     geometry:
       - {body: 0, size: [{low: 0.24, high: 0.36}, {low: 0.45, high: 0.66}]}
       - {body: 1, size: [{low: 0.24, high: 0.36}, {low: 0.3, high: 0.51}], offset: [{low: -0.12, high: 0.0}, 0.0]}
-    held_out:
+    held_out:                 # every body: no train/valid body in [0.45, 0.55]; held-out test scenes all there
       num_test: 2
       alpha:
         - {body: 0, low: 0.45, high: 0.55}
+        - {body: 1, low: 0.45, high: 0.55}
   - name: incline
     scene:
       <<: *base
@@ -95,7 +98,8 @@ families:
     params:
       <<: *materials
       boundaries.1.motion.rotate.omega: {low: -8.0, high: 8.0}
-    held_out:
+    held_out:                 # bodies 2 and 3 (0 and 1 copy 3): the band is removed for every body
       num_test: 2
       alpha:
         - {body: 2, low: 0.45, high: 0.55}
+        - {body: 3, low: 0.45, high: 0.55}
