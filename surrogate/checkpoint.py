@@ -23,12 +23,33 @@ import torch
 
 from .errors import SurrogateError
 
-__all__ = ["SAFE_GLOBALS", "load_checkpoint_dict"]
+__all__ = ["SAFE_GLOBALS", "load_checkpoint_dict", "strip_checkpoint", "pretrained_path",
+           "resolve_checkpoint_path", "PRETRAINED_NAME"]
 
 #: Types (beyond tensors and plain containers) a checkpoint may contain; see the module docstring.
 SAFE_GLOBALS: tuple = ()
 
 _GLOBAL = re.compile(r"GLOBAL ([\w.]+)")
+
+#: ``--ckpt pretrained`` names the shipped checkpoint (package data, under 5 MB; trained by the
+#: commands in ``configs/surrogate/pretrained_2d.yaml`` on ``configs/surrogate/pretrained_2d_sweep.yaml``).
+PRETRAINED_NAME = "pretrained"
+PRETRAINED_FILE = "pretrained_2d.ckpt"
+
+
+def pretrained_path() -> Path:
+    """Path of the shipped checkpoint inside the installed ``surrogate`` package."""
+    from importlib import resources
+
+    return Path(str(resources.files("surrogate") / "data" / PRETRAINED_FILE))
+
+
+def resolve_checkpoint_path(path) -> Path:
+    """``path``, or the shipped checkpoint for the name ``pretrained`` (when no such file exists)."""
+    p = Path(path)
+    if str(path) == PRETRAINED_NAME and not p.exists():
+        return pretrained_path()
+    return p
 
 
 def load_checkpoint_dict(path, map_location="cpu") -> dict[str, Any]:
@@ -38,7 +59,7 @@ def load_checkpoint_dict(path, map_location="cpu") -> dict[str, Any]:
         SurrogateError: one line, if the file is missing, unreadable, not a checkpoint dict, or
             needs a type that is not allow-listed (the message names the type).
     """
-    path = Path(path)
+    path = resolve_checkpoint_path(path)
     if not path.is_file():
         raise SurrogateError(f"checkpoint {str(path)!r} does not exist")
     try:
@@ -59,3 +80,47 @@ def load_checkpoint_dict(path, map_location="cpu") -> dict[str, Any]:
     if not isinstance(ckpt, dict):
         raise SurrogateError(f"checkpoint {str(path)!r} is not a Lightning checkpoint (a {type(ckpt).__name__})")
     return ckpt
+
+
+#: What :func:`strip_checkpoint` keeps: enough to run the model (``surrogate.evaluate.load_checkpoint``)
+#: and to say where it came from; optimiser and loop states are dropped.
+KEEP_KEYS = ("state_dict", "hyper_parameters", "global_step", "epoch", "pytorch-lightning_version")
+
+
+def strip_checkpoint(src, dst, note: str = "") -> dict:
+    """Write ``src`` (a checkpoint written by ``surrogate fit``, loaded safely) to ``dst`` with only
+    :data:`KEEP_KEYS` (plus ``note`` under ``"provenance"``): an inference checkpoint several times
+    smaller, for shipping."""
+    ck = load_checkpoint_dict(src)
+    out = {k: ck[k] for k in KEEP_KEYS if k in ck}
+    if "state_dict" not in out or "hyper_parameters" not in out:
+        raise SurrogateError(f"checkpoint {str(src)!r} has no state_dict/hyper_parameters")
+    out["provenance"] = {"source": Path(src).name, "note": str(note)}
+    Path(dst).parent.mkdir(parents=True, exist_ok=True)
+    torch.save(out, dst)
+    return out
+
+
+def _main(argv=None) -> int:
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m surrogate.checkpoint",
+                                description="strip a training checkpoint to an inference one")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("strip")
+    s.add_argument("src")
+    s.add_argument("dst")
+    s.add_argument("--note", default="")
+    a = p.parse_args(argv)
+    try:
+        strip_checkpoint(a.src, a.dst, a.note)
+    except SurrogateError as exc:
+        print(f"surrogate: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {a.dst} ({Path(a.dst).stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(_main())

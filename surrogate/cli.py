@@ -7,7 +7,10 @@
   ``model.dataset_info``. A :class:`ModelCheckpoint` on ``val/rollout_mse`` is configured under
   ``--checkpoint.*`` (``save_last`` too).
 * ``surrogate rollout --ckpt C --data DIR [--split test] --out R.h5``
-* ``surrogate evaluate --ckpt C --data DIR --out M.json [--plots DIR] [--rollout-out R.h5]``
+* ``surrogate rollout --ckpt C --scene SCENE.yaml --out R.h5 [--compare]`` (:mod:`surrogate.scene`)
+* ``surrogate evaluate --ckpt C (--data DIR | --sweep SWEEP.yaml) --out M.json [--plots DIR]
+  [--rollout-out R.h5] [--speed-scenes N --speed-frames F --speed-batch B]``
+  (:mod:`surrogate.evaluate`; speed under :mod:`surrogate.protocol`)
 
 Bad input (not a dataset, incompatible checkpoint, empty split, unknown config key) ends
 with one line ``surrogate: error: …`` on stderr and exit status 2.
@@ -131,33 +134,65 @@ class _ArgParser(argparse.ArgumentParser):
 def _own_command(argv: list[str]) -> int:
     cmd = argv[0]
     p = _ArgParser(prog=f"surrogate {cmd}",
-                   description="roll a checkpoint out on a dataset split" if cmd == "rollout"
-                   else "roll out the test split and compare with the solver")
+                   description="roll a checkpoint out on a dataset split or on a scene of yours"
+                   if cmd == "rollout" else
+                   "roll out, compare with the solver and trivial baselines, time both sides")
     p.add_argument("--ckpt", required=True, help="checkpoint (.ckpt) written by surrogate fit")
-    p.add_argument("--data", required=True, help="dataset directory (datagen generate output)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", help="dataset directory (datagen generate output)")
+    if cmd == "rollout":
+        src.add_argument("--scene", help="a scene YAML (torchsph run format): the solver builds the "
+                                         "input window, the surrogate rolls out to t_end")
+    else:
+        src.add_argument("--sweep", help="a datagen sweep YAML: evaluate on fresh solver rollouts "
+                                         "of its --split scenes")
     p.add_argument("--split", default="test", choices=("train", "valid", "test"))
     p.add_argument("--out", required=True,
                    help="output trajectory .h5" if cmd == "rollout" else "metrics .json")
     p.add_argument("--device", default="cpu")
     p.add_argument("--num-steps", type=int, default=None,
                    help="predicted frames per trajectory (default: as many as the data has)")
+    p.add_argument("--sinkhorn-stride", type=int, default=1,
+                   help="LagrangeBench Sinkhorn on predicted frames 0::N (1: LagrangeBench's "
+                        "inference default; 0: skip it)")
     if cmd == "rollout":
         p.add_argument("--trajectories", default=None,
-                       help="comma-separated trajectory indices (default: all)")
+                       help="with --data: comma-separated trajectory indices (default: all)")
+        p.add_argument("--compare", action="store_true",
+                       help="with --scene: also run the solver; print metrics, baselines, speed")
+        p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                       help="with --scene: scene overrides, as torchsph run --set")
+        p.add_argument("--speed-batch", type=int, default=1,
+                       help="with --compare: also time B copies of the scene as one batch")
+        p.add_argument("--metrics-out", default=None, help="with --scene: verdict/metrics JSON")
     else:
         p.add_argument("--plots", default=None, help="plot directory (default: next to --out)")
         p.add_argument("--rollout-out", default=None, help="also write the rollouts here")
-        p.add_argument("--solver-timing", default="auto", choices=("auto", "api", "attr", "none"),
-                       help="auto: re-run the solver via torchsph.api if importable, else use "
-                            "the trajectory attr solver_s_per_frame recorded by datagen")
-        p.add_argument("--solver-t-end", type=float, default=None,
-                       help="simulated time of the solver re-run (default: 20 frame intervals)")
-        p.add_argument("--solver-scenes", type=int, default=2,
-                       help="re-run the solver on this many test scenes (others use the attr)")
+        p.add_argument("--num-scenes", type=int, default=None,
+                       help="with --sweep: the first N scenes of the split (default: all)")
+        p.add_argument("--speed-scenes", type=int, default=2,
+                       help="scenes timed one at a time under the speed protocol (solver re-run "
+                            "for each; 0: no speed figures)")
+        p.add_argument("--speed-frames", type=int, default=20,
+                       help="output frames timed on both sides, after the input window")
+        p.add_argument("--speed-batch", type=int, default=None,
+                       help="scenes in the timed batch (default: the dataset's datagen batch size)")
+        p.add_argument("--alpha-threshold", type=float, default=0.05,
+                       help="alpha-active frames: mean |alpha(t) - alpha(C)| >= this")
     a = p.parse_args(argv[1:])
     from .evaluate import evaluate, run_rollout
 
     if cmd == "rollout":
+        if a.scene:
+            if a.trajectories:
+                raise SurrogateError("--trajectories goes with --data, not --scene")
+            from .scene import rollout_scene
+
+            rollout_scene(a.ckpt, a.scene, a.out, a.compare, a.device, a.overrides, a.speed_batch,
+                          a.metrics_out, a.sinkhorn_stride)
+            return 0
+        if a.compare or a.overrides or a.metrics_out:
+            raise SurrogateError("--compare, --set and --metrics-out go with --scene")
         sel = None
         if a.trajectories:
             try:
@@ -166,8 +201,10 @@ def _own_command(argv: list[str]) -> int:
                 raise SurrogateError(f"--trajectories must be integers, got {a.trajectories!r}")
         run_rollout(a.ckpt, a.data, a.out, a.split, a.device, a.num_steps, sel)
     else:
-        evaluate(a.ckpt, a.data, a.out, a.split, a.device, a.plots, a.solver_timing,
-                 a.solver_t_end, a.solver_scenes, a.num_steps, a.rollout_out)
+        evaluate(a.ckpt, a.data, a.out, a.split, a.device, a.plots, a.num_steps, a.rollout_out,
+                 sweep=a.sweep, num_scenes=a.num_scenes, speed_scenes=a.speed_scenes,
+                 speed_frames=a.speed_frames, speed_batch=a.speed_batch,
+                 sinkhorn_stride=a.sinkhorn_stride, alpha_threshold=a.alpha_threshold)
     return 0
 
 

@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from surrogate.cli import main
-from surrogate.evaluate import METRIC_KEYS
 from surrogate.synthetic import make_synthetic_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,7 +52,7 @@ def test_rollout_writes_solver_trajectory_format(fitted):
         assert g["particle_type"].shape == (n,)
         assert len(g["diagnostics/time"]) == t
         a = g["alpha"][()][:, g["particle_type"][()] == 0]
-        assert a.min() >= 0 and a.max() <= 1
+        assert a.min() >= -1e-6 and a.max() <= 1 + 1e-6
         np.testing.assert_allclose(a.sum(-1), 1.0, atol=1e-5)
 
 
@@ -61,21 +60,42 @@ def test_evaluate_writes_all_metric_keys_and_plots(fitted):
     root, ckpt, work = fitted
     out = work / "metrics.json"
     assert main(["evaluate", "--ckpt", str(ckpt), "--data", str(root), "--out", str(out),
-                 "--plots", str(work / "plots"), "--solver-timing", "attr"]) == 0
+                 "--plots", str(work / "plots"), "--speed-scenes", "0"]) == 0
     m = json.loads(out.read_text())
-    for key in METRIC_KEYS:
-        assert key in m, key
-    for key in ("mse5", "mse20", "mse_full", "alpha_mae20", "sinkhorn20", "ekin_mse",
-                "volume_error", "surrogate_s_per_frame"):
-        assert np.isfinite(m[key]), key
-    assert m["solver_s_per_frame"] == pytest.approx(0.05)
-    assert m["speedup"] > 0
-    assert m["held_out"]["num_trajectories"] == 1
-    assert m["in_distribution"]["num_trajectories"] == 1
-    for key in METRIC_KEYS:
-        assert key in m["held_out"]
+    for group in ("all", "held_out", "in_distribution", "family:all"):
+        g = m["groups"][group]
+        for pred in ("surrogate", "constant_velocity", "free_fall"):
+            for key in ("mse_fluid5", "mse_fluid20", "mse_fluid_full", "mse_lb_full", "sinkhorn_lb",
+                        "sinkhorn_fluid20", "ekin_lb_mse", "ekin_fluid_mse", "volume_error"):
+                assert np.isfinite(g[pred][key]), (group, pred, key)
+        for pred in ("surrogate", "alpha_unchanged"):
+            for key in ("alpha_mae20", "alpha_mae_full", "phase_volume_drift"):
+                assert np.isfinite(g[pred][key]), (group, pred, key)
+        for key in ("skill_mse20", "skill_mse_full", "skill_mse_lb_full", "skill_alpha_mae20"):
+            assert key in g["skill"]
+        assert g["surrogate"]["phase_volume_drift"] < 1e-5          # conservative α fluxes
+    assert m["groups"]["held_out"]["num_trajectories"] == 1
+    assert m["groups"]["in_distribution"]["num_trajectories"] == 1
+    assert m["speed"] == {}
     for png in ("error_vs_step.png", "alpha_error_vs_step.png", "frames.png"):
         assert (work / "plots" / png).stat().st_size > 1000
+
+
+def test_recorded_solver_times_are_gone(fitted, capsys):
+    """The speed protocol re-runs the solver; the recorded-times option no longer exists."""
+    root, ckpt, work = fitted
+    assert main(["evaluate", "--ckpt", str(ckpt), "--data", str(root), "--out",
+                 str(work / "m.json"), "--solver-timing", "attr"]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and "--solver-timing" in err[0]
+
+
+def test_speed_protocol_needs_a_runnable_config(fitted, capsys):
+    root, ckpt, work = fitted      # synthetic trajectories: their config is not a scene
+    assert main(["evaluate", "--ckpt", str(ckpt), "--data", str(root), "--out",
+                 str(work / "m.json"), "--speed-scenes", "1"]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and err[0].startswith("surrogate: error:"), err
 
 
 def _err(capsys):

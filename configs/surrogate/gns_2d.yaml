@@ -3,8 +3,9 @@
 # random-walk noise, Adam 1e-4 -> 1e-6, pushforward unrolls, checkpoint on rollout MSE.
 #   surrogate fit --config configs/surrogate/gns_2d.yaml --data.root DIR \
 #       [--trainer.devices 4 --trainer.strategy ddp]
-# noise_std is in dataset units per frame (GNS used 6.7e-4 with spacing ~0.01); scale it to
-# ~6.7% of the spacing of your data if its particle radius differs.
+# noise_std (dataset units per frame) is calibrated from the dataset: noise_scale x rms(acc_std) of the
+# training split (surrogate.data.calibrated_noise_std). GNS's 6.7e-4 was tuned for its own data; on ours
+# (5 ms frames, acc_std ~3e-4) it widened the acceleration std 2.4x. Set data.noise_std to override.
 seed_everything: 0
 trainer:
   accelerator: auto
@@ -41,7 +42,7 @@ data:
   history: 5
   batch_size: 2
   num_workers: 4
-  noise_std: 6.7e-4
+  noise_scale: 0.5
   pushforward_steps: 3
   val_rollout_steps: 20
   val_windows_per_traj: 2

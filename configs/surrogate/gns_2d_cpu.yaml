@@ -39,7 +39,7 @@ data:
   history: 5
   batch_size: 2
   num_workers: 1
-  noise_std: 6.7e-4
+  noise_scale: 0.5            # noise_std = 0.5 x rms(acc_std) of the training split (surrogate.data)
   pushforward_steps: 2
   val_rollout_steps: 20
   val_windows_per_traj: 1

@@ -33,7 +33,7 @@ data:
   history: 3
   batch_size: 2
   num_workers: 0
-  noise_std: 3.0e-4
+  noise_scale: 0.5            # noise_std = 0.5 x rms(acc_std) of the training split (surrogate.data)
   pushforward_steps: 0
   val_rollout_steps: 10
   val_windows_per_traj: 1
