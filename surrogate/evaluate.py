@@ -176,9 +176,11 @@ def trajectories_from_solver(run: dict, scenes: list, param_names: list, labels:
 
 def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Optional[int] = None,
                        num_frames: Optional[int] = None, device="cpu", batch_size=None,
-                       start_frame: Optional[int] = None):
-    """Fresh solver rollouts of a sweep's ``split`` scenes (datagen's scene builder), batched as
-    datagen batches them. Returns (trajectories, [solver_run results per batch], batch size)."""
+                       start_frame: Optional[int] = None, indices: Optional[list] = None):
+    """Fresh solver rollouts of a sweep's ``split`` scenes (datagen's scene builder; the first
+    ``num_scenes``, or the sweep indices ``indices``), batched as datagen batches them, for
+    ``num_frames`` frames after the input window (None: to the scenes' t_end).
+    Returns (trajectories, [solver_run results per batch], batch size)."""
     from datagen.errors import DatagenError
     from datagen.sweep import load_sweep
 
@@ -191,11 +193,16 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
         raise SurrogateError(f"sweep {str(sweep_path)!r} has no {split} scenes")
     info = _info(module)
     _check_frame(module, sw.frame_dt, sw.particle_radius, str(sweep_path))
-    pairs = [sw.scene(split, i) for i in range(n)]
+    idx = list(range(n)) if indices is None else [int(i) for i in indices]
+    bad = [i for i in idx if not 0 <= i < sw.totals[split]]
+    if bad:
+        raise SurrogateError(f"sweep {str(sweep_path)!r}: no {split} scene {bad[0]}")
+    pairs = [sw.scene(split, i) for i in idx]
+    n = len(idx)
     scenes = [p[0] for p in pairs]
     labels = [{"key": f"{split}/{i:05d}", "family": p[1]["family"], "held_out": p[1]["held_out"],
                "attrs": {"family": p[1]["family"], **{k: v for k, v in p[1]["values"].items()}}}
-              for i, p in enumerate(pairs)]
+              for i, p in zip(idx, pairs)]
     c1 = module.history + 1
     frames = n_frames_of(scenes[0]) if num_frames is None else min(int(num_frames) + c1, n_frames_of(scenes[0]))
     B = int(batch_size or sw.batch_size)

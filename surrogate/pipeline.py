@@ -3,10 +3,16 @@
 1. solve a paper-style scene with the paper's method (``ours``: a polymer-rich column collapsing
    into water, the mixture model transporting α) → trajectory HDF5, GIF and PNG coloured by α;
 2. generate the smoke α-sweep dataset (``datagen generate configs/datagen/smoke.yaml``);
-3. train the smoke surrogate (``surrogate fit --config configs/surrogate/smoke.yaml``);
-4. evaluate it against the solver (``surrogate evaluate``: rollout errors, Sinkhorn, α error,
-   volume error, speed against the solver re-run on the same device);
-5. write ``report.md`` with the metrics table and the plots, and print where it is.
+3. train the smoke surrogate (``surrogate fit --config configs/surrogate/smoke.yaml``, ~1 min: it
+   checks the training machinery, it is not a useful model);
+4. evaluate it against the solver and the trivial baselines (``surrogate evaluate``: ours and
+   LagrangeBench's metrics, constant velocity / free fall / α unchanged, skills, speed under the
+   one protocol of :mod:`surrogate.protocol`);
+5. evaluate the **shipped pretrained checkpoint** (``--ckpt pretrained``, trained by the command in
+   ``configs/surrogate/pretrained_2d.yaml``) on fresh solver rollouts of the test scenes of its
+   sweep (``surrogate evaluate --sweep configs/surrogate/pretrained_2d_sweep.yaml``), with the same
+   baselines and speed protocol, and render its rollout next to the solver's;
+6. write ``report.md`` with both metric tables, the speed tables and the plots.
 
 Each stage runs as its own process (the same commands a user types), so a failure names the
 stage and the command; finished stages are skipped when their outputs exist (rerun to resume).
@@ -102,45 +108,66 @@ def run_pipeline(out: Path, device: str = "cpu", threads: int = 1, fit_steps: in
             cmd += ["--trainer.max_steps", str(fit_steps)]
         times["fit"] = _run("fit", cmd, logs / "fit.log")
 
-    # 4. evaluate against the solver
+    # 4. evaluate the smoke fit against the solver and the baselines
     metrics = out / "metrics.json"
     plots = out / "plots"
     times["evaluate"] = _run("evaluate", [py, "-m", "surrogate", "evaluate", "--ckpt", str(ckpt), "--data", str(data),
                                           "--out", str(metrics), "--plots", str(plots), "--device", device,
                                           "--rollout-out", str(out / "rollout_test.h5")], logs / "evaluate.log")
 
-    # 5. the report
+    # 5. the shipped pretrained checkpoint on fresh solver rollouts of its sweep's test scenes
+    pre_metrics = out / "pretrained_metrics.json"
+    pre_plots = out / "plots_pretrained"
+    pre_roll = out / "rollout_pretrained.h5"
+    times["pretrained"] = _run("pretrained", [py, "-m", "surrogate", "evaluate", "--ckpt", "pretrained",
+                                              "--sweep", str(_cfg(PRETRAINED_SWEEP)), "--split", "test",
+                                              "--out", str(pre_metrics), "--plots", str(pre_plots),
+                                              "--device", device, "--rollout-out", str(pre_roll)],
+                               logs / "pretrained.log")
+    gif = out / "rollout_pretrained.gif"
+    _run("render", [py, "-m", "torchsph", "render", str(pre_roll), "--out", str(gif), "--color", "alpha",
+                    "--max-frames", "40"], logs / "render_pretrained.log")
+
+    # 6. the report
     report = out / "report.md"
-    report.write_text(_report(out, json.loads(metrics.read_text()), plots, times))
+    report.write_text(_report(out, json.loads(metrics.read_text()), plots, json.loads(pre_metrics.read_text()),
+                              pre_plots, times))
     print(f"report: {report}")
     return report
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
+PRETRAINED_SWEEP = "configs/surrogate/pretrained_2d_sweep.yaml"
 
 
-def _report(out: Path, m: dict, plots: Path, times: dict) -> str:
-    keys = ["mse5", "mse20", "mse_full", "alpha_mae20", "sinkhorn20", "ekin_mse", "volume_error",
-            "volume_error_solver", "surrogate_s_per_frame", "solver_s_per_frame", "speedup"]
+def _plots(out: Path, plots: Path) -> list[str]:
+    pngs = sorted(p.name for p in plots.glob("*.png")) if plots.exists() else []
+    return [f"![{p}]({plots.relative_to(out)}/{p})" for p in pngs]
+
+
+def _report(out: Path, m: dict, plots: Path, pre: dict, pre_plots: Path, times: dict) -> str:
+    from .evaluate import format_table
+
     lines = ["# torchsph main job — report", "",
              "Solver scene (`ours`, polymer-rich column collapsing into water), coloured by polymer fraction α "
              "and by the effective viscosity η_s:", "",
              "![alpha](mixing_2d_alpha.png) ![viscosity](mixing_2d_viscosity.png)", "",
              "Animation: [mixing_2d_alpha.gif](mixing_2d_alpha.gif)", "",
-             "## Surrogate vs solver on the smoke dataset (test split)", "",
-             "| metric | all test | held-out mixtures |", "| --- | --- | --- |"]
-    held = m.get("held_out") or {}
-    for k in keys:
-        if k in m:
-            lines.append(f"| {k} | {_fmt(m[k])} | {_fmt(held.get(k, '–'))} |")
-    lines += ["", "The smoke surrogate is tiny and trained for a few hundred steps: these figures check the "
-              "pipeline, not the model (see `configs/surrogate/gns_2d_cpu.yaml` for the real one).", ""]
-    pngs = sorted(p.name for p in plots.glob("*.png")) if plots.exists() else []
-    if pngs:
-        lines += ["## Plots", ""] + [f"![{p}](plots/{p})" for p in pngs] + [""]
+             "## The shipped pretrained surrogate on fresh solver rollouts", "",
+             f"Checkpoint `{pre['checkpoint']}` (trained by the commands in `configs/surrogate/pretrained_2d.yaml`), "
+             f"evaluated on the {pre['groups']['all']['num_trajectories']} test scenes of `{PRETRAINED_SWEEP}`, each "
+             "re-run now with the solver (never seen in training; the held-out ones have every body's polymer "
+             "fraction in [0.45, 0.55], a band removed from training). Each metric sits next to the trivial "
+             "baselines of the same rollouts (constant velocity, free fall, α unchanged); skill = 1 − surrogate / "
+             "best baseline. `mse_fluid*` are ours (fluid particles, |Δx|² summed over axes), `mse_lb*` "
+             "LagrangeBench's (all rows and axes).", "",
+             format_table(pre), "",
+             "Rollout of the pretrained surrogate: [rollout_pretrained.gif](rollout_pretrained.gif)", ""]
+    lines += _plots(out, pre_plots) + [""]
+    lines += ["## The smoke fit on the smoke dataset (test split)", "",
+              "The smoke surrogate is tiny and trained for a few hundred steps on 4 trajectories: these figures "
+              "check the training pipeline, not the model; compare its skills with the pretrained model's above.", "",
+              format_table(m), ""]
+    lines += _plots(out, plots) + [""]
     if times:
         lines += ["## Wall time per stage (s)", "", "| stage | s |", "| --- | --- |"]
         lines += [f"| {k} | {v:.0f} |" for k, v in times.items()] + [""]

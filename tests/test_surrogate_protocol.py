@@ -1,0 +1,154 @@
+"""The shipped checkpoint, ``surrogate rollout --scene`` and the speed protocol, on real solver runs.
+
+Everything here uses the shipped checkpoint (``--ckpt pretrained``) on tiny scenes of its own sweep
+(``configs/surrogate/pretrained_2d_sweep.yaml``, t_end cut to a few frames), so no training runs.
+"""
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from surrogate import evaluate as E
+from surrogate.checkpoint import pretrained_path
+from surrogate.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+SWEEP = REPO / "configs" / "surrogate" / "pretrained_2d_sweep.yaml"
+
+
+@pytest.fixture(scope="module")
+def module():
+    return E.load_checkpoint("pretrained")
+
+
+@pytest.fixture(scope="module")
+def scene_yaml(tmp_path_factory):
+    """The sweep's collapse template as a user's scene, 0.12 s (13 frames: 6 from the solver)."""
+    raw = yaml.safe_load(SWEEP.read_text())
+    sc = dict(raw["families"][0]["scene"])
+    sc["t_end"] = 0.12
+    sc["fluids"] = [dict(sc["fluids"][0], alpha=[0.2, 0.8]), dict(sc["fluids"][1], alpha=[0.9, 0.1])]
+    p = tmp_path_factory.mktemp("scene") / "my_scene.yaml"
+    p.write_text(yaml.safe_dump(sc))
+    return p
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    from datagen.generate import generate
+
+    out = tmp_path_factory.mktemp("ds") / "pre"
+    generate(str(SWEEP), out, sweep_set=["splits.train=1", "splits.valid=1", "splits.test=3"],
+             scene_set=["t_end=0.12"], progress=False, log=lambda m: None)
+    return out
+
+
+def test_shipped_checkpoint_is_small_and_loads_safely(module):
+    p = pretrained_path()
+    assert p.is_file() and p.stat().st_size < 5e6
+    info = module.hparams["dataset_info"]
+    assert info["dataset_name"] == "pretrained_2d" and info["frame_dt"] == pytest.approx(0.01)
+
+
+def test_shipped_checkpoint_beats_the_baselines_on_a_fresh_rollout(module):
+    """Fresh solver runs of two unseen test scenes (one per family), 10 predicted frames."""
+    pick, _, _ = E.sweep_trajectories(module, SWEEP, "test", num_frames=10, indices=[0, 4])
+    assert [t["family"] for t in pick] == ["collapse", "drop"] and not any(t["held_out"] for t in pick)
+    rows = [E.trajectory_metrics(t, E.predict(module, t, 10), sinkhorn_stride=0) for t in pick]
+    agg = E.aggregate(rows)
+    best = min(agg[b]["mse_fluid_full"] for b in E.POSITION_BASELINES)
+    assert agg["surrogate"]["mse_fluid_full"] < 0.5 * best, agg
+    assert agg["surrogate"]["phase_volume_drift"] < 1e-5
+
+
+def test_rollout_scene_writes_a_renderable_trajectory_with_a_verdict(scene_yaml, tmp_path, capsys):
+    out = tmp_path / "r.h5"
+    assert main(["rollout", "--scene", str(scene_yaml), "--ckpt", "pretrained", "--out", str(out),
+                 "--metrics-out", str(tmp_path / "v.json")]) == 0
+    text = capsys.readouterr().out
+    assert "verdict:" in text
+    for check in ("alpha_bounds", "phase_volume_drift", "volume_error", "leaving_domain"):
+        assert check in text
+    v = json.loads((tmp_path / "v.json").read_text())["verdict"]
+    assert {c["name"] for c in v["checks"]} == {"alpha_bounds", "phase_volume_drift", "volume_error",
+                                               "leaving_domain"}
+    with h5py.File(out, "r") as f:
+        g = f[list(f.keys())[0]]
+        pos = g["position"][()]
+        pt = g["particle_type"][()]
+        assert pos.shape[0] == 13
+        # scene coordinates: the tank's floor walls sit below y = 0, its fluid starts at y >= 0
+        assert pos[0, pt == 0, 1].min() >= 0.0 and pos[0, pt == 1, 1].min() < 0.0
+        a = g["alpha"][()][:, pt == 0]
+        np.testing.assert_allclose(a.sum(-1), 1.0, atol=1e-5)
+    from torchsph.render import render
+
+    png = render(out, tmp_path / "r.png", color="alpha")
+    assert Path(png).stat().st_size > 1000
+
+
+def test_rollout_scene_compare_reports_metrics_and_speed(scene_yaml, tmp_path, capsys):
+    m = tmp_path / "m.json"
+    assert main(["rollout", "--scene", str(scene_yaml), "--ckpt", "pretrained", "--out",
+                 str(tmp_path / "r.h5"), "--compare", "--metrics-out", str(m)]) == 0
+    r = json.loads(m.read_text())
+    agg = r["metrics"]
+    for p in ("surrogate", "constant_velocity", "free_fall"):
+        assert np.isfinite(agg[p]["mse_lb_full"]) and np.isfinite(agg[p]["mse_fluid_full"])
+    assert "skill_mse_full" in agg["skill"]
+    s = r["speed"]["single"]
+    assert s["frames"] == 7 and s["start_frame"] == 5
+    assert s["solver"]["seconds"] > 0 and s["surrogate"]["seconds"] > 0 and s["speedup"] > 0
+    assert "speedup" in capsys.readouterr().out
+
+
+def test_rollout_scene_refuses_another_particle_radius(scene_yaml, tmp_path, capsys):
+    assert main(["rollout", "--scene", str(scene_yaml), "--ckpt", "pretrained", "--out",
+                 str(tmp_path / "r.h5"), "--set", "particle_radius=0.025"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "particle radius" in err[0], err
+
+
+def test_evaluate_reruns_the_solver_for_every_timed_scene(module, tiny_dataset, tmp_path, monkeypatch):
+    calls = []
+    real = E.solver_run
+
+    def spy(scenes, *a, **kw):
+        calls.append(len(scenes))
+        return real(scenes, *a, **kw)
+    monkeypatch.setattr(E, "solver_run", spy)
+    # a recorded time that would be absurd if it were used
+    with h5py.File(tiny_dataset / "test.h5", "a") as f:
+        for k in f:
+            f[k].attrs["solver_s_per_frame"] = 1.0e6
+    rep = E.evaluate("pretrained", str(tiny_dataset), tmp_path / "m.json", speed_scenes=2,
+                     speed_frames=4, speed_batch=3, sinkhorn_stride=0, quiet=True)
+    assert calls == [1, 1, 3]                     # two single scenes, one batch of three
+    for mode, n in (("single", 2), ("batch", 3)):
+        e = rep["speed"][mode]
+        assert e["num_scenes"] == n and e["frames"] == 4 and e["start_frame"] == module.history
+        assert e["solver"]["s_per_frame"] < 1.0e3 and e["speedup"] > 0
+    assert set(rep["groups"]) >= {"all", "in_distribution", "held_out", "family:collapse", "family:drop"}
+    # LagrangeBench's MSE counts the padding rows: per trajectory it is ours x N_fluid / (N_rows D)
+    for r in rep["per_trajectory"]:
+        ratio = r["num_fluid"] / (r["num_rows"] * 2)
+        assert r["surrogate"]["mse_lb_full"] == pytest.approx(r["surrogate"]["mse_fluid_full"] * ratio,
+                                                              rel=1e-4)
+        assert r["num_rows"] > r["num_fluid"]
+
+
+def test_rollout_data_writes_scene_coordinates(module, tiny_dataset, tmp_path):
+    out = tmp_path / "roll.h5"
+    assert main(["rollout", "--ckpt", "pretrained", "--data", str(tiny_dataset), "--out", str(out),
+                 "--trajectories", "0"]) == 0
+    with h5py.File(tiny_dataset / "test.h5", "r") as src, h5py.File(out, "r") as f:
+        g0 = src[sorted(src.keys())[0]]
+        n = int(g0.attrs["num_particles"])
+        off = np.asarray(g0.attrs["coordinate_offset"])
+        g = f[list(f.keys())[0]]
+        np.testing.assert_allclose(g["position"][0], g0["position"][0, :n] + off, atol=1e-6)
+        assert not np.allclose(off, 0)
