@@ -145,3 +145,21 @@ def test_speed_entry_figures():
     s = speed_entry("single", ["a", "b"], [100, 300], 10, 5, 8.0, 2.0, "cpu")
     assert s["solver"]["s_per_frame"] == pytest.approx(0.4)          # per scene-frame
     assert math.isclose(s["speedup"], 4.0)
+
+
+def test_frontier_points_read_speedup_and_skill(tmp_path):
+    import json
+
+    from surrogate.frontier import frontier_points, main
+
+    rep = {"frame_dt": 0.01, "speed": {"single": {"speedup": 12.0, "fluid_particles": 300, "num_scenes": 2,
+                                                  "device": "cpu"}},
+           "groups": {"all": {"skill": {"skill_mse20": 0.93}}}}
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(rep))
+    pts = frontier_points([p])
+    assert pts[0]["speedup"] == 12.0 and pts[0]["skill"] == 0.93 and pts[0]["fluid_per_scene"] == 150
+    assert main([str(p), "--out", str(tmp_path / "f.png")]) == 0 and (tmp_path / "f.png").is_file()
+    q = tmp_path / "nospeed.json"
+    q.write_text(json.dumps({**rep, "speed": {}}))
+    assert main([str(q), "--out", str(tmp_path / "g.png")]) == 2
