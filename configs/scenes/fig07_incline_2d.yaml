@@ -1,0 +1,53 @@
+# Fig. 7 of Zhang, Shen et al. (SCA 2024), 2D plane-strain analogue; PHYSICS.md V1.
+# Three equal 0.5 m x 0.5 m blocks, each dropped 0.3 m (smallest gap) onto a 30 deg no-slip plate:
+#   newtonian   alpha2 = 0.65 (= alpha0: beta = 0 and r = 0, eta_s = kappa*eta0 = 7.05 Pa s)
+#   thinning    alpha2 = 0.30 (< alpha0: beta = beta0*(alpha0-alpha2)/alpha0 = 0.054 1/s, eta_s = 3.07 Pa s)
+#   thickening  alpha2 = 0.90 (> alpha0: eq. 31 blends from eta_s(0) = 12.6 to kappa*eta0 = 31.7 Pa s)
+# The paper puts the three blocks side by side on one plate; a 2D scene cannot, so this file is a
+# batch of three scenes (one block and one plate each) that share dt, switches and geometry.
+# Parameters: C_d0 = 1, eta0 = 2, eta_max = 5 (paper Sec. 6, Figs. 7/8 text); alpha0 = 0.65, beta0 = 0.1
+# (taken from Fig. 8, PHYSICS.md Sec. 6); lambda = 6 ms (not given for Fig. 7; PHYSICS.md Sec. 6);
+# eta_f = 0.01 Pa s; rho = 1000 for both phases (C_d0 = 1: no drift, so the densities only scale
+# the mass); plate angle 30 deg and drop 0.3 m are PHYSICS.md V1's choices (the paper gives neither).
+# Cross l, N: the values proposed in docs/physics_decisions.md (l = 0.5 s, N = 1); the library
+# defaults (l = 10 s, N = 5) saturate eq. 31 for every flowing particle.
+# Particles: 3 x 2500 fluid (s = 1 cm), 3 x 2124 plate particles.
+# Run time on the shared 2-core machine (--threads 1): about 5 min for t_end = 3.5 s.
+#   torchsph run configs/scenes/fig07_incline_2d.yaml --out fig07.h5 --threads 1
+#   torchsph render fig07.h5 --out fig07.png --color viscosity
+# The plate is 10.6 m long (1.5 m of it up-slope of the block; the Newtonian front runs ~3 m/s in 2D).
+# The flat block bottom meets the 30 deg plate like a wedge: the impact throws a thin jet (~160 particles
+# at 8-14 m/s, the order of Wagner's 2V/tan(30 deg) = 8 m/s) down the plate. No catch tank: that spray
+# would pierce a 2-layer wall at dt = 1 ms; it falls off the plate end instead, and the domain reaches
+# down to y = -60 m so that it does not freeze the scene (a particle leaving the domain is an error).
+scenes:
+  - &block
+    name: newtonian
+    dim: 2
+    method: ours
+    particle_radius: 0.005
+    dt: 0.001
+    t_end: 3.5
+    frame_dt: 0.05
+    seed: 0
+    gravity: [0.0, -9.81]
+    domain: {min: [-2.8, -60.0], max: [30.0, 6.6]}
+    solver: {max_volume_error: 5.0e-4, max_divergence_error: 1.0e-3, min_iterations: 2, max_iterations: 100}
+    phases:
+      - {name: water, density: 1000.0, viscosity: 0.01}
+      - {name: polymer, density: 1000.0, viscosity: 1.0}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.1, alpha0: 0.65, eta0: 2.0, eta_max: 5.0,
+               relaxation_time: 0.006, cross_l: 0.5, cross_N: 1.0}
+    boundaries:
+      # centre line y = 4.5 - x tan(30 deg), ends (-2.0, 5.65) and (7.19, 0.35); 2 particle layers, top one 5 mm above
+      - {shape: plate, center: [2.5971, 3.0006], size: [10.616, 0.02], angle_deg: -30.0}
+    fluids:
+      - {shape: box, min: [0.2, 4.69], max: [0.7, 5.19], alpha: [0.35, 0.65], name: block}
+  - <<: *block
+    name: thinning
+    fluids:
+      - {shape: box, min: [0.2, 4.69], max: [0.7, 5.19], alpha: [0.7, 0.3], name: block}
+  - <<: *block
+    name: thickening
+    fluids:
+      - {shape: box, min: [0.2, 4.69], max: [0.7, 5.19], alpha: [0.1, 0.9], name: block}
