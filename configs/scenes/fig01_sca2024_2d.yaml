@@ -16,8 +16,9 @@
 # N = 1 (docs/physics_decisions.md; the library defaults l = 10 s, N = 5 saturate eq. 31).
 # Zero-shear / high-shear eta_s (Pa s): S 28.9/95.1, C 20.3/25.4, A 17.1/18.0; 2 0 2 4 have no Cross
 # term, eta_s = kappa*eta0 = 13.8, 11.1, 9.2, 6.8, and beta = 0.023, 0.068, 0.114, 0.205 1/s.
-# Particles: 2 x 4383 fluid (s = 8 mm); top: 2 x 16 fork particles (Akinci volumes), side: ~1100 tank.
-# Run time on the shared 2-core machine (--threads 1): about 5 min.
+# Particles: 4343 (top) + 4297 (side) fluid at s = 8 mm; top: 2 x 9 fork particles (Akinci volumes),
+# side: 1357 tank particles.
+# Run time on the shared 2-core machine (--threads 1): about 4 min.
 #   torchsph run configs/scenes/fig01_sca2024_2d.yaml --out fig01.h5 --threads 1
 #   torchsph render fig01.h5 --out fig01.png --color alpha      (or --color viscosity)
 scenes:
@@ -51,9 +52,9 @@ scenes:
   - <<: *top
     name: side
     gravity: [0.0, -9.81]
-    domain: {min: [-0.2, -0.2], max: [4.4, 1.0]}
+    domain: {min: [-0.2, -0.2], max: [4.7, 1.0]}
     boundaries:
-      - {shape: box, min: [0.0, 0.0], max: [4.2, 0.6], open_top: true}
+      - {shape: box, min: [0.0, 0.0], max: [4.5, 0.6], open_top: true}
     fluids:
       - {shape: text, name: S, text: "S", origin: [0.15, 0.0], height: 0.3, alpha: [0.1, 0.9]}
       - {shape: text, name: C, text: "C", origin: [0.75, 0.0], height: 0.3, alpha: [0.3, 0.7]}

@@ -15,11 +15,13 @@
 # Run time on the shared 2-core machine (--threads 1): about 5 min for t_end = 3.5 s.
 #   torchsph run configs/scenes/fig07_incline_2d.yaml --out fig07.h5 --threads 1
 #   torchsph render fig07.h5 --out fig07.png --color viscosity
-# The plate is 10.6 m long (1.5 m of it up-slope of the block; the Newtonian front runs ~3 m/s in 2D).
-# The flat block bottom meets the 30 deg plate like a wedge: the impact throws a thin jet (~160 particles
-# at 8-14 m/s, the order of Wagner's 2V/tan(30 deg) = 8 m/s) down the plate. No catch tank: that spray
-# would pierce a 2-layer wall at dt = 1 ms; it falls off the plate end instead, and the domain reaches
-# down to y = -60 m so that it does not freeze the scene (a particle leaving the domain is an error).
+# The plate is 10.6 m long: the impact drives the fluid up to 1.8 m up-slope of the block's rear edge
+# (still on the plate), and the Newtonian and thinning fronts run 3-5 m/s down it (in 2D, with no lateral
+# spreading, they reach its lower end at ~2 s; the thickening front stays on it). The flat block bottom
+# meets the 30 deg plate like a wedge: the impact throws a thin jet (~160 particles at 8-14 m/s; Wagner's
+# wedge-impact jet speed pi V/tan(30 deg) is 13 m/s for V = 2.4 m/s) down the plate. No catch tank: that
+# spray would pierce a 2-layer wall at dt = 1 ms. Fluid leaving the plate end falls freely, and the domain
+# is 120 m x 170 m so that it does not freeze the scene before 3.5 s (leaving the domain is an error).
 scenes:
   - &block
     name: newtonian
@@ -31,7 +33,7 @@ scenes:
     frame_dt: 0.05
     seed: 0
     gravity: [0.0, -9.81]
-    domain: {min: [-2.8, -60.0], max: [30.0, 6.6]}
+    domain: {min: [-40.0, -150.0], max: [80.0, 20.0]}
     solver: {max_volume_error: 5.0e-4, max_divergence_error: 1.0e-3, min_iterations: 2, max_iterations: 100}
     phases:
       - {name: water, density: 1000.0, viscosity: 0.01}
