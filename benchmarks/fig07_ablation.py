@@ -30,6 +30,11 @@ control: full and ablation are the same model there, so its Δx_f must be 0 (bit
     python benchmarks/fig07_ablation.py [--json out.json] [--t-end 2.5] [--radius 0.0075]
         [--cross 10,5 --cross 0.5,1] [--seeds 0 1 2] [--tau 0.001] [--threads 1] [--check-tau-lambda]
 
+``--giesekus-control`` runs only a same-batch control of the giesekus thinning result (see
+:func:`giesekus_thinning_control`; in float32 a scene's trajectory depends on its batch at round-off
+level, which the impact amplifies, so the main runs' cross-batch giesekus comparisons carry that noise,
+measured by their Newtonian control).
+
 ``--check-tau-lambda`` additionally runs stress_time_scale = 0.006 s (= λ) against "lambda" for 0.5 s
 and reports the largest position difference (expected 0: τ_σ = λ either way).
 """
@@ -172,6 +177,53 @@ def verdicts(rows: list[dict], variants, times) -> list[dict]:
     return out
 
 
+def giesekus_thinning_control(base, times, seeds, jitter, taus, device, dtype, dt) -> dict:
+    """The thinning block under beta_scaling = giesekus, with its references in the *same* batch.
+
+    Why: in float32 a scene's trajectory depends on the batch it runs in at round-off level (float64 is
+    bit-identical), and the impact amplifies that; the main runs compare giesekus scenes with the
+    ablation of the rate batch, and their Newtonian control (β = 0, so full = ablation in exact
+    arithmetic) shows the size of that cross-batch noise. Here, per stress_time_scale, one batch holds:
+    thinning full (giesekus), thinning ablation (β0 = 0), thinning "matched" (β0 = 0 and η0 divided by
+    1 + β, the zero-shear viscosity of the linearised giesekus form −(β/λ)(C − I)C), and the Newtonian
+    block full and ablation. The thinning block has α2 < α0, so no Cross term: l, N do not matter.
+    Δx_f(full − matched) separates real shear thinning from the lowered zero-shear viscosity.
+    """
+    out = {}
+    thin = base["thinning"]
+    m = thin["material"]
+    beta = m["beta0"] * max(0.0, m["alpha0"] - 0.3) / (m["alpha0"] + 1e-6)
+    for tau in taus:
+        raws = []
+        for label, blk, kind in (("full", "thinning", "full"), ("ablation", "thinning", "abl"),
+                                 ("matched", "thinning", "matched"), ("newt-full", "newtonian", "full"),
+                                 ("newt-ablation", "newtonian", "abl")):
+            sub = {"newtonian": base["newtonian"], "thinning": base["thinning"], "thickening": base["thickening"]}
+            vs = variant_scenes(sub, label, cross=(10.0, 5.0), ablation=kind != "full", seeds=seeds,
+                                jitter=jitter, beta_scaling="giesekus", tau=tau)
+            vs = [v for v in vs if f"|{blk}|" in v["name"]]
+            if kind == "matched":
+                for v in vs:
+                    v["material"]["eta0"] = v["material"]["eta0"] / (1.0 + beta)
+            raws += vs
+        print(f"batch giesekus control, stress_time_scale={tau}: {len(raws)} scenes", file=sys.stderr, flush=True)
+        r = run_batch(raws, times, device, dtype, dt)
+        rec = r["records"]
+        rows = []
+        for k, T in enumerate(times):
+            def xf(label, blk):
+                return np.array([rec[f"{label}|{blk}|{sd}"]["x_f"][k] for sd in seeds])
+            full, abl, mat = xf("full", "thinning"), xf("ablation", "thinning"), xf("matched", "thinning")
+            nf, na = xf("newt-full", "newtonian"), xf("newt-ablation", "newtonian")
+            rows.append({"t": T, "dx_f_full_minus_ablation": (full - abl).tolist(),
+                         "dx_f_full_minus_matched": (full - mat).tolist(),
+                         "dx_f_newtonian_control": (nf - na).tolist(),
+                         "spread": float(max(np.ptp(full), np.ptp(abl), np.ptp(mat)))})
+        out[str(tau)] = {"beta": beta, "rows": rows, "seconds": r["seconds"],
+                         "not_ok": {k: v["status"] for k, v in rec.items() if v["status"] != "ok"}}
+    return out
+
+
 def check_tau_lambda(base, device, dtype, dt, jitter) -> dict:
     """stress_time_scale = 0.006 s against 'lambda' (λ = 6 ms): expected identical."""
     res = {}
@@ -221,6 +273,25 @@ def print_tables(rows, verd, times, meta) -> None:
     print(f"Newtonian control: max |Δx_f| over all variants and times = {nmax:.3g} m (expected 0)")
 
 
+def markdown_summary(data: dict) -> str:
+    """Condensed markdown table of a main-run JSON: per variant and time, mean Δx_f [mm] (seed spread)
+    of the thinning and thickening blocks, the Newtonian control, and the verdict."""
+    rows, verd = data["rows"], data["verdicts"]
+    times = data["meta"]["times"]
+    lines = ["| variant | t [s] | Δx_f thin [mm] (spread) | Δx_f thick [mm] (spread) | Δx_f Newtonian [mm] | "
+             "cη_s thick full / abl [Pa s] | shown (strict / paired) |", "|---|---|---|---|---|---|---|"]
+    for var in dict.fromkeys(r["variant"] for r in rows):
+        for T in times:
+            g = {r["block"]: r for r in rows if r["variant"] == var and r["t"] == T}
+            v = next(x for x in verd if x["variant"] == var and x["t"] == T)
+            th, tk, nw = g["thinning"], g["thickening"], g["newtonian"]
+            lines.append(f"| {var} | {T:g} | {1e3 * th['dx_f_mean']:+.0f} ({1e3 * th['seed_spread']:.0f}) | "
+                         f"{1e3 * tk['dx_f_mean']:+.0f} ({1e3 * tk['seed_spread']:.0f}) | {1e3 * nw['dx_f_mean']:+.0f} | "
+                         f"{tk['c_eta_full']:.1f} / {tk['c_eta_ablation']:.1f} | "
+                         f"{'yes' if v['shown'] else 'no'} / {'yes' if v['shown_paired'] else 'no'} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", metavar="PATH")
@@ -234,15 +305,41 @@ def main(argv=None) -> int:
     ap.add_argument("--tau", type=float, default=0.001, help="the fixed stress_time_scale in seconds")
     ap.add_argument("--beta-scalings", nargs="+", default=["rate", "giesekus"])
     ap.add_argument("--check-tau-lambda", action="store_true")
+    ap.add_argument("--summarise", metavar="JSON", help="print the condensed markdown table of a main-run JSON and exit")
+    ap.add_argument("--giesekus-control", action="store_true",
+                    help="only run the same-batch giesekus thinning control (see giesekus_thinning_control)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--dtype", default="float32", choices=("float32", "float64"))
     args = ap.parse_args(argv)
+    if args.summarise:
+        print(markdown_summary(json.loads(Path(args.summarise).read_text())))
+        return 0
     torch.set_num_threads(max(1, args.threads))
     dtype = getattr(torch, args.dtype)
     times = args.times or [round(0.5 * k, 6) for k in range(1, int(round(args.t_end / 0.5)) + 1)]
     crosses = [tuple(float(x) for x in c.split(",")) for c in (args.cross or ["10,5", "0.5,1"])]
     base = base_scenes(args.radius, max(times))
+    if args.giesekus_control:
+        res = giesekus_thinning_control(base, times, args.seeds, args.jitter, ("lambda", args.tau), args.device,
+                                        dtype, args.dt)
+        print("giesekus thinning control (same batch), thinning block, Δx_f per seed [mm]:")
+        for tau, r in res.items():
+            print(f"\n== stress_time_scale = {tau}, beta = {r['beta']:.4f} 1/s (eta0 of 'matched' divided by {1 + r['beta']:.4f})")
+            print(f"{'t':>4} {'full - ablation':>26} {'full - matched':>26} {'Newtonian control':>26} {'spread':>7}")
+            for row in r["rows"]:
+                f = lambda v: " ".join(f"{1e3 * x:+.1f}" for x in v)  # noqa: E731
+                print(f"{row['t']:>4g} {f(row['dx_f_full_minus_ablation']):>26} {f(row['dx_f_full_minus_matched']):>26} "
+                      f"{f(row['dx_f_newtonian_control']):>26} {1e3 * row['spread']:>7.1f}")
+            if r["not_ok"]:
+                print("WARNING, scenes not ok:", r["not_ok"])
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({"giesekus_control": res, "command": " ".join(sys.argv),
+                                                   "radius": args.radius, "seeds": args.seeds, "times": times},
+                                                  indent=1))
+            print(f"wrote {args.json}")
+        return 0
     records, runs, variants, ablation_of = {}, [], [], {}
     t_all = time.perf_counter()
     for tau in ("lambda", args.tau):
