@@ -7,11 +7,11 @@
 # rho = (900, 1000), eta_f = 0.01, Cross l = 0.5 s, N = 1).
 # The scene format's text shape is 2D only, so each glyph is a block letter of 3-5 boxes in a
 # seven-segment layout (generated once; body names carry the glyph).
-# Particles: ~0.46M fluid at s = 5 mm (the paper: 2.06M; s = 3 mm would give ~2.1M but see the build
-# cost below), ~0.5M floor/wall particles. Building the batch on the CPU is the bottleneck: the
-# fluid-body overlap test of torchsph.scene compares every body against all earlier ones with a dense
-# cdist (O(N^2) time, 4096 x N float64 chunks), so very large multi-body scenes build slowly.
-# Smoke-tested here at --set particle_radius=0.01 only.
+# Particles: 768000 fluid at s = 5 mm (the paper: 2.06M; s = 3.6 mm would give ~2.1M), 705000 floor,
+# wall and tine particles. Building the batch is the bottleneck: torchsph.scene checks body overlaps
+# and wall distances with a dense cdist in 4096 x M float64 chunks, 25 GB per chunk here, so this file
+# builds only on a machine with > 32 GB RAM (the GPU machine has 128 GB); see docs/physics_decisions.md
+# Sec. 3. Smoke-tested here at --set particle_radius=0.005 only.
 #   torchsph run configs/scenes/fig01_sca2024_3d.yaml --out fig01_3d.h5 --device cuda
 name: sca2024_3d
 dim: 3

@@ -6,8 +6,8 @@
 # The scene format has no 3D polygon, so a diamond (octahedron 0.24 m wide, 0.36 m tall, lower tip 2 cm
 # above the floor) is built from 12 stacked square slabs (3 cm each) whose half-width follows the
 # octahedron at the slab's mid-height: a stepped bipyramid.
-# Particles: 6 x ~27k (diamonds) + ~4k (ball) = ~170k fluid at s = 5 mm (the paper: 281k); ~150k tank
-# particles per scene. Smoke-tested here only (--set t_end=0.003).
+# Particles: 6 x 54912 (diamonds) + ball = 333016 fluid at s = 5 mm (the paper: 281k); 1.39M tank
+# particles in all (7 tanks). Smoke-tested here only (--set t_end=0.003).
 #   torchsph run configs/scenes/fig06_viscoelastic_3d.yaml --out fig06_3d.h5 --device cuda
 scenes:
   - &body

@@ -15,6 +15,9 @@
 # Run time on the shared 2-core machine (--threads 1): about 5 min for t_end = 3.5 s.
 #   torchsph run configs/scenes/fig07_incline_2d.yaml --out fig07.h5 --threads 1
 #   torchsph render fig07.h5 --out fig07.png --color viscosity
+# The renderer frames the whole (huge) domain; for pictures framed on the plate run up to 1.3 s with
+#   --set t_end=1.3 --set "domain.min=[-3.0,-8.0]" --set "domain.max=[14.0,7.0]"
+# (with that domain the thinning scene's spray leaves it, freezing the scene, at t = 1.365 s).
 # The plate is 10.6 m long: the impact drives the fluid up to 1.8 m up-slope of the block's rear edge
 # (still on the plate), and the Newtonian and thinning fronts run 3-5 m/s down it (in 2D, with no lateral
 # spreading, they reach its lower end at ~2 s; the thickening front stays on it). The flat block bottom

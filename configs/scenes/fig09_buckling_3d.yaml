@@ -4,8 +4,8 @@
 # polymer mixture, released from rest with its foot 0.1 m above the floor, coils/folds on the floor.
 # C_d0 = 0.85, lambda = 7.5 ms, alpha0 = 0.1, beta0 = 0.1, eta0 = 10, eta_max = 13 (paper); rho = (900, 1000),
 # eta_f = 0.02, Cross l = 0.5 s, N = 1; a 2 % position jitter breaks the symmetry.
-# Particles: 16 x 520 x 16 = 133120 fluid (s = 2.5 mm; the paper: 158k incl. its donut), ~150k floor and
-# walls. Smoke-tested here only (--set t_end=0.0008).
+# Particles: 16 x 520 x 16 = 133120 fluid (s = 2.5 mm; the paper: 158k incl. its donut), 147872 floor and
+# wall particles. Smoke-tested here only (--set t_end=0.0008).
 #   torchsph run configs/scenes/fig09_buckling_3d.yaml --out fig09_3d.h5 --device cuda
 name: buckling3d
 dim: 3

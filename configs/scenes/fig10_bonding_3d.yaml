@@ -3,7 +3,7 @@
 # --set method=imm, --set material.dynamic_drag=false): a closed-bottom box of 50 x 40 x 50 particles
 # (0.5 m x 0.4 m x 0.5 m) of the uniform mixture alpha = (0.3, 0.7), C_d0 = 0.3, C_f = 0.0005, lambda = 4 ms,
 # alpha0 = 0, eta0 = eta_max = 1 Pa s, T = 5 s; two scenes, rho = (900, 1000) and (1000, 1500).
-# Particles: 2 x 100000 fluid (s = 1 cm; the paper: 98k), 2 x ~31k boundary. Smoke-tested here only.
+# Particles: 2 x 100000 fluid (s = 1 cm; the paper: 98k), 53264 boundary in all. Smoke-tested here only.
 #   torchsph run configs/scenes/fig10_bonding_3d.yaml --out fig10_3d.h5 --device cuda
 scenes:
   - &mix

@@ -5,8 +5,9 @@
 # lattice-sampled plates) turning at 10 rad/s about the vertical axis through (0.3, 0.12, 0.3); ours at 1 ms.
 # The scene format has no 3D polygon, so the fluid is tiled by ten boxes around a 0.32 m x 0.06 m x 0.32 m
 # notch that holds the fan (the fluid fills it within the first steps).
-# Particles: ~313k fluid (s = 7 mm; the paper: 332k, Table 4: 318k), ~70k tank + ~1k fan.
-# Smoke-tested here only (--set t_end=0.002).
+# Particles: 270837 fluid (s = 7 mm; the paper: 332k, Table 4: 318k), 56213 tank + fan particles.
+# The build needs ~9 GB per overlap-check chunk (docs/physics_decisions.md Sec. 3); smoke-tested here at
+# --set particle_radius=0.007 only.
 #   torchsph run configs/scenes/fig11_stirring_3d.yaml --out fig11_3d.h5 --device cuda
 name: stirring3d
 dim: 3

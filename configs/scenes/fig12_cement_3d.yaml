@@ -5,7 +5,7 @@
 # bars turning at 6 rad/s about the vertical axis through (0.4, 0.12, 0.2), from t = 0.3 s) stirs them.
 # C_d0 = 0.4, C_f = 0.015, lambda = 6 ms, alpha0 = 0.65, beta0 = 0.2, eta0 = 6, eta_max = 13 (paper);
 # rho = (900, 1000), eta_f = 0.01, Cross l = 0.5 s, N = 1.
-# Particles: ~165k fluid (s = 9 mm; the paper: 150k), ~40k tank + ~300 mixer. Smoke-tested here only.
+# Particles: 150930 fluid (s = 9 mm; the paper: 150k), 67494 tank + mixer particles. Smoke-tested here only.
 #   torchsph run configs/scenes/fig12_cement_3d.yaml --out fig12_3d.h5 --device cuda
 name: cement3d
 dim: 3
