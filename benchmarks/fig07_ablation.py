@@ -224,6 +224,26 @@ def giesekus_thinning_control(base, times, seeds, jitter, taus, device, dtype, d
     return out
 
 
+def batch_dependence(base, device, dt, jitter, T=0.5) -> dict:
+    """Max |Δx| of the Newtonian block (seed 0, ablation material) run alone and batched with the
+    thinning block, after T, in float32 and float64 (physics identical: scenes never interact)."""
+    out = {}
+    for dtype in (torch.float32, torch.float64):
+        xs = []
+        for blocks in (("newtonian",), ("newtonian", "thinning")):
+            raws = [r for r in variant_scenes(base, "bd", ablation=True, seeds=(0,), jitter=jitter)
+                    if r["name"].split("|")[1] in blocks]
+            for r in raws:
+                r["t_end"] = r["frame_dt"] = T
+            sim = Simulator(load_config({"scenes": raws}), device=device, dtype=dtype)
+            for _ in range(int(round(T / dt))):
+                sim.step(dt)
+            f = sim.batch.fluid
+            xs.append(f.x[f.scene == 0].detach().clone())
+        out[str(dtype).replace("torch.", "")] = float((xs[0] - xs[1]).abs().max())
+    return {"t": T, "max_abs_position_difference_m": out}
+
+
 def check_tau_lambda(base, device, dtype, dt, jitter) -> dict:
     """stress_time_scale = 0.006 s against 'lambda' (λ = 6 ms): expected identical."""
     res = {}
@@ -305,6 +325,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tau", type=float, default=0.001, help="the fixed stress_time_scale in seconds")
     ap.add_argument("--beta-scalings", nargs="+", default=["rate", "giesekus"])
     ap.add_argument("--check-tau-lambda", action="store_true")
+    ap.add_argument("--batch-dependence", action="store_true",
+                    help="only compare the Newtonian block run alone and batched with the thinning block (float32, float64)")
     ap.add_argument("--summarise", metavar="JSON", help="print the condensed markdown table of a main-run JSON and exit")
     ap.add_argument("--giesekus-control", action="store_true",
                     help="only run the same-batch giesekus thinning control (see giesekus_thinning_control)")
@@ -320,6 +342,13 @@ def main(argv=None) -> int:
     times = args.times or [round(0.5 * k, 6) for k in range(1, int(round(args.t_end / 0.5)) + 1)]
     crosses = [tuple(float(x) for x in c.split(",")) for c in (args.cross or ["10,5", "0.5,1"])]
     base = base_scenes(args.radius, max(times))
+    if args.batch_dependence:
+        r = batch_dependence(base, args.device, args.dt, args.jitter)
+        for k, v in r["max_abs_position_difference_m"].items():
+            print(f"Newtonian block alone vs batched with the thinning block, t = {r['t']} s, {k}: max |dx| = {v:.3g} m")
+        if args.json:
+            Path(args.json).write_text(json.dumps(dict(r, command=" ".join(sys.argv)), indent=1))
+        return 0
     if args.giesekus_control:
         res = giesekus_thinning_control(base, times, args.seeds, args.jitter, ("lambda", args.tau), args.device,
                                         dtype, args.dt)
