@@ -25,11 +25,12 @@ import sys
 import torch
 
 from torchsph.rheology import effective_viscosity, thickening_warning, thinning_factor
+from torchsph.rheology.cross1965 import CROSS_L, CROSS_N
 from torchsph.viscoelastic import steady_shear_conformation
 
-#: Fig. 1 material (PHYSICS.md §6) and the unspecified Cross defaults.
+#: Fig. 1 material (PHYSICS.md §6) and the library's Cross defaults (docs/physics_decisions.md).
 PARAMS = dict(alpha0=0.55, beta0=0.25, eta0=6.0, eta_max=10.0, relaxation_time=0.006,
-              cross_l=10.0, cross_N=5.0, kappa_n=1.2, epsilon=1e-6)
+              cross_l=CROSS_L, cross_N=CROSS_N, kappa_n=1.2, epsilon=1e-6)
 #: polymer fractions of the letters S, C, A, 2, 0, 2, 4 of Fig. 1 (sorted).
 ALPHA2 = [0.1, 0.3, 0.4, 0.5, 0.6, 0.7, 0.9]
 

@@ -143,7 +143,9 @@ def test_plot_fig4_values():
     spec = importlib.util.spec_from_file_location("plot_fig4", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    data = mod.compute(n_rates=15)
+    # γ from 1e-7 1/s: the γ → 0 value below is independent of the Cross l, N (default l = 0.5 s, N = 1
+    # leaves 1/(1 + lγ) = 0.9995 at γ = 1e-3, which would shift η_s by 0.03 Pa·s)
+    data = mod.compute(n_rates=15, rate_min=1e-7)
     eta_s = torch.tensor(data["eta_s"], dtype=DT)
     eta_app = torch.tensor(data["eta_app"], dtype=DT)
     a2 = torch.tensor(data["alpha2"], dtype=DT)

@@ -362,8 +362,9 @@ class Material(Model):
     eta_max: float = param(10.0, lo=0.0, hi=1.0e4, lo_open=True, unit="Pa s",
                            desc="max viscosity of the solution, Pa s (eq. 31)")
     relaxation_time: float = param(0.006, lo=0.0, hi=100.0, lo_open=True, unit="s", desc="λ, s (eq. 18)")
-    cross_l: float = param(10.0, lo=0.0, hi=1.0e6, unit="s", desc="l in eqs. 28/31, s")
-    cross_N: float = param(5.0, lo=0.0, hi=100.0, desc="N in eqs. 28/31")
+    cross_l: float = param(0.5, lo=0.0, hi=1.0e6, unit="s",
+                           desc="l in eqs. 28/31, s (docs/physics_decisions.md: the pooled median shear rate of Figs. 7 and 1)")
+    cross_N: float = param(1.0, lo=0.0, hi=100.0, desc="N in eqs. 28/31 (docs/physics_decisions.md)")
     kappa_n: float = param(1.2, lo=0.0, hi=10.0, desc="n in eq. 29")
     kappa_delta: float = param(0.05, lo=1e-6, hi=1.0, desc="clamp of 1−α2 in eq. 29 (PHYSICS A13)")
     epsilon: float = param(1e-6, lo=0.0, hi=1.0, desc="ε of eqs. 27, 31")

@@ -37,9 +37,9 @@ families:
       C_d0: {low: 0.3, high: 0.9}
       C_f: {low: 0.005, high: 0.03}
       beta0: {low: 0.1, high: 0.5}
-      alpha0: {low: 0.4, high: 0.7}
-      eta0: {low: 2.0, high: 8.0, log: true}
-      eta_max: {low: 8.0, high: 16.0}
+      alpha0: {low: 0.5, high: 0.7}
+      eta0: {low: 4.0, high: 8.0, log: true}
+      eta_max: {low: 4.0, high: 9.0}  # thickens for every draw: docs/physics_decisions.md §2
       relaxation_time: {low: 0.003, high: 0.02, log: true}
       rho_1: {low: 1000.0, high: 1200.0}
     geometry:

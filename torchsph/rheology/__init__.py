@@ -132,8 +132,8 @@ def effective_viscosity(alpha2: torch.Tensor, shear_rate: torch.Tensor, eta0: Sc
         eta0: basic solution viscosity η0 [Pa·s].
         eta_max: η_max [Pa·s], the γ → 0 end of the Cross blend.
         alpha0: threshold α0.
-        cross_l: Cross time scale l [s] (default 10, PHYSICS.md §6).
-        cross_N: Cross exponent N (default 5).
+        cross_l: Cross time scale l [s] (default 0.5, docs/physics_decisions.md).
+        cross_N: Cross exponent N (default 1).
         kappa_n: κ exponent n (default 1.2).
         epsilon: regulariser ε.
         delta_kappa: κ clamp δ_κ (A13).
