@@ -32,7 +32,10 @@ figures are still reported.
 environment alone): on this shared 2-core machine busy-waiting OpenMP threads make 2-thread
 runs of either solver 5-50x slower whenever another process is running.
 
-    python benchmarks/dam_break_vs_splishsplash.py [--steps 200] [--warmup 20] [--batch 8]
+Both torchsph paths run by default (``--paths eager,compiled``): the eager reference and the compiled
+step of ``solver.compile: on`` (compiled during the untimed warm-up).
+
+    python benchmarks/dam_break_vs_splishsplash.py [--steps 100] [--warmup 20] [--batch 8] [--paths eager,compiled]
         [--threads T] [--torchsph-boundary akinci|lattice] [--skin 0.25] [--sph-venv DIR]
         [--no-splishsplash] [--json out.json]
 """
@@ -61,7 +64,8 @@ MAX_ERROR_PCT = 0.05  # mean density error, percent
 MAX_ERROR_V_PCT = 0.1  # divergence error, percent
 
 
-def torchsph_scene(boundary: str, skin: float, name: str = "00000", warm_start: bool = True) -> dict:
+def torchsph_scene(boundary: str, skin: float, name: str = "00000", warm_start: bool = True,
+                   path: str = "eager") -> dict:
     box = {"shape": "box", "min": [0.0, 0.0], "max": list(TANK), "open_top": True}
     if boundary == "akinci":
         box["volume"] = "akinci"
@@ -75,7 +79,8 @@ def torchsph_scene(boundary: str, skin: float, name: str = "00000", warm_start: 
         "frame_dt": 0.01,
         "domain": {"min": [-0.1, -0.1], "max": [1.7, 1.6]},
         "solver": {"max_volume_error": MAX_ERROR_PCT / 100.0, "max_divergence_error": MAX_ERROR_V_PCT / 100.0,
-                   "min_iterations": 2, "max_iterations": 100, "warm_start": warm_start},
+                   "min_iterations": 2, "max_iterations": 100, "warm_start": warm_start,
+                   "compile": "on" if path == "compiled" else "off"},
         "neighbors": {"skin": skin},
         "phases": [{"name": "water", "density": RHO0, "viscosity": ETA}],
         "viscosity": ETA,
@@ -85,11 +90,11 @@ def torchsph_scene(boundary: str, skin: float, name: str = "00000", warm_start: 
 
 
 # ------------------------------------------------------------------------------------ torchsph
-def run_torchsph(num_scenes: int, args) -> dict:
+def run_torchsph(num_scenes: int, args, path: str = "eager") -> dict:
     import torch
     from torchsph.api import Simulator, load_config
 
-    base = torchsph_scene(args.torchsph_boundary, args.skin, warm_start=not args.no_warm_start)
+    base = torchsph_scene(args.torchsph_boundary, args.skin, warm_start=not args.no_warm_start, path=path)
     raw = {"scenes": [dict(base, name=f"{k:05d}") for k in range(num_scenes)]} if num_scenes > 1 else base
     configs = load_config(raw)
     t0 = time.perf_counter()
@@ -101,9 +106,11 @@ def run_torchsph(num_scenes: int, args) -> dict:
         if sim.device.type == "cuda":
             torch.cuda.synchronize()
 
+    t0 = time.perf_counter()
     for _ in range(args.warmup):
         sim.step(DT)
     sync()
+    warmup_s = time.perf_counter() - t0  # includes the compile of the compiled path
     p_it = torch.zeros(sim.num_scenes, dtype=torch.float64, device=sim.device)
     d_it = torch.zeros_like(p_it)
     p_max = torch.zeros_like(p_it)
@@ -136,6 +143,8 @@ def run_torchsph(num_scenes: int, args) -> dict:
         "y_max": float(x0[:, 1].max()),
         "t_end": (args.warmup + args.steps) * DT,
         "init_s": init_s,
+        "warmup_s": warmup_s,
+        "path": path,
         "neighbor_rebuilds": _rebuilds(sim),
         "status": status[0] if len(set(status)) == 1 else status,
     }
@@ -207,7 +216,8 @@ def _fmt_table(rows) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=200, help="timed steps per run (default 200)")
+    ap.add_argument("--steps", type=int, default=100,
+                    help="timed steps per run (default 100: with the 20 warm-up steps, t = 0.01-0.06 s on both sides)")
     ap.add_argument("--warmup", type=int, default=20, help="untimed steps from t = 0 first (default 20)")
     ap.add_argument("--batch", type=int, default=8, help="scenes in the torchsph batch run (default 8; 0 skips)")
     ap.add_argument("--threads", type=int, default=os.cpu_count(), help="torch / OpenMP threads (default: all cores)")
@@ -225,6 +235,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-splishsplash", action="store_true", help="torchsph figures only")
     ap.add_argument("--omp-wait-policy", default="PASSIVE",
                     help="OMP_WAIT_POLICY for both solvers (default PASSIVE; '' leaves the environment as is)")
+    ap.add_argument("--paths", default="eager,compiled",
+                    help="torchsph paths, comma-separated: eager (solver.compile off) and/or compiled "
+                         "(solver.compile on; its compile falls in the untimed warm-up)")
     ap.add_argument("--json", type=Path, default=None, help="write the figures as one JSON object")
     args = ap.parse_args(argv)
     if args.steps < 1 or args.warmup < 0 or args.batch < 0 or args.threads < 1:
@@ -258,15 +271,22 @@ def main(argv=None) -> int:
         except Exception as exc:  # noqa: BLE001 - any failure is reported in one line
             result["splishsplash_error"] = str(exc)
             print(f"SPlisHSPlasH not measured: {exc}", flush=True)
-    ts1 = run_torchsph(1, args)
-    tsb = run_torchsph(args.batch, args) if args.batch > 0 else None
+    paths = [p for p in args.paths.split(",") if p]
+    if not paths or any(p not in ("eager", "compiled") for p in paths):
+        ap.error(f"--paths: comma-separated eager/compiled, got {args.paths!r}")
+    runs = {}
+    for path in paths:
+        one = run_torchsph(1, args, path)
+        bat = run_torchsph(args.batch, args, path) if args.batch > 0 else None
+        one["label"] = f"torchsph dfsph_ev x1 {path}"
+        rows.append(one)
+        if bat:
+            bat["label"] = f"torchsph dfsph_ev x{args.batch} {path}"
+            rows.append(bat)
+        runs[path] = (one, bat)
+    ts1, tsb = runs[paths[0]]
 
     ref = sph["psps"] if sph else None
-    ts1["label"] = "torchsph dfsph_ev x1"
-    rows.append(ts1)
-    if tsb:
-        tsb["label"] = f"torchsph dfsph_ev x{args.batch}"
-        rows.append(tsb)
     if sph:
         sph["label"] = "SPlisHSPlasH DFSPH x1"
         rows.append(sph)
@@ -284,6 +304,9 @@ def main(argv=None) -> int:
         "torchsph": {k: v for k, v in ts1.items() if k != "label"},
         "torchsph_batch": {k: v for k, v in tsb.items() if k != "label"} if tsb else None,
         "splishsplash": {k: v for k, v in sph.items() if k != "label"} if sph else None,
+        "paths": {p: {"x1": {k: v for k, v in o.items() if k != "label"},
+                      "batch": {k: v for k, v in b.items() if k != "label"} if b else None}
+                  for p, (o, b) in runs.items()},
         "loadavg_before": list(load0),
         "loadavg_after": list(os.getloadavg()),
     })

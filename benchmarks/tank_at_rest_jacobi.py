@@ -23,7 +23,10 @@ import tank_at_rest as TR  # noqa: E402
 
 
 def make(omega, passes=("inc",)):
-    def projected(op, u, vb_term, residual_fn, dt, A, rho, zeta, scene, S, counts, tol, min_it, max_it, p_init, A_min):
+    def projected(op, u, vb_term, residual_fn, dt, A, rho, zeta, scene, S, counts, tol, min_it, max_it, p_init, A_min,
+                  A_ref=None):
+        if A_ref is not None:  # the library's isolated-particle floor (torchsph.pressure._jacobi_start)
+            A_min = 1e-6 * A_ref / (rho * op.V0)
         inv = torch.where(A > A_min, 1.0 / (dt * dt * op.V0 * A.clamp_min(1e-300)), torch.zeros_like(A))
         Pt = torch.zeros_like(A) if p_init is None else p_init.clone()
         iters = torch.zeros(S, dtype=torch.long, device=u.device)
@@ -42,18 +45,19 @@ def make(omega, passes=("inc",)):
             iters = iters + active_s.long()
         return uu, a, Pt, P.SolveInfo(iterations=iters, error=err, capped=err > tol)
 
-    def inc(op, phi, u, vb, dt, A, rho, zeta, scene, S, counts, tol, min_it, max_it, p_init=None, A_min=0.0):
+    def inc(op, phi, u, vb, dt, A, rho, zeta, scene, S, counts, tol, min_it, max_it, p_init=None, A_min=0.0,
+            A_ref=None, fuse=None):
         vb_term = op.boundary_velocity_term(vb) if vb is not None else None
         return projected(op, u, vb_term, lambda Dv: phi - 1.0 + dt * Dv, dt, A, rho, zeta, scene, S, counts, tol,
-                         min_it, max_it, p_init, A_min)
+                         min_it, max_it, p_init, A_min, A_ref)
 
     def div(op, u, vb, dt, A, rho, zeta, n_neighbors, n_min, scene, S, counts, tol, min_it, max_it, p_init=None,
-            phi=None, mode="dfsph", A_min=0.0):
+            phi=None, mode="dfsph", A_min=0.0, A_ref=None, fuse=None):
         vb_term = op.boundary_velocity_term(vb) if vb is not None else None
         ok = n_neighbors >= n_min
         # SPlisHSPlasH: residual of particles with too few neighbours is 0
         return projected(op, u, vb_term, lambda Dv: torch.where(ok, dt * Dv, torch.zeros_like(Dv)), dt, A, rho, zeta,
-                         scene, S, counts, tol, min_it, max_it, p_init, A_min)
+                         scene, S, counts, tol, min_it, max_it, p_init, A_min, A_ref)
     if "inc" in passes:
         P.solve_incompressibility = inc
     if "div" in passes:

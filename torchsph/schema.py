@@ -93,7 +93,7 @@ DIAGNOSTICS: dict = {
 
 #: The time-step limits the driver picks from (PHYSICS §B; torchsph.timestep): ``fixed`` is a fixed dt.
 DT_LIMITS = ("fixed", "dt_max", "dt_min", "cfl", "force", "viscosity", "oldroyd_b", "euler_conformation", "beta",
-             "diffusion")
+             "diffusion", "iterations")
 
 #: Root attributes of every trajectory file (and dataset split file).
 ROOT_ATTRS = ("format", "version", "dim", "dt", "frame_dt", "method", "config", "torchsph_version", "seed",

@@ -29,7 +29,7 @@ from .pairs import PairBuilder, StepPairs
 from .scene import Batch, build_batch
 from .stability import StabilityMonitor
 from .state import SolverData, State
-from .timestep import SAFETY, cfl_limit, force_limit
+from .timestep import SAFETY, cfl_limit, force_limit, iteration_limit
 
 __all__ = ["Simulator", "StepPairs", "simulate", "run", "RunResult", "PhaseTimers", "TrajectoryOutput", "SignalGuard"]
 
@@ -59,6 +59,9 @@ def _dt_candidates(method, setup, state, info) -> dict:
     cand = {"vmax": torch.linalg.vector_norm(vp, dim=-1).max() if vp.numel() else vp.new_zeros(())}
     if getattr(info, "max_accel", None) is not None:
         cand["amax"] = info.max_accel.max()
+    inc = getattr(info, "inc", None)
+    if inc is not None:
+        cand["iters"] = inc.iterations.max()
     for k, v in method.dt_limits(setup, state, info).items():
         cand[k] = torch.as_tensor(v, device=vp.device)
     return {k: v.to(torch.float64).reshape(()) for k, v in cand.items()}
@@ -152,6 +155,8 @@ class Simulator:
         self.fields = None  # (viscosity, drag) of the last step, for methods that write them
         self._last_info = None
         self.dt_bound = None
+        self._dt_iter = math.inf  # the pressure-iteration limit of adaptive dt (stable_dt)
+        self._last_dt = None
         self.diagnostics = FrameDiagnostics(self.num_scenes, self.device, self.fuser)
         self.monitor = StabilityMonitor(self)
 
@@ -246,12 +251,18 @@ class Simulator:
         limits = {"dt_max": c0.dt_max, "cfl": cfl_limit(got.pop("vmax"), lay.s, c0.cfl_factor)}
         if "amax" in got:
             limits["force"] = SAFETY * force_limit(got.pop("amax"), lay.h)
+        iters = got.pop("iters", None)
+        if iters is not None and self._last_dt is not None:
+            self._dt_iter = iteration_limit(self._dt_iter, self._last_dt, iters, c0.solver.max_iterations)
+        if self._dt_iter < c0.dt_max:
+            limits["iterations"] = self._dt_iter
         limits.update(got)
         name = min(limits, key=limits.get)
         dt = limits[name]
         if dt < c0.dt_min:
             name, dt = "dt_min", c0.dt_min
         self.dt_bound = name
+        self._last_dt = float(dt)
         return float(dt)
 
     def _initial_info(self):

@@ -16,7 +16,7 @@ import math
 import torch
 
 __all__ = ["SAFETY", "KAPPA_S", "DIFFUSION", "cfl_limit", "force_limit", "viscous_limit", "oldroyd_b_limit",
-           "euler_conformation_limit", "beta_limit", "diffusion_limit"]
+           "euler_conformation_limit", "beta_limit", "diffusion_limit", "iteration_limit"]
 
 #: the safety factor of §B applied to every limit except the CFL.
 SAFETY = 0.8
@@ -34,6 +34,32 @@ def cfl_limit(v_max, s: float, cfl_factor: float):
 def force_limit(a_max, h: float):
     """Monaghan's force criterion dt ≤ 0.25 sqrt(h/|a|_max), |a| the largest non-pressure acceleration."""
     return 0.25 * math.sqrt(h / a_max) if a_max > 0 else math.inf
+
+
+#: the pressure-iteration controller of adaptive dt: above ITER_HIGH x max_iterations the next step shrinks
+#: (x ITER_SHRINK; x 0.5 when the pass hit the cap), below ITER_LOW x max_iterations the limit recovers
+#: (x ITER_GROW per step) until it no longer binds.
+ITER_HIGH, ITER_LOW, ITER_SHRINK, ITER_GROW = 0.5, 0.25, 0.8, 1.25
+
+
+def iteration_limit(previous: float, last_dt: float, iterations: float, max_iterations: int) -> float:
+    """Pressure-iteration limit of adaptive dt (not in PHYSICS §B; docs/physics_decisions.md).
+
+    The §B limits bound the explicit terms; nothing in them bounds the implicit pressure solve, which
+    converges in few Jacobi iterations only while dt² g per step is small against the spacing over the
+    depth of the fluid. A fine dam break at rest (r = 2.5 mm, 100 particle rows) takes dt_max = 5 ms
+    steps that the solve cannot converge within its cap, and the column compresses beyond the volume
+    criterion in 0.03 s. Like SPlisHSPlasH's iteration-aware CFL: when the last incompressibility pass
+    needed more than ITER_HIGH of the cap (or hit it), the next step is shorter than the last one; when
+    it needed under ITER_LOW of it, the limit grows back by ITER_GROW per step.
+    """
+    if iterations >= max_iterations:
+        return 0.5 * last_dt
+    if iterations > ITER_HIGH * max_iterations:
+        return ITER_SHRINK * last_dt
+    if iterations < ITER_LOW * max_iterations:
+        return previous * ITER_GROW
+    return previous
 
 
 def viscous_limit(nu, s: float, euler_coefficient: float):

@@ -77,7 +77,9 @@ def test_frames_record_dt_and_the_limit_that_bound_it(tmp_path):
     d = t["00000"].diagnostics
     names = t.attrs["dt_limit_names"]
     bound = [names[int(k)] for k in d["dt_limit"][1:]]
-    assert bound[0] == "dt_max" and "cfl" in bound  # at rest the 5 ms cap, then the CFL as the column falls
+    # at rest the 5 ms cap, which the pressure-iteration limit shortens while the cold-started solve needs
+    # more than half its cap, then the CFL as the column falls
+    assert bound[0] in ("dt_max", "iterations") and "cfl" in bound
     assert (d["dt"][1:] > 0).all() and (d["dt_min"][1:] <= d["dt"][1:] + 1e-15).all()
 
 
@@ -88,3 +90,25 @@ def test_fixed_dt_above_a_hard_limit_warns_at_config_time():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Simulator(load_config(dam_scene(r=0.02, viscosity=0.01)))  # no warning within the limits
+
+
+def test_iteration_limit_shrinks_after_hard_solves_and_recovers():
+    """The pressure-iteration controller of adaptive dt (docs/physics_decisions.md), by hand: cap 100."""
+    assert ts.iteration_limit(math.inf, 2e-3, 100, 100) == pytest.approx(1e-3)  # capped: half the last step
+    assert ts.iteration_limit(math.inf, 2e-3, 60, 100) == pytest.approx(1.6e-3)  # > 50 %: x 0.8
+    assert ts.iteration_limit(1e-3, 2e-3, 30, 100) == 1e-3  # between 25 % and 50 %: held
+    assert ts.iteration_limit(1e-3, 1e-3, 10, 100) == pytest.approx(1.25e-3)  # < 25 %: grows back
+    assert ts.iteration_limit(math.inf, 1e-3, 10, 100) == math.inf  # an easy solve never binds
+
+
+def test_hard_pressure_solves_shorten_the_adaptive_step():
+    """A 2D column of 30 rows at rest with a cold-started solve capped at 20 iterations: the first 5 ms step
+    hits the cap, so the next step is bound by 'iterations' at half of it."""
+    raw = dam_scene(dt="cfl", r=0.005)
+    raw["solver"] = {"max_iterations": 20, "min_iterations": 2}
+    sim = Simulator(load_config(raw))
+    dt0 = sim.stable_dt()
+    info = sim.step(dt0)
+    assert int(info.inc.iterations.max()) == 20
+    dt1 = sim.stable_dt()
+    assert sim.dt_bound == "iterations" and dt1 == pytest.approx(0.5 * dt0)
