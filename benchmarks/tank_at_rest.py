@@ -5,7 +5,7 @@ Scene (``configs/scenes/tank_rest_2d.yaml``): 0.5 m of water in a 0.8 m wide tan
 η = 0.001 Pa s (ν = 1e-6 m²/s). Runs:
 
 * (a) torchsph, lattice start, no settling;
-* (b) torchsph with ``settle: {steps: N}`` (``--settle-steps``, default 1000; damped steps before
+* (b) torchsph with ``settle: {steps: N}`` (``--settle-steps``, default 3000; damped steps before
   t = 0, then the velocities are zeroed and the frames start);
 * (c) SPlisHSPlasH 2.19 DFSPH on the same tank: Akinci 2012 walls (its own 2D surface sampling,
   one layer, the wall surface one spacing from the first fluid row as torchsph's first wall row),
@@ -26,7 +26,7 @@ height from t = 0 to the end (ΔCoM, mm: a fall is potential energy the motion c
 g·|ΔCoM| per unit mass), the kinetic energy per unit mass ½⟨|v|²⟩ at the end over that, and run
 times (s: torchsph settling + run; SPlisHSPlasH its stepping).
 
-    python benchmarks/tank_at_rest.py [--json out.json] [--threads 1] [--settle-steps 1000]
+    python benchmarks/tank_at_rest.py [--json out.json] [--threads 1] [--settle-steps 3000]
         [--no-splishsplash] [--no-viscous] [--sph-venv DIR]
 """
 from __future__ import annotations
@@ -167,7 +167,7 @@ def fmt_table(rows) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads (default 1)")
-    ap.add_argument("--settle-steps", type=int, default=1000, help="steps of the settle block of run (b) (default 1000)")
+    ap.add_argument("--settle-steps", type=int, default=3000, help="steps of the settle block of run (b) (default 3000)")
     ap.add_argument("--t-end", type=float, default=3.0, help="simulated seconds (default 3)")
     ap.add_argument("--no-splishsplash", action="store_true", help="torchsph only")
     ap.add_argument("--no-viscous", action="store_true", help="skip the nu = 0.01 m^2/s pair of runs")

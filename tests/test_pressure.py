@@ -116,12 +116,16 @@ def test_i1_compressed_block_converges():
     A = dfsph_factor(geo.op, rho, zeta)
     u = torch.zeros_like(f.x)
     u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, sim.state.boundary.v, 1e-3, A, rho, zeta,
-                                             geo.scene, 1, geo.counts, 1e-4, 2, 100)
-    assert int(info.iterations[0]) <= 100
+                                             geo.scene, 1, geo.counts, 1e-4, 2, 1000)
+    # the cap raised to 1000, so "within 100" can fail (issue 15: "<= 100" with a cap of 100 could not)
+    assert int(info.iterations[0]) < 100 and not bool(info.capped[0])
     assert float(info.error[0]) <= 1e-4
     D = geo.op.divergence(u1, geo.op.boundary_velocity_term(sim.state.boundary.v))
     assert float((geo.phi - 1 + 1e-3 * D).clamp_min(0).mean()) <= 1e-4
-    assert float(P.min()) >= 0.0  # Jacobi increments are non-negative pressures
+    # the converged pressure decompresses the block: positive somewhere, and the corrected velocity field
+    # diverges on average (P >= 0 everywhere holds by construction, p = max(r, 0)/(dt² V0 A), so it is not
+    # asserted)
+    assert float(P.max()) > 0.0 and float(D.mean()) < 0.0
 
 
 def test_volume_ratio_lattice_calibrated():

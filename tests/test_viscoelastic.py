@@ -305,6 +305,9 @@ def test_polymer_stress():
 
 # ------------------------------------------------------------------ U14 ordering
 def test_u14_stress_from_updated_C():
+    """The module-level half of U14: the stress of the updated C acts on a shear wave against the motion.
+    The ordering inside a full ``ours`` step is tested in
+    tests/torchsph/test_spec_strengthened.py::test_u14_ordering_in_a_full_ours_step (issue 15)."""
     dim, n, s = 2, 8, 0.05
     x, wrap = periodic_box(n, s, dim)
     p = brute_pairs(x, x, 2 * s, dim, wrap)
@@ -319,7 +322,7 @@ def test_u14_stress_from_updated_C():
     sig_new = ve.polymer_stress(C_new, 1.0, 5.0, 0.006)
     f_old = ve.stress_divergence(p, None, sig_old, V0)
     f_new = ve.stress_divergence(p, None, sig_new, V0)
-    assert f_old.abs().max() == 0
+    assert f_old.abs().max() == 0  # σ(I) = 0: a force before the update would be zero (a reference, not the test)
     assert f_new.abs().max() > 1e-3
     # the force opposes the shear wave (viscous-like): negative projection on v
     assert (f_new * v).sum() < 0
