@@ -22,8 +22,13 @@ __all__ = ["StepPairs", "PairBuilder", "lattice_factor", "dense_neighbors", "ass
 
 #: pair layouts: ``dense`` (N, K) padded neighbour matrices (default), ``edges`` (E,) lists + CSR.
 LAYOUTS = ("dense", "edges")
-#: headroom of a dense neighbour matrix when it is (re)allocated: K = ceil(HEADROOM · K_needed).
+#: headroom of a dense neighbour matrix when it is allocated: K = ceil(HEADROOM · K_needed), rounded up to
+#: a multiple of ALIGN; a matrix that overflows grows to at least GROWTH × its width, so that a run
+#: reallocates (and the compiled step recompiles) rarely: once or twice instead of at every small rise of
+#: the neighbour count (a 2D dam break at 5k particles reallocated three times in its first 60 steps).
 HEADROOM = 1.2
+GROWTH = 1.5
+ALIGN = 8
 
 
 @dataclass
@@ -139,9 +144,11 @@ class PairBuilder:
 
     def _grow(self, caps: list, which: int, need: int) -> None:
         if need > caps[which]:
+            k = math.ceil(HEADROOM * need)
             if caps[which]:
                 self.reallocations += 1
-            caps[which] = max(1, math.ceil(HEADROOM * need))
+                k = max(k, math.ceil(GROWTH * caps[which]))
+            caps[which] = max(ALIGN, -(-k // ALIGN) * ALIGN)
 
     def _dense(self, cand_ff, cand_fb, N: int, walls: bool, x, bx):
         """(N, Kc) matrices of both candidate lists, growing a matrix that overflows; the packed widths K
