@@ -53,6 +53,11 @@ class RunResult:
     error: str | None = None  # what stopped the run early (e.g. a full disk), else None
 
 
+#: with ``dt: cfl``, a step whose incompressibility pass hits the iteration cap is redone as two halves, at most
+#: this many times in a row (dt / 2**MAX_SPLITS; Simulator.step).
+MAX_SPLITS = 6
+
+
 def _dt_candidates(method, setup, state, info) -> dict:
     """The inputs of the adaptive dt as float64 0-d tensors: vmax, amax (after a step) and the method's limits."""
     vp = state.fluid.v_phase
@@ -156,6 +161,7 @@ class Simulator:
         self._last_info = None
         self.dt_bound = None
         self._dt_iter = math.inf  # the pressure-iteration limit of adaptive dt (stable_dt)
+        self.rejected_steps = 0  # adaptive steps redone as two halves after a capped pressure pass (step)
         self._last_dt = None
         self.diagnostics = FrameDiagnostics(self.num_scenes, self.device, self.fuser)
         self.monitor = StabilityMonitor(self)
@@ -283,14 +289,28 @@ class Simulator:
                 warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of PHYSICS §B (safety "
                               f"factor {SAFETY} included): expect an unstable run, or use dt: cfl", stacklevel=3)
 
-    def step(self, dt: float):
-        """Advance every live scene by dt; failed scenes stay frozen."""
+    def step(self, dt: float, _split: int = 0):
+        """Advance every live scene by dt; failed scenes stay frozen.
+
+        With ``dt: cfl``, a step whose incompressibility pass hit ``solver.max_iterations`` in a live scene
+        is rejected and done as two steps of dt/2 (at most MAX_SPLITS halvings, never below dt_min): a
+        capped pass leaves a compression that later cold-started passes must remove again (the r = 2.5 mm
+        dam break from rest, docs/physics_decisions.md). The check reads the pass's per-scene flag, one host
+        sync next to the convergence checks of the pass itself.
+        """
         old = self.state
         timer = self.setup.timer
         with timer("step"):
             with timer("neighbours"):
                 pairs = self.pairs(old)
             new, info = self._step(old, pairs, torch.tensor(dt, dtype=self.dtype, device=self.device))
+            c0 = self.configs[0]
+            if (c0.dt == "cfl" and _split < MAX_SPLITS and 0.5 * dt >= c0.dt_min
+                    and bool((info.inc.capped & self.alive).any())):
+                self.rejected_steps += 1
+                self._dt_iter = min(self._dt_iter, 0.5 * dt)
+                self.step(0.5 * dt, _split + 1)
+                return self.step(0.5 * dt, _split + 1)
             new = self._advance_time(new, old.t + dt)
         self.state = self._check(old, new, info, dt)
         self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1

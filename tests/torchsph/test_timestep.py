@@ -103,12 +103,33 @@ def test_iteration_limit_shrinks_after_hard_solves_and_recovers():
 
 def test_hard_pressure_solves_shorten_the_adaptive_step():
     """A 2D column of 30 rows at rest with a cold-started solve capped at 20 iterations: the first 5 ms step
-    hits the cap, so the next step is bound by 'iterations' at half of it."""
+    hits the cap, so it is redone in halves (still covering the 5 ms) and the next step is bound by
+    'iterations' at half of it."""
     raw = dam_scene(dt="cfl", r=0.005)
     raw["solver"] = {"max_iterations": 20, "min_iterations": 2}
     sim = Simulator(load_config(raw))
     dt0 = sim.stable_dt()
     info = sim.step(dt0)
     assert int(info.inc.iterations.max()) == 20
+    assert sim.rejected_steps >= 1 and float(sim.state.t) == pytest.approx(dt0)
     dt1 = sim.stable_dt()
     assert sim.dt_bound == "iterations" and dt1 == pytest.approx(0.5 * dt0)
+
+
+def test_a_capped_adaptive_step_is_redone_in_halves():
+    """The r = 2.5 mm dam break's failure, small: a 2D column of 30 rows from rest, iteration cap 30. The
+    first 5 ms step caps; redone in halves, no accepted step of the first 0.05 s has a capped pass, and the
+    run stays stable (the pressure-cap criterion would trip at 1 % of capped steps)."""
+    raw = dam_scene(dt="cfl", r=0.005, t_end=0.05, frame_dt=0.05)
+    raw["solver"] = {"max_iterations": 30, "min_iterations": 2}
+    sim = Simulator(load_config(raw))
+    capped = 0
+    t = 0.0
+    while t < 0.05 - 1e-12:
+        dt = min(sim.stable_dt(), 0.05 - t)
+        info = sim.step(dt)
+        t += dt
+        capped += int(info.inc.capped.any())
+    assert sim.rejected_steps >= 1 and capped == 0
+    assert sim.status() == ["ok"]
+    assert float(sim.state.t) == pytest.approx(0.05)
