@@ -314,9 +314,9 @@ class Solver(Model):
     max_iterations: int = _batch(100, lo=1, hi=100000, desc="maximum Jacobi iterations per pass")
     warm_start: bool = _batch(False, desc="start each pass from 0.5 x the previous step's pressure")
     compile: Literal["auto", "on", "off"] = _batch(
-        "auto", desc="torch.compile the step's phases (off = the eager reference path); auto = on CUDA, off on CPU "
-                     "where the compiled step measured slower (docs/performance.md); TORCHSPH_COMPILE=0|1 overrides "
-                     "auto")
+        "auto", desc="torch.compile the step's phases (off = the eager reference path); auto = on CUDA; on CPU only "
+                     "where it measured faster (ours from 30k particles; docs/performance.md); TORCHSPH_COMPILE=0|1 "
+                     "overrides auto")
     check_every: int = _batch(0, lo=0, hi=64, desc="Jacobi iterations between host checks of convergence (0 = auto: "
                                                    "1 on CPU, 4 on CUDA); the result does not depend on it")
     divergence_solve: bool = _batch(True, desc="run the divergence-free pass (Step 2)")

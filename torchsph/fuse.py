@@ -23,9 +23,9 @@ __all__ = ["Fuser", "EAGER", "compiled", "AUTO_CPU", "resolve"]
 
 _CACHE: dict = {}
 
-#: ``compile: auto`` on CPU: off. Measured by ``benchmarks/throughput.py`` (docs/performance.md), the compiled
-#: dense-layout step runs at 0.65–0.93x the eager edges + CSR step at 1 thread for 1k–22k particles in 2D
-#: and 0.84–1.07x in 3D, and its compile costs ~1 minute; CPU users get the eager path unless they ask.
+#: ``compile: auto`` on CPU for every method: off. Measured by ``benchmarks/throughput.py`` (docs/performance.md),
+#: the compiled dense-layout ``dfsph_ev`` step runs at 0.69–0.98x the eager edges + CSR step at 1 thread
+#: for 1.7k–75k particles; ``ours`` gains from 30k particles, which its ``cpu_compile_min_particles`` says.
 AUTO_CPU = False
 
 
@@ -63,15 +63,20 @@ class Fuser:
 EAGER = Fuser(False, 1)
 
 
-def resolve(setting: str, device: torch.device) -> bool:
+def resolve(setting: str, device: torch.device, cpu_min_particles: int | None = None,
+            num_particles: int = 0) -> bool:
     """Whether ``solver.compile`` (``auto``, ``on``, ``off``) compiles this run.
 
-    ``auto``: on CUDA (one call per phase instead of hundreds of kernel launches), off on CPU
-    (:data:`AUTO_CPU`: measured slower there). ``TORCHSPH_COMPILE=0|1`` overrides ``auto``.
+    ``auto``: on CUDA (one call per phase instead of hundreds of kernel launches); on CPU only where the
+    method measured faster compiled (:attr:`torchsph.methods.Method.cpu_compile_min_particles`: batches of
+    at least that many fluid + wall particles), else off (:data:`AUTO_CPU`). ``TORCHSPH_COMPILE=0|1``
+    overrides ``auto``.
     """
     if setting in ("on", "off"):
         return setting == "on"
     env = os.environ.get("TORCHSPH_COMPILE")
     if env in ("0", "1"):
         return env == "1"
-    return device.type == "cuda" or AUTO_CPU
+    if device.type == "cuda" or AUTO_CPU:
+        return True
+    return cpu_min_particles is not None and num_particles >= cpu_min_particles

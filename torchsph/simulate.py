@@ -144,7 +144,8 @@ class Simulator:
         c0 = self.configs[0]
         if not hasattr(self, "fuser"):
             sv = c0.solver
-            on = resolve_compile(sv.compile, self.device)
+            on = resolve_compile(sv.compile, self.device, self.method.cpu_compile_min_particles,
+                                 int(sum(layout.fluid_counts)) + int(sum(layout.boundary_counts)))
             self.fuser = Fuser(on, sv.check_every or (4 if self.device.type == "cuda" else 1))
         self.setup = Setup(scenes=self.configs, layout=layout, params=params, walls=walls, fuse=self.fuser)
         nb = c0.neighbors

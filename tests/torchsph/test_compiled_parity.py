@@ -43,3 +43,18 @@ def test_compiled_matches_eager(device):
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         comp.step(comp.stable_dt())
     assert any(e.name.startswith("Torch-Compiled Region") for e in prof.events())
+
+
+def test_auto_compiles_where_it_measured_faster(monkeypatch):
+    """``compile: auto``: CUDA on; CPU on only for a method that declares a size from which it is faster."""
+    import torch
+
+    from torchsph.fuse import resolve
+
+    monkeypatch.delenv("TORCHSPH_COMPILE", raising=False)
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert resolve("auto", cuda) and not resolve("auto", cpu)
+    assert not resolve("auto", cpu, 30_000, 29_999) and resolve("auto", cpu, 30_000, 30_000)
+    assert resolve("on", cpu) and not resolve("off", cuda)
+    monkeypatch.setenv("TORCHSPH_COMPILE", "0")
+    assert not resolve("auto", cuda, 30_000, 10 ** 6)

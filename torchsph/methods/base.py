@@ -114,11 +114,15 @@ class Method:
         name: the config's ``method`` value.
         num_phases: phases the method needs (None: any number, all moving together).
         fields: optional per-frame trajectory fields the method writes (``torchsph.schema``).
+        cpu_compile_min_particles: the batch size from which the compiled step is the CPU default.
     """
 
     name: str = ""
     num_phases: Optional[int] = None
     fields: tuple = ()
+    #: ``solver.compile: auto`` on CPU compiles batches of at least this many fluid + wall particles (None:
+    #: never; the eager step measured faster for every size, docs/performance.md).
+    cpu_compile_min_particles: Optional[int] = None
 
     # ------------------------------------------------------------------ configuration
     def default_phases(self) -> list[dict]:

@@ -24,6 +24,9 @@ class Ours(Method):
     name = "ours"
     num_phases = 2
     fields = ("conformation", "viscosity", "drag")
+    #: compiled 1.08-1.18x faster than eager at 35k-68k particles, 0.89-0.98x below 25k (1 CPU thread,
+    #: benchmarks/throughput.py; docs/performance.md)
+    cpu_compile_min_particles = 30_000
 
     def config_warnings(self, setup: Setup, alpha, scene) -> list[str]:
         """PHYSICS A5 (eq. 31 thins where it should thicken) and §3.3b (solvent viscosity too small
