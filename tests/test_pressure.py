@@ -128,6 +128,36 @@ def test_i1_compressed_block_converges():
     assert float(P.max()) > 0.0 and float(D.mean()) < 0.0
 
 
+def test_converged_pressure_nonnegative_where_the_clamp_binds():
+    """PHYSICS Step 5: r_i = max(φ_i − 1 + dt D_i, 0), so the accumulated pressure P_i = Σ_ℓ r_i/(dt² V0 A_i) is
+    ≥ 0 (no tensile pressure), and > 0 wherever the block starts compressed. The I1 block at convergence.
+
+    Not trivial here (issue 15): the block's free-surface particles start under-dense (φ − 1 < 0, measured
+    min −0.179) and stay so at convergence (min φ − 1 + dt D = −0.161), so without the clamp their
+    p would be negative and P.min() < 0 (shown in docs/test_plan.md by removing the clamp)."""
+    sim = _sim(tank_scene(nx=10, ny=10, eta=0.0))
+    f = sim.state.fluid
+    c = torch.tensor([0.25, 0.0], dtype=torch.float64)
+    scale = 1.0 / np.sqrt(1.10)
+    f.x = c + (f.x - c) * scale
+    f.x[:, 1] = f.x[:, 1] + 0.5 * 0.05 * (1 - scale)
+    geo = sim.geometry()
+    rho = (f.alpha * sim.params.rho0[f.scene]).sum(1)
+    zeta = torch.ones_like(rho)
+    A = dfsph_factor(geo.op, rho, zeta)
+    u = torch.zeros_like(f.x)
+    vb = sim.state.boundary.v
+    u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, vb, 1e-3, A, rho, zeta,
+                                             geo.scene, 1, geo.counts, 1e-4, 2, 1000)
+    assert not bool(info.capped[0])
+    raw_final = geo.phi - 1 + 1e-3 * geo.op.divergence(u1, geo.op.boundary_velocity_term(vb))
+    assert float((geo.phi - 1).min()) < -0.05 and float(raw_final.min()) < -0.05  # the clamp binds
+    print(f"MEASURED pressure: P.min={float(P.min()):.3e} Pa, P.max={float(P.max()):.3e} Pa, "
+          f"min(phi-1)={float((geo.phi - 1).min()):.3f}, min(phi-1+dtD)={float(raw_final.min()):.3f}")
+    assert float(P.min()) >= 0.0
+    assert bool((P[geo.phi > 1.0 + 1e-6] > 0).all())
+
+
 def test_volume_ratio_lattice_calibrated():
     """Interior particles of a calibrated 2D lattice have φ = 1 (PHYSICS §0), walls give φ ≈ 1.0009 at most."""
     sim = _sim(tank_scene(nx=12, ny=12))
