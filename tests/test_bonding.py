@@ -5,6 +5,8 @@ import torch
 from torchsph.bonding import blocking_factor, drag_coefficient
 from torchsph.sph import make_pairs
 
+from .measure import report
+
 DT = torch.float64
 SUM_NO_SELF = {1: 0.333333, 2: 0.546133, 3: 0.681663}  # Σ_{j≠i} V0 W_ij, lattice, h = 2s
 
@@ -39,6 +41,7 @@ def test_u20_literal_lattice_values(dim, n):
     inn = interior(x, n, s)
     assert torch.allclose(B[inn], torch.full_like(B[inn], SUM_NO_SELF[dim]), atol=1e-6)
     Cd = drag_coefficient(p, a2, V0, 0.3, normalise=False)
+    report("U20", part="literal", dim=dim, max_dev=(B[inn] - SUM_NO_SELF[dim]).abs().max())
     assert torch.allclose(Cd[inn], 0.3 + 0.7 * torch.full_like(B[inn], SUM_NO_SELF[dim]), atol=1e-6)
     # normalised: exactly 1 everywhere, including the free surface (corners, edges)
     Cdn = drag_coefficient(p, a2, V0, 0.3)
@@ -68,6 +71,7 @@ def test_u20_fig10_example():
     assert torch.allclose(Cd, torch.full_like(Cd, 0.79), atol=1e-12)
     Cl = drag_coefficient(p, a2, s ** 3, 0.3, normalise=False)
     inn = interior(x, n, s)
+    report("U20", part="fig10", Cd_normalised_dev=(Cd - 0.79).abs().max(), Cd_literal=Cl[inn].mean())
     assert torch.allclose(Cl[inn], torch.full_like(Cl[inn], 0.634), atol=1e-3)
 
 

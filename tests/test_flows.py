@@ -15,6 +15,7 @@ from torchsph.simulate import Simulator
 
 from .flows import channel_scene, couette_series, poiseuille_series
 from .helpers import resolved
+from .measure import report
 
 S = 0.05
 LE = 1.0 + S
@@ -61,6 +62,7 @@ def test_poiseuille_dfsph_ev_transient_and_steady():
     for k, (x, v, _, t) in snaps.items():
         y, u = x[:, 1].numpy(), v[:, 0].numpy()
         err = _rel_l2(u, poiseuille_series(y + S / 2, t, 8.0, 1.0, LE))
+        report("I5", part="newtonian_moving_dfsph_ev", t=t, rel_l2=err)
         assert err <= 0.04, (t, err)
         assert float(v[:, 1].abs().max()) < 0.01
 
@@ -72,6 +74,7 @@ def test_poiseuille_dfsph_iv_static():
     sim, snaps = _run(channel_scene("dfsph_iv", dt=dt), 1.2, dt, static=True, sample=(50, 600))
     for k, (x, v, _, t) in snaps.items():
         err = _rel_l2(v[:, 0].numpy(), poiseuille_series(x[:, 1].numpy() + S / 2, t, 8.0, 1.0, LE))
+        report("I5", part="newtonian_static_dfsph_iv", t=t, rel_l2=err)
         assert err <= 0.03, (t, err)
 
 
@@ -108,6 +111,8 @@ def test_poiseuille_oldroyd_b_profile_and_conformation():
     cxx_ref = 2 * (lam * dudy[inner]) ** 2
     cxy = C[inner, 0, 1].numpy()
     cxx = C[inner, 0, 0].numpy() - 1.0
+    report("I5", part="oldroyd_b_static", rel_l2=err, cxy=np.abs(cxy - cxy_ref).max() / np.abs(cxy_ref).max(),
+           cxx=np.abs(cxx - cxx_ref).max() / np.abs(cxx_ref).max())
     assert np.abs(cxy - cxy_ref).max() / np.abs(cxy_ref).max() <= 0.05
     assert np.abs(cxx - cxx_ref).max() / np.abs(cxx_ref).max() <= 0.10
 

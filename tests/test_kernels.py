@@ -9,6 +9,8 @@ from torchsph.kernels import cubic_spline, cubic_spline_dw, cubic_spline_grad
 from torchsph.scene import lattice_volume
 from torchsph.sph import gradient_diff, interpolate, laplacian_monaghan, laplacian_morris, make_pairs
 
+from .measure import report
+
 H = 1.0
 
 
@@ -21,9 +23,11 @@ def _radial_integral(fn, dim, n=200001):
 
 @pytest.mark.parametrize("dim", [1, 2, 3])
 def test_u1_normalisation_and_moment(dim):
-    assert abs(_radial_integral(lambda r: cubic_spline(r, H, dim), dim) - 1.0) < 1e-8
+    n = _radial_integral(lambda r: cubic_spline(r, H, dim), dim)
     # ∫ x ⊗ ∇W dV = −I: per axis ∫ x_a ∂_a W dV = (1/d) ∫ r W'(r) dV
     m = _radial_integral(lambda r: r * cubic_spline_dw(r, H, dim), dim) / dim
+    report("U1", dim=dim, norm_err=abs(n - 1.0), moment_err=abs(m + 1.0))
+    assert abs(n - 1.0) < 1e-8
     assert abs(m + 1.0) < 1e-8
 
 
@@ -56,6 +60,7 @@ def test_u2_gradient_matches_finite_difference(dim):
         e[a] = step
         fd[:, a] = (cubic_spline((x + e).norm(dim=1), H, dim) - cubic_spline((x - e).norm(dim=1), H, dim)) / (2 * step)
     rel = (grad - fd).norm(dim=1) / fd.norm(dim=1).clamp_min(1e-12)
+    report("U2", dim=dim, fd_rel_err_max=rel.max())
     assert rel.max().item() < 1e-6
     torch.testing.assert_close(cubic_spline_grad(-x, r, H, dim), -grad, rtol=0, atol=0)
     z = torch.zeros(1, dim, dtype=torch.float64)
@@ -94,6 +99,9 @@ def test_u3_lattice_sums(dim, phi_ref, self_ref, others_ref, g_ref, nb_ref):
     assert abs(V0 * W0 + others - phi_ref) < 1e-6
     assert int((p.r < h).sum()) + 1 == nb_ref
     G = -(V0 * p.x_ij.unsqueeze(2) * p.gradW.unsqueeze(1)).sum(0)  # Σ V (x_j − x_i) ⊗ ∇W
+    report("U3", dim=dim, max_dev_from_table=max(abs(V0 * W0 - self_ref), abs(others - others_ref),
+                                                 abs(V0 * W0 + others - phi_ref),
+                                                 float((G - g_ref * torch.eye(dim, dtype=torch.float64)).abs().max())))
     torch.testing.assert_close(G, g_ref * torch.eye(dim, dtype=torch.float64), rtol=0, atol=1e-6)
     # calibrated V0 makes the interior φ exactly 1 (PHYSICS §0)
     assert abs(lattice_volume(s, h, dim) * (W0 + p.W.sum().item()) - 1.0) < 1e-12
@@ -118,6 +126,7 @@ def test_u4_interpolation_and_gradient_of_linear_fields(dim):
     torch.testing.assert_close(L, A * gref, rtol=0, atol=1e-5 * A.abs().max().item())
     # exactly A·G with the lattice's own G
     G = -(V0 * p.x_ij.unsqueeze(2) * p.gradW.unsqueeze(1)).sum(0)
+    report("U4", part="linear", dim=dim, interp_err=(interp - f[c] * phi).abs().max(), grad_err=(L - A @ G).abs().max())
     torch.testing.assert_close(L, A @ G, rtol=0, atol=1e-12)
 
 
@@ -131,6 +140,7 @@ def test_u4_laplacians_of_quadratic_shear(dim, morris_ref, monaghan_ref):
     v[:, 0] = x[:, 1] ** 2
     mo = laplacian_morris(p, v[c:c + 1], v, V0)[0, 0].item()
     mn = laplacian_monaghan(p, v[c:c + 1], v, V0, dim)[0, 0].item()
+    report("U4", part="laplacian", dim=dim, morris=mo, monaghan=mn)
     assert abs(mo - morris_ref) < 1e-3
     assert abs(mn - monaghan_ref) < 1e-3
     assert abs(mo - 2.0) / 2.0 < 0.03

@@ -9,6 +9,7 @@ from torchsph.viscosity import xu2023
 from torchsph.viscoelastic import polymer_stress, stress_divergence
 
 from .helpers import brute_pairs, lattice, make_wrap
+from .measure import report
 
 DT = torch.float64
 
@@ -43,6 +44,10 @@ def test_u21_distribution_identities():
     a = torch.randn(N, 3, generator=gen, dtype=DT)
     rb = mx.mixture_density(alpha, rho0)
     f = mx.distribution_factor(alpha, rho0, Cd)
+    Ml_ = (alpha * rho0 * f - alpha * rb[:, None])[..., None] * a[:, None]
+    report("U21", mass_rel_err=(((alpha * rho0 * f).sum(-1) - rb) / rb).abs().max(),
+           sum_Ml_rel=(Ml_.sum(1).abs() / (rb * a.norm(dim=-1))[:, None]).max(),
+           zeta_min=mx.mobility(alpha, f).min())
     assert torch.allclose((alpha * rho0 * f).sum(-1), rb, rtol=1e-13, atol=0)
     zeta = mx.mobility(alpha, f)
     assert torch.all(zeta >= 1 - 1e-14)
@@ -204,6 +209,7 @@ def _transport_run(K, C_f, limiter, steps=100, seed=11):
 @pytest.mark.parametrize("K", [2, 3])
 def test_u23_conservation_and_bounds(K, C_f):
     vol0, vol, limited, diag = _transport_run(K, C_f, "pairwise_theta")
+    report("U23", K=K, C_f=C_f, vol_rel_err=((vol - vol0).abs() / vol0.sum()).max(), frac_limited=limited)
     assert ((vol - vol0).abs() <= 1e-12 * vol0.sum()).all()
     assert limited > 0.0  # the limiter was active
     assert diag["max_guard_correction"] <= 1e-12
@@ -287,4 +293,5 @@ def test_u24_diffusion_decay():
     t = steps * dt
     rate = -math.log(amp(alpha).item() / A0.item()) / t
     exact = 0.5 * C_f * k * k
+    report("U24", rate_ratio=rate / exact, amp_ratio=amp(alpha).item() / A0.item(), amp_exact=math.exp(-exact * t))
     assert abs(rate / exact - 1) < 0.05

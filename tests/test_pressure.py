@@ -8,6 +8,7 @@ from torchsph.simulate import Simulator
 from torchsph.sph import scatter_sum
 
 from .helpers import resolved, tank_scene
+from .measure import report
 
 
 def _sim(raw, dtype=torch.float64):
@@ -57,6 +58,7 @@ def test_u9_factor_removes_isolated_residual(mobility):
         u1 = u + dt * zeta.unsqueeze(1) * a
         D1 = op.divergence(u1, vb_term)
         change = dt * (D1[idx] - D0[idx])
+        report("U9", mobility=mobility, particle=idx, rel_residual_left=abs(float(change) + r_i) / r_i)
         assert abs(float(change) + r_i) <= 1e-12 * r_i
 
 
@@ -118,6 +120,9 @@ def test_i1_compressed_block_converges():
     u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, sim.state.boundary.v, 1e-3, A, rho, zeta,
                                              geo.scene, 1, geo.counts, 1e-4, 2, 1000)
     # the cap raised to 1000, so "within 100" can fail (issue 15: "<= 100" with a cap of 100 could not)
+    D_ = geo.op.divergence(u1, geo.op.boundary_velocity_term(sim.state.boundary.v))
+    report("I1", part="incompressibility", phi_max=geo.phi.max(), mean_excess0=(geo.phi - 1).clamp_min(0).mean(),
+           iterations=int(info.iterations[0]), final=(geo.phi - 1 + 1e-3 * D_).clamp_min(0).mean())
     assert int(info.iterations[0]) < 100 and not bool(info.capped[0])
     assert float(info.error[0]) <= 1e-4
     D = geo.op.divergence(u1, geo.op.boundary_velocity_term(sim.state.boundary.v))

@@ -5,6 +5,8 @@ import torch
 
 from torchsph import rheology as rh
 
+from .measure import report
+
 DT = torch.float64
 
 
@@ -19,6 +21,7 @@ def test_u16_shear_rate():
     L[1, 0, 0], L[1, 1, 1] = 0.7, -0.7  # planar extension
     L[2, 0, 1], L[2, 1, 0] = -3.0, 3.0  # rigid rotation
     g = rh.shear_rate(L)
+    report("U16", max_abs_err=(g - t([2.5, 1.4, 0.0])).abs().max())
     assert torch.allclose(g, t([2.5, 1.4, 0.0]), rtol=1e-14, atol=1e-12)
     # 2D works too, and batch dims are preserved
     L2 = torch.zeros(4, 5, 2, 2, dtype=DT)
@@ -48,6 +51,7 @@ def test_u17_thinning_factor():
 def test_u18_concentration_scaling():
     k = rh.concentration_scaling(t([0.0, 0.5, 0.9, 1.0]))
     ref = t([1.0, 2.297397, 15.848932, 0.05 ** -1.2])
+    report("U18", max_rel_err=((k - ref) / ref).abs().max(), kappa1=k[3])
     assert torch.allclose(k, ref, rtol=2e-7)
     assert abs(k[3].item() - 36.411) < 1e-3
 
@@ -67,6 +71,9 @@ def test_u19_limits():
     def eta(g):
         return rh.effective_viscosity(a2, torch.full_like(a2, g), **p)
 
+    report("U19", part="limits", high_shear_rel_err=((eta(1e6 / p["cross_l"]) - es0) / es0).abs().max(),
+           zero_shear_rel_err=((eta(0.0) - es0 - (p["eta_max"] - es0) * r) / eta(0.0)).abs().max(),
+           mid_rel_err=((eta(1.0 / p["cross_l"]) - 0.5 * (eta(0.0) + es0)) / es0).abs().max())
     assert torch.allclose(eta(1e6 / p["cross_l"]), es0, rtol=1e-9)  # lγ = 1e6
     assert torch.allclose(eta(0.0), es0 + (p["eta_max"] - es0) * r, rtol=1e-14)
     assert torch.allclose(eta(1.0 / p["cross_l"]), 0.5 * (eta(0.0) + es0), rtol=1e-14)  # lγ = 1
@@ -89,6 +96,7 @@ def test_u19_worked_value_S():
     assert abs(r - 0.777776) < 1e-6
     g = torch.logspace(-4, 4, 200, dtype=DT)
     eta = rh.effective_viscosity(a2.expand_as(g), g, **S_PARAMS)
+    report("U19", part="worked_S", kappa_eta0=kap_eta0, r=r, eta_s0=eta[0], eta_inf=eta[-1])
     assert abs(eta[0].item() - 28.910) < 2e-3  # γ → 0
     assert abs(eta[-1].item() - 95.094) < 1e-3  # γ → ∞
     assert torch.all(eta[1:] >= eta[:-1])  # thickening: dη/dγ ≥ 0

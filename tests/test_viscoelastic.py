@@ -8,6 +8,7 @@ from torchsph import viscoelastic as ve
 from torchsph.rheology import shear_rate
 
 from .helpers import brute_pairs, lattice, make_wrap
+from .measure import report
 
 DT = torch.float64
 
@@ -40,7 +41,9 @@ def test_u10_relaxation_linear():
     err = (Ce - exact).norm() / (exact - torch.eye(3, dtype=DT)).norm()
     assert err <= 2e-3
     Cs, _ = ve.update_conformation(C0, L, 2.0, 1.0, 0.0, integrator="split_exact")
-    err = (Cs - exact).norm() / (exact - torch.eye(3, dtype=DT)).norm()
+    err_s = (Cs - exact).norm() / (exact - torch.eye(3, dtype=DT)).norm()
+    report("U10", part="linear", euler_rel_err=err, split_exact_rel_err=err_s)
+    err = err_s
     assert err <= 1e-10
 
 
@@ -68,6 +71,9 @@ def test_u11_oldroyd_b_steady_shear_euler():
     L = shear_L(GD)
     C = integrate(eye(4, 3), L, 2e-2, 1500, 1.0, 0.0)
     g = torch.tensor(GD, dtype=DT)
+    report("U11", integrator="euler", max_rel_err=max(float(((C[:, 0, 0] - 1 - 2 * g * g) / (1 + 2 * g * g)).abs().max()),
+                                                     float(((C[:, 0, 1] - g) / g).abs().max()),
+                                                     float((C[:, 1, 1] - 1).abs().max())))
     assert torch.allclose(C[:, 0, 0], 1 + 2 * g * g, rtol=1e-3)
     assert torch.allclose(C[:, 0, 1], g, rtol=1e-3)
     assert torch.allclose(C[:, 1, 1], torch.ones(4, dtype=DT), rtol=1e-3)
@@ -82,6 +88,9 @@ def test_u11_steady_shear_split_exact_and_literal():
     assert torch.allclose(C[:, 0, 1], g, rtol=1e-3)
     # the literal reading of eq. 17 puts the normal stress in C_yy (A1): the test must fail for it
     Cl = integrate(eye(4, 3), L, 2e-2, 1500, 1.0, 0.0, convected_form="paper_literal")
+    report("U11", integrator="split_exact", max_rel_err=max(float(((C[:, 0, 0] - 1 - 2 * g * g) / (1 + 2 * g * g)).abs().max()),
+                                                           float(((C[:, 0, 1] - g) / g).abs().max())),
+           literal_Cxx_minus_1=(Cl[:, 0, 0] - 1).abs().max())
     assert torch.allclose(Cl[:, 0, 0], torch.ones(4, dtype=DT), rtol=1e-3)
     assert torch.allclose(Cl[:, 1, 1], 1 + 2 * g * g, rtol=1e-3)
     assert not torch.allclose(Cl[:, 0, 0], 1 + 2 * g * g, rtol=1e-3)
@@ -100,6 +109,7 @@ def test_u12_startup():
         e = math.exp(-tt / lam)
         err_xy = max(err_xy, abs(C[0, 0, 1].item() - lam * gd * (1 - e)))
         err_xx = max(err_xx, abs(C[0, 0, 0].item() - 1 - 2 * (lam * gd) ** 2 * (1 - (1 + tt / lam) * e)))
+    report("U12", err_xy_rel_steady=err_xy / (lam * gd), err_xx_rel_steady=err_xx / (1 + 2 * (lam * gd) ** 2))
     assert err_xy <= 0.01 * lam * gd
     assert err_xx <= 0.01 * (1 + 2 * (lam * gd) ** 2)
 
@@ -122,9 +132,11 @@ def test_u13_rigid_rotation():
     ev0 = torch.tensor([0.5, 2.0], dtype=DT)
     inf = float("inf")
     Ce = integrate(C0, L, dt, N // 8, inf, 0.0)
+    report("U13", part="euler_T/8", angle_deg=_principal_angle(Ce))
     assert abs(_principal_angle(Ce) - 45.0) <= 1.0
     Ce = integrate(Ce, L, dt, N - N // 8, inf, 0.0)
     rel = (torch.linalg.eigvalsh(Ce[0]) - ev0).abs() / ev0
+    report("U13", part="euler", eig_rel_err=rel.max(), gamma=shear_rate(L).abs())
     assert rel.max() <= 1.5e-2
     # Cayley is an exact rotation for any dt: 1/5 of the steps suffice
     Cs = integrate(C0, L, 5 * dt, N // 40, inf, 0.0, integrator="split_exact")
@@ -132,6 +144,8 @@ def test_u13_rigid_rotation():
     Cs = integrate(Cs, L, 5 * dt, (N - N // 8) // 5, inf, 0.0, integrator="split_exact")
     assert (torch.linalg.eigvalsh(Cs[0]) - ev0).abs().max() <= 1e-8
     Cl = integrate(C0, L, dt, N // 8, inf, 0.0, convected_form="paper_literal")
+    report("U13", part="split_exact", eig_abs_err=(torch.linalg.eigvalsh(Cs[0]) - ev0).abs().max(),
+           literal_angle_deg=_principal_angle(Cl))
     assert abs(_principal_angle(Cl) + 45.0) <= 1.0
 
 
@@ -154,6 +168,7 @@ def test_u15_beta_steady_shear():
     ref = torch.tensor([r[3:6] for r in U15], dtype=DT)
     C = ve.steady_shear_conformation(g, lam, beta)
     got = torch.stack([C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]], -1)
+    report("U15", max_rel_err=((got - ref) / ref).abs().max())
     assert torch.allclose(got, ref, rtol=1e-4)
     # the root is a zero of conformation_rate
     L = shear_L(g.tolist())
@@ -231,6 +246,8 @@ def test_velocity_gradient_lattice_and_correction():
     assert torch.allclose(Lj[inner], A.expand(int(inner.sum()), 2, 2), atol=1e-10)
     Lu = ve.velocity_gradient(pj, None, vj, None, s * s)
     err = (Lu[inner] - A).norm(dim=(-1, -2)) / A.norm()
+    report("U4", part="jitter", corrected_lattice_err=(Lc[inner] - A).abs().max(),
+           corrected_jitter_err=(Lj[inner] - A).abs().max(), uncorrected_mean=err.mean(), uncorrected_max=err.max())
     assert err.mean() < 0.15  # ≈ 0.10 (max ≈ 0.2)
 
 

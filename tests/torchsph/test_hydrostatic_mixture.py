@@ -44,6 +44,7 @@ import pytest
 import torch
 
 from ..helpers import tank_scene
+from ..measure import report
 from .scenes import fluid, make_sim
 
 S = 0.05
@@ -91,10 +92,12 @@ def test_i2_hydrostatic_column_mixture_variant():
     10 % of −ρ̄ g with ρ̄ = 1500 (measured −5.9 %), mean |v̄| ≤ 0.03 m/s (0.0199)."""
     sim = make_sim(_mixture_tank())
     mean_err, max_err, speed = _settle(sim, 400, 100)
+    slope = _pressure_slope(sim)
+    report("I2", part="mixture", mean_excess=mean_err, max_excess=max_err, slope_rel_err=slope / (-1500.0 * 9.81) - 1.0,
+           mean_speed=speed)
     assert sim.status() == ["ok"]
     assert mean_err <= 1.5e-4, mean_err
     assert max_err <= 2e-3, max_err
-    slope = _pressure_slope(sim)
     assert abs(slope / (-1500.0 * 9.81) - 1.0) <= 0.10, slope
     assert speed <= 0.03, speed
 

@@ -11,6 +11,8 @@ from torchsph.kernels import cubic_spline
 from torchsph.scene import lattice_offsets
 from torchsph.sph import make_pairs
 
+from ..measure import report
+
 DT = torch.float64
 
 PHI = {3: (1.004115, 1.003440, 1.001795), 4: (1.000000, 0.999958, 1.000079)}
@@ -39,6 +41,8 @@ def test_u3_lattice_phi_and_g_wide_support(dim, ratio):
     phi = V0 * W0 + float((V0 * p.W).sum())
     assert abs(phi - PHI[ratio][dim - 1]) <= 1e-6, phi
     Gm = -(V0 * p.x_ij.unsqueeze(2) * p.gradW.unsqueeze(1)).sum(0)
+    report("U3", part=f"h={ratio}s", dim=dim, phi_dev=abs(phi - PHI[ratio][dim - 1]),
+           g_dev=float((Gm - G[ratio][dim - 1] * torch.eye(dim, dtype=DT)).abs().max()) if ratio in G else "n/a")
     if ratio in G:
         torch.testing.assert_close(Gm, G[ratio][dim - 1] * torch.eye(dim, dtype=DT), rtol=0, atol=1e-6)
     else:  # h = 4s: PHYSICS gives no g; G is still isotropic on the lattice

@@ -11,6 +11,7 @@ Oldroyd-B start-up overshoots (elastic), so early times are not the Newtonian tr
 """
 import pytest
 
+from ..measure import report
 from .scenes import channel_errors, oldroyd_channel, run_channel
 
 DT_CH = 5e-4
@@ -34,8 +35,10 @@ def test_i5_oldroyd_b_moving_particles_default_stress_form():
     profile within 5 %, C_xy within 5 % and C_xx − 1 within 10 % (excluding the wall rows), and at every
     sample t ∈ {0.6, 0.8, 1.0, 1.2} s |v_y| ≤ 1 % of the peak velocity."""
     sim, fig = _i5_figures(oldroyd_channel(0.95, 0.05, LAM))
-    assert sim.status() == ["ok"]
     end = fig[1.2]
+    report("I5", part="oldroyd_b_moving_symmetric", status=sim.status()[0], profile=end["profile"], cxy=end["cxy"],
+           cxx=end["cxx"], vy_max=max(f["vy"] for f in fig.values()))
+    assert sim.status() == ["ok"]
     assert end["profile"] <= 0.05, end
     assert max(f["vy"] for f in fig.values()) <= 0.01, {t: f["vy"] for t, f in fig.items()}
     assert end["cxy"] <= 0.05, end
@@ -48,6 +51,9 @@ def test_i5_oldroyd_b_moving_particles_difference_form_all_tolerances():
     t ∈ {0.6, 0.8, 1.0, 1.2} s: profile ≤ 5 % (measured ≤ 4.5 %), |v_y| ≤ 1 % of the peak (≤ 0.34 %),
     C_xy ≤ 5 % (≤ 2.4 %), C_xx − 1 ≤ 10 % (≤ 8.0 %), excluding the first fluid row at each wall."""
     sim, fig = _i5_figures(oldroyd_channel(0.95, 0.05, LAM, stress_form="difference"))
+    report("I5", part="oldroyd_b_moving_difference", profile=max(f["profile"] for f in fig.values()),
+           cxy=max(f["cxy"] for f in fig.values()), cxx=max(f["cxx"] for f in fig.values()),
+           vy_max=max(f["vy"] for f in fig.values()))
     assert sim.status() == ["ok"]
     for t, f in fig.items():
         assert f["profile"] <= 0.05, (t, f)
@@ -69,6 +75,8 @@ def test_i5_oldroyd_b_without_solvent_viscosity_is_wrong():
     """
     with pytest.warns(UserWarning, match="checkerboard"):
         sim, fig = _i5_figures(oldroyd_channel(1.0, 0.0, LAM), quiet=False)
+    report("I5", part="eta_f_0", status=sim.status()[0], profile_min=min(f["profile"] for f in fig.values()),
+           profile_max=max(f["profile"] for f in fig.values()), vy_max=max(f["vy"] for f in fig.values()))
     if sim.status() != ["ok"]:
         assert sim.status()[0].startswith("unstable")
         return

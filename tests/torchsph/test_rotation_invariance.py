@@ -20,6 +20,7 @@ same size, but that depends on where the residuals fall relative to the toleranc
 import pytest
 import torch
 
+from ..measure import report
 from .scenes import NO_STABILITY, DT, fluid, make_sim, mixture_box, randomise
 
 R = torch.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=DT)
@@ -52,6 +53,8 @@ def _compare(a, b, centre, L=None):
     d = fb.x - (centre + (fa.x - centre) @ R.T)
     if L is not None:
         d = torch.remainder(d + L / 2, L) - L / 2
+    report("U26", periodic=L is not None, x_err=d.abs().max(), v_err=(fb.v_phase - fa.v_phase @ R.T).abs().max(),
+           C_err=(fb.C - R @ fa.C @ R.T).abs().max(), alpha_err=(fb.alpha - fa.alpha).abs().max())
     assert float(d.abs().max()) <= 1e-10
     torch.testing.assert_close(fb.v_phase, fa.v_phase @ R.T, rtol=0, atol=1e-10)
     torch.testing.assert_close(fb.C, R @ fa.C @ R.T, rtol=0, atol=1e-10)

@@ -7,6 +7,8 @@ sin(k y)) follows the linear viscous or viscoelastic mode.
 import numpy as np
 import pytest
 
+from ..measure import report
+
 from .scenes import (SHEAR_A0, SHEAR_K, maxwell_mode, oldroyd_shear_wave_scene, shear_wave_amplitudes,
                      shear_wave_scene)
 
@@ -26,6 +28,7 @@ def test_i4_newtonian_morris(method):
     assert status == "ok"
     exact = SHEAR_A0 * np.exp(-1.0 * K2 * t)
     err = np.abs(a - exact).max() / SHEAR_A0
+    report("I4", part=f"newtonian_morris_{method}", max_err_over_A0=err)
     assert err <= 0.02, err
     assert vy <= 1e-12
 
@@ -40,6 +43,7 @@ def test_i4_newtonian_monaghan_regression():
     t, a, _, status = shear_wave_amplitudes(shear_wave_scene("dfsph_ev", "monaghan", viscosity=1.0), 1.25e-4, 400)
     assert status == "ok"
     err = np.abs(a - SHEAR_A0 * np.exp(-K2 * t)).max() / SHEAR_A0
+    report("I4", part="monaghan_regression", max_err_over_A0=err, nu_eff=_nu_eff(t, a))
     assert abs(err - 0.16) <= 0.01, err
     assert abs(_nu_eff(t, a) - 0.65) <= 0.03, _nu_eff(t, a)
 
@@ -56,6 +60,7 @@ def test_i4_oldroyd_b_ours():
     assert status == "ok"
     ref = maxwell_mode(t, SHEAR_A0, nu_f=0.02, G=5.0, lam=0.2)
     err = np.abs(a - ref).max() / SHEAR_A0
+    report("I4", part="oldroyd_b", max_err_over_A0=err)
     assert err <= 0.03, err
     assert a.min() < -0.1 * SHEAR_A0 and ref.min() < -0.1 * SHEAR_A0
     assert vy <= 1e-5 * SHEAR_A0
@@ -76,6 +81,7 @@ def test_i6_oldroyd_b_newtonian_limit_split_exact():
     t, a, _, status = shear_wave_amplitudes(raw, 1.25e-4, 400)
     assert status == "ok"
     nu = eta_p + eta_f
+    report("I6", nu_eff_over_nu=_nu_eff(t, a) / nu)
     assert abs(_nu_eff(t, a) / nu - 1.0) <= 0.03, _nu_eff(t, a) / nu
     ref = maxwell_mode(t, SHEAR_A0, nu_f=eta_f, G=eta_p / lam, lam=lam)
     assert np.abs(a - ref).max() / SHEAR_A0 <= 0.03

@@ -14,6 +14,7 @@ from torchsph import viscoelastic as ve
 from torchsph.pressure import solve_divergence, solve_incompressibility
 
 from ..helpers import tank_scene
+from ..measure import report
 from .scenes import (DT, NO_STABILITY, factor, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
                      oldroyd_shear_wave_scene, randomise, set_velocity)
 
@@ -68,6 +69,7 @@ def test_i1_divergence_pass_reaches_tolerance_on_a_random_field():
     rho, A = factor(sim, g)
     u1, a, P, info = solve_divergence(g.op, u, vb, dt, A, rho, torch.ones_like(rho), g.n_neighbors, 7,
                                       g.scene, 1, g.counts, 1e-3, 1, 100)
+    report("I1", part="divergence", initial=resid(u).mean(), final=resid(u1).mean(), iterations=int(info.iterations[0]))
     assert not bool(info.capped[0]) and int(info.iterations[0]) > 1
     assert float(resid(u1).mean()) <= 1e-3
 
@@ -95,6 +97,8 @@ def test_u10_bernoulli_relaxation_at_spec_tolerances():
     C = C0
     for _ in range(7000):
         C, _ = ve.update_conformation(C, L, 1e-4, 0.5, 0.8)
+    report("U10", part="bernoulli", split_exact_abs_err=(torch.diagonal(Cs[0]) - exact).abs().max(),
+           euler_rel_err=((torch.diagonal(C[0]) - exact) / exact).abs().max())
     assert float(((torch.diagonal(C[0]) - exact) / exact).abs().max()) <= 1e-3
 
 
@@ -107,6 +111,7 @@ def test_u17_beta_at_zero_polymer_exact_with_epsilon():
     b = rh.thinning_factor(torch.tensor([0.0, alpha0 / 2, alpha0, 0.9], dtype=DT), beta0, alpha0, eps)
     torch.testing.assert_close(b[:2], beta0 * torch.tensor([alpha0, alpha0 / 2], dtype=DT) / (alpha0 + eps),
                                rtol=1e-15, atol=0)
+    report("U17", rel_dev_beta0=1 - b[0] / beta0, eps_over_alpha0=eps / (alpha0 + eps))
     assert abs(float(1 - b[0] / beta0) - eps / (alpha0 + eps)) <= 1e-15
     assert torch.all(b[2:] == 0)
     # with ε = 0 the spec's 1e-6 holds exactly
@@ -134,6 +139,7 @@ def test_u14_ordering_in_a_full_ours_step():
     dv = f.v - v0
     sigma = ve.polymer_stress(f.C, 1.0, 1.0, 0.2)  # c = 1, η_s = η_p = 1, τ = λ
     expected = dt * ve.stress_divergence(g.ff, g.fb, sigma, sim.layout.V0) / 1.0
+    report("U14", dv_max=dv.abs().max(), rel_dev=(dv - expected).abs().max() / expected.abs().max())
     assert float(dv.abs().max()) > 1e-7
     assert float((dv - expected).abs().max()) <= 1e-6 * float(expected.abs().max())
     assert float((dv * v0).sum()) < 0
@@ -167,13 +173,16 @@ def test_u22_momentum_each_term_full_method(monkeypatch, term, mobility):
     sim = make_sim(_u22_box(term, mobility))
     randomise(sim, seed=0)
     P0 = momentum(sim)
+    worst = 0.0
     for _ in range(3):
         info = sim.step(1e-3)
+        worst = max(worst, float((momentum(sim) - P0).abs().max()) / momentum_scale(sim))
         if term in ("polymer", "solvent"):
             assert int(info.inc.iterations[0]) == 0 and info.div is None
         else:
             assert int(info.inc.iterations[0]) > 0
         assert float((momentum(sim) - P0).abs().max()) <= 1e-12 * momentum_scale(sim)
+    report("U22", term=term, mobility=mobility, dP_over_sum_m_v=worst)
     # the term acted: the velocities changed by much more than the conservation tolerance
     sim2 = make_sim(_u22_box(term, mobility))
     randomise(sim2, seed=0)
@@ -203,6 +212,8 @@ def test_u25_galilean_invariance_with_converged_solves():
     a, b = fluid(sims[0]), fluid(sims[1])
     L = 0.6
     d = torch.remainder(b.x - U * 50 * dt - a.x + L / 2, L) - L / 2
+    report("U25", x_err=d.abs().max(), alpha_err=(b.alpha - a.alpha).abs().max(), C_err=(b.C - a.C).abs().max(),
+           v_err=(b.v_phase - U - a.v_phase).abs().max())
     assert float(d.abs().max()) <= 1e-9
     torch.testing.assert_close(b.alpha, a.alpha, rtol=0, atol=1e-10)
     torch.testing.assert_close(b.C, a.C, rtol=0, atol=1e-10)
@@ -267,6 +278,7 @@ def test_i3_drift_increment_mobility_on(monkeypatch, settled_state, Cd):
     freeze_transport(monkeypatch)
     mean, worst = _drift_increments(_from_state(settled_state, Cd))
     exp = _expected_drift(Cd, True)
+    report("I3", part="mobility_on", Cd=Cd, mean_increment=mean, expected=exp, rel_err=mean / exp - 1, sum_alpha_vd=worst)
     assert abs(mean / exp - 1) <= 0.10, (mean, exp)
     assert worst <= 1e-12
 
@@ -282,6 +294,7 @@ def test_i3_drift_increment_mobility_off(monkeypatch, settled_state):
     freeze_transport(monkeypatch)
     mean, _ = _drift_increments(_from_state(settled_state, 0.0, mobility=False))
     exp = _expected_drift(0.0, False)
+    report("I3", part="mobility_off", Cd=0.0, mean_increment=mean, expected=exp, rel_err=mean / exp - 1)
     assert abs(mean / exp - 1) <= 0.10, (mean, exp)
 
 
@@ -306,6 +319,8 @@ def test_i3_cd_one_100_steps_and_transport_sinking(settled_state):
     for _ in range(150):
         sim.step(0.002)
         ys.append(centroid(1))
+    report("I3", part="transport", centroid_drop=ys[0] - ys[-1], max_step_change=np.diff(ys).max(),
+           vol_rel_err=((sim.layout.V0 * f.alpha).sum(0) / vol0 - 1).abs().max(), alpha_min=f.alpha.min())
     assert sim.status() == ["ok"]
     assert np.all(np.diff(ys) < 0), np.diff(ys).max()
     bound = 0.002 ** 2 * 9.81 * (1 - 0.75 / 1.125) * 150 * 151 / 2
