@@ -157,8 +157,8 @@ def test_converged_pressure_nonnegative_where_the_clamp_binds():
     assert not bool(info.capped[0])
     raw_final = geo.phi - 1 + 1e-3 * geo.op.divergence(u1, geo.op.boundary_velocity_term(vb))
     assert float((geo.phi - 1).min()) < -0.05 and float(raw_final.min()) < -0.05  # the clamp binds
-    print(f"MEASURED pressure: P.min={float(P.min()):.3e} Pa, P.max={float(P.max()):.3e} Pa, "
-          f"min(phi-1)={float((geo.phi - 1).min()):.3f}, min(phi-1+dtD)={float(raw_final.min()):.3f}")
+    report("I1", part="pressure_positivity", P_min=P.min(), P_max=P.max(), min_phi_minus_1=(geo.phi - 1).min(),
+           min_final_residual_unclamped=raw_final.min())
     assert float(P.min()) >= 0.0
     assert bool((P[geo.phi > 1.0 + 1e-6] > 0).all())
 

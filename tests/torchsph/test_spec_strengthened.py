@@ -13,7 +13,7 @@ from torchsph import rheology as rh
 from torchsph import viscoelastic as ve
 from torchsph.pressure import solve_divergence, solve_incompressibility
 
-from ..helpers import tank_scene
+from ..helpers import brute_pairs, lattice, tank_scene
 from ..measure import report
 from .scenes import (DT, NO_STABILITY, factor, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
                      oldroyd_shear_wave_scene, randomise, set_velocity)
@@ -100,6 +100,24 @@ def test_u10_bernoulli_relaxation_at_spec_tolerances():
     report("U10", part="bernoulli", split_exact_abs_err=(torch.diagonal(Cs[0]) - exact).abs().max(),
            euler_rel_err=((torch.diagonal(C[0]) - exact) / exact).abs().max())
     assert float(((torch.diagonal(C[0]) - exact) / exact).abs().max()) <= 1e-3
+
+
+# ------------------------------------------------------------------ U4 (tests/test_viscoelastic.py)
+@pytest.mark.xfail(strict=True, reason=(
+    "PHYSICS U4 'uncorrected jittered error < 15 %', read as the max over interior particles (issue 15), is not "
+    "reached by the difference-form gradient of a linear field on a ±0.2 s jittered 12 × 12 lattice (V0 = s², "
+    "h = 2s): measured max ‖L − A‖/‖A‖ = 0.231 / 0.223 / 0.224 / 0.234 / 0.241 for seeds 1–5, mean 0.100–0.118. "
+    "tests/test_viscoelastic.py::test_velocity_gradient_lattice_and_correction asserts the mean reading."))
+def test_u4_uncorrected_jittered_gradient_error_max_below_15_percent():
+    s, dim = 0.1, 2
+    A = torch.tensor([[0.3, -1.2], [0.7, 0.4]], dtype=DT)
+    x = lattice([12, 12], s, dim)
+    inner = ((x > 2.5 * s) & (x < 9.5 * s)).all(-1)
+    xj = x + (torch.rand(x.shape, generator=torch.Generator().manual_seed(1), dtype=DT) - 0.5) * 0.4 * s
+    L = ve.velocity_gradient(brute_pairs(xj, xj, 2 * s, dim), None, xj @ A.T, None, s * s)
+    err = (L[inner] - A).norm(dim=(-1, -2)) / A.norm()
+    report("U4", part="jitter_max_reading", uncorrected_max=err.max(), uncorrected_mean=err.mean())
+    assert float(err.max()) < 0.15, float(err.max())
 
 
 # ------------------------------------------------------------------ U17 (tests/test_rheology.py)
