@@ -44,8 +44,8 @@ def test_i2_hydrostatic_column():
     sel = (x > 2 * s) & (x < 8 * s - 2 * s) & (y > 2 * s) & (y < top - 3 * s)
     # Step-5 pressure is accumulated as p = r/(dt² V0 A) with r in volume units; convert with 1/dt-consistent P
     slope = _fit_slope(y[sel], P[sel])
-    report("I2", part="single_phase", mean_excess=np.mean(errs), max_excess=max(maxs), slope_rel_err=slope / (-1000.0 * 9.81) - 1.0,
-           mean_speed=np.mean(speeds))
+    report("I2", part="single_phase", mean_excess=np.mean(errs), max_excess=max(maxs),
+           slope_rel_err=slope / (-1000.0 * 9.81) - 1.0, mean_speed=np.mean(speeds))
     assert abs(slope / (-1000.0 * 9.81) - 1.0) <= 0.10, slope
 
 

@@ -71,8 +71,8 @@ def test_u11_oldroyd_b_steady_shear_euler():
     L = shear_L(GD)
     C = integrate(eye(4, 3), L, 2e-2, 1500, 1.0, 0.0)
     g = torch.tensor(GD, dtype=DT)
-    report("U11", integrator="euler", max_rel_err=max(float(((C[:, 0, 0] - 1 - 2 * g * g) / (1 + 2 * g * g)).abs().max()),
-                                                     float(((C[:, 0, 1] - g) / g).abs().max()),
+    cxx_err = float(((C[:, 0, 0] - 1 - 2 * g * g) / (1 + 2 * g * g)).abs().max())
+    report("U11", integrator="euler", max_rel_err=max(cxx_err, float(((C[:, 0, 1] - g) / g).abs().max()),
                                                      float((C[:, 1, 1] - 1).abs().max())))
     assert torch.allclose(C[:, 0, 0], 1 + 2 * g * g, rtol=1e-3)
     assert torch.allclose(C[:, 0, 1], g, rtol=1e-3)
@@ -88,8 +88,8 @@ def test_u11_steady_shear_split_exact_and_literal():
     assert torch.allclose(C[:, 0, 1], g, rtol=1e-3)
     # the literal reading of eq. 17 puts the normal stress in C_yy (A1): the test must fail for it
     Cl = integrate(eye(4, 3), L, 2e-2, 1500, 1.0, 0.0, convected_form="paper_literal")
-    report("U11", integrator="split_exact", max_rel_err=max(float(((C[:, 0, 0] - 1 - 2 * g * g) / (1 + 2 * g * g)).abs().max()),
-                                                           float(((C[:, 0, 1] - g) / g).abs().max())),
+    cxx_err = float(((C[:, 0, 0] - 1 - 2 * g * g) / (1 + 2 * g * g)).abs().max())
+    report("U11", integrator="split_exact", max_rel_err=max(cxx_err, float(((C[:, 0, 1] - g) / g).abs().max())),
            literal_Cxx_minus_1=(Cl[:, 0, 0] - 1).abs().max())
     assert torch.allclose(Cl[:, 0, 0], torch.ones(4, dtype=DT), rtol=1e-3)
     assert torch.allclose(Cl[:, 1, 1], 1 + 2 * g * g, rtol=1e-3)

@@ -106,7 +106,8 @@ def test_u10_bernoulli_relaxation_at_spec_tolerances():
 @pytest.mark.xfail(strict=True, reason=(
     "PHYSICS U4 'uncorrected jittered error < 15 %', read as the max over interior particles (issue 15), is not "
     "reached by the difference-form gradient of a linear field on a ±0.2 s jittered 12 × 12 lattice (V0 = s², "
-    "h = 2s): measured max ‖L − A‖/‖A‖ = 0.231 / 0.223 / 0.224 / 0.234 / 0.241 for seeds 1–5, mean 0.100–0.118. "
+    "h = 2s): measured max ‖L − A‖/‖A‖ = 0.231 / 0.223 / 0.224 / 0.234 / 0.241 for seeds 1–5, "
+    "mean 0.100–0.118. "
     "tests/test_viscoelastic.py::test_velocity_gradient_lattice_and_correction asserts the mean reading."))
 def test_u4_uncorrected_jittered_gradient_error_max_below_15_percent():
     s, dim = 0.1, 2
@@ -296,7 +297,8 @@ def test_i3_drift_increment_mobility_on(monkeypatch, settled_state, Cd):
     freeze_transport(monkeypatch)
     mean, worst = _drift_increments(_from_state(settled_state, Cd))
     exp = _expected_drift(Cd, True)
-    report("I3", part="mobility_on", Cd=Cd, mean_increment=mean, expected=exp, rel_err=mean / exp - 1, sum_alpha_vd=worst)
+    report("I3", part="mobility_on", Cd=Cd, mean_increment=mean, expected=exp, rel_err=mean / exp - 1,
+           sum_alpha_vd=worst)
     assert abs(mean / exp - 1) <= 0.10, (mean, exp)
     assert worst <= 1e-12
 
