@@ -8,6 +8,7 @@ from torchsph.simulate import Simulator
 from torchsph.sph import scatter_sum
 
 from .helpers import resolved, tank_scene
+from .measure import report
 
 
 def _sim(raw, dtype=torch.float64):
@@ -57,6 +58,7 @@ def test_u9_factor_removes_isolated_residual(mobility):
         u1 = u + dt * zeta.unsqueeze(1) * a
         D1 = op.divergence(u1, vb_term)
         change = dt * (D1[idx] - D0[idx])
+        report("U9", mobility=mobility, particle=idx, rel_residual_left=abs(float(change) + r_i) / r_i)
         assert abs(float(change) + r_i) <= 1e-12 * r_i
 
 
@@ -118,6 +120,9 @@ def test_i1_compressed_block_converges():
     u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, sim.state.boundary.v, 1e-3, A, rho, zeta,
                                              geo.scene, 1, geo.counts, 1e-4, 2, 1000)
     # the cap raised to 1000, so "within 100" can fail (issue 15: "<= 100" with a cap of 100 could not)
+    D_ = geo.op.divergence(u1, geo.op.boundary_velocity_term(sim.state.boundary.v))
+    report("I1", part="incompressibility", phi_max=geo.phi.max(), mean_excess0=(geo.phi - 1).clamp_min(0).mean(),
+           iterations=int(info.iterations[0]), final=(geo.phi - 1 + 1e-3 * D_).clamp_min(0).mean())
     assert int(info.iterations[0]) < 100 and not bool(info.capped[0])
     assert float(info.error[0]) <= 1e-4
     D = geo.op.divergence(u1, geo.op.boundary_velocity_term(sim.state.boundary.v))
@@ -126,6 +131,36 @@ def test_i1_compressed_block_converges():
     # diverges on average (P >= 0 everywhere holds by construction, p = max(r, 0)/(dt² V0 A), so it is not
     # asserted)
     assert float(P.max()) > 0.0 and float(D.mean()) < 0.0
+
+
+def test_converged_pressure_nonnegative_where_the_clamp_binds():
+    """PHYSICS Step 5: r_i = max(φ_i − 1 + dt D_i, 0), so the accumulated pressure P_i = Σ_ℓ r_i/(dt² V0 A_i) is
+    ≥ 0 (no tensile pressure), and > 0 wherever the block starts compressed. The I1 block at convergence.
+
+    Not trivial here (issue 15): the block's free-surface particles start under-dense (φ − 1 < 0, measured
+    min −0.179) and stay so at convergence (min φ − 1 + dt D = −0.161), so without the clamp their
+    p would be negative and P.min() < 0 (shown in docs/test_plan.md by removing the clamp)."""
+    sim = _sim(tank_scene(nx=10, ny=10, eta=0.0))
+    f = sim.state.fluid
+    c = torch.tensor([0.25, 0.0], dtype=torch.float64)
+    scale = 1.0 / np.sqrt(1.10)
+    f.x = c + (f.x - c) * scale
+    f.x[:, 1] = f.x[:, 1] + 0.5 * 0.05 * (1 - scale)
+    geo = sim.geometry()
+    rho = (f.alpha * sim.params.rho0[f.scene]).sum(1)
+    zeta = torch.ones_like(rho)
+    A = dfsph_factor(geo.op, rho, zeta)
+    u = torch.zeros_like(f.x)
+    vb = sim.state.boundary.v
+    u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, vb, 1e-3, A, rho, zeta,
+                                             geo.scene, 1, geo.counts, 1e-4, 2, 1000)
+    assert not bool(info.capped[0])
+    raw_final = geo.phi - 1 + 1e-3 * geo.op.divergence(u1, geo.op.boundary_velocity_term(vb))
+    assert float((geo.phi - 1).min()) < -0.05 and float(raw_final.min()) < -0.05  # the clamp binds
+    report("I1", part="pressure_positivity", P_min=P.min(), P_max=P.max(), min_phi_minus_1=(geo.phi - 1).min(),
+           min_final_residual_unclamped=raw_final.min())
+    assert float(P.min()) >= 0.0
+    assert bool((P[geo.phi > 1.0 + 1e-6] > 0).all())
 
 
 def test_volume_ratio_lattice_calibrated():
