@@ -4,11 +4,11 @@ Setup (I2): 2D, 8 × 16 particles, s = 0.05, h = 0.1, calibrated V0, 2-layer wal
 η_f = 2 Pa s, dt = 2 ms; 400 steps with v_k *= 0.98, then 100 undamped steps. Method `ours` with constant
 C_d = 1 (bonding network off), C_f = 0, and a negligible polymer (α0 = 0 ⇒ η_s = η0 = 1e-3 Pa s, modulus
 0.08 Pa against a hydrostatic 8 kPa). The solvent term uses the Morris operator, as the single-phase I2
-test (tests/test_dfsph_ev.py) does and as PHYSICS §1.2 asks for the analytic tests; I2's prototype
+test (tests/torchsph/test_dfsph_ev.py) does and as PHYSICS §1.2 asks for the analytic tests; I2's prototype
 (0.022 m/s single phase) is reproduced with it.
 
 Investigation of the probe that failed (slope 0.954, mean (φ−1)+ 9.8e-5, mean |v̄| 0.043 > 0.03). The probe
-was tests/test_ours.py's ``_settled_mixture``: **300** damped steps (I2: 400) and the **Monaghan** solvent
+was tests/torchsph/test_ours.py's ``_settled_mixture``: **300** damped steps (I2: 400) and the **Monaghan** solvent
 operator (the default). Measured, mean |v̄| over the 100 free steps:
 
 =====================================================  ======  =======  =====

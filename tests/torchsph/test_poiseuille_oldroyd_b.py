@@ -2,7 +2,7 @@
 8 × 20 particles across L = 1, 2-layer walls with V_b = V0, F = 8 m/s², ρ = 1, Morris solvent viscosity,
 dt = 0.5 ms, t = 1.2 s), as a pure polymer: α = (0, 1), α0 = 0 ⇒ η_s = η0 = η_p, σ = η_p (C − I)/λ.
 
-The existing tests/test_flows.py covers static particles with the default (symmetric) stress form and
+The existing tests/torchsph/test_flows.py covers static particles with the default (symmetric) stress form and
 moving particles with ``stress_form: difference`` (profile and |v_y| only). Here: the default form with
 moving particles (I5 as written), the difference form against all I5 tolerances, and η_f = 0.
 

@@ -19,7 +19,7 @@ from .scenes import (DT, NO_STABILITY, factor, fluid, freeze_transport, make_sim
                      oldroyd_shear_wave_scene, randomise, set_velocity)
 
 
-# ------------------------------------------------------------------ I1 (tests/test_pressure.py)
+# ------------------------------------------------------------------ I1 (tests/torchsph/test_pressure.py)
 def _compressed_block():
     """I1: 10 × 10 block on a 2-layer floor with walls, compressed about the floor centre to φ_max ≈ 1.10."""
     sim = make_sim(tank_scene(nx=10, ny=10, eta=0.0))
@@ -52,7 +52,7 @@ def test_i1_incompressibility_converges_below_the_cap():
 
 
 def test_i1_divergence_pass_reaches_tolerance_on_a_random_field():
-    """I1's second part (missing in tests/test_pressure.py): the divergence pass on a random divergent
+    """I1's second part (missing in tests/torchsph/test_pressure.py): the divergence pass on a random divergent
     velocity field reaches mean (dt D)+ ≤ 1e-3 (over particles with n_i ≥ n_min, where the residual is
     defined). Random field of 5 m/s: initial mean 2.2e-2, measured 8.8e-4 after 5 iterations."""
     sim = make_sim(tank_scene(nx=10, ny=10, eta=0.0))
@@ -74,7 +74,7 @@ def test_i1_divergence_pass_reaches_tolerance_on_a_random_field():
     assert float(resid(u1).mean()) <= 1e-3
 
 
-# ------------------------------------------------------------------ U10 (tests/test_viscoelastic.py)
+# ------------------------------------------------------------------ U10 (tests/torchsph/test_viscoelastic.py)
 def _bernoulli(c0, lam, beta, t):
     """Exact eigenvalue of dC/dt = −(1/λ)(C − I) − β (C − I) C from c0 (PHYSICS U10)."""
     k = 1.0 / lam + beta
@@ -102,13 +102,13 @@ def test_u10_bernoulli_relaxation_at_spec_tolerances():
     assert float(((torch.diagonal(C[0]) - exact) / exact).abs().max()) <= 1e-3
 
 
-# ------------------------------------------------------------------ U4 (tests/test_viscoelastic.py)
+# ------------------------------------------------------------------ U4 (tests/torchsph/test_viscoelastic.py)
 @pytest.mark.xfail(strict=True, reason=(
     "PHYSICS U4 'uncorrected jittered error < 15 %', read as the max over interior particles (issue 15), is not "
     "reached by the difference-form gradient of a linear field on a ±0.2 s jittered 12 × 12 lattice (V0 = s², "
     "h = 2s): measured max ‖L − A‖/‖A‖ = 0.231 / 0.223 / 0.224 / 0.234 / 0.241 for seeds 1–5, "
     "mean 0.100–0.118. "
-    "tests/test_viscoelastic.py::test_velocity_gradient_lattice_and_correction asserts the mean reading."))
+    "tests/torchsph/test_viscoelastic.py::test_velocity_gradient_lattice_and_correction asserts the mean reading."))
 def test_u4_uncorrected_jittered_gradient_error_max_below_15_percent():
     s, dim = 0.1, 2
     A = torch.tensor([[0.3, -1.2], [0.7, 0.4]], dtype=DT)
@@ -121,7 +121,7 @@ def test_u4_uncorrected_jittered_gradient_error_max_below_15_percent():
     assert float(err.max()) < 0.15, float(err.max())
 
 
-# ------------------------------------------------------------------ U17 (tests/test_rheology.py)
+# ------------------------------------------------------------------ U17 (tests/torchsph/test_rheology.py)
 def test_u17_beta_at_zero_polymer_exact_with_epsilon():
     """U17's "β(α_2 = 0) = β0 (±1e-6 relative)" is unreachable with ε = 1e-6 and α0 = 0.55: eq. 27 gives
     β0 α0/(α0 + ε), i.e. a relative error ε/(α0 + ε) = 1.82e-6 > 1e-6 (the existing test loosens to 1e-5).
@@ -138,7 +138,7 @@ def test_u17_beta_at_zero_polymer_exact_with_epsilon():
     torch.testing.assert_close(b0, torch.tensor([beta0, beta0 / 2], dtype=DT), rtol=1e-15, atol=0)
 
 
-# ------------------------------------------------------------------ U14 (tests/test_viscoelastic.py)
+# ------------------------------------------------------------------ U14 (tests/torchsph/test_viscoelastic.py)
 def test_u14_ordering_in_a_full_ours_step():
     """U14 through the method, not the module functions: C^n = I, a shear wave (L ≠ 0), one `ours` step with
     the solvent viscosity off and no gravity. The velocity changes, by exactly dt ∇·σ(C^{n+1})/ρ with the
@@ -164,7 +164,7 @@ def test_u14_ordering_in_a_full_ours_step():
     assert float((dv * v0).sum()) < 0
 
 
-# ------------------------------------------------------------------ U22 (tests/test_ours.py)
+# ------------------------------------------------------------------ U22 (tests/torchsph/test_ours.py)
 def _u22_box(term, mobility):
     """U22's periodic 12 × 12 box; ``term`` selects which momentum source acts (the others off)."""
     cd_one = term in ("solvent", "all")  # the solvent term conserves momentum only at C_d = 1 (§3.3b)
@@ -208,7 +208,7 @@ def test_u22_momentum_each_term_full_method(monkeypatch, term, mobility):
     assert float((fluid(sim).v_phase - fluid(sim2).v_phase).abs().max()) > 1e-5
 
 
-# ------------------------------------------------------------------ U25 (tests/test_ours.py)
+# ------------------------------------------------------------------ U25 (tests/torchsph/test_ours.py)
 def test_u25_galilean_invariance_with_converged_solves():
     """U25 with the solvers' own convergence tests (the existing test fixes 3 iterations): the same 50 steps,
     U = (3, −2) m/s, tolerance 1e-9 m / 1e-10. The residuals depend on relative velocities only, so the
@@ -239,7 +239,7 @@ def test_u25_galilean_invariance_with_converged_solves():
     torch.testing.assert_close(b.v_phase - U, a.v_phase, rtol=0, atol=1e-10)
 
 
-# ------------------------------------------------------------------ I3 (tests/test_ours.py)
+# ------------------------------------------------------------------ I3 (tests/torchsph/test_ours.py)
 def _i3_tank(mobility=True):
     from .test_hydrostatic_mixture import _mixture_tank
 

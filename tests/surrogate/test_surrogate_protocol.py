@@ -16,7 +16,7 @@ from surrogate import evaluate as E
 from surrogate.checkpoint import pretrained_path
 from surrogate.cli import main
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SWEEP = REPO / "configs" / "surrogate" / "pretrained_2d_sweep.yaml"
 
 

@@ -22,7 +22,7 @@ from datagen.sweep import load_sweep, lhs_points, sobol_points
 from torchsph import methods as _m  # noqa: F401
 
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "datagen" / "smoke.yaml"
 METHOD = "ours" if "ours" in _m.METHODS else "dfsph_ev"
 # short trajectories keep the tests fast; the sweep itself is the shipped smoke.yaml

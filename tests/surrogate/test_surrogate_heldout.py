@@ -10,7 +10,7 @@ import pytest
 
 from datagen.sweep import load_sweep
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 BAND = (0.45, 0.55)
 
 

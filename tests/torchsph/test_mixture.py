@@ -8,8 +8,8 @@ from torchsph import mixture as mx
 from torchsph.viscosity import xu2023
 from torchsph.viscoelastic import polymer_stress, stress_divergence
 
-from .helpers import brute_pairs, lattice, make_wrap
-from .measure import report
+from ..helpers import brute_pairs, lattice, make_wrap
+from ..measure import report
 
 DT = torch.float64
 

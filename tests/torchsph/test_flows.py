@@ -13,9 +13,9 @@ import torch
 
 from torchsph.simulate import Simulator
 
-from .flows import channel_scene, couette_series, poiseuille_series
-from .helpers import resolved
-from .measure import report
+from ..flows import channel_scene, couette_series, poiseuille_series
+from ..helpers import resolved
+from ..measure import report
 
 S = 0.05
 LE = 1.0 + S

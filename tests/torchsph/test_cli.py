@@ -7,7 +7,7 @@ import yaml
 from torchsph.cli import main
 from torchsph.io import read_trajectory
 
-from .helpers import dam_scene
+from ..helpers import dam_scene
 
 
 def _scene_file(tmp_path, **over):

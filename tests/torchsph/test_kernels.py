@@ -9,7 +9,7 @@ from torchsph.kernels import cubic_spline, cubic_spline_dw, cubic_spline_grad
 from torchsph.scene import lattice_volume
 from torchsph.sph import gradient_diff, interpolate, laplacian_monaghan, laplacian_morris, make_pairs
 
-from .measure import report
+from ..measure import report
 
 H = 1.0
 

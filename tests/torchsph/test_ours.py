@@ -7,7 +7,7 @@ import torch
 
 from torchsph.simulate import Simulator, simulate
 
-from .helpers import dam_scene, resolved, tank_scene
+from ..helpers import dam_scene, resolved, tank_scene
 
 TWO_PHASES = [{"name": "water", "density": 1000.0, "viscosity": 0.01},
               {"name": "polymer", "density": 2000.0, "viscosity": 0.01}]

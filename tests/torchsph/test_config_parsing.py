@@ -4,7 +4,7 @@ import pytest
 
 from torchsph.config import ConfigError, load_config
 
-from .helpers import dam_scene
+from ..helpers import dam_scene
 
 SCENE = """\
 dim: 2
@@ -115,7 +115,7 @@ def _smoke_tank(**over):
 
     import yaml
 
-    smoke = Path(__file__).resolve().parents[1] / "configs" / "datagen" / "smoke.yaml"
+    smoke = Path(__file__).resolve().parents[2] / "configs" / "datagen" / "smoke.yaml"
     raw = yaml.safe_load(smoke.read_text())["scene"]
     raw.update(t_end=0.1, frame_dt=0.02, periodic=[True, False], **over)
     return raw
@@ -134,7 +134,7 @@ def test_walls_that_cross_a_periodic_axis_are_refused(xmin, xmax):
 def test_walls_inside_a_periodic_axis_and_channel_plates_are_accepted():
     load_config(_smoke_tank())  # the shipped domain holds the tank's walls
     load_config(_smoke_tank(domain={"min": [-0.08, -0.16], "max": [0.88, 0.92]}))  # walls end at the domain's ends
-    from .flows import channel_scene
+    from ..flows import channel_scene
 
     load_config(channel_scene("dfsph_ev", nx=8, ny=10, t_end=0.01, dt=0.001))  # plates spanning the period exactly
     raw = channel_scene("dfsph_ev", nx=8, ny=10, t_end=0.01, dt=0.001)

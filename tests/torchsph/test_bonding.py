@@ -5,7 +5,7 @@ import torch
 from torchsph.bonding import blocking_factor, drag_coefficient
 from torchsph.sph import make_pairs
 
-from .measure import report
+from ..measure import report
 
 DT = torch.float64
 SUM_NO_SELF = {1: 0.333333, 2: 0.546133, 3: 0.681663}  # Σ_{j≠i} V0 W_ij, lattice, h = 2s

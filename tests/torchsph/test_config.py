@@ -8,9 +8,9 @@ import yaml
 from torchsph.config import ConfigError, load_config
 from torchsph.scene import build_batch
 
-from .helpers import dam_scene
+from ..helpers import dam_scene
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("name", ["dam_break_2d", "dam_break_3d", "tank_2d"])

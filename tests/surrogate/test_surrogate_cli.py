@@ -13,7 +13,7 @@ import torch
 from surrogate.cli import main
 from surrogate.synthetic import make_synthetic_dataset
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SMOKE = str(REPO / "configs" / "surrogate" / "smoke.yaml")
 
 

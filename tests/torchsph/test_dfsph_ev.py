@@ -5,8 +5,8 @@ import torch
 
 from torchsph.simulate import Simulator, simulate
 
-from .helpers import dam_scene, resolved, tank_scene
-from .measure import report
+from ..helpers import dam_scene, resolved, tank_scene
+from ..measure import report
 
 
 def _fit_slope(y, p):
@@ -144,7 +144,7 @@ def test_cross_model_thins_and_thickens_in_couette_flow(method):
     from torchsph.methods.common import baseline_viscosity
     from torchsph.rheology import cross_viscosity
 
-    from .flows import channel_scene
+    from ..flows import channel_scene
 
     gd = 1.0 / 1.1  # U / L_e for ny = 10 (s = 0.1)
     for e0, einf in ((2.0, 0.2), (0.2, 2.0)):

@@ -13,7 +13,7 @@ from torchsph.cli import main
 from torchsph.config import ConfigError, load_config
 from torchsph.scene import build_batch, check_size, estimate_particles
 
-from .helpers import dam_scene
+from ..helpers import dam_scene
 
 BIG = dam_scene(r=0.0005, tank=(5.0, 5.0), col=(5.0, 5.0), t_end=0.05)  # 5 m x 5 m of fluid at s = 1 mm: 25 M
 

@@ -24,7 +24,7 @@ from torchsph.io import (
     scene_status,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _scene_infos(sizes=((30, 10), (50, 5), (12, 0)), k=2):

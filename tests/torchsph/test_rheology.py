@@ -5,7 +5,7 @@ import torch
 
 from torchsph import rheology as rh
 
-from .measure import report
+from ..measure import report
 
 DT = torch.float64
 
@@ -147,7 +147,7 @@ def test_cross_viscosity():
 def test_plot_fig4_values():
     import importlib.util
     import pathlib
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "plot_fig4.py"
+    path = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / "plot_fig4.py"
     spec = importlib.util.spec_from_file_location("plot_fig4", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -7,8 +7,8 @@ import torch
 from torchsph import viscoelastic as ve
 from torchsph.rheology import shear_rate
 
-from .helpers import brute_pairs, lattice, make_wrap
-from .measure import report
+from ..helpers import brute_pairs, lattice, make_wrap
+from ..measure import report
 
 DT = torch.float64
 

@@ -7,8 +7,8 @@ from torchsph.pressure import PairOperator, dfsph_factor, solve_incompressibilit
 from torchsph.simulate import Simulator
 from torchsph.sph import scatter_sum
 
-from .helpers import resolved, tank_scene
-from .measure import report
+from ..helpers import resolved, tank_scene
+from ..measure import report
 
 
 def _sim(raw, dtype=torch.float64):
