@@ -427,7 +427,9 @@ def relax_positions(raw: dict, device, dtype, steps: int = 40, dt: float = 1e-3)
     r["phases"] = [{"name": "fluid", "density": 1000.0, "viscosity": 0.01}]
     r["fluids"] = [{k: v for k, v in fl.items() if k != "alpha"} for fl in r["fluids"]]
     r.pop("material", None)
-    r["solver"] = dict(r["solver"], max_speed=1e4, max_volume_error=1e-4)
+    # not a physical run (gravity off, velocities zeroed): the §B criteria would freeze it (with g = 0 the
+    # 'auto' speed bound is 1 m/s) and leave the jitter unrelaxed
+    r["solver"] = dict(r["solver"], max_speed=1e4, max_volume_error=1e-4, stability={"enabled": False})
     sim = make_sim([r], device, dtype)
     for _ in range(steps):
         info = sim.step(dt)

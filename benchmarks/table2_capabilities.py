@@ -82,7 +82,7 @@ def check_high_viscosity(m, device, dtype, s, seeds=(0, 1)):
     sim = S.make_sim(raws, device, dtype)
     xs = [S.relax_positions(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo), device, dtype, steps=20)[0]
           for sd in seeds]
-    sim.state.fluid.x = torch.cat(xs).clone()
+    sim.set_fluid(x=torch.cat(xs).clone())
     verd, info = S.run_batch(sim, dt, T, sb)
     ok = all(v["stable"] for v in verd)
     failed = sorted({f for v in verd for f in v["failed"]})

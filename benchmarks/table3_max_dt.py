@@ -161,7 +161,7 @@ def main(argv=None):
             raws = [S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
                                  **geo) for (_, eta) in active for sd in seeds]
             sim = S.make_sim(raws, device, dtype)
-            sim.state.fluid.x = torch.cat([relaxed[sd] for _ in active for sd in seeds]).clone()
+            sim.set_fluid(x=torch.cat([relaxed[sd] for _ in active for sd in seeds]).clone())
             n_steps = int(round(t_end / dt))
             last = [0.0]
 
