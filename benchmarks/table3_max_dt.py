@@ -10,7 +10,7 @@ default, finishes in about 10 minutes on 2 CPU cores):
   2 seeds of uniform ±0.05 s jitter. The jittered block is first relaxed (20 gravity-free DFSPH
   steps at 1 ms, velocities zeroed) so that no rung starts with the one-step correction of the
   jitter's overlaps (max φ ≈ 1.056 in 2D → ≈ 1 mm/dt of injected velocity, 9 m/s at 0.1 ms).
-  ``--size paper``: the protocol's 3D 20³ block, T = 2 s, 3 seeds, η grid {0.001, 0.1, 1, 5, 10,
+  ``--size paper``: the protocol's 3D 20³ block, T = 2.1 s (a whole number of steps of every rung), 3 seeds, η grid {0.001, 0.1, 1, 5, 10,
   15, 20}, ladder from 0.05 ms (for a GPU).
 * cases: ``ours`` pure polymer α = (0, 1), α0 = 0 (η_s = η0 = η_max = η), β0 = 0, C_d0 = 1,
   λ = 6 ms, η_f = 0.01 Pa s; ``imm`` two phases μ_water = 0.01, μ_polymer = η, α = (0, 1),
@@ -118,7 +118,12 @@ def main(argv=None):
     ladder_ms = [float(x) for x in (args.ladder_ms or ("0.05,0.1,0.2,0.5,1,1.5,2,3,5,10" if paper else
                                                         "0.1,0.2,0.5,1,1.5,2,3,5,10")).split(",")]
     seeds = list(range(args.seeds if args.seeds is not None else (3 if paper else 2)))
-    t_end = args.t_end if args.t_end is not None else (2.0 if paper else 0.3)
+    t_end = args.t_end if args.t_end is not None else (2.1 if paper else 0.3)
+    for dt_ms in ladder_ms:  # each run's one frame is at t_end: a whole number of steps of every rung
+        q = t_end / (dt_ms * 1e-3)
+        if abs(q - round(q)) > 1e-6 * q:
+            ap.error(f"--t-end {t_end:g} s is not a whole number of {dt_ms:g} ms steps ({q:.4g}); "
+                     f"use a t_end that every rung divides (e.g. 0.3 small, 2.1 paper)")
     budget = args.budget_s if args.budget_s is not None else (600.0 if paper else 150.0)
     etas = PAPER_ETAS if paper else SMALL_ETAS
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
