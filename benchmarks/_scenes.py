@@ -5,10 +5,11 @@
 * :func:`stir_scene` — the Fig. 11 / Table 4 stirring tank (water column | polymer column, a
   rotating two-blade fan at the tank centre), 2D.
 * :func:`settle_scene` — PHYSICS V2 scaled down: a heavy/light 50/50 mixture settling in a tank.
-* :class:`StabilityMonitor` — the 8 stability criteria of PHYSICS §B, per scene of a batch,
-  accumulated on the device (one host sync every ``check_every`` steps).
+* :func:`stability` — the ``solver.stability`` block of the §B protocol for the library's monitor
+  (:mod:`torchsph.stability`: the 8 criteria of PHYSICS §B, per scene, on the device); the scene
+  builders put it in their configs.
 * :func:`run_batch` — run a batch of scenes at a fixed dt to T under a time budget, return
-  the monitor's verdict per scene.
+  the library's verdict per scene (:func:`verdicts`).
 * :func:`segregation_index` — S = Var_V(α2)/(ᾱ2(1 − ᾱ2)) per scene (M = 1 − S).
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ import torch
 from torchsph.api import Simulator, load_config
 from torchsph.methods import get_method
 from torchsph.simulate import run
+from torchsph.stability import CRITERIA as LIB_CRITERIA
 from torchsph.sph import scatter_sum
 
 G = 9.81
@@ -67,13 +69,16 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
                drop: float = 0.1, t_end: float = 0.5, jitter: float = 0.05, lam: float = 0.006,
                eta_f: float = WATER, rho: float = 1000.0, tank_w: float = 1.0, max_speed: float = 100.0,
                visc_operator: str = "monaghan", cg_tolerance: float = 1e-4, dim: int = 2,
-               skin: float = 0.2) -> dict:
+               skin: float = 0.2, speed_bound: float | None = None) -> dict:
     """PHYSICS §B protocol scene: an n^dim block, bottom ``drop`` m above the floor, centred in an
     open-top box ``tank_w`` wide (2-layer lattice walls); one seed of uniform ±``jitter``·s jitter.
 
     * ``ours``: pure polymer α = (0, 1), α0 = 0 (η_s = η0 = η_max = η), β0 = 0, C_d0 = 1, λ, η_f.
     * ``imm``: two phases μ_water = η_f, μ_polymer = η, fluid α = (0, 1), constant C_d = 1.
     * ``dfsph_ev``/``dfsph_iv``: one phase, viscosity η (Monaghan operator by default).
+
+    Stability: :func:`stability` with max |v| ≤ ``speed_bound`` and §B's energy allowance
+    (:func:`drop_energy_tolerance`).
     """
     W = n * s
     x0 = 0.5 * (tank_w - W)
@@ -86,7 +91,8 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
         "domain": {"min": [-0.1] * dim, "max": [tank_w + 0.1, 2.5] + [tank_w + 0.1] * (dim - 2)},
         "solver": {"max_volume_error": 5e-4, "max_divergence_error": 1e-3, "min_iterations": 2,
                    "max_iterations": 100, "max_speed": max_speed, "visc_operator": visc_operator,
-                   "cg_tolerance": cg_tolerance, "cg_max_iterations": 100},
+                   "cg_tolerance": cg_tolerance, "cg_max_iterations": 100,
+                   "stability": stability(speed_bound, energy_tolerance=drop_energy_tolerance(drop, W))},
         "neighbors": {"skin": skin},
         "boundaries": [{"shape": "box", "min": [0.0] * dim, "max": [tank_w, top] + [tank_w] * (dim - 2),
                         "open_top": True}],
@@ -109,7 +115,7 @@ def stir_scene(method: str, *, dt: float, t_end: float, s: float = 0.01, tank=(0
                mu_water: float = WATER, mu_polymer: float = 10.0, omega: float = 10.0, blade: float = 0.3,
                blade_thick: float = 0.04, lam: float = 0.006, C_d0: float = 0.6, C_f: float = 0.0,
                rho=(1000.0, 1000.0), max_speed: float = 100.0, seed: int = 0, jitter: float = 0.0,
-               skin: float = 0.2) -> dict:
+               skin: float = 0.2, speed_bound: float | None = None) -> dict:
     """Fig. 11 analogue (2D): water column (left half) | polymer column (right half) in an open-top
     tank, and a two-blade fan (one polygon bar of length ``blade`` through its centre) rotating at
     ``omega`` rad/s about the centre of the fluid (mid-width, ``fill/2`` above the floor). The fluid is
@@ -117,7 +123,8 @@ def stir_scene(method: str, *, dt: float, t_end: float, s: float = 0.01, tank=(0
 
     ``ours``: polymer viscosity via the conformation tensor, η0 = η_max = ``mu_polymer``, α0 = 0,
     β0 = 0, λ, bonding network on; solvent η_f = ``mu_water``. ``imm``: μ_k = (mu_water, mu_polymer),
-    constant C_d = C_d0.
+    constant C_d = C_d0. Stability: :func:`stability` with max |v| ≤ ``speed_bound``; the library's
+    energy criterion counts the fan's work.
     """
     Wt, Ht = tank
     cx, cy = 0.5 * Wt, 0.5 * fill
@@ -133,7 +140,7 @@ def stir_scene(method: str, *, dt: float, t_end: float, s: float = 0.01, tank=(0
         "t_end": t_end, "frame_dt": t_end, "seed": seed, "jitter": jitter,
         "domain": {"min": [-0.1, -0.1], "max": [Wt + 0.1, Ht + 1.5]},
         "solver": {"max_volume_error": 5e-4, "max_divergence_error": 1e-3, "min_iterations": 2,
-                   "max_iterations": 100, "max_speed": max_speed},
+                   "max_iterations": 100, "max_speed": max_speed, "stability": stability(speed_bound)},
         "neighbors": {"skin": skin},
         "phases": _two_phases(mu_water, mu_polymer, rho),
         "material": {"C_d0": C_d0, "C_f": C_f, "beta0": 0.0, "alpha0": 0.0, "eta0": mu_polymer,
@@ -149,7 +156,7 @@ def stir_scene(method: str, *, dt: float, t_end: float, s: float = 0.01, tank=(0
 def settle_scene(method: str, *, dt: float, t_end: float, s: float = 0.02, size=(0.6, 0.5),
                  rho=(900.0, 1000.0), alpha=(0.3, 0.7), C_d0: float = 0.3, C_f: float = 0.0005,
                  lam: float = 0.004, eta: float = 1.0, mu_water: float = WATER, seed: int = 0,
-                 jitter: float = 0.0, bond_normalise: bool = True) -> dict:
+                 jitter: float = 0.0, bond_normalise: bool = True, speed_bound: float | None = None) -> dict:
     """PHYSICS V2 scaled down (2D): a closed-bottom tank filled with a uniform mixture α = ``alpha``
     of a light (ρ_0) and a heavy (ρ_1) phase that may separate under gravity.
 
@@ -161,7 +168,7 @@ def settle_scene(method: str, *, dt: float, t_end: float, s: float = 0.02, size=
         "name": f"settle-{method}", "dim": 2, "method": method, "particle_radius": s / 2, "dt": dt,
         "t_end": t_end, "frame_dt": t_end, "seed": seed, "jitter": jitter,
         "domain": {"min": [-0.1, -0.1], "max": [W + 0.1, H + 1.0]},
-        "solver": {"max_volume_error": 5e-4, "max_divergence_error": 1e-3},
+        "solver": {"max_volume_error": 5e-4, "max_divergence_error": 1e-3, "stability": stability(speed_bound)},
         "phases": _two_phases(mu_water, eta, rho),
         "material": {"C_d0": C_d0, "C_f": C_f, "beta0": 0.0, "alpha0": 0.0, "eta0": eta, "eta_max": eta,
                      "relaxation_time": lam, "bond_normalise": bond_normalise},
@@ -175,178 +182,84 @@ def make_sim(raws: list[dict], device, dtype) -> Simulator:
 
 
 # ------------------------------------------------------------------------------------------
-# stability monitor (PHYSICS §B, criteria 1-8)
+# stability: the library's PHYSICS §B criteria (torchsph.stability), configured per scene
 # ------------------------------------------------------------------------------------------
 
-CRITERIA = ("finite", "speed", "volume_mean", "volume_max", "pressure_cap", "domain", "energy", "conformation",
-            "alpha")
+#: the library's criterion names (torchsph.stability.CRITERIA; index = Simulator.fail_code)
+CRITERIA = LIB_CRITERIA[1:]
+#: the criteria that mean a blow-up (finite, speed, domain, C, α), as opposed to the accuracy ones (volume
+#: error, pressure-iteration cap, energy creation)
+BLOWUP = ("finite", "speed", "domain", "conformation", "alpha")
+#: ``solver.stability`` overrides that leave only :data:`BLOWUP` able to trip (the accuracy criteria at the
+#: largest thresholds the config allows); their figures are still measured (:func:`soft_breaches`)
+BLOWUP_ONLY = {"max_volume_error": 10.0, "mean_volume_error": 1.0, "capped_fraction": 1.0, "energy_tolerance": 100.0}
+#: the §B protocol thresholds of the old benchmark monitor, used by :func:`soft_breaches`
+PROTOCOL = {"mean_volume_error": 1e-3, "max_volume_error": 0.05, "capped_fraction": 0.01, "energy_tolerance": 0.05}
 
 
-class StabilityMonitor:
-    """Accumulates the §B criteria per scene on the device.
+def stability(speed_bound=None, *, energy_tolerance: float = PROTOCOL["energy_tolerance"], **overrides) -> dict:
+    """The ``solver.stability`` block of the §B block-drop protocol for the library's monitor: max |v| ≤
+    ``speed_bound`` (None: the library's 'auto'), max φ − 1 ≤ 0.05 after 10 steps, run-mean of
+    mean (φ − 1)+ ≤ 1e-3 and ≤ 1 % of steps at the pressure-iteration cap, both judged over the whole run
+    (at its end, not during it: ``average_min_steps`` out of reach), energy creation ≤ ``energy_tolerance``
+    of the library's energy scale; ``overrides`` replace any key."""
+    st = {"max_speed": "auto" if speed_bound is None else float(speed_bound),
+          "max_volume_error": PROTOCOL["max_volume_error"], "grace_steps": 10,
+          "mean_volume_error": PROTOCOL["mean_volume_error"], "capped_fraction": PROTOCOL["capped_fraction"],
+          "average_min_steps": 10 ** 6, "energy_tolerance": float(energy_tolerance)}
+    st.update(overrides)
+    return st
 
-    1 finite / 5 domain: from the driver's failure flags (``sim.fail_code``);
-    2 max |v̄| ≤ ``speed_bound``;  3 run-mean of mean_i (φ_i − 1)+ ≤ 1e-3 and max φ_i ≤ 1.05 after step 10;
-    4 pressure cap (either pass at max_iterations) in ≤ 1 % of steps;
-    6 E_kin(t) ≤ E_pot(0) − E_pot(t) + 0.05 E_pot(0) (E_pot from the floor ``y_floor``; the tolerance
-      is widened by the work done by moving boundaries when ``work_allowance`` is given);
-    7 C SPD (no SPD-safeguard clamp), tr C < 1e4;  8 α ∈ [0, 1] (float tolerance 1e-5).
-    """
 
-    def __init__(self, sim: Simulator, speed_bound: float, y_floor: float = 0.0, energy_check: bool = True,
-                 mean_vol_tol: float = 1e-3, max_vol_tol: float = 0.05, cap_frac: float = 0.01):
-        self.sim = sim
-        b = sim.batch
-        S = sim.num_scenes
-        dev = sim.device
-        z = lambda: torch.zeros(S, dtype=torch.float64, device=dev)  # noqa: E731
-        self.speed_bound = speed_bound
-        self.y_floor = y_floor
-        self.energy_check = energy_check
-        self.tols = (mean_vol_tol, max_vol_tol, cap_frac)
-        self.steps = 0
-        self.sum_mean_vol = z()
-        self.max_vol = torch.full((S,), -1.0, dtype=torch.float64, device=dev)
-        self.capped = z()
-        self.max_speed = z()
-        self.energy_excess = torch.full((S,), -math.inf, dtype=torch.float64, device=dev)
-        self.clamps = z()
-        self.max_trace = z()
-        self.min_eig = torch.full((S,), math.inf, dtype=torch.float64, device=dev)
-        self.alpha_min = torch.full((S,), math.inf, dtype=torch.float64, device=dev)
-        self.alpha_max = torch.full((S,), -math.inf, dtype=torch.float64, device=dev)
-        self.ep0 = self._epot().double()
-        self.t_first_bad = [None] * S
+def drop_energy_tolerance(drop: float, W: float, tol: float = PROTOCOL["energy_tolerance"]) -> float:
+    """§B's "E_kin ≤ E_pot(0) − E_pot(t) + 0.05 E_pot(0)" takes E_pot(0) from the floor, M g (drop + W/2);
+    the library's energy scale takes it from the lowest particle, M g W/2: the tolerance that gives §B's
+    allowance in the library's terms."""
+    return tol * (drop + 0.5 * W) / (0.5 * W)
 
-    def _mass(self):
-        b = self.sim.batch
-        f = b.fluid
-        return torch.einsum("nk,nk->n", f.alpha, b.params.rho0[f.scene]) * b.V0
 
-    def _epot(self):
-        b = self.sim.batch
-        f = b.fluid
-        return scatter_sum(self._mass() * G * (f.x[:, 1] - self.y_floor), f.scene, self.sim.num_scenes)
-
-    def _seg_max(self, val, init):
-        S = self.sim.num_scenes
-        out = torch.full((S,), init, dtype=val.dtype, device=val.device)
-        return out.scatter_reduce(0, self.sim.state.fluid.scene, val, reduce="amax")
-
-    def update(self, info):
-        sim = self.sim
-        b = sim.batch
-        f = b.fluid
-        S = sim.num_scenes
-        sc = f.scene
-        alive = sim.alive
-        self.steps += 1
-        self.sum_mean_vol += torch.where(alive, info.mean_volume_error.double(), 0.0)
-        if self.steps > 10:
-            self.max_vol = torch.maximum(self.max_vol, torch.where(alive, info.max_volume_error.double(), -1.0))
-        cap = info.inc.capped.clone()
-        if info.div is not None:
-            cap = cap | info.div.capped
-        self.capped += (cap & alive).double()
-        v = f.v
-        sp = torch.linalg.vector_norm(v, dim=1)
-        self.max_speed = torch.maximum(self.max_speed, torch.where(alive, self._seg_max(sp, 0.0).double(), 0.0))
-        if self.energy_check:
-            ek = scatter_sum(0.5 * self._mass() * (v * v).sum(1), sc, S).double()
-            ep = self._epot().double()
-            ex = (ek - (self.ep0 - ep) - 0.05 * self.ep0) / self.ep0.clamp_min(1e-30)
-            self.energy_excess = torch.maximum(self.energy_excess, torch.where(alive, ex, -math.inf))
-        if "conformation" in sim.method.fields:
-            C = f.C
-            tr = C.diagonal(dim1=-2, dim2=-1).sum(-1)
-            if C.shape[-1] == 2:
-                a, c, d = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
-                lmin = 0.5 * (a + d) - torch.sqrt((0.25 * (a - d) ** 2 + c * c).clamp_min(0))
-            else:
-                lmin = torch.linalg.eigvalsh(0.5 * (C + C.transpose(1, 2)))[:, 0]
-            self.max_trace = torch.maximum(self.max_trace, torch.where(alive, self._seg_max(tr, -math.inf).double(), 0))
-            self.min_eig = torch.minimum(self.min_eig, torch.where(alive, -self._seg_max(-lmin, -math.inf).double(),
-                                                                   math.inf))
-            self.clamps += torch.where(alive, info.clamps.double(), 0.0)
-        al = f.alpha
-        if al.shape[1] > 1:
-            self.alpha_min = torch.minimum(self.alpha_min, torch.where(alive, -self._seg_max(-al.amin(1), -math.inf)
-                                                                       .double(), math.inf))
-            self.alpha_max = torch.maximum(self.alpha_max, torch.where(alive, self._seg_max(al.amax(1), -math.inf)
-                                                                       .double(), -math.inf))
-
-    def verdicts(self) -> list[dict]:
-        """Per scene: {'stable': bool, 'failed': [criterion names], figures...}."""
-        sim = self.sim
-        st = sim.status()
-        n = max(self.steps, 1)
-        mv_tol, xv_tol, cap_frac = self.tols
-        h = {k: getattr(self, k).cpu().tolist() for k in ("sum_mean_vol", "max_vol", "capped", "max_speed",
-                                                           "energy_excess", "clamps", "max_trace", "min_eig",
-                                                           "alpha_min", "alpha_max")}
-        codes = sim.fail_code.cpu().tolist()
-        out = []
-        for s in range(sim.num_scenes):
-            bad = []
-            if codes[s] == 1:
-                bad.append("finite")
-            if codes[s] == 2 or h["max_speed"][s] > self.speed_bound:
-                bad.append("speed")
-            if codes[s] == 3:
-                bad.append("domain")
-            mean_vol = h["sum_mean_vol"][s] / n
-            if mean_vol > mv_tol:
-                bad.append("volume_mean")
-            if h["max_vol"][s] > xv_tol:
-                bad.append("volume_max")
-            if h["capped"][s] > cap_frac * n:
-                bad.append("pressure_cap")
-            if self.energy_check and h["energy_excess"][s] > 0:
-                bad.append("energy")
-            if "conformation" in sim.method.fields and (h["clamps"][s] > 0 or h["max_trace"][s] >= 1e4 or h["min_eig"][s] <= 0):
-                bad.append("conformation")
-            if h["alpha_min"][s] < -1e-5 or h["alpha_max"][s] > 1 + 1e-5:
-                bad.append("alpha")
-            out.append({"stable": not bad, "failed": bad, "status": st[s], "steps": self.steps,
-                        "mean_volume_error": mean_vol, "max_volume_error": h["max_vol"][s],
-                        "capped_steps": int(h["capped"][s]), "max_speed": h["max_speed"][s],
-                        "energy_excess_over_Ep0": h["energy_excess"][s], "clamps": int(h["clamps"][s]),
-                        "max_trace_C": h["max_trace"][s] if "conformation" in sim.method.fields else None,
-                        "min_eig_C": h["min_eig"][s] if "conformation" in sim.method.fields else None,
-                        "alpha_range": [h["alpha_min"][s], h["alpha_max"][s]]})
-        return out
-
-    def hopeless(self) -> torch.Tensor:
-        """(S,) bool: scenes already certain to fail (frozen, speed, volume_max, C, α) — cheap check."""
-        sim = self.sim
-        bad = ~sim.alive | (self.max_speed > self.speed_bound) | (self.max_vol > self.tols[1])
-        if "conformation" in sim.method.fields:
-            bad = bad | (self.clamps > 0) | (self.max_trace >= 1e4)
-        bad = bad | (self.alpha_min < -1e-5) | (self.alpha_max > 1 + 1e-5)
-        if self.energy_check:
-            bad = bad | (self.energy_excess > 0)
-        return bad
+def soft_breaches(verdict: dict) -> list[str]:
+    """The accuracy criteria a verdict's figures breach at the :data:`PROTOCOL` thresholds (for runs with
+    :data:`BLOWUP_ONLY`, where they were measured but could not trip)."""
+    out = []
+    if verdict["mean_volume_error"] > PROTOCOL["mean_volume_error"]:
+        out.append("volume_mean")
+    if verdict["max_volume_error"] > PROTOCOL["max_volume_error"]:
+        out.append("volume_max")
+    if verdict["capped_fraction"] > PROTOCOL["capped_fraction"]:
+        out.append("pressure_cap")
+    if verdict["energy_ratio"] > PROTOCOL["energy_tolerance"]:
+        out.append("energy")
+    return out
 
 
 class _BatchControl:
-    """Hook of :func:`run_batch`: feeds the monitor, reports progress, stops hopeless or over-budget runs."""
+    """Hook of :func:`run_batch`: the largest phase speed per scene (a figure, on the device), progress,
+    and the early stop when every scene is frozen (the library freezes a scene at its first breach) or the
+    budget is spent. One host sync every ``check_every`` steps."""
 
-    def __init__(self, mon, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step):
-        self.mon, self.n_steps, self.budget_s, self.check_every = mon, n_steps, budget_s, check_every
+    def __init__(self, sim, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step):
+        self.n_steps, self.budget_s, self.check_every = n_steps, budget_s, check_every
         self.progress, self.stop_when_hopeless, self.user_on_step = progress, stop_when_hopeless, on_step
         self.t0 = time.perf_counter()
         self.timed_out = False
+        self.steps = 0
+        self.max_speed = torch.zeros(sim.num_scenes, dtype=torch.float64, device=sim.device)
 
     def on_step(self, sim, info):
-        self.mon.update(info)
+        self.steps += 1
+        f = sim.state.fluid
+        sp = torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).double()
+        self.max_speed = torch.maximum(self.max_speed, torch.zeros_like(self.max_speed).scatter_reduce(
+            0, f.scene, sp, reduce="amax"))
         if self.user_on_step is not None:
             self.user_on_step(sim, info)
 
     def stop(self, sim) -> bool:
-        k = self.mon.steps
+        k = self.steps
         if k % self.check_every and k != self.n_steps:
             return False
-        if self.stop_when_hopeless and bool(self.mon.hopeless().all()):
+        if self.stop_when_hopeless and not bool(sim.alive.any()):
             return True
         if time.perf_counter() - self.t0 > self.budget_s:
             self.timed_out = k < self.n_steps
@@ -356,21 +269,41 @@ class _BatchControl:
         return False
 
 
-def run_batch(sim: Simulator, dt: float, t_end: float, speed_bound: float, *, budget_s: float = math.inf,
-              check_every: int = 50, progress=None, energy_check: bool = True, stop_when_hopeless: bool = True,
-              on_step=None, hooks=()):
-    """Run ``sim`` (its scenes' fixed ``dt``) to ``t_end`` with the library's run loop, until every scene
-    is hopeless or the budget is spent. Returns (verdicts per scene, info dict with seconds, steps,
+def verdicts(sim: Simulator, max_speed=None) -> list[dict]:
+    """Per scene, from the library: {'stable', 'failed': [the criterion that froze it] or [], 'status'
+    (Simulator.status), 'steps', the monitor's figures (mean/max volume error, capped_fraction,
+    capped_steps, energy_ratio, max_trace_C, alpha_range), 'max_speed' (from :func:`run_batch`'s hook)}."""
+    codes = sim.fail_code.cpu().tolist()
+    steps = sim.monitor.steps
+    vmax = max_speed.cpu().tolist() if max_speed is not None else [None] * sim.num_scenes
+    has_c = "conformation" in sim.method.fields
+    out = []
+    for s, v in enumerate(sim.verdict()):
+        failed = [LIB_CRITERIA[codes[s]]] if codes[s] else []
+        out.append({"stable": not failed and v["status"] == "ok", "failed": failed, "status": v["status"],
+                    "steps": steps, "mean_volume_error": v["mean_volume_error"],
+                    "max_volume_error": v["max_volume_error"], "capped_fraction": v["capped_fraction"],
+                    "capped_steps": int(round(v["capped_fraction"] * steps)), "max_speed": vmax[s],
+                    "energy_ratio": v["energy_ratio"], "max_trace_C": v["max_trace_C"] if has_c else None,
+                    "alpha_range": [v["alpha_min"], v["alpha_max"]]})
+    return out
+
+
+def run_batch(sim: Simulator, dt: float, t_end: float, *, budget_s: float = math.inf, check_every: int = 50,
+              progress=None, stop_when_hopeless: bool = True, on_step=None, hooks=()):
+    """Run ``sim`` (its scenes' fixed ``dt``) to ``t_end`` with the library's run loop; the library's
+    stability monitor judges every scene (thresholds from each scene's ``solver.stability``, e.g.
+    :func:`stability`) and freezes it at its first breach. Stops early when every scene is frozen
+    (``stop_when_hopeless``) or the budget is spent (the run's one frame at t_end is still written, so
+    the run averages are judged over the steps done, as in a finished run). Returns (:func:`verdicts`, info dict with seconds, steps, steps_planned,
     timed_out)."""
-    mon = StabilityMonitor(sim, speed_bound, energy_check=energy_check)
     n_steps = int(round(t_end / dt))
-    ctl = _BatchControl(mon, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step)
+    ctl = _BatchControl(sim, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step)
     t0 = time.perf_counter()
     run(sim, t_end=t_end, frame_dt=t_end, hooks=[ctl, *hooks])
     sync(sim.device)
-    verd = mon.verdicts()
-    return verd, {"seconds": time.perf_counter() - t0, "steps": mon.steps, "steps_planned": n_steps,
-                  "timed_out": ctl.timed_out}
+    return verdicts(sim, ctl.max_speed), {"seconds": time.perf_counter() - t0, "steps": ctl.steps,
+                                          "steps_planned": n_steps, "timed_out": ctl.timed_out}
 
 
 # ------------------------------------------------------------------------------------------

@@ -9,7 +9,8 @@ Checks (columns):
 1. **High viscosity (dt ≥ 1.5 ms).** The Table-3 drop-block scene (20 × 20 block, s = 0.005 m,
    dropped 0.1 m, T = 0.3 s, 2 jitter seeds, relaxed start; see ``table3_max_dt.py``) with
    η = 10 Pa s (``ours``: α0 = 0 so η_s = η0 = η_max = 10, λ = 6 ms, C_d0 = 1; ``imm``: μ_polymer = 10;
-   ``dfsph_*``: η = 10) is stable at dt = 1.5 ms for both seeds by all 8 criteria of PHYSICS §B.
+   ``dfsph_*``: η = 10) is stable at dt = 1.5 ms for both seeds by all 8 criteria of PHYSICS §B (the library's
+   stability monitor, ``torchsph.stability``, with the protocol's thresholds of ``table3_max_dt.py``).
    (Note: this depends on s — the explicit Monaghan bound 0.153 s²/ν is 0.38 ms here, 6 ms at s = 0.02.)
 2. **Dynamic mixing.** Two columns side by side (left α = (1, 0), right α = (0, 1)), ρ = 1000 both,
    C_f = 0.015, C_d0 = 0.6, s = 0.01, collapse for T = 0.5 s at dt = 1 ms. Pass iff the run is stable,
@@ -25,7 +26,10 @@ Checks (columns):
    viscosity the solver used (η_s for ours, Σ α_k μ_k for imm, μ_i for dfsph) are sampled. A block is
    *thinning* / *thickening* when the Spearman correlation of η with γ over its samples is < −0.5 / > 0.5
    and p95/p5 of η exceeds 1.05; *Newtonian* when p95/p5 of η ≤ 1.01; *other* otherwise.
-   Blocks start 0.02 m above the floor; "stable" here means no blow-up (§B criteria 1, 2, 5, 7, 8).
+   Blocks start 0.02 m above the floor; "stable" here means no blow-up (§B criteria 1, 2, 5, 7, 8: the
+   library's finite, speed, domain, conformation and alpha; the scene's ``solver.stability`` block puts
+   the volume, pressure-cap and energy thresholds out of reach, ``_scenes.BLOWUP_ONLY``, and their
+   figures are reported as "soft criteria failed" at the protocol's thresholds).
    Pass iff stable and some block is thinning or thickening.
 4. **Easy mixing but separation blocked.** PHYSICS V2 scaled down: a 0.6 × 0.5 m tank (s = 0.01) of a
    uniform 50/50 mixture of ρ = (900, 1000) (PHYSICS V2's default densities), C_d0 = 0.3, C_f = 0.0005, λ = 4 ms, α0 = 0,
@@ -36,6 +40,9 @@ Checks (columns):
    is its own reference, so it can only pass by construction-free failure of the ratio (it cannot).
 5. **Multitype fluids in one simulation.** From the run of check 3: pass iff stable and the blocks of
    that one simulation fall into ≥ 2 different classes (thinning / thickening / Newtonian).
+
+Stability everywhere is the library's verdict (``Simulator.status``): a scene is frozen at its first
+breach, and ``failed`` names that criterion.
 
     python benchmarks/table2_capabilities.py [--json out.json] [--threads 1] [--device cpu]
         [--dtype float32] [--size small|paper]
@@ -78,12 +85,12 @@ def check_high_viscosity(m, device, dtype, s, seeds=(0, 1)):
     dt, T, n, drop, eta = 1.5e-3, 0.3, 20, 0.1, 10.0
     geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=2, t_end=T)
     sb = 3.0 * math.sqrt(2 * S.G * (drop + n * s)) + 1.0
-    raws = [S.drop_block(m, eta, dt=dt, seed=sd, max_speed=10 * sb, **geo) for sd in seeds]
+    raws = [S.drop_block(m, eta, dt=dt, seed=sd, max_speed=10 * sb, speed_bound=sb, **geo) for sd in seeds]
     sim = S.make_sim(raws, device, dtype)
     xs = [S.relax_positions(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo), device, dtype, steps=20)[0]
           for sd in seeds]
     sim.set_fluid(x=torch.cat(xs).clone())
-    verd, info = S.run_batch(sim, dt, T, sb)
+    verd, info = S.run_batch(sim, dt, T)
     ok = all(v["stable"] for v in verd)
     failed = sorted({f for v in verd for f in v["failed"]})
     return ok, ("stable (both seeds)" if ok else "unstable: " + ", ".join(failed)), \
@@ -94,10 +101,11 @@ def check_high_viscosity(m, device, dtype, s, seeds=(0, 1)):
 # 2. dynamic mixing
 # ---------------------------------------------------------------------------------------------
 
-def columns_scene(m, s=0.01, dt=1e-3, T=0.5):
+def columns_scene(m, s=0.01, dt=1e-3, T=0.5, speed_bound=None):
     W, H = 0.6, 0.5
     raw = {"name": f"mix-{m}", "dim": 2, "method": m, "particle_radius": s / 2, "dt": dt, "t_end": T,
            "frame_dt": T, "domain": {"min": [-0.1, -0.1], "max": [W + 0.1, H + 1.0]},
+           "solver": {"stability": S.stability(speed_bound)},
            "neighbors": {"skin": 0.2},
            "phases": [{"name": "water", "density": 1000.0, "viscosity": 0.01},
                       {"name": "polymer", "density": 1000.0, "viscosity": 0.5}],
@@ -113,12 +121,11 @@ def columns_scene(m, s=0.01, dt=1e-3, T=0.5):
 
 
 def check_dynamic_mixing(m, device, dtype):
-    raw = columns_scene(m)
+    raw = columns_scene(m, speed_bound=2 * math.sqrt(2 * S.G * 0.3) + 1.0)
     sim = S.make_sim([raw], device, dtype)
     a0 = sim.state.fluid.alpha[:, 1].clone()
     vol0 = S.phase_volumes(sim)[0]
-    sb = 2 * math.sqrt(2 * S.G * 0.3) + 1.0
-    verd, info = S.run_batch(sim, raw["dt"], raw["t_end"], sb)
+    verd, info = S.run_batch(sim, raw["dt"], raw["t_end"])
     da = float((sim.state.fluid.alpha[:, 1] - a0).abs().max())
     vol = S.phase_volumes(sim)[0]
     drift = max(abs(a - b) / max(abs(b), 1e-30) for a, b in zip(vol, vol0))
@@ -139,10 +146,11 @@ def check_dynamic_mixing(m, device, dtype):
 # 3 + 5. non-Newtonian and multitype (one run)
 # ---------------------------------------------------------------------------------------------
 
-def rheology_scene(m, s=0.01, dt=1e-3, T=0.4):
+def rheology_scene(m, s=0.01, dt=1e-3, T=0.4, speed_bound=None):
     W = 1.0
     raw = {"name": f"rheo-{m}", "dim": 2, "method": m, "particle_radius": s / 2, "dt": dt, "t_end": T,
            "frame_dt": T, "domain": {"min": [-0.1, -0.1], "max": [W + 0.1, 1.5]}, "neighbors": {"skin": 0.2},
+           "solver": {"stability": S.stability(speed_bound, **S.BLOWUP_ONLY)},
            "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": [W, 0.6], "open_top": True}],
            "fluids": [{"shape": "box", "min": [0.1, 0.02], "max": [0.35, 0.27], "name": "A"},
                       {"shape": "box", "min": [0.6, 0.02], "max": [0.85, 0.27], "name": "B"}]}
@@ -187,7 +195,7 @@ def classify(gam, eta):
 
 
 def check_rheology(m, device, dtype):
-    raw = rheology_scene(m)
+    raw = rheology_scene(m, speed_bound=3 * math.sqrt(2 * S.G * 0.35) + 1.0)
     sim = S.make_sim([raw], device, dtype)
     N = sim.layout.fluid_counts[0]
     nA = N // 2  # two equal blocks, A first
@@ -223,8 +231,7 @@ def check_rheology(m, device, dtype):
 
     tviscosity.particle_viscosity = pv
     try:
-        sb = 3 * math.sqrt(2 * S.G * 0.35) + 1.0
-        verd, info = S.run_batch(sim, raw["dt"], raw["t_end"], sb, on_step=on_step)
+        verd, info = S.run_batch(sim, raw["dt"], raw["t_end"], on_step=on_step)
     finally:
         tviscosity.particle_viscosity = orig_pv
     classes = []
@@ -237,15 +244,18 @@ def check_rheology(m, device, dtype):
         per["AB"[k]] = {"class": c, "spearman_eta_gamma": rho, "eta_p95_over_p5": spread,
                         "eta_median": float(np.median(eta)), "gamma_median": float(np.median(gam))}
     # stability here = no blow-up: criteria 1, 2, 5, 7, 8 (the per-particle max φ and energy criteria
-    # judge the impact, not the rheology)
-    hard = {"finite", "speed", "domain", "conformation", "alpha"}
-    st = not (set(verd[0]["failed"]) & hard)
+    # judge the impact, not the rheology): only S.BLOWUP can freeze the scene (S.BLOWUP_ONLY); the
+    # others are measured and named from the figures at the protocol's thresholds
+    st = not (set(verd[0]["failed"]) & set(S.BLOWUP))
+    soft = S.soft_breaches(verd[0])
+    verd[0]["soft_failed"] = soft
     nn = st and any(c in ("thinning", "thickening") for c in classes)
     multi = st and len(set(classes) - {"other"}) >= 2
     desc = ", ".join(f"{b}: {per[b]['class']} (ρs={per[b]['spearman_eta_gamma']:+.2f}, "
                      f"η p95/p5={per[b]['eta_p95_over_p5']:.2f})" for b in "AB")
-    if verd[0]["failed"]:
-        desc = ("unstable: " if not st else "(soft criteria failed: ") + ", ".join(verd[0]["failed"]) + \
+    failed = verd[0]["failed"] + [c for c in soft if c not in verd[0]["failed"]]
+    if failed:
+        desc = ("unstable: " if not st else "(soft criteria failed: ") + ", ".join(failed) + \
             ("; " if not st else "); ") + desc
     return nn, multi, desc, {"blocks": per, "verdict": verd[0]}
 
@@ -255,8 +265,9 @@ def check_rheology(m, device, dtype):
 # ---------------------------------------------------------------------------------------------
 
 def check_separation(m, device, dtype, T=1.0):
+    sb = 3 * math.sqrt(2 * S.G * 0.5) + 1.0
     if m.startswith("dfsph"):
-        raw = S.settle_scene("imm", dt=1e-3, t_end=T, s=0.01, rho=(900.0, 1000.0), alpha=(0.5, 0.5))
+        raw = S.settle_scene("imm", dt=1e-3, t_end=T, s=0.01, rho=(900.0, 1000.0), alpha=(0.5, 0.5), speed_bound=sb)
         raw.update(method=m, viscosity=1.0)
         raw["phases"] = [{"name": "water", "density": 900.0, "viscosity": 0.01},
                          {"name": "heavy", "density": 1000.0, "viscosity": 1.0}]
@@ -266,7 +277,7 @@ def check_separation(m, device, dtype, T=1.0):
         # PHYSICS §3.3b): IMM gets μ_polymer = μ_water, so the comparison isolates C_d (constant vs
         # the bonding network); ours' polymer viscosity η0 acts on the mixture only
         raw = S.settle_scene(m, dt=1e-3, t_end=T, s=0.01, rho=(900.0, 1000.0), alpha=(0.5, 0.5),
-                             eta=S.WATER if m == "imm" else 1.0)
+                             eta=S.WATER if m == "imm" else 1.0, speed_bound=sb)
     raw["neighbors"] = {"skin": 0.2}
     sim = S.make_sim([raw], device, dtype)
     trace = []
@@ -275,7 +286,7 @@ def check_separation(m, device, dtype, T=1.0):
         if sim_.steps % 100 == 0:
             trace.append((round(sim_.state.t, 4), S.segregation_index(sim_)[0], S.centroid_offset(sim_)[0]))
 
-    verd, info = S.run_batch(sim, raw["dt"], raw["t_end"], 3 * math.sqrt(2 * S.G * 0.5) + 1.0, on_step=on_step)
+    verd, info = S.run_batch(sim, raw["dt"], raw["t_end"], on_step=on_step)
     return {"S_end": S.segregation_index(sim)[0], "dy_end": S.centroid_offset(sim)[0], "trace": trace,
             "verdict": verd[0]}
 

@@ -19,12 +19,15 @@ default, finishes in about 10 minutes on 2 CPU cores):
 * η per range (small): ≤ 0.001 → 0.001; [0.001, 1] → 0.5; [1, 10] → 5; [10, 20] → 15 Pa s.
   A range's value is the minimum over its η values (one value per range in ``small``).
 * dt ladder (ms): 0.1, 0.2, 0.5, 1, 1.5, 2, 3, 5, 10 (``--ladder-ms``).
-* stable iff, for the whole run, all 8 criteria of §B hold: finite; max |v̄| ≤ 3 sqrt(2 g H) + 1
+* stable iff the library's stability monitor (``torchsph.stability``, every run's §B criteria) ends
+  the run ``ok``, with the protocol's thresholds in the scenes' ``solver.stability`` block
+  (``_scenes.stability``): finite; max |v_k| ≤ 3 sqrt(2 g H) + 1
   (H = initial height of the block top above the floor; §B says 1.5, but the flat-impact splash of
   a low-viscosity block already reaches ≈ 2.8 sqrt(2gH) at 0.1 ms; ``--speed-factor``); run-mean of mean (φ − 1)+ ≤ 1e-3 and
   max φ ≤ 1.05 after step 10; a pressure pass at its 100-iteration cap in ≤ 1 % of steps; no
-  particle leaves the domain; E_kin ≤ E_pot(0) − E_pot(t) + 0.05 E_pot(0); C SPD (no SPD-safeguard
-  clamp) with tr C < 1e4; α ∈ [0, 1].
+  particle leaves the domain; no energy creation beyond 0.05 E_pot(0) (E_pot(0) from the floor, as
+  §B: ``_scenes.drop_energy_tolerance``); C with no SPD-safeguard clamp and tr C < 1e4; α ∈ [0, 1].
+  A scene is frozen at its first breach; a cell's ``failed`` names that criterion (per seed).
 * dt_max = the largest rung such that it and every smaller rung are stable for all seeds
   (monotone). Climbing stops for a cell at its first unstable rung. A batch (one per method and
   rung, all remaining cells × seeds in one tensor pass) that exceeds ``--budget-s`` marks its
@@ -164,7 +167,7 @@ def main(argv=None):
                 break
             dt = dt_ms * 1e-3
             raws = [S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
-                                 **geo) for (_, eta) in active for sd in seeds]
+                                 speed_bound=speed_bound, **geo) for (_, eta) in active for sd in seeds]
             sim = S.make_sim(raws, device, dtype)
             sim.set_fluid(x=torch.cat([relaxed[sd] for _ in active for sd in seeds]).clone())
             n_steps = int(round(t_end / dt))
@@ -176,7 +179,7 @@ def main(argv=None):
                     last[0] = now
                     print(f"    {m} dt={dt_ms:g} ms: step {k}/{total}", flush=True)
 
-            verd, info = S.run_batch(sim, dt, t_end, speed_bound, budget_s=budget, progress=progress)
+            verd, info = S.run_batch(sim, dt, t_end, budget_s=budget, progress=progress)
             line = []
             for ci, c in enumerate(active):
                 vs = verd[ci * len(seeds):(ci + 1) * len(seeds)]
@@ -185,8 +188,8 @@ def main(argv=None):
                 rung = {"dt_ms": dt_ms, "stable": ok, "failed": failed, "seconds": info["seconds"],
                         "steps": info["steps"], "steps_planned": n_steps,
                         "seeds": [{k: v[k] for k in ("stable", "failed", "status", "max_speed", "mean_volume_error",
-                                                     "max_volume_error", "capped_steps", "energy_excess_over_Ep0",
-                                                     "clamps", "max_trace_C", "min_eig_C")} for v in vs]}
+                                                     "max_volume_error", "capped_steps", "capped_fraction",
+                                                     "energy_ratio", "max_trace_C")} for v in vs]}
                 if info["timed_out"] and ok:
                     rung["stable"] = None
                     state[c]["status"] = f"timeout at {dt_ms:g} ms"

@@ -10,9 +10,10 @@ s = 0.004 m, ≈ 10k). ``ours``: polymer viscosity through the conformation tens
 α can mix at all). T = 0.3 s per run.
 
 Each method's dt is its largest stable rung of a short ladder (0.1, 0.2, 0.5, 1, 1.5, 2, 3 ms;
-stop at the first unstable rung; stability = PHYSICS §B criteria 1–5, 7, 8 for the whole run,
-speed bound 2 × tip speed + 1.5 sqrt(2 g fill) + 1; the energy criterion 6 is off because the fan
-does work) unless ``--dt-ours`` / ``--dt-imm`` fix it (then only that dt is run). The paper:
+stop at the first unstable rung; stability = the library's PHYSICS §B criteria for the whole run
+(``torchsph.stability``, thresholds in the scene's ``solver.stability`` block, ``_scenes.stability``):
+speed bound 2 × tip speed + 1.5 sqrt(2 g fill) + 1, max φ − 1 ≤ 0.05, the run averages of §B, C and α;
+the energy criterion counts the work the fan does on the fluid) unless ``--dt-ours`` / ``--dt-imm`` fix it (then only that dt is run). The paper:
 IMM 0.1 ms, ours 1 ms.
 
 Figures at each method's dt (from that run, after ``--warmup`` untimed steps):
@@ -49,7 +50,7 @@ PAPER = {"imm": {"visc_s_per_step": 2.71e-5, "s_per_step": 0.009, "s_per_sim_s":
          "ours": {"visc_s_per_step": 5.94e-5, "s_per_step": 0.106, "s_per_sim_s": 93.042, "dt_ms": 1.0},
          "speedup": 1.97, "particles": 318000}
 def run_one(method, dt, args, device, dtype, geo, speed_bound):
-    raw = S.stir_scene(method, dt=dt, t_end=args.t_end, max_speed=10 * speed_bound, **geo)
+    raw = S.stir_scene(method, dt=dt, t_end=args.t_end, max_speed=10 * speed_bound, speed_bound=speed_bound, **geo)
     sim = S.make_sim([raw], device, dtype)
     vol0 = S.phase_volumes(sim)[0]
     seg0 = S.segregation_index(sim)[0]
@@ -72,8 +73,8 @@ def run_one(method, dt, args, device, dtype, geo, speed_bound):
             last[0] = time.perf_counter()
             print(f"    {method} dt={dt * 1e3:g} ms: step {k}/{total}", flush=True)
 
-    verd, info = S.run_batch(sim, dt, args.t_end, speed_bound, energy_check=False, progress=progress,
-                             on_step=on_step, budget_s=args.budget_s, hooks=[timers])
+    verd, info = S.run_batch(sim, dt, args.t_end, progress=progress, on_step=on_step, budget_s=args.budget_s,
+                             hooks=[timers])
     per_step = timers.per_step()
     step_s, timed_steps = timers.seconds.get("step", 0.0), timers.timed_steps
     visc = {k: per_step.get(k, 0.0) for k in VISCOUS_PHASES}
@@ -92,7 +93,8 @@ def run_one(method, dt, args, device, dtype, geo, speed_bound):
             "phase_volume_rel_drift": [abs(a - b) / max(abs(b), 1e-30) for a, b in zip(vol, vol0)],
             "max_speed": v["max_speed"], "mean_volume_error": v["mean_volume_error"],
             "max_volume_error": v["max_volume_error"], "capped_steps": v["capped_steps"],
-            "clamps": v["clamps"], "alpha_range": v["alpha_range"]}
+            "capped_fraction": v["capped_fraction"], "energy_ratio": v["energy_ratio"],
+            "max_trace_C": v["max_trace_C"], "alpha_range": v["alpha_range"]}
 
 
 def main(argv=None):
