@@ -295,8 +295,8 @@ def run_batch(sim: Simulator, dt: float, t_end: float, *, budget_s: float = math
     stability monitor judges every scene (thresholds from each scene's ``solver.stability``, e.g.
     :func:`stability`) and freezes it at its first breach. Stops early when every scene is frozen
     (``stop_when_hopeless``) or the budget is spent (the run's one frame at t_end is still written, so
-    the run averages are judged over the steps done, as in a finished run). Returns (:func:`verdicts`, info dict with seconds, steps, steps_planned,
-    timed_out)."""
+    the run averages are judged over the steps done, as in a finished run). Returns (:func:`verdicts`,
+    info dict with seconds, steps, steps_planned, timed_out)."""
     n_steps = int(round(t_end / dt))
     ctl = _BatchControl(sim, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step)
     t0 = time.perf_counter()

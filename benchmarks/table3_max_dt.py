@@ -10,8 +10,8 @@ default, finishes in about 10 minutes on 2 CPU cores):
   2 seeds of uniform ±0.05 s jitter. The jittered block is first relaxed (20 gravity-free DFSPH
   steps at 1 ms, velocities zeroed) so that no rung starts with the one-step correction of the
   jitter's overlaps (max φ ≈ 1.056 in 2D → ≈ 1 mm/dt of injected velocity, 9 m/s at 0.1 ms).
-  ``--size paper``: the protocol's 3D 20³ block, T = 2.1 s (a whole number of steps of every rung), 3 seeds, η grid {0.001, 0.1, 1, 5, 10,
-  15, 20}, ladder from 0.05 ms (for a GPU).
+  ``--size paper``: the protocol's 3D 20³ block, T = 2.1 s (a whole number of steps of every rung),
+  3 seeds, η grid {0.001, 0.1, 1, 5, 10, 15, 20}, ladder from 0.05 ms (for a GPU).
 * cases: ``ours`` pure polymer α = (0, 1), α0 = 0 (η_s = η0 = η_max = η), β0 = 0, C_d0 = 1,
   λ = 6 ms, η_f = 0.01 Pa s; ``imm`` two phases μ_water = 0.01, μ_polymer = η, α = (0, 1),
   C_d = 1 constant; ``dfsph_ev`` Monaghan explicit viscosity η; ``dfsph_iv`` Weiler-2018 implicit

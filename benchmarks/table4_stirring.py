@@ -13,8 +13,8 @@ Each method's dt is its largest stable rung of a short ladder (0.1, 0.2, 0.5, 1,
 stop at the first unstable rung; stability = the library's PHYSICS §B criteria for the whole run
 (``torchsph.stability``, thresholds in the scene's ``solver.stability`` block, ``_scenes.stability``):
 speed bound 2 × tip speed + 1.5 sqrt(2 g fill) + 1, max φ − 1 ≤ 0.05, the run averages of §B, C and α;
-the energy criterion counts the work the fan does on the fluid) unless ``--dt-ours`` / ``--dt-imm`` fix it (then only that dt is run). The paper:
-IMM 0.1 ms, ours 1 ms.
+the energy criterion counts the work the fan does on the fluid) unless ``--dt-ours`` / ``--dt-imm``
+fix it (then only that dt is run). The paper: IMM 0.1 ms, ours 1 ms.
 
 Figures at each method's dt (from that run, after ``--warmup`` untimed steps):
 * seconds per step (synchronised wall time of ``Simulator.step``, the library's ``PhaseTimers`` hook);
