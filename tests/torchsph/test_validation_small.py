@@ -187,26 +187,27 @@ def test_v4_rebound_increases_with_relaxation_time():
 @pytest.mark.slow
 def test_v6_stirring_smoke_stable_and_mixing():
     """V6 smoke, small: the stirring tank of benchmarks/_scenes.stir_scene (water | polymer columns, 10 rad/s
-    fan, `ours`, η_p = 10 Pa s, C_f = 0.015 as Fig. 11/12) at s = 2 cm, dt = 1 ms, 0.4 s. Stable by the §B
-    criteria of benchmarks/_scenes.StabilityMonitor (energy criterion off: the fan does work), S(t) strictly
-    decreasing at every 0.05 s sample, and below the same tank with the fan at rest, so the decrease is the
-    stirring's and not only diffusion's. Measured: S(0.4 s) = 0.608 stirred vs 0.754 still, no criterion
-    tripped (max φ − 1 = 0.010, max |v̄| = 3.3 m/s against a bound of 7.6)."""
+    fan, `ours`, η_p = 10 Pa s, C_f = 0.015 as Fig. 11/12) at s = 2 cm, dt = 1 ms, 0.4 s. Stable by the
+    library's §B criteria with the benchmark's protocol thresholds (benchmarks/_scenes.stability; the energy
+    criterion counts the fan's work), S(t) strictly decreasing at every 0.05 s sample, and below the same
+    tank with the fan at rest, so the decrease is the stirring's and not only diffusion's. Measured:
+    S(0.4 s) = 0.608 stirred vs 0.754 still, no criterion tripped (max φ − 1 = 0.010, max |v̄| = 3.3 m/s
+    against a bound of 7.6)."""
     dt, T = 1e-3, 0.4
-    raws = [BS.stir_scene("ours", dt=dt, t_end=T, s=0.02, C_f=0.015, omega=om) for om in (10.0, 0.0)]
+    bound = 2 * 10.0 * 0.15 + 1.5 * math.sqrt(2 * BS.G * 0.3) + 1.0  # tip speed ×2 + dam-break speed + 1
+    raws = [BS.stir_scene("ours", dt=dt, t_end=T, s=0.02, C_f=0.015, omega=om, speed_bound=bound)
+            for om in (10.0, 0.0)]
     raws[1]["name"] = "stir-still"
     sim = BS.make_sim(raws, "cpu", DT64)
-    bound = 2 * 10.0 * 0.15 + 1.5 * math.sqrt(2 * BS.G * 0.3) + 1.0  # tip speed ×2 + dam-break speed + 1
-    mon = BS.StabilityMonitor(sim, bound, energy_check=False)
     S = [BS.segregation_index(sim)]
     for k in range(1, int(round(T / dt)) + 1):
-        mon.update(sim.step(dt))
+        sim.step(dt)
         if k % 50 == 0:
             S.append(BS.segregation_index(sim))
     S = np.array(S)
-    verd = mon.verdicts()
+    verd = BS.verdicts(sim)
     report("V6", S_end_stirred=S[-1, 0], S_end_still=S[-1, 1], failed=";".join(verd[0]["failed"]) or "none",
-           max_volume_error=verd[0]["max_volume_error"], max_speed=verd[0]["max_speed"])
+           max_volume_error=verd[0]["max_volume_error"])
     assert verd[0]["stable"], verd[0]
     assert np.all(np.diff(S[:, 0]) < 0), S[:, 0]
     assert S[-1, 0] < S[-1, 1], S[-1]
