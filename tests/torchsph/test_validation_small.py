@@ -1,7 +1,7 @@
 """PHYSICS D.7 validation scenes (V2, V4, V6) as small CPU versions.
 
 The scenes and metrics are the paper-figures benchmark's own: ``benchmarks/_scenes.py`` (``settle_scene``,
-``stir_scene``, ``segregation_index``, ``centroid_offset``, ``phase_volumes``, ``StabilityMonitor``),
+``stir_scene``, ``segregation_index``, ``centroid_offset``, ``phase_volumes``, ``verdicts``),
 ``benchmarks/scene_metrics.py`` (``metrics``: width, y_c) and ``configs/scenes/fig06_viscoelastic_2d.yaml``,
 coarsened to s = 2 cm (1 cm for the balls) and shortened so that each test stays under ~30 s on one CPU
 thread. The large versions stay in the benchmarks (docs/physics_decisions.md §3 has their measurements).
