@@ -140,7 +140,7 @@ def check_surrogate(dev, n):
     alpha = torch.full((pos.shape[0], 2), 0.5, device=dev)
     ptype = torch.zeros(pos.shape[0], dtype=torch.long, device=dev)
     model = LearnedSimulator(dim=2, num_phases=2, num_params=4, connectivity_radius=3 * s / 2 * 2,
-                             history=hist, bounds=None, wall_distance=False).to(dev)
+                             history=hist, wall_distance=False).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     params = torch.zeros(1, 4, device=dev)
 
