@@ -19,9 +19,9 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The main job on its embedded default (a few minutes on 2 CPU cores): solve a paper scene with
+# The main job on its embedded default (about 8 minutes on 2 CPU cores): solve a paper scene with
 # the paper's method -> generate the smoke alpha-sweep -> train the smoke surrogate -> evaluate it
-# against the solver -> runs/demo/report.md (metrics table and plots).
+# and the shipped pretrained surrogate against fresh solver rollouts and baselines -> runs/demo/report.md.
 demo: $(STAMP)
 	$(BIN)/surrogate pipeline --out runs/demo
 
