@@ -160,6 +160,8 @@ def test_frontier_points_read_speedup_and_skill(tmp_path):
     pts = frontier_points([p])
     assert pts[0]["speedup"] == 12.0 and pts[0]["skill"] == 0.93 and pts[0]["fluid_per_scene"] == 150
     assert main([str(p), "--out", str(tmp_path / "f.png")]) == 0 and (tmp_path / "f.png").is_file()
+    assert main([str(p), str(p), "--out", str(tmp_path / "h.png"), "--labels", "big,small"]) == 0
+    assert main([str(p), "--out", str(tmp_path / "i.png"), "--labels", "a,b"]) == 2
     q = tmp_path / "nospeed.json"
     q.write_text(json.dumps({**rep, "speed": {}}))
     assert main([str(q), "--out", str(tmp_path / "g.png")]) == 2
