@@ -5,9 +5,11 @@
 #       surrogate/data/pretrained_2d.ckpt
 #   (the strip step drops the optimiser state: 2.5 MB -> 0.8 MB)
 # A CPU-sized GNS (latent 64, 6 unshared layers, 1-hidden-layer MLPs, 5 input velocities), 15000 steps of
-# batch 2. The shipped checkpoint is the best validation checkpoint at step 15000 (val/rollout_mse 2.4e-4):
-# ~20 min of CPU time, 40 min wall-clock on a shared 2-core CPU at load 4-7 (two 20-min sessions joined
-# with --ckpt_path last). max_time is only a safety stop.
+# batch 2. The shipped checkpoint is the best validation checkpoint at step 15000 (val/rollout_mse 2.56e-4),
+# retrained on data of the current solver (Cross l = 0.5 s, N = 1; the pressure-iteration dt limit):
+# datagen 54 s, fit 27.5 min wall-clock in one session, 1 thread, on a shared 2-core CPU at load 3-5.
+# Its evaluation (surrogate evaluate --sweep, fresh solver rollouts): docs/surrogate_frontier.md.
+# max_time is only a safety stop.
 # noise_std is calibrated from the dataset (data.noise_scale x rms acc_std; surrogate.data).
 seed_everything: 0
 trainer:

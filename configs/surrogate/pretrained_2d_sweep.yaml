@@ -3,7 +3,7 @@
 # method `ours`, frames every 10 ms (5 steps of 2 ms), 0.6 s per trajectory (61 frames).
 #   collapse - two columns of different polymer fractions collapse towards each other and mix
 #   drop     - a mixed block falls into a shallow pool of another mixture
-# Generate (~2 min on 2 CPU cores) and train (~20 min, configs/surrogate/pretrained_2d.yaml):
+# Generate (~1 min on 1 thread) and train (~30 min wall-clock, configs/surrogate/pretrained_2d.yaml):
 #   datagen generate configs/surrogate/pretrained_2d_sweep.yaml --out data/pretrained_2d
 #   surrogate fit --config configs/surrogate/pretrained_2d.yaml --data.root data/pretrained_2d
 # The test split is never trained on: `surrogate evaluate --sweep` re-runs it with the solver (fresh
