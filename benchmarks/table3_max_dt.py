@@ -101,6 +101,9 @@ def main(argv=None):
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--ladder-ms", default=None, help="comma-separated dt ladder in ms")
     ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--etas", default=None,
+                    help="comma-separated η values (Pa s) instead of the size's grid, each put in its range "
+                         "(≤ 0.001, ≤ 1, ≤ 10, else 10–20); e.g. 0.001,1,5,15 (issue 11's subset)")
     ap.add_argument("--t-end", type=float, default=None, help="simulated time per run, s")
     ap.add_argument("--n", type=int, default=20, help="block edge in particles")
     ap.add_argument("--lam", type=float, default=0.006, help="λ of 'ours', s")
@@ -121,6 +124,10 @@ def main(argv=None):
     t_end = args.t_end if args.t_end is not None else (2.0 if paper else 0.3)
     budget = args.budget_s if args.budget_s is not None else (600.0 if paper else 150.0)
     etas = PAPER_ETAS if paper else SMALL_ETAS
+    if args.etas:
+        etas = {r: [] for r in RANGES}
+        for e in (float(x) for x in args.etas.split(",")):
+            etas["eta<=0.001" if e <= 0.001 else "0.001-1" if e <= 1 else "1-10" if e <= 10 else "10-20"].append(e)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in methods:
         if m not in METHODS:
@@ -200,7 +207,7 @@ def main(argv=None):
         for r in RANGES:
             cs = [c for c in cells[m] if c[0] == r]
             vals = [state[c]["max_dt_ms"] for c in cs]
-            val = None if any(v is None for v in vals) else min(vals)
+            val = "not run" if not vals else None if any(v is None for v in vals) else min(vals)
             timeout = any(state[c]["status"].startswith("timeout") for c in cs)
             result[m][r] = val
             details[m][r] = {

@@ -200,6 +200,7 @@ def render(
     dpi: int = 100,
     max_frames: int | None = None,
     size: tuple[int, int] | str | None = None,
+    bounds: tuple[Sequence[float], Sequence[float]] | None = None,
 ) -> Path:
     """Render a trajectory to an image (one frame) or a movie (the run).
 
@@ -218,6 +219,8 @@ def render(
         max_frames: movies: subsample to at most this many frames (evenly spaced).
         size: (width, height) of the output in pixels, or ``"800x600"``; default from the
             domain's aspect ratio and the number of tiles.
+        bounds: ((lo_h, lo_v), (hi_h, hi_v)) view-plane window for every tile, instead of the
+            scene's domain (e.g. a zoom on the region where the fluid is).
 
     Returns:
         The output path.
@@ -245,6 +248,9 @@ def render(
         cfg = _parse_config(f)
         axes3 = _view_axes(dim, cfg)
         scenes = [_open_scene(f, name, cfg, color, dim, axes3) for name in select_scenes(f, scene)]
+        if bounds is not None:
+            for sc in scenes:
+                sc.lo, sc.hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
         tmax = max(sc.num_frames for sc in scenes)
         if tmax == 0:
             raise ValueError(f"{path}: no finished frames to render")
