@@ -18,7 +18,7 @@ measurements per form:
    horizontal momentum max_t |Σ v_x| / Σ |v| (0 for a mirror-symmetric flow).
 
     python benchmarks/stress_form.py [--json out.json] [--skip channel blob scene] [--t-end 2.4]
-        [--runs runs/paper_figures] [--threads 1]
+        [--runs runs/paper_figures] [--threads 1] [--set solver.stability.enabled=false]
 """
 from __future__ import annotations
 
@@ -73,11 +73,11 @@ def blob(form: str, steps: int = 500, dt: float = 1e-3) -> dict:
             "scale": scale, "rel_drift": drift / scale}
 
 
-def scene(form: str, runs: Path, t_end, threads: int) -> dict:
+def scene(form: str, runs: Path, t_end, threads: int, extra: list) -> dict:
     from paper_figures import _scenes, figure_metric, rebound_ratio, run_scene, scene_series  # noqa: F401
     cfg = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d.yaml"
     out = runs / ("fig06_viscoelastic_2d.h5" if form == "symmetric" else f"fig06_viscoelastic_2d__{form}.h5")
-    sets = [] if form == "symmetric" else [f"material.stress_form={form}"]
+    sets = list(extra) + ([] if form == "symmetric" else [f"material.stress_form={form}"])
     info = run_scene(cfg, out, t_end, sets, threads, True, "cpu")
     res = {"command": info["command"], "scenes": {}}
     with h5py.File(out, "r") as f:
@@ -107,6 +107,9 @@ def main(argv=None) -> int:
     ap.add_argument("--t-end", type=float, default=None)
     ap.add_argument("--runs", default=str(ROOT / "runs" / "paper_figures"))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override of the Fig. 6 runs (e.g. solver.stability.enabled=false); the symmetric "
+                         "run reuses --runs/fig06_viscoelastic_2d.h5 when it has the same length")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     res = {"command": "python benchmarks/stress_form.py " + " ".join(argv if argv is not None else sys.argv[1:])}
@@ -134,7 +137,7 @@ def main(argv=None) -> int:
         res["scene"] = {}
         print("Fig. 6 (2D) per form: V4 metrics and transverse asymmetry")
         for form in FORMS:
-            r = res["scene"][form] = scene(form, Path(args.runs), args.t_end, args.threads)
+            r = res["scene"][form] = scene(form, Path(args.runs), args.t_end, args.threads, args.sets)
             print(f"  {form}: {r['command']}")
             for n, s in r["scenes"].items():
                 f = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
