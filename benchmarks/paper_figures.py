@@ -29,7 +29,8 @@ For each figure of ``--only`` (default all: fig01 fig06 fig07 fig09 fig10 fig11 
    ``OUT/index.md`` (the pictures with the metric tables next to them) and ``OUT/paper_figures.json``.
 
 Trajectories go to ``--runs`` (default ``runs/paper_figures``, git-ignored); an existing trajectory of
-the same length is reused with ``--reuse``.
+the same length is reused with ``--reuse`` (the ``--set`` overrides are not compared: give each set of
+overrides its own ``--runs`` folder).
 
     python benchmarks/paper_figures.py --out docs/paper_figures [--only fig07 fig10] [--t-end 0.3]
         [--threads 1] [--runs runs/paper_figures] [--reuse] [--no-variants] [--dpi 60] [--set fig07:dt=cfl]
