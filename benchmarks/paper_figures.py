@@ -260,7 +260,7 @@ def figure_metric(fig, data, variants, T, spacing):
             early = [i for i, t in enumerate(times) if t <= 1.5]
             ok = [xf["thinning"][i] > xf["newtonian"][i] > xf["thickening"][i] for i in early]
             res["claim1"] = ok
-            md.append(f"* V1 claim 1 (t ≤ 1.5 s: x_f,thin > x_f,newt > x_f,thick): "
+            md.append("* V1 claim 1 (t ≤ 1.5 s: x_f,thin > x_f,newt > x_f,thick): "
                       + ", ".join(f"{times[i]:g} s {'✓' if o else '✗'}" for i, o in zip(early, ok))
                       + ". This ordering mostly comes from the blocks' different rest viscosities; the "
                       "mechanism itself is tested by the ablation (`benchmarks/fig07_ablation.py`, "

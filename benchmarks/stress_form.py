@@ -74,7 +74,7 @@ def blob(form: str, steps: int = 500, dt: float = 1e-3) -> dict:
 
 
 def scene(form: str, runs: Path, t_end, threads: int, extra: list) -> dict:
-    from paper_figures import _scenes, figure_metric, rebound_ratio, run_scene, scene_series  # noqa: F401
+    from paper_figures import _scenes, figure_metric, run_scene, scene_series
     cfg = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d.yaml"
     out = runs / ("fig06_viscoelastic_2d.h5" if form == "symmetric" else f"fig06_viscoelastic_2d__{form}.h5")
     sets = list(extra) + ([] if form == "symmetric" else [f"material.stress_form={form}"])
