@@ -7,7 +7,7 @@
 # A CPU-sized GNS (latent 64, 6 unshared layers, 1-hidden-layer MLPs, 5 input velocities), 15000 steps of
 # batch 2. The shipped checkpoint is the best validation checkpoint at step 15000 (val/rollout_mse 2.56e-4),
 # retrained on data of the current solver (Cross l = 0.5 s, N = 1; the pressure-iteration dt limit):
-# datagen 54 s, fit 27.5 min wall-clock in one session, 1 thread, on a shared 2-core CPU at load 3-5.
+# datagen 54 s, fit ~27 min wall-clock in one session, 1 thread, on a shared 2-core CPU at load 3-5.
 # Its evaluation (surrogate evaluate --sweep, fresh solver rollouts): docs/surrogate_frontier.md.
 # max_time is only a safety stop.
 # noise_std is calibrated from the dataset (data.noise_scale x rms acc_std; surrogate.data).
