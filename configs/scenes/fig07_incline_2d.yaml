@@ -9,10 +9,10 @@
 # (taken from Fig. 8, PHYSICS.md Sec. 6); lambda = 6 ms (not given for Fig. 7; PHYSICS.md Sec. 6);
 # eta_f = 0.01 Pa s; rho = 1000 for both phases (C_d0 = 1: no drift, so the densities only scale
 # the mass); plate angle 30 deg and drop 0.3 m are PHYSICS.md V1's choices (the paper gives neither).
-# Cross l, N: the values proposed in docs/physics_decisions.md (l = 0.5 s, N = 1); the library
-# defaults (l = 10 s, N = 5) saturate eq. 31 for every flowing particle.
+# Cross l, N = 0.5 s, 1 (docs/physics_decisions.md; now also the library defaults, set here explicitly).
 # Particles: 3 x 2500 fluid (s = 1 cm), 3 x 2124 plate particles.
-# Run time on the shared 2-core machine (--threads 1): about 5 min for t_end = 3.5 s.
+# Run time on the shared 2-core machine (--threads 1): about 16 min for t_end = 3.5 s (dt: cfl, 19.7k steps: from
+# ~2 s the spray falling freely off the plate end sets the step, down to 0.1 ms; --set t_end=2 halves it).
 #   torchsph run configs/scenes/fig07_incline_2d.yaml --out fig07.h5 --threads 1
 #   torchsph render fig07.h5 --out fig07.png --color viscosity
 # The renderer frames the whole (huge) domain; for pictures framed on the plate run up to 1.3 s with
@@ -31,7 +31,7 @@ scenes:
     dim: 2
     method: ours
     particle_radius: 0.005
-    dt: 0.001
+    dt: cfl  # adaptive: at the fixed 0.001 s the wedge impact compressed beyond the 0.1 volume criterion (docs/physics_decisions.md §4.1)
     t_end: 3.5
     frame_dt: 0.05
     seed: 0

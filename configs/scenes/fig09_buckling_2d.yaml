@@ -21,7 +21,7 @@ name: buckling
 dim: 2
 method: ours
 particle_radius: 0.0025
-dt: 0.0004
+dt: cfl  # adaptive: at the fixed 0.0004 s the impact compressed beyond the 0.1 volume criterion (docs/physics_decisions.md §4)
 t_end: 1.6
 frame_dt: 0.02
 gravity: [0.0, -9.81]

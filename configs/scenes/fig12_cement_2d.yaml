@@ -16,7 +16,7 @@ name: cement
 dim: 2
 method: ours
 particle_radius: 0.005
-dt: 0.001
+dt: cfl  # adaptive: at the fixed 0.001 s the impact compressed beyond the 0.1 volume criterion (docs/physics_decisions.md §4)
 t_end: 4.0
 frame_dt: 0.02
 gravity: [0.0, -9.81]
