@@ -19,14 +19,9 @@ import os
 
 import torch
 
-__all__ = ["Fuser", "EAGER", "compiled", "AUTO_CPU", "resolve"]
+__all__ = ["Fuser", "EAGER", "compiled", "resolve"]
 
 _CACHE: dict = {}
-
-#: ``compile: auto`` on CPU for every method: off. Measured by ``benchmarks/throughput.py`` (docs/performance.md),
-#: the compiled dense-layout ``dfsph_ev`` step runs at 0.69–0.98x the eager edges + CSR step at 1 thread
-#: for 1.7k–75k particles; ``ours`` gains from 30k particles, which its ``cpu_compile_min_particles`` says.
-AUTO_CPU = False
 
 
 def compiled(fn):
@@ -69,14 +64,14 @@ def resolve(setting: str, device: torch.device, cpu_min_particles: int | None = 
 
     ``auto``: on CUDA (one call per phase instead of hundreds of kernel launches); on CPU only where the
     method measured faster compiled (:attr:`torchsph.methods.Method.cpu_compile_min_particles`: batches of
-    at least that many fluid + wall particles), else off (:data:`AUTO_CPU`). ``TORCHSPH_COMPILE=0|1``
-    overrides ``auto``.
+    at least that many fluid + wall particles; none for ``dfsph_ev``, whose eager step measured faster at
+    1.7k–75k particles, docs/performance.md), else off. ``TORCHSPH_COMPILE=0|1`` overrides ``auto``.
     """
     if setting in ("on", "off"):
         return setting == "on"
     env = os.environ.get("TORCHSPH_COMPILE")
     if env in ("0", "1"):
         return env == "1"
-    if device.type == "cuda" or AUTO_CPU:
+    if device.type == "cuda":
         return True
     return cpu_min_particles is not None and num_particles >= cpu_min_particles

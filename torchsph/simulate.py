@@ -290,7 +290,7 @@ class Simulator:
                 warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of PHYSICS §B (safety "
                               f"factor {SAFETY} included): expect an unstable run, or use dt: cfl", stacklevel=3)
 
-    def step(self, dt: float, _split: int = 0):
+    def step(self, dt: float, _split: int = 0, _pairs=None):
         """Advance every live scene by dt; failed scenes stay frozen.
 
         With ``dt: cfl``, a step whose incompressibility pass hit ``solver.max_iterations`` in a live scene
@@ -303,16 +303,16 @@ class Simulator:
         timer = self.setup.timer
         with timer("step"):
             with timer("neighbours"):
-                pairs = self.pairs(old)
+                pairs = self.pairs(old) if _pairs is None else _pairs
             new, info = self._step(old, pairs, torch.tensor(dt, dtype=self.dtype, device=self.device))
-            c0 = self.configs[0]
-            if (c0.dt == "cfl" and _split < MAX_SPLITS and 0.5 * dt >= c0.dt_min
-                    and bool((info.inc.capped & self.alive).any())):
-                self.rejected_steps += 1
-                self._dt_iter = min(self._dt_iter, 0.5 * dt)
-                self.step(0.5 * dt, _split + 1)
-                return self.step(0.5 * dt, _split + 1)
-            new = self._advance_time(new, old.t + dt)
+        c0 = self.configs[0]
+        if (c0.dt == "cfl" and _split < MAX_SPLITS and 0.5 * dt >= c0.dt_min
+                and bool((info.inc.capped & self.alive).any())):
+            self.rejected_steps += 1
+            self._dt_iter = min(self._dt_iter, 0.5 * dt)
+            self.step(0.5 * dt, _split + 1, _pairs=pairs)  # the same state: its pairs stand
+            return self.step(0.5 * dt, _split + 1)
+        new = self._advance_time(new, old.t + dt)
         self.state = self._check(old, new, info, dt)
         self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1
         self.steps += 1
