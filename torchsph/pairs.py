@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from .kernels import cubic_spline, cubic_spline_grad
-from .neighbors import NeighborList, _wrap, minimum_image
+from .neighbors import NeighborList, minimum_image
 from .pressure import PairOperator, volume_ratio
 from .schema import lattice_offsets
 from .sph import Pairs, compact_neighbors, dense_pairs, make_pairs
@@ -234,9 +234,8 @@ def evaluate_dense(x, bx, cand_ff, cand_fb, scene, counts, Vb, h: float, dim: in
     """
     wrap = None
     if periodic is not None:
-        def wrap(dx):
-            return torch.stack([_wrap(dx[..., d], lengths[d]) if periodic[d] else dx[..., d]
-                                for d in range(dx.shape[-1])], dim=-1)
+        def wrap(dx):  # plain floats (not the Layout's tensors), so the compiled phase holds no tensor constants
+            return minimum_image(dx, periodic, (0.0,) * len(lengths), lengths)
     N = x.shape[0]
     no = torch.zeros((), dtype=torch.bool, device=x.device)
     if k is None:  # every candidate slot (W = ∇W = 0 beyond h)
