@@ -112,14 +112,16 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
 
 
 def stir_scene(method: str, *, dt: float, t_end: float, s: float = 0.01, tank=(0.6, 0.5), fill: float = 0.3,
-               mu_water: float = WATER, mu_polymer: float = 10.0, omega: float = 10.0, blade: float = 0.3,
+               mu_water: float = WATER, mu_polymer: float = 10.0, omega: float = 10.0, blade: float = 0.26,
                blade_thick: float = 0.04, lam: float = 0.006, C_d0: float = 0.6, C_f: float = 0.0,
                rho=(1000.0, 1000.0), max_speed: float = 100.0, seed: int = 0, jitter: float = 0.0,
                skin: float = 0.2, speed_bound: float | None = None) -> dict:
     """Fig. 11 analogue (2D): water column (left half) | polymer column (right half) in an open-top
     tank, and a two-blade fan (one polygon bar of length ``blade`` through its centre) rotating at
     ``omega`` rad/s about the centre of the fluid (mid-width, ``fill/2`` above the floor). The fluid is
-    sampled around the bar with a one-spacing gap.
+    sampled around the bar with a one-spacing gap. The default 0.26 m bar's corners clear the floor by
+    1.8 cm; a 0.30 m bar (the first default) swept its corners through the floor and squeezed the fluid
+    there.
 
     ``ours``: polymer viscosity via the conformation tensor, η0 = η_max = ``mu_polymer``, α0 = 0,
     β0 = 0, λ, bonding network on; solvent η_f = ``mu_water``. ``imm``: μ_k = (mu_water, mu_polymer),

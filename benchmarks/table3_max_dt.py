@@ -113,6 +113,11 @@ def main(argv=None):
     ap.add_argument("--s", type=float, default=None,
                     help="particle spacing, m (default 0.005 small / 0.02 paper; the tank is 2.5 block widths)")
     ap.add_argument("--drop", type=float, default=0.1, help="drop height of the block bottom, m")
+    ap.add_argument("--descend", action="store_true",
+                    help="search each cell's ladder from the top rung down (seed 0), then run the other seeds at "
+                         "its first stable rung: the monotone ladder's value if stability is monotone in dt, "
+                         "at a fraction of the cost where the large rungs are stable (the smaller rungs are "
+                         "not run, which the output says per cell)")
     ap.add_argument("--budget-s", type=float, default=None, help="wall-clock budget per (method, dt) batch")
     ap.add_argument("--speed-factor", type=float, default=3.0,
                     help="criterion 2: max |v̄| ≤ F·sqrt(2 g H) + 1 m/s (PHYSICS §B says F = 1.5; the flat-impact "
@@ -165,52 +170,102 @@ def main(argv=None):
     result = {m: {} for m in methods}
     details = {m: {} for m in methods}
     t_all = time.perf_counter()
+
+    def run_rung(m, active, dt_ms, seed_list):
+        """One batch: every (cell, seed) of ``active`` × ``seed_list`` at ``dt_ms`` in one tensor pass.
+        Returns per cell (ok, rung record), and whether the batch ran out of budget."""
+        dt = dt_ms * 1e-3
+        raws = [S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
+                             speed_bound=speed_bound, **geo) for (_, eta) in active for sd in seed_list]
+        sim = S.make_sim(raws, device, dtype)
+        sim.set_fluid(x=torch.cat([relaxed[sd] for _ in active for sd in seed_list]).clone())
+        n_steps = int(round(t_end / dt))
+        last = [0.0]
+
+        def progress(k, total, m=m, dt_ms=dt_ms, last=last):
+            now = time.perf_counter()
+            if now - last[0] > 10:
+                last[0] = now
+                print(f"    {m} dt={dt_ms:g} ms seeds {seed_list}: step {k}/{total}", flush=True)
+
+        verd, info = S.run_batch(sim, dt, t_end, budget_s=budget, progress=progress)
+        out, line = [], []
+        for ci, c in enumerate(active):
+            vs = verd[ci * len(seed_list):(ci + 1) * len(seed_list)]
+            ok = all(v["stable"] for v in vs)
+            failed = sorted({f for v in vs for f in v["failed"]})
+            rung = {"dt_ms": dt_ms, "stable": ok, "failed": failed, "seconds": info["seconds"],
+                    "steps": info["steps"], "steps_planned": n_steps, "seed_ids": list(seed_list),
+                    "seeds": [{k: v[k] for k in ("stable", "failed", "status", "max_speed", "mean_volume_error",
+                                                 "max_volume_error", "capped_steps", "capped_fraction",
+                                                 "energy_ratio", "max_trace_C")} for v in vs]}
+            if info["timed_out"] and ok:
+                rung["stable"] = None
+            out.append((ok, rung))
+            line.append(f"η={c[1]:g}:{'ok' if ok and not info['timed_out'] else ('timeout' if ok else 'FAIL ' + ','.join(failed))}")
+        print(f"  {m:8s} dt={dt_ms:5g} ms seeds {seed_list}  {info['steps']}/{n_steps} steps "
+              f"{info['seconds']:6.1f} s  " + "  ".join(line), flush=True)
+        return out, info["timed_out"]
+
     for m in methods:
         state = {c: {"max_dt_ms": None, "status": "climbing", "rungs": []} for c in cells[m]}
         tm = time.perf_counter()
-        for dt_ms in ladder_ms:
-            active = [c for c in cells[m] if state[c]["status"] == "climbing"]
-            if not active:
-                break
-            dt = dt_ms * 1e-3
-            raws = [S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
-                                 speed_bound=speed_bound, **geo) for (_, eta) in active for sd in seeds]
-            sim = S.make_sim(raws, device, dtype)
-            sim.set_fluid(x=torch.cat([relaxed[sd] for _ in active for sd in seeds]).clone())
-            n_steps = int(round(t_end / dt))
-            last = [0.0]
-
-            def progress(k, total, m=m, dt_ms=dt_ms, last=last):
-                now = time.perf_counter()
-                if now - last[0] > 10:
-                    last[0] = now
-                    print(f"    {m} dt={dt_ms:g} ms: step {k}/{total}", flush=True)
-
-            verd, info = S.run_batch(sim, dt, t_end, budget_s=budget, progress=progress)
-            line = []
-            for ci, c in enumerate(active):
-                vs = verd[ci * len(seeds):(ci + 1) * len(seeds)]
-                ok = all(v["stable"] for v in vs)
-                failed = sorted({f for v in vs for f in v["failed"]})
-                rung = {"dt_ms": dt_ms, "stable": ok, "failed": failed, "seconds": info["seconds"],
-                        "steps": info["steps"], "steps_planned": n_steps,
-                        "seeds": [{k: v[k] for k in ("stable", "failed", "status", "max_speed", "mean_volume_error",
-                                                     "max_volume_error", "capped_steps", "capped_fraction",
-                                                     "energy_ratio", "max_trace_C")} for v in vs]}
-                if info["timed_out"] and ok:
-                    rung["stable"] = None
-                    state[c]["status"] = f"timeout at {dt_ms:g} ms"
-                elif ok:
-                    state[c]["max_dt_ms"] = dt_ms
+        if not args.descend:
+            for dt_ms in ladder_ms:
+                active = [c for c in cells[m] if state[c]["status"] == "climbing"]
+                if not active:
+                    break
+                res, timed_out = run_rung(m, active, dt_ms, seeds)
+                for c, (ok, rung) in zip(active, res):
+                    if timed_out and ok:
+                        state[c]["status"] = f"timeout at {dt_ms:g} ms"
+                    elif ok:
+                        state[c]["max_dt_ms"] = dt_ms
+                    else:
+                        state[c]["status"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
+                    state[c]["rungs"].append(rung)
+            for c in cells[m]:
+                if state[c]["status"] == "climbing":
+                    state[c]["status"] = "stable at the top rung"
+        else:
+            # descending search: the top rung first (the cheapest run), seed 0 only; a cell's first
+            # stable rung is then run with the other seeds, and it is the cell's dt_max if they pass too
+            for c in cells[m]:
+                state[c]["status"] = "descending"
+            for dt_ms in sorted(ladder_ms, reverse=True):
+                active = [c for c in cells[m] if state[c]["status"] == "descending"]
+                if not active:
+                    break
+                res, timed_out = run_rung(m, active, dt_ms, seeds[:1])
+                for c, (ok, rung) in zip(active, res):
+                    state[c]["rungs"].append(rung)
+                    if timed_out and ok:
+                        state[c]["status"] = f"timeout at {dt_ms:g} ms (seed {seeds[0]})"
+                    elif not ok:
+                        state[c]["last_failed"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
+                passed = [c for c, (ok, _) in zip(active, res) if ok and not timed_out]
+                if passed and len(seeds) > 1:
+                    res2, timed_out2 = run_rung(m, passed, dt_ms, seeds[1:])
+                    for c, (ok, rung) in zip(passed, res2):
+                        state[c]["rungs"].append(rung)
+                        if timed_out2 and ok:
+                            state[c]["status"] = f"timeout at {dt_ms:g} ms (seeds {seeds[1:]})"
+                        elif ok:
+                            state[c]["max_dt_ms"] = dt_ms
+                        else:
+                            state[c]["last_failed"] = (f"unstable at {dt_ms:g} ms, seeds {seeds[1:]} "
+                                                       f"({', '.join(rung['failed'])})")
                 else:
-                    state[c]["status"] = f"unstable at {dt_ms:g} ms ({', '.join(failed)})"
-                state[c]["rungs"].append(rung)
-                line.append(f"η={c[1]:g}:{'ok' if ok and not info['timed_out'] else ('timeout' if ok else 'FAIL ' + ','.join(failed))}")
-            print(f"  {m:8s} dt={dt_ms:5g} ms  {info['steps']}/{n_steps} steps {info['seconds']:6.1f} s  "
-                  + "  ".join(line), flush=True)
-        for c in cells[m]:
-            if state[c]["status"] == "climbing":
-                state[c]["status"] = "stable at the top rung"
+                    for c in passed:
+                        state[c]["max_dt_ms"] = dt_ms
+                for c in active:
+                    if state[c]["max_dt_ms"] is not None:
+                        above = state[c].get("last_failed", "none above it was run")
+                        state[c]["status"] = (f"stable at {dt_ms:g} ms for seeds {seeds} (descending search; "
+                                              f"smaller rungs not run); rung above: {above}")
+            for c in cells[m]:
+                if state[c]["status"] == "descending":
+                    state[c]["status"] = state[c].get("last_failed", "not run")
         # per range: min over its η values
         for r in RANGES:
             cs = [c for c in cells[m] if c[0] == r]

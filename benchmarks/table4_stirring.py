@@ -2,8 +2,8 @@
 
 Scene (PHYSICS V3, 2D analogue of Fig. 11): an open-top tank 0.6 m × 0.5 m filled to 0.3 m, water
 column (η = 0.01 Pa s, left half) | polymer column (10 Pa s, right half), ρ = 1000 for both, a
-two-blade fan (one 0.30 m × 0.04 m polygon bar, Akinci volumes) rotating at 10 rad/s (tip speed
-1.5 m/s) about the centre of the fluid, s = 0.01 m (≈ 1600 fluid particles; ``--size paper``:
+two-blade fan (one 0.26 m × 0.04 m polygon bar, Akinci volumes) rotating at 10 rad/s (tip speed
+1.3 m/s) about the centre of the fluid, s = 0.01 m (≈ 1600 fluid particles; ``--size paper``:
 s = 0.004 m, ≈ 10k). ``ours``: polymer viscosity through the conformation tensor (α0 = 0, so
 η_s = η0 = η_max = 10, β0 = 0, λ = 6 ms), solvent η_f = 0.01, bonding network on, C_d0 = 0.6;
 ``imm``: phase viscosities μ = (0.01, 10) Pa s, constant C_d = 0.6. Both C_f = 0.015 (so that
@@ -112,7 +112,7 @@ def main(argv=None):
     paper = args.size == "paper"
     s = 0.004 if paper else 0.01
     geo = dict(s=s, omega=args.omega, C_f=0.015)
-    blade, fill = 0.3, 0.3
+    blade, fill = 0.26, 0.3  # _scenes.stir_scene's default bar
     tip = args.omega * 0.5 * blade
     speed_bound = 2 * tip + 1.5 * math.sqrt(2 * S.G * fill) + 1.0
     print(f"Table 4 (stirring cost) — 2D analogue of Fig. 11 ({args.size}): s = {s} m, tank 0.6 x 0.5 m filled "

@@ -285,7 +285,7 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
         keep = np.ones(len(scene_x), bool)
         off = len(fpts[0][0])
         for p, _ in fpts[1:]:
-            keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]]) > 0.5 * s
+            keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]], 0.5 * s) > 0.5 * s
             off += len(p)
         alpha = np.concatenate([np.tile(np.asarray(b.alpha)[None], (len(p), 1)) for p, b in fpts])
         vel = np.concatenate([np.tile(np.asarray(b.velocity)[None], (len(p), 1)) for p, b in fpts])
@@ -317,7 +317,7 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
             body_id += 1
         for n, p in bpts_scene:
             if len(scene_x):
-                d = _min_dist(p, scene_x)
+                d = _min_dist(p, scene_x, 0.75 * s)
                 bad = d < 0.75 * s
                 if bad.any():
                     k = int(np.argmax(bad))
@@ -374,19 +374,25 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
     return Batch(scenes=configs, layout=layout, params=params, walls=walls, state=state)
 
 
-_CDIST_ELEMENTS = 1 << 20  # distances per block of _min_dist (8 MB in float64)
+def _min_dist(a: np.ndarray, b: np.ndarray, cutoff: float) -> np.ndarray:
+    """Distance from each point of ``a`` to its nearest point of ``b`` where that is below ``cutoff``
+    (strictly), else ``inf``.
 
+    One cell-grid radius query (:func:`torchsph.neighbors.radius_pairs`) over both point sets, so time
+    and memory grow with the number of points and of close pairs, not with len(a)·len(b): the building
+    checks only ask whether a distance is below a fraction of the spacing, and the paper-size 3D scenes
+    (768 000 fluid against 705 000 wall particles) made the earlier blocked brute force take O(N·M)."""
+    from .neighbors import radius_pairs
 
-def _min_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from each point of ``a`` to its nearest point of ``b`` (blocked brute force).
-
-    Memory stays bounded: blocks of at most ``_CDIST_ELEMENTS`` distances, written into one
-    preallocated result (small results kept between large temporaries fragment glibc's heap:
-    measured, 4 GB for 4000 wall against 125 000 fluid particles)."""
-    ta = torch.from_numpy(np.ascontiguousarray(a))
-    tb = torch.from_numpy(np.ascontiguousarray(b))
-    out = torch.empty(len(ta), dtype=ta.dtype)
-    step = max(1, min(4096, _CDIST_ELEMENTS // max(len(tb), 1)))
-    for k in range(0, len(ta), step):
-        torch.amin(torch.cdist(ta[k:k + step], tb), dim=1, out=out[k:k + step])
-    return out.numpy()
+    out = np.full(len(a), np.inf)
+    if len(a) == 0 or len(b) == 0:
+        return out
+    x = torch.from_numpy(np.ascontiguousarray(np.concatenate([a, b]), dtype=np.float64))
+    i, j = radius_pairs(x, float(cutoff), backend="cell")
+    na = len(a)
+    cross = (i < na) & (j >= na)
+    i, j = i[cross], j[cross]
+    d = torch.linalg.vector_norm(x[i] - x[j], dim=1)
+    res = torch.full((na,), math.inf, dtype=torch.float64)
+    res.scatter_reduce_(0, i, d, reduce="amin")
+    return res.numpy()

@@ -15,6 +15,11 @@
 # 1e-3 x eta0, PHYSICS 3.3b). With stress_time_scale = lambda (default) the
 # modulus is G = eta/lambda, so at equal eta a larger lambda is *softer* but remembers longer; with
 # --set material.stress_time_scale=0.001 (VT-code's x1000) G = eta/0.001 for every lambda.
+# Stepping (docs/physics_decisions.md §4.2): dt: cfl and ct_integrator: split_exact, not the paper's fixed
+# 1.5 ms and explicit Euler for C: with Euler the impact drives 5 of the 7 conformation tensors non-SPD
+# (the safeguard clamps them and the library freezes the scene at 0.14-0.37 s, at 1.5 ms and with cfl);
+# with split_exact at 1.5 ms eta1 and lambda0.3 still compress past max phi 1.1 at 0.30 s. With both,
+# all seven run to 2.4 s ok (1061 steps). The paper's stepping: --set dt=0.0015 and ct_integrator euler.
 # Particles: 6 x 432 (diamonds) + 60 (ball) fluid at s = 1 cm; 7 x 488 tank particles.
 # Run time on the shared 2-core machine (--threads 1): about 1 min.
 #   torchsph run configs/scenes/fig06_viscoelastic_2d.yaml --out fig06.h5 --threads 1
@@ -25,7 +30,7 @@ scenes:
     dim: 2
     method: ours
     particle_radius: 0.005
-    dt: 0.0015
+    dt: cfl   # the paper: fixed 1.5 ms (see the header)
     t_end: 2.4
     frame_dt: 0.03
     gravity: [0.0, -9.81]
@@ -34,28 +39,28 @@ scenes:
     phases:
       - {name: water, density: 1000.0, viscosity: 0.02}
       - {name: polymer, density: 1000.0, viscosity: 1.0}
-    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 1.0, eta_max: 1.0, relaxation_time: 0.05}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 1.0, eta_max: 1.0, relaxation_time: 0.05, ct_integrator: split_exact}
     boundaries:
       - {shape: box, min: [0.0, 0.0], max: [1.2, 0.6], open_top: true}
     fluids:
       - {shape: polygon, name: diamond, vertices: [[0.6, 0.02], [0.72, 0.2], [0.6, 0.38], [0.48, 0.2]], alpha: [0.0, 1.0]}
   - <<: *body
     name: eta5
-    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.05}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.05, ct_integrator: split_exact}
   - <<: *body
     name: eta15
-    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 15.0, eta_max: 15.0, relaxation_time: 0.05}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 15.0, eta_max: 15.0, relaxation_time: 0.05, ct_integrator: split_exact}
   - <<: *body
     name: lambda0.005
-    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.005}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.005, ct_integrator: split_exact}
   - <<: *body
     name: lambda0.05
-    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.05}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.05, ct_integrator: split_exact}
   - <<: *body
     name: lambda0.3
-    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.3}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 5.0, eta_max: 5.0, relaxation_time: 0.3, ct_integrator: split_exact}
   - <<: *body
     name: ball
-    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 15.0, eta_max: 15.0, relaxation_time: 0.3}
+    material: {C_d0: 1.0, C_f: 0.0, beta0: 0.0, alpha0: 0.0, eta0: 15.0, eta_max: 15.0, relaxation_time: 0.3, ct_integrator: split_exact}
     fluids:
       - {shape: sphere, name: ball, center: [0.6, 0.25], radius: 0.05, alpha: [0.0, 1.0]}

@@ -1,8 +1,10 @@
 # Fig. 11 / Table 4 of Zhang, Shen et al. (SCA 2024), 2D analogue; PHYSICS.md V3 (high-viscosity-ratio
 # stirring). The same geometry as benchmarks/table4_stirring.py (benchmarks/_scenes.py: stir_scene): an
 # open-top tank 0.6 m x 0.5 m filled to 0.3 m, a water column (left half) beside a polymer column (right
-# half), and a two-blade fan (one 0.30 m x 0.04 m bar through its centre, Akinci volumes) rotating at
-# 10 rad/s (tip speed 1.5 m/s) about the centre of the fluid; T = 3 s.
+# half), and a two-blade fan (one 0.26 m x 0.04 m bar through its centre, Akinci volumes) rotating at
+# 10 rad/s (tip speed 1.3 m/s) about the centre of the fluid; T = 3 s. The bar's corners pass 1.8 cm above
+# the floor: a 0.30 m bar (the first version) swept its corners 1.3 mm through the floor, squeezed the fluid
+# between blade and floor and froze the run on max phi at 2.946 s (docs/physics_decisions.md §4.2).
 # Parameters (paper Sec. 6, mixing paragraph): water 0.01 Pa s, polymer 10 Pa s (ratio 1000); ours at
 # dt = 1 ms. Not given, chosen here (as in table4_stirring.py): ours with alpha0 = 0 (eta_s = eta0 =
 # eta_max = 10, beta = 0), lambda = 6 ms, C_d0 = 0.6, C_f = 0.015, rho = 1000 for both phases.
@@ -30,14 +32,14 @@ boundaries:
   - {shape: box, min: [0.0, 0.0], max: [0.6, 0.5], open_top: true}
   - shape: polygon
     name: fan
-    vertices: [[0.15, 0.13], [0.45, 0.13], [0.45, 0.17], [0.15, 0.17]]
+    vertices: [[0.17, 0.13], [0.43, 0.13], [0.43, 0.17], [0.17, 0.17]]
     motion: {rotate: {center: [0.3, 0.15], omega: 10.0}}
 fluids:   # the fluid is sampled around the bar with a one-spacing notch
   - shape: polygon
     name: water
-    vertices: [[0.0, 0.0], [0.3, 0.0], [0.3, 0.12], [0.14, 0.12], [0.14, 0.18], [0.3, 0.18], [0.3, 0.3], [0.0, 0.3]]
+    vertices: [[0.0, 0.0], [0.3, 0.0], [0.3, 0.12], [0.16, 0.12], [0.16, 0.18], [0.3, 0.18], [0.3, 0.3], [0.0, 0.3]]
     alpha: [1.0, 0.0]
   - shape: polygon
     name: polymer
-    vertices: [[0.3, 0.0], [0.6, 0.0], [0.6, 0.3], [0.3, 0.3], [0.3, 0.18], [0.46, 0.18], [0.46, 0.12], [0.3, 0.12]]
+    vertices: [[0.3, 0.0], [0.6, 0.0], [0.6, 0.3], [0.3, 0.3], [0.3, 0.18], [0.44, 0.18], [0.44, 0.12], [0.3, 0.12]]
     alpha: [0.0, 1.0]

@@ -193,3 +193,23 @@ def test_fluid_block_lines_up_with_box_walls_aligned_origin():
 def test_fluid_block_lines_up_with_box_walls_any_origin():
     gap, s = _wall_gap(-0.1)  # box.min − domain.min = 2.5 s
     assert abs(gap - s) <= 1e-9 * s, gap / s
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_min_dist_matches_brute_force_below_the_cutoff(dim):
+    """scene._min_dist (one cell-grid radius query) against the dense O(N·M) distance matrix: the exact
+    nearest distance wherever it is below the cutoff (strict), inf elsewhere; empty inputs give inf."""
+    from torchsph.scene import _min_dist
+
+    rng = np.random.default_rng(dim)
+    a = rng.uniform(0.0, 1.0, (700, dim))
+    b = rng.uniform(0.0, 1.0, (900, dim))
+    b[:50] = a[:50] + 1e-3  # some very close pairs
+    dense = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    cutoff = float(np.median(dense))  # half the points below it, half above
+    want = np.where(dense < cutoff, dense, np.inf)
+    got = _min_dist(a, b, cutoff)
+    assert np.isfinite(want).sum() > 60 and np.isinf(want).sum() > 60  # both cases are exercised
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-12, atol=0)
+    assert np.isinf(_min_dist(a, b[:0], cutoff)).all() and _min_dist(a[:0], b, cutoff).shape == (0,)

@@ -190,11 +190,11 @@ def test_v6_stirring_smoke_stable_and_mixing():
     fan, `ours`, η_p = 10 Pa s, C_f = 0.015 as Fig. 11/12) at s = 2 cm, dt = 1 ms, 0.4 s. Stable by the
     library's §B criteria with the benchmark's protocol thresholds (benchmarks/_scenes.stability; the energy
     criterion counts the fan's work), S(t) strictly decreasing at every 0.05 s sample, and below the same
-    tank with the fan at rest, so the decrease is the stirring's and not only diffusion's. Measured:
-    S(0.4 s) = 0.608 stirred vs 0.754 still, no criterion tripped (max φ − 1 = 0.010, max |v̄| = 3.3 m/s
-    against a bound of 7.6)."""
+    tank with the fan at rest, so the decrease is the stirring's and not only diffusion's. Measured (the
+    0.26 m bar): S(0.4 s) = 0.657 stirred vs 0.757 still, no criterion tripped (max φ − 1 = 0.0064; speed
+    bound 7.2 m/s)."""
     dt, T = 1e-3, 0.4
-    bound = 2 * 10.0 * 0.15 + 1.5 * math.sqrt(2 * BS.G * 0.3) + 1.0  # tip speed ×2 + dam-break speed + 1
+    bound = 2 * 10.0 * 0.13 + 1.5 * math.sqrt(2 * BS.G * 0.3) + 1.0  # tip speed ×2 + dam-break speed + 1
     raws = [BS.stir_scene("ours", dt=dt, t_end=T, s=0.02, C_f=0.015, omega=om, speed_bound=bound)
             for om in (10.0, 0.0)]
     raws[1]["name"] = "stir-still"
