@@ -84,7 +84,10 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
     x0 = 0.5 * (tank_w - W)
     lo = [x0, drop] + [x0] * (dim - 2)
     hi = [x0 + W, drop + W] + [x0 + W] * (dim - 2)
-    top = drop + W + 0.1
+    # walls one block width above the block's top: at the paper size (W = 0.4 m) a low-viscosity block's
+    # slosh ran up walls that ended 0.1 m above it and left the domain, so the domain criterion judged
+    # an overflow; at the small size (W = 0.1 m) this is the same 0.3 m as before
+    top = drop + 2 * W
     raw = {
         "name": f"{method}-eta{eta:g}-seed{seed}", "dim": dim, "method": method, "particle_radius": s / 2,
         "dt": dt, "t_end": t_end, "frame_dt": t_end, "seed": seed, "jitter": jitter,

@@ -4,7 +4,8 @@ For each figure of ``--only`` (default all: fig01 fig06 fig07 fig09 fig10 fig11 
 
 1. runs ``configs/scenes/<fig>_2d.yaml`` with ``python -m torchsph run`` (one process at a time,
    ``--threads``), optionally shortened by ``--t-end`` (rounded up to a whole number of frames);
-   variants a figure's V-item compares against (Fig. 10: the IMM, ``--set method=imm``) run too
+   variants a figure's V-item compares against (Fig. 10: the IMM, ``--set method=imm``; Fig. 11: the IMM
+   at the paper's 0.1 ms and at ours' 1 ms) run too
    unless ``--no-variants``;
 2. computes the :mod:`scene_metrics` figures (width, height, y_c, x_f, S, dy, speed, visc) per scene
    (per body for Fig. 1) at a few times, and the figure's own metric of PHYSICS D.7:
@@ -64,7 +65,12 @@ TITLE = {"fig01": "Fig. 1 — seven non-Newtonian glyphs (V6)", "fig06": "Fig. 6
          "fig07": "Fig. 7 — inclined plate, Newtonian / thinning / thickening (V1)",
          "fig09": "Fig. 9 — buckling jet (V5)", "fig10": "Fig. 10 — blocking of phase separation (V2)",
          "fig11": "Fig. 11 — high-viscosity-ratio stirring (V3)", "fig12": "Fig. 12 — mix into cement (V6)"}
-VARIANTS = {"fig10": {"imm": ["method=imm"]}}
+VARIANTS = {"fig10": {"imm": ["method=imm"],
+                      # the IMM at ours' drift drag: phase viscosities η_f for both phases (ours' drift sees
+                      # only η_f, PHYSICS 3.3b; the IMM's μ_polymer = 1 Pa s drags its drift 100× harder)
+                      "imm_eta_f": ["method=imm", "phases.1.viscosity=0.01"]},
+            # V3: the paper runs the IMM at 0.1 ms against ours at 1 ms; the IMM at ours' 1 ms too
+            "fig11": {"imm_0.1ms": ["method=imm", "dt=0.0001"], "imm_1ms": ["method=imm"]}}
 SLOPE = {"fig07": 30.0}
 #: render window (view-plane lo, hi) where the domain is much larger than the flow
 VIEW = {"fig07": ((-0.5, -3.0), (12.0, 6.0))}
@@ -296,10 +302,24 @@ def figure_metric(fig, data, variants, T, spacing):
                 res[name]["pass_below"] = below
                 res[name]["pass_half_at_2s"] = half
                 md.append(f"| {name} | IMM (C_d = 0.3) | " + " | ".join(f"{x:.3f}" for x in si) + " |")
+            eq = variants.get("imm_eta_f", {}).get(name)
+            if eq is not None:
+                se = [_at(eq["groups"]["all"], t)["S"] for t in ts]
+                res[name]["S_imm_eta_f"] = dict(zip(map(str, ts), se))
+                all_t = [r["t"] for r in d["groups"]["all"] if r["t"] > 0.2]
+                res[name]["pass_below_eta_f"] = all(
+                    _at(d["groups"]["all"], t)["S"] < _at(eq["groups"]["all"], t)["S"] for t in all_t) if all_t else None
+                res[name]["pass_half_at_2s_eta_f"] = (_at(d["groups"]["all"], 2.0)["S"]
+                                                      <= 0.5 * _at(eq["groups"]["all"], 2.0)["S"]) if T >= 2.0 else None
+                md.append(f"| {name} | IMM (C_d = 0.3), μ = η_f for both phases | "
+                          + " | ".join(f"{x:.3f}" for x in se) + " |")
         for name in data:
             if "pass_below" in res[name]:
                 md.append(f"* V2 {name}: S_ours < S_IMM for all t > 0.2 s: **{res[name]['pass_below']}**; "
-                          f"S_ours(2 s) ≤ 0.5 S_IMM(2 s): **{res[name]['pass_half_at_2s']}**")
+                          f"S_ours(2 s) ≤ 0.5 S_IMM(2 s): **{res[name]['pass_half_at_2s']}**"
+                          + (f"; at equal drift drag (IMM μ = η_f), S_ours < S_IMM for all t > 0.2 s: "
+                             f"**{res[name]['pass_below_eta_f']}**, S_ours(2 s) ≤ 0.5 S_IMM(2 s): "
+                             f"**{res[name]['pass_half_at_2s_eta_f']}**" if "pass_below_eta_f" in res[name] else ""))
     elif fig in ("fig11", "fig12"):
         for name, d in data.items():
             rows = d["groups"]["all"]
@@ -313,6 +333,15 @@ def figure_metric(fig, data, variants, T, spacing):
                 res[name]["S_falls_under_stirring"] = bool(after[-1] < after[0]) if len(after) > 1 else None
                 line += f"; S falls after the paddle starts (0.3 s): **{res[name]['S_falls_under_stirring']}**"
             md.append(line)
+            for vname, vd in variants.items():
+                v = vd.get(name)
+                if v is None:
+                    continue
+                vrows = v["groups"]["all"]
+                vS = [_at(vrows, t)["S"] for t in ts if t <= v["t"][-1] + 1e-9]
+                res[name][vname] = {"status": v["status"], "t_last": float(v["t"][-1]), "M": [1 - x for x in vS]}
+                md.append(f"* V3 {name}, variant {vname}: status **{v['status']}** (last frame {v['t'][-1]:.2f} s); "
+                          "M = " + ", ".join(f"{t:.2f} s: {1 - x:.3f}" for t, x in zip(ts, vS)))
     return res, md
 
 
@@ -345,7 +374,7 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--reuse", action="store_true", help="reuse a finished trajectory of the same length")
-    ap.add_argument("--no-variants", action="store_true", help="skip the comparison runs (Fig. 10 IMM)")
+    ap.add_argument("--no-variants", action="store_true", help="skip the comparison runs (Fig. 10 and Fig. 11: the IMM)")
     ap.add_argument("--frames", type=float, nargs="+", default=[0, 1 / 3, 2 / 3, 1],
                     help="render times as fractions of the run")
     ap.add_argument("--dpi", type=int, default=60)

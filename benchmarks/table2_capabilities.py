@@ -6,12 +6,17 @@ script. All scenes are 2D, float32 by default.
 
 Checks (columns):
 
-1. **High viscosity (dt ≥ 1.5 ms).** The Table-3 drop-block scene (20 × 20 block, s = 0.005 m,
+1. **High viscosity (dt ≥ 1.5 ms).** The Table-3 drop-block scene (20 × 20 block, s = 0.008 m (``--hv-s``),
    dropped 0.1 m, T = 0.3 s, 2 jitter seeds, relaxed start; see ``table3_max_dt.py``) with
    η = 10 Pa s (``ours``: α0 = 0 so η_s = η0 = η_max = 10, λ = 6 ms, C_d0 = 1; ``imm``: μ_polymer = 10;
    ``dfsph_*``: η = 10) is stable at dt = 1.5 ms for both seeds by all 8 criteria of PHYSICS §B (the library's
    stability monitor, ``torchsph.stability``, with the protocol's thresholds of ``table3_max_dt.py``).
-   (Note: this depends on s — the explicit Monaghan bound 0.153 s²/ν is 0.38 ms here, 6 ms at s = 0.02.)
+   The check depends on s, and only s ∈ [5.3, 9.9] mm makes it a test of the viscosity scheme: there the
+   impact CFL 0.4 s/sqrt(2 g 0.1 m) allows 1.5 ms (s ≥ 5.3 mm) while the explicit Monaghan bound
+   0.153 s²ρ/η at η = 10 Pa s forbids it (s ≤ 9.9 mm). At s = 8 mm: CFL 2.3 ms, Monaghan 0.98 ms, ours'
+   Oldroyd-B bound (§B.3, Algorithm-1 ordering, λ = 6 ms) 6.0 ms, DFSPH_iv none. The first version's
+   s = 5 mm put 1.5 ms above the CFL step (1.43 ms), so every method failed on the impact; at the protocol's
+   s = 0.02 m the Monaghan bound (5.6 ms) is above 1.5 ms and every method passes.
 2. **Dynamic mixing.** Two columns side by side (left α = (1, 0), right α = (0, 1)), ρ = 1000 both,
    C_f = 0.015, C_d0 = 0.6, s = 0.01, collapse for T = 0.5 s at dt = 1 ms. Pass iff the run is stable,
    max_i |α2_i(T) − α2_i(0)| > 0.05 (α changes over time) and each phase's volume Σ V0 α_k is
@@ -32,11 +37,13 @@ Checks (columns):
    figures are reported as "soft criteria failed" at the protocol's thresholds).
    Pass iff stable and some block is thinning or thickening.
 4. **Easy mixing but separation blocked.** PHYSICS V2 scaled down: a 0.6 × 0.5 m tank (s = 0.01) of a
-   uniform 50/50 mixture of ρ = (900, 1000) (PHYSICS V2's default densities), C_d0 = 0.3, C_f = 0.0005, λ = 4 ms, α0 = 0,
-   η0 = η_max = 1, T = 1 s, dt = 1 ms. ``ours``: bonding network; ``imm``: constant C_d = 0.3 (the
+   uniform 50/50 mixture, once for each of V2's density pairs ρ = (900, 1000) and (1000, 1500),
+   C_d0 = 0.3, C_f = 0.0005, λ = 4 ms, α0 = 0, η0 = η_max = 1, T = 2 s (V2's time), dt = 1 ms.
+   ``ours``: bonding network; ``imm``: constant C_d = 0.3 (the
    reference) with both phase viscosities = the water's 0.01 Pa s, so that the drift drag (the
-   (1 − C_d) viscous term) is the same in both and only C_d differs; ``dfsph_*``: single phase with the same α labels. Pass iff check 2 passed (easy
-   mixing) and S(T) ≤ 0.5·S_IMM(T), S = Var_V(α2)/(ᾱ2(1 − ᾱ2)) (PHYSICS V2's 2× criterion). IMM
+   (1 − C_d) viscous term) is the same in both and only C_d differs; ``dfsph_*``: single phase with the
+   same α labels. Pass iff check 2 passed (easy mixing) and, for both pairs, the run is stable and
+   S(T) ≤ 0.5·S_IMM(T), S = Var_V(α2)/(ᾱ2(1 − ᾱ2)) (PHYSICS V2's 2× criterion). IMM
    is its own reference, so it can only pass by construction-free failure of the ratio (it cannot).
 5. **Multitype fluids in one simulation.** From the run of check 3: pass iff stable and the blocks of
    that one simulation fall into ≥ 2 different classes (thinning / thickening / Newtonian).
@@ -264,19 +271,23 @@ def check_rheology(m, device, dtype):
 # 4. separation blocked
 # ---------------------------------------------------------------------------------------------
 
-def check_separation(m, device, dtype, T=1.0):
+#: PHYSICS V2's two density pairs (water, polymer), kg/m³
+SEP_RHO = ((900.0, 1000.0), (1000.0, 1500.0))
+
+
+def check_separation(m, device, dtype, T=2.0, rho=SEP_RHO[0]):
     sb = 3 * math.sqrt(2 * S.G * 0.5) + 1.0
     if m.startswith("dfsph"):
-        raw = S.settle_scene("imm", dt=1e-3, t_end=T, s=0.01, rho=(900.0, 1000.0), alpha=(0.5, 0.5), speed_bound=sb)
+        raw = S.settle_scene("imm", dt=1e-3, t_end=T, s=0.01, rho=rho, alpha=(0.5, 0.5), speed_bound=sb)
         raw.update(method=m, viscosity=1.0)
-        raw["phases"] = [{"name": "water", "density": 900.0, "viscosity": 0.01},
-                         {"name": "heavy", "density": 1000.0, "viscosity": 1.0}]
+        raw["phases"] = [{"name": "water", "density": rho[0], "viscosity": 0.01},
+                         {"name": "heavy", "density": rho[1], "viscosity": 1.0}]
         raw.pop("material")
     else:
         # the drift of both methods is damped only by the water viscosity (the (1 − C_d) term of
         # PHYSICS §3.3b): IMM gets μ_polymer = μ_water, so the comparison isolates C_d (constant vs
         # the bonding network); ours' polymer viscosity η0 acts on the mixture only
-        raw = S.settle_scene(m, dt=1e-3, t_end=T, s=0.01, rho=(900.0, 1000.0), alpha=(0.5, 0.5),
+        raw = S.settle_scene(m, dt=1e-3, t_end=T, s=0.01, rho=rho, alpha=(0.5, 0.5),
                              eta=S.WATER if m == "imm" else 1.0, speed_bound=sb)
     raw["neighbors"] = {"skin": 0.2}
     sim = S.make_sim([raw], device, dtype)
@@ -296,9 +307,12 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     S.add_common_args(ap)
     ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--hv-s", type=float, default=0.008,
+                    help="particle spacing of the high-viscosity check, m (default 0.008: the impact CFL allows "
+                         "1.5 ms and the explicit viscous bound forbids it; see check 1)")
     args = ap.parse_args(argv)
     device, dtype = S.setup(args)
-    s_hv = 0.005
+    s_hv = args.hv_s
     methods = [x for x in args.methods.split(",") if x]
     print(f"Table 2 (capabilities) — executable checks, 2D, {args.dtype} on {device}, "
           f"{torch.get_num_threads()} thread(s) ({args.size}; the checks are small either way)")
@@ -331,7 +345,8 @@ def main(argv=None):
             res[m]["multitype"], why[m]["multitype"] = multi, desc
         else:
             res[m]["multitype"], why[m]["multitype"] = False, why[m]["non_newtonian"]
-        r = guarded(m, "separation_blocked", lambda: check_separation(m, device, dtype))
+        r = guarded(m, "separation_blocked",
+                    lambda: {rho: check_separation(m, device, dtype, rho=rho) for rho in SEP_RHO})
         if r:
             sep[m] = r
         print(f"  {m}: {time.perf_counter() - tm:.0f} s  " +
@@ -339,25 +354,28 @@ def main(argv=None):
     # separation blocked, relative to IMM
     ref = sep.get("imm")
     if ref is None and "imm" not in methods:
-        ref = check_separation("imm", device, dtype)
+        ref = {rho: check_separation("imm", device, dtype, rho=rho) for rho in SEP_RHO}
         sep["imm_reference"] = ref
     for m in methods:
         if m not in sep:
             continue
-        d = sep[m]
-        d["S_imm_end"] = ref["S_end"] if ref else None
-        st = d["verdict"]["stable"]
         mixing = res[m].get("dynamic_mixing", False)
-        ratio = d["S_end"] / ref["S_end"] if ref and ref["S_end"] > 0 else float("nan")
-        ok = bool(st and mixing and ratio <= 0.5)
+        ok, parts, unstable = mixing, [], []
+        for rho, d in sep[m].items():
+            r0 = ref[rho] if ref else None
+            d["S_imm_end"] = r0["S_end"] if r0 else None
+            ratio = d["S_end"] / r0["S_end"] if r0 and r0["S_end"] > 0 else float("nan")
+            d["ratio"] = ratio
+            ok = bool(ok and d["verdict"]["stable"] and ratio <= 0.5)
+            parts.append(f"ρ {rho[0]:g}/{rho[1]:g}: S(T) = {d['S_end']:.3f} vs IMM {r0['S_end']:.3f} (ratio {ratio:.2f})"
+                         if r0 else "no IMM reference")
+            if not d["verdict"]["stable"]:
+                unstable.append(f"ρ {rho[0]:g}/{rho[1]:g} unstable: " + ", ".join(d["verdict"]["failed"]))
         res[m]["separation_blocked"] = ok
-        parts = [f"S(T) = {d['S_end']:.3f} vs IMM {ref['S_end']:.3f} (ratio {ratio:.2f})" if ref else "no IMM reference"]
         if not mixing:
             parts.append("no easy mixing (check 2 failed)")
-        if not st:
-            parts.append("unstable: " + ", ".join(d["verdict"]["failed"]))
-        why[m]["separation_blocked"] = "; ".join(parts)
-        det[m]["separation_blocked"] = d
+        why[m]["separation_blocked"] = "; ".join(parts + unstable)
+        det[m]["separation_blocked"] = {f"{rho[0]:g}/{rho[1]:g}": d for rho, d in sep[m].items()}
     total = time.perf_counter() - t0
 
     w = 24

@@ -7,11 +7,10 @@
 # rho = (900, 1000), eta_f = 0.01, Cross l = 0.5 s, N = 1).
 # The scene format's text shape is 2D only, so each glyph is a block letter of 3-5 boxes in a
 # seven-segment layout (generated once; body names carry the glyph).
-# Particles: 768000 fluid at s = 5 mm (the paper: 2.06M; s = 3.6 mm would give ~2.1M), 705000 floor,
-# wall and tine particles. Building the batch is the bottleneck: torchsph.scene checks body overlaps
-# and wall distances with a dense cdist in 4096 x M float64 chunks, 25 GB per chunk here, so this file
-# builds only on a machine with > 32 GB RAM (the GPU machine has 128 GB); see docs/physics_decisions.md
-# Sec. 3. Smoke-tested here at --set particle_radius=0.005 only.
+# Particles: 740352 fluid at s = 5 mm (768000 sampled; where glyph boxes overlap the earlier box keeps
+# its particles; the paper: 2.06M, s = 3.6 mm would give ~2.1M), 704992 floor, wall and tine particles.
+# Builds on the 2-core CPU in 59 s with 2.1 GB peak (docs/physics_decisions.md Sec. 3 item 5); stepping
+# it is GPU work.
 #   torchsph run configs/scenes/fig01_sca2024_3d.yaml --out fig01_3d.h5 --device cuda
 name: sca2024_3d
 dim: 3

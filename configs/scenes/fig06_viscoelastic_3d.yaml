@@ -7,7 +7,7 @@
 # above the floor) is built from 12 stacked square slabs (3 cm each) whose half-width follows the
 # octahedron at the slab's mid-height: a stepped bipyramid.
 # Particles: 6 x 54912 (diamonds) + ball = 333016 fluid at s = 5 mm (the paper: 281k); 1.39M tank
-# particles in all (7 tanks). Smoke-tested here only (--set t_end=0.003).
+# particles in all (7 tanks). Builds on the 2-core CPU in 14 s with 0.7 GB peak; stepping it is GPU work.
 #   torchsph run configs/scenes/fig06_viscoelastic_3d.yaml --out fig06_3d.h5 --device cuda
 scenes:
   - &body

@@ -6,8 +6,7 @@
 # The scene format has no 3D polygon, so the fluid is tiled by ten boxes around a 0.32 m x 0.06 m x 0.32 m
 # notch that holds the fan (the fluid fills it within the first steps).
 # Particles: 270837 fluid (s = 7 mm; the paper: 332k, Table 4: 318k), 56213 tank + fan particles.
-# The build needs ~9 GB per overlap-check chunk (docs/physics_decisions.md Sec. 3); smoke-tested here at
-# --set particle_radius=0.007 only.
+# Builds on the 2-core CPU in 11 s with 0.8 GB peak (docs/physics_decisions.md Sec. 3 item 5).
 #   torchsph run configs/scenes/fig11_stirring_3d.yaml --out fig11_3d.h5 --device cuda
 name: stirring3d
 dim: 3
