@@ -305,7 +305,9 @@ def run_batch(sim: Simulator, dt: float, t_end: float, *, budget_s: float = math
     n_steps = int(round(t_end / dt))
     ctl = _BatchControl(sim, n_steps, budget_s, check_every, progress, stop_when_hopeless, on_step)
     t0 = time.perf_counter()
-    run(sim, t_end=t_end, frame_dt=t_end, hooks=[ctl, *hooks])
+    res = run(sim, t_end=t_end, frame_dt=t_end, hooks=[ctl, *hooks])
+    if res.interrupted:  # the library's run ends at a step boundary on SIGINT/SIGTERM; a benchmark stops too
+        raise SystemExit(f"stopped by {res.interrupted}")
     sync(sim.device)
     return verdicts(sim, ctl.max_speed), {"seconds": time.perf_counter() - t0, "steps": ctl.steps,
                                           "steps_planned": n_steps, "timed_out": ctl.timed_out}

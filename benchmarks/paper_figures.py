@@ -180,12 +180,21 @@ def rebound_ratio(yc):
 
 
 def coiling(g, f, y_floor, s):
-    """V5: lateral offset of the lowest still-falling particles after the foot reaches the floor, FFT."""
+    """V5: lateral offset of the foot of the falling jet after it reaches the floor, and its FFT.
+
+    The foot is the lowest 5 % of the still-falling particles (v_y < −0.1 m/s); its offset from the jet's
+    initial axis is sampled per frame. Coiling (or, in 2D, folding) needs a periodic offset (the FFT peak
+    above 3× the median of the spectrum) of *one* foot: the median per-frame lateral spread of those
+    particles must stay within the jet's initial width w. A jet that heaps up instead has its lowest
+    falling particles in strands down both flanks of the heap: their mean swings from side to side, which
+    is periodic enough to give a peak, but their spread is the heap's width (the first version of this
+    metric, without the spread test, called such a heap coiling)."""
     fl = g["particle_type"][:] == 0
     tt = _frame_times(g, f)
     x0 = g["position"][0][fl]
     xc = float(np.median(x0[:, 0]))
-    sig, ts = [], []
+    w = float(np.percentile(x0[:, 0], 98) - np.percentile(x0[:, 0], 2)) + s
+    sig, spread, ts = [], [], []
     for k in range(min(len(tt), g["position"].shape[0])):
         x = g["position"][k][fl]
         v = g["velocity"][k][fl]
@@ -197,10 +206,12 @@ def coiling(g, f, y_floor, s):
         xf = x[falling]
         low = xf[:, 1] <= np.percentile(xf[:, 1], 5)
         sig.append(float(xf[low, 0].mean() - xc))
+        spread.append(float(xf[low, 0].std()))
         ts.append(float(tt[k]))
-    out = {"samples": len(sig), "t_from": ts[0] if ts else None, "t_to": ts[-1] if ts else None}
+    out = {"samples": len(sig), "t_from": ts[0] if ts else None, "t_to": ts[-1] if ts else None,
+           "jet_width_m": w, "foot_spread_m": float(np.median(spread)) if spread else None}
     if len(sig) < 8:
-        out.update(coiling=False, frequency_hz=None, peak_over_median=None, lateral_rms_m=None)
+        out.update(coiling=False, periodic=False, frequency_hz=None, peak_over_median=None, lateral_rms_m=None)
         return out
     y = np.asarray(sig) - np.mean(sig)
     dt = float(np.median(np.diff(ts)))
@@ -209,8 +220,9 @@ def coiling(g, f, y_floor, s):
     spec, fr = spec[1:], fr[1:]
     i = int(np.argmax(spec))
     ratio = float(spec[i] / max(np.median(spec), 1e-30))
-    out.update(coiling=bool(ratio > 3), frequency_hz=float(fr[i]), peak_over_median=ratio,
-               lateral_rms_m=float(np.sqrt(np.mean(y ** 2))))
+    periodic = ratio > 3
+    out.update(coiling=bool(periodic and out["foot_spread_m"] <= w), periodic=bool(periodic),
+               frequency_hz=float(fr[i]), peak_over_median=ratio, lateral_rms_m=float(np.sqrt(np.mean(y ** 2))))
     return out
 
 
@@ -280,7 +292,8 @@ def figure_metric(fig, data, variants, T, spacing):
                       f"{c['t_to'] if c['t_to'] is None else round(c['t_to'], 3)} s); "
                       + ("too few to analyse" if c["frequency_hz"] is None else
                          f"FFT peak {c['frequency_hz']:.2f} Hz at {c['peak_over_median']:.1f}× the median, "
-                         f"lateral rms {1e3 * c['lateral_rms_m']:.1f} mm")
+                         f"lateral rms {1e3 * c['lateral_rms_m']:.1f} mm, foot spread "
+                         f"{1e3 * c['foot_spread_m']:.1f} mm against the jet width {1e3 * c['jet_width_m']:.1f} mm")
                       + f" → coiling **{'yes' if c['coiling'] else 'no'}**")
     elif fig == "fig10":
         ts = [t for t in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0) if t <= T + 1e-9]

@@ -37,3 +37,40 @@ def test_footprint_order_and_v4_orderings():
     assert res["R_decreases_with_eta"] is True
     assert res["rebound_increases_with_lambda"] is True
     assert abs(res["lambda0.3"]["rebound_ratio"] - 0.2) < 1e-9
+
+
+def _jet(foot_x, n_frames=40, fdt=0.02, width=0.04, s=0.01):
+    """A fake trajectory group: a falling column of width ``width`` above y = 0 whose lowest particles sit at
+    the lateral offsets ``foot_x(k)`` (a list of x per frame: one foot, or several strands)."""
+    import h5py
+
+    rng = np.random.default_rng(0)
+    pos, vel = [], []
+    for k in range(n_frames):
+        col = np.stack([0.3 + rng.uniform(-width / 2, width / 2, 200), rng.uniform(0.1, 1.0, 200)], 1)
+        feet = np.concatenate([np.stack([np.full(10, xk) + rng.uniform(-0.002, 0.002, 10),
+                                         rng.uniform(0.0, 0.01, 10)], 1) for xk in foot_x(k)])
+        pos.append(np.concatenate([col, feet]))
+        vel.append(np.tile([0.0, -1.0], (len(pos[-1]), 1)))
+    f = h5py.File(f"coil{id(foot_x)}.h5", "w", driver="core", backing_store=False)  # in memory only
+    f.attrs["frame_dt"] = fdt
+    g = f.create_group("jet")
+    g["position"], g["velocity"] = np.asarray(pos), np.asarray(vel)
+    g["particle_type"] = np.zeros(len(pos[0]), int)
+    return f, g
+
+
+def test_coiling_needs_one_periodic_foot():
+    from paper_figures import coiling
+
+    # one foot swinging ±3 cm at 5 Hz (frames every 0.02 s, so 10 frames per period): coiling at 5 Hz
+    f, g = _jet(lambda k: [0.3 + 0.03 * np.sin(2 * np.pi * 5.0 * 0.02 * k)])
+    c = coiling(g, f, y_floor=0.0, s=0.01)
+    assert c["coiling"] and c["periodic"]
+    assert abs(c["frequency_hz"] - 5.0) < 1.0 / (40 * 0.02) + 1e-9  # within one FFT bin (1.25 Hz)
+    assert c["foot_spread_m"] < c["jet_width_m"]
+    # a heap: strands on both flanks, 0.25 m apart, one side lower in turn: periodic mean, but no single foot
+    f, g = _jet(lambda k: [0.3] * 3 if k == 0 else [0.175, 0.175, 0.425] if k % 10 < 5 else [0.175, 0.425, 0.425])
+    c = coiling(g, f, y_floor=0.0, s=0.01)
+    assert c["periodic"]  # the FFT alone would call it coiling
+    assert c["foot_spread_m"] > c["jet_width_m"] and not c["coiling"]
