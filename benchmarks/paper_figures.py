@@ -237,11 +237,18 @@ def figure_metric(fig, data, variants, T, spacing):
             # effective viscosity: median over the run of the body's median viscosity
             eff = {k: float(np.nanmedian([r["visc"] for r in v])) for k, v in bodies.items()}
             rho = _spearman([fin[k][key] for k in fin], [eff[k] for k in fin])
+            # the glyphs differ in shape and size, so the footprint relative to the glyph's own start too
+            grow = {k: fin[k][key] / max(v[0][key], 1e-12) for k, v in bodies.items()}
+            rho_g = _spearman([grow[k] for k in fin], [eff[k] for k in fin])
             res[name] = {"footprint": key, "final": {k: fin[k][key] for k in fin}, "eff_visc": eff, "spearman": rho,
-                         "ordered": bool(rho <= -0.999)}
+                         "ordered": bool(rho <= -0.999), "growth": grow, "spearman_growth": rho_g,
+                         "ordered_growth": bool(rho_g <= -0.999)}
             md.append(f"* V6 {name}: final footprint ({key}) vs median viscosity over the run, per glyph "
                       f"(initial α2): " + ", ".join(f"{k}: {fin[k][key]:.3g} / {eff[k]:.3g} Pa s" for k in fin)
-                      + f"; Spearman ρ = {rho:+.2f} (ordered iff −1) → **{'ordered' if rho <= -0.999 else 'not ordered'}**")
+                      + f"; Spearman ρ = {rho:+.2f} (ordered iff −1) → **{'ordered' if rho <= -0.999 else 'not ordered'}**"
+                      + f". Relative to each glyph's initial {key} (final/initial: "
+                      + ", ".join(f"{k}: {grow[k]:.2f}" for k in fin)
+                      + f"): ρ = {rho_g:+.2f} → **{'ordered' if rho_g <= -0.999 else 'not ordered'}**")
     elif fig == "fig06":
         for name, d in data.items():
             rows = d["groups"]["all"]

@@ -74,3 +74,19 @@ def test_coiling_needs_one_periodic_foot():
     c = coiling(g, f, y_floor=0.0, s=0.01)
     assert c["periodic"]  # the FFT alone would call it coiling
     assert c["foot_spread_m"] > c["jet_width_m"] and not c["coiling"]
+
+
+def test_fig01_footprint_order_raw_and_relative_to_the_start():
+    # three glyphs of different initial widths; final widths 1.0 / 0.9 / 0.5 against viscosities 5 / 10 / 20:
+    # raw widths fall with η (ρ = −1, ordered); relative to the start (1.0/0.2, 0.9/0.6, 0.5/0.125 = 5, 1.5, 4)
+    # they do not: ranks (3, 1, 2) against (1, 2, 3), d = (2, −1, −1), ρ = 1 − 6·6/(3·8) = −0.5
+    def body(w0, w1, visc):
+        return [{"t": 0.0, "width": w0, "visc": visc}, {"t": 1.0, "width": w1, "visc": visc}]
+
+    data = {"side": {"groups": {"all": [], "g1": body(0.2, 1.0, 5.0), "g2": body(0.6, 0.9, 10.0),
+                                "g3": body(0.125, 0.5, 20.0)}}}
+    res, md = figure_metric("fig01", data, {}, 1.0, 0.01)
+    r = res["side"]
+    assert r["spearman"] == -1.0 and r["ordered"]
+    assert abs(r["growth"]["g2"] - 1.5) < 1e-12 and abs(r["growth"]["g3"] - 4.0) < 1e-12
+    assert abs(r["spearman_growth"] + 0.5) < 1e-12 and not r["ordered_growth"]
