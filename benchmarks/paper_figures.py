@@ -184,8 +184,8 @@ def coiling(g, f, y_floor, s):
 
     The foot is the lowest 5 % of the still-falling particles (v_y < −0.1 m/s); its offset from the jet's
     initial axis is sampled per frame. Coiling (or, in 2D, folding) needs a periodic offset (the FFT peak
-    above 3× the median of the spectrum) of *one* foot: the median per-frame lateral spread of those
-    particles must stay within the jet's initial width w. A jet that heaps up instead has its lowest
+    above 3× the median of the spectrum) of *one* foot: the median per-frame lateral width (p98 − p2) of
+    those particles must stay within the jet's initial width w (p98 − p2 + s). A jet that heaps up instead has its lowest
     falling particles in strands down both flanks of the heap: their mean swings from side to side, which
     is periodic enough to give a peak, but their spread is the heap's width (the first version of this
     metric, without the spread test, called such a heap coiling)."""
@@ -206,7 +206,7 @@ def coiling(g, f, y_floor, s):
         xf = x[falling]
         low = xf[:, 1] <= np.percentile(xf[:, 1], 5)
         sig.append(float(xf[low, 0].mean() - xc))
-        spread.append(float(xf[low, 0].std()))
+        spread.append(float(np.percentile(xf[low, 0], 98) - np.percentile(xf[low, 0], 2)))
         ts.append(float(tt[k]))
     out = {"samples": len(sig), "t_from": ts[0] if ts else None, "t_to": ts[-1] if ts else None,
            "jet_width_m": w, "foot_spread_m": float(np.median(spread)) if spread else None}

@@ -368,7 +368,7 @@ def main(argv=None):
             d["ratio"] = ratio
             ok = bool(ok and d["verdict"]["stable"] and ratio <= 0.5)
             parts.append(f"ρ {rho[0]:g}/{rho[1]:g}: S(T) = {d['S_end']:.3f} vs IMM {r0['S_end']:.3f} (ratio {ratio:.2f})"
-                         if r0 else "no IMM reference")
+                         if r0 else f"ρ {rho[0]:g}/{rho[1]:g}: no IMM reference")
             if not d["verdict"]["stable"]:
                 unstable.append(f"ρ {rho[0]:g}/{rho[1]:g} unstable: " + ", ".join(d["verdict"]["failed"]))
         res[m]["separation_blocked"] = ok

@@ -298,7 +298,11 @@ def main(argv=None):
             cell = fmt_ms(result[m][r]) + ("*" if d["timeout"] else "")
             row += f"{cell + ' (' + fmt_ms(PAPER[m][r]) + ')':>{w}s}"
         print(row)
-    print("  * = a later rung timed out (budget), value is the last stable rung; — = smallest rung unstable")
+    if args.descend:
+        print("  descending search: a value is the largest rung found stable for every seed (smaller rungs not run); "
+              "— = no rung stable; * = a rung timed out (budget) before any was found stable")
+    else:
+        print("  * = a later rung timed out (budget), value is the last stable rung; — = smallest rung unstable")
     print(f"  η used per range: {etas}; ladder top {ladder_ms[-1]:g} ms (a value equal to it means 'at least')")
     print("\nPredicted §B bound (ms) per cell, and why each cell stopped:")
     for m in methods:
@@ -315,7 +319,7 @@ def main(argv=None):
         out["details"] = details
         out["protocol"] = {"size": args.size, "dim": dim, "block": n, "s": s, "h": 2 * s, "drop": drop,
                            "t_end": t_end, "seeds": seeds, "jitter": 0.05, "relaxed_start": True,
-                           "ladder_ms": ladder_ms, "etas": etas, "speed_bound": speed_bound, "lambda": args.lam,
+                           "ladder_ms": ladder_ms, "search": "descend" if args.descend else "climb", "etas": etas, "speed_bound": speed_bound, "lambda": args.lam,
                            "eta_f": eta_f, "rho": rho, "dtype": args.dtype, "device": str(device),
                            "threads": torch.get_num_threads(), "budget_s": budget, "seconds": total}
         Path(args.json).write_text(json.dumps(out, indent=1, default=float))

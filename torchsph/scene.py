@@ -285,7 +285,8 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
         keep = np.ones(len(scene_x), bool)
         off = len(fpts[0][0])
         for p, _ in fpts[1:]:
-            keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]], 0.5 * s) > 0.5 * s
+            keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]],
+                                                 np.nextafter(0.5 * s, np.inf)) > 0.5 * s
             off += len(p)
         alpha = np.concatenate([np.tile(np.asarray(b.alpha)[None], (len(p), 1)) for p, b in fpts])
         vel = np.concatenate([np.tile(np.asarray(b.velocity)[None], (len(p), 1)) for p, b in fpts])

@@ -90,3 +90,12 @@ def test_fig01_footprint_order_raw_and_relative_to_the_start():
     assert r["spearman"] == -1.0 and r["ordered"]
     assert abs(r["growth"]["g2"] - 1.5) < 1e-12 and abs(r["growth"]["g3"] - 4.0) < 1e-12
     assert abs(r["spearman_growth"] + 0.5) < 1e-12 and not r["ordered_growth"]
+
+
+def test_coiling_rejects_a_narrow_heap_too():
+    # flanks only 6 cm apart (jet width 4 cm + s = 5 cm): the foot's width, not its std (≈ D/2), is compared
+    from paper_figures import coiling
+
+    f, g = _jet(lambda k: [0.3] * 3 if k == 0 else [0.27, 0.27, 0.33] if k % 10 < 5 else [0.27, 0.33, 0.33])
+    c = coiling(g, f, y_floor=0.0, s=0.01)
+    assert c["foot_spread_m"] > c["jet_width_m"] and not c["coiling"]
