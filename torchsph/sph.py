@@ -105,7 +105,7 @@ class Pairs:
 
 def _displacements(J, x_i, x_j, wrap):
     N, K = J.shape
-    x_ij = x_i.unsqueeze(1) - x_j.index_select(0, J.reshape(-1)).view(N, K, -1)
+    x_ij = x_i.unsqueeze(1) - x_j.index_select(0, J.reshape(-1)).view(N, K, x_j.shape[-1])  # K may be 0
     return wrap(x_ij) if wrap is not None else x_ij
 
 

@@ -95,3 +95,15 @@ def test_packing_overflow_grows_and_repacks():
     f = sim.state.fluid
     i, _ = radius_pairs(f.x, sim.layout.h, f.scene)
     assert torch.equal(pairs.ff.count(), torch.bincount(i, minlength=f.x.shape[0]))
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_dense_with_no_wall_neighbour(method, device):
+    """A block in the air, farther than h from every wall: the fluid-boundary matrix has 0 columns. The dense
+    layout used to crash there (``view(N, 0, -1)`` of an empty gather is ambiguous; found by Table 3's
+    falling 3D blocks in the compiled step); now it steps, and matches the pair lists."""
+    raw = _tiny(method)
+    raw["fluids"] = [{"shape": "box", "min": [0.12, 0.2], "max": [0.24, 0.32], "alpha": [0.4, 0.6]}]
+    dense, edges = (_run(raw, lay, steps=3, skin=0.0, jitter=0.0, device=device) for lay in ("dense", "edges"))
+    assert float(dense.state.fluid.v_phase.abs().max()) > 1e-3  # it fell
+    _same(dense, edges)
