@@ -69,9 +69,10 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
                drop: float = 0.1, t_end: float = 0.5, jitter: float = 0.05, lam: float = 0.006,
                eta_f: float = WATER, rho: float = 1000.0, tank_w: float = 1.0, max_speed: float = 100.0,
                visc_operator: str = "monaghan", cg_tolerance: float = 1e-4, dim: int = 2,
-               skin: float = 0.2, speed_bound: float | None = None) -> dict:
+               skin: float = 0.2, speed_bound: float | None = None, closed: bool = False) -> dict:
     """PHYSICS §B protocol scene: an n^dim block, bottom ``drop`` m above the floor, centred in an
-    open-top box ``tank_w`` wide (2-layer lattice walls); one seed of uniform ±``jitter``·s jitter.
+    open-top box ``tank_w`` wide (2-layer lattice walls; ``closed``: with a lid, so that a low-viscosity
+    slosh cannot overflow the walls); one seed of uniform ±``jitter``·s jitter.
 
     * ``ours``: pure polymer α = (0, 1), α0 = 0 (η_s = η0 = η_max = η), β0 = 0, C_d0 = 1, λ, η_f.
     * ``imm``: two phases μ_water = η_f, μ_polymer = η, fluid α = (0, 1), constant C_d = 1.
@@ -98,7 +99,7 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
                    "stability": stability(speed_bound, energy_tolerance=drop_energy_tolerance(drop, W))},
         "neighbors": {"skin": skin},
         "boundaries": [{"shape": "box", "min": [0.0] * dim, "max": [tank_w, top] + [tank_w] * (dim - 2),
-                        "open_top": True}],
+                        "open_top": not closed}],
         "fluids": [{"shape": "box", "min": lo, "max": hi}],
     }
     if dim == 3:

@@ -118,6 +118,10 @@ def main(argv=None):
                          "its first stable rung: the monotone ladder's value if stability is monotone in dt, "
                          "at a fraction of the cost where the large rungs are stable (the smaller rungs are "
                          "not run, which the output says per cell)")
+    ap.add_argument("--closed-box", action="store_true",
+                    help="put a lid on the tank (its walls end one block width above the block): at the paper size a "
+                         "low-viscosity block's slosh overflows the open tank, which the domain criterion counts as "
+                         "a failure")
     ap.add_argument("--budget-s", type=float, default=None, help="wall-clock budget per (method, dt) batch")
     ap.add_argument("--speed-factor", type=float, default=3.0,
                     help="criterion 2: max |v̄| ≤ F·sqrt(2 g H) + 1 m/s (PHYSICS §B says F = 1.5; the flat-impact "
@@ -147,7 +151,7 @@ def main(argv=None):
             ap.error(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
     s = args.s if args.s is not None else (0.02 if paper else 0.005)
     drop, n, rho, eta_f = args.drop, args.n, 1000.0, S.WATER
-    geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=dim, t_end=t_end)
+    geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=dim, t_end=t_end, closed=args.closed_box)
     H = drop + n * s
     speed_bound = args.speed_factor * math.sqrt(2 * S.G * H) + 1.0
     v_ref = math.sqrt(2 * S.G * drop)
@@ -319,7 +323,7 @@ def main(argv=None):
         out["details"] = details
         out["protocol"] = {"size": args.size, "dim": dim, "block": n, "s": s, "h": 2 * s, "drop": drop,
                            "t_end": t_end, "seeds": seeds, "jitter": 0.05, "relaxed_start": True,
-                           "ladder_ms": ladder_ms, "search": "descend" if args.descend else "climb", "etas": etas, "speed_bound": speed_bound, "lambda": args.lam,
+                           "ladder_ms": ladder_ms, "search": "descend" if args.descend else "climb", "closed_box": args.closed_box, "etas": etas, "speed_bound": speed_bound, "lambda": args.lam,
                            "eta_f": eta_f, "rho": rho, "dtype": args.dtype, "device": str(device),
                            "threads": torch.get_num_threads(), "budget_s": budget, "seconds": total}
         Path(args.json).write_text(json.dumps(out, indent=1, default=float))
