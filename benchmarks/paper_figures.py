@@ -310,29 +310,19 @@ def figure_metric(fig, data, variants, T, spacing):
             so = [_at(d["groups"]["all"], t)["S"] for t in ts]
             res[name] = {"S_ours": dict(zip(map(str, ts), so))}
             md.append(f"| {name} | ours | " + " | ".join(f"{x:.3f}" for x in so) + " |")
-            imm = variants.get("imm", {}).get(name)
-            if imm is not None:
-                si = [_at(imm["groups"]["all"], t)["S"] for t in ts]
-                res[name]["S_imm"] = dict(zip(map(str, ts), si))
-                all_t = [r["t"] for r in d["groups"]["all"] if r["t"] > 0.2]
-                below = all(_at(d["groups"]["all"], t)["S"] < _at(imm["groups"]["all"], t)["S"] for t in all_t) \
-                    if all_t else None
-                half = (_at(d["groups"]["all"], 2.0)["S"] <= 0.5 * _at(imm["groups"]["all"], 2.0)["S"]) \
-                    if T >= 2.0 else None
-                res[name]["pass_below"] = below
-                res[name]["pass_half_at_2s"] = half
-                md.append(f"| {name} | IMM (C_d = 0.3) | " + " | ".join(f"{x:.3f}" for x in si) + " |")
-            eq = variants.get("imm_eta_f", {}).get(name)
-            if eq is not None:
-                se = [_at(eq["groups"]["all"], t)["S"] for t in ts]
-                res[name]["S_imm_eta_f"] = dict(zip(map(str, ts), se))
-                all_t = [r["t"] for r in d["groups"]["all"] if r["t"] > 0.2]
-                res[name]["pass_below_eta_f"] = all(
-                    _at(d["groups"]["all"], t)["S"] < _at(eq["groups"]["all"], t)["S"] for t in all_t) if all_t else None
-                res[name]["pass_half_at_2s_eta_f"] = (_at(d["groups"]["all"], 2.0)["S"]
-                                                      <= 0.5 * _at(eq["groups"]["all"], 2.0)["S"]) if T >= 2.0 else None
-                md.append(f"| {name} | IMM (C_d = 0.3), μ = η_f for both phases | "
-                          + " | ".join(f"{x:.3f}" for x in se) + " |")
+            all_t = [r["t"] for r in d["groups"]["all"] if r["t"] > 0.2]
+            for vname, suffix, label in (("imm", "", "IMM (C_d = 0.3)"),
+                                         ("imm_eta_f", "_eta_f", "IMM (C_d = 0.3), μ = η_f for both phases")):
+                v = variants.get(vname, {}).get(name)
+                if v is None:
+                    continue
+                sv = [_at(v["groups"]["all"], t)["S"] for t in ts]
+                res[name]["S_" + vname] = dict(zip(map(str, ts), sv))
+                res[name]["pass_below" + suffix] = all(
+                    _at(d["groups"]["all"], t)["S"] < _at(v["groups"]["all"], t)["S"] for t in all_t) if all_t else None
+                res[name]["pass_half_at_2s" + suffix] = (_at(d["groups"]["all"], 2.0)["S"]
+                                                         <= 0.5 * _at(v["groups"]["all"], 2.0)["S"]) if T >= 2.0 else None
+                md.append(f"| {name} | {label} | " + " | ".join(f"{x:.3f}" for x in sv) + " |")
         for name in data:
             if "pass_below" in res[name]:
                 md.append(f"* V2 {name}: S_ours < S_IMM for all t > 0.2 s: **{res[name]['pass_below']}**; "
