@@ -164,6 +164,39 @@ def test_optional_fields_and_extra_diagnostics(tmp_path):
     assert sc.diagnostics["pressure_iterations"].shape == (3,)
 
 
+def test_declared_extra_dataset_and_dataset_attrs(tmp_path, monkeypatch):
+    """An extra per-frame dataset declared as a FrameDataset (float64, own attributes) is streamed, checked and
+    read back; the attributes of DATASET_ATTRS reach every dataset of both writers (streamed and write_scene)."""
+    from torchsph.io import FrameDataset, write_scene
+    from torchsph.io import layout
+
+    monkeypatch.setattr(layout, "DATASET_ATTRS", {"position": {"units": "m"}, "diagnostics/time": {"units": "s"},
+                                                  "particle_type": {"units": "-"}})
+    rng = np.random.default_rng(3)
+    infos = _scene_infos(sizes=((5, 2),))
+    path = tmp_path / "extra.h5"
+    extra = {"v_phase": FrameDataset("v_phase", ("K", "D"), np.float64, {"units": "m/s"})}
+    v = rng.standard_normal((2, 7, 2, 2))
+    with TrajectoryWriter(path, dim=2, dt=1e-3, frame_dt=0.01, method="ours", config_yaml="", seed=0,
+                          scenes=infos, optional_fields=extra) as w:
+        for t in range(2):
+            w.write_frame([{**_frame(rng, 7), "v_phase": v[t]}], [_diag(0.01 * t)])
+        with pytest.raises(ValueError, match="'v_phase' has shape"):
+            w.write_frame([{**_frame(rng, 7), "v_phase": v[0, :, 0]}], [_diag(0.02)])
+    sc = read_trajectory(path)["00000"]
+    assert sc["v_phase"].dtype == np.float64
+    np.testing.assert_array_equal(sc["v_phase"], v)  # float64 kept, not cast to float32
+    with h5py.File(path, "r") as f:
+        g = f["00000"]
+        assert g["v_phase"].attrs["units"] == "m/s" and g["position"].attrs["units"] == "m"
+        assert g["diagnostics/time"].attrs["units"] == "s" and g["particle_type"].attrs["units"] == "-"
+        assert "units" not in g["velocity"].attrs and "units" not in g["diagnostics/kinetic_energy"].attrs
+    whole = tmp_path / "whole.h5"
+    with h5py.File(whole, "w") as f:
+        write_scene(f, "00000", {"position": sc["position"]}, sc.particle_type, {}, {"time": sc.time})
+        assert f["00000/position"].attrs["units"] == "m" and f["00000/diagnostics/time"].attrs["units"] == "s"
+
+
 def test_stopped_scene_and_shape_errors(tmp_path):
     rng = np.random.default_rng(1)
     infos = _scene_infos(sizes=((5, 2), (4, 0)))

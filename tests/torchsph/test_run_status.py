@@ -79,7 +79,7 @@ def test_signal_ends_the_run_as_interrupted(tmp_path, sig, rc):
 def test_full_disk_stops_cleanly_and_keeps_the_frames(tmp_path, monkeypatch):
     """An injected full disk after 4 frames: the fifth is refused before HDF5 writes it, the run ends with
     an error status and exit code 3, and the file opens with plain h5py holding the 4 frames."""
-    import torchsph.io as tio
+    import torchsph.io.writer as tio  # the module whose disk-space check calls _free_bytes
 
     calls = {"n": 0}
     real = tio._free_bytes
