@@ -256,123 +256,184 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
     if pair_fn is None:
         from .neighbors import radius_pairs as pair_fn
     c0 = configs[0]
-    dim = c0.dim
-    r = c0.particle_radius
+    dim, K = c0.dim, c0.num_phases
     s, h = c0.spacing, c0.support_radius
-    K = c0.num_phases
-    V0 = rest_volume(r, dim, c0.calibrate_V0)
-    xs, vs, als, scs = [], [], [], []
-    bx, bsc, bbody, bptype, bvol_kind, bgate, motions = [], [], [], [], [], [], []
-    fluid_counts, boundary_counts = [], []
-    body_id = 0
+    V0 = rest_volume(c0.particle_radius, dim, c0.calibrate_V0)
+    samples = []
     for si, cfg in enumerate(configs):
         where = f"scenes[{si}]" if len(configs) > 1 else "scene"
-        origin = cfg.domain.min
-        dmin = np.asarray(cfg.domain.min)
-        dmax = np.asarray(cfg.domain.max)
-        rng = np.random.default_rng(cfg.seed)
-        fpts = []
-        for n, body in enumerate(cfg.fluids):
-            p = _sample_fluid(body, s, origin, dim)
-            if len(p) == 0:
-                raise ConfigError(f"config error: {where}.fluids[{n}]: shape holds no particle at spacing {s} "
-                                  f"(particle_radius {r}); make it larger or the particles smaller")
-            fpts.append((p, body))
-        scene_x = np.concatenate([p for p, _ in fpts])
-        if cfg.jitter > 0:
-            scene_x = scene_x + rng.uniform(-cfg.jitter * s, cfg.jitter * s, scene_x.shape)
-        # where fluid bodies overlap, the earlier body keeps its particles
-        keep = np.ones(len(scene_x), bool)
-        off = len(fpts[0][0])
-        for p, _ in fpts[1:]:
-            keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]],
-                                                 np.nextafter(0.5 * s, np.inf)) > 0.5 * s
-            off += len(p)
-        alpha = np.concatenate([np.tile(np.asarray(b.alpha)[None], (len(p), 1)) for p, b in fpts])
-        vel = np.concatenate([np.tile(np.asarray(b.velocity)[None], (len(p), 1)) for p, b in fpts])
-        scene_x, alpha, vel = scene_x[keep], alpha[keep], vel[keep]
-        out = np.any((scene_x < dmin) | (scene_x > dmax), axis=1)
-        if out.any():
-            k = int(np.argmax(out))
-            raise ConfigError(f"config error: {where}.fluids: particle at {scene_x[k].round(6).tolist()} lies outside "
-                              f"the domain [{dmin.tolist()}, {dmax.tolist()}]")
-        # boundaries
-        bpts_scene = []
-        for n, body in enumerate(cfg.boundaries):
-            p, aligned = _sample_boundary(body, s, origin, dim)
-            if len(p) == 0:
-                raise ConfigError(f"config error: {where}.boundaries[{n}]: shape holds no particle at spacing {s}")
-            kind = body.volume
-            if kind == "auto":
-                kind = "lattice" if aligned else "akinci"
-            mo = Motion.from_config(body.motion)
-            if mo is not None:
-                motions.append((body_id, mo))
-            bx.append(p)
-            bsc.append(np.full(len(p), si))
-            bbody.append(np.full(len(p), body_id))
-            bptype.append(np.full(len(p), 2 if mo is not None else 1))
-            bvol_kind.append(np.full(len(p), kind == "akinci"))
-            bgate.append(np.full(len(p), body.until == "settle"))
-            bpts_scene.append((n, p))
-            body_id += 1
-        for n, p in bpts_scene:
-            if len(scene_x):
-                d = _min_dist(p, scene_x, 0.75 * s)
-                bad = d < 0.75 * s
-                if bad.any():
-                    k = int(np.argmax(bad))
-                    raise ConfigError(
-                        f"config error: {where}.boundaries[{n}] overlaps the fluid near {p[k].round(6).tolist()}: "
-                        f"fluid and wall particles closer than 0.75 spacing ({0.75 * s:g} m)")
-        xs.append(scene_x)
-        vs.append(vel)
-        als.append(alpha)
-        scs.append(np.full(len(scene_x), si))
-        fluid_counts.append(len(scene_x))
-        boundary_counts.append(sum(len(p) for _, p in bpts_scene))
+        x, v, alpha = _sample_scene_fluid(cfg, where, s, c0.particle_radius, dim)
+        walls = _sample_scene_walls(cfg, where, si, s, dim)
+        _check_wall_overlap(where, walls, x, s)
+        samples.append(_SceneSample(x, v, alpha, walls))
 
     tt = dict(device=device, dtype=dtype)
-    x = torch.tensor(np.concatenate(xs), **tt)
+    fluid = _fluid_state(samples, K, dim, tt)
+    walls = _batch_walls([w for sample in samples for w in sample.walls], V0, h, dim, pair_fn, tt)
+    params = Params.from_scenes(configs, **tt)
+    _check_periodic(configs)
+    fluid_counts = [len(sample.x) for sample in samples]
+    layout = Layout(dim=dim, num_phases=K, num_scenes=len(configs), s=s, h=h, V0=V0, fluid_counts=fluid_counts,
+                    boundary_counts=[sum(len(w.x) for w in sample.walls) for sample in samples],
+                    counts=torch.tensor(fluid_counts, **tt).clamp_min(1), periodic=list(c0.periodic),
+                    box_min=torch.tensor(c0.domain.min, **tt), box_max=torch.tensor(c0.domain.max, **tt))
+    N = fluid.x.shape[0]
+    state = State(fluid=fluid, boundary=walls.state_at(0.0),
+                  solver=SolverData(pressure=torch.zeros(N, **tt), pressure_div=torch.zeros(N, **tt)), t=0.0)
+    return Batch(scenes=configs, layout=layout, params=params, walls=walls, state=state)
+
+
+@dataclass
+class _WallBody:
+    """One sampled boundary body (numpy, before batching)."""
+
+    index: int  # its index in the scene's ``boundaries``
+    scene: int
+    x: np.ndarray  # (M, D)
+    akinci: bool  # Akinci volumes (else V0)
+    gate: bool  # ``until: settle``
+    motion: Motion | None
+
+
+@dataclass
+class _SceneSample:
+    """One scene's sampled particles (numpy, before batching): fluid positions, velocities, phase fractions
+    and wall bodies."""
+
+    x: np.ndarray
+    v: np.ndarray
+    alpha: np.ndarray
+    walls: list
+
+
+def _sample_scene_fluid(cfg: Scene, where: str, s: float, r: float, dim: int) -> tuple[np.ndarray, ...]:
+    """A scene's fluid particles at the batch's spacing ``s`` (particle radius ``r``): every fluid body sampled
+    (and jittered), the earlier body keeping its particles where bodies overlap.
+
+    Returns:
+        Positions (n, D), velocities (n, D) and phase fractions (n, K).
+
+    Raises:
+        ConfigError: a body that holds no particle, or a particle outside the domain.
+    """
+    origin = cfg.domain.min
+    dmin = np.asarray(cfg.domain.min)
+    dmax = np.asarray(cfg.domain.max)
+    rng = np.random.default_rng(cfg.seed)
+    fpts = []
+    for n, body in enumerate(cfg.fluids):
+        p = _sample_fluid(body, s, origin, dim)
+        if len(p) == 0:
+            raise ConfigError(f"config error: {where}.fluids[{n}]: shape holds no particle at spacing {s} "
+                              f"(particle_radius {r}); make it larger or the particles smaller")
+        fpts.append((p, body))
+    scene_x = np.concatenate([p for p, _ in fpts])
+    if cfg.jitter > 0:
+        scene_x = scene_x + rng.uniform(-cfg.jitter * s, cfg.jitter * s, scene_x.shape)
+    # where fluid bodies overlap, the earlier body keeps its particles
+    keep = np.ones(len(scene_x), bool)
+    off = len(fpts[0][0])
+    for p, _ in fpts[1:]:
+        keep[off:off + len(p)] = _min_dist(scene_x[off:off + len(p)], scene_x[:off][keep[:off]],
+                                             np.nextafter(0.5 * s, np.inf)) > 0.5 * s
+        off += len(p)
+    alpha = np.concatenate([np.tile(np.asarray(b.alpha)[None], (len(p), 1)) for p, b in fpts])
+    vel = np.concatenate([np.tile(np.asarray(b.velocity)[None], (len(p), 1)) for p, b in fpts])
+    scene_x, alpha, vel = scene_x[keep], alpha[keep], vel[keep]
+    out = np.any((scene_x < dmin) | (scene_x > dmax), axis=1)
+    if out.any():
+        k = int(np.argmax(out))
+        raise ConfigError(f"config error: {where}.fluids: particle at {scene_x[k].round(6).tolist()} lies outside "
+                          f"the domain [{dmin.tolist()}, {dmax.tolist()}]")
+    return scene_x, vel, alpha
+
+
+def _sample_scene_walls(cfg: Scene, where: str, si: int, s: float, dim: int) -> list[_WallBody]:
+    """The boundary bodies of scene ``si``, sampled at the batch's spacing ``s``.
+
+    Raises:
+        ConfigError: a body that holds no particle.
+    """
+    bodies = []
+    for n, body in enumerate(cfg.boundaries):
+        p, aligned = _sample_boundary(body, s, cfg.domain.min, dim)
+        if len(p) == 0:
+            raise ConfigError(f"config error: {where}.boundaries[{n}]: shape holds no particle at spacing {s}")
+        kind = body.volume
+        if kind == "auto":
+            kind = "lattice" if aligned else "akinci"
+        bodies.append(_WallBody(n, si, p, kind == "akinci", body.until == "settle", Motion.from_config(body.motion)))
+    return bodies
+
+
+def _check_wall_overlap(where: str, walls: list[_WallBody], fluid_x: np.ndarray, s: float) -> None:
+    """Refuse wall particles closer than 0.75 spacing to the fluid of their scene (a fluid inside a wall).
+
+    Raises:
+        ConfigError: naming the body and where.
+    """
+    if not len(fluid_x):
+        return
+    for w in walls:
+        d = _min_dist(w.x, fluid_x, 0.75 * s)
+        bad = d < 0.75 * s
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ConfigError(
+                f"config error: {where}.boundaries[{w.index}] overlaps the fluid near {w.x[k].round(6).tolist()}: "
+                f"fluid and wall particles closer than 0.75 spacing ({0.75 * s:g} m)")
+
+
+def _fluid_state(samples: list[_SceneSample], K: int, dim: int, tt: dict) -> FluidState:
+    """The batch's fluid at t = 0: scene after scene, every phase moving with the body's velocity, C = I."""
+    x = torch.tensor(np.concatenate([sm.x for sm in samples]), **tt)
     N = x.shape[0]
-    vel = torch.tensor(np.concatenate(vs), **tt)
-    alpha = torch.tensor(np.concatenate(als), **tt)
+    vel = torch.tensor(np.concatenate([sm.v for sm in samples]), **tt)
+    alpha = torch.tensor(np.concatenate([sm.alpha for sm in samples]), **tt)
     v_phase = vel.unsqueeze(1).repeat(1, K, 1)
     C = torch.eye(dim, **tt).expand(N, dim, dim).clone()
-    scene = torch.tensor(np.concatenate(scs), device=device, dtype=torch.long)
-    fluid = FluidState(x=x, v_phase=v_phase, alpha=alpha, C=C, scene=scene)
-    if bx:
-        xb = torch.tensor(np.concatenate(bx), **tt)
-        body = torch.tensor(np.concatenate(bbody), device=device, dtype=torch.long)
-        akin = torch.tensor(np.concatenate(bvol_kind), device=device)
-        vol = torch.full((xb.shape[0],), V0, **tt)
-        if bool(akin.any()):
-            psi = akinci_volumes(xb, body, h, dim, pair_fn)
-            vol = torch.where(akin, psi, vol)
-        bscene = torch.tensor(np.concatenate(bsc), device=device, dtype=torch.long)
-        bptype = torch.tensor(np.concatenate(bptype), device=device, dtype=torch.long)
-        gate = torch.tensor(np.concatenate(bgate), device=device)
-    else:
-        xb = torch.zeros((0, dim), **tt)
-        body = torch.zeros(0, device=device, dtype=torch.long)
-        vol = torch.zeros(0, **tt)
-        bscene = torch.zeros(0, device=device, dtype=torch.long)
-        bptype = torch.zeros(0, device=device, dtype=torch.long)
-        gate = torch.zeros(0, device=device, dtype=torch.bool)
-    walls = Walls(x0=xb, volume=vol, scene=bscene, body=body, ptype=bptype, motions=motions, gate=gate)
-    params = Params.from_scenes(configs, **tt)
+    scene = torch.tensor(np.concatenate([np.full(len(sm.x), si) for si, sm in enumerate(samples)]),
+                         device=tt["device"], dtype=torch.long)
+    return FluidState(x=x, v_phase=v_phase, alpha=alpha, C=C, scene=scene)
+
+
+def _batch_walls(bodies: list[_WallBody], V0: float, h: float, dim: int, pair_fn, tt: dict) -> Walls:
+    """The batch's :class:`Walls`: every body of every scene in order, its body id its position in that order;
+    volumes V0 (lattice walls) or Akinci's ψ."""
+    device, long = tt["device"], dict(device=tt["device"], dtype=torch.long)
+    motions = [(body_id, w.motion) for body_id, w in enumerate(bodies) if w.motion is not None]
+    if not bodies:
+        return Walls(x0=torch.zeros((0, dim), **tt), volume=torch.zeros(0, **tt), scene=torch.zeros(0, **long),
+                     body=torch.zeros(0, **long), ptype=torch.zeros(0, **long), motions=motions,
+                     gate=torch.zeros(0, device=device, dtype=torch.bool))
+
+    def per_particle(value_of):
+        return np.concatenate([np.full(len(w.x), value_of(body_id, w)) for body_id, w in enumerate(bodies)])
+
+    xb = torch.tensor(np.concatenate([w.x for w in bodies]), **tt)
+    body = torch.tensor(per_particle(lambda b, w: b), **long)
+    akin = torch.tensor(per_particle(lambda b, w: w.akinci), device=device)
+    vol = torch.full((xb.shape[0],), V0, **tt)
+    if bool(akin.any()):
+        psi = akinci_volumes(xb, body, h, dim, pair_fn)
+        vol = torch.where(akin, psi, vol)
+    return Walls(x0=xb, volume=vol, scene=torch.tensor(per_particle(lambda b, w: w.scene), **long), body=body,
+                 ptype=torch.tensor(per_particle(lambda b, w: 2 if w.motion is not None else 1), **long),
+                 motions=motions, gate=torch.tensor(per_particle(lambda b, w: w.gate), device=device))
+
+
+def _check_periodic(configs: list[Scene]) -> None:
+    """Periodic scenes of a batch share one domain (the periodic box).
+
+    Raises:
+        ConfigError: naming the first scene that differs.
+    """
+    c0 = configs[0]
     periodic = list(c0.periodic)
     if any(periodic):
         for n, cfg in enumerate(configs[1:], 1):
             if cfg.periodic != periodic or cfg.domain != c0.domain:
                 raise ConfigError(f"config error: scenes[{n}].domain: periodic scenes of a batch share one domain")
-    layout = Layout(dim=dim, num_phases=K, num_scenes=len(configs), s=s, h=h, V0=V0, fluid_counts=fluid_counts,
-                    boundary_counts=boundary_counts,
-                    counts=torch.tensor(fluid_counts, **tt).clamp_min(1), periodic=periodic,
-                    box_min=torch.tensor(c0.domain.min, **tt), box_max=torch.tensor(c0.domain.max, **tt))
-    state = State(fluid=fluid, boundary=walls.state_at(0.0),
-                  solver=SolverData(pressure=torch.zeros(N, **tt), pressure_div=torch.zeros(N, **tt)), t=0.0)
-    return Batch(scenes=configs, layout=layout, params=params, walls=walls, state=state)
 
 
 def _min_dist(a: np.ndarray, b: np.ndarray, cutoff: float) -> np.ndarray:
