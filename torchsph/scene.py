@@ -62,10 +62,6 @@ class Batch:
         return self.state.t
 
     @property
-    def boundary(self) -> Walls:
-        return self.walls
-
-    @property
     def num_scenes(self) -> int:
         return len(self.scenes)
 

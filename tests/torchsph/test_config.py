@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_shipped_scenes_load_and_sample(name):
     cfg = load_config(ROOT / "configs" / "scenes" / f"{name}.yaml")
     b = build_batch(cfg)
-    assert b.fluid.x.shape[0] > 100 and b.boundary.num > 100
+    assert b.fluid.x.shape[0] > 100 and b.walls.num > 100
 
 
 def test_embedded_demo_equals_shipped_scene():
@@ -55,7 +55,7 @@ def test_design_example_keys_are_accepted():
     cfg = load_config(raw)
     assert cfg[0]["material"]["C_d0"] == 0.6 and cfg[0]["material"]["convected_form"] == "upper"
     b = build_batch(cfg)
-    assert (b.boundary.ptype == 2).any()
+    assert (b.walls.ptype == 2).any()
     assert b.fluid.alpha.shape[1] == 2
 
 

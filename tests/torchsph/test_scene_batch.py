@@ -47,7 +47,7 @@ def test_two_scenes_layout_counts_ids_and_parameters():
                phases=[{"name": "water", "density": 900.0, "viscosity": 0.02},
                        {"name": "polymer", "density": 1500.0, "viscosity": 1.0}])
     bt = _batch(a, b)
-    f, bd = bt.fluid, bt.boundary
+    f, bd = bt.fluid, bt.walls
     assert bt.num_scenes == 2 and bt.layout.fluid_counts == [4 * 6, 5 * 3]
     assert f.x.shape == (39, 2) and f.v_phase.shape == (39, 2, 2) and f.alpha.shape == (39, 2)
     assert f.scene.tolist() == [0] * 24 + [1] * 15  # fluid scene after scene
@@ -117,7 +117,7 @@ def test_boundary_volume_kinds_and_types():
                              {"shape": "plate", "center": [0.25, 0.6], "size": [0.3, 0.1], "volume": "akinci",
                               "motion": {"translate": {"velocity": [1.0, 0.0]}}}])
     bt = _batch(raw)
-    bd = bt.boundary
+    bd = bt.walls
     assert torch.all(bd.volume[bd.body == 0] == bt.V0)  # lattice walls: V_b = V0
     for body in (1, 2):  # sphere: Akinci ψ by default; plate: forced by `volume: akinci`
         xb = bd.x0[bd.body == body]
