@@ -230,16 +230,8 @@ def render(
             what the file has), a frame out of range, no finished frames, or no ffmpeg.
     """
     out = Path(out)
-    suffix = out.suffix.lower()
-    if suffix not in STILL_SUFFIXES + MOVIE_SUFFIXES:
-        raise ValueError(
-            f"cannot render to {out.name!r}: use one of {', '.join(STILL_SUFFIXES + MOVIE_SUFFIXES)}"
-        )
-    if color not in COLORS:
-        raise ValueError(f"unknown color {color!r}; choose from {', '.join(COLORS)}")
-    if suffix == ".mp4" and shutil.which("ffmpeg") is None:
-        raise ValueError("writing .mp4 needs ffmpeg on PATH (not found); render to .gif instead")
-    still = suffix in STILL_SUFFIXES
+    _check_request(out, color)
+    still = out.suffix.lower() in STILL_SUFFIXES
     pixels = _parse_size(size)
     out.parent.mkdir(parents=True, exist_ok=True)
 
@@ -262,20 +254,43 @@ def render(
             for sc in scenes:
                 _update_scene(sc, k, color, axes3)
 
-        if still:
-            draw(frames[0])
-            fig.savefig(out, dpi=dpi)
-        elif suffix == ".gif":
-            _save_gif(fig, out, frames, draw, fps, matplotlib.colormaps[COLORS[color][2]])
-        else:
-            from matplotlib.animation import FFMpegWriter
-
-            writer = FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
-            with writer.saving(fig, str(out), dpi):
-                for k in frames:
-                    draw(k)
-                    writer.grab_frame()
+        _save(fig, out, frames, draw, fps, dpi, color)
     return out
+
+
+def _check_request(out: Path, color: str) -> None:
+    """Refuse, before the file is opened, an output suffix or colour render cannot do, or .mp4 without ffmpeg.
+
+    Raises:
+        ValueError: one line.
+    """
+    suffix = out.suffix.lower()
+    if suffix not in STILL_SUFFIXES + MOVIE_SUFFIXES:
+        raise ValueError(
+            f"cannot render to {out.name!r}: use one of {', '.join(STILL_SUFFIXES + MOVIE_SUFFIXES)}"
+        )
+    if color not in COLORS:
+        raise ValueError(f"unknown color {color!r}; choose from {', '.join(COLORS)}")
+    if suffix == ".mp4" and shutil.which("ffmpeg") is None:
+        raise ValueError("writing .mp4 needs ffmpeg on PATH (not found); render to .gif instead")
+
+
+def _save(fig: Figure, out: Path, frames: Sequence[int], draw, fps: int, dpi: int, color: str) -> None:
+    """Draw ``frames`` into ``out``: one still (the suffixes of :data:`STILL_SUFFIXES`), a GIF or an MP4."""
+    suffix = out.suffix.lower()
+    if suffix in STILL_SUFFIXES:
+        draw(frames[0])
+        fig.savefig(out, dpi=dpi)
+    elif suffix == ".gif":
+        _save_gif(fig, out, frames, draw, fps, matplotlib.colormaps[COLORS[color][2]])
+    else:
+        from matplotlib.animation import FFMpegWriter
+
+        writer = FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
+        with writer.saving(fig, str(out), dpi):
+            for k in frames:
+                draw(k)
+                writer.grab_frame()
 
 
 def _open_scene(f: h5py.File, name: str, cfg: dict, color: str, dim: int, axes3) -> _Scene:
@@ -392,20 +407,7 @@ def _make_figure(
 ) -> Figure:
     """Figure with one tile per scene, a shared colorbar, artists sized to the particles."""
     count = len(scenes)
-    spans = [np.maximum(sc.hi - sc.lo, 1e-12) for sc in scenes]
-    aspect = float(np.median([s[1] / s[0] for s in spans]))
-    aspect = min(max(aspect, 0.05), 20.0) if dim > 1 else 0.25
-    ncols = min(count, max(1, math.ceil(math.sqrt(count / max(aspect, 1e-3)))))
-    nrows = math.ceil(count / ncols)
-    if pixels is None:
-        tile_w = 6.0 if count == 1 else 4.0
-        tile_h = min(max(tile_w * aspect, 1.5), 8.0)
-        width, height = tile_w * ncols + 1.4, tile_h * nrows + 0.6 * nrows + 0.3
-    else:
-        width, height = pixels[0] / dpi, pixels[1] / dpi
-    # even pixel counts (yuv420p movies need them)
-    width = 2 * math.ceil(width * dpi / 2) / dpi
-    height = 2 * math.ceil(height * dpi / 2) / dpi
+    nrows, ncols, width, height = _tile_grid(scenes, dim, pixels, dpi)
     fig = Figure(figsize=(width, height), dpi=dpi)
     FigureCanvasAgg(fig)
     right = 1.0 - 1.3 / width
@@ -446,6 +448,33 @@ def _make_figure(
     mappable = scenes[0].artists["fluid"]
     cbar = fig.colorbar(mappable, cax=cax)
     cbar.set_label(COLORS[color][1])
+    _size_markers(fig, axs, scenes, dim)
+    return fig
+
+
+def _tile_grid(scenes: list[_Scene], dim: int, pixels: tuple[int, int] | None,
+               dpi: int) -> tuple[int, int, float, float]:
+    """(rows, columns, width, height) of the figure: tiles near the scenes' median aspect ratio, the size in
+    inches (``pixels`` if given) rounded to even pixel counts (yuv420p movies need them)."""
+    count = len(scenes)
+    spans = [np.maximum(sc.hi - sc.lo, 1e-12) for sc in scenes]
+    aspect = float(np.median([s[1] / s[0] for s in spans]))
+    aspect = min(max(aspect, 0.05), 20.0) if dim > 1 else 0.25
+    ncols = min(count, max(1, math.ceil(math.sqrt(count / max(aspect, 1e-3)))))
+    nrows = math.ceil(count / ncols)
+    if pixels is None:
+        tile_w = 6.0 if count == 1 else 4.0
+        tile_h = min(max(tile_w * aspect, 1.5), 8.0)
+        width, height = tile_w * ncols + 1.4, tile_h * nrows + 0.6 * nrows + 0.3
+    else:
+        width, height = pixels[0] / dpi, pixels[1] / dpi
+    width = 2 * math.ceil(width * dpi / 2) / dpi
+    height = 2 * math.ceil(height * dpi / 2) / dpi
+    return nrows, ncols, width, height
+
+
+def _size_markers(fig: Figure, axs, scenes: list[_Scene], dim: int) -> None:
+    """Every marker of a tile as large as a particle (diameter 2r in the tile's data units)."""
     fig.canvas.draw()  # applies the aspect ratio, so transData gives the final scale
     for ax, sc in zip(axs, scenes):
         x0, _ = ax.transData.transform((sc.lo[0], sc.lo[1] if dim > 1 else 0.0))
@@ -455,7 +484,6 @@ def _make_figure(
         for art in sc.artists.values():
             if hasattr(art, "set_sizes"):
                 art.set_sizes([area])
-    return fig
 
 
 def _update_scene(sc: _Scene, k: int, color: str, axes3: tuple[int, int, int | None]) -> None:
