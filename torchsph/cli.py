@@ -40,10 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--max-particles", type=int, default=None, metavar="N",
                    help="refuse scenes estimated above N particles (default: the estimate must fit in 80 %% of "
                         "the memory available on the device)")
-    r.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (default cpu)")
+    _add_simulation_args(r)
     r.add_argument("--dtype", default="float32", choices=("float32", "float64"))
-    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set t_end=0.5 --set material.C_d0=0.3 (repeatable)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's choice; 1 is often fastest on a busy machine)")
@@ -67,9 +65,15 @@ def _parser() -> argparse.ArgumentParser:
     m = sub.add_parser("demo", help="the solver's embedded default: 2D dam break -> HDF5 -> GIF + PNG "
                        "(the whole pipeline with data generation and the surrogate: `surrogate pipeline`)")
     m.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
-    m.add_argument("--device", default="cpu")
-    m.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    _add_simulation_args(m)
     return p
+
+
+def _add_simulation_args(p: argparse.ArgumentParser) -> None:
+    """The options of the commands that simulate (run, demo): --device and --set."""
+    p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (default cpu)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set t_end=0.5 --set material.C_d0=0.3 (repeatable)")
 
 
 def _fail(msg: str) -> int:
@@ -110,10 +114,23 @@ def _refuse_input_as_output(inp, out, what: str):
         raise ValueError(f"--out {out} is the input {what}; choose another output file")
 
 
+def _at_least_one(flag: str, value: int | None) -> None:
+    if value is not None and value < 1:
+        raise ValueError(f"{flag} {value}: must be >= 1")
+
+
+def _simulate(configs, out: Path, **options):
+    """Run resolved ``configs`` into the trajectory ``out`` (its ``config`` attribute: their YAML); ``options``
+    of :func:`torchsph.simulate.simulate`."""
+    from .config import to_yaml
+    from .simulate import simulate
+
+    return simulate(configs, out=out, config_yaml=to_yaml(configs), **options)
+
+
 def cmd_run(args) -> int:
     from . import scene as _scene
-    from .config import load_config, to_yaml
-    from .simulate import simulate
+    from .config import load_config
 
     out = Path(args.out)
     _refuse_input_as_output(args.config, out, "config")
@@ -121,22 +138,19 @@ def cmd_run(args) -> int:
         raise ValueError(f"--out {out} is a directory; give a .h5 file")
     if out.exists() and not args.overwrite:
         raise ValueError(f"--out {out} exists; pass --overwrite to replace it")
+    _at_least_one("--max-particles", args.max_particles)
+    _at_least_one("--threads", args.threads)
     if args.max_particles is not None:
-        if args.max_particles < 1:
-            raise ValueError(f"--max-particles {args.max_particles}: must be >= 1")
         _scene.MAX_PARTICLES = args.max_particles
     if args.threads is not None:
         import torch
 
-        if args.threads < 1:
-            raise ValueError(f"--threads {args.threads}: must be >= 1")
         torch.set_num_threads(args.threads)
     configs = load_config(args.config, args.overrides)
     dev = _check_device(args.device)
     _scene.check_size(configs, dev, _dtype(args.dtype), args.max_particles)  # before anything is allocated
     out.parent.mkdir(parents=True, exist_ok=True)
-    res = simulate(configs, device=dev, dtype=_dtype(args.dtype), out=out, progress=not args.quiet,
-                   config_yaml=to_yaml(configs))
+    res = _simulate(configs, out, device=dev, dtype=_dtype(args.dtype), progress=not args.quiet)
     bad = [(c.name, s) for c, s in zip(configs, res.status) if s != "ok"]
     print(f"wrote {out}: {len(configs)} scene(s), {res.num_frames} frames, {res.steps} steps in {res.seconds:.1f} s")
     for name, s in bad:
@@ -182,16 +196,15 @@ def cmd_export(args) -> int:
 def cmd_demo(args) -> int:
     from importlib import resources
 
-    from .config import load_config, to_yaml
+    from .config import load_config
     from .render import render
-    from .simulate import simulate
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = resources.files("torchsph") / "data" / "dam_break_2d.yaml"
     configs = load_config(str(cfg_path), args.overrides)
     traj = out / "dam_break_2d.h5"
-    res = simulate(configs, device=_check_device(args.device), out=traj, progress=True, config_yaml=to_yaml(configs))
+    res = _simulate(configs, traj, device=_check_device(args.device), progress=True)
     png = render(traj, out / "dam_break_2d.png", color="speed")
     gif = render(traj, out / "dam_break_2d.gif", color="speed", max_frames=120)
     print(f"dam break: {sum(1 for s in res.status if s == 'ok')}/{len(res.status)} scene(s) ok, "
