@@ -28,11 +28,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# Quick benchmarks (a few minutes on 2 cores); the paper's tables: benchmarks/table{2,3,4}_*.py
+# Quick benchmarks (a few minutes on 2 cores); the paper's tables: benchmarks/paper/table{2,3,4}_*.py
 bench: $(STAMP)
-	OMP_WAIT_POLICY=PASSIVE $(BIN)/python benchmarks/neighbors.py --repeats 3 --json runs/bench/neighbors.json
-	OMP_WAIT_POLICY=PASSIVE $(BIN)/python benchmarks/dam_break_vs_splishsplash.py --json runs/bench/dam_break.json
-	$(BIN)/python benchmarks/plot_fig4.py --out runs/bench/fig4.png
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/python benchmarks/speed/neighbors.py --repeats 3 --json runs/bench/neighbors.json
+	OMP_WAIT_POLICY=PASSIVE $(BIN)/python benchmarks/speed/dam_break_vs_splishsplash.py --json runs/bench/dam_break.json
+	$(BIN)/python benchmarks/paper/plot_fig4.py --out runs/bench/fig4.png
 
 clean:
 	rm -rf runs .pytest_cache

@@ -1,12 +1,7 @@
-"""benchmarks/paper_figures.py: the figure metrics on hand-made series (no simulation)."""
-import sys
-from pathlib import Path
-
+"""benchmarks/paper/paper_figures.py: the figure metrics on hand-made series (no simulation)."""
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-
-from paper_figures import _spearman, figure_metric, rebound_ratio  # noqa: E402
+from benchmarks.paper.paper_figures import _spearman, figure_metric, rebound_ratio
 
 
 def test_rebound_ratio_of_a_damped_bounce():
@@ -61,7 +56,7 @@ def _jet(foot_x, n_frames=40, fdt=0.02, width=0.04, s=0.01):
 
 
 def test_coiling_needs_one_periodic_foot():
-    from paper_figures import coiling
+    from benchmarks.paper.paper_figures import coiling
 
     # one foot swinging ±3 cm at 5 Hz (frames every 0.02 s, so 10 frames per period): coiling at 5 Hz
     f, g = _jet(lambda k: [0.3 + 0.03 * np.sin(2 * np.pi * 5.0 * 0.02 * k)])
@@ -94,7 +89,7 @@ def test_fig01_footprint_order_raw_and_relative_to_the_start():
 
 def test_coiling_rejects_a_narrow_heap_too():
     # flanks only 6 cm apart (jet width 4 cm + s = 5 cm): the foot's width, not its std (≈ D/2), is compared
-    from paper_figures import coiling
+    from benchmarks.paper.paper_figures import coiling
 
     f, g = _jet(lambda k: [0.3] * 3 if k == 0 else [0.27, 0.27, 0.33] if k % 10 < 5 else [0.27, 0.33, 0.33])
     c = coiling(g, f, y_floor=0.0, s=0.01)

@@ -145,12 +145,7 @@ def test_cross_viscosity():
 
 
 def test_plot_fig4_values():
-    import importlib.util
-    import pathlib
-    path = pathlib.Path(__file__).resolve().parents[2] / "benchmarks" / "plot_fig4.py"
-    spec = importlib.util.spec_from_file_location("plot_fig4", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from benchmarks.paper import plot_fig4 as mod
     # γ from 1e-7 1/s: the γ → 0 value below is independent of the Cross l, N (default l = 0.5 s, N = 1
     # leaves 1/(1 + lγ) = 0.9995 at γ = 1e-3, which would shift η_s by 0.03 Pa·s)
     data = mod.compute(n_rates=15, rate_min=1e-7)

@@ -1,8 +1,8 @@
 """PHYSICS D.7 validation scenes (V2, V4, V6) as small CPU versions.
 
-The scenes and metrics are the paper-figures benchmark's own: ``benchmarks/_scenes.py`` (``settle_scene``,
+The scenes and metrics are the paper-figures benchmark's own: ``benchmarks/lib/scenes.py`` (``settle_scene``,
 ``stir_scene``, ``segregation_index``, ``centroid_offset``, ``phase_volumes``, ``verdicts``),
-``benchmarks/scene_metrics.py`` (``metrics``: width, y_c) and ``configs/scenes/fig06_viscoelastic_2d.yaml``,
+``benchmarks/lib/scene_metrics.py`` (``metrics``: width, y_c) and ``configs/scenes/fig06_viscoelastic_2d.yaml``,
 coarsened to s = 2 cm (1 cm for the balls) and shortened so that each test stays under ~30 s on one CPU
 thread. The large versions stay in the benchmarks (docs/physics_decisions.md §3 has their measurements).
 
@@ -10,7 +10,6 @@ V1 (Fig. 7 incline with the 3-seed ablation), V3 (Fig. 11 / Table 4, IMM at dt =
 coiling) have no small version here: see docs/test_plan.md for why.
 """
 import copy
-import importlib.util
 import math
 from pathlib import Path
 
@@ -19,22 +18,13 @@ import pytest
 import torch
 import yaml
 
+from benchmarks.lib import scene_metrics as SM
+from benchmarks.lib import scenes as BS
 from torchsph.api import Simulator, load_config
 
 from ..measure import report
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _bench(name):
-    spec = importlib.util.spec_from_file_location(f"_bench_{name}", ROOT / "benchmarks" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-BS = _bench("_scenes")
-SM = _bench("scene_metrics")
 DT64 = torch.float64
 
 
@@ -120,7 +110,7 @@ def v4_eta_row():
 
 @pytest.mark.slow
 def test_v4_spread_decreases_with_viscosity_before_the_walls(v4_eta_row):
-    """V4 upper row: spread (width p98 − p2 of x, benchmarks/scene_metrics.py) decreases with η. Measured at
+    """V4 upper row: spread (width p98 − p2 of x, benchmarks/lib/scene_metrics.py) decreases with η. Measured at
     t = 0.24 s, s = 2 cm: 0.758 / 0.714 / 0.575 m for η = 1 / 5 / 15 Pa s (paper-size 2D: 0.77 / 0.66 / 0.57).
     PHYSICS asks at t = 1 and 2 s; see the xfail below for why that reading fails."""
     sim = v4_eta_row
@@ -186,9 +176,9 @@ def test_v4_rebound_increases_with_relaxation_time():
 # ------------------------------------------------------------------ V6 (Fig. 11/12 smoke)
 @pytest.mark.slow
 def test_v6_stirring_smoke_stable_and_mixing():
-    """V6 smoke, small: the stirring tank of benchmarks/_scenes.stir_scene (water | polymer columns, 10 rad/s
+    """V6 smoke, small: the stirring tank of benchmarks/lib/scenes.stir_scene (water | polymer columns, 10 rad/s
     fan, `ours`, η_p = 10 Pa s, C_f = 0.015 as Fig. 11/12) at s = 2 cm, dt = 1 ms, 0.4 s. Stable by the
-    library's §B criteria with the benchmark's protocol thresholds (benchmarks/_scenes.stability; the energy
+    library's §B criteria with the benchmark's protocol thresholds (benchmarks/lib/scenes.stability; the energy
     criterion counts the fan's work), S(t) strictly decreasing at every 0.05 s sample, and below the same
     tank with the fan at rest, so the decrease is the stirring's and not only diffusion's. Measured (the
     0.26 m bar): S(0.4 s) = 0.657 stirred vs 0.757 still, no criterion tripped (max φ − 1 = 0.0064; speed

@@ -1,0 +1,1 @@
+"""One-off investigations; their results are in docs/physics_decisions.md."""

@@ -1,0 +1,464 @@
+"""The paper's 2D figure scenes, run, measured and pictured (issue 11).
+
+For each figure of ``--only`` (default all: fig01 fig06 fig07 fig09 fig10 fig11 fig12) it
+
+1. runs ``configs/scenes/<fig>_2d.yaml`` with ``python -m torchsph run`` (one process at a time,
+   ``--threads``), optionally shortened by ``--t-end`` (rounded up to a whole number of frames);
+   variants a figure's V-item compares against (Fig. 10: the IMM, ``--set method=imm``; Fig. 11: the IMM
+   at the paper's 0.1 ms and at ours' 1 ms) run too
+   unless ``--no-variants``;
+2. computes the :mod:`benchmarks.lib.scene_metrics` figures (width, height, y_c, x_f, S, dy, speed, visc) per scene
+   (per body for Fig. 1) at a few times, and the figure's own metric of PHYSICS D.7:
+
+   * Fig. 1 (V6): final footprint (width per glyph, side view; bounding area p98−p2 in x times y in the
+     top view) against the glyph's median viscosity; ordered iff the Spearman rank correlation is −1;
+   * Fig. 6 (V4): spread R = width/2 at t = 1 and 2 s per scene; rebound ratio =
+     (max y_c after the first impact − y_c at impact) / (y_c(0) − y_c at impact), impact = the first
+     local minimum of the centroid height;
+   * Fig. 7 (V1): front x_f (p95 of the along-slope coordinate, 30°) per block at 0.5, 1, 1.5, 2.5, 3.5 s
+     and claim 1 (t ≤ 1.5 s: x_f,thin > x_f,newt > x_f,thick). The mandatory ablation (Δx_f) is
+     ``benchmarks/paper/fig07_ablation.py``;
+   * Fig. 9 (V5): coiling: lateral offset of the lowest still-falling particles after the foot reaches
+     the floor, its FFT; coiling iff the peak is > 3× the median of the spectrum; the frequency;
+   * Fig. 10 (V2): S(t) ours vs IMM; pass iff S_ours < S_IMM for all t > 0.2 s and
+     S_ours(2 s) ≤ 0.5 S_IMM(2 s);
+   * Fig. 11 (V3) and Fig. 12 (V6): the run's stability status and the mixing index M(t) = 1 − S(t)
+     (Fig. 12: whether S falls after the paddle starts);
+
+3. renders every figure by α and by viscosity at ``--frames`` (fractions of the run, default 0, ⅓,
+   ⅔, 1) with :func:`torchsph.render.render` (all scenes of a figure tiled), and writes
+   ``OUT/index.md`` (the pictures with the metric tables next to them) and ``OUT/paper_figures.json``.
+
+Trajectories go to ``--runs`` (default ``runs/paper_figures``, git-ignored); an existing trajectory of
+the same length is reused with ``--reuse`` (the ``--set`` overrides are not compared: give each set of
+overrides its own ``--runs`` folder).
+
+    python benchmarks/paper/paper_figures.py --out docs/paper_figures [--only fig07 fig10] [--t-end 0.3]
+        [--threads 1] [--runs runs/paper_figures] [--reuse] [--no-variants] [--dpi 60] [--set fig07:dt=cfl]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import yaml
+
+from benchmarks.lib import ROOT
+from benchmarks.lib.scene_metrics import _frame_times, metrics
+
+FIGS = ("fig01", "fig06", "fig07", "fig09", "fig10", "fig11", "fig12")
+CONFIG = {"fig01": "fig01_sca2024_2d", "fig06": "fig06_viscoelastic_2d", "fig07": "fig07_incline_2d",
+          "fig09": "fig09_buckling_2d", "fig10": "fig10_bonding_2d", "fig11": "fig11_stirring_2d",
+          "fig12": "fig12_cement_2d"}
+TITLE = {"fig01": "Fig. 1 — seven non-Newtonian glyphs (V6)", "fig06": "Fig. 6 — viscoelastic capacity (V4)",
+         "fig07": "Fig. 7 — inclined plate, Newtonian / thinning / thickening (V1)",
+         "fig09": "Fig. 9 — buckling jet (V5)", "fig10": "Fig. 10 — blocking of phase separation (V2)",
+         "fig11": "Fig. 11 — high-viscosity-ratio stirring (V3)", "fig12": "Fig. 12 — mix into cement (V6)"}
+VARIANTS = {"fig10": {"imm": ["method=imm"],
+                      # the IMM at ours' drift drag: phase viscosities η_f for both phases (ours' drift sees
+                      # only η_f, PHYSICS 3.3b; the IMM's μ_polymer = 1 Pa s drags its drift 100× harder)
+                      "imm_eta_f": ["method=imm", "phases.1.viscosity=0.01"]},
+            # V3: the paper runs the IMM at 0.1 ms against ours at 1 ms; the IMM at ours' 1 ms too
+            "fig11": {"imm_0.1ms": ["method=imm", "dt=0.0001"], "imm_1ms": ["method=imm"]}}
+SLOPE = {"fig07": 30.0}
+#: render window (view-plane lo, hi) where the domain is much larger than the flow
+VIEW = {"fig07": ((-0.5, -3.0), (12.0, 6.0))}
+V1_TIMES = (0.5, 1.0, 1.5, 2.5, 3.5)
+
+
+# ------------------------------------------------------------------------------------------
+# running
+# ------------------------------------------------------------------------------------------
+
+def _config_frame_dt_t_end(path: Path) -> tuple[float, float]:
+    cfg = yaml.safe_load(path.read_text())
+    sc = cfg["scenes"][0] if "scenes" in cfg else cfg
+    return float(sc["frame_dt"]), float(sc["t_end"])
+
+
+def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], threads: int, reuse: bool,
+              device: str) -> dict:
+    frame_dt, t_cfg = _config_frame_dt_t_end(config)
+    T = t_cfg if t_end is None else frame_dt * math.ceil(t_end / frame_dt - 1e-9)
+    sets = list(sets) + ([f"t_end={T:g}"] if t_end is not None else [])
+    cmd = [sys.executable, "-m", "torchsph", "run", str(config), "--out", str(out), "--overwrite", "--quiet",
+           "--threads", str(threads), "--device", device] + [a for s in sets for a in ("--set", s)]
+    shown = "python -m torchsph run " + " ".join(str(c) for c in cmd[4:])
+    if reuse and out.exists():
+        with h5py.File(out, "r") as f:
+            done = all(abs(float(_frame_times(f[k], f)[-1]) - T) < 0.5 * frame_dt for k in f.keys()
+                       if isinstance(f[k], h5py.Group) and "position" in f[k])
+        if done:
+            print(f"  reuse {out}", flush=True)
+            return {"command": shown, "t_end": T, "seconds": None, "rc": 0, "reused": True}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               OMP_NUM_THREADS=str(threads))
+    print(f"  {shown}", flush=True)
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    sec = time.perf_counter() - t0
+    tail = (p.stdout + p.stderr).strip().splitlines()[-3:]
+    print(f"  rc={p.returncode} in {sec:.0f} s: {' | '.join(tail)}", flush=True)
+    # rc 1 = a scene went unstable: the file is still written and its status says why
+    if p.returncode not in (0, 1):
+        raise RuntimeError(f"{shown} failed (rc {p.returncode}): {p.stderr[-2000:]}")
+    return {"command": shown, "t_end": T, "seconds": sec, "rc": p.returncode, "reused": False}
+
+
+# ------------------------------------------------------------------------------------------
+# metrics
+# ------------------------------------------------------------------------------------------
+
+def _scenes(f):
+    return [k for k in f.keys() if isinstance(f[k], h5py.Group) and "position" in f[k]]
+
+
+def _status(g) -> str:
+    st = g["status"][()]
+    return st.decode() if isinstance(st, bytes) else str(st)
+
+
+def scene_series(g, f, slope=None, by_body=False):
+    """Per frame k: scene_metrics.metrics of all fluid (and of each body by initial α2)."""
+    pt = g["particle_type"][:]
+    fl = pt == 0
+    tt = _frame_times(g, f)
+    xb = g["position"][0][~fl]
+    y_floor = float(xb[:, 1].min()) if len(xb) else 0.0
+    a2_0 = g["alpha"][0][fl][:, 1]
+    groups = {"all": np.ones(fl.sum(), bool)}
+    if by_body:
+        for val in np.unique(np.round(a2_0, 6)):
+            groups[f"a2={val:g}"] = np.abs(a2_0 - val) < 1e-5
+    n = min(len(tt), g["position"].shape[0])
+    rows = {gname: [] for gname in groups}
+    for k in range(n):
+        x = g["position"][k][fl]
+        v = g["velocity"][k][fl]
+        a2 = g["alpha"][k][fl][:, 1]
+        visc = g["viscosity"][k][fl] if "viscosity" in g else None
+        for gname, sel in groups.items():
+            m = metrics(x[sel], v[sel], a2[sel], None if visc is None else visc[sel], y_floor, slope)
+            m["t"] = float(tt[k])
+            if gname != "all":
+                xs = x[sel]
+                m["area"] = float(np.ptp(np.percentile(xs[:, 0], [2, 98])) * np.ptp(np.percentile(xs[:, 1], [2, 98])))
+            rows[gname].append(m)
+    return {"t": tt[:n], "groups": rows, "y_floor": y_floor, "status": _status(g), "fluid": int(fl.sum())}
+
+
+def _at(series_rows, t):
+    ts = np.array([r["t"] for r in series_rows])
+    return series_rows[int(np.argmin(np.abs(ts - t)))]
+
+
+def _spearman(a, b):
+    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+    if len(a) < 2 or np.std(ra) == 0 or np.std(rb) == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def rebound_ratio(yc):
+    yc = np.asarray(yc)
+    k = next((i for i in range(1, len(yc) - 1) if yc[i] <= yc[i - 1] and yc[i] < yc[i + 1]), None)
+    if k is None or yc[0] - yc[k] <= 0:
+        return 0.0, None
+    return float(max(0.0, (yc[k + 1:].max() - yc[k]) / (yc[0] - yc[k]))), k
+
+
+def coiling(g, f, y_floor, s):
+    """V5: lateral offset of the foot of the falling jet after it reaches the floor, and its FFT.
+
+    The foot is the lowest 5 % of the still-falling particles (v_y < −0.1 m/s); its offset from the jet's
+    initial axis is sampled per frame. Coiling (or, in 2D, folding) needs a periodic offset (the FFT peak
+    above 3× the median of the spectrum) of *one* foot: the median per-frame lateral width (p98 − p2) of
+    those particles must stay within the jet's initial width w (p98 − p2 + s). A jet that heaps up instead has its lowest
+    falling particles in strands down both flanks of the heap: their mean swings from side to side, which
+    is periodic enough to give a peak, but their spread is the heap's width (the first version of this
+    metric, without the spread test, called such a heap coiling)."""
+    fl = g["particle_type"][:] == 0
+    tt = _frame_times(g, f)
+    x0 = g["position"][0][fl]
+    xc = float(np.median(x0[:, 0]))
+    w = float(np.percentile(x0[:, 0], 98) - np.percentile(x0[:, 0], 2)) + s
+    sig, spread, ts = [], [], []
+    for k in range(min(len(tt), g["position"].shape[0])):
+        x = g["position"][k][fl]
+        v = g["velocity"][k][fl]
+        if x[:, 1].min() > y_floor + 3 * s and not sig:
+            continue
+        falling = v[:, 1] < -0.1
+        if falling.sum() < 10:
+            break
+        xf = x[falling]
+        low = xf[:, 1] <= np.percentile(xf[:, 1], 5)
+        sig.append(float(xf[low, 0].mean() - xc))
+        spread.append(float(np.percentile(xf[low, 0], 98) - np.percentile(xf[low, 0], 2)))
+        ts.append(float(tt[k]))
+    out = {"samples": len(sig), "t_from": ts[0] if ts else None, "t_to": ts[-1] if ts else None,
+           "jet_width_m": w, "foot_spread_m": float(np.median(spread)) if spread else None}
+    if len(sig) < 8:
+        out.update(coiling=False, periodic=False, frequency_hz=None, peak_over_median=None, lateral_rms_m=None)
+        return out
+    y = np.asarray(sig) - np.mean(sig)
+    dt = float(np.median(np.diff(ts)))
+    spec = np.abs(np.fft.rfft(y * np.hanning(len(y)))) ** 2
+    fr = np.fft.rfftfreq(len(y), dt)
+    spec, fr = spec[1:], fr[1:]
+    i = int(np.argmax(spec))
+    ratio = float(spec[i] / max(np.median(spec), 1e-30))
+    periodic = ratio > 3
+    out.update(coiling=bool(periodic and out["foot_spread_m"] <= w), periodic=bool(periodic),
+               frequency_hz=float(fr[i]), peak_over_median=ratio, lateral_rms_m=float(np.sqrt(np.mean(y ** 2))))
+    return out
+
+
+def figure_metric(fig, data, variants, T, spacing):
+    """The figure's own PHYSICS D.7 metric: a dict and markdown lines."""
+    md, res = [], {}
+    if fig == "fig01":
+        for name, d in data.items():
+            bodies = {k: v for k, v in d["groups"].items() if k != "all"}
+            key = "area" if name == "top" else "width"
+            fin = {k: v[-1] for k, v in bodies.items()}
+            # effective viscosity: median over the run of the body's median viscosity
+            eff = {k: float(np.nanmedian([r["visc"] for r in v])) for k, v in bodies.items()}
+            rho = _spearman([fin[k][key] for k in fin], [eff[k] for k in fin])
+            # the glyphs differ in shape and size, so the footprint relative to the glyph's own start too
+            grow = {k: fin[k][key] / max(v[0][key], 1e-12) for k, v in bodies.items()}
+            rho_g = _spearman([grow[k] for k in fin], [eff[k] for k in fin])
+            res[name] = {"footprint": key, "final": {k: fin[k][key] for k in fin}, "eff_visc": eff, "spearman": rho,
+                         "ordered": bool(rho <= -0.999), "growth": grow, "spearman_growth": rho_g,
+                         "ordered_growth": bool(rho_g <= -0.999)}
+            md.append(f"* V6 {name}: final footprint ({key}) vs median viscosity over the run, per glyph "
+                      f"(initial α2): " + ", ".join(f"{k}: {fin[k][key]:.3g} / {eff[k]:.3g} Pa s" for k in fin)
+                      + f"; Spearman ρ = {rho:+.2f} (ordered iff −1) → **{'ordered' if rho <= -0.999 else 'not ordered'}**"
+                      + f". Relative to each glyph's initial {key} (final/initial: "
+                      + ", ".join(f"{k}: {grow[k]:.2f}" for k in fin)
+                      + f"): ρ = {rho_g:+.2f} → **{'ordered' if rho_g <= -0.999 else 'not ordered'}**")
+    elif fig == "fig06":
+        for name, d in data.items():
+            rows = d["groups"]["all"]
+            rr, k = rebound_ratio([r["y_c"] for r in rows])
+            res[name] = {"R_1s": _at(rows, 1.0)["width"] / 2 if T >= 1.0 else None,
+                         "R_2s": _at(rows, 2.0)["width"] / 2 if T >= 2.0 else None,
+                         "R_end": rows[-1]["width"] / 2, "rebound_ratio": rr,
+                         "impact_t": float(d["t"][k]) if k is not None else None}
+        md.append("| scene | R(1 s) [m] | R(2 s) [m] | R(end) [m] | rebound ratio | first impact [s] |")
+        md.append("|---|---|---|---|---|---|")
+        for name, r in res.items():
+            f = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
+            md.append(f"| {name} | {f(r['R_1s'])} | {f(r['R_2s'])} | {f(r['R_end'])} | {r['rebound_ratio']:.3f} | "
+                      f"{f(r['impact_t'])} |")
+        eta = [n for n in ("eta1", "eta5", "eta15") if n in res]
+        tR = "R_2s" if T >= 2.0 else ("R_1s" if T >= 1.0 else "R_end")
+        Rs = [res[n][tR] for n in eta]
+        res["R_decreases_with_eta"] = bool(all(a > b for a, b in zip(Rs, Rs[1:])))
+        lam = [n for n in ("lambda0.005", "lambda0.05", "lambda0.3") if n in res]
+        rb = [res[n]["rebound_ratio"] for n in lam]
+        res["rebound_increases_with_lambda"] = bool(all(a < b for a, b in zip(rb, rb[1:])))
+        md.append(f"* V4: R({tR[2:]}) decreases with η: **{res['R_decreases_with_eta']}**; rebound ratio increases "
+                  f"with λ (diamonds): **{res['rebound_increases_with_lambda']}**")
+    elif fig == "fig07":
+        times = [t for t in V1_TIMES if t <= T + 1e-9] or [T]
+        xf = {name: [_at(d["groups"]["all"], t)["x_f"] for t in times] for name, d in data.items()}
+        res["times"] = times
+        res["x_f"] = xf
+        md.append("| block | " + " | ".join(f"x_f({t:g} s) [m]" for t in times) + " |")
+        md.append("|---|" + "---|" * len(times))
+        for name, v in xf.items():
+            md.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in v) + " |")
+        if all(n in xf for n in ("newtonian", "thinning", "thickening")):
+            early = [i for i, t in enumerate(times) if t <= 1.5]
+            ok = [xf["thinning"][i] > xf["newtonian"][i] > xf["thickening"][i] for i in early]
+            res["claim1"] = ok
+            md.append("* V1 claim 1 (t ≤ 1.5 s: x_f,thin > x_f,newt > x_f,thick): "
+                      + ", ".join(f"{times[i]:g} s {'✓' if o else '✗'}" for i, o in zip(early, ok))
+                      + ". This ordering mostly comes from the blocks' different rest viscosities; the "
+                      "mechanism itself is tested by the ablation (`benchmarks/paper/fig07_ablation.py`, "
+                      "docs/physics_decisions.md §1.4).")
+    elif fig == "fig09":
+        for name, d in data.items():
+            res[name] = d["coiling"]
+            c = d["coiling"]
+            md.append(f"* V5 {name}: {c['samples']} frames of the falling foot "
+                      f"({c['t_from'] if c['t_from'] is None else round(c['t_from'], 3)}–"
+                      f"{c['t_to'] if c['t_to'] is None else round(c['t_to'], 3)} s); "
+                      + ("too few to analyse" if c["frequency_hz"] is None else
+                         f"FFT peak {c['frequency_hz']:.2f} Hz at {c['peak_over_median']:.1f}× the median, "
+                         f"lateral rms {1e3 * c['lateral_rms_m']:.1f} mm, foot spread "
+                         f"{1e3 * c['foot_spread_m']:.1f} mm against the jet width {1e3 * c['jet_width_m']:.1f} mm")
+                      + f" → coiling **{'yes' if c['coiling'] else 'no'}**")
+    elif fig == "fig10":
+        ts = [t for t in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0) if t <= T + 1e-9]
+        md.append("| ρ (water, polymer) | run | " + " | ".join(f"S({t:g} s)" for t in ts) + " |")
+        md.append("|---|---|" + "---|" * len(ts))
+        for name, d in data.items():
+            so = [_at(d["groups"]["all"], t)["S"] for t in ts]
+            res[name] = {"S_ours": dict(zip(map(str, ts), so))}
+            md.append(f"| {name} | ours | " + " | ".join(f"{x:.3f}" for x in so) + " |")
+            all_t = [r["t"] for r in d["groups"]["all"] if r["t"] > 0.2]
+            for vname, suffix, label in (("imm", "", "IMM (C_d = 0.3)"),
+                                         ("imm_eta_f", "_eta_f", "IMM (C_d = 0.3), μ = η_f for both phases")):
+                v = variants.get(vname, {}).get(name)
+                if v is None:
+                    continue
+                sv = [_at(v["groups"]["all"], t)["S"] for t in ts]
+                res[name]["S_" + vname] = dict(zip(map(str, ts), sv))
+                res[name]["pass_below" + suffix] = all(
+                    _at(d["groups"]["all"], t)["S"] < _at(v["groups"]["all"], t)["S"] for t in all_t) if all_t else None
+                res[name]["pass_half_at_2s" + suffix] = (_at(d["groups"]["all"], 2.0)["S"]
+                                                         <= 0.5 * _at(v["groups"]["all"], 2.0)["S"]) if T >= 2.0 else None
+                md.append(f"| {name} | {label} | " + " | ".join(f"{x:.3f}" for x in sv) + " |")
+        for name in data:
+            if "pass_below" in res[name]:
+                md.append(f"* V2 {name}: S_ours < S_IMM for all t > 0.2 s: **{res[name]['pass_below']}**; "
+                          f"S_ours(2 s) ≤ 0.5 S_IMM(2 s): **{res[name]['pass_half_at_2s']}**"
+                          + (f"; at equal drift drag (IMM μ = η_f), S_ours < S_IMM for all t > 0.2 s: "
+                             f"**{res[name]['pass_below_eta_f']}**, S_ours(2 s) ≤ 0.5 S_IMM(2 s): "
+                             f"**{res[name]['pass_half_at_2s_eta_f']}**" if "pass_below_eta_f" in res[name] else ""))
+    elif fig in ("fig11", "fig12"):
+        for name, d in data.items():
+            rows = d["groups"]["all"]
+            ts = np.linspace(0, d["t"][-1], 6)
+            S = [_at(rows, t)["S"] for t in ts]
+            res[name] = {"status": d["status"], "t": list(map(float, ts)), "M": [1 - x for x in S]}
+            line = f"* {'V3' if fig == 'fig11' else 'V6'} {name}: status **{d['status']}**; mixing index M = 1 − S at " \
+                   + ", ".join(f"{t:.2f} s: {1 - x:.3f}" for t, x in zip(ts, S))
+            if fig == "fig12":
+                after = [r["S"] for r in rows if r["t"] >= 0.3]
+                res[name]["S_falls_under_stirring"] = bool(after[-1] < after[0]) if len(after) > 1 else None
+                line += f"; S falls after the paddle starts (0.3 s): **{res[name]['S_falls_under_stirring']}**"
+            md.append(line)
+            for vname, vd in variants.items():
+                v = vd.get(name)
+                if v is None:
+                    continue
+                vrows = v["groups"]["all"]
+                vS = [_at(vrows, t)["S"] for t in ts if t <= v["t"][-1] + 1e-9]
+                res[name][vname] = {"status": v["status"], "t_last": float(v["t"][-1]), "M": [1 - x for x in vS]}
+                md.append(f"* V3 {name}, variant {vname}: status **{v['status']}** (last frame {v['t'][-1]:.2f} s); "
+                          "M = " + ", ".join(f"{t:.2f} s: {1 - x:.3f}" for t, x in zip(ts, vS)))
+    return res, md
+
+
+# ------------------------------------------------------------------------------------------
+# the page
+# ------------------------------------------------------------------------------------------
+
+def metric_table(data, times, by_body):
+    lines = ["| scene | group | t [s] | width | height | y_c | x_f | S | dy | speed | visc |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, d in data.items():
+        for gname, rows in d["groups"].items():
+            if by_body and gname == "all":
+                continue
+            for t in times:
+                r = _at(rows, t)
+                lines.append(f"| {name} | {gname} | {r['t']:.2f} | {r['width']:.3f} | {r['height']:.3f} | "
+                             f"{r['y_c']:.3f} | {r['x_f']:.3f} | {r['S']:.3f} | {r['dy']:+.3f} | {r['speed']:.2f} | "
+                             f"{r['visc']:.2f} |")
+    return lines
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--out", required=True, help="page folder: index.md, PNGs, paper_figures.json")
+    ap.add_argument("--only", nargs="+", choices=FIGS, default=list(FIGS))
+    ap.add_argument("--t-end", type=float, default=None, help="quick mode: simulated time per figure, s")
+    ap.add_argument("--runs", default=str(ROOT / "runs" / "paper_figures"), help="trajectory folder")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--reuse", action="store_true", help="reuse a finished trajectory of the same length")
+    ap.add_argument("--no-variants", action="store_true", help="skip the comparison runs (Fig. 10 and Fig. 11: the IMM)")
+    ap.add_argument("--frames", type=float, nargs="+", default=[0, 1 / 3, 2 / 3, 1],
+                    help="render times as fractions of the run")
+    ap.add_argument("--dpi", type=int, default=60)
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="[FIG:]KEY=VALUE",
+                    help="config override for every figure's runs (or only FIG's, e.g. fig07:dt=cfl); repeatable")
+    args = ap.parse_args(argv)
+    from torchsph.render import render
+
+    out, runs = Path(args.out), Path(args.runs)
+    out.mkdir(parents=True, exist_ok=True)
+    page = ["# Paper figures (2D analogues): metrics and pictures", "",
+            "Generated by `benchmarks/paper/paper_figures.py`; do not edit by hand. Command:", "",
+            "    python benchmarks/paper/paper_figures.py " + " ".join(argv if argv is not None else sys.argv[1:]), "",
+            "Metric columns (`benchmarks/lib/scene_metrics.py`): width = p98 − p2 of x, height = p98 of y above the "
+            "floor, y_c centroid height, x_f = p95 of x (Fig. 7: of the along-slope coordinate), "
+            "S = Var(α2)/(ᾱ2(1 − ᾱ2)), dy = ȳ_water − ȳ_polymer, speed = mean |v|, visc = median viscosity "
+            "[Pa s]. Lengths in m.", ""]
+    allres = {}
+    for fig in args.only:
+        cfgp = ROOT / "configs" / "scenes" / f"{CONFIG[fig]}.yaml"
+        print(f"== {fig}: {cfgp.name}", flush=True)
+        traj = runs / f"{CONFIG[fig]}.h5"
+        sets = [x.split(":", 1)[1] if x.split("=", 1)[0].count(":") else x for x in args.sets
+                if not x.split("=", 1)[0].count(":") or x.split(":", 1)[0] == fig]
+        info = run_scene(cfgp, traj, args.t_end, sets, args.threads, args.reuse, args.device)
+        T = info["t_end"]
+        vinfo, vdata = {}, {}
+        if not args.no_variants:
+            for vname, vsets in VARIANTS.get(fig, {}).items():
+                vp = runs / f"{CONFIG[fig]}__{vname}.h5"
+                vinfo[vname] = run_scene(cfgp, vp, args.t_end, sets + vsets, args.threads, args.reuse, args.device)
+                with h5py.File(vp, "r") as f:
+                    vdata[vname] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
+        by_body = fig == "fig01"
+        spacing = 2 * float(yaml.safe_load(cfgp.read_text()).get("particle_radius", 0.005) or 0.005)
+        with h5py.File(traj, "r") as f:
+            data = {n: scene_series(f[n], f, SLOPE.get(fig), by_body) for n in _scenes(f)}
+            if fig == "fig09":
+                for n in data:
+                    data[n]["coiling"] = coiling(f[n], f, data[n]["y_floor"], spacing)
+            nfr = min(len(d["t"]) for d in data.values())
+        fres, fmd = figure_metric(fig, data, vdata, T, spacing)
+        ks = sorted({int(round(q * (nfr - 1))) for q in args.frames})
+        pics = []
+        for color in ("alpha", "viscosity"):
+            for k in ks:
+                png = out / f"{fig}_{color}_{k:03d}.png"
+                render(traj, png, color=color, frame=k, dpi=args.dpi, bounds=VIEW.get(fig))
+                pics.append((color, k, png.name))
+        tshow = sorted({float(data[next(iter(data))]["t"][k]) for k in ks})
+        tab = metric_table(data, tshow, by_body)
+        print(f"\n### {TITLE[fig]}  (T = {T:g} s)\n")
+        print("\n".join(tab))
+        print("\n".join(fmd), "\n", flush=True)
+        allres[fig] = {"run": info, "variants": vinfo, "t_end": T, "figure_metric": fres,
+                       "status": {n: d["status"] for n, d in data.items()},
+                       "rows": {n: {gn: [_at(rows, t) for t in tshow] for gn, rows in d["groups"].items()}
+                                for n, d in data.items()},
+                       "variant_status": {v: {n: d["status"] for n, d in vd.items()} for v, vd in vdata.items()}}
+        page += [f"## {TITLE[fig]}", "",
+                 f"`{info['command']}`" + (f" ({info['seconds']:.0f} s wall)" if info["seconds"] else ""), ""]
+        for vname, vi in vinfo.items():
+            page += [f"variant {vname}: `{vi['command']}`", ""]
+        page += ["Status: " + ", ".join(f"{n}: {d['status']}" for n, d in data.items()), ""]
+        tt = data[next(iter(data))]["t"]
+        for color in ("alpha", "viscosity"):
+            cells = [p for p in pics if p[0] == color]
+            page.append("| " + " | ".join(f"{color}, t = {float(tt[k]):.2f} s" for _, k, _ in cells) + " |")
+            page.append("|" + "---|" * len(cells))
+            page.append("| " + " | ".join(f"![{fig} {color} {k}]({name})" for _, k, name in cells) + " |")
+            page.append("")
+        page += fmd + [""] + tab + [""]
+    (out / "index.md").write_text("\n".join(page) + "\n")
+    (out / "paper_figures.json").write_text(json.dumps(allres, indent=1, default=float))
+    print(f"wrote {out / 'index.md'} and {out / 'paper_figures.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,334 @@
+"""Table 3 of the paper: the largest stable fixed time step per method and viscosity range.
+
+Protocol: PHYSICS.md §B "Reproducible maximum stable dt", scaled down (``--size small``, the
+default, finishes in about 10 minutes on 2 CPU cores):
+
+* scene: a 2D block of 20 × 20 particles, spacing s = 0.005 m (h = 2s; ``--s``; at the protocol's
+  s = 0.02 m every explicit viscous bound of §B exceeds the CFL step, so the table could not tell
+  the methods apart), bottom 0.1 m above the floor of an open-top box 2.5 block widths wide with
+  2-layer lattice walls, T = 0.3 s (the impact is at 0.14 s),
+  2 seeds of uniform ±0.05 s jitter. The jittered block is first relaxed (20 gravity-free DFSPH
+  steps at 1 ms, velocities zeroed) so that no rung starts with the one-step correction of the
+  jitter's overlaps (max φ ≈ 1.056 in 2D → ≈ 1 mm/dt of injected velocity, 9 m/s at 0.1 ms).
+  ``--size paper``: the protocol's 3D 20³ block, T = 2.1 s (a whole number of steps of every rung),
+  3 seeds, η grid {0.001, 0.1, 1, 5, 10, 15, 20}, ladder from 0.05 ms (for a GPU).
+* cases: ``ours`` pure polymer α = (0, 1), α0 = 0 (η_s = η0 = η_max = η), β0 = 0, C_d0 = 1,
+  λ = 6 ms, η_f = 0.01 Pa s; ``imm`` two phases μ_water = 0.01, μ_polymer = η, α = (0, 1),
+  C_d = 1 constant; ``dfsph_ev`` Monaghan explicit viscosity η; ``dfsph_iv`` Weiler-2018 implicit
+  viscosity, CG to relative residual 1e-4 (max 100 iterations). ρ = 1000 kg/m³ everywhere.
+* η per range (small): ≤ 0.001 → 0.001; [0.001, 1] → 0.5; [1, 10] → 5; [10, 20] → 15 Pa s.
+  A range's value is the minimum over its η values (one value per range in ``small``).
+* dt ladder (ms): 0.1, 0.2, 0.5, 1, 1.5, 2, 3, 5, 10 (``--ladder-ms``).
+* stable iff the library's stability monitor (``torchsph.stability``, every run's §B criteria) ends
+  the run ``ok``, with the protocol's thresholds in the scenes' ``solver.stability`` block
+  (``benchmarks.lib.scenes.stability``): finite; max |v_k| ≤ 3 sqrt(2 g H) + 1
+  (H = initial height of the block top above the floor; §B says 1.5, but the flat-impact splash of
+  a low-viscosity block already reaches ≈ 2.8 sqrt(2gH) at 0.1 ms; ``--speed-factor``); run-mean of mean (φ − 1)+ ≤ 1e-3 and
+  max φ ≤ 1.05 after step 10; a pressure pass at its 100-iteration cap in ≤ 1 % of steps; no
+  particle leaves the domain; no energy creation beyond 0.05 E_pot(0) (E_pot(0) from the floor, as
+  §B: ``benchmarks.lib.scenes.drop_energy_tolerance``); C with no SPD-safeguard clamp and tr C < 1e4; α ∈ [0, 1].
+  A scene is frozen at its first breach; a cell's ``failed`` names that criterion (per seed).
+* dt_max = the largest rung such that it and every smaller rung are stable for all seeds
+  (monotone). Climbing stops for a cell at its first unstable rung. A batch (one per method and
+  rung, all remaining cells × seeds in one tensor pass) that exceeds ``--budget-s`` marks its
+  cells "timeout" at that rung (the cell keeps the last stable rung, flagged).
+* "—" means even the smallest rung failed (as the paper's "-").
+
+Every cell also reports s, h, λ, ρ, η, ν and the predicted bound of §B (2: Monaghan explicit
+0.153 s²/ν in 2D, 0.140 in 3D; 3: Oldroyd-B with the Algorithm-1 ordering, and dt ≤ λ for the
+Euler conformation update; 1: CFL 0.4 s/v with v = sqrt(2 g drop), the impact speed).
+
+    python benchmarks/paper/table3_max_dt.py [--json out.json] [--threads 1] [--device cpu]
+        [--dtype float32] [--size small|paper] [--methods ours,imm,dfsph_ev,dfsph_iv]
+        [--ladder-ms 0.1,0.2,...] [--seeds 2] [--t-end 0.3] [--budget-s 150] [--lam 0.006] [--s 0.005]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+
+from benchmarks.lib import scenes as S
+
+RANGES = ("eta<=0.001", "0.001-1", "1-10", "10-20")
+RANGE_LABEL = {"eta<=0.001": "η ≤ 0.001", "0.001-1": "η ∈ [0.001, 1]", "1-10": "η ∈ [1, 10]",
+               "10-20": "η ∈ [10, 20]"}
+METHODS = ("ours", "imm", "dfsph_ev", "dfsph_iv")
+LABEL = {"ours": "Ours", "imm": "IMM", "dfsph_ev": "DFSPH_ev", "dfsph_iv": "DFSPH_iv"}
+PAPER = {"ours": {"eta<=0.001": 3, "0.001-1": 3, "1-10": 1.5, "10-20": 0.1},
+         "imm": {"eta<=0.001": 3, "0.001-1": 0.5, "1-10": None, "10-20": None},
+         "dfsph_ev": {"eta<=0.001": 10, "0.001-1": 1, "1-10": None, "10-20": None},
+         "dfsph_iv": {"eta<=0.001": 10, "0.001-1": 10, "1-10": 5, "10-20": 1}}
+SMALL_ETAS = {"eta<=0.001": [0.001], "0.001-1": [0.5], "1-10": [5.0], "10-20": [15.0]}
+PAPER_ETAS = {"eta<=0.001": [0.001], "0.001-1": [0.1, 1.0], "1-10": [5.0, 10.0], "10-20": [15.0, 20.0]}
+KAPPA_S = {2: 2.16, 3: 2.39}
+MONAGHAN = {2: 0.153, 3: 0.140}
+
+
+def predicted_bound(method: str, eta: float, s: float, lam: float, rho: float, dim: int, eta_f: float,
+                    v_ref: float) -> dict:
+    """PHYSICS §B bounds (seconds) for one cell."""
+    cfl = 0.4 * s / v_ref
+    out = {"cfl": cfl}
+    if method in ("dfsph_ev", "imm"):
+        nu = eta / rho
+        out["viscous_monaghan"] = MONAGHAN[dim] * s * s / nu if nu > 0 else math.inf
+    elif method == "ours":
+        nu_p = eta / rho  # G λ/ρ with G = c η_s/λ, c = 1
+        k2 = KAPPA_S[dim] / s ** 2
+        X = lam * nu_p * k2
+        ob = (math.sqrt(1 + 4 * X) - 1) / (nu_p * k2) if X > 1e-12 else 2 * lam
+        out["oldroyd_b_alg1"] = min(2 * lam, ob)
+        out["euler_ct_lambda"] = lam
+        out["solvent_monaghan"] = MONAGHAN[dim] * s * s / (eta_f / rho)
+    out["predicted"] = min(out.values())
+    return out
+
+
+def fmt_ms(v) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, str):
+        return v
+    return f"{v:g}"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    S.add_common_args(ap)
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--ladder-ms", default=None, help="comma-separated dt ladder in ms")
+    ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--etas", default=None,
+                    help="comma-separated η values (Pa s) instead of the size's grid, each put in its range "
+                         "(≤ 0.001, ≤ 1, ≤ 10, else 10–20); e.g. 0.001,1,5,15 (issue 11's subset)")
+    ap.add_argument("--t-end", type=float, default=None, help="simulated time per run, s")
+    ap.add_argument("--n", type=int, default=20, help="block edge in particles")
+    ap.add_argument("--lam", type=float, default=0.006, help="λ of 'ours', s")
+    ap.add_argument("--s", type=float, default=None,
+                    help="particle spacing, m (default 0.005 small / 0.02 paper; the tank is 2.5 block widths)")
+    ap.add_argument("--drop", type=float, default=0.1, help="drop height of the block bottom, m")
+    ap.add_argument("--descend", action="store_true",
+                    help="search each cell's ladder from the top rung down (seed 0), then run the other seeds at "
+                         "its first stable rung: the monotone ladder's value if stability is monotone in dt, "
+                         "at a fraction of the cost where the large rungs are stable (the smaller rungs are "
+                         "not run, which the output says per cell)")
+    ap.add_argument("--closed-box", action="store_true",
+                    help="put a lid on the tank (its walls end one block width above the block): at the paper size a "
+                         "low-viscosity block's slosh overflows the open tank, which the domain criterion counts as "
+                         "a failure")
+    ap.add_argument("--budget-s", type=float, default=None, help="wall-clock budget per (method, dt) batch")
+    ap.add_argument("--speed-factor", type=float, default=3.0,
+                    help="criterion 2: max |v̄| ≤ F·sqrt(2 g H) + 1 m/s (PHYSICS §B says F = 1.5; the flat-impact "
+                         "splash of a low-viscosity block reaches ≈ 2.8 sqrt(2gH) at small dt, so default 3)")
+    args = ap.parse_args(argv)
+    device, dtype = S.setup(args)
+    paper = args.size == "paper"
+    dim = 3 if paper else 2
+    ladder_ms = [float(x) for x in (args.ladder_ms or ("0.05,0.1,0.2,0.5,1,1.5,2,3,5,10" if paper else
+                                                        "0.1,0.2,0.5,1,1.5,2,3,5,10")).split(",")]
+    seeds = list(range(args.seeds if args.seeds is not None else (3 if paper else 2)))
+    t_end = args.t_end if args.t_end is not None else (2.1 if paper else 0.3)
+    for dt_ms in ladder_ms:  # each run's one frame is at t_end: a whole number of steps of every rung
+        q = t_end / (dt_ms * 1e-3)
+        if abs(q - round(q)) > 1e-6 * q:
+            ap.error(f"--t-end {t_end:g} s is not a whole number of {dt_ms:g} ms steps ({q:.4g}); "
+                     f"use a t_end that every rung divides (e.g. 0.3 small, 2.1 paper)")
+    budget = args.budget_s if args.budget_s is not None else (600.0 if paper else 150.0)
+    etas = PAPER_ETAS if paper else SMALL_ETAS
+    if args.etas:
+        etas = {r: [] for r in RANGES}
+        for e in (float(x) for x in args.etas.split(",")):
+            etas["eta<=0.001" if e <= 0.001 else "0.001-1" if e <= 1 else "1-10" if e <= 10 else "10-20"].append(e)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods:
+        if m not in METHODS:
+            ap.error(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
+    s = args.s if args.s is not None else (0.02 if paper else 0.005)
+    drop, n, rho, eta_f = args.drop, args.n, 1000.0, S.WATER
+    geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=dim, t_end=t_end, closed=args.closed_box)
+    H = drop + n * s
+    speed_bound = args.speed_factor * math.sqrt(2 * S.G * H) + 1.0
+    v_ref = math.sqrt(2 * S.G * drop)
+    print(f"Table 3 (max stable dt) — PHYSICS §B protocol scaled down ({args.size}): {dim}D block {n}^{dim}, "
+          f"s = {s} m, h = {2 * s} m, drop {drop} m, T = {t_end} s, seeds {seeds}, jitter ±0.05 s (relaxed), "
+          f"ρ = {rho:g}, λ = {args.lam * 1e3:g} ms, η_f = {eta_f}; {args.dtype} on {device}, "
+          f"{torch.get_num_threads()} thread(s)")
+    print(f"ladder (ms): {ladder_ms}; η per range: {etas}; speed bound {speed_bound:.2f} m/s; "
+          f"budget {budget:g} s per batch")
+
+    # relaxed initial positions per seed (identical for every method, η and rung)
+    relaxed = {}
+    for sd in seeds:
+        x, e = S.relax_positions(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo),
+                                 device, dtype, steps=20)
+        relaxed[sd] = x
+        print(f"  seed {sd}: relaxed block, max φ − 1 = {e:.2e}")
+
+    cells = {m: [(r, eta) for r in RANGES for eta in etas[r]] for m in methods}
+    result = {m: {} for m in methods}
+    details = {m: {} for m in methods}
+    t_all = time.perf_counter()
+
+    def run_rung(m, active, dt_ms, seed_list):
+        """One batch: every (cell, seed) of ``active`` × ``seed_list`` at ``dt_ms`` in one tensor pass.
+        Returns per cell (ok, rung record), and whether the batch ran out of budget."""
+        dt = dt_ms * 1e-3
+        raws = [S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
+                             speed_bound=speed_bound, **geo) for (_, eta) in active for sd in seed_list]
+        sim = S.make_sim(raws, device, dtype)
+        sim.set_fluid(x=torch.cat([relaxed[sd] for _ in active for sd in seed_list]).clone())
+        n_steps = int(round(t_end / dt))
+        last = [0.0]
+
+        def progress(k, total, m=m, dt_ms=dt_ms, last=last):
+            now = time.perf_counter()
+            if now - last[0] > 10:
+                last[0] = now
+                print(f"    {m} dt={dt_ms:g} ms seeds {seed_list}: step {k}/{total}", flush=True)
+
+        verd, info = S.run_batch(sim, dt, t_end, budget_s=budget, progress=progress)
+        out, line = [], []
+        for ci, c in enumerate(active):
+            vs = verd[ci * len(seed_list):(ci + 1) * len(seed_list)]
+            ok = all(v["stable"] for v in vs)
+            failed = sorted({f for v in vs for f in v["failed"]})
+            rung = {"dt_ms": dt_ms, "stable": ok, "failed": failed, "seconds": info["seconds"],
+                    "steps": info["steps"], "steps_planned": n_steps, "seed_ids": list(seed_list),
+                    "seeds": [{k: v[k] for k in ("stable", "failed", "status", "max_speed", "mean_volume_error",
+                                                 "max_volume_error", "capped_steps", "capped_fraction",
+                                                 "energy_ratio", "max_trace_C")} for v in vs]}
+            if info["timed_out"] and ok:
+                rung["stable"] = None
+            out.append((ok, rung))
+            line.append(f"η={c[1]:g}:{'ok' if ok and not info['timed_out'] else ('timeout' if ok else 'FAIL ' + ','.join(failed))}")
+        print(f"  {m:8s} dt={dt_ms:5g} ms seeds {seed_list}  {info['steps']}/{n_steps} steps "
+              f"{info['seconds']:6.1f} s  " + "  ".join(line), flush=True)
+        return out, info["timed_out"]
+
+    for m in methods:
+        state = {c: {"max_dt_ms": None, "status": "climbing", "rungs": []} for c in cells[m]}
+        tm = time.perf_counter()
+        if not args.descend:
+            for dt_ms in ladder_ms:
+                active = [c for c in cells[m] if state[c]["status"] == "climbing"]
+                if not active:
+                    break
+                res, timed_out = run_rung(m, active, dt_ms, seeds)
+                for c, (ok, rung) in zip(active, res):
+                    if timed_out and ok:
+                        state[c]["status"] = f"timeout at {dt_ms:g} ms"
+                    elif ok:
+                        state[c]["max_dt_ms"] = dt_ms
+                    else:
+                        state[c]["status"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
+                    state[c]["rungs"].append(rung)
+            for c in cells[m]:
+                if state[c]["status"] == "climbing":
+                    state[c]["status"] = "stable at the top rung"
+        else:
+            # descending search: the top rung first (the cheapest run), seed 0 only; a cell's first
+            # stable rung is then run with the other seeds, and it is the cell's dt_max if they pass too
+            for c in cells[m]:
+                state[c]["status"] = "descending"
+            for dt_ms in sorted(ladder_ms, reverse=True):
+                active = [c for c in cells[m] if state[c]["status"] == "descending"]
+                if not active:
+                    break
+                res, timed_out = run_rung(m, active, dt_ms, seeds[:1])
+                for c, (ok, rung) in zip(active, res):
+                    state[c]["rungs"].append(rung)
+                    if timed_out and ok:
+                        state[c]["status"] = f"timeout at {dt_ms:g} ms (seed {seeds[0]})"
+                    elif not ok:
+                        state[c]["last_failed"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
+                passed = [c for c, (ok, _) in zip(active, res) if ok and not timed_out]
+                if passed and len(seeds) > 1:
+                    res2, timed_out2 = run_rung(m, passed, dt_ms, seeds[1:])
+                    for c, (ok, rung) in zip(passed, res2):
+                        state[c]["rungs"].append(rung)
+                        if timed_out2 and ok:
+                            state[c]["status"] = f"timeout at {dt_ms:g} ms (seeds {seeds[1:]})"
+                        elif ok:
+                            state[c]["max_dt_ms"] = dt_ms
+                        else:
+                            state[c]["last_failed"] = (f"unstable at {dt_ms:g} ms, seeds {seeds[1:]} "
+                                                       f"({', '.join(rung['failed'])})")
+                else:
+                    for c in passed:
+                        state[c]["max_dt_ms"] = dt_ms
+                for c in active:
+                    if state[c]["max_dt_ms"] is not None:
+                        above = state[c].get("last_failed", "none above it was run")
+                        state[c]["status"] = (f"stable at {dt_ms:g} ms for seeds {seeds} (descending search; "
+                                              f"smaller rungs not run); rung above: {above}")
+            for c in cells[m]:
+                if state[c]["status"] == "descending":
+                    state[c]["status"] = state[c].get("last_failed", "not run")
+        # per range: min over its η values
+        for r in RANGES:
+            cs = [c for c in cells[m] if c[0] == r]
+            vals = [state[c]["max_dt_ms"] for c in cs]
+            val = "not run" if not vals else None if any(v is None for v in vals) else min(vals)
+            timeout = any(state[c]["status"].startswith("timeout") for c in cs)
+            result[m][r] = val
+            details[m][r] = {
+                "max_dt_ms": val, "timeout": timeout, "paper_ms": PAPER[m][r],
+                "cells": [{"eta_Pa_s": c[1], "nu_m2_s": c[1] / rho, "max_dt_ms": state[c]["max_dt_ms"],
+                           "status": state[c]["status"],
+                           "predicted_bound_ms": {k: v * 1e3 for k, v in predicted_bound(
+                               m, c[1], s, args.lam, rho, dim, eta_f, v_ref).items()},
+                           "rungs": state[c]["rungs"]} for c in cs],
+                "s_m": s, "h_m": 2 * s, "lambda_s": args.lam if m == "ours" else None, "rho": rho,
+                "eta_f": eta_f if m in ("ours", "imm") else None, "seeds": seeds}
+        print(f"  {m}: {time.perf_counter() - tm:.0f} s", flush=True)
+    total = time.perf_counter() - t_all
+
+    # the table
+    w = 22
+    print()
+    print(f"Table 3: maximum stable dt (ms), measured (paper) — {dim}D, s = {s} m; η in Pa s "
+          f"(the paper's caption says m²/s; here ρ = 1000 so ν = η/1000)")
+    print(f"{'solver':10s}" + "".join(f"{RANGE_LABEL[r]:>{w}s}" for r in RANGES))
+    for m in methods:
+        row = f"{LABEL[m]:10s}"
+        for r in RANGES:
+            d = details[m][r]
+            cell = fmt_ms(result[m][r]) + ("*" if d["timeout"] else "")
+            row += f"{cell + ' (' + fmt_ms(PAPER[m][r]) + ')':>{w}s}"
+        print(row)
+    if args.descend:
+        print("  descending search: a value is the largest rung found stable for every seed (smaller rungs not run); "
+              "— = no rung stable; * = a rung timed out (budget) before any was found stable")
+    else:
+        print("  * = a later rung timed out (budget), value is the last stable rung; — = smallest rung unstable")
+    print(f"  η used per range: {etas}; ladder top {ladder_ms[-1]:g} ms (a value equal to it means 'at least')")
+    print("\nPredicted §B bound (ms) per cell, and why each cell stopped:")
+    for m in methods:
+        for r in RANGES:
+            for c in details[m][r]["cells"]:
+                pb = c["predicted_bound_ms"]
+                terms = ", ".join(f"{k}={v:.3g}" for k, v in pb.items() if k != "predicted")
+                print(f"  {LABEL[m]:9s} η={c['eta_Pa_s']:<6g} measured {fmt_ms(c['max_dt_ms']):>5s}  "
+                      f"predicted {pb['predicted']:.3g} ({terms})  [{c['status']}]")
+    print(f"\ntotal {total:.0f} s")
+    if args.json:
+        out = {m: {r: result[m][r] for r in RANGES} for m in methods}
+        out["paper"] = {m: PAPER[m] for m in methods}
+        out["details"] = details
+        out["protocol"] = {"size": args.size, "dim": dim, "block": n, "s": s, "h": 2 * s, "drop": drop,
+                           "t_end": t_end, "seeds": seeds, "jitter": 0.05, "relaxed_start": True,
+                           "ladder_ms": ladder_ms, "search": "descend" if args.descend else "climb", "closed_box": args.closed_box, "etas": etas, "speed_bound": speed_bound, "lambda": args.lam,
+                           "eta_f": eta_f, "rho": rho, "dtype": args.dtype, "device": str(device),
+                           "threads": torch.get_num_threads(), "budget_s": budget, "seconds": total}
+        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
