@@ -36,10 +36,12 @@ from typing import Literal, Optional, Union
 
 import yaml
 
+from .lattice import spacing as _spacing, support_radius as _support_radius
+
 __all__ = ["ConfigError", "load_config", "read_yaml", "resolve_scene", "resolve_batch", "apply_overrides",
            "set_path", "check_number", "to_yaml", "Scene", "Solver", "Stability", "Settle", "Material", "Phase", "Viscosity", "Neighbors",
            "Domain", "Motion", "Translate", "Rotate", "FluidBody", "BoundaryBody", "Model", "param", "spec_of",
-           "scene_numbers"]
+           "scene_numbers", "METHOD_PHASES", "default_phases"]
 
 
 class ConfigError(ValueError):
@@ -682,13 +684,35 @@ class Settle(Model):
         return cls(**cls.parse(raw, where, ctx))
 
 
+#: The solvers a scene may name (``method:``) and the phases each needs (None: any number, all moving
+#: together). :mod:`torchsph.methods` registers one class under each name and reads its phase count from
+#: here; registering a name missing here is an error, so the two cannot drift apart.
+METHOD_PHASES: dict = {"dfsph_ev": None, "dfsph_iv": None, "imm": 2, "ours": 2}
+
+
+def default_phases(method: str) -> list[dict]:
+    """``phases:`` when a scene of ``method`` gives none: water, plus a polymer for the two-phase methods."""
+    water = {"name": "water", "density": 1000.0, "viscosity": 0.01}
+    if METHOD_PHASES[method] == 2:
+        return [water, {"name": "polymer", "density": 1000.0, "viscosity": 1.0}]
+    return [water]
+
+
+def _check_phases(method: str, phases: list, where: str) -> None:
+    need = METHOD_PHASES[method]
+    if need is not None and len(phases) != need:
+        names = [ph.name for ph in phases]
+        raise ConfigError(f"config error: {where} = {names!r}: method {method} needs exactly "
+                          f"{need} phases (water, polymer)")
+
+
 @dataclass
 class Scene(Model):
     """One scene (DESIGN §8). Numbers of ``scope="scene"`` fields may differ between the scenes of
     a batch; the rest must agree (:func:`resolve_batch`)."""
 
     dim: int = _batch(2, lo=2, hi=3, desc="spatial dimension")
-    method: str = _batch("dfsph_ev", desc="solver (a registered method: torchsph.methods.METHODS)")
+    method: str = _batch("dfsph_ev", desc="solver: a key of METHOD_PHASES (registered in torchsph.methods.METHODS)")
     particle_radius: float = _batch(0.01, lo=0.0, hi=10.0, lo_open=True, unit="m",
                                     desc="r; spacing s = 2r; support h = 4r (torchsph.schema)")
     dt: Union[float, str] = _batch(0.001, lo=0.0, hi=1.0, lo_open=True, unit="s", desc="time step, s, or 'cfl'")
@@ -715,18 +739,14 @@ class Scene(Model):
     jitter: float = param(0.0, lo=0.0, hi=0.5, desc="uniform random jitter of fluid particles, fraction of spacing")
     settle: Optional[Settle] = param(None, scope="batch", desc="damped settling before t = 0 (relaxed initial state)")
 
-    # ------------------------------------------------------------- derived (torchsph.schema)
+    # ------------------------------------------------------------- derived (torchsph.lattice)
     @property
     def spacing(self) -> float:
-        from .schema import spacing
-
-        return spacing(self.particle_radius)
+        return _spacing(self.particle_radius)
 
     @property
     def support_radius(self) -> float:
-        from .schema import support_radius
-
-        return support_radius(self.particle_radius)
+        return _support_radius(self.particle_radius)
 
     @property
     def num_phases(self) -> int:
@@ -743,14 +763,11 @@ class Scene(Model):
                 raise _err(f"{p}{k}", raw[k], "unknown key; allowed: " + ", ".join(sorted(fields)))
         dim = check_number(f"{p}dim", raw.get("dim", 2), spec_of(cls, "dim"), integer=True)
         method = _parse_value(f"{p}method", raw.get("method", "dfsph_ev"), str, Spec(), {})
-        from .methods import get_method, method_names
-
-        if method not in method_names():
-            raise _err(f"{p}method", method, f"allowed: {', '.join(method_names())}")
-        meth = get_method(method)
+        if method not in METHOD_PHASES:
+            raise _err(f"{p}method", method, f"allowed: {', '.join(METHOD_PHASES)}")
         phases_raw = raw.get("phases")
         if phases_raw is None:
-            phases_raw = meth.default_phases()
+            phases_raw = default_phases(method)
         if not isinstance(phases_raw, list) or not phases_raw:
             raise _err(f"{p}phases", phases_raw, "expected a non-empty list of {name, density, viscosity}")
         ctx = {"dim": dim, "K": len(phases_raw)}
@@ -767,7 +784,7 @@ class Scene(Model):
             f"{p}dt", dt, Spec(lo=0.0, hi=1.0, lo_open=True, desc="seconds or 'cfl'"))
         vals["domain"] = Domain.build(raw.get("domain"), f"{p}domain", ctx)
         vals["phases"] = [Phase.build(ph, f"{p}phases[{n}]", ctx) for n, ph in enumerate(phases_raw)]
-        meth.check_phases(vals["phases"], f"{p}phases")
+        _check_phases(method, vals["phases"], f"{p}phases")
         vals["viscosity"] = Viscosity.build(raw.get("viscosity", 0.01), f"{p}viscosity", ctx)
         bnds = raw.get("boundaries", [])
         if not isinstance(bnds, list):

@@ -14,7 +14,7 @@ import torch
 from .kernels import cubic_spline, cubic_spline_grad
 from .neighbors import NeighborList, minimum_image
 from .pressure import PairOperator, volume_ratio
-from .schema import lattice_offsets
+from .lattice import lattice_offsets
 from .sph import Pairs, compact_neighbors, dense_pairs, make_pairs
 from .state import Layout, State
 

@@ -9,7 +9,8 @@ the state stays finite and the run "ok", the mass Σ_i V0 Σ_k α_k ρ_k is cons
 import pytest
 import torch
 
-from torchsph.methods import METHODS
+from torchsph.config import METHOD_PHASES
+from torchsph.methods import METHODS, Method, register
 
 from .scenes import fluid, make_sim, masses
 
@@ -31,6 +32,18 @@ def _tiny(method):
 
 def test_every_method_is_covered():
     assert set(METHODS) == {"ours", "imm", "dfsph_ev", "dfsph_iv"}, sorted(METHODS)
+
+
+def test_the_config_declares_the_registered_methods():
+    """The config validates ``method:`` and the phase count without importing the methods (no import loop):
+    its METHOD_PHASES names exactly the registered methods, and a method undeclared there cannot register."""
+    assert list(METHOD_PHASES) == list(METHODS)
+    assert {k: m.num_phases for k, m in METHODS.items()} == {"dfsph_ev": None, "dfsph_iv": None, "imm": 2, "ours": 2}
+    with pytest.raises(ValueError, match="not declared in torchsph.config.METHOD_PHASES"):
+        @register
+        class Undeclared(Method):
+            name = "undeclared"
+    assert "undeclared" not in METHODS
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])

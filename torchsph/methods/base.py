@@ -15,6 +15,7 @@ from typing import Callable, Optional
 
 import torch
 
+from ..config import METHOD_PHASES
 from ..fuse import EAGER
 from ..pressure import SolveInfo
 
@@ -111,34 +112,23 @@ class Method:
     """Base of the registered methods. Subclasses set the class attributes and ``make_step``.
 
     Attributes:
-        name: the config's ``method`` value.
-        num_phases: phases the method needs (None: any number, all moving together).
+        name: the config's ``method`` value (a key of :data:`torchsph.config.METHOD_PHASES`, which also says
+            how many phases the method needs: :attr:`num_phases`).
         fields: optional per-frame trajectory fields the method writes (``torchsph.schema``).
         cpu_compile_min_particles: the batch size from which the compiled step is the CPU default.
     """
 
     name: str = ""
-    num_phases: Optional[int] = None
     fields: tuple = ()
     #: ``solver.compile: auto`` on CPU compiles batches of at least this many fluid + wall particles (None:
     #: never; the eager step measured faster for every size, docs/performance.md).
     cpu_compile_min_particles: Optional[int] = None
 
     # ------------------------------------------------------------------ configuration
-    def default_phases(self) -> list[dict]:
-        """``phases:`` when a scene gives none."""
-        water = {"name": "water", "density": 1000.0, "viscosity": 0.01}
-        if self.num_phases == 2:
-            return [water, {"name": "polymer", "density": 1000.0, "viscosity": 1.0}]
-        return [water]
-
-    def check_phases(self, phases, where: str) -> None:
-        from ..config import ConfigError
-
-        if self.num_phases is not None and len(phases) != self.num_phases:
-            names = [ph.name for ph in phases]
-            raise ConfigError(f"config error: {where} = {names!r}: method {self.name} needs exactly "
-                              f"{self.num_phases} phases (water, polymer)")
+    @property
+    def num_phases(self) -> Optional[int]:
+        """Phases the method needs (None: any number), as the config declares it (``METHOD_PHASES``)."""
+        return METHOD_PHASES[self.name]
 
     def config_warnings(self, setup: Setup, alpha: torch.Tensor, scene: torch.Tensor) -> list[str]:
         """One-line warnings about the material at configuration time (none by default)."""
@@ -168,7 +158,11 @@ METHODS: dict = {}
 
 
 def register(cls):
-    """Class decorator: register a :class:`Method` subclass under its ``name``."""
+    """Class decorator: register a :class:`Method` subclass under its ``name``, which the config must
+    declare (:data:`torchsph.config.METHOD_PHASES`: the methods a scene may name and their phases)."""
+    if cls.name not in METHOD_PHASES:
+        raise ValueError(f"method {cls.name!r} is not declared in torchsph.config.METHOD_PHASES "
+                         f"({', '.join(METHOD_PHASES)}): add it there with the number of phases it needs")
     inst = cls()
     METHODS[inst.name] = inst
     return cls

@@ -22,7 +22,6 @@ from .common import accel_max, advance, divergence_free_solve, incompressibility
 @register
 class Imm(Method):
     name = "imm"
-    num_phases = 2
     fields = ("viscosity", "drag")
 
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:

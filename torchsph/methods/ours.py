@@ -22,7 +22,6 @@ from .common import accel_max, advance, divergence_free_solve, incompressibility
 @register
 class Ours(Method):
     name = "ours"
-    num_phases = 2
     fields = ("conformation", "viscosity", "drag")
     #: compiled 1.08-1.18x faster than eager at 35k-68k particles, 0.89-0.98x below 25k (1 CPU thread,
     #: benchmarks/throughput.py; docs/performance.md)

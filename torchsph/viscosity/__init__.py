@@ -13,23 +13,13 @@ Viscosity solvers:
                         (PHYSICS §3.3b) in IMM-code form.
 
 Adding an operator is one module with NAME, EULER_DT, laplacian, factor, apply_pair, pair_block,
-listed in :data:`OPERATORS`, plus a test.
+listed in :data:`.operators.OPERATORS`, plus a test.
 """
-from . import monaghan1992, morris1997
-
-OPERATORS = {m.NAME: m for m in (monaghan1992, morris1997)}
-
-
-def get_operator(name: str):
-    """The operator module registered as ``name`` (``monaghan`` or ``morris``)."""
-    if name not in OPERATORS:
-        raise ValueError(f"viscosity operator {name!r}: allowed {', '.join(OPERATORS)}")
-    return OPERATORS[name]
-
-
-from .explicit import explicit_viscosity_accel, particle_viscosity  # noqa: E402,F401
-from .weiler2018 import implicit_viscosity_solve  # noqa: E402,F401
-from .xu2023 import phase_viscosity_accel, solvent_viscosity_accel  # noqa: E402,F401
+from . import monaghan1992, morris1997  # noqa: F401
+from .operators import OPERATORS, get_operator  # noqa: F401
+from .explicit import explicit_viscosity_accel, particle_viscosity  # noqa: F401
+from .weiler2018 import implicit_viscosity_solve  # noqa: F401
+from .xu2023 import phase_viscosity_accel, solvent_viscosity_accel  # noqa: F401
 
 __all__ = ["OPERATORS", "get_operator", "explicit_viscosity_accel", "particle_viscosity",
            "implicit_viscosity_solve", "phase_viscosity_accel", "solvent_viscosity_accel"]

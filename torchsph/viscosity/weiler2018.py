@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import torch
 
 from ..sph import ETA2, Pairs, scatter_sum
+from .operators import get_operator
 
 __all__ = ["implicit_viscosity_solve", "CGInfo"]
 
@@ -57,8 +58,6 @@ def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, 
             lattices, PHYSICS §1.2) or ``"morris"`` (componentwise, factor 2; same CG machinery —
             its B_ij is a symmetric scalar multiple of I, so A stays SPD).
     """
-    from . import get_operator
-
     op = get_operator(operator)
     N, D = v_star.shape
     c = op.factor(dim)

@@ -18,6 +18,7 @@ import torch
 
 from ..mixture import Scalar, _col, _edge, _t
 from ..sph import ETA2, Pairs
+from .operators import get_operator
 
 __all__ = ["solvent_viscosity_accel", "phase_viscosity_accel"]
 
@@ -45,8 +46,6 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
     """
     if wall_bc not in ("noslip", "slip"):
         raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
-    from . import get_operator
-
     lap_op = get_operator(operator).laplacian
     lap = lap_op(pairs_ff, vbar, vbar, V0, dim)  # (N, D)
     if wall_bc == "noslip" and pairs_fb is not None and pairs_fb.num_edges > 0:
