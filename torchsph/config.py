@@ -395,10 +395,6 @@ class Material(Model):
             vals["stress_time_scale"] = sts if sts == "lambda" else float(sts)
         return cls(**vals)
 
-    def stress_time(self):
-        """τ_σ of σ = cη_s(C − I)/τ_σ (PHYSICS A2): λ, or the fixed time given."""
-        return self.relaxation_time if self.stress_time_scale == "lambda" else self.stress_time_scale
-
 
 @dataclass
 class Phase(Model):

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .frames import FrameDiagnostics, frame_arrays, particle_types
-from .methods import NO_TIMER, Setup, get_method
+from .methods import NO_TIMER, Setup, StepSwitches, get_method
 from .fuse import Fuser, resolve as resolve_compile
 from .neighbors import default_backend, radius_pairs, wrap_positions
 from .pairs import PairBuilder, StepPairs
@@ -105,12 +105,15 @@ class Simulator:
         state: the current :class:`~torchsph.state.State` (replaced by every step).
         setup: the fixed :class:`~torchsph.methods.Setup` (scenes, layout, params, walls).
         method: the registered :class:`~torchsph.methods.Method`.
+        timer: ``timer(name)`` around each phase of a step, passed to the step in its
+            :class:`~torchsph.methods.StepSwitches` (a no-op; :class:`PhaseTimers` sets itself here).
     """
 
     def __init__(self, configs: list, device="cpu", dtype=torch.float32, batch: Batch | None = None,
                  settle: bool = True):
         self.device = torch.device(device)
         self.dtype = dtype
+        self.timer = NO_TIMER
         c0 = configs[0]
         self.configs = configs
         self.method = get_method(c0.method)
@@ -147,7 +150,7 @@ class Simulator:
             on = resolve_compile(sv.compile, self.device, self.method.cpu_compile_min_particles,
                                  int(sum(layout.fluid_counts)) + int(sum(layout.boundary_counts)))
             self.fuser = Fuser(on, sv.check_every or (4 if self.device.type == "cuda" else 1))
-        self.setup = Setup(scenes=self.configs, layout=layout, params=params, walls=walls, fuse=self.fuser)
+        self.setup = Setup(scenes=tuple(self.configs), layout=layout, params=params, walls=walls, fuse=self.fuser)
         nb = c0.neighbors
         pair_layout = nb.layout if nb.layout != "auto" else ("dense" if self.fuser.enabled else "edges")
         self.pairs = PairBuilder(layout, walls.volume, walls.scene, self.backend, nb.skin * layout.h, pair_layout,
@@ -177,19 +180,14 @@ class Simulator:
         held = self.walls.state_at(0.0)
         held = type(held)(x=held.x, v=torch.zeros_like(held.v))
         self.state = self.state.replace(boundary=held)
-        self.setup.settling = True
-        try:
-            for n in range(st.steps):
-                self.step(dt)
-                f = self.state.fluid
-                self.state = self.state.replace(fluid=f.replace(v_phase=f.v_phase * st.damping), t=0.0,
-                                                boundary=held)
-                self.settle_steps = n + 1
-                if st.until_speed > 0 and n % 20 == 19 and \
-                        float(torch.linalg.vector_norm(self.state.fluid.v_phase, dim=-1).max()) < st.until_speed:
-                    break
-        finally:
-            self.setup.settling = False
+        for n in range(st.steps):
+            self.step(dt, settling=True)
+            f = self.state.fluid
+            self.state = self.state.replace(fluid=f.replace(v_phase=f.v_phase * st.damping), t=0.0, boundary=held)
+            self.settle_steps = n + 1
+            if st.until_speed > 0 and n % 20 == 19 and \
+                    float(torch.linalg.vector_norm(self.state.fluid.v_phase, dim=-1).max()) < st.until_speed:
+                break
         f = self.state.fluid
         eye = torch.eye(f.C.shape[-1], dtype=f.C.dtype, device=f.C.device).expand_as(f.C).clone()
         fluid = f.replace(v_phase=torch.zeros_like(f.v_phase), C=eye)
@@ -227,7 +225,7 @@ class Simulator:
     def batch(self) -> Batch:
         """The batch as :func:`~torchsph.scene.build_batch` describes it, at the current state."""
         s = self.setup
-        return Batch(scenes=s.scenes, layout=s.layout, params=s.params, walls=s.walls, state=self.state)
+        return Batch(scenes=list(s.scenes), layout=s.layout, params=s.params, walls=s.walls, state=self.state)
 
     def set_fluid(self, **changes) -> None:
         """Replace fluid fields of the current state (x, v_phase, alpha, C): for scripted set-ups. The
@@ -290,8 +288,9 @@ class Simulator:
                 warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of PHYSICS §B (safety "
                               f"factor {SAFETY} included): expect an unstable run, or use dt: cfl", stacklevel=3)
 
-    def step(self, dt: float, _split: int = 0, _pairs=None):
-        """Advance every live scene by dt; failed scenes stay frozen.
+    def step(self, dt: float, _split: int = 0, _pairs=None, *, settling: bool = False):
+        """Advance every live scene by dt; failed scenes stay frozen. ``settling``: a step of :meth:`settle`
+        (no phase transport); :attr:`timer` times its phases.
 
         With ``dt: cfl``, a step whose incompressibility pass hit ``solver.max_iterations`` in a live scene
         is rejected and done as two steps of dt/2 (at most MAX_SPLITS halvings, never below dt_min): a
@@ -300,18 +299,19 @@ class Simulator:
         sync next to the convergence checks of the pass itself.
         """
         old = self.state
-        timer = self.setup.timer
+        timer = self.timer
         with timer("step"):
             with timer("neighbours"):
                 pairs = self.pairs(old) if _pairs is None else _pairs
-            new, info = self._step(old, pairs, torch.tensor(dt, dtype=self.dtype, device=self.device))
+            new, info = self._step(old, pairs, torch.tensor(dt, dtype=self.dtype, device=self.device),
+                                   StepSwitches(timer=timer, settling=settling))
         c0 = self.configs[0]
         if (c0.dt == "cfl" and _split < MAX_SPLITS and 0.5 * dt >= c0.dt_min
                 and bool((info.inc.capped & self.alive).any())):
             self.rejected_steps += 1
             self._dt_iter = min(self._dt_iter, 0.5 * dt)
-            self.step(0.5 * dt, _split + 1, _pairs=pairs)  # the same state: its pairs stand
-            return self.step(0.5 * dt, _split + 1)
+            self.step(0.5 * dt, _split + 1, _pairs=pairs, settling=settling)  # the same state: its pairs stand
+            return self.step(0.5 * dt, _split + 1, settling=settling)
         new = self._advance_time(new, old.t + dt)
         self.state = self._check(old, new, info, dt)
         self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1
@@ -393,8 +393,9 @@ class PhaseTimers:
     """Per-phase wall-clock time of the steps (a hook: ``run(..., hooks=[timers])``).
 
     The methods mark their phases (``neighbours``, ``precompute``, ``divergence``, ``viscosity``,
-    ``viscoelastic``, ``incompressibility``, ``transport``; ``step`` is the whole step) with
-    ``setup.timer(name)``; attaching this object as the timer measures them, synchronising the device
+    ``viscoelastic``, ``incompressibility``, ``transport``; ``step`` is the whole step) with the
+    ``timer(name)`` of the step's switches; attaching this object as the simulator's :attr:`Simulator.timer`
+    measures them, synchronising the device
     around each phase. The first ``warmup`` steps are not timed.
     """
 
@@ -419,7 +420,7 @@ class PhaseTimers:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
 
     def on_start(self, sim) -> None:
-        sim.setup.timer = self
+        sim.timer = self
 
     def on_step(self, sim, info) -> None:
         self.steps += 1
@@ -430,7 +431,7 @@ class PhaseTimers:
         return max(self.steps - self.warmup, 0)
 
     def on_end(self, sim) -> None:
-        sim.setup.timer = NO_TIMER
+        sim.timer = NO_TIMER
 
     def per_step(self) -> dict:
         """Seconds per timed step of each phase (``step``: the whole step)."""

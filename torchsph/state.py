@@ -5,45 +5,115 @@
   (:class:`SolverData`) and the time. A step returns a new State; it never writes into the old one.
 * :class:`Layout` — what never changes during a run: dimensions, spacing, V0, particle counts.
 * :class:`Params` — the per-scene parameters as tensors with a leading scene index.
+* :class:`MaterialSwitches` — the batch's one value of each material switch.
 
-Every per-particle tensor has the particles of all scenes concatenated (fluid particles scene
-after scene; ``scene`` says which scene each belongs to).
+The config models (:mod:`torchsph.config`) hold a scene's numbers as floats; the runtime keeps them
+apart from the models, in typed dataclasses of (S,) tensors: :class:`MaterialParams` has one field per
+numeric ``scope="scene"`` field of :class:`~torchsph.config.Material` (``params.material.C_d0`` is
+``scene.material.C_d0`` of every scene), :class:`ViscosityParams` the same for
+:class:`~torchsph.config.Viscosity`; the ``scope="batch"`` switches are in :class:`MaterialSwitches`
+(and ``Setup.viscosity_model``). The physics gathers per particle with the particles' scene ids
+(``params.material.C_d0[scene]``); nothing in the hot path looks a parameter up by string.
 
-:class:`Params` mirrors the config (``params.material.C_d0`` is ``scene.material.C_d0`` of every
-scene, as an (S,) tensor): each numeric field declared ``scope="scene"`` in
-:mod:`torchsph.config` becomes a tensor with a leading scene index, and every ``scope="batch"``
-switch keeps the batch's one value. The physics gathers per particle with the particles' scene
-ids (``params.material.C_d0[scene]``); nothing in the hot path looks a parameter up by string.
+A switch that becomes per-scene (e.g. ``viscosity_units``) moves from :class:`MaterialSwitches` to an
+(S,) field of :class:`MaterialParams`: a bool tensor built in :meth:`MaterialParams.from_models`.
 """
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Literal, Union
 
 import torch
 
-from .config import Material, Scene, Viscosity, scene_numbers
-
-__all__ = ["Params", "stack_model", "FluidState", "BoundaryState", "SolverData", "State", "Layout"]
-
-
-def stack_model(instances: list, **tt):
-    """The first instance with each numeric per-scene field replaced by the (S,) tensor of all of them."""
-    cls = type(instances[0])
-    vals = {name: torch.tensor([getattr(m, name) for m in instances], **tt) for name in scene_numbers(cls)}
-    return dataclasses.replace(instances[0], **vals)
+__all__ = ["Params", "MaterialParams", "ViscosityParams", "MaterialSwitches", "FluidState", "BoundaryState",
+           "SolverData", "State", "Layout"]
 
 
-@dataclass
+def _stack(cls, models: list, **tt):
+    """``cls`` with each field the (S,) tensor of that attribute of the config ``models`` (one per scene)."""
+    return cls(**{f.name: torch.tensor([getattr(m, f.name) for m in models], **tt) for f in dataclasses.fields(cls)})
+
+
+@dataclass(frozen=True)
+class MaterialParams:
+    """The paper's per-scene material numbers (``material:``, Table 1), (S,) tensors.
+
+    One field per numeric ``scope="scene"`` field of :class:`~torchsph.config.Material`, with the same
+    name, unit and meaning (declared there).
+    """
+
+    C_d0: torch.Tensor  # rest drag coefficient (eq. 32)
+    C_f: torch.Tensor  # diffusion coefficient, m²/s (eq. 14)
+    beta0: torch.Tensor  # rest shear-thinning factor, 1/s (eq. 27)
+    alpha0: torch.Tensor  # phase volume fraction threshold (eqs. 27, 31)
+    eta0: torch.Tensor  # basic viscosity of the solution, Pa s (eq. 30)
+    eta_max: torch.Tensor  # max viscosity of the solution, Pa s (eq. 31)
+    relaxation_time: torch.Tensor  # λ, s (eq. 18); τ_σ of the stress: torchsph.viscoelastic.stress_time
+    cross_l: torch.Tensor  # l of eqs. 28/31, s
+    cross_N: torch.Tensor  # N of eqs. 28/31
+    kappa_n: torch.Tensor  # n of eq. 29
+    kappa_delta: torch.Tensor  # clamp of 1 − α2 in eq. 29 (PHYSICS A13)
+    epsilon: torch.Tensor  # ε of eqs. 27, 31
+
+    @classmethod
+    def from_models(cls, materials: list, **tt) -> "MaterialParams":
+        """From each scene's :class:`~torchsph.config.Material`; ``tt``: dtype and device."""
+        return _stack(cls, materials, **tt)
+
+
+@dataclass(frozen=True)
+class ViscosityParams:
+    """The single-phase baselines' per-scene viscosity law (``viscosity:``), (S,) tensors.
+
+    One field per numeric ``scope="scene"`` field of :class:`~torchsph.config.Viscosity`; the law itself
+    (``newtonian`` or ``cross``) is a batch switch (``Setup.viscosity_model``).
+    """
+
+    eta: torch.Tensor  # Newtonian viscosity, Pa s
+    eta_zero: torch.Tensor  # Cross: viscosity at zero shear, Pa s
+    eta_inf: torch.Tensor  # Cross: viscosity at infinite shear, Pa s
+    cross_l: torch.Tensor  # Cross: l, s
+    cross_N: torch.Tensor  # Cross: N
+
+    @classmethod
+    def from_models(cls, viscosities: list, **tt) -> "ViscosityParams":
+        """From each scene's :class:`~torchsph.config.Viscosity`; ``tt``: dtype and device."""
+        return _stack(cls, viscosities, **tt)
+
+
+@dataclass(frozen=True)
+class MaterialSwitches:
+    """The batch's material switches: the ``scope="batch"`` fields of :class:`~torchsph.config.Material`
+    (one value shared by every scene; meanings and choices declared there). No per-scene number is here:
+    those are the (S,) tensors of :class:`MaterialParams`."""
+
+    dynamic_drag: bool
+    convected_form: Literal["upper", "paper_literal"]
+    stress_time_scale: Union[str, float]
+    beta_scaling: Literal["rate", "giesekus"]
+    rheology_variant: Literal["paper", "vtphysics"]
+    bond_normalise: bool
+    ct_integrator: Literal["euler", "split_exact"]
+    stress_form: Literal["symmetric", "difference"]
+    solvent_visc: Literal["imm", "none"]
+    viscosity_units: Literal["dynamic", "kinematic"]
+
+    @classmethod
+    def of(cls, material) -> "MaterialSwitches":
+        """The switches of a :class:`~torchsph.config.Material` (the batch's: every scene has the same)."""
+        return cls(**{f.name: getattr(material, f.name) for f in dataclasses.fields(cls)})
+
+
+@dataclass(frozen=True)
 class Params:
     """Per-scene parameters of a batch. Shapes: S scenes, K phases, D dimensions.
 
     Attributes:
         gravity: (S, D) m/s².   domain_min, domain_max: (S, D) m.
         rho0: (S, K) phase rest densities ρ_k (kg/m³).   phase_viscosity: (S, K) η_f / μ_k (Pa s).
-        material: :class:`~torchsph.config.Material` with (S,) tensors for every number.
-        viscosity: :class:`~torchsph.config.Viscosity` (baselines) with (S,) tensors for every number.
-        stress_time_scale: (S,) τ_σ of σ = cη_s(C − I)/τ_σ (PHYSICS A2).
+        material: :class:`MaterialParams`, (S,) tensors.
+        viscosity: :class:`ViscosityParams` (baselines), (S,) tensors.
     """
 
     gravity: torch.Tensor
@@ -51,21 +121,20 @@ class Params:
     domain_max: torch.Tensor
     rho0: torch.Tensor
     phase_viscosity: torch.Tensor
-    material: Material
-    viscosity: Viscosity
-    stress_time_scale: torch.Tensor
+    material: MaterialParams
+    viscosity: ViscosityParams
 
     @staticmethod
-    def from_scenes(scenes: list[Scene], **tt) -> "Params":
+    def from_scenes(scenes: list, **tt) -> "Params":
+        """From the resolved scenes (:class:`~torchsph.config.Scene`); ``tt``: dtype and device."""
         return Params(
             gravity=torch.tensor([s.gravity for s in scenes], **tt),
             domain_min=torch.tensor([s.domain.min for s in scenes], **tt),
             domain_max=torch.tensor([s.domain.max for s in scenes], **tt),
             rho0=torch.tensor([[ph.density for ph in s.phases] for s in scenes], **tt),
             phase_viscosity=torch.tensor([[ph.viscosity for ph in s.phases] for s in scenes], **tt),
-            material=stack_model([s.material for s in scenes], **tt),
-            viscosity=stack_model([s.viscosity for s in scenes], **tt),
-            stress_time_scale=torch.tensor([s.material.stress_time() for s in scenes], **tt),
+            material=MaterialParams.from_models([s.material for s in scenes], **tt),
+            viscosity=ViscosityParams.from_models([s.viscosity for s in scenes], **tt),
         )
 
     def to(self, device=None, dtype=None) -> "Params":

@@ -24,6 +24,8 @@ import torch
 from .sph import Pairs, divergence_symmetric, gradient_diff, matvec
 
 __all__ = [
+    "beta_rate",
+    "stress_time",
     "spd_flags",
     "spd_repair",
     "conformation_rate",
@@ -67,14 +69,33 @@ def _stretch_gradient(grad_v: torch.Tensor, convected_form: str) -> torch.Tensor
     raise ValueError(f"convected_form must be 'upper' or 'paper_literal', got {convected_form!r}")
 
 
-def _beta_rate(beta: Scalar, relaxation_time: Scalar, beta_scaling: str, like: torch.Tensor):
-    """The effective rate b of the term −b (C − I) C: β ("rate") or β/λ ("giesekus")."""
+def beta_rate(beta: Scalar, relaxation_time: Scalar, beta_scaling: str, like: Optional[torch.Tensor] = None):
+    """The effective rate b of the term −b (C − I) C (PHYSICS A4): β ("rate") or β/λ ("giesekus").
+
+    The one place of the Giesekus scaling: the conformation update and the β time-step limit
+    (:meth:`torchsph.methods.ours.Ours.dt_limits`) both read b from here. ``like`` gives dtype and device
+    (default: ``beta``'s, or ``relaxation_time``'s when only it is a tensor).
+    """
+    if like is None:
+        like = next((t for t in (beta, relaxation_time) if isinstance(t, torch.Tensor)),
+                    torch.empty((), dtype=torch.float64))
     b = torch.as_tensor(beta, dtype=like.dtype, device=like.device)
     if beta_scaling == "rate":
         return b
     if beta_scaling == "giesekus":
         return b / torch.as_tensor(relaxation_time, dtype=like.dtype, device=like.device)
     raise ValueError(f"beta_scaling must be 'rate' or 'giesekus', got {beta_scaling!r}")
+
+
+def stress_time(relaxation_time: torch.Tensor, stress_time_scale: Union[str, float]) -> torch.Tensor:
+    """τ_σ of σ = c η_s (C − I)/τ_σ (PHYSICS A2), shaped like ``relaxation_time``.
+
+    ``stress_time_scale="lambda"`` (the default of ``material.stress_time_scale``): τ_σ = λ, the relaxation
+    time itself (standard Oldroyd-B); a number: that fixed time in seconds (the literal reading).
+    """
+    if stress_time_scale == "lambda":
+        return relaxation_time
+    return torch.full_like(relaxation_time, float(stress_time_scale))
 
 
 def conformation_rate(C: torch.Tensor, grad_v: torch.Tensor, relaxation_time: Scalar,
@@ -106,7 +127,7 @@ def conformation_rate(C: torch.Tensor, grad_v: torch.Tensor, relaxation_time: Sc
     I = _eye_like(C)
     S = C - I
     inv_lam = 1.0 / _per(relaxation_time, C, 2)
-    b = _beta_rate(beta, relaxation_time, beta_scaling, C)
+    b = beta_rate(beta, relaxation_time, beta_scaling, C)
     b = b.reshape(b.shape + (1, 1)) if b.dim() > 0 else b
     return M @ C + C @ M.transpose(-1, -2) - inv_lam * S - b * (S @ C)
 
@@ -227,7 +248,7 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         dt3 = _per(dt, C, 2)
         dt1 = _per(dt, C, 1)
         inv_lam = 1.0 / _per(relaxation_time, C, 1)
-        b = _beta_rate(beta, relaxation_time, beta_scaling, C)
+        b = beta_rate(beta, relaxation_time, beta_scaling, C)
         b = b.reshape(b.shape + (1,)) if b.dim() > 0 else b
         C1 = _cayley_stretch(C, M, 0.5 * dt3)
         C2, flags = _exact_relaxation(C1, dt1, inv_lam, b, eps_C)

@@ -250,7 +250,7 @@ def freeze_transport(monkeypatch) -> None:
     """Steps 1–5 only: Step 6's phase transfer returns α unchanged (PHYSICS U22, I3)."""
     from torchsph.methods import TransportInfo, common
 
-    def no_transport(setup, pairs, alpha, v_phase, dt):
+    def no_transport(setup, pairs, alpha, v_phase, dt, settling=False):
         z = torch.zeros((), dtype=alpha.dtype)
         return alpha, v_phase, torch.einsum("nk,nkd->nd", alpha, v_phase), TransportInfo(z, z, torch.ones_like(z))
     monkeypatch.setattr(common, "phase_transfer", no_transport)

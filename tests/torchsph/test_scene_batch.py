@@ -17,6 +17,7 @@ from torchsph.config import ConfigError, load_config
 from torchsph.kernels import cubic_spline
 from torchsph.neighbors import radius_pairs
 from torchsph.scene import build_batch, lattice_offsets, lattice_volume
+from torchsph.viscoelastic import stress_time
 
 from .scenes import make_sim
 
@@ -71,7 +72,8 @@ def test_two_scenes_layout_counts_ids_and_parameters():
     torch.testing.assert_close(p.gravity, torch.tensor([[0.0, -9.81], [0.0, -5.0]], dtype=DT))
     torch.testing.assert_close(p.material.C_d0, torch.tensor([0.6, 0.3], dtype=DT))
     torch.testing.assert_close(p.material.relaxation_time, torch.tensor([0.006, 0.02], dtype=DT))
-    torch.testing.assert_close(p.stress_time_scale, p.material.relaxation_time)  # 'lambda'
+    tau = stress_time(p.material.relaxation_time, bt.scenes[0].material.stress_time_scale)
+    torch.testing.assert_close(tau, p.material.relaxation_time)  # 'lambda'
     assert bt.layout.s == S and bt.layout.h == 2 * S
 
 

@@ -9,7 +9,9 @@ Registered methods:
 Each is a :class:`~torchsph.methods.base.Method`; adding a method is one module with one registered
 subclass plus a test. Sub-steps they share are in :mod:`.common`.
 """
-from .base import METHODS, NO_TIMER, Method, Setup, StepInfo, TransportInfo, get_method, method_names, register  # noqa: F401
+from .base import METHODS, NO_TIMER, RUNNING, Method, Setup, StepInfo, StepSwitches, TransportInfo, get_method, \
+    method_names, register  # noqa: F401
 from . import dfsph_ev, dfsph_iv, imm, ours  # noqa: E402,F401  (registers them)
 
-__all__ = ["METHODS", "NO_TIMER", "Method", "Setup", "StepInfo", "TransportInfo", "get_method", "method_names", "register"]
+__all__ = ["METHODS", "NO_TIMER", "RUNNING", "Method", "Setup", "StepInfo", "StepSwitches", "TransportInfo", "get_method",
+           "method_names", "register"]

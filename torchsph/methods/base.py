@@ -4,27 +4,29 @@ A method is one module with one :class:`Method` subclass registered under its na
 object answers every question the rest of the code would otherwise branch on by name: how many
 phases it needs, which trajectory fields it writes, its explicit time-step limits (PHYSICS §B),
 its initial output fields, its config-time warnings, and ``make_step(setup)``, which fixes the
-batch's switches once and returns a pure ``step(state, pairs, dt) -> (state, StepInfo)``.
+batch's switches once and returns a pure ``step(state, pairs, dt, switches) -> (state, StepInfo)``, where
+``switches`` (:class:`StepSwitches`: the phase timer, settling or not) are the driver's per step.
 """
 from __future__ import annotations
 
 import contextlib
-
-from dataclasses import dataclass
-from typing import Callable, Optional
+from dataclasses import dataclass, field
+from typing import Callable, ContextManager, Optional
 
 import torch
 
-from ..config import METHOD_PHASES
-from ..fuse import EAGER
+from ..boundary import Walls
+from ..config import METHOD_PHASES, Scene, Solver
+from ..fuse import EAGER, Fuser
 from ..pressure import SolveInfo
+from ..state import Layout, MaterialSwitches, Params
 
-__all__ = ["NO_TIMER", "Method", "Setup", "StepInfo", "TransportInfo", "register", "get_method", "method_names", "METHODS",
-           "Step"]
+__all__ = ["NO_TIMER", "RUNNING", "Method", "Setup", "StepSwitches", "StepInfo", "TransportInfo", "register",
+           "get_method", "method_names", "METHODS", "Step"]
 
 
 class NullTimer:
-    """The default ``Setup.timer``: marks phases, measures nothing."""
+    """The default timer of :class:`StepSwitches`: marks phases, measures nothing."""
 
     def __call__(self, name: str):
         return contextlib.nullcontext()
@@ -33,7 +35,25 @@ class NullTimer:
 NO_TIMER = NullTimer()
 
 
-@dataclass
+@dataclass(frozen=True)
+class StepSwitches:
+    """What the driver decides for each step (the third argument after ``dt`` of a step).
+
+    Attributes:
+        timer: ``timer(name)`` is a context manager around each phase of a step (a no-op by default;
+            :class:`torchsph.simulate.PhaseTimers` measures them).
+        settling: true while the scene settles before t = 0 (``settle:``): no phase transport.
+    """
+
+    timer: Callable[[str], ContextManager] = NO_TIMER
+    settling: bool = False
+
+
+#: the switches of an ordinary step: no timer, not settling.
+RUNNING = StepSwitches()
+
+
+@dataclass(frozen=True)
 class Setup:
     """Everything fixed for a run that a step is built from (``make_step``'s argument).
 
@@ -41,30 +61,31 @@ class Setup:
         scenes: the resolved :class:`~torchsph.config.Scene` of each scene.
         layout: :class:`~torchsph.state.Layout`.  params: :class:`~torchsph.state.Params`.
         walls: :class:`~torchsph.boundary.Walls` (static wall particles: volumes, scene ids).
-        timer: ``timer(name)`` is a context manager around each phase of a step (a no-op by default;
-            :class:`torchsph.simulate.PhaseTimers` measures them).
-        settling: true while the scene settles before t = 0 (``settle:``): no phase transport.
         fuse: :class:`~torchsph.fuse.Fuser` — ``fuse(fn)`` is ``fn`` compiled (``solver.compile``) or
             ``fn`` itself; the step's phases go through it.
+        material: the batch's material switches (:class:`~torchsph.state.MaterialSwitches`; the numbers
+            per scene are in ``params.material``), from the scenes.
+        viscosity_model: the baselines' viscosity law (``viscosity.model``: newtonian or cross; its
+            numbers per scene are in ``params.viscosity``), from the scenes.
     """
 
-    scenes: list
-    layout: object
-    params: object
-    walls: object
-    timer: object = NO_TIMER
-    settling: bool = False
-    fuse: object = EAGER
+    scenes: tuple[Scene, ...]
+    layout: Layout
+    params: Params
+    walls: Walls
+    fuse: Fuser = EAGER
+    material: MaterialSwitches = field(init=False)
+    viscosity_model: str = field(init=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "scenes", tuple(self.scenes))
+        object.__setattr__(self, "material", MaterialSwitches.of(self.scenes[0].material))
+        object.__setattr__(self, "viscosity_model", self.scenes[0].viscosity.model)
 
     @property
-    def solver(self):
+    def solver(self) -> Solver:
         """The batch's shared :class:`~torchsph.config.Solver` block."""
         return self.scenes[0].solver
-
-    @property
-    def material(self):
-        """The batch's shared material switches (numbers per scene are in ``params.material``)."""
-        return self.scenes[0].material
 
 
 @dataclass
@@ -104,7 +125,7 @@ class StepInfo:
     transport: Optional[TransportInfo] = None
 
 
-#: ``step(state, pairs, dt) -> (state, StepInfo)``
+#: ``step(state, pairs, dt, switches=RUNNING) -> (state, StepInfo)`` (switches: :class:`StepSwitches`)
 Step = Callable
 
 

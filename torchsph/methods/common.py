@@ -18,10 +18,11 @@ from .. import bonding, mixture, pressure
 from ..neighbors import wrap_positions
 from ..sph import scatter_sum
 from ..state import SolverData, State
-from .base import Setup, StepInfo, TransportInfo
+from .base import RUNNING, Setup, StepInfo, TransportInfo
 
 __all__ = ["scene_max", "walls_of", "new_state", "divergence_free_solve", "incompressibility_solve", "step_info", "advance",
-           "baseline_viscosity", "single_phase_step", "mixture_precompute", "pressure_pass", "phase_transfer",
+           "baseline_viscosity", "single_phase_step", "mixture_precompute", "drag_coefficient", "pressure_pass",
+           "phase_transfer",
            "phase_transfer_phase"]
 
 
@@ -119,14 +120,14 @@ def baseline_viscosity(setup: Setup, state: State, pairs, v) -> torch.Tensor:
     from ..viscoelastic import velocity_gradient
     from ..viscosity import particle_viscosity
 
-    pv = setup.params.viscosity
+    pv, model = setup.params.viscosity, setup.viscosity_model
     sc = pairs.scene
     gamma = None
-    if pv.model == "cross":
+    if model == "cross":
         vb, Vb = walls_of(setup, state)
         L = velocity_gradient(pairs.ff, pairs.fb, v, vb, setup.layout.V0, Vb, setup.solver.wall_bc)
         gamma = shear_rate(L)
-    return particle_viscosity(pv.model, pv.eta[sc], gamma, pv.eta_zero[sc], pv.eta_inf[sc],
+    return particle_viscosity(model, pv.eta[sc], gamma, pv.eta_zero[sc], pv.eta_inf[sc],
                               pv.cross_l[sc], pv.cross_N[sc])
 
 
@@ -161,8 +162,8 @@ def single_phase_step(setup: Setup, viscous_update, fusable: bool = True):
     body_forces = fuse(body_forces) if fusable else body_forces
     info_fn = fuse(step_info)
 
-    def step(state: State, pairs, dt):
-        timer = setup.timer
+    def step(state: State, pairs, dt, switches=RUNNING):
+        timer = switches.timer
         with timer("precompute"):
             rho, zeta, A, v = precompute(state.fluid, pairs)
         with timer("divergence"):
@@ -185,17 +186,22 @@ def mixture_precompute(setup: Setup, state: State, pairs, dynamic_drag: bool):
 
     Returns (rho, rho0 per particle (N, K), alpha2, Cd, fk, zeta, A).
     """
-    f, p, m = state.fluid, setup.params, setup.material
-    sc = pairs.scene
-    rho0 = p.rho0[sc]
+    f = state.fluid
+    rho0 = setup.params.rho0[pairs.scene]
     rho = mixture.mixture_density(f.alpha, rho0)
     alpha2 = f.alpha[:, 1]
-    Cd = bonding.drag_coefficient(pairs.ff, alpha2, setup.layout.V0, p.material.C_d0[sc],
-                                  normalise=m.bond_normalise, dynamic=dynamic_drag)
+    Cd = drag_coefficient(setup, pairs, alpha2, dynamic_drag)
     fk = mixture.distribution_factor(f.alpha, rho0, Cd, rho_bar=rho)
     zeta = mixture.mobility(f.alpha, fk) if setup.solver.mobility_correction else torch.ones_like(rho)
     A = pressure.dfsph_factor(pairs.op, rho, zeta)
     return rho, rho0, alpha2, Cd, fk, zeta, A
+
+
+def drag_coefficient(setup: Setup, pairs, alpha2, dynamic: bool):
+    """C_d per particle (eq. 32) on the step's pairs, with the batch's ``bond_normalise``: the bonding
+    network when ``dynamic``, else the constant C_d0 (IMM)."""
+    return bonding.drag_coefficient(pairs.ff, alpha2, setup.layout.V0, setup.params.material.C_d0[pairs.scene],
+                                    normalise=setup.material.bond_normalise, dynamic=dynamic)
 
 
 def pressure_pass(setup: Setup, state: State, pairs, solve, alpha, v_phase, rho, zeta, fk, A, dt):
@@ -207,20 +213,20 @@ def pressure_pass(setup: Setup, state: State, pairs, solve, alpha, v_phase, rho,
 
 
 def phase_transfer_phase(setup: Setup):
-    """:func:`phase_transfer` as a step phase ``(pairs, alpha, v_phase, dt)``: compiled through
+    """:func:`phase_transfer` as a step phase ``(pairs, alpha, v_phase, dt, settling)``: compiled through
     ``setup.fuse`` unless the limiter iterates with host checks (``imm_exclusion``)."""
-    def transfer(pairs, alpha, v_phase, dt):
-        return phase_transfer(setup, pairs, alpha, v_phase, dt)
+    def transfer(pairs, alpha, v_phase, dt, settling):
+        return phase_transfer(setup, pairs, alpha, v_phase, dt, settling)
     return transfer if setup.solver.transport_limiter == "imm_exclusion" else setup.fuse(transfer)
 
 
-def phase_transfer(setup: Setup, pairs, alpha, v_phase, dt):
-    """Step 6: phase transfer (eqs. 13–14) with the conservative limiter.
+def phase_transfer(setup: Setup, pairs, alpha, v_phase, dt, settling: bool = False):
+    """Step 6: phase transfer (eqs. 13–14) with the conservative limiter; none while ``settling``.
 
     Returns (alpha_new, v_phase_new, v5 the Step-5 v̄ that moves the particles, TransportInfo).
     """
     v5 = mixture.mixture_velocity(alpha, v_phase)
-    if setup.settling:  # a settling scene keeps its mixture (PHYSICS: α neither drifts nor moves)
+    if settling:  # a settling scene keeps its mixture (PHYSICS: α neither drifts nor moves)
         z = alpha.new_zeros(())
         return alpha, v_phase, v5, TransportInfo(z, z, alpha.new_ones(()))
     alpha_new, v_new, diag = mixture.phase_transport(

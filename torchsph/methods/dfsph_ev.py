@@ -23,7 +23,7 @@ class DfsphEv(Method):
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
         """PHYSICS §B.2: dt ≤ 0.8 · c s²/ν, ν = the largest viscosity the law reaches / the lightest phase."""
         p, lay = setup.params, setup.layout
-        eta = p.viscosity.eta if p.viscosity.model == "newtonian" else \
+        eta = p.viscosity.eta if setup.viscosity_model == "newtonian" else \
             p.viscosity.eta_zero.maximum(p.viscosity.eta_inf)
         nu = eta / p.rho0.min(dim=1).values
         coef = get_operator(setup.solver.visc_operator).EULER_DT[lay.dim]

@@ -14,7 +14,7 @@ from .. import mixture
 from ..timestep import SAFETY, diffusion_limit, viscous_limit
 from ..viscosity import get_operator, monaghan1992, phase_viscosity_accel
 from . import common
-from .base import Method, Setup, register
+from .base import RUNNING, Method, Setup, register
 from .common import accel_max, advance, divergence_free_solve, incompressibility_solve, mixture_precompute, \
     pressure_pass, step_info, walls_of
 
@@ -66,8 +66,8 @@ class Imm(Method):
         transport = common.phase_transfer_phase(setup)
         info_fn = fuse(step_info)
 
-        def step(state, pairs, dt):
-            f, timer = state.fluid, setup.timer
+        def step(state, pairs, dt, switches=RUNNING):
+            f, timer = state.fluid, switches.timer
             with timer("precompute"):
                 rho, rho0, alpha2, Cd, fk, zeta, A = precompute(state, pairs)
             with timer("divergence"):
@@ -79,7 +79,7 @@ class Imm(Method):
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
             with timer("transport"):
-                alpha, v_phase, v5, tinfo = transport(pairs, f.alpha, v_phase, dt)
+                alpha, v_phase, v5, tinfo = transport(pairs, f.alpha, v_phase, dt, switches.settling)
             fluid, visc = finish(state, pairs, alpha, v_phase, v5, P, P_div, dt)
             new = common.new_state(state, fluid, P, P_div)
             return new, info_fn(setup, pairs, info_div, info_inc, viscosity=visc, drag=Cd, transport=tinfo,

@@ -7,14 +7,16 @@ References:
 """
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 import torch
 
-from .. import bonding, mixture, rheology, viscoelastic
+from .. import mixture, rheology, viscoelastic
 from ..sph import scatter_sum
 from ..timestep import SAFETY, beta_limit, diffusion_limit, euler_conformation_limit, oldroyd_b_limit, viscous_limit
 from ..viscosity import get_operator, monaghan1992, solvent_viscosity_accel
 from . import common
-from .base import Method, Setup, register
+from .base import RUNNING, Method, Setup, register
 from .common import accel_max, advance, divergence_free_solve, incompressibility_solve, mixture_precompute, \
     pressure_pass, step_info, walls_of
 
@@ -72,23 +74,20 @@ class Ours(Method):
         sc = f.scene
         a2 = f.alpha[:, 1]
         rho = mixture.mixture_density(f.alpha, p.rho0[sc])
-        G = a2 * info.viscosity / p.stress_time_scale[sc]
-        out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, p.material.relaxation_time[sc], rho, lay.s, lay.dim).min()
+        lam = p.material.relaxation_time[sc]
+        G = a2 * info.viscosity / viscoelastic.stress_time(lam, m.stress_time_scale)
+        out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, lam, rho, lay.s, lay.dim).min()
         beta = rheology.thinning_factor(a2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
-        if m.beta_scaling == "giesekus":
-            beta = beta / p.material.relaxation_time[sc]
+        beta = viscoelastic.beta_rate(beta, lam, m.beta_scaling)
         c_max = f.C.diagonal(dim1=-2, dim2=-1).sum(-1)
         out["beta"] = SAFETY * beta_limit(beta, c_max).min()
         return out
 
     def initial_fields(self, setup: Setup, state, pairs):
         """η_s and C_d at t = 0: eq. 32 on the initial pairs, eqs. 29–31 at γ = 0."""
-        f, p, m = state.fluid, setup.params.material, setup.material
-        sc = pairs.scene
-        a2 = f.alpha[:, 1]
-        drag = bonding.drag_coefficient(pairs.ff, a2, setup.layout.V0, p.C_d0[sc], normalise=m.bond_normalise,
-                                        dynamic=m.dynamic_drag)
-        return _solution_viscosity(setup, a2, torch.zeros_like(a2), sc), drag
+        a2 = state.fluid.alpha[:, 1]
+        drag = common.drag_coefficient(setup, pairs, a2, setup.material.dynamic_drag)
+        return _solution_viscosity(setup, a2, torch.zeros_like(a2), pairs.scene), drag
 
     def make_step(self, setup: Setup):
         """One step of Algorithm 1 [ZLS24]:
@@ -101,79 +100,96 @@ class Ours(Method):
         5. incompressibility solve, distribute by eq. 11;
         6. phase transport (eqs. 13–14); positions move with the Step-5 v̄.
         """
-        p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
-        S, fuse = lay.num_scenes, setup.fuse
-
-        def precompute(state, pairs):  # Step 1
-            rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, m.dynamic_drag)
-            sc = pairs.scene
-            beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
-            return rho, rho0, alpha2, Cd, fk, zeta, A, beta
-
-        def viscosity(state, pairs, v_phase, rho, Cd, dt):  # Step 3: solvent viscosity (post-Step-2), gravity
-            f, sc = state.fluid, pairs.scene
-            vb, Vb = walls_of(setup, state)
-            if m.solvent_visc == "imm":
-                v = mixture.mixture_velocity(f.alpha, v_phase)
-                v_phase = v_phase + dt * solvent_viscosity_accel(
-                    pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb,
-                    dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units, operator=sv.visc_operator)
-            return v_phase + dt * p.gravity[sc].unsqueeze(1)
-
-        def conformation(state, pairs, v_phase, alpha2, beta, dt):  # Step 4.1–4.3 (the SPD repair follows)
-            f, sc = state.fluid, pairs.scene
-            vb, Vb = walls_of(setup, state)
-            v = mixture.mixture_velocity(f.alpha, v_phase)
-            L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
-                                               grad_correction=sv.grad_correction)
-            eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
-            C, clamped = viscoelastic.update_conformation(
-                f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
-                convected_form=m.convected_form, beta_scaling=m.beta_scaling, repair=False)
-            return C, clamped, eta_s
-
-        def stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho, alpha2, fk, dt):  # Step 4.4–4.5
-            sc = pairs.scene
-            _, Vb = walls_of(setup, state)
-            sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, p.stress_time_scale[sc])
-            M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
-            v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
-            return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
-
-        def finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt):
-            return advance(setup, state.fluid.replace(v_phase=v_phase, alpha=alpha, C=C), v5, dt)
-
-        precompute, viscosity, finish = fuse(precompute), fuse(viscosity), fuse(finish)
-        conformation, stress = fuse(conformation), fuse(stress)
+        m = setup.material
+        ph = _phases(setup)
         transport = common.phase_transfer_phase(setup)
-        info_fn = fuse(step_info)
+        info_fn = setup.fuse(step_info)
 
-        def step(state, pairs, dt):
+        def step(state, pairs, dt, switches=RUNNING):
             """Algorithm 1 Steps 1–6 as phases (see :meth:`make_step`)."""
-            f, timer = state.fluid, setup.timer
+            f, timer = state.fluid, switches.timer
             with timer("precompute"):
-                rho, rho0, alpha2, Cd, fk, zeta, A, beta = precompute(state, pairs)
+                rho, rho0, alpha2, Cd, fk, zeta, A, beta = ph.precompute(state, pairs)
             with timer("divergence"):  # Step 2
                 v_phase, info_div, P_div = pressure_pass(setup, state, pairs, divergence_free_solve, f.alpha,
                                                          f.v_phase, rho, zeta, fk, A, dt)
             v_div = v_phase
             with timer("viscosity"):
-                v_phase = viscosity(state, pairs, v_phase, rho, Cd, dt)
+                v_phase = ph.viscosity(state, pairs, v_phase, rho, Cd, dt)
             with timer("viscoelastic"):
-                C, clamped, eta_s = conformation(state, pairs, v_phase, alpha2, beta, dt)
+                C, clamped, eta_s = ph.conformation(state, pairs, v_phase, alpha2, beta, dt)
                 if m.ct_integrator == "euler":
                     C = viscoelastic.spd_repair(C, clamped)
-                v_phase, C, eta_s, clamps, a_max = stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho, alpha2,
-                                                          fk, dt)
+                v_phase, C, eta_s, clamps, a_max = ph.stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho,
+                                                             alpha2, fk, dt)
             with timer("incompressibility"):  # Step 5
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
             with timer("transport"):  # Step 6
-                alpha, v_phase, v5, tinfo = transport(pairs, f.alpha, v_phase, dt)
-            new = common.new_state(state, finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt), P, P_div)
+                alpha, v_phase, v5, tinfo = transport(pairs, f.alpha, v_phase, dt, switches.settling)
+            new = common.new_state(state, ph.finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt), P, P_div)
             return new, info_fn(setup, pairs, info_div, info_inc, clamps=clamps, viscosity=eta_s, drag=Cd,
                                 transport=tinfo, max_accel=a_max)
         return step
+
+
+class _Phases(NamedTuple):
+    """The fused phases of one step of ``ours`` (:func:`_phases`)."""
+
+    precompute: Callable
+    viscosity: Callable
+    conformation: Callable
+    stress: Callable
+    finish: Callable
+
+
+def _phases(setup: Setup) -> _Phases:
+    """The pure phases of Algorithm 1 that :meth:`Ours.make_step` chains, each through ``setup.fuse``."""
+    p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
+    S = lay.num_scenes
+
+    def precompute(state, pairs):  # Step 1
+        rho, rho0, alpha2, Cd, fk, zeta, A = mixture_precompute(setup, state, pairs, m.dynamic_drag)
+        sc = pairs.scene
+        beta = rheology.thinning_factor(alpha2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
+        return rho, rho0, alpha2, Cd, fk, zeta, A, beta
+
+    def viscosity(state, pairs, v_phase, rho, Cd, dt):  # Step 3: solvent viscosity (post-Step-2), gravity
+        f, sc = state.fluid, pairs.scene
+        vb, Vb = walls_of(setup, state)
+        if m.solvent_visc == "imm":
+            v = mixture.mixture_velocity(f.alpha, v_phase)
+            v_phase = v_phase + dt * solvent_viscosity_accel(
+                pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb,
+                dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units, operator=sv.visc_operator)
+        return v_phase + dt * p.gravity[sc].unsqueeze(1)
+
+    def conformation(state, pairs, v_phase, alpha2, beta, dt):  # Step 4.1–4.3 (the SPD repair follows)
+        f, sc = state.fluid, pairs.scene
+        vb, Vb = walls_of(setup, state)
+        v = mixture.mixture_velocity(f.alpha, v_phase)
+        L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
+                                           grad_correction=sv.grad_correction)
+        eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
+        C, clamped = viscoelastic.update_conformation(
+            f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
+            convected_form=m.convected_form, beta_scaling=m.beta_scaling, repair=False)
+        return C, clamped, eta_s
+
+    def stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho, alpha2, fk, dt):  # Step 4.4–4.5
+        sc = pairs.scene
+        _, Vb = walls_of(setup, state)
+        tau = viscoelastic.stress_time(p.material.relaxation_time[sc], m.stress_time_scale)
+        sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, tau)
+        M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
+        v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
+        return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
+
+    def finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt):
+        return advance(setup, state.fluid.replace(v_phase=v_phase, alpha=alpha, C=C), v5, dt)
+
+    fuse = setup.fuse
+    return _Phases(fuse(precompute), fuse(viscosity), fuse(conformation), fuse(stress), fuse(finish))
 
 
 def _solution_viscosity(setup: Setup, alpha2, gamma, sc):
