@@ -428,10 +428,6 @@ class Viscosity(Model):
         eta = check_number(where, raw, Spec(lo=0.0, hi=1e5, desc="Pa s or a {model: ...} block"))
         return cls(model="newtonian", eta=eta)
 
-    def max_eta(self):
-        """The largest viscosity the law can reach (for the explicit viscous dt limit)."""
-        return self.eta if self.model == "newtonian" else max(self.eta_zero, self.eta_inf)
-
 
 @dataclass
 class Neighbors(Model):

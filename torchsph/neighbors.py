@@ -36,6 +36,8 @@ __all__ = [
     "BACKENDS",
     "radius_pairs",
     "minimum_image",
+    "box_lengths",
+    "periodic_wrap",
     "wrap_positions",
     "default_backend",
     "NeighborList",
@@ -172,6 +174,26 @@ def minimum_image(dx: torch.Tensor, periodic=None, box_min: BoxLike = None,
         return dx
     cols = [(_wrap(dx[..., d], length[d]) if per[d] else dx[..., d]) for d in range(dx.shape[-1])]
     return torch.stack(cols, dim=-1)
+
+
+def box_lengths(box_min, box_max) -> tuple:
+    """Per-axis box lengths ``box_max − box_min`` as host floats (from sequences or tensors)."""
+    lo = box_min.tolist() if isinstance(box_min, torch.Tensor) else list(box_min)
+    hi = box_max.tolist() if isinstance(box_max, torch.Tensor) else list(box_max)
+    return tuple(float(b - a) for a, b in zip(lo, hi))
+
+
+def periodic_wrap(periodic, lengths):
+    """``wrap(dx)``: :func:`minimum_image` on the ``periodic`` axes of a box with sides ``lengths``, or None
+    when no axis is periodic. ``lengths`` are plain floats (:func:`box_lengths`), so a compiled phase that
+    wraps holds no tensor constants; the one wrap of the solver's pair geometry and stability monitor."""
+    if periodic is None or not any(periodic):
+        return None
+    origin = (0.0,) * len(lengths)
+
+    def wrap(dx):
+        return minimum_image(dx, periodic, origin, lengths)
+    return wrap
 
 
 def wrap_positions(x: torch.Tensor, periodic, box_min: torch.Tensor, box_max: torch.Tensor) -> torch.Tensor:

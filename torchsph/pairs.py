@@ -8,17 +8,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple, Optional
 
 import torch
 
+from .fuse import EAGER
 from .kernels import cubic_spline, cubic_spline_grad
-from .neighbors import NeighborList, minimum_image
-from .pressure import PairOperator, volume_ratio
 from .lattice import lattice_offsets
+from .neighbors import NeighborList, box_lengths, periodic_wrap
+from .pressure import PairOperator, volume_ratio
 from .sph import Pairs, compact_neighbors, dense_pairs, make_pairs
 from .state import Layout, State
 
-__all__ = ["StepPairs", "PairBuilder", "lattice_factor", "dense_neighbors", "assemble", "evaluate_dense", "LAYOUTS"]
+__all__ = ["StepPairs", "PairBuilder", "PairGeometry", "lattice_factor", "dense_neighbors", "assemble", "evaluate",
+           "LAYOUTS"]
 
 #: pair layouts: ``dense`` (N, K) padded neighbour matrices (default), ``edges`` (E,) lists + CSR.
 LAYOUTS = ("dense", "edges")
@@ -53,9 +56,19 @@ class StepPairs:
     counts: torch.Tensor
     A_ref: float
 
-    def factor_floor(self, rho: torch.Tensor, V0: float) -> torch.Tensor:
-        """A_min = 1e-6 A_ref with A_ref = (Σ V0²|∇W|²)/m for m = ρ̄ V0 (PHYSICS Step 1.6)."""
-        return 1e-6 * self.A_ref / (rho * V0)
+
+class PairGeometry(NamedTuple):
+    """The fixed pair geometry of a batch, as plain numbers (a compiled phase holds no tensor constants):
+    kernel support ``h``, dimension, rest volume ``V0``, self weight ``W0`` = W(0), the lattice ``A_ref``
+    (:func:`lattice_factor`), and the periodic axes with the box lengths (both None without periodic axes)."""
+
+    h: float
+    dim: int
+    V0: float
+    W0: float
+    A_ref: float
+    periodic: Optional[tuple]
+    lengths: Optional[tuple]
 
 
 def dense_neighbors(ci: torch.Tensor, cj: torch.Tensor, n: int, k: int, pad):
@@ -120,20 +133,19 @@ class PairBuilder:
         self.nlist = NeighborList(layout.h, skin=skin, backend=backend, periodic=periodic,
                                   box_min=layout.box_min if periodic else None,
                                   box_max=layout.box_max if periodic else None)
-        self._wrap = (lambda dx: minimum_image(dx, layout.periodic, layout.box_min, layout.box_max)) \
-            if periodic else None
         self.W0 = float(cubic_spline(torch.zeros((), dtype=torch.float64), layout.h, layout.dim))
         self.A_ref = lattice_factor(layout.s, layout.h, layout.dim, layout.V0)
+        self.geometry = PairGeometry(layout.h, layout.dim, layout.V0, self.W0, self.A_ref,
+                                     tuple(periodic) if periodic else None,
+                                     box_lengths(layout.box_min, layout.box_max) if periodic else None)
+        self._wrap = periodic_wrap(self.geometry.periodic, self.geometry.lengths)
         self._cand = None
         self.capacity = [0, 0]  # allocated Kc of the fluid–fluid and fluid–boundary candidate matrices
         self.pair_capacity = [0, 0]  # allocated K of the packed pair matrices
         self.reallocations = 0
         self.pack = True
-        from .fuse import EAGER
-
-        self._evaluate = (fuse or EAGER)(evaluate_dense)
-        self._lengths = tuple(float(b - a) for a, b in zip(layout.box_min.tolist(), layout.box_max.tolist())) \
-            if periodic else None
+        # the dense layout's shapes are static between reallocations: its evaluation is a compiled phase
+        self._evaluate = (fuse or EAGER)(evaluate) if pair_layout == "dense" else evaluate
 
     def _split(self, ci, cj, N):
         """Candidates → fluid–fluid and fluid–wall lists (boundary rows dropped), sorted by i."""
@@ -193,25 +205,20 @@ class PairBuilder:
         x_all = torch.cat([f.x, bx]) if walls else f.x
         s_all = torch.cat([f.scene, self.wall_scene]) if walls else f.scene
         cand_ff, cand_fb = self._candidates(x_all, s_all, N, walls, f.x, bx)
-        if self.pair_layout == "dense":
-            per = tuple(lay.periodic) if self._lengths is not None else None
-            while True:
-                pairs, overflow = self._evaluate(f.x, bx, cand_ff, cand_fb, f.scene, lay.counts,
-                                                 self.wall_volume if walls else None, lay.h, lay.dim, lay.V0, self.W0,
-                                                 self.A_ref, per, self._lengths,
-                                                 tuple(self.pair_capacity) if self.pack else None)
-                over = overflow.tolist()  # one sync per step: more pairs than packed columns?
-                if not any(over):
-                    return pairs
-                for which in (0, 1):
-                    if over[which]:
-                        self._grow(self.pair_capacity, which, self.pair_capacity[which] + 1)
-        else:
+        Vb = self.wall_volume if walls else None
+        if self.pair_layout == "edges":
             cut = lay.h if self.skin > 0 else None  # candidates within h + skin: keep the pairs within h
-            ff = make_pairs(*cand_ff, f.x, f.x, N, lay.h, lay.dim, self._wrap, cut)
-            fb = make_pairs(*cand_fb, f.x, bx, N, lay.h, lay.dim, self._wrap, cut) if walls else None
-        return assemble(ff, fb, f.scene, lay.counts, self.wall_volume if walls else None, lay.V0, self.W0,
-                        self.A_ref)
+            return self._evaluate(f.x, bx, cand_ff, cand_fb if walls else None, f.scene, lay.counts, Vb,
+                                  self.geometry, "edges", cut=cut)[0]
+        while True:
+            pairs, overflow = self._evaluate(f.x, bx, cand_ff, cand_fb, f.scene, lay.counts, Vb, self.geometry,
+                                             "dense", k=tuple(self.pair_capacity) if self.pack else None)
+            over = overflow.tolist()  # one sync per step: more pairs than packed columns?
+            if not any(over):
+                return pairs
+            for which in (0, 1):
+                if over[which]:
+                    self._grow(self.pair_capacity, which, self.pair_capacity[which] + 1)
 
 
 def assemble(ff: Pairs, fb: Pairs | None, scene, counts, Vb, V0: float, W0: float, A_ref: float) -> StepPairs:
@@ -224,19 +231,31 @@ def assemble(ff: Pairs, fb: Pairs | None, scene, counts, Vb, V0: float, W0: floa
     return StepPairs(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, scene=scene, counts=counts, A_ref=A_ref)
 
 
-def evaluate_dense(x, bx, cand_ff, cand_fb, scene, counts, Vb, h: float, dim: int, V0: float, W0: float,
-                   A_ref: float, periodic, lengths, k):
-    """The step's pairs from the dense candidate matrices (a pure function: the compiled phase ``neighbours``):
-    candidates within h packed into ``k = (K_ff, K_fb)`` columns, then kernel values, φ and the operator.
+def evaluate(x, bx, cand_ff, cand_fb, scene, counts, Vb, geo: PairGeometry, layout: str = "dense", k=None,
+             cut: float | None = None):
+    """The step's :class:`StepPairs` from the candidates (a pure function, the one place they are built; the
+    compiled phase ``neighbours`` in the dense layout). Returns (StepPairs, overflow).
 
-    ``periodic``/``lengths``: per-axis flags and box lengths (None without periodic axes).
-    Returns (StepPairs, overflow (2,) bool: a packed matrix was too narrow; then the pairs are not valid).
+    ``layout="dense"``: ``cand_ff``/``cand_fb`` are (J, padded) candidate matrices (``cand_fb`` None without
+    walls); the candidates within h are packed into ``k = (K_ff, K_fb)`` columns (None: every candidate slot,
+    W = ∇W = 0 beyond h); overflow (2,) bool says a packed matrix was too narrow (then the pairs are not
+    valid). ``layout="edges"``: (i, j) candidate lists, kept within ``cut`` (None: all); overflow is None.
     """
-    wrap = None
-    if periodic is not None:
-        def wrap(dx):  # plain floats (not the Layout's tensors), so the compiled phase holds no tensor constants
-            return minimum_image(dx, periodic, (0.0,) * len(lengths), lengths)
-    N = x.shape[0]
+    wrap = periodic_wrap(geo.periodic, geo.lengths)
+    if layout == "dense":
+        ff, fb, overflow = _dense_pair_sets(x, bx, cand_ff, cand_fb, geo, k, wrap)
+    else:
+        N = x.shape[0]
+        ff = make_pairs(*cand_ff, x, x, N, geo.h, geo.dim, wrap, cut)
+        fb = make_pairs(*cand_fb, x, bx, N, geo.h, geo.dim, wrap, cut) if cand_fb is not None else None
+        overflow = None
+    return assemble(ff, fb, scene, counts, Vb, geo.V0, geo.W0, geo.A_ref), overflow
+
+
+def _dense_pair_sets(x, bx, cand_ff, cand_fb, geo: PairGeometry, k, wrap):
+    """Fluid–fluid and fluid–wall :class:`~torchsph.sph.Pairs` of the dense layout (:func:`evaluate`), and
+    the (2,) overflow flags of the packing."""
+    N, h, dim = x.shape[0], geo.h, geo.dim
     no = torch.zeros((), dtype=torch.bool, device=x.device)
     if k is None:  # every candidate slot (W = ∇W = 0 beyond h)
         (Jf, padf), over_f = cand_ff, no
@@ -251,4 +270,4 @@ def evaluate_dense(x, bx, cand_ff, cand_fb, scene, counts, Vb, h: float, dim: in
         else:
             Jb, padb, over_b = compact_neighbors(*cand_fb, x, bx, h, k[1], 0, wrap)
         fb = dense_pairs(Jb, padb, x, bx, h, dim, wrap)
-    return assemble(ff, fb, scene, counts, Vb, V0, W0, A_ref), torch.stack([over_f, over_b])
+    return ff, fb, torch.stack([over_f, over_b])

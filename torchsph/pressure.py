@@ -31,8 +31,8 @@ import torch
 
 from .sph import Pairs, rowdot, scatter_sum
 
-__all__ = ["PairOperator", "volume_ratio", "dfsph_factor", "solve_divergence", "solve_incompressibility",
-           "SolveInfo"]
+__all__ = ["PairOperator", "volume_ratio", "dfsph_factor", "factor_floor", "solve_divergence",
+           "solve_incompressibility", "SolveInfo"]
 
 
 class PairOperator:
@@ -47,7 +47,7 @@ class PairOperator:
         gF: (N, D) Σ_j V0 ∇W_ij over fluid neighbours.  gB: (N, D) Σ_b V_b ∇W_ib.  g = gF + gB.
     """
 
-    def __init__(self, ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None, use_csr: bool = True):
+    def __init__(self, ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None):
         N = ff.n
         D = ff.gradW.shape[-1]
         self.N, self.D, self.V0 = N, D, V0
@@ -60,10 +60,10 @@ class PairOperator:
             self.gB = torch.zeros_like(self.gF)
         self.g = self.gF + self.gB
         self.dense = ff.dense
-        self.use_csr = use_csr and not ff.dense and ff.num_edges > 0
+        self.empty = not ff.dense and ff.num_edges == 0  # no fluid–fluid pair: the sums over j are 0
         if self.dense:
             self.Gs = g.permute(2, 0, 1).contiguous()  # (D, N, K): components apart, so gathers vectorise over K
-        elif self.use_csr:
+        elif not self.empty:
             self._build_csr(g)
 
     def _build_csr(self, g: torch.Tensor) -> None:
@@ -87,10 +87,10 @@ class PairOperator:
         if self.dense:
             pj = self.ff.at_j(p)
             Gp = torch.stack([(self.Gs[d] * pj).sum(1) for d in range(self.D)], dim=1)
-        elif self.use_csr:
-            Gp = torch.stack([torch.mv(G, p) for G in self.G], dim=1)
+        elif self.empty:
+            Gp = torch.zeros_like(self.g)
         else:
-            Gp = scatter_sum(self.V0 * self.ff.gradW * p[self.ff.j].unsqueeze(-1), self.ff.i, self.N)
+            Gp = torch.stack([torch.mv(G, p) for G in self.G], dim=1)
         return p.unsqueeze(1) * self.g + Gp
 
     def divergence(self, u: torch.Tensor, ub_term: torch.Tensor | None) -> torch.Tensor:
@@ -102,12 +102,12 @@ class PairOperator:
             Gu = (self.Gs[0] * self.ff.at_j(u[:, 0])).sum(1)
             for d in range(1, self.D):
                 Gu = Gu + (self.Gs[d] * self.ff.at_j(u[:, d])).sum(1)
-        elif self.use_csr:
+        elif self.empty:
+            Gu = torch.zeros_like(u[:, 0])
+        else:
             Gu = torch.mv(self.G[0], u[:, 0].contiguous())
             for d in range(1, self.D):
                 Gu = Gu + torch.mv(self.G[d], u[:, d].contiguous())
-        else:
-            Gu = scatter_sum((self.V0 * self.ff.gradW * u[self.ff.j]).sum(-1), self.ff.i, self.N)
         out = rowdot(u, self.g) - Gu
         if ub_term is not None:
             out = out - ub_term
@@ -150,18 +150,23 @@ class SolveInfo:
     capped: torch.Tensor
 
 
+def factor_floor(A_ref: float | None, rho: torch.Tensor, V0: float):
+    """A_min = 1e-6 A_ref/m_i with m_i = ρ_i V0 (PHYSICS Step 1.6): particles with A_i ≤ A_min (isolated) get
+    no pressure. ``A_ref`` is Σ_j V0²|∇W_ij|² of a full interior lattice particle
+    (:func:`torchsph.pairs.lattice_factor`); None: A_min = 0 (only A_i = 0 gets none)."""
+    return 0.0 if A_ref is None else 1e-6 * A_ref / (rho * V0)
+
+
 def _jacobi_start(op: PairOperator, u: torch.Tensor, vb, dt, A: torch.Tensor, rho: torch.Tensor,
-                  zeta: torch.Tensor, p_init: torch.Tensor | None, A_min, A_ref, num_scenes: int):
+                  zeta: torch.Tensor, p_init: torch.Tensor | None, A_ref, num_scenes: int):
     """The Jacobi state before the first iteration: (u, a_total, P, iterations, error, active, it), inv and
     the boundary term Σ_b V_b v_b·∇W_ib (None without walls).
 
-    Particles with A_i ≤ A_min (isolated, PHYSICS Step 1.6) get no pressure (inv = 0); with ``A_ref`` given,
-    A_min = 1e-6 A_ref/m_i with m_i = ρ_i V0 (:meth:`torchsph.pairs.StepPairs.factor_floor`).
+    Particles with A_i ≤ A_min (:func:`factor_floor`) get no pressure (inv = 0).
     """
     vb_term = op.boundary_velocity_term(vb) if vb is not None else None
     V0 = op.V0
-    if A_ref is not None:
-        A_min = 1e-6 * A_ref / (rho * V0)
+    A_min = factor_floor(A_ref, rho, V0)
     inv = torch.where(A > A_min, 1.0 / (dt * dt * V0 * A.clamp_min(1e-300)), torch.zeros_like(A))
     a_total = torch.zeros_like(u)
     P = torch.zeros_like(A)
@@ -209,7 +214,7 @@ def _jacobi_iterations(op: PairOperator, carry, inv, vb_term, phi, nn, n_min, dt
 
 def _jacobi(op: PairOperator, u: torch.Tensor, vb, phi, nn, n_min, dt, A: torch.Tensor,
             rho: torch.Tensor, zeta: torch.Tensor, scene: torch.Tensor, num_scenes: int, counts: torch.Tensor,
-            tol: float, min_it: int, max_it: int, p_init: torch.Tensor | None, A_min=0.0, fuse=None, A_ref=None):
+            tol: float, min_it: int, max_it: int, p_init: torch.Tensor | None, fuse=None, A_ref=None):
     """Shared Jacobi loop of both passes. Returns (u, a_total, P_total, SolveInfo).
 
     Residual as in :func:`_jacobi_iterations`.
@@ -220,7 +225,7 @@ def _jacobi(op: PairOperator, u: torch.Tensor, vb, phi, nn, n_min, dt, A: torch.
 
     fuse = fuse or EAGER
     m = max(1, fuse.check_every)
-    carry, inv, vb_term = fuse(_jacobi_start)(op, u, vb, dt, A, rho, zeta, p_init, A_min, A_ref, num_scenes)
+    carry, inv, vb_term = fuse(_jacobi_start)(op, u, vb, dt, A, rho, zeta, p_init, A_ref, num_scenes)
     step = fuse(_jacobi_iterations)
     done = 0
     while done <= max_it:
@@ -237,7 +242,7 @@ def solve_divergence(op: PairOperator, u: torch.Tensor, vb: torch.Tensor | None,
                      rho: torch.Tensor, zeta: torch.Tensor, n_neighbors: torch.Tensor, n_min: int,
                      scene: torch.Tensor, num_scenes: int, counts: torch.Tensor, tol: float, min_it: int,
                      max_it: int, p_init: torch.Tensor | None = None, phi: torch.Tensor | None = None,
-                     mode: str = "dfsph", A_min=0.0, fuse=None, A_ref=None):
+                     mode: str = "dfsph", fuse=None, A_ref=None):
     """Divergence-free pass (Algorithm 1 Step 2; PHYSICS §3 Step 2).
 
     Residual r_i = max(dt D_i, 0) where particle i has at least ``n_min`` neighbours, else 0
@@ -248,8 +253,8 @@ def solve_divergence(op: PairOperator, u: torch.Tensor, vb: torch.Tensor | None,
         vb: (M, D) boundary velocities.
         A: (N,) factor; rho: (N,) ρ̄; zeta: (N,) mobility ζ (ones without mobility correction).
         p_init: the previous step's pressure (warm start from 0.5 p_init), or None.
-        A_min: particles with A_i ≤ A_min get no pressure; ``A_ref`` (float) instead sets
-            A_min = 1e-6 A_ref/(ρ_i V0) (PHYSICS Step 1.6).
+        A_ref: the lattice factor of :func:`factor_floor` (particles with A_i ≤ 1e-6 A_ref/(ρ_i V0) get no
+            pressure, PHYSICS Step 1.6); None: only those with A_i = 0.
         fuse: :class:`torchsph.fuse.Fuser` (compiled iterations, checks every ``check_every``); None: eager.
 
     Returns:
@@ -262,17 +267,17 @@ def solve_divergence(op: PairOperator, u: torch.Tensor, vb: torch.Tensor | None,
     else:
         phi, nn = None, n_neighbors
     return _jacobi(op, u, vb, phi, nn, n_min, dt, A, rho, zeta, scene, num_scenes, counts, tol, min_it, max_it,
-                   p_init, A_min, fuse, A_ref)
+                   p_init, fuse, A_ref)
 
 
 def solve_incompressibility(op: PairOperator, phi: torch.Tensor, u: torch.Tensor, vb: torch.Tensor | None,
                             dt: float, A: torch.Tensor, rho: torch.Tensor, zeta: torch.Tensor,
                             scene: torch.Tensor, num_scenes: int, counts: torch.Tensor, tol: float, min_it: int,
-                            max_it: int, p_init: torch.Tensor | None = None, A_min=0.0, fuse=None, A_ref=None):
+                            max_it: int, p_init: torch.Tensor | None = None, fuse=None, A_ref=None):
     """Incompressibility pass (Algorithm 1 Step 5): residual r_i = max(φ_i − 1 + dt D_i, 0).
 
     φ is the volume ratio at the start of the step (positions move only in Step 6); the
     predicted ratio after the step is φ + dt Dφ/Dt. Same returns as :func:`solve_divergence`.
     """
     return _jacobi(op, u, vb, phi, None, 0, dt, A, rho, zeta, scene, num_scenes, counts, tol, min_it,
-                   max_it, p_init, A_min, fuse, A_ref)
+                   max_it, p_init, fuse, A_ref)

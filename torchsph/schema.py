@@ -60,11 +60,6 @@ DIAGNOSTICS: dict = {
 DT_LIMITS = ("fixed", "dt_max", "dt_min", "cfl", "force", "viscosity", "oldroyd_b", "euler_conformation", "beta",
              "diffusion", "iterations")
 
-#: Root attributes of every trajectory file (and dataset split file).
-ROOT_ATTRS = ("format", "version", "dim", "dt", "frame_dt", "method", "config", "torchsph_version", "seed",
-              "particle_radius", "spacing", "support_radius", "V0", "dt_limit_names")
-
-
 def n_frames(t_end: float, frame_dt: float) -> int:
     """Frames of a run written every ``frame_dt`` from t = 0 to ``t_end`` (the first at t = 0)."""
     return int(math.floor(t_end / frame_dt + 1e-9)) + 1

@@ -32,7 +32,7 @@ import math
 
 import torch
 
-from .neighbors import _wrap
+from .neighbors import box_lengths, periodic_wrap
 from .sph import scatter_sum
 
 __all__ = ["CRITERIA", "StabilityMonitor"]
@@ -83,9 +83,9 @@ class StabilityMonitor:
         self.speed_bound = torch.minimum(bound, cap)
         self.g, self.ghat, self.gnorm = g, ghat, gnorm
         self.moving_walls = sim.walls.moving
-        # periodic box lengths as host floats (None: no periodic axis; 0 marks a non-periodic axis)
-        self._lengths = tuple(float(b - a) if per else 0.0 for per, a, b in zip(
-            lay.periodic, lay.box_min.tolist(), lay.box_max.tolist())) if any(lay.periodic) else None
+        # the minimum image of a step's displacements on the periodic axes (None: no periodic axis)
+        self._wrap = periodic_wrap(tuple(lay.periodic), box_lengths(lay.box_min, lay.box_max)) \
+            if any(lay.periodic) else None
         self.rebaseline(sim.state)
         # running figures
         self.steps = 0
@@ -199,8 +199,8 @@ class StabilityMonitor:
         """E(t) − E(0) − W and its tolerance (criterion 7), (S,) each; updates the unwrapped positions."""
         f = new.fluid
         dx = (f.x - old.fluid.x).double()
-        if self._lengths is not None:
-            dx = torch.stack([_wrap(dx[:, d], L) if L else dx[:, d] for d, L in enumerate(self._lengths)], dim=1)
+        if self._wrap is not None:
+            dx = self._wrap(dx)
         self.x_u = self.x_u + dx
         if self.moving_walls:
             P = self._momentum(f)

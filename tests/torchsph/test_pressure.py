@@ -98,9 +98,6 @@ def test_pair_sums_match_definitions(layout):
     torch.testing.assert_close(geo.op.divergence(u, t), D_ref, rtol=1e-12, atol=1e-9)
     nn = torch.bincount(fi, minlength=N) + torch.bincount(bi, minlength=N)
     assert torch.equal(geo.n_neighbors, nn)
-    if layout == "edges":  # CSR products = the plain index_add_ fallback
-        op_edge = PairOperator(geo.ff, geo.fb, V0, Vb, use_csr=False)
-        torch.testing.assert_close(geo.op.pressure_sum(p), op_edge.pressure_sum(p), rtol=1e-12, atol=1e-9)
 
 
 def test_i1_compressed_block_converges():
@@ -171,3 +168,29 @@ def test_volume_ratio_lattice_calibrated():
     interior = (f.x[:, 0] > 0.15) & (f.x[:, 0] < 0.45) & (f.x[:, 1] > 0.15) & (f.x[:, 1] < 0.45)
     torch.testing.assert_close(geo.phi[interior], torch.ones_like(geo.phi[interior]), rtol=0, atol=1e-12)
     assert float(geo.phi.max()) < 1.0 + 1e-3
+
+
+def test_operator_of_a_particle_without_fluid_neighbours():
+    """Edge layout without fluid–fluid pairs (a lone particle above a floor): the fluid sums are 0, so the
+    pressure sum is p_i Σ_b V_b ∇W_ib and the divergence Σ_b V_b (u_i − v_b)·∇W_ib (references written out)."""
+    from torchsph.kernels import cubic_spline_grad
+    from torchsph.sph import make_pairs
+
+    h, V0 = 0.1, 0.0025
+    x = torch.tensor([[0.02, 0.06]], dtype=torch.float64)
+    bx = torch.tensor([[-0.05, 0.0], [0.0, 0.0], [0.05, 0.0], [0.2, 0.0]], dtype=torch.float64)
+    Vb = torch.tensor([0.002, 0.003, 0.0025, 0.001], dtype=torch.float64)
+    none = torch.zeros(0, dtype=torch.long)
+    ff = make_pairs(none, none, x, x, 1, h, 2)
+    fb = make_pairs(torch.zeros(4, dtype=torch.long), torch.arange(4), x, bx, 1, h, 2, cutoff=h)
+    assert ff.num_edges == 0 and fb.num_edges == 3
+    op = PairOperator(ff, fb, V0, Vb)
+    dx = x - bx[:3]
+    gB = (Vb[:3, None] * cubic_spline_grad(dx, dx.norm(dim=1), h, 2)).sum(0)
+    p = torch.tensor([250.0], dtype=torch.float64)
+    torch.testing.assert_close(op.pressure_sum(p), p[:, None] * gB, rtol=1e-14, atol=0)
+    u = torch.tensor([[0.3, -0.2]], dtype=torch.float64)
+    vb = torch.tensor([[0.0, 0.1], [0.1, 0.0], [0.0, 0.0], [5.0, 5.0]], dtype=torch.float64)
+    gW = cubic_spline_grad(dx, dx.norm(dim=1), h, 2)
+    D_ref = (Vb[:3] * ((u - vb[:3]) * gW).sum(1)).sum().reshape(1)
+    torch.testing.assert_close(op.divergence(u, op.boundary_velocity_term(vb)), D_ref, rtol=1e-14, atol=1e-18)
