@@ -28,6 +28,7 @@ Inputs are treated as constants (the search is not differentiable; positions are
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Optional, Sequence, Union
 
 import torch
@@ -275,11 +276,21 @@ def _sort_pairs(i: torch.Tensor, j: torch.Tensor, n: int, grouped: bool, dedupe:
 # cell backend
 # --------------------------------------------------------------------------------------
 def _cell_pairs(x, r, scene, per, box_lo, length):
-    n, dim = x.shape
-    dev = x.device
+    """The cell backend (module docstring): grid, sorted cells, the cell ranges of each point, candidates."""
     xd = x.to(torch.float64)
-    # one host sync for everything the grid needs
-    stats = [xd.amin(0), xd.amax(0), torch.isfinite(x).all().to(torch.float64).reshape(1)]
+    xmin, xmax, n_scenes = _extent(xd, scene)
+    grid = _choose_grid(_search_radius(r, x.dtype, xmin, xmax, length), x.shape[0], n_scenes, xmin, xmax, per,
+                        box_lo, length)
+    cells = _sort_into_cells(x, xd, scene, grid)
+    starts, counts = _sweep_ranges(cells, grid, *_neighbour_rows(cells, grid))
+    return _expand_and_filter(cells.xs, cells.perm, starts, counts, r, per, length)
+
+
+def _extent(xd, scene):
+    """(xmin, xmax, number of scenes) of float64 points, with one host sync for everything the grid needs;
+    non-finite points and negative scene ids are errors."""
+    dim = xd.shape[1]
+    stats = [xd.amin(0), xd.amax(0), torch.isfinite(xd).all().to(torch.float64).reshape(1)]
     if scene is not None:
         stats += [scene.amin().to(torch.float64).reshape(1), scene.amax().to(torch.float64).reshape(1)]
     stats = torch.cat(stats).tolist()
@@ -291,13 +302,37 @@ def _cell_pairs(x, r, scene, per, box_lo, length):
         if stats[2 * dim + 1] < 0:
             raise ValueError("scene ids must be >= 0")
         n_scenes = int(stats[2 * dim + 2]) + 1
+    return xmin, xmax, n_scenes
 
-    # conservative search radius: covers every pair the exact test in x's dtype accepts
-    eps = torch.finfo(x.dtype).eps
+
+def _search_radius(r, dtype, xmin, xmax, length) -> float:
+    """Conservative search radius: covers every pair the exact test in ``dtype`` accepts."""
+    eps = torch.finfo(dtype).eps
     scale = max(max(abs(a) for a in xmin + xmax), max(length) if length else 0.0)
-    rs = r * (1.0 + 1e-5) + 16.0 * eps * scale
-    rs2 = rs * rs
+    return r * (1.0 + 1e-5) + 16.0 * eps * scale
 
+
+@dataclass
+class _Grid:
+    """The cell grid of one search. Per axis: origin ``lo``, cell size ``cs``, cell count ``nc``; the
+    ``sweep`` axis (fine cells, contiguous in key order) and the ``others``; the search radius ``rs``;
+    ``total`` keys (scenes × cells) in a dense cell table (``dense``) or a sparse (searchsorted) one."""
+
+    lo: list
+    cs: list
+    nc: list
+    sweep: int
+    others: list
+    rs: float
+    total: int
+    dense: bool
+    per: tuple
+    length: Optional[list]
+
+
+def _choose_grid(rs, n, n_scenes, xmin, xmax, per, box_lo, length) -> _Grid:
+    """The finest grid of :data:`_GRID_LEVELS` whose dense cell table stays small, else a sparse table."""
+    dim = len(per)
     sweep = next((d for d in range(dim) if not per[d]), 0)
     others = [d for d in range(dim) if d != sweep]
 
@@ -314,7 +349,6 @@ def _cell_pairs(x, r, scene, per, box_lo, length):
                 nc.append(int(math.floor((xmax[d] - xmin[d]) / c)) + 1)
         return lo, cs, nc
 
-    # finest grid whose dense cell table stays small, else a sparse (searchsorted) table
     limit = max(_TABLE_PER_POINT * n, 1 << 16)
     for ks, ko in _GRID_LEVELS[dim]:
         lo, cs, nc = grid(ks, ko)
@@ -331,23 +365,54 @@ def _cell_pairs(x, r, scene, per, box_lo, length):
             total = n_scenes * math.prod(nc)
         if total >= 2 ** 60:
             raise ValueError(f"too many scenes ({n_scenes}) for an int64 cell key")
+    return _Grid(lo, cs, nc, sweep, others, rs, total, dense, per, length)
 
-    # cell coordinates (float64 grid math), key = scene * cells + linear cell (sweep fastest)
+
+@dataclass
+class _Cells:
+    """Points sorted by cell key (key = scene · cells + linear cell, sweep axis fastest), in sorted order:
+    ``u`` grid coordinates and ``c`` cell indices per axis, ``xs`` positions; ``perm`` sorted → original
+    index; ``row_base`` the key of the first sweep cell of each point's row; ``stride`` per axis."""
+
+    key_s: torch.Tensor
+    perm: torch.Tensor
+    u: list
+    c: list
+    xs: torch.Tensor
+    stride: list
+    row_base: torch.Tensor
+    cstart: Optional[torch.Tensor]
+
+    def lookup(self, grid: _Grid, klo, khi, ok):
+        """[start, end) of the sorted points with key in [klo, khi]; empty where not ok."""
+        if grid.dense:
+            klo = klo.clamp(0, grid.total)
+            st = self.cstart.index_select(0, klo.reshape(-1)).view(klo.shape)
+            en = self.cstart.index_select(0, (khi + 1).clamp_(0, grid.total).reshape(-1)).view(klo.shape)
+        else:
+            st = torch.searchsorted(self.key_s, klo, right=False)
+            en = torch.searchsorted(self.key_s, khi, right=True)
+        return st, (en - st).clamp_(min=0).mul_(ok)
+
+
+def _sort_into_cells(x, xd, scene, grid: _Grid) -> _Cells:
+    """Cell coordinates (float64 grid math) and keys of the points, sorted by key."""
+    dim, per, length = x.shape[1], grid.per, grid.length
     u, c = [], []
     for d in range(dim):
-        ud = xd[:, d] - lo[d]
+        ud = xd[:, d] - grid.lo[d]
         if per[d]:
             ud = torch.remainder(ud, length[d])
         u.append(ud)
-        c.append(torch.floor(ud / cs[d]).clamp_(0, nc[d] - 1).to(torch.long))
+        c.append(torch.floor(ud / grid.cs[d]).clamp_(0, grid.nc[d] - 1).to(torch.long))
     stride = [0] * dim
     s = 1
-    for d in [sweep] + others:
+    for d in [grid.sweep] + grid.others:
         stride[d] = s
-        s *= nc[d]
+        s *= grid.nc[d]
     ncell = s
-    key = c[sweep].clone()
-    for d in others:
+    key = c[grid.sweep].clone()
+    for d in grid.others:
         key += c[d] * stride[d]
     if scene is not None:
         key += scene * ncell
@@ -356,29 +421,25 @@ def _cell_pairs(x, r, scene, per, box_lo, length):
     u = [ud.index_select(0, perm) for ud in u]
     c = [cd.index_select(0, perm) for cd in c]
     xs = x.index_select(0, perm)
-    row_base = key_s - c[sweep]  # key of the first sweep cell of each point's row
-    if dense:
-        cstart = torch.zeros(total + 1, dtype=torch.long, device=dev)
-        cstart[1:] = torch.cumsum(torch.bincount(key_s, minlength=total), 0)
+    row_base = key_s - c[grid.sweep]  # key of the first sweep cell of each point's row
+    cstart = None
+    if grid.dense:
+        cstart = torch.zeros(grid.total + 1, dtype=torch.long, device=x.device)
+        cstart[1:] = torch.cumsum(torch.bincount(key_s, minlength=grid.total), 0)
+    return _Cells(key_s, perm, u, c, xs, stride, row_base, cstart)
 
-    def lookup(klo, khi, ok):
-        """[start, end) of the sorted points with key in [klo, khi]; empty where not ok."""
-        if dense:
-            klo = klo.clamp(0, total)
-            st = cstart.index_select(0, klo.reshape(-1)).view(klo.shape)
-            en = cstart.index_select(0, (khi + 1).clamp_(0, total).reshape(-1)).view(klo.shape)
-        else:
-            st = torch.searchsorted(key_s, klo, right=False)
-            en = torch.searchsorted(key_s, khi, right=True)
-        return st, (en - st).clamp_(min=0).mul_(ok)
 
-    # Neighbour rows (cells of the other axes), all at once as (n, R) tensors. Per other axis:
-    # squared gap from the point to the row's slab, whether the row exists, its key offset.
+def _neighbour_rows(cells: _Cells, grid: _Grid):
+    """The neighbour rows (cells of the other axes) of every point, all at once as (n, R) tensors: squared
+    gap from the point to the row's slab, whether the row exists (and is within the search radius), and
+    the key of the row's sweep cell 0."""
+    u, c, per, cs, nc = cells.u, cells.c, grid.per, grid.cs, grid.nc
+    n, dev = cells.xs.shape[0], cells.xs.device
     gap2 = torch.zeros(n, 1, dtype=torch.float64, device=dev)
     ok = torch.ones(n, 1, dtype=torch.bool, device=dev)
     koff = torch.zeros(n, 1, dtype=torch.long, device=dev)
-    for d in others:
-        kd = int(math.ceil(rs / cs[d] - 1e-12))
+    for d in grid.others:
+        kd = int(math.ceil(grid.rs / cs[d] - 1e-12))
         full = per[d] and 2 * kd + 1 > nc[d]  # every cell once, no pruning
         offs = torch.arange(0, nc[d]) if full else torch.arange(-kd, kd + 1)
         offs = offs.to(dev)
@@ -395,32 +456,37 @@ def _cell_pairs(x, r, scene, per, box_lo, length):
             cn = torch.remainder(cn, nc[d])
         else:
             okd = (cn >= 0) & (cn < nc[d])
-        kk = (cn - c[d][:, None]) * stride[d]
+        kk = (cn - c[d][:, None]) * cells.stride[d]
         gap2 = (gap2[:, :, None] + g2[:, None, :]).reshape(n, -1)
         ok = (ok[:, :, None] & okd[:, None, :]).reshape(n, -1)
         koff = (koff[:, :, None] + kk[:, None, :]).reshape(n, -1)
+    rs2 = grid.rs * grid.rs
     ok &= gap2 < rs2
-    base = row_base[:, None] + koff                    # (n, R) key of sweep cell 0 of the row
+    return gap2, ok, cells.row_base[:, None] + koff
 
-    a = sweep
-    na = nc[a]
-    usw = u[a][:, None]
-    if per[a] and 2 * int(math.ceil(rs / cs[a] - 1e-12)) + 1 > na:
-        starts, counts = lookup(base, base + (na - 1), ok)
-    else:
-        h = (rs2 - gap2).clamp_(min=0.0).sqrt_()
-        clo = torch.floor((usw - h) / cs[a]).to(torch.long)
-        chi = torch.floor((usw + h) / cs[a]).to(torch.long)
-        starts, counts = lookup(base + clo.clamp(min=0), base + chi.clamp(max=na - 1),
-                                ok & (clo <= na - 1) & (chi >= 0))
-        if per[a]:  # the part of [u - h, u + h] that wraps around the periodic sweep axis
-            under = clo < 0
-            wlo = torch.where(under, clo + na, torch.zeros_like(clo))
-            whi = torch.where(under, torch.full_like(chi, na - 1), chi - na)
-            st2, cnt2 = lookup(base + wlo, base + whi, ok & (under | (chi > na - 1)))
-            starts = torch.cat([starts, st2], 1)
-            counts = torch.cat([counts, cnt2], 1)
-    return _expand_and_filter(xs, perm, starts, counts, r, per, length)
+
+def _sweep_ranges(cells: _Cells, grid: _Grid, gap2, ok, base):
+    """(starts, counts), (n, R'): per point and neighbour row, the range of sorted points whose sweep cell
+    covers [u − h, u + h], h the half-chord left after the gap to the row (per-point pruning)."""
+    a = grid.sweep
+    na, csa = grid.nc[a], grid.cs[a]
+    rs2 = grid.rs * grid.rs
+    usw = cells.u[a][:, None]
+    if grid.per[a] and 2 * int(math.ceil(grid.rs / csa - 1e-12)) + 1 > na:
+        return cells.lookup(grid, base, base + (na - 1), ok)
+    h = (rs2 - gap2).clamp_(min=0.0).sqrt_()
+    clo = torch.floor((usw - h) / csa).to(torch.long)
+    chi = torch.floor((usw + h) / csa).to(torch.long)
+    starts, counts = cells.lookup(grid, base + clo.clamp(min=0), base + chi.clamp(max=na - 1),
+                                  ok & (clo <= na - 1) & (chi >= 0))
+    if grid.per[a]:  # the part of [u - h, u + h] that wraps around the periodic sweep axis
+        under = clo < 0
+        wlo = torch.where(under, clo + na, torch.zeros_like(clo))
+        whi = torch.where(under, torch.full_like(chi, na - 1), chi - na)
+        st2, cnt2 = cells.lookup(grid, base + wlo, base + whi, ok & (under | (chi > na - 1)))
+        starts = torch.cat([starts, st2], 1)
+        counts = torch.cat([counts, cnt2], 1)
+    return starts, counts
 
 
 def _expand_and_filter(xs, perm, starts, counts, r, per, length):

@@ -504,73 +504,96 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
     from .schema import n_frames as _n_frames
 
     c0 = sim.configs[0]
-    t_end = c0.t_end if t_end is None else t_end
     frame_dt = c0.frame_dt if frame_dt is None else frame_dt
-    n_frames = _n_frames(t_end, frame_dt)
-    calls = {name: [getattr(h, name) for h in hooks if hasattr(h, name)]
-             for name in ("on_start", "on_step", "on_frame", "stop", "on_end")}
-    t0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{c0.method} x{sim.num_scenes}", dynamic_ncols=True)
-    frames_done = 0
+    loop = _RunLoop(sim, _n_frames(c0.t_end if t_end is None else t_end, frame_dt), frame_dt, on_frame, hooks,
+                    progress)
     interrupted = error = None
-
-    def frame(k):
-        nonlocal frames_done
-        if on_frame is not None:
-            on_frame(k, sim)
-        for fn in calls["on_frame"]:
-            fn(sim, k)
-        frames_done = k + 1
-
-    def where() -> str:
-        return f"at t={sim.state.t:.6g} s ({frames_done} of {n_frames} frames)"
-
     try:
         with SignalGuard(handle_signals) as signals:
             try:
-                for fn in calls["on_start"]:
-                    fn(sim)
-                frame(0)
-                stopped = False
-                for k in range(1, n_frames):
-                    t_target = k * frame_dt
-                    while sim.state.t < t_target - 1e-9 * frame_dt:
-                        info = sim.step(_landing_step(sim.stable_dt(), t_target - sim.state.t))
-                        for fn in calls["on_step"]:
-                            fn(sim, info)
-                        if signals.received or any(fn(sim) for fn in calls["stop"]):
-                            stopped = True
-                            break
-                    if signals.received:
-                        break
-                    frame(k)
-                    if bar is not None:
-                        el = time.perf_counter() - t0
-                        npart = sum(sim.layout.fluid_counts)
-                        bar.set_postfix_str(f"t={sim.state.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k "
-                                            f"particle-steps/s")
-                        bar.update(1)
-                    if stopped or not bool(sim.alive.any()):
-                        break
+                loop.frames(signals)
             except OSError as exc:  # a write error (disk full): stop cleanly, keep what was written
-                error = f"error: {_os_error_text(exc)} {where()}"
+                error = f"error: {_os_error_text(exc)} {loop.where()}"
                 sim.end_live(error)
             if signals.received:
                 interrupted = signals.received
-                sim.end_live(f"interrupted by {signals.received} {where()}")
-            elif error is None and frames_done == n_frames:
+                sim.end_live(f"interrupted by {signals.received} {loop.where()}")
+            elif error is None and loop.frames_done == loop.n_frames:
                 sim.finish()
     finally:
-        for fn in calls["on_end"]:
-            fn(sim)
-        if bar is not None:
-            bar.close()
-    return RunResult(status=sim.status(), num_frames=frames_done, steps=sim.steps,
-                     seconds=time.perf_counter() - t0, interrupted=interrupted, error=error)
+        loop.close()
+    return RunResult(status=sim.status(), num_frames=loop.frames_done, steps=sim.steps,
+                     seconds=time.perf_counter() - loop.t0, interrupted=interrupted, error=error)
+
+
+class _RunLoop:
+    """The frames and steps of one :func:`run`: the hooks by kind, the frames written so far, the progress bar."""
+
+    def __init__(self, sim, n_frames: int, frame_dt: float, on_frame, hooks, progress: bool):
+        self.sim, self.n_frames, self.frame_dt, self.on_frame = sim, n_frames, frame_dt, on_frame
+        self.calls = {name: [getattr(h, name) for h in hooks if hasattr(h, name)]
+                      for name in ("on_start", "on_step", "on_frame", "stop", "on_end")}
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{sim.configs[0].method} x{sim.num_scenes}",
+                            dynamic_ncols=True)
+        self.frames_done = 0
+
+    def frames(self, signals) -> None:
+        """The start hooks and frame 0, then steps and frames to the last one; ends early at a signal, a hook's
+        stop, or when no scene is alive."""
+        for fn in self.calls["on_start"]:
+            fn(self.sim)
+        self.frame(0)
+        for k in range(1, self.n_frames):
+            stopped = self.advance_to(k * self.frame_dt, signals)
+            if signals.received:
+                break
+            self.frame(k)
+            self.show_progress()
+            if stopped or not bool(self.sim.alive.any()):
+                break
+
+    def advance_to(self, t_target: float, signals) -> bool:
+        """Steps landing on ``t_target``; true when a signal or a hook's ``stop`` ended them early."""
+        sim = self.sim
+        while sim.state.t < t_target - 1e-9 * self.frame_dt:
+            info = sim.step(_landing_step(sim.stable_dt(), t_target - sim.state.t))
+            for fn in self.calls["on_step"]:
+                fn(sim, info)
+            if signals.received or any(fn(sim) for fn in self.calls["stop"]):
+                return True
+        return False
+
+    def frame(self, k: int) -> None:
+        if self.on_frame is not None:
+            self.on_frame(k, self.sim)
+        for fn in self.calls["on_frame"]:
+            fn(self.sim, k)
+        self.frames_done = k + 1
+
+    def show_progress(self) -> None:
+        if self.bar is not None:
+            el = time.perf_counter() - self.t0
+            npart = sum(self.sim.layout.fluid_counts)
+            self.bar.set_postfix_str(f"t={self.sim.state.t:.3f}s {npart * self.sim.steps / max(el, 1e-9) / 1e3:.0f}k "
+                                     f"particle-steps/s")
+            self.bar.update(1)
+
+    def where(self) -> str:
+        return f"at t={self.sim.state.t:.6g} s ({self.frames_done} of {self.n_frames} frames)"
+
+    def close(self) -> None:
+        """The end hooks (also after an error), and the progress bar."""
+        try:
+            for fn in self.calls["on_end"]:
+                fn(self.sim)
+        finally:
+            if self.bar is not None:
+                self.bar.close()
 
 
 def _os_error_text(exc: OSError) -> str:
