@@ -11,7 +11,17 @@ import torch
 
 from .sph import scatter_sum
 
-__all__ = ["FrameDiagnostics", "frame_arrays", "particle_types"]
+__all__ = ["FrameDiagnostics", "mixture_kinetic_energy", "frame_arrays", "particle_types"]
+
+
+def mixture_kinetic_energy(m: torch.Tensor, v: torch.Tensor, scene: torch.Tensor, num_scenes: int) -> torch.Tensor:
+    """(S,) kinetic energy of the *mixture* motion, Σ_i ½ m_i |v̄_i|² (J, per unit depth in 2D), from the particle
+    masses m_i = V0 Σ_k α_k ρ_k and mixture velocities v̄: the ``kinetic_energy`` diagnostic of trajectory files.
+
+    Not the energy of the phases, Σ_i V0 Σ_k ½ α_k ρ_k |v_k|², which also counts the drift motion and which the
+    energy criterion of the stability monitor uses (:meth:`torchsph.stability.StabilityMonitor.phase_kinetic_energy`).
+    """
+    return scatter_sum(0.5 * m * (v * v).sum(1), scene, num_scenes)
 
 
 class FrameDiagnostics:
@@ -82,7 +92,7 @@ class FrameDiagnostics:
             "dt": torch.full((S,), self.dt_sum / n if self.steps else 0.0, dtype=torch.float64),
             "dt_min": torch.full((S,), self.dt_min if self.steps else 0.0, dtype=torch.float64),
             "dt_limit": torch.full((S,), float(self.dt_limit), dtype=torch.float64),
-            "kinetic_energy": scatter_sum(0.5 * m * (v * v).sum(1), sc, S),
+            "kinetic_energy": mixture_kinetic_energy(m, v, sc, S),
             "max_speed": torch.zeros(S, dtype=v.dtype, device=v.device).scatter_reduce(
                 0, sc, torch.linalg.vector_norm(v, dim=1), reduce="amax"),
         }

@@ -48,7 +48,8 @@ DIAGNOSTICS: dict = {
     "limited_fraction": "mean fraction of particles the transport limiter touched (batch-wide)",
     "conformation_clamps": "SPD-safeguard clamps of C in the frame's steps",
     "viscosity_iterations": "mean CG iterations of the implicit viscosity per step (dfsph_iv)",
-    "kinetic_energy": "Σ ½ m v̄², J (per unit depth in 2D)",
+    "kinetic_energy": "kinetic energy of the mixture motion Σ ½ m |v̄|², J (per unit depth in 2D; not the phases' "
+                      "Σ V0 Σ_k ½ α_k ρ_k |v_k|² of the stability monitor's energy criterion)",
     "max_speed": "max |v̄|, m/s",
     "phase_volume": "(T, K) Σ_i V0 α_k,i per phase",
     "dt": "mean time step of the frame's steps, s",

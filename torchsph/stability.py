@@ -111,7 +111,7 @@ class StabilityMonitor:
         along = (self.x_u * self.ghat[sc]).sum(1)  # height "down" along g
         low = _smax(along, sc, S)  # the lowest particle along g
         ep_ref = _ssum(m * self.gnorm[sc] * (low[sc] - along), sc, S)
-        ek0 = _ssum(self._kinetic(f), sc, S)
+        ek0 = _ssum(self.phase_kinetic_energy(f), sc, S)
         self.E_scale = torch.maximum(ek0, ep_ref)
         self.E_floor = 0.5 * self.M * self.cfg.energy_floor_speed ** 2
         self.P = self._momentum(f)
@@ -121,14 +121,19 @@ class StabilityMonitor:
     def _mass(self, f):
         return self.sim.layout.V0 * (f.alpha * self.sim.params.rho0[f.scene]).sum(1).double()
 
-    def _kinetic(self, f):
+    def phase_kinetic_energy(self, f):
+        """(N,) kinetic energy of the *phases* per particle, V0 Σ_k ½ α_k ρ_k |v_k|² (J): the E_kin of the energy
+        criterion (7), drift motion included. Not the trajectory files' ``kinetic_energy`` diagnostic, which is
+        the mixture's Σ ½ m |v̄|² (:func:`torchsph.frames.mixture_kinetic_energy`), smaller by the drift's share."""
         rho = self.sim.params.rho0[f.scene]
         return (0.5 * self.sim.layout.V0 * f.alpha * rho * (f.v_phase * f.v_phase).sum(-1)).sum(1).double()
 
     def _energy(self, f, x_u):
+        """(S,) mechanical energy E = E_kin + E_pot of criterion 7, E_kin that of the phases
+        (:meth:`phase_kinetic_energy`)."""
         S, sc = self.S, f.scene
         ep = -(self._mass(f) * (self.g[sc] * x_u).sum(1))
-        return _ssum(self._kinetic(f) + ep, sc, S)
+        return _ssum(self.phase_kinetic_energy(f) + ep, sc, S)
 
     def _momentum(self, f):
         rho = self.sim.params.rho0[f.scene]

@@ -13,5 +13,5 @@ from .base import METHODS, NO_TIMER, RUNNING, Method, Setup, StepInfo, StepSwitc
     method_names, register  # noqa: F401
 from . import dfsph_ev, dfsph_iv, imm, ours  # noqa: E402,F401  (registers them)
 
-__all__ = ["METHODS", "NO_TIMER", "RUNNING", "Method", "Setup", "StepInfo", "StepSwitches", "TransportInfo", "get_method",
-           "method_names", "register"]
+__all__ = ["METHODS", "NO_TIMER", "RUNNING", "Method", "Setup", "StepInfo", "StepSwitches", "TransportInfo",
+           "get_method", "method_names", "register"]
