@@ -16,6 +16,7 @@ from torchsph.config import load_config
 from torchsph.simulate import Simulator
 
 from ..flows import channel_scene, poiseuille_series
+from ..helpers import tank_scene
 
 DT = torch.float64
 
@@ -90,6 +91,18 @@ def set_velocity(sim, v: torch.Tensor) -> None:
 
 
 # ------------------------------------------------------------------ scenes
+def compressed_block() -> Simulator:
+    """PHYSICS I1's block: 10 × 10 particles (s = 0.05) on the 2-layer floor of a walled tank, compressed about
+    the floor centre by 1/sqrt(1.10) to φ_max ≈ 1.10, its first row kept one spacing above the floor row."""
+    sim = make_sim(tank_scene(nx=10, ny=10, eta=0.0))
+    f = fluid(sim)
+    c = torch.tensor([0.25, 0.0], dtype=DT)
+    scale = 1.0 / math.sqrt(1.10)
+    f.x = c + (f.x - c) * scale
+    f.x[:, 1] = f.x[:, 1] + 0.5 * 0.05 * (1 - scale)
+    return sim
+
+
 def periodic_box(method: str, nx: int, ny: int, s: float, rho=1.0, **over) -> dict:
     """Fully periodic 2D box of nx × ny lattice particles, no gravity, no walls."""
     W, H = nx * s, ny * s

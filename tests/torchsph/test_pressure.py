@@ -1,14 +1,16 @@
-"""VFSPH pressure solver: factor exactness (U9), convergence (I1), CSR = edge sums."""
-import numpy as np
+"""VFSPH pressure solver: factor exactness (U9), convergence (I1), the converged pressure (Step 5), pair sums."""
+import math
+
 import pytest
 import torch
 
-from torchsph.pressure import PairOperator, dfsph_factor, solve_incompressibility
+from torchsph.pressure import PairOperator, dfsph_factor, solve_divergence, solve_incompressibility
 from torchsph.simulate import Simulator
 from torchsph.sph import scatter_sum
 
 from ..helpers import resolved, tank_scene
 from ..measure import report
+from .scenes import DT, compressed_block, factor, fluid, make_sim
 
 
 def _sim(raw, dtype=torch.float64):
@@ -102,12 +104,8 @@ def test_pair_sums_match_definitions(layout):
 
 def test_i1_compressed_block_converges():
     """PHYSICS I1: a block compressed to φ_max ≈ 1.10 converges to mean (φ−1+dtD)+ ≤ 1e-4 in ≤ 100 iterations."""
-    sim = _sim(tank_scene(nx=10, ny=10, eta=0.0))
+    sim = compressed_block()
     f = sim.state.fluid
-    c = torch.tensor([0.25, 0.0], dtype=torch.float64)
-    scale = 1.0 / np.sqrt(1.10)
-    f.x = c + (f.x - c) * scale
-    f.x[:, 1] = f.x[:, 1] + 0.5 * 0.05 * (1 - scale)  # keep the first row one spacing above the floor row
     geo = sim.geometry()
     assert float(geo.phi.max()) > 1.05
     rho = (f.alpha * sim.params.rho0[f.scene]).sum(1)
@@ -130,34 +128,89 @@ def test_i1_compressed_block_converges():
     assert float(P.max()) > 0.0 and float(D.mean()) < 0.0
 
 
-def test_converged_pressure_nonnegative_where_the_clamp_binds():
-    """PHYSICS Step 5: r_i = max(φ_i − 1 + dt D_i, 0), so the accumulated pressure P_i = Σ_ℓ r_i/(dt² V0 A_i) is
-    ≥ 0 (no tensile pressure), and > 0 wherever the block starts compressed. The I1 block at convergence.
+def _poisson_max(a: float, b: float, terms: int = 20) -> float:
+    """max of u with ∇²u = −1 in an a × b rectangle, u = 0 on its edges (the series of the torsion function)."""
+    series = sum((-1) ** k / ((2 * k + 1) ** 3 * math.cosh((2 * k + 1) * math.pi * b / (2 * a))) for k in range(terms))
+    return a * a / 8 - 4 * a * a / math.pi ** 3 * series
 
-    Not trivial here (issue 15): the block's free-surface particles start under-dense (φ − 1 < 0, measured
-    min −0.179) and stay so at convergence (min φ − 1 + dt D = −0.161), so without the clamp their
-    p would be negative and P.min() < 0 (shown in docs/test_plan.md by removing the clamp)."""
-    sim = _sim(tank_scene(nx=10, ny=10, eta=0.0))
+
+def test_converged_pressure_solves_the_pressure_poisson_equation():
+    """PHYSICS Step 5 on the I1 block (one pass from rest, dt = 1 ms): where the pass removes the compression,
+    φ − 1 + dt D(u) = 0 with u = −dt ∇P/ρ, i.e. the pressure Poisson equation ∇²P = −ρ (φ − 1)/dt² with P = 0
+    at the free surface and ∂P/∂n = 0 on the rigid floor. For the block's uniform compression δ = φ_max − 1 in a
+    region of width a = 10 s' and height L = 9.5 s' + s/2 (s' = s/sqrt(1.1), the free surface s'/2 beyond the
+    outer particles; the floor face at y = 0), the floor mirrored, the continuum maximum is
+    ρ δ/dt² · u_max(a, 2L), u_max of the torsion problem. Measured P_max/that = 1.045 (the SPH Laplacian and the
+    softer compression of the surface rows); within 10 %. A factor-2 error in the pressure force passes every
+    other I1 assertion (it only doubles the iterations, 41 → 84) but not this one (ratio 2.10).
+
+    The clamp r = max(φ − 1 + dt D, 0) binds here (issue 15): the block's free-surface particles start
+    under-dense (φ − 1 down to −0.179) and stay so at convergence (min φ − 1 + dt D = −0.161); they carry no
+    pressure, every compressed particle does."""
+    sim = compressed_block()
     f = sim.state.fluid
-    c = torch.tensor([0.25, 0.0], dtype=torch.float64)
-    scale = 1.0 / np.sqrt(1.10)
-    f.x = c + (f.x - c) * scale
-    f.x[:, 1] = f.x[:, 1] + 0.5 * 0.05 * (1 - scale)
     geo = sim.geometry()
     rho = (f.alpha * sim.params.rho0[f.scene]).sum(1)
     zeta = torch.ones_like(rho)
     A = dfsph_factor(geo.op, rho, zeta)
     u = torch.zeros_like(f.x)
     vb = sim.state.boundary.v
-    u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, vb, 1e-3, A, rho, zeta,
+    dt = 1e-3
+    u1, a, P, info = solve_incompressibility(geo.op, geo.phi, u, vb, dt, A, rho, zeta,
                                              geo.scene, 1, geo.counts, 1e-4, 2, 1000)
     assert not bool(info.capped[0])
-    raw_final = geo.phi - 1 + 1e-3 * geo.op.divergence(u1, geo.op.boundary_velocity_term(vb))
+    raw_final = geo.phi - 1 + dt * geo.op.divergence(u1, geo.op.boundary_velocity_term(vb))
     assert float((geo.phi - 1).min()) < -0.05 and float(raw_final.min()) < -0.05  # the clamp binds
-    report("I1", part="pressure_positivity", P_min=P.min(), P_max=P.max(), min_phi_minus_1=(geo.phi - 1).min(),
-           min_final_residual_unclamped=raw_final.min())
-    assert float(P.min()) >= 0.0
+    s1 = 0.05 / math.sqrt(1.10)
+    delta = float(geo.phi.max()) - 1.0
+    P_ppe = 1000.0 * delta / dt ** 2 * _poisson_max(10 * s1, 2 * (0.025 + 9.5 * s1))
+    report("I1", part="pressure_poisson", P_min=P.min(), P_max=P.max(), P_ppe=P_ppe, ratio=float(P.max()) / P_ppe,
+           min_phi_minus_1=(geo.phi - 1).min(), min_final_residual_unclamped=raw_final.min())
+    assert abs(float(P.max()) / P_ppe - 1.0) <= 0.10, (float(P.max()), P_ppe)
     assert bool((P[geo.phi > 1.0 + 1e-6] > 0).all())
+
+
+def test_i1_incompressibility_converges_below_the_cap():
+    """I1 as specified: mean (φ − 1 + dt D)+ ≤ 1e-4 reached in fewer than 100 iterations (not "≤ 100" with a
+    cap of 100, which cannot fail), and the solver does not report hitting the cap. Measured: φ_max = 1.101,
+    mean (φ − 1)+ = 0.070, 41 iterations (prototype 42), final 8.7e-5. The pressure also pushes the block
+    apart (the predicted divergence is negative on average), instead of asserting P ≥ 0 (true by construction:
+    p = r/(dt² V0 A) with r = max(·, 0))."""
+    sim = compressed_block()
+    g = sim.geometry()
+    assert abs(float(g.phi.max()) - 1.10) <= 0.01
+    u = torch.zeros_like(fluid(sim).x)
+    vb = sim.state.boundary.v
+    rho, A = factor(sim, g)
+    u1, a, P, info = solve_incompressibility(g.op, g.phi, u, vb, 1e-3, A, rho, torch.ones_like(rho), g.scene,
+                                             1, g.counts, 1e-4, 2, 100)
+    assert int(info.iterations[0]) < 100 and not bool(info.capped[0]), int(info.iterations[0])
+    D = g.op.divergence(u1, g.op.boundary_velocity_term(vb))
+    assert float((g.phi - 1 + 1e-3 * D).clamp_min(0).mean()) <= 1e-4
+    assert float(D.mean()) < 0 and float(P.max()) > 0
+
+
+def test_i1_divergence_pass_reaches_tolerance_on_a_random_field():
+    """I1's second part: the divergence pass on a random divergent velocity field reaches mean (dt D)+ ≤ 1e-3
+    (over particles with n_i ≥ n_min, where the residual is defined). Random field of 5 m/s: initial mean
+    2.2e-2, measured 8.8e-4 after 5 iterations."""
+    sim = make_sim(tank_scene(nx=10, ny=10, eta=0.0))
+    g = sim.geometry()
+    u = 5.0 * torch.randn(fluid(sim).x.shape, generator=torch.Generator().manual_seed(0), dtype=DT)
+    vb = sim.state.boundary.v
+    dt = 1e-3
+    ok = g.n_neighbors >= 7
+
+    def resid(v):
+        D = g.op.divergence(v, g.op.boundary_velocity_term(vb))
+        return torch.where(ok, (dt * D).clamp_min(0), torch.zeros_like(D))
+    assert float(resid(u).mean()) > 1e-2
+    rho, A = factor(sim, g)
+    u1, a, P, info = solve_divergence(g.op, u, vb, dt, A, rho, torch.ones_like(rho), g.n_neighbors, 7,
+                                      g.scene, 1, g.counts, 1e-3, 1, 100)
+    report("I1", part="divergence", initial=resid(u).mean(), final=resid(u1).mean(), iterations=int(info.iterations[0]))
+    assert not bool(info.capped[0]) and int(info.iterations[0]) > 1
+    assert float(resid(u1).mean()) <= 1e-3
 
 
 def test_volume_ratio_lattice_calibrated():

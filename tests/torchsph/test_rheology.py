@@ -163,3 +163,19 @@ def test_plot_fig4_values():
     assert torch.all(eta_app[~thick, -1] < eta_app[~thick, 0])  # β thins below α0
     assert data["warning"] is None
     assert abs(data["eta_s"][-1][0] - 28.910) < 2e-3  # letter "S", γ → 0
+
+
+def test_u17_beta_at_zero_polymer_exact_with_epsilon():
+    """U17's "β(α_2 = 0) = β0 (±1e-6 relative)" is unreachable with ε = 1e-6 and α0 = 0.55: eq. 27 gives
+    β0 α0/(α0 + ε), i.e. a relative error ε/(α0 + ε) = 1.82e-6 > 1e-6 (the existing test loosens to 1e-5).
+    Assert instead the exact value of eq. 27 to round-off, and that its distance to β0 is ε/(α0 + ε)."""
+    beta0, alpha0, eps = 0.25, 0.55, 1e-6
+    b = rh.thinning_factor(torch.tensor([0.0, alpha0 / 2, alpha0, 0.9], dtype=DT), beta0, alpha0, eps)
+    torch.testing.assert_close(b[:2], beta0 * torch.tensor([alpha0, alpha0 / 2], dtype=DT) / (alpha0 + eps),
+                               rtol=1e-15, atol=0)
+    report("U17", rel_dev_beta0=1 - b[0] / beta0, eps_over_alpha0=eps / (alpha0 + eps))
+    assert abs(float(1 - b[0] / beta0) - eps / (alpha0 + eps)) <= 1e-15
+    assert torch.all(b[2:] == 0)
+    # with ε = 0 the spec's 1e-6 holds exactly
+    b0 = rh.thinning_factor(torch.tensor([0.0, alpha0 / 2], dtype=DT), beta0, alpha0, 0.0)
+    torch.testing.assert_close(b0, torch.tensor([beta0, beta0 / 2], dtype=DT), rtol=1e-15, atol=0)

@@ -324,7 +324,7 @@ def test_polymer_stress():
 def test_u14_stress_from_updated_C():
     """The module-level half of U14: the stress of the updated C acts on a shear wave against the motion.
     The ordering inside a full ``ours`` step is tested in
-    tests/torchsph/test_spec_strengthened.py::test_u14_ordering_in_a_full_ours_step (issue 15)."""
+    tests/torchsph/test_ours.py::test_u14_ordering_in_a_full_ours_step (issue 15)."""
     dim, n, s = 2, 8, 0.05
     x, wrap = periodic_box(n, s, dim)
     p = brute_pairs(x, x, 2 * s, dim, wrap)
@@ -367,3 +367,48 @@ def test_per_particle_parameters_match_separate_calls(integrator):
     # float32 runs and keeps its dtype
     o32, _ = ve.update_conformation(C.float(), L.float(), 1e-3, 0.006, 0.1, integrator=integrator)
     assert o32.dtype == torch.float32
+
+
+def _bernoulli(c0, lam, beta, t):
+    """Exact eigenvalue of dC/dt = −(1/λ)(C − I) − β (C − I) C from c0 (PHYSICS U10)."""
+    k = 1.0 / lam + beta
+    u0 = c0 - 1.0
+    return 1.0 + u0 * math.exp(-k * t) / (1.0 + beta * u0 / k * (1.0 - math.exp(-k * t)))
+
+
+def test_u10_bernoulli_relaxation_at_spec_tolerances():
+    """U10 with β = 0.8, λ = 0.5, c0 ∈ {2, 0.5, 4}, t = 0.7: split_exact within 1e-9 (the existing test uses
+    atol 6e-7 against the 6-digit table; here the exact formula is evaluated), Euler within 1e-3 relative at
+    the spec's dt = 1e-4 (existing: dt = 5e-4). Measured: split_exact 0.0 (exact to round-off), Euler 9.0e-5."""
+    ref_table = (1.113097, 0.919717, 1.243362)
+    c0 = (2.0, 0.5, 4.0)
+    exact = torch.tensor([_bernoulli(c, 0.5, 0.8, 0.7) for c in c0], dtype=DT)
+    assert torch.allclose(exact, torch.tensor(ref_table, dtype=DT), atol=5e-7)  # the table's rounding
+    C0 = torch.diag(torch.tensor(c0, dtype=DT))[None]
+    L = torch.zeros(1, 3, 3, dtype=DT)
+    Cs, _ = ve.update_conformation(C0, L, 0.7, 0.5, 0.8, integrator="split_exact")
+    assert float((torch.diagonal(Cs[0]) - exact).abs().max()) <= 1e-9
+    C = C0
+    for _ in range(7000):
+        C, _ = ve.update_conformation(C, L, 1e-4, 0.5, 0.8)
+    report("U10", part="bernoulli", split_exact_abs_err=(torch.diagonal(Cs[0]) - exact).abs().max(),
+           euler_rel_err=((torch.diagonal(C[0]) - exact) / exact).abs().max())
+    assert float(((torch.diagonal(C[0]) - exact) / exact).abs().max()) <= 1e-3
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "PHYSICS U4 'uncorrected jittered error < 15 %', read as the max over interior particles (issue 15), is not "
+    "reached by the difference-form gradient of a linear field on a ±0.2 s jittered 12 × 12 lattice (V0 = s², "
+    "h = 2s): measured max ‖L − A‖/‖A‖ = 0.231 / 0.223 / 0.224 / 0.234 / 0.241 for seeds 1–5, "
+    "mean 0.100–0.118. "
+    "tests/torchsph/test_viscoelastic.py::test_velocity_gradient_lattice_and_correction asserts the mean reading."))
+def test_u4_uncorrected_jittered_gradient_error_max_below_15_percent():
+    s, dim = 0.1, 2
+    A = torch.tensor([[0.3, -1.2], [0.7, 0.4]], dtype=DT)
+    x = lattice([12, 12], s, dim)
+    inner = ((x > 2.5 * s) & (x < 9.5 * s)).all(-1)
+    xj = x + (torch.rand(x.shape, generator=torch.Generator().manual_seed(1), dtype=DT) - 0.5) * 0.4 * s
+    L = ve.velocity_gradient(brute_pairs(xj, xj, 2 * s, dim), None, xj @ A.T, None, s * s)
+    err = (L[inner] - A).norm(dim=(-1, -2)) / A.norm()
+    report("U4", part="jitter_max_reading", uncorrected_max=err.max(), uncorrected_mean=err.mean())
+    assert float(err.max()) < 0.15, float(err.max())
