@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .frames import FrameDiagnostics, frame_arrays, particle_types
-from .methods import NO_TIMER, Setup, get_method
+from .methods import NO_TIMER, Setup, StepSwitches, get_method
 from .fuse import Fuser, resolve as resolve_compile
 from .neighbors import default_backend, radius_pairs, wrap_positions
 from .pairs import PairBuilder, StepPairs
@@ -105,12 +105,15 @@ class Simulator:
         state: the current :class:`~torchsph.state.State` (replaced by every step).
         setup: the fixed :class:`~torchsph.methods.Setup` (scenes, layout, params, walls).
         method: the registered :class:`~torchsph.methods.Method`.
+        timer: ``timer(name)`` around each phase of a step, passed to the step in its
+            :class:`~torchsph.methods.StepSwitches` (a no-op; :class:`PhaseTimers` sets itself here).
     """
 
     def __init__(self, configs: list, device="cpu", dtype=torch.float32, batch: Batch | None = None,
                  settle: bool = True):
         self.device = torch.device(device)
         self.dtype = dtype
+        self.timer = NO_TIMER
         c0 = configs[0]
         self.configs = configs
         self.method = get_method(c0.method)
@@ -147,7 +150,7 @@ class Simulator:
             on = resolve_compile(sv.compile, self.device, self.method.cpu_compile_min_particles,
                                  int(sum(layout.fluid_counts)) + int(sum(layout.boundary_counts)))
             self.fuser = Fuser(on, sv.check_every or (4 if self.device.type == "cuda" else 1))
-        self.setup = Setup(scenes=self.configs, layout=layout, params=params, walls=walls, fuse=self.fuser)
+        self.setup = Setup(scenes=tuple(self.configs), layout=layout, params=params, walls=walls, fuse=self.fuser)
         nb = c0.neighbors
         pair_layout = nb.layout if nb.layout != "auto" else ("dense" if self.fuser.enabled else "edges")
         self.pairs = PairBuilder(layout, walls.volume, walls.scene, self.backend, nb.skin * layout.h, pair_layout,
@@ -177,19 +180,14 @@ class Simulator:
         held = self.walls.state_at(0.0)
         held = type(held)(x=held.x, v=torch.zeros_like(held.v))
         self.state = self.state.replace(boundary=held)
-        self.setup.settling = True
-        try:
-            for n in range(st.steps):
-                self.step(dt)
-                f = self.state.fluid
-                self.state = self.state.replace(fluid=f.replace(v_phase=f.v_phase * st.damping), t=0.0,
-                                                boundary=held)
-                self.settle_steps = n + 1
-                if st.until_speed > 0 and n % 20 == 19 and \
-                        float(torch.linalg.vector_norm(self.state.fluid.v_phase, dim=-1).max()) < st.until_speed:
-                    break
-        finally:
-            self.setup.settling = False
+        for n in range(st.steps):
+            self.step(dt, settling=True)
+            f = self.state.fluid
+            self.state = self.state.replace(fluid=f.replace(v_phase=f.v_phase * st.damping), t=0.0, boundary=held)
+            self.settle_steps = n + 1
+            if st.until_speed > 0 and n % 20 == 19 and \
+                    float(torch.linalg.vector_norm(self.state.fluid.v_phase, dim=-1).max()) < st.until_speed:
+                break
         f = self.state.fluid
         eye = torch.eye(f.C.shape[-1], dtype=f.C.dtype, device=f.C.device).expand_as(f.C).clone()
         fluid = f.replace(v_phase=torch.zeros_like(f.v_phase), C=eye)
@@ -227,7 +225,7 @@ class Simulator:
     def batch(self) -> Batch:
         """The batch as :func:`~torchsph.scene.build_batch` describes it, at the current state."""
         s = self.setup
-        return Batch(scenes=s.scenes, layout=s.layout, params=s.params, walls=s.walls, state=self.state)
+        return Batch(scenes=list(s.scenes), layout=s.layout, params=s.params, walls=s.walls, state=self.state)
 
     def set_fluid(self, **changes) -> None:
         """Replace fluid fields of the current state (x, v_phase, alpha, C): for scripted set-ups. The
@@ -290,8 +288,9 @@ class Simulator:
                 warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of PHYSICS §B (safety "
                               f"factor {SAFETY} included): expect an unstable run, or use dt: cfl", stacklevel=3)
 
-    def step(self, dt: float, _split: int = 0, _pairs=None):
-        """Advance every live scene by dt; failed scenes stay frozen.
+    def step(self, dt: float, _split: int = 0, _pairs=None, *, settling: bool = False):
+        """Advance every live scene by dt; failed scenes stay frozen. ``settling``: a step of :meth:`settle`
+        (no phase transport); :attr:`timer` times its phases.
 
         With ``dt: cfl``, a step whose incompressibility pass hit ``solver.max_iterations`` in a live scene
         is rejected and done as two steps of dt/2 (at most MAX_SPLITS halvings, never below dt_min): a
@@ -300,18 +299,19 @@ class Simulator:
         sync next to the convergence checks of the pass itself.
         """
         old = self.state
-        timer = self.setup.timer
+        timer = self.timer
         with timer("step"):
             with timer("neighbours"):
                 pairs = self.pairs(old) if _pairs is None else _pairs
-            new, info = self._step(old, pairs, torch.tensor(dt, dtype=self.dtype, device=self.device))
+            new, info = self._step(old, pairs, torch.tensor(dt, dtype=self.dtype, device=self.device),
+                                   StepSwitches(timer=timer, settling=settling))
         c0 = self.configs[0]
         if (c0.dt == "cfl" and _split < MAX_SPLITS and 0.5 * dt >= c0.dt_min
                 and bool((info.inc.capped & self.alive).any())):
             self.rejected_steps += 1
             self._dt_iter = min(self._dt_iter, 0.5 * dt)
-            self.step(0.5 * dt, _split + 1, _pairs=pairs)  # the same state: its pairs stand
-            return self.step(0.5 * dt, _split + 1)
+            self.step(0.5 * dt, _split + 1, _pairs=pairs, settling=settling)  # the same state: its pairs stand
+            return self.step(0.5 * dt, _split + 1, settling=settling)
         new = self._advance_time(new, old.t + dt)
         self.state = self._check(old, new, info, dt)
         self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1
@@ -393,8 +393,9 @@ class PhaseTimers:
     """Per-phase wall-clock time of the steps (a hook: ``run(..., hooks=[timers])``).
 
     The methods mark their phases (``neighbours``, ``precompute``, ``divergence``, ``viscosity``,
-    ``viscoelastic``, ``incompressibility``, ``transport``; ``step`` is the whole step) with
-    ``setup.timer(name)``; attaching this object as the timer measures them, synchronising the device
+    ``viscoelastic``, ``incompressibility``, ``transport``; ``step`` is the whole step) with the
+    ``timer(name)`` of the step's switches; attaching this object as the simulator's :attr:`Simulator.timer`
+    measures them, synchronising the device
     around each phase. The first ``warmup`` steps are not timed.
     """
 
@@ -419,7 +420,7 @@ class PhaseTimers:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
 
     def on_start(self, sim) -> None:
-        sim.setup.timer = self
+        sim.timer = self
 
     def on_step(self, sim, info) -> None:
         self.steps += 1
@@ -430,7 +431,7 @@ class PhaseTimers:
         return max(self.steps - self.warmup, 0)
 
     def on_end(self, sim) -> None:
-        sim.setup.timer = NO_TIMER
+        sim.timer = NO_TIMER
 
     def per_step(self) -> dict:
         """Seconds per timed step of each phase (``step``: the whole step)."""
@@ -503,73 +504,96 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
     from .schema import n_frames as _n_frames
 
     c0 = sim.configs[0]
-    t_end = c0.t_end if t_end is None else t_end
     frame_dt = c0.frame_dt if frame_dt is None else frame_dt
-    n_frames = _n_frames(t_end, frame_dt)
-    calls = {name: [getattr(h, name) for h in hooks if hasattr(h, name)]
-             for name in ("on_start", "on_step", "on_frame", "stop", "on_end")}
-    t0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{c0.method} x{sim.num_scenes}", dynamic_ncols=True)
-    frames_done = 0
+    loop = _RunLoop(sim, _n_frames(c0.t_end if t_end is None else t_end, frame_dt), frame_dt, on_frame, hooks,
+                    progress)
     interrupted = error = None
-
-    def frame(k):
-        nonlocal frames_done
-        if on_frame is not None:
-            on_frame(k, sim)
-        for fn in calls["on_frame"]:
-            fn(sim, k)
-        frames_done = k + 1
-
-    def where() -> str:
-        return f"at t={sim.state.t:.6g} s ({frames_done} of {n_frames} frames)"
-
     try:
         with SignalGuard(handle_signals) as signals:
             try:
-                for fn in calls["on_start"]:
-                    fn(sim)
-                frame(0)
-                stopped = False
-                for k in range(1, n_frames):
-                    t_target = k * frame_dt
-                    while sim.state.t < t_target - 1e-9 * frame_dt:
-                        info = sim.step(_landing_step(sim.stable_dt(), t_target - sim.state.t))
-                        for fn in calls["on_step"]:
-                            fn(sim, info)
-                        if signals.received or any(fn(sim) for fn in calls["stop"]):
-                            stopped = True
-                            break
-                    if signals.received:
-                        break
-                    frame(k)
-                    if bar is not None:
-                        el = time.perf_counter() - t0
-                        npart = sum(sim.layout.fluid_counts)
-                        bar.set_postfix_str(f"t={sim.state.t:.3f}s {npart * sim.steps / max(el, 1e-9) / 1e3:.0f}k "
-                                            f"particle-steps/s")
-                        bar.update(1)
-                    if stopped or not bool(sim.alive.any()):
-                        break
+                loop.frames(signals)
             except OSError as exc:  # a write error (disk full): stop cleanly, keep what was written
-                error = f"error: {_os_error_text(exc)} {where()}"
+                error = f"error: {_os_error_text(exc)} {loop.where()}"
                 sim.end_live(error)
             if signals.received:
                 interrupted = signals.received
-                sim.end_live(f"interrupted by {signals.received} {where()}")
-            elif error is None and frames_done == n_frames:
+                sim.end_live(f"interrupted by {signals.received} {loop.where()}")
+            elif error is None and loop.frames_done == loop.n_frames:
                 sim.finish()
     finally:
-        for fn in calls["on_end"]:
-            fn(sim)
-        if bar is not None:
-            bar.close()
-    return RunResult(status=sim.status(), num_frames=frames_done, steps=sim.steps,
-                     seconds=time.perf_counter() - t0, interrupted=interrupted, error=error)
+        loop.close()
+    return RunResult(status=sim.status(), num_frames=loop.frames_done, steps=sim.steps,
+                     seconds=time.perf_counter() - loop.t0, interrupted=interrupted, error=error)
+
+
+class _RunLoop:
+    """The frames and steps of one :func:`run`: the hooks by kind, the frames written so far, the progress bar."""
+
+    def __init__(self, sim, n_frames: int, frame_dt: float, on_frame, hooks, progress: bool):
+        self.sim, self.n_frames, self.frame_dt, self.on_frame = sim, n_frames, frame_dt, on_frame
+        self.calls = {name: [getattr(h, name) for h in hooks if hasattr(h, name)]
+                      for name in ("on_start", "on_step", "on_frame", "stop", "on_end")}
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{sim.configs[0].method} x{sim.num_scenes}",
+                            dynamic_ncols=True)
+        self.frames_done = 0
+
+    def frames(self, signals) -> None:
+        """The start hooks and frame 0, then steps and frames to the last one; ends early at a signal, a hook's
+        stop, or when no scene is alive."""
+        for fn in self.calls["on_start"]:
+            fn(self.sim)
+        self.frame(0)
+        for k in range(1, self.n_frames):
+            stopped = self.advance_to(k * self.frame_dt, signals)
+            if signals.received:
+                break
+            self.frame(k)
+            self.show_progress()
+            if stopped or not bool(self.sim.alive.any()):
+                break
+
+    def advance_to(self, t_target: float, signals) -> bool:
+        """Steps landing on ``t_target``; true when a signal or a hook's ``stop`` ended them early."""
+        sim = self.sim
+        while sim.state.t < t_target - 1e-9 * self.frame_dt:
+            info = sim.step(_landing_step(sim.stable_dt(), t_target - sim.state.t))
+            for fn in self.calls["on_step"]:
+                fn(sim, info)
+            if signals.received or any(fn(sim) for fn in self.calls["stop"]):
+                return True
+        return False
+
+    def frame(self, k: int) -> None:
+        if self.on_frame is not None:
+            self.on_frame(k, self.sim)
+        for fn in self.calls["on_frame"]:
+            fn(self.sim, k)
+        self.frames_done = k + 1
+
+    def show_progress(self) -> None:
+        if self.bar is not None:
+            el = time.perf_counter() - self.t0
+            npart = sum(self.sim.layout.fluid_counts)
+            self.bar.set_postfix_str(f"t={self.sim.state.t:.3f}s {npart * self.sim.steps / max(el, 1e-9) / 1e3:.0f}k "
+                                     f"particle-steps/s")
+            self.bar.update(1)
+
+    def where(self) -> str:
+        return f"at t={self.sim.state.t:.6g} s ({self.frames_done} of {self.n_frames} frames)"
+
+    def close(self) -> None:
+        """The end hooks (also after an error), and the progress bar."""
+        try:
+            for fn in self.calls["on_end"]:
+                fn(self.sim)
+        finally:
+            if self.bar is not None:
+                self.bar.close()
 
 
 def _os_error_text(exc: OSError) -> str:

@@ -32,7 +32,7 @@ import math
 
 import torch
 
-from .neighbors import _wrap
+from .neighbors import box_lengths, periodic_wrap
 from .sph import scatter_sum
 
 __all__ = ["CRITERIA", "StabilityMonitor"]
@@ -83,9 +83,9 @@ class StabilityMonitor:
         self.speed_bound = torch.minimum(bound, cap)
         self.g, self.ghat, self.gnorm = g, ghat, gnorm
         self.moving_walls = sim.walls.moving
-        # periodic box lengths as host floats (None: no periodic axis; 0 marks a non-periodic axis)
-        self._lengths = tuple(float(b - a) if per else 0.0 for per, a, b in zip(
-            lay.periodic, lay.box_min.tolist(), lay.box_max.tolist())) if any(lay.periodic) else None
+        # the minimum image of a step's displacements on the periodic axes (None: no periodic axis)
+        self._wrap = periodic_wrap(tuple(lay.periodic), box_lengths(lay.box_min, lay.box_max)) \
+            if any(lay.periodic) else None
         self.rebaseline(sim.state)
         # running figures
         self.steps = 0
@@ -111,7 +111,7 @@ class StabilityMonitor:
         along = (self.x_u * self.ghat[sc]).sum(1)  # height "down" along g
         low = _smax(along, sc, S)  # the lowest particle along g
         ep_ref = _ssum(m * self.gnorm[sc] * (low[sc] - along), sc, S)
-        ek0 = _ssum(self._kinetic(f), sc, S)
+        ek0 = _ssum(self.phase_kinetic_energy(f), sc, S)
         self.E_scale = torch.maximum(ek0, ep_ref)
         self.E_floor = 0.5 * self.M * self.cfg.energy_floor_speed ** 2
         self.P = self._momentum(f)
@@ -121,14 +121,19 @@ class StabilityMonitor:
     def _mass(self, f):
         return self.sim.layout.V0 * (f.alpha * self.sim.params.rho0[f.scene]).sum(1).double()
 
-    def _kinetic(self, f):
+    def phase_kinetic_energy(self, f):
+        """(N,) kinetic energy of the *phases* per particle, V0 Σ_k ½ α_k ρ_k |v_k|² (J): the E_kin of the energy
+        criterion (7), drift motion included. Not the trajectory files' ``kinetic_energy`` diagnostic, which is
+        the mixture's Σ ½ m |v̄|² (:func:`torchsph.frames.mixture_kinetic_energy`), smaller by the drift's share."""
         rho = self.sim.params.rho0[f.scene]
         return (0.5 * self.sim.layout.V0 * f.alpha * rho * (f.v_phase * f.v_phase).sum(-1)).sum(1).double()
 
     def _energy(self, f, x_u):
+        """(S,) mechanical energy E = E_kin + E_pot of criterion 7, E_kin that of the phases
+        (:meth:`phase_kinetic_energy`)."""
         S, sc = self.S, f.scene
         ep = -(self._mass(f) * (self.g[sc] * x_u).sum(1))
-        return _ssum(self._kinetic(f) + ep, sc, S)
+        return _ssum(self.phase_kinetic_energy(f) + ep, sc, S)
 
     def _momentum(self, f):
         rho = self.sim.params.rho0[f.scene]
@@ -199,8 +204,8 @@ class StabilityMonitor:
         """E(t) − E(0) − W and its tolerance (criterion 7), (S,) each; updates the unwrapped positions."""
         f = new.fluid
         dx = (f.x - old.fluid.x).double()
-        if self._lengths is not None:
-            dx = torch.stack([_wrap(dx[:, d], L) if L else dx[:, d] for d, L in enumerate(self._lengths)], dim=1)
+        if self._wrap is not None:
+            dx = self._wrap(dx)
         self.x_u = self.x_u + dx
         if self.moving_walls:
             P = self._momentum(f)

@@ -4,26 +4,29 @@ A method is one module with one :class:`Method` subclass registered under its na
 object answers every question the rest of the code would otherwise branch on by name: how many
 phases it needs, which trajectory fields it writes, its explicit time-step limits (PHYSICS §B),
 its initial output fields, its config-time warnings, and ``make_step(setup)``, which fixes the
-batch's switches once and returns a pure ``step(state, pairs, dt) -> (state, StepInfo)``.
+batch's switches once and returns a pure ``step(state, pairs, dt, switches) -> (state, StepInfo)``, where
+``switches`` (:class:`StepSwitches`: the phase timer, settling or not) are the driver's per step.
 """
 from __future__ import annotations
 
 import contextlib
-
-from dataclasses import dataclass
-from typing import Callable, Optional
+from dataclasses import dataclass, field
+from typing import Callable, ContextManager, Optional
 
 import torch
 
-from ..fuse import EAGER
+from ..boundary import Walls
+from ..config import METHOD_PHASES, Scene, Solver
+from ..fuse import EAGER, Fuser
 from ..pressure import SolveInfo
+from ..state import Layout, MaterialSwitches, Params
 
-__all__ = ["NO_TIMER", "Method", "Setup", "StepInfo", "TransportInfo", "register", "get_method", "method_names", "METHODS",
-           "Step"]
+__all__ = ["NO_TIMER", "RUNNING", "Method", "Setup", "StepSwitches", "StepInfo", "TransportInfo", "register",
+           "get_method", "method_names", "METHODS", "Step"]
 
 
 class NullTimer:
-    """The default ``Setup.timer``: marks phases, measures nothing."""
+    """The default timer of :class:`StepSwitches`: marks phases, measures nothing."""
 
     def __call__(self, name: str):
         return contextlib.nullcontext()
@@ -32,7 +35,25 @@ class NullTimer:
 NO_TIMER = NullTimer()
 
 
-@dataclass
+@dataclass(frozen=True)
+class StepSwitches:
+    """What the driver decides for each step (the third argument after ``dt`` of a step).
+
+    Attributes:
+        timer: ``timer(name)`` is a context manager around each phase of a step (a no-op by default;
+            :class:`torchsph.simulate.PhaseTimers` measures them).
+        settling: true while the scene settles before t = 0 (``settle:``): no phase transport.
+    """
+
+    timer: Callable[[str], ContextManager] = NO_TIMER
+    settling: bool = False
+
+
+#: the switches of an ordinary step: no timer, not settling.
+RUNNING = StepSwitches()
+
+
+@dataclass(frozen=True)
 class Setup:
     """Everything fixed for a run that a step is built from (``make_step``'s argument).
 
@@ -40,30 +61,31 @@ class Setup:
         scenes: the resolved :class:`~torchsph.config.Scene` of each scene.
         layout: :class:`~torchsph.state.Layout`.  params: :class:`~torchsph.state.Params`.
         walls: :class:`~torchsph.boundary.Walls` (static wall particles: volumes, scene ids).
-        timer: ``timer(name)`` is a context manager around each phase of a step (a no-op by default;
-            :class:`torchsph.simulate.PhaseTimers` measures them).
-        settling: true while the scene settles before t = 0 (``settle:``): no phase transport.
         fuse: :class:`~torchsph.fuse.Fuser` — ``fuse(fn)`` is ``fn`` compiled (``solver.compile``) or
             ``fn`` itself; the step's phases go through it.
+        material: the batch's material switches (:class:`~torchsph.state.MaterialSwitches`; the numbers
+            per scene are in ``params.material``), from the scenes.
+        viscosity_model: the baselines' viscosity law (``viscosity.model``: newtonian or cross; its
+            numbers per scene are in ``params.viscosity``), from the scenes.
     """
 
-    scenes: list
-    layout: object
-    params: object
-    walls: object
-    timer: object = NO_TIMER
-    settling: bool = False
-    fuse: object = EAGER
+    scenes: tuple[Scene, ...]
+    layout: Layout
+    params: Params
+    walls: Walls
+    fuse: Fuser = EAGER
+    material: MaterialSwitches = field(init=False)
+    viscosity_model: str = field(init=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "scenes", tuple(self.scenes))
+        object.__setattr__(self, "material", MaterialSwitches.of(self.scenes[0].material))
+        object.__setattr__(self, "viscosity_model", self.scenes[0].viscosity.model)
 
     @property
-    def solver(self):
+    def solver(self) -> Solver:
         """The batch's shared :class:`~torchsph.config.Solver` block."""
         return self.scenes[0].solver
-
-    @property
-    def material(self):
-        """The batch's shared material switches (numbers per scene are in ``params.material``)."""
-        return self.scenes[0].material
 
 
 @dataclass
@@ -103,7 +125,7 @@ class StepInfo:
     transport: Optional[TransportInfo] = None
 
 
-#: ``step(state, pairs, dt) -> (state, StepInfo)``
+#: ``step(state, pairs, dt, switches=RUNNING) -> (state, StepInfo)`` (switches: :class:`StepSwitches`)
 Step = Callable
 
 
@@ -111,34 +133,23 @@ class Method:
     """Base of the registered methods. Subclasses set the class attributes and ``make_step``.
 
     Attributes:
-        name: the config's ``method`` value.
-        num_phases: phases the method needs (None: any number, all moving together).
+        name: the config's ``method`` value (a key of :data:`torchsph.config.METHOD_PHASES`, which also says
+            how many phases the method needs: :attr:`num_phases`).
         fields: optional per-frame trajectory fields the method writes (``torchsph.schema``).
         cpu_compile_min_particles: the batch size from which the compiled step is the CPU default.
     """
 
     name: str = ""
-    num_phases: Optional[int] = None
     fields: tuple = ()
     #: ``solver.compile: auto`` on CPU compiles batches of at least this many fluid + wall particles (None:
     #: never; the eager step measured faster for every size, docs/performance.md).
     cpu_compile_min_particles: Optional[int] = None
 
     # ------------------------------------------------------------------ configuration
-    def default_phases(self) -> list[dict]:
-        """``phases:`` when a scene gives none."""
-        water = {"name": "water", "density": 1000.0, "viscosity": 0.01}
-        if self.num_phases == 2:
-            return [water, {"name": "polymer", "density": 1000.0, "viscosity": 1.0}]
-        return [water]
-
-    def check_phases(self, phases, where: str) -> None:
-        from ..config import ConfigError
-
-        if self.num_phases is not None and len(phases) != self.num_phases:
-            names = [ph.name for ph in phases]
-            raise ConfigError(f"config error: {where} = {names!r}: method {self.name} needs exactly "
-                              f"{self.num_phases} phases (water, polymer)")
+    @property
+    def num_phases(self) -> Optional[int]:
+        """Phases the method needs (None: any number), as the config declares it (``METHOD_PHASES``)."""
+        return METHOD_PHASES[self.name]
 
     def config_warnings(self, setup: Setup, alpha: torch.Tensor, scene: torch.Tensor) -> list[str]:
         """One-line warnings about the material at configuration time (none by default)."""
@@ -168,7 +179,11 @@ METHODS: dict = {}
 
 
 def register(cls):
-    """Class decorator: register a :class:`Method` subclass under its ``name``."""
+    """Class decorator: register a :class:`Method` subclass under its ``name``, which the config must
+    declare (:data:`torchsph.config.METHOD_PHASES`: the methods a scene may name and their phases)."""
+    if cls.name not in METHOD_PHASES:
+        raise ValueError(f"method {cls.name!r} is not declared in torchsph.config.METHOD_PHASES "
+                         f"({', '.join(METHOD_PHASES)}): add it there with the number of phases it needs")
     inst = cls()
     METHODS[inst.name] = inst
     return cls
