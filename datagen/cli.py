@@ -29,7 +29,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="datagen", description="Sweeps over α mixtures and materials → HDF5 datasets (DESIGN §5).")
+    p = _Parser(prog="datagen", description="Sweeps over α mixtures and materials → HDF5 datasets (architecture.md §5).")
     sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
     g = sub.add_parser("generate", help="run (or resume) a sweep into a dataset directory")
     g.add_argument("config", help="sweep YAML (configs/datagen/*.yaml)")

@@ -1,4 +1,4 @@
-"""The dataset directory (DESIGN §5): split files, trajectory groups, ``metadata.json``, checks.
+"""The dataset directory (architecture.md §5): split files, trajectory groups, ``metadata.json``, checks.
 
 Layout, readable as is by LagrangeBench-style loaders; each group is a trajectory of the solver's own
 file format (:mod:`torchsph.io`, written by its writer as datagen's part files and copied here)::

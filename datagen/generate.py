@@ -210,7 +210,7 @@ def _make_simulator(scenes, device, dtype):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sim = Simulator(scenes, device=device, dtype=dtype)
-    for w in caught:  # material warnings (PHYSICS A5, §3.3b): once per kind and run, not once per batch
+    for w in caught:  # material warnings (physics.md A5, §3.3b): once per kind and run, not once per batch
         kind = str(w.message).split(":")[0][:60]
         if kind not in _WARNED:
             _WARNED.add(kind)

@@ -1,4 +1,4 @@
-"""Lazy HDF5 windows of a torchsph dataset (DESIGN §5) and the Lightning DataModule.
+"""Lazy HDF5 windows of a torchsph dataset (architecture.md §5) and the Lightning DataModule.
 
 A dataset directory holds ``train.h5``, ``valid.h5``, ``test.h5`` (groups ``"00000"``… with
 ``position (T,N,D)``, ``alpha (T,N,K)``, ``particle_type (N,)`` and scene attributes) and

@@ -122,7 +122,7 @@ def kinetic_energy(position: torch.Tensor, frame_dt: float) -> torch.Tensor:
 
 def volume_ratio(x_fluid: torch.Tensor, x_boundary: torch.Tensor, particle_radius: float,
                  dim: int, V0: float | None = None) -> torch.Tensor:
-    r"""φ_i = Σ_j V0 W(|x_i − x_j|, h) for fluid particles (PHYSICS eq. 15 with V_b = V0).
+    r"""φ_i = Σ_j V0 W(|x_i − x_j|, h) for fluid particles ([ZLS24] eq. 15, physics.md §1.2, with V_b = V0).
 
     Support h and rest volume V0 are the solver's (:mod:`torchsph.schema`: h = 4r; V0 as the data
     records it, else the solver's rule for the dimension); the sum runs over fluid and boundary

@@ -1,4 +1,4 @@
-"""Test utility: a tiny dataset in the DESIGN §5 layout from cheap analytic motion.
+"""Test utility: a tiny dataset in the architecture.md §5 layout from cheap analytic motion.
 
 This is **not** physics and not training data for real use. It exists so that the learning
 machinery (data loading, training, rollout, evaluation, CLI) can be tested without the solver:

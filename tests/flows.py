@@ -1,4 +1,4 @@
-"""Analytic channel flows used by the validation tests (PHYSICS.md I5)."""
+"""Analytic channel flows used by the validation tests (physics.md I5)."""
 from __future__ import annotations
 
 import math

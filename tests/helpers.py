@@ -9,7 +9,7 @@ from torchsph.config import load_config
 
 
 def tank_scene(nx=8, ny=16, s=0.05, eta=2.0, dt=0.002, **over) -> dict:
-    """PHYSICS I2: a nx × ny water column in a 2-layer open-top tank of the same width."""
+    """physics.md I2: a nx × ny water column in a 2-layer open-top tank of the same width."""
     w, hgt = nx * s, ny * s
     raw = {
         "dim": 2, "method": "dfsph_ev", "particle_radius": s / 2, "dt": dt, "t_end": 1.0, "frame_dt": 0.1,

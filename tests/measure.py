@@ -1,4 +1,4 @@
-"""Measured values of the PHYSICS §D tests, for the table of docs/test_plan.md.
+"""Measured values of the physics.md §D tests, for the table of docs/test_plan.md.
 
 ``report(item, **values)`` prints one line ``MEASURED <item> k=v ...`` (seen with ``pytest -s``) and, when
 the environment variable TORCHSPH_MEASURE names a file, appends the same as one JSON line there. It never

@@ -26,7 +26,7 @@ def _edge(V: Scalar, idx: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 
 def blocking_factor(pairs_ff: Pairs, alpha2: torch.Tensor, V0: Scalar,
                     normalise: bool = True) -> torch.Tensor:
-    """Blocking factor B_i of eq. 32 (PHYSICS.md Step 1.3, A12).
+    """Blocking factor B_i of eq. 32 (physics.md Step 1.3, A12).
 
     Literal (``normalise=False``, VT-code): B_i = Σ_{j∈F, j≠i} V0 α_2^j W_ij. On an interior
     lattice with pure-polymer neighbours it is only 0.546 (2D) / 0.682 (3D) at h = 2s, and it
@@ -56,7 +56,7 @@ def blocking_factor(pairs_ff: Pairs, alpha2: torch.Tensor, V0: Scalar,
 
 def drag_coefficient(pairs_ff: Pairs, alpha2: torch.Tensor, V0: Scalar, C_d0: Scalar,
                      normalise: bool = True, dynamic: bool = True) -> torch.Tensor:
-    """Drag coefficient C_d^i = clamp(C_d^0 + (1 − C_d^0) B_i, C_d^0, 1) (eq. 32; PHYSICS.md Step 1.3).
+    """Drag coefficient C_d^i = clamp(C_d^0 + (1 − C_d^0) B_i, C_d^0, 1) (eq. 32; physics.md Step 1.3).
 
     B_i is :func:`blocking_factor` (``bond_normalise``). The clamp (not in the paper) keeps C_d in
     [C_d^0, 1] for the literal variant under compression. The blend is evaluated with

@@ -1,9 +1,9 @@
-"""Boundary particles: volumes and kinematic motion (PHYSICS.md §C).
+"""Boundary particles: volumes and kinematic motion (physics.md §C).
 
 Boundary particles are kinematic: a moving body has prescribed ``x_b(t)`` and ``v_b(t)``,
 evaluated analytically from its initial positions at every step, never integrated.
 
-Volumes (PHYSICS.md §C DECISION):
+Volumes (physics.md §C DECISION):
     * planar, lattice-sampled walls (box containers, plates): ``V_b = V0``;
     * irregular samplings (spheres, polygons, text, fans): Akinci ψ_b = 1/Σ_{b'} W_bb' over the
       body's own particles [AIA+12], computed once (invariant under rigid motion).

@@ -34,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
                                 epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="simulate a scene file (one scene or scenes: [...]) into an HDF5 trajectory")
-    r.add_argument("config", help="scene YAML (DESIGN §8)")
+    r.add_argument("config", help="scene YAML (architecture.md §8)")
     r.add_argument("--out", required=True, help="output trajectory .h5 (must not exist, unless --overwrite)")
     r.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     r.add_argument("--max-particles", type=int, default=None, metavar="N",

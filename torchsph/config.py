@@ -1,7 +1,7 @@
-"""Typed, validated scene configuration (DESIGN §8).
+"""Typed, validated scene configuration (architecture.md §8).
 
 Every parameter is a field of one of the config models below, declared once with its type,
-default, allowed range or choices, unit, description and *scope* (STYLE §8):
+default, allowed range or choices, unit, description and *scope* (architecture.md §9.3):
 
 * ``scope="scene"``: may differ between the scenes of a batch; numbers become (S,) tensors in
   :class:`torchsph.state.Params` (many materials and mixtures in one pass);
@@ -261,7 +261,7 @@ def _batch(default, **kw):
 
 @dataclass
 class Stability(Model):
-    """``solver.stability:`` — the stability criteria of PHYSICS §B checked on every run (:mod:`torchsph.stability`).
+    """``solver.stability:`` — the stability criteria of physics.md §B checked on every run (:mod:`torchsph.stability`).
 
     A scene that breaches one is frozen and marked ``unstable: <criterion> (<value> vs <bound>) at t=…``.
     """
@@ -269,26 +269,26 @@ class Stability(Model):
     enabled: bool = _batch(True, desc="check the criteria (false: only non-finite state and solver.max_speed)")
     max_speed: Union[str, float] = _batch(
         "auto", desc="largest |v̄|, m/s; 'auto' = 1.5 sqrt(2|g|H) + 1 m/s + 2 (initial fluid speed + wall speed), "
-                     "H the domain's extent along g (§B criterion 2)")
+                     "H the domain's extent along g (physics.md §B criterion 2)")
     mean_volume_error: float = _batch(1e-3, lo=0.0, hi=1.0, lo_open=True,
-                                      desc="run average of mean_i (φ_i − 1)+ (§B criterion 3)")
+                                      desc="run average of mean_i (φ_i − 1)+ (physics.md §B criterion 3)")
     max_volume_error: float = _batch(0.1, lo=0.0, hi=10.0, lo_open=True,
-                                     desc="max_i φ_i − 1 after grace_steps (§B criterion 3 uses 0.05 for its block "
+                                     desc="max_i φ_i − 1 after grace_steps (physics.md §B criterion 3 uses 0.05 for its block "
                                           "drop; a 2D wall impact at CFL 0.4 peaks near 0.07 in stable runs: "
                                           "docs/physics_decisions.md)")
     grace_steps: int = _batch(10, lo=0, hi=10 ** 6, desc="steps before max_volume_error applies")
     capped_fraction: float = _batch(0.01, lo=0.0, hi=1.0,
-                                    desc="share of steps allowed to hit solver.max_iterations (§B criterion 4)")
+                                    desc="share of steps allowed to hit solver.max_iterations (physics.md §B criterion 4)")
     average_min_steps: int = _batch(100, lo=1, hi=10 ** 6,
                                     desc="steps before the run averages (mean volume error, capped share) are judged "
                                          "during the run; they are always judged at its end")
     energy_tolerance: float = _batch(0.05, lo=0.0, hi=100.0,
                                      desc="allowed energy creation, fraction of max(E_kin(0), E_pot(0), wall work) "
-                                          "(§B criterion 6)")
+                                          "(physics.md §B criterion 6)")
     energy_floor_speed: float = _batch(0.01, lo=0.0, hi=100.0, unit="m/s",
                                        desc="absolute floor of the energy tolerance: ½ M v² of the scene at this speed")
-    max_trace: float = _batch(1e4, lo=1.0, hi=1e12, desc="largest tr C (§B criterion 7)")
-    alpha_tolerance: float = _batch(1e-5, lo=0.0, hi=1.0, desc="α may leave [0, 1] by this much (§B criterion 8)")
+    max_trace: float = _batch(1e4, lo=1.0, hi=1e12, desc="largest tr C (physics.md §B criterion 7)")
+    alpha_tolerance: float = _batch(1e-5, lo=0.0, hi=1.0, desc="α may leave [0, 1] by this much (physics.md §B criterion 8)")
 
     @classmethod
     def build(cls, raw, where, ctx):
@@ -307,12 +307,12 @@ class Solver(Model):
     """``solver:`` — pressure solver, operators, boundary conditions (all shared by a batch)."""
 
     max_volume_error: float = _batch(1e-4, lo=1e-7, hi=0.1, desc="incompressibility tolerance: mean (φ−1)+ (η_inc, "
-                                                                   "PHYSICS §6)")
+                                                                   "physics.md §6)")
     max_divergence_error: float = _batch(1e-3, lo=1e-7, hi=1.0,
-                                         desc="divergence tolerance: mean (dt Dφ/Dt)+ (η_div, PHYSICS §6)")
+                                         desc="divergence tolerance: mean (dt Dφ/Dt)+ (η_div, physics.md §6)")
     min_iterations: int = _batch(2, lo=0, hi=1000, desc="minimum Jacobi iterations of the incompressibility pass")
     min_iterations_div: int = _batch(1, lo=0, hi=1000,
-                                     desc="minimum Jacobi iterations of the divergence pass (PHYSICS Step 2: ℓ ≥ 1)")
+                                     desc="minimum Jacobi iterations of the divergence pass (physics.md Step 2: ℓ ≥ 1)")
     max_iterations: int = _batch(100, lo=1, hi=100000, desc="maximum Jacobi iterations per pass")
     warm_start: bool = _batch(False, desc="start each pass from 0.5 x the previous step's pressure")
     compile: Literal["auto", "on", "off"] = _batch(
@@ -322,12 +322,12 @@ class Solver(Model):
     check_every: int = _batch(0, lo=0, hi=64, desc="Jacobi iterations between host checks of convergence (0 = auto: "
                                                    "1 on CPU, 4 on CUDA); the result does not depend on it")
     divergence_solve: bool = _batch(True, desc="run the divergence-free pass (Step 2)")
-    div_pass: Literal["dfsph", "imm_code"] = _batch("dfsph", desc="PHYSICS A16")
-    mobility_correction: bool = _batch(True, desc="PHYSICS A14 (phase mobility ζ in the factor)")
-    wall_bc: Literal["noslip", "slip"] = _batch("noslip", desc="PHYSICS A17")
+    div_pass: Literal["dfsph", "imm_code"] = _batch("dfsph", desc="physics.md A16")
+    mobility_correction: bool = _batch(True, desc="physics.md A14 (phase mobility ζ in the factor)")
+    wall_bc: Literal["noslip", "slip"] = _batch("noslip", desc="physics.md A17")
     transport_limiter: Literal["pairwise_theta", "imm_exclusion", "none"] = _batch(
-        "pairwise_theta", desc="α positivity limiter (PHYSICS Step 6.3)")
-    visc_operator: Literal["monaghan", "morris"] = _batch("monaghan", desc="explicit Laplacian (§1.2)")
+        "pairwise_theta", desc="α positivity limiter (physics.md Step 6.3)")
+    visc_operator: Literal["monaghan", "morris"] = _batch("monaghan", desc="explicit Laplacian (physics.md §1.2)")
     grad_correction: bool = _batch(False, desc="kernel-gradient correction of the velocity gradient")
     cg_tolerance: float = _batch(1e-4, lo=1e-12, hi=1.0, desc="relative residual of the implicit-viscosity CG (dfsph_iv)")
     cg_max_iterations: int = _batch(100, lo=1, hi=100000, desc="maximum CG iterations (dfsph_iv)")
@@ -336,7 +336,7 @@ class Solver(Model):
     n_min: Optional[int] = _batch(None, lo=0, hi=1000,
                                   desc="neighbour count below which the divergence residual is 0 (default 7 in 2D, "
                                        "20 in 3D)")
-    stability: Stability = param(factory=Stability, scope="batch", desc="stability criteria (PHYSICS §B)")
+    stability: Stability = param(factory=Stability, scope="batch", desc="stability criteria (physics.md §B)")
 
     @classmethod
     def build(cls, raw, where, ctx):
@@ -353,7 +353,7 @@ class Solver(Model):
 
 @dataclass
 class Material(Model):
-    """``material:`` — the paper's Table 1 numbers (per scene) and the PHYSICS.md switches (per batch)."""
+    """``material:`` — the paper's Table 1 numbers (per scene) and the physics.md switches (per batch)."""
 
     C_d0: float = param(0.6, lo=0.0, hi=1.0, desc="rest drag coefficient (Table 1)")
     C_f: float = param(0.015, lo=0.0, hi=1.0, unit="m²/s", desc="diffusion coefficient, m²/s (Table 1, eq. 14)")
@@ -368,20 +368,20 @@ class Material(Model):
                            desc="l in eqs. 28/31, s (docs/physics_decisions.md: the pooled median shear rate of Figs. 7 and 1)")
     cross_N: float = param(1.0, lo=0.0, hi=100.0, desc="N in eqs. 28/31 (docs/physics_decisions.md)")
     kappa_n: float = param(1.2, lo=0.0, hi=10.0, desc="n in eq. 29")
-    kappa_delta: float = param(0.05, lo=1e-6, hi=1.0, desc="clamp of 1−α2 in eq. 29 (PHYSICS A13)")
+    kappa_delta: float = param(0.05, lo=1e-6, hi=1.0, desc="clamp of 1−α2 in eq. 29 (physics.md A13)")
     epsilon: float = param(1e-6, lo=0.0, hi=1.0, desc="ε of eqs. 27, 31")
     dynamic_drag: bool = _batch(True, desc="bonding-effects network (eq. 32); false = constant C_d0")
-    convected_form: Literal["upper", "paper_literal"] = _batch("upper", desc="PHYSICS A1")
-    stress_time_scale: Union[str, float] = _batch("lambda", desc="'lambda' or a time in seconds (PHYSICS A2)")
-    beta_scaling: Literal["rate", "giesekus"] = _batch("rate", desc="PHYSICS A4")
-    rheology_variant: Literal["paper", "vtphysics"] = _batch("paper", desc="PHYSICS A5")
-    bond_normalise: bool = _batch(True, desc="PHYSICS A12")
+    convected_form: Literal["upper", "paper_literal"] = _batch("upper", desc="physics.md A1")
+    stress_time_scale: Union[str, float] = _batch("lambda", desc="'lambda' or a time in seconds (physics.md A2)")
+    beta_scaling: Literal["rate", "giesekus"] = _batch("rate", desc="physics.md A4")
+    rheology_variant: Literal["paper", "vtphysics"] = _batch("paper", desc="physics.md A5")
+    bond_normalise: bool = _batch(True, desc="physics.md A12")
     ct_integrator: Literal["euler", "split_exact"] = _batch("euler", desc="conformation update")
     stress_form: Literal["symmetric", "difference"] = _batch(
         "symmetric", desc="SPH divergence of the polymer stress: momentum-conserving symmetric (eq. 25, "
-                          "PHYSICS §1.2) or the consistent difference form")
-    solvent_visc: Literal["imm", "none"] = _batch("imm", desc="solvent viscosity term (§3.3b)")
-    viscosity_units: Literal["dynamic", "kinematic"] = _batch("dynamic", desc="PHYSICS A6")
+                          "physics.md §1.2) or the consistent difference form")
+    solvent_visc: Literal["imm", "none"] = _batch("imm", desc="solvent viscosity term (physics.md §3.3b)")
+    viscosity_units: Literal["dynamic", "kinematic"] = _batch("dynamic", desc="physics.md A6")
 
     @classmethod
     def build(cls, raw, where, ctx):
@@ -511,7 +511,7 @@ class Rotate(Model):
 
 @dataclass
 class Motion(Model):
-    """``motion:`` of a boundary body: translation and/or rotation (kinematic, PHYSICS §C)."""
+    """``motion:`` of a boundary body: translation and/or rotation (kinematic, physics.md §C)."""
 
     translate: Optional[Translate] = param(None, desc="translation {velocity, start, stop}")
     rotate: Optional[Rotate] = param(None, desc="rotation {center, omega, axis, start, stop}")
@@ -638,7 +638,7 @@ class BoundaryBody(Body):
     solid: Optional[bool] = param(None, desc="sphere: filled (true) or a shell")
     layers: int = param(2, lo=1, hi=10, desc="wall particle layers")
     volume: Literal["auto", "lattice", "akinci"] = param(
-        "auto", desc="boundary volumes: V0 (lattice walls), Akinci ψ, or auto by shape (PHYSICS §C)")
+        "auto", desc="boundary volumes: V0 (lattice walls), Akinci ψ, or auto by shape (physics.md §C)")
     motion: Optional[Motion] = param(None, desc="kinematic motion")
     until: Optional[Literal["settle"]] = param(None, desc="'settle': the body exists only while settling (a gate)")
 
@@ -700,7 +700,7 @@ def _check_phases(method: str, phases: list, where: str) -> None:
 
 @dataclass
 class Scene(Model):
-    """One scene (DESIGN §8). Numbers of ``scope="scene"`` fields may differ between the scenes of
+    """One scene (architecture.md §8). Numbers of ``scope="scene"`` fields may differ between the scenes of
     a batch; the rest must agree (:func:`resolve_batch`)."""
 
     dim: int = _batch(2, lo=2, hi=3, desc="spatial dimension")

@@ -2,7 +2,7 @@
 
 All lattices have spacing ``s = 2r`` and are anchored at a common ``origin`` (the domain's
 minimum corner), points at ``origin + (n + ½) s``, so fluid blocks and lattice walls line up
-and the first wall row sits exactly one spacing from the first fluid row (PHYSICS.md §C).
+and the first wall row sits exactly one spacing from the first fluid row (physics.md §C).
 Functions return float64 numpy arrays of shape (P, D); conversion to tensors happens in
 :mod:`torchsph.scene`.
 """

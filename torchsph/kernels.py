@@ -2,7 +2,7 @@
 
 The cubic spline of the paper (eq. 1), written with the *support radius* ``h`` (the kernel is
 zero for r >= h), as in SPlisHSPlasH, IMM and VT-Physics. With particle spacing ``s = 2 r`` the
-default support is ``h = 2 s = 4 r`` (PHYSICS.md §0).
+default support is ``h = 2 s = 4 r`` (physics.md §0).
 
 References:
     [Mon92] J. J. Monaghan, "Smoothed particle hydrodynamics", Annu. Rev. Astron. Astrophys.
@@ -22,7 +22,7 @@ __all__ = ["cubic_spline", "cubic_spline_grad", "cubic_spline_dw", "cubic_spline
 def kernel_norm(h: float, dim: int) -> float:
     """Normalisation Λ_d of the cubic spline of eq. 1 for support radius ``h``.
 
-    Λ_1 = 4/(3h), Λ_2 = 40/(7π h²), Λ_3 = 8/(π h³) (PHYSICS.md §1.1).
+    Λ_1 = 4/(3h), Λ_2 = 40/(7π h²), Λ_3 = 8/(π h³) (physics.md §1.1).
     """
     if dim == 1:
         return 4.0 / (3.0 * h)

@@ -1,4 +1,4 @@
-"""The discretisation relations of a particle lattice (PHYSICS.md §0), with no dependency on the config.
+"""The discretisation relations of a particle lattice (physics.md §0), with no dependency on the config.
 
 * spacing s = 2r (the lattice spacing, the particle "diameter");
 * support radius h = 4r = 2s (the paper's h in eq. 1);
@@ -39,7 +39,7 @@ def lattice_offsets(s: float, h: float, dim: int):
 
 
 def lattice_volume(s: float, h: float, dim: int) -> float:
-    """Calibrated rest volume V0 = 1/Σ_j W(x_j) over an infinite square/cubic lattice (PHYSICS §0)."""
+    """Calibrated rest volume V0 = 1/Σ_j W(x_j) over an infinite square/cubic lattice (physics.md §0)."""
     import torch
 
     from .kernels import cubic_spline

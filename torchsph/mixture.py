@@ -1,6 +1,6 @@
 """Implicit mixture model ([XWW23] as used by [ZLS24] §3.2): mixture quantities, distribution of
-mixture forces to the phases and phase transport (PHYSICS.md §2, §3 Step 6). The IMM-form
-viscosities (eq. 12, §3.3b) are in :mod:`torchsph.viscosity.xu2023`.
+mixture forces to the phases and phase transport (physics.md §2, §3 Step 6). The IMM-form
+viscosities (eq. 12, physics.md §3.3b) are in :mod:`torchsph.viscosity.xu2023`.
 
 Shapes: ``alpha (N, K)``, ``v_phase (N, K, D)``, ``vbar (N, D)``, ``rho0 (K,)`` or ``(N, K)``.
 Per-scene parameters (C_d, η_f, C_f, dt, V0) are floats or tensors broadcastable to (N,).
@@ -33,7 +33,7 @@ __all__ = [
 
 Scalar = Union[float, torch.Tensor]
 
-#: α below which a phase's velocity is released to v̄ (PHYSICS.md Step 6.4).
+#: α below which a phase's velocity is released to v̄ (physics.md Step 6.4).
 EPS_ALPHA = 1e-6
 
 
@@ -53,7 +53,7 @@ def _edge(V: Scalar, idx: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 
 
 # --------------------------------------------------------------------------------------------
-# mixture quantities (PHYSICS.md §2)
+# mixture quantities (physics.md §2)
 
 
 def mixture_velocity(alpha: torch.Tensor, v_phase: torch.Tensor) -> torch.Tensor:
@@ -97,7 +97,7 @@ def mixture_density(alpha: torch.Tensor, rho0: torch.Tensor) -> torch.Tensor:
 
 def distribution_factor(alpha: torch.Tensor, rho0: torch.Tensor, C_d: Scalar,
                         rho_bar: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """Distribution factor f_k = C_d + (1 − C_d) ρ̄/ρ_k^0 (eqs. 11, 26; PHYSICS.md §2).
+    """Distribution factor f_k = C_d + (1 − C_d) ρ̄/ρ_k^0 (eqs. 11, 26; physics.md §2).
 
     Σ_k α_k ρ_k f_k = ρ̄ exactly (mass-weighted momentum of a mixture force is preserved);
     C_d = 1 gives f_k = 1 (no drift), C_d = 0 gives f_k = ρ̄/ρ_k (free drift).
@@ -117,7 +117,7 @@ def distribution_factor(alpha: torch.Tensor, rho0: torch.Tensor, C_d: Scalar,
 
 
 def mobility(alpha: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
-    """Phase mobility ζ = Σ_k α_k f_k ≥ 1 (PHYSICS.md §2, A14): v̄ changes by ζ a dt under eq. 11.
+    """Phase mobility ζ = Σ_k α_k f_k ≥ 1 (physics.md §2, A14): v̄ changes by ζ a dt under eq. 11.
 
     Args:
         alpha: (N, K) volume fractions.
@@ -146,12 +146,12 @@ def distribute(v_phase: torch.Tensor, accel: torch.Tensor, f: torch.Tensor,
 
 
 # --------------------------------------------------------------------------------------------
-# phase transport (eqs. 13-14; PHYSICS.md Step 6)
+# phase transport (eqs. 13-14; physics.md Step 6)
 
 
 def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vbar: torch.Tensor,
                  V0: Scalar, C_f: Scalar, dt: Scalar) -> torch.Tensor:
-    """Pair volume-fraction fluxes over one step (eqs. 13, 14 times dt; PHYSICS.md Step 6.1–6.2):
+    """Pair volume-fraction fluxes over one step (eqs. 13, 14 times dt; physics.md Step 6.1–6.2):
 
         u_k^i = α_k^i (v_k^i − v̄_i)  (computed as Σ_l α_k α_l (v_k − v_l), see below),
         F_k,ij = −dt V0 (u_k^i + u_k^j)·∇W_ij + dt C_f V0 (α_k^i − α_k^j)(x_ij·∇W_ij)/(r² + 0.01h²).
@@ -172,7 +172,7 @@ def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vb
     p = pairs_ff
     # u_k = α_k (v_k − v̄) written as Σ_l (α_k α_l)(v_k − v_l), equal when Σ_l α_l = 1. This form is
     # exactly zero when the phase velocities are equal (no round-off drift from Σα ≠ 1 in the last
-    # bit, so C_d = 1 keeps α bit-identical, PHYSICS I3) and, for K = 2, Σ_k u_k = 0 exactly.
+    # bit, so C_d = 1 keeps α bit-identical, physics.md I3) and, for K = 2, Σ_k u_k = 0 exactly.
     w = alpha.unsqueeze(-1) * alpha.unsqueeze(-2)  # (N, K, K), symmetric
     dv = v_phase.unsqueeze(-2) - v_phase.unsqueeze(-3)  # (N, K, K, D): v_k − v_l
     u = (w.unsqueeze(-1) * dv).sum(-2)  # (N, K, D)
@@ -188,7 +188,7 @@ def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vb
 
 
 def _theta_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor):
-    """One-pass conservative positivity limiter (PHYSICS.md Step 6.3): θ_i, per-pair θ_ij."""
+    """One-pass conservative positivity limiter (physics.md Step 6.3): θ_i, per-pair θ_ij."""
     p = pairs_ff
     O = p.sum(torch.clamp(F, max=0.0))  # (N, K) outflow ≤ 0
     neg = O < 0
@@ -224,7 +224,7 @@ def phase_transport(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor,
                     vbar: torch.Tensor, V0: Scalar, C_f: Scalar, dt: Scalar,
                     limiter: str = "pairwise_theta", eps_alpha: float = EPS_ALPHA
                     ) -> Tuple[torch.Tensor, torch.Tensor, Dict[str, torch.Tensor]]:
-    """Volume-fraction transport by drift and diffusion (eqs. 13–14; PHYSICS.md Step 6.1–6.4).
+    """Volume-fraction transport by drift and diffusion (eqs. 13–14; physics.md Step 6.1–6.4).
 
     1. Pair fluxes F_k,ij (:func:`phase_fluxes`) at the pre-transport α and the Step-5 v̄.
     2. Limiter (``transport_limiter``):

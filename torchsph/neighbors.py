@@ -1,4 +1,4 @@
-"""Fixed-radius neighbour search for flat batches of particles (DESIGN.md §2, §3).
+"""Fixed-radius neighbour search for flat batches of particles (architecture.md §2, §3).
 
 All particles of all scenes of a batch live in one index space; ``scene (N,)`` says which
 scene each particle belongs to. :func:`radius_pairs` returns *every ordered pair* ``(i, j)``

@@ -1,7 +1,7 @@
 """The pairs of one step: neighbours at x^n with their kernel values, and what every method needs of them.
 
 :class:`StepPairs` is computed once per step from the positions at the start of the step and shared
-by all sub-steps (PHYSICS §3: "neighbour lists and all kernel values and gradients are computed
+by all sub-steps (physics.md §3: "neighbour lists and all kernel values and gradients are computed
 once per step at x^n"). :class:`PairBuilder` owns the Verlet neighbour list that produces them.
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ ALIGN = 8
 
 @dataclass
 class StepPairs:
-    """Pair data at x^n (PHYSICS Step 1 items 2 and 6, geometric part).
+    """Pair data at x^n (physics.md Step 1 items 2 and 6, geometric part).
 
     Attributes:
         ff: fluid–fluid pairs.  fb: fluid–boundary pairs (None without walls).
@@ -44,7 +44,7 @@ class StepPairs:
         phi: (N,) volume ratio φ (eq. 15).  n_neighbors: (N,) neighbours (fluid + wall, self excluded).
         scene: (N,) scene ids.  counts: (S,) fluid particles per scene (float, ≥ 1).
         A_ref: Σ_j V0²|∇W_ij|² of a full interior lattice particle (the geometric part of A_ref,
-            PHYSICS Step 1.6: particles with A_i < 1e-6 A_ref get no pressure).
+            physics.md Step 1.6: particles with A_i < 1e-6 A_ref get no pressure).
     """
 
     ff: Pairs
@@ -184,7 +184,7 @@ class PairBuilder:
         return tuple(out)
 
     def _candidates(self, x_all: torch.Tensor, s_all: torch.Tensor, N: int, walls: bool, x, bx):
-        """Fluid–fluid and fluid–boundary candidate pairs within h + skin (Verlet list, DESIGN §3).
+        """Fluid–fluid and fluid–boundary candidate pairs within h + skin (Verlet list, architecture.md §3).
 
         :class:`~torchsph.neighbors.NeighborList` decides when to rebuild (a particle — fluid or
         moving wall — moved more than skin/2; one host sync per step); at a rebuild the candidates

@@ -1,9 +1,9 @@
 """Volume-based DFSPH (VFSPH): divergence-free and incompressibility solves on the volume ratio.
 
 The solver works on the volume ratio φ_i = Σ_j V0 W_ij + Σ_b V_b W_ib (eq. 15) instead of the
-density, so it applies unchanged to mixtures whose rest density varies with α (PHYSICS.md §3
+density, so it applies unchanged to mixtures whose rest density varies with α (physics.md §3
 Steps 2 and 5). Both passes are Jacobi iterations on pressure increments p_i = r_i/(dt² V0 A_i)
-with the factor A_i of Appendix A.1 (one update removes an isolated residual exactly, test U9).
+with the factor A_i of physics.md §A.1 (one update removes an isolated residual exactly, test U9).
 
 Scenes of a batch converge independently: a scene whose mean residual fell below the tolerance
 (after ``min_iterations``) stops updating while the others iterate. The host checks convergence
@@ -13,7 +13,7 @@ does not depend on the chunk size).
 
 Pair sums inside the iterations use V0 ∇W_ij built once per step:
     Σ_j V0 (p_i + p_j)∇W_ij = p_i g_i^F + G p,     Σ_j V0 (u_i − u_j)·∇W_ij = u_i·g_i^F − Σ_d (G_d u_d)_i,
-with G either D CSR matrices (the edge layout, DESIGN §4: fastest eager on CPU) or gathers over the
+with G either D CSR matrices (the edge layout, architecture.md §4: fastest eager on CPU) or gathers over the
 padded (N, K) neighbour matrix (the dense layout: static shapes for the compiled step and
 coalesced GPU loads). docs/performance.md has the measurements behind the choice.
 
@@ -39,7 +39,7 @@ class PairOperator:
     """The fluid–fluid ∇W sums of the pressure passes, plus the boundary vectors, for one step.
 
     Edge layout: D CSR matrices (N, N), ``G[d][i, j] = V0 ∂_d W_ij``, sharing row pointers and
-    columns (G p for the pressure force, Σ_d G_d u_d for the divergence; DESIGN §4).
+    columns (G p for the pressure force, Σ_d G_d u_d for the divergence; architecture.md §4).
     Dense layout: the same sums as gathers over the (N, K) neighbour matrix, Σ_k G[:, k] p[J[:, k]]
     (no sparse format; static shapes, so the compiled step fuses gather, product and sum).
 
@@ -130,7 +130,7 @@ def volume_ratio(ff: Pairs, fb: Pairs | None, V0: float, Vb: torch.Tensor | None
 
 
 def dfsph_factor(op: PairOperator, rho: torch.Tensor, zeta: torch.Tensor) -> torch.Tensor:
-    """VFSPH factor A_i = ζ_i |g_i|²/m_i + Σ_j ζ_j V0² |∇W_ij|² / m_j, m = ρ̄ V0 (PHYSICS Step 1.6, App. A.1).
+    """VFSPH factor A_i = ζ_i |g_i|²/m_i + Σ_j ζ_j V0² |∇W_ij|² / m_j, m = ρ̄ V0 (physics.md Step 1.6, §A.1).
 
     With ζ ≡ 1 this is the DFSPH factor of [BK17] written for volumes. Boundary neighbours enter
     g_i only (they do not move).
@@ -151,7 +151,7 @@ class SolveInfo:
 
 
 def factor_floor(A_ref: float | None, rho: torch.Tensor, V0: float):
-    """A_min = 1e-6 A_ref/m_i with m_i = ρ_i V0 (PHYSICS Step 1.6): particles with A_i ≤ A_min (isolated) get
+    """A_min = 1e-6 A_ref/m_i with m_i = ρ_i V0 (physics.md Step 1.6): particles with A_i ≤ A_min (isolated) get
     no pressure. ``A_ref`` is Σ_j V0²|∇W_ij|² of a full interior lattice particle
     (:func:`torchsph.pairs.lattice_factor`); None: A_min = 0 (only A_i = 0 gets none)."""
     return 0.0 if A_ref is None else 1e-6 * A_ref / (rho * V0)
@@ -243,7 +243,7 @@ def solve_divergence(op: PairOperator, u: torch.Tensor, vb: torch.Tensor | None,
                      scene: torch.Tensor, num_scenes: int, counts: torch.Tensor, tol: float, min_it: int,
                      max_it: int, p_init: torch.Tensor | None = None, phi: torch.Tensor | None = None,
                      mode: str = "dfsph", fuse=None, A_ref=None):
-    """Divergence-free pass (Algorithm 1 Step 2; PHYSICS §3 Step 2).
+    """Divergence-free pass (Algorithm 1 Step 2; physics.md §3 Step 2).
 
     Residual r_i = max(dt D_i, 0) where particle i has at least ``n_min`` neighbours, else 0
     (``mode="dfsph"``); ``mode="imm_code"`` uses the incompressibility residual max(φ − 1 + dt D, 0).
@@ -254,7 +254,7 @@ def solve_divergence(op: PairOperator, u: torch.Tensor, vb: torch.Tensor | None,
         A: (N,) factor; rho: (N,) ρ̄; zeta: (N,) mobility ζ (ones without mobility correction).
         p_init: the previous step's pressure (warm start from 0.5 p_init), or None.
         A_ref: the lattice factor of :func:`factor_floor` (particles with A_i ≤ 1e-6 A_ref/(ρ_i V0) get no
-            pressure, PHYSICS Step 1.6); None: only those with A_i = 0.
+            pressure, physics.md Step 1.6); None: only those with A_i = 0.
         fuse: :class:`torchsph.fuse.Fuser` (compiled iterations, checks every ``check_every``); None: eager.
 
     Returns:

@@ -1,7 +1,7 @@
 """Turn resolved scene configurations into one batch: its layout, parameters, walls and initial state.
 
 All fluid particles of all scenes come first (scene after scene), boundary particles after,
-in separate tensors; ``scene`` ids say which scene a particle belongs to (DESIGN §2). Per-scene
+in separate tensors; ``scene`` ids say which scene a particle belongs to (architecture.md §2). Per-scene
 parameters are (S,) / (S, K) / (S, D) tensors gathered per particle in the physics.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""One place for the discretisation relations every tool relies on (PHYSICS.md §0), and the layout of
+"""One place for the discretisation relations every tool relies on (physics.md §0), and the layout of
 trajectory files.
 
 * spacing s = 2r (the lattice spacing, the particle "diameter");
@@ -57,7 +57,7 @@ DIAGNOSTICS: dict = {
     "dt_limit": "index into the root attribute dt_limit_names of the limit that set dt_min (torchsph.schema.DT_LIMITS)",
 }
 
-#: The time-step limits the driver picks from (PHYSICS §B; torchsph.timestep): ``fixed`` is a fixed dt.
+#: The time-step limits the driver picks from (physics.md §B; torchsph.timestep): ``fixed`` is a fixed dt.
 DT_LIMITS = ("fixed", "dt_max", "dt_min", "cfl", "force", "viscosity", "oldroyd_b", "euler_conformation", "beta",
              "diffusion", "iterations")
 

@@ -239,7 +239,7 @@ class Simulator:
 
     # ---------------------------------------------------------------- stepping
     def stable_dt(self) -> float:
-        """The fixed ``dt``, or with ``dt: cfl`` the smallest limit of PHYSICS §B that applies: the CFL on
+        """The fixed ``dt``, or with ``dt: cfl`` the smallest limit of physics.md §B that applies: the CFL on
         phase velocities, the force criterion, and the method's own (viscosity, Oldroyd-B, Euler
         conformation, β, diffusion), within [dt_min, dt_max]; one host sync. The scenes of a batch
         share the step, so the stiffest scene sets it. ``self.dt_bound`` names the limit that bound it."""
@@ -278,14 +278,14 @@ class Simulator:
         return _Fields(viscosity=vis, max_accel=None)
 
     def _check_fixed_dt(self) -> None:
-        """A fixed dt above one of the method's limits (PHYSICS §B) at t = 0: a one-line warning."""
+        """A fixed dt above one of the method's limits (physics.md §B) at t = 0: a one-line warning."""
         c0 = self.configs[0]
         if c0.dt == "cfl":
             return
         for name, limit in self.method.dt_limits(self.setup, self.state, self._initial_info()).items():
             limit = float(limit)
             if c0.dt > limit:
-                warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of PHYSICS §B (safety "
+                warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of physics.md §B (safety "
                               f"factor {SAFETY} included): expect an unstable run, or use dt: cfl", stacklevel=3)
 
     def step(self, dt: float, _split: int = 0, _pairs=None, *, settling: bool = False):
@@ -333,7 +333,7 @@ class Simulator:
         return new.replace(boundary=boundary, t=t)
 
     def _check(self, old: State, new: State, info, dt: float) -> State:
-        """The stability criteria of PHYSICS §B per scene (:mod:`torchsph.stability`), no host sync.
+        """The stability criteria of physics.md §B per scene (:mod:`torchsph.stability`), no host sync.
         Returns ``new`` with the scenes that breached one (now or before) frozen at ``old``."""
         code, value, bound = self.monitor.check(old, new, info, dt)
         t = torch.tensor(new.t, dtype=torch.float64, device=self.device)

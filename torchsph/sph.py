@@ -1,6 +1,6 @@
 """Edge-level SPH operators: gather over pairs, ``index_add_`` over targets.
 
-Conventions (PyG-like, DESIGN §2): a :class:`Pairs` holds ordered pairs ``(i, j)`` — ``i`` the
+Conventions (PyG-like, architecture.md §2): a :class:`Pairs` holds ordered pairs ``(i, j)`` — ``i`` the
 target (the particle whose quantity is being computed), ``j`` the source — with cached
 ``x_ij = x_i − x_j`` (minimum image on periodic axes), ``r = |x_ij|``, ``W = W(r, h)`` and
 ``gradW = ∇_{x_i} W(x_ij, h)``. Fluid–fluid pairs index fluid particles on both sides;
@@ -37,7 +37,7 @@ __all__ = [
     "rowdot",
 ]
 
-#: regulariser of the Laplacian denominators, r² + ETA2·h² (PHYSICS.md §1.2).
+#: regulariser of the Laplacian denominators, r² + ETA2·h² (physics.md §1.2).
 ETA2 = 0.01
 
 
@@ -244,7 +244,7 @@ def gradient_diff(p: Pairs, f_i: torch.Tensor, f_j: torch.Tensor, V_j) -> torch.
         f_i: (N_i, F) target values; f_j: (N_j, F) source values (F may be D for a vector field).
 
     Returns:
-        (N_i, F, D): ``out[n, a, b] = ∂f_a/∂x_b`` (for a velocity field this is L of PHYSICS §0).
+        (N_i, F, D): ``out[n, a, b] = ∂f_a/∂x_b`` (for a velocity field this is L of physics.md §0).
     """
     dv = p.at_j(f_j) - p.at_i(f_i)
     g = p.gradW * _col(_edge_weight(V_j, p), p.gradW)
@@ -277,7 +277,7 @@ def laplacian_monaghan(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, dim:
     """Monaghan's vector Laplacian 2(d+2) Σ_j V_j (v_ij·x_ij)/(r² + 0.01h²) ∇W_ij [Mon92].
 
     Central pair force (conserves angular momentum); ~35 % low for shear on 2D lattices
-    (PHYSICS.md §1.2). ``edge_weight`` (E,) multiplies each pair term.
+    (physics.md §1.2). ``edge_weight`` (E,) multiplies each pair term.
     """
     w = _edge_weight(V_j, p)
     if edge_weight is not None:
@@ -290,7 +290,7 @@ def laplacian_monaghan(p: Pairs, v_i: torch.Tensor, v_j: torch.Tensor, V_j, dim:
 def divergence_symmetric(p: Pairs, s_i: torch.Tensor, s_j: torch.Tensor, V_j) -> torch.Tensor:
     """Σ_j V_j (s_i + s_j)·∇W_ij for a tensor field s (N, D, D): (s·∇W)_a = s_ab ∂_b W.
 
-    The momentum-conserving symmetric divergence of eqs. 20/25 (PHYSICS.md §1.2). Pass
+    The momentum-conserving symmetric divergence of eqs. 20/25 (physics.md §1.2). Pass
     ``s_j = s_i`` gathered on the boundary side for stress mirroring.
     """
     ssum = p.at_i(s_i) + p.at_j(s_j)

@@ -1,4 +1,4 @@
-"""The stability criteria of PHYSICS §B, checked on every step of every run, per scene, on the device.
+"""The stability criteria of physics.md §B, checked on every step of every run, per scene, on the device.
 
 A scene breaches a criterion when (codes in :data:`CRITERIA`):
 
@@ -53,7 +53,7 @@ def _ssum(values, scene, S):
 
 
 class StabilityMonitor:
-    """Per-scene §B criteria of a :class:`~torchsph.simulate.Simulator` (module docstring)."""
+    """Per-scene physics.md §B criteria of a :class:`~torchsph.simulate.Simulator` (module docstring)."""
 
     def __init__(self, sim):
         self.sim = sim

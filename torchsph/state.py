@@ -1,4 +1,4 @@
-"""The explicit state of a batch and its per-scene parameters (DESIGN §2, STYLE §3).
+"""The explicit state of a batch and its per-scene parameters (architecture.md §2, §9.2).
 
 * :class:`State` — what a step changes: the fluid (:class:`FluidState`), the walls' kinematic
   positions and velocities (:class:`BoundaryState`), the solver's warm starts
@@ -53,7 +53,7 @@ class MaterialParams:
     cross_l: torch.Tensor  # l of eqs. 28/31, s
     cross_N: torch.Tensor  # N of eqs. 28/31
     kappa_n: torch.Tensor  # n of eq. 29
-    kappa_delta: torch.Tensor  # clamp of 1 − α2 in eq. 29 (PHYSICS A13)
+    kappa_delta: torch.Tensor  # clamp of 1 − α2 in eq. 29 (physics.md A13)
     epsilon: torch.Tensor  # ε of eqs. 27, 31
 
     @classmethod

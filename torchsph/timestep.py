@@ -1,8 +1,8 @@
-"""Time-step limits of PHYSICS.md §B, one named function each (seconds, per scene or scalar).
+"""Time-step limits of physics.md §B, one named function each (seconds, per scene or scalar).
 
 The adaptive step (``dt: cfl``) is the smallest of the limits that apply to the method (each method
 lists its own: :meth:`torchsph.methods.Method.dt_limits`), every limit but the CFL multiplied by the
-safety factor 0.8 of §B (``SAFETY``). A fixed ``dt`` that breaks a hard (state-independent) limit is
+safety factor 0.8 of physics.md §B (``SAFETY``). A fixed ``dt`` that breaks a hard (state-independent) limit is
 reported at configuration time.
 
 References:
@@ -18,16 +18,16 @@ import torch
 __all__ = ["SAFETY", "KAPPA_S", "DIFFUSION", "cfl_limit", "force_limit", "viscous_limit", "oldroyd_b_limit",
            "euler_conformation_limit", "beta_limit", "diffusion_limit", "iteration_limit"]
 
-#: the safety factor of §B applied to every limit except the CFL.
+#: the safety factor of physics.md §B applied to every limit except the CFL.
 SAFETY = 0.8
-#: spectral radius κ_s of the two-first-derivative operator ∇·(∇v + ∇vᵀ) on lattices (§B.3).
+#: spectral radius κ_s of the two-first-derivative operator ∇·(∇v + ∇vᵀ) on lattices (physics.md §B.3).
 KAPPA_S = {2: 2.16, 3: 2.39}
-#: Morris-operator diffusion limit coefficient: dt ≤ c s²/C_f (§B.5).
+#: Morris-operator diffusion limit coefficient: dt ≤ c s²/C_f (physics.md §B.5).
 DIFFUSION = {2: 0.76, 3: 0.69}
 
 
 def cfl_limit(v_max, s: float, cfl_factor: float):
-    """§B.1: dt ≤ cfl_factor · s / v_max (v_max over particles and phases; ∞ at rest)."""
+    """physics.md §B.1: dt ≤ cfl_factor · s / v_max (v_max over particles and phases; ∞ at rest)."""
     return cfl_factor * s / v_max if v_max > 0 else math.inf
 
 
@@ -43,9 +43,9 @@ ITER_HIGH, ITER_LOW, ITER_SHRINK, ITER_GROW = 0.5, 0.25, 0.8, 1.25
 
 
 def iteration_limit(previous: float, last_dt: float, iterations: float, max_iterations: int) -> float:
-    """Pressure-iteration limit of adaptive dt (not in PHYSICS §B; docs/physics_decisions.md).
+    """Pressure-iteration limit of adaptive dt (not in physics.md §B; docs/physics_decisions.md).
 
-    The §B limits bound the explicit terms; nothing in them bounds the implicit pressure solve, which
+    The physics.md §B limits bound the explicit terms; nothing in them bounds the implicit pressure solve, which
     converges in few Jacobi iterations only while dt² g per step is small against the spacing over the
     depth of the fluid. A fine dam break at rest (r = 2.5 mm, 100 particle rows) takes dt_max = 5 ms
     steps that the solve cannot converge within its cap, and the column compresses beyond the volume
@@ -63,14 +63,14 @@ def iteration_limit(previous: float, last_dt: float, iterations: float, max_iter
 
 
 def viscous_limit(nu, s: float, euler_coefficient: float):
-    """§B.2: explicit Newtonian viscosity, dt ≤ c s²/ν (c of the operator: Monaghan 0.153/0.140, Morris
+    """physics.md §B.2: explicit Newtonian viscosity, dt ≤ c s²/ν (c of the operator: Monaghan 0.153/0.140, Morris
     0.381/0.344 in 2D/3D, :mod:`torchsph.viscosity`). ``nu`` a float or tensor (∞ where ν = 0)."""
     nu = torch.as_tensor(nu, dtype=torch.float64)
     return torch.where(nu > 0, euler_coefficient * s * s / nu.clamp_min(1e-300), torch.full_like(nu, math.inf))
 
 
 def oldroyd_b_limit(G, relaxation_time, rho, s: float, dim: int):
-    """§B.3 with the Algorithm-1 ordering (C first, then v), for the linearised Maxwell shear mode:
+    """physics.md §B.3 with the Algorithm-1 ordering (C first, then v), for the linearised Maxwell shear mode:
 
         dt ≤ min(2λ, [sqrt(1 + 4 λ ν_p k²) − 1]/(ν_p k²)),   ν_p = G λ/ρ̄,  k² = κ_s/s².
 
@@ -87,13 +87,13 @@ def oldroyd_b_limit(G, relaxation_time, rho, s: float, dim: int):
 
 
 def euler_conformation_limit(relaxation_time):
-    """§B.3: with the explicit Euler conformation update, dt ≤ λ (so 1 − dt/λ ≥ 0 cannot drive the
+    """physics.md §B.3: with the explicit Euler conformation update, dt ≤ λ (so 1 − dt/λ ≥ 0 cannot drive the
     eigenvalues of C negative)."""
     return torch.as_tensor(relaxation_time, dtype=torch.float64)
 
 
 def beta_limit(beta_max, c_max):
-    """§B.4: the β term with explicit Euler, dt ≤ 1/(β_max (2 c_max − 1)) (∞ without thinning)."""
+    """physics.md §B.4: the β term with explicit Euler, dt ≤ 1/(β_max (2 c_max − 1)) (∞ without thinning)."""
     b = torch.as_tensor(beta_max, dtype=torch.float64)
     c = torch.as_tensor(c_max, dtype=torch.float64)
     den = b * (2 * c - 1)
@@ -101,6 +101,6 @@ def beta_limit(beta_max, c_max):
 
 
 def diffusion_limit(C_f, s: float, dim: int):
-    """§B.5: α diffusion with D = C_f/2 and the Morris operator, dt ≤ 0.76 s²/C_f (2D), 0.69 s²/C_f (3D)."""
+    """physics.md §B.5: α diffusion with D = C_f/2 and the Morris operator, dt ≤ 0.76 s²/C_f (2D), 0.69 s²/C_f (3D)."""
     cf = torch.as_tensor(C_f, dtype=torch.float64)
     return torch.where(cf > 0, DIFFUSION[dim] * s * s / cf.clamp_min(1e-300), torch.full_like(cf, math.inf))

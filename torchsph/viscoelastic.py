@@ -1,7 +1,7 @@
 """Conformation-tensor viscoelasticity of [ZLS24] §4.1: dC/dt, its integrators, stress and force.
 
 Shapes: ``C (N, D, D)`` SPD conformation tensors, ``grad_v (N, D, D)`` with
-``grad_v[n, a, b] = ∂v_a/∂x_b`` (L of PHYSICS.md §0). Per-particle parameters (relaxation time λ,
+``grad_v[n, a, b] = ∂v_a/∂x_b`` (L of physics.md §0). Per-particle parameters (relaxation time λ,
 thinning factor β, dt, concentration c, viscosity η_s) are floats or tensors broadcastable to (N,).
 All functions are pure; inputs are never modified in place.
 
@@ -10,7 +10,7 @@ References:
         Computer Graphics Forum (SCA 2024), eqs. 16–20, 25.
     [BTRD11] N. Balci, B. Thomases, M. Renardy, C. R. Doering, "Symmetric factorization of the
         conformation tensor in viscoelastic fluid models", J. Non-Newton. Fluid Mech. 166 (2011)
-        546–553 (the paper's source of eq. 17; its ∇v is Lᵀ, PHYSICS.md A1).
+        546–553 (the paper's source of eq. 17; its ∇v is Lᵀ, physics.md A1).
     [FK04] R. Fattal, R. Kupferman, "Constitutive laws for the matrix-logarithm of the
         conformation tensor", J. Non-Newton. Fluid Mech. 123 (2004) 281–285 (not used: the
         ``split_exact`` integrator preserves SPD without the log transform).
@@ -39,7 +39,7 @@ __all__ = [
 
 Scalar = Union[float, torch.Tensor]
 
-#: smallest eigenvalue kept by the SPD safeguard (PHYSICS.md Step 4.3).
+#: smallest eigenvalue kept by the SPD safeguard (physics.md Step 4.3).
 EPS_C = 1e-4
 
 
@@ -70,7 +70,7 @@ def _stretch_gradient(grad_v: torch.Tensor, convected_form: str) -> torch.Tensor
 
 
 def beta_rate(beta: Scalar, relaxation_time: Scalar, beta_scaling: str, like: Optional[torch.Tensor] = None):
-    """The effective rate b of the term −b (C − I) C (PHYSICS A4): β ("rate") or β/λ ("giesekus").
+    """The effective rate b of the term −b (C − I) C (physics.md A4): β ("rate") or β/λ ("giesekus").
 
     The one place of the Giesekus scaling: the conformation update and the β time-step limit
     (:meth:`torchsph.methods.ours.Ours.dt_limits`) both read b from here. ``like`` gives dtype and device
@@ -88,7 +88,7 @@ def beta_rate(beta: Scalar, relaxation_time: Scalar, beta_scaling: str, like: Op
 
 
 def stress_time(relaxation_time: torch.Tensor, stress_time_scale: Union[str, float]) -> torch.Tensor:
-    """τ_σ of σ = c η_s (C − I)/τ_σ (PHYSICS A2), shaped like ``relaxation_time``.
+    """τ_σ of σ = c η_s (C − I)/τ_σ (physics.md A2), shaped like ``relaxation_time``.
 
     ``stress_time_scale="lambda"`` (the default of ``material.stress_time_scale``): τ_σ = λ, the relaxation
     time itself (standard Oldroyd-B); a number: that fixed time in seconds (the literal reading).
@@ -103,7 +103,7 @@ def conformation_rate(C: torch.Tensor, grad_v: torch.Tensor, relaxation_time: Sc
                       beta_scaling: str = "rate") -> torch.Tensor:
     """dC/dt of eq. 18 with s(C) = C − I (eq. 19).
 
-    ``convected_form="upper"`` (default; PHYSICS.md A1, deviates from the paper's literal text):
+    ``convected_form="upper"`` (default; physics.md A1, deviates from the paper's literal text):
         dC/dt = L C + C Lᵀ − (1/λ)(C − I) − b (C − I) C,
     the upper-convected Oldroyd-B/Giesekus-type law with L_ab = ∂v_a/∂x_b. The paper's eq. 17
     writes "C∇v + (∇v)ᵀC" in the continuum convention ∇v = Lᵀ; ``"paper_literal"`` uses
@@ -134,7 +134,7 @@ def conformation_rate(C: torch.Tensor, grad_v: torch.Tensor, relaxation_time: Sc
 
 def spd_safeguard(C: torch.Tensor, eps_C: float = EPS_C, return_flags: bool = False
                   ) -> Tuple[torch.Tensor, torch.Tensor]:
-    """SPD safeguard of PHYSICS.md Step 4.3 (not in the paper).
+    """SPD safeguard of physics.md Step 4.3 (not in the paper).
 
     Flags tensors with min eig(C) ≤ ε_C cheaply by ``cholesky_ex(C − ε_C I).info``, and only on the
     flagged subset rebuilds C = Q max(Λ, ε_C) Qᵀ from ``eigh``. Stable runs flag nothing.
@@ -207,15 +207,15 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
                         convected_form: str = "upper", beta_scaling: str = "rate",
                         eps_C: float = EPS_C, return_flags: bool = False,
                         repair: bool = True) -> Tuple[torch.Tensor, torch.Tensor]:
-    """One conformation step C^n → C^{n+1} of eq. 18 (PHYSICS.md Step 4.3, ``ct_integrator``).
+    """One conformation step C^n → C^{n+1} of eq. 18 (physics.md Step 4.3, ``ct_integrator``).
 
     ``integrator="euler"`` (default; the paper's explicit scheme):
         C ← C + dt · :func:`conformation_rate`, then C ← ½(C + Cᵀ), then :func:`spd_safeguard`
-        (not in the paper). Needs dt ≤ λ (PHYSICS.md §B.3).
+        (not in the paper). Needs dt ≤ λ (physics.md §B.3).
     ``integrator="split_exact"`` (unconditionally SPD): Strang splitting
         stretch(dt/2) → exact relaxation(dt) → stretch(dt/2),
-    where stretch is the Cayley map of PHYSICS.md Step 4.3(a) and relaxation the exact Bernoulli
-    solution of Step 4.3(b). Deviation from PHYSICS.md: the spec's Lie order (stretch, relax) is
+    where stretch is the Cayley map of physics.md Step 4.3(a) and relaxation the exact Bernoulli
+    solution of Step 4.3(b). Deviation from physics.md: the spec's Lie order (stretch, relax) is
     made symmetric (Strang) for second-order accuracy at the same cost (one ``eigh``).
 
     Args:
@@ -257,7 +257,7 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
 
 
 def polymer_stress(C: torch.Tensor, c: Scalar, eta_s: Scalar, tau: Scalar) -> torch.Tensor:
-    """Mixture polymer stress σ̄ = c η_s (C − I)/τ_σ (eqs. 16, 19, 20; PHYSICS.md A2, A3, Step 4.4).
+    """Mixture polymer stress σ̄ = c η_s (C − I)/τ_σ (eqs. 16, 19, 20; physics.md A2, A3, Step 4.4).
 
     Deviations: eq. 20's "s(C − I)" is read as s(C) = C − I (A3, a typo: C − 2I would be a
     spurious tension at rest), and the 1/τ_σ factor (A2) makes σ a stress in Pa for η_s in Pa·s.
@@ -281,7 +281,7 @@ def polymer_stress(C: torch.Tensor, c: Scalar, eta_s: Scalar, tau: Scalar) -> to
 def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.Tensor,
                       V0: Scalar, Vb: Optional[Scalar] = None,
                       wall_bc: str = "noslip", form: str = "symmetric") -> torch.Tensor:
-    """Force density M̄^vise = ∇·σ̄ (eq. 25), symmetric volume form of PHYSICS.md §1.2:
+    """Force density M̄^vise = ∇·σ̄ (eq. 25), symmetric volume form of physics.md §1.2:
 
         (∇·σ)_i = Σ_{j∈F} V0 (σ_i + σ_j)·∇W_ij + Σ_{b∈B} V_b (2σ_i)·∇W_ib,   (σ·∇W)_a = σ_ab ∂_b W.
 
@@ -330,7 +330,7 @@ def velocity_gradient(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v: torch.Tenso
                       v_b: Optional[torch.Tensor], V0: Scalar, Vb: Optional[Scalar] = None,
                       wall_bc: str = "noslip", *, grad_correction: bool = False,
                       cond_max: float = 1e3) -> torch.Tensor:
-    """Velocity gradient L_i of PHYSICS.md §1.2 (eq. 2 in difference form, exact for constants):
+    """Velocity gradient L_i of physics.md §1.2 (eq. 2 in difference form, exact for constants):
 
         L_i = Σ_{j∈F} V0 (v̄_j − v̄_i) ⊗ ∇W_ij + Σ_{b∈B} V_b (v_b − v̄_i) ⊗ ∇W_ib,
 

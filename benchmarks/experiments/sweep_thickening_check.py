@@ -1,4 +1,4 @@
-"""Does a datagen sweep's "thickening" interval thicken? (eq. 31, PHYSICS.md A5; issue 11)
+"""Does a datagen sweep's "thickening" interval thicken? (eq. 31, physics.md A5; issue 11)
 
 Eq. 31 blends η_s from η_max (γ̇ = 0) to κ(α2) η0 (γ̇ → ∞) in the interval α2 > α0, so it thickens
 only where η_max < κ(α2) η0, κ(α2) = max(1 − α2, δ_κ)^(−n). κ grows with α2, so a parameter set

@@ -3,12 +3,12 @@
 For every scene of a ``torchsph run`` HDF5 file (or ``--scene``) and each time of ``--times`` (the
 nearest frame), over the fluid particles:
 
-* ``width``    extent in x, p98 − p2 [m] (spread of a collapsing body; PHYSICS V4 "spread", V6 footprint);
+* ``width``    extent in x, p98 − p2 [m] (spread of a collapsing body; physics.md V4 "spread", V6 footprint);
 * ``height``   p98 of y minus the floor (min y of the boundary particles, or 0) [m];
 * ``y_c``      centroid height [m] (rebound of the Fig. 6 ball: max y_c after the first impact);
 * ``x_f``      p95 of the along-slope coordinate x cos a − y sin a for ``--slope-deg a`` (Fig. 7), else p95 of x;
-* ``S``        segregation index Var(α2)/(ᾱ2(1 − ᾱ2)) (0 mixed; PHYSICS V2/V3/V6);
-* ``dy``       ȳ_water − ȳ_polymer, α-weighted (> 0: light phase on top; PHYSICS V2);
+* ``S``        segregation index Var(α2)/(ᾱ2(1 − ᾱ2)) (0 mixed; physics.md V2/V3/V6);
+* ``dy``       ȳ_water − ȳ_polymer, α-weighted (> 0: light phase on top; physics.md V2);
 * ``speed``    mean |v| [m/s];  ``visc`` median viscosity field (η_s) [Pa s] where stored.
 
 With ``--by-body`` the fluid particles are grouped by their initial α2 (one group per body of a scene

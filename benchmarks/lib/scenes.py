@@ -1,12 +1,12 @@
 """Scenes, stability monitor and timers shared by the Table 2/3/4 benchmarks.
 
-* :func:`drop_block` — the "maximum stable dt" scene of PHYSICS §B scaled down to 2D: an
+* :func:`drop_block` — the "maximum stable dt" scene of physics.md §B scaled down to 2D: an
   ``n × n`` block (spacing s) dropped ``drop`` m onto the floor of a 2-layer open-top box.
 * :func:`stir_scene` — the Fig. 11 / Table 4 stirring tank (water column | polymer column, a
   rotating two-blade fan at the tank centre), 2D.
-* :func:`settle_scene` — PHYSICS V2 scaled down: a heavy/light 50/50 mixture settling in a tank.
-* :func:`stability` — the ``solver.stability`` block of the §B protocol for the library's monitor
-  (:mod:`torchsph.stability`: the 8 criteria of PHYSICS §B, per scene, on the device); the scene
+* :func:`settle_scene` — physics.md V2 scaled down: a heavy/light 50/50 mixture settling in a tank.
+* :func:`stability` — the ``solver.stability`` block of the physics.md §B protocol for the library's monitor
+  (:mod:`torchsph.stability`: the 8 criteria of physics.md §B, per scene, on the device); the scene
   builders put it in their configs.
 * :func:`run_batch` — run a batch of scenes at a fixed dt to T under a time budget, return
   the library's verdict per scene (:func:`verdicts`).
@@ -70,7 +70,7 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
                eta_f: float = WATER, rho: float = 1000.0, tank_w: float = 1.0, max_speed: float = 100.0,
                visc_operator: str = "monaghan", cg_tolerance: float = 1e-4, dim: int = 2,
                skin: float = 0.2, speed_bound: float | None = None, closed: bool = False) -> dict:
-    """PHYSICS §B protocol scene: an n^dim block, bottom ``drop`` m above the floor, centred in an
+    """physics.md §B protocol scene: an n^dim block, bottom ``drop`` m above the floor, centred in an
     open-top box ``tank_w`` wide (2-layer lattice walls; ``closed``: with a lid, so that a low-viscosity
     slosh cannot overflow the walls); one seed of uniform ±``jitter``·s jitter.
 
@@ -78,7 +78,7 @@ def drop_block(method: str, eta: float, *, dt: float, seed: int = 0, n: int = 20
     * ``imm``: two phases μ_water = η_f, μ_polymer = η, fluid α = (0, 1), constant C_d = 1.
     * ``dfsph_ev``/``dfsph_iv``: one phase, viscosity η (Monaghan operator by default).
 
-    Stability: :func:`stability` with max |v| ≤ ``speed_bound`` and §B's energy allowance
+    Stability: :func:`stability` with max |v| ≤ ``speed_bound`` and physics.md §B's energy allowance
     (:func:`drop_energy_tolerance`).
     """
     W = n * s
@@ -163,7 +163,7 @@ def settle_scene(method: str, *, dt: float, t_end: float, s: float = 0.02, size=
                  rho=(900.0, 1000.0), alpha=(0.3, 0.7), C_d0: float = 0.3, C_f: float = 0.0005,
                  lam: float = 0.004, eta: float = 1.0, mu_water: float = WATER, seed: int = 0,
                  jitter: float = 0.0, bond_normalise: bool = True, speed_bound: float | None = None) -> dict:
-    """PHYSICS V2 scaled down (2D): a closed-bottom tank filled with a uniform mixture α = ``alpha``
+    """physics.md V2 scaled down (2D): a closed-bottom tank filled with a uniform mixture α = ``alpha``
     of a light (ρ_0) and a heavy (ρ_1) phase that may separate under gravity.
 
     ``ours``: bonding network (dynamic C_d), α0 = 0, η0 = η_max = ``eta``, λ; ``imm``: constant
@@ -188,7 +188,7 @@ def make_sim(raws: list[dict], device, dtype) -> Simulator:
 
 
 # ------------------------------------------------------------------------------------------
-# stability: the library's PHYSICS §B criteria (torchsph.stability), configured per scene
+# stability: the library's physics.md §B criteria (torchsph.stability), configured per scene
 # ------------------------------------------------------------------------------------------
 
 #: the library's criterion names (torchsph.stability.CRITERIA; index = Simulator.fail_code)
@@ -199,12 +199,12 @@ BLOWUP = ("finite", "speed", "domain", "conformation", "alpha")
 #: ``solver.stability`` overrides that leave only :data:`BLOWUP` able to trip (the accuracy criteria at the
 #: largest thresholds the config allows); their figures are still measured (:func:`soft_breaches`)
 BLOWUP_ONLY = {"max_volume_error": 10.0, "mean_volume_error": 1.0, "capped_fraction": 1.0, "energy_tolerance": 100.0}
-#: the §B protocol thresholds of the old benchmark monitor, used by :func:`soft_breaches`
+#: the physics.md §B protocol thresholds of the old benchmark monitor, used by :func:`soft_breaches`
 PROTOCOL = {"mean_volume_error": 1e-3, "max_volume_error": 0.05, "capped_fraction": 0.01, "energy_tolerance": 0.05}
 
 
 def stability(speed_bound=None, *, energy_tolerance: float = PROTOCOL["energy_tolerance"], **overrides) -> dict:
-    """The ``solver.stability`` block of the §B block-drop protocol for the library's monitor: max |v| ≤
+    """The ``solver.stability`` block of the physics.md §B block-drop protocol for the library's monitor: max |v| ≤
     ``speed_bound`` (None: the library's 'auto'), max φ − 1 ≤ 0.05 after 10 steps, run-mean of
     mean (φ − 1)+ ≤ 1e-3 and ≤ 1 % of steps at the pressure-iteration cap, both judged over the whole run
     (at its end, not during it: ``average_min_steps`` out of reach), energy creation ≤ ``energy_tolerance``
@@ -218,8 +218,8 @@ def stability(speed_bound=None, *, energy_tolerance: float = PROTOCOL["energy_to
 
 
 def drop_energy_tolerance(drop: float, W: float, tol: float = PROTOCOL["energy_tolerance"]) -> float:
-    """§B's "E_kin ≤ E_pot(0) − E_pot(t) + 0.05 E_pot(0)" takes E_pot(0) from the floor, M g (drop + W/2);
-    the library's energy scale takes it from the lowest particle, M g W/2: the tolerance that gives §B's
+    """physics.md §B's "E_kin ≤ E_pot(0) − E_pot(t) + 0.05 E_pot(0)" takes E_pot(0) from the floor, M g (drop + W/2);
+    the library's energy scale takes it from the lowest particle, M g W/2: the tolerance that gives physics.md §B's
     allowance in the library's terms."""
     return tol * (drop + 0.5 * W) / (0.5 * W)
 
@@ -368,7 +368,7 @@ def relax_positions(raw: dict, device, dtype, steps: int = 40, dt: float = 1e-3)
     r["phases"] = [{"name": "fluid", "density": 1000.0, "viscosity": 0.01}]
     r["fluids"] = [{k: v for k, v in fl.items() if k != "alpha"} for fl in r["fluids"]]
     r.pop("material", None)
-    # not a physical run (gravity off, velocities zeroed): the §B criteria would freeze it (with g = 0 the
+    # not a physical run (gravity off, velocities zeroed): the physics.md §B criteria would freeze it (with g = 0 the
     # 'auto' speed bound is 1 m/s) and leave the jitter unrelaxed
     r["solver"] = dict(r["solver"], max_speed=1e4, max_volume_error=1e-4, stability={"enabled": False})
     sim = make_sim([r], device, dtype)

@@ -1,4 +1,4 @@
-"""PHYSICS.md V1 (Fig. 7) with its mandatory ablation: does the shear dependence move the fronts?
+"""physics.md V1 (Fig. 7) with its mandatory ablation: does the shear dependence move the fronts?
 
 Scene: ``configs/scenes/fig07_incline_2d.yaml`` (three 0.5 m blocks, α2 = 0.65 / 0.30 / 0.90, dropped
 0.3 m onto a 30° no-slip plate; C_d0 = 1, η0 = 2, η_max = 5, α0 = 0.65, β0 = 0.1, λ = 6 ms,
@@ -11,7 +11,7 @@ For every combination of ``beta_scaling`` ∈ {rate, giesekus} and ``stress_time
 * ``full l,N`` — the model with Cross parameters (l, N), one per ``--cross L,N`` (default 10,5 and
   the proposed 0.5,1);
 * ``ablation`` — shear dependence off: β0 = 0 and l = 0, so 1/(1 + (lγ̇)^N) ≡ 1 and
-  η_s = η_s0 + (η_max − η_s0) r, the viscosity the block has at rest (PHYSICS.md V1). With β0 = 0 the
+  η_s = η_s0 + (η_max − η_s0) r, the viscosity the block has at rest (physics.md V1). With β0 = 0 the
   β term vanishes in both scalings, so one ablation per stress_time_scale serves both.
 
 All scenes of one (beta_scaling, stress_time_scale) pair run as one batch (27 or 18 scenes).
@@ -21,7 +21,7 @@ Figures, at ``--times`` (default 0.5 1.0 1.5 2.0 2.5 s):
 * Δx_f = x_f(full) − x_f(ablation) per seed (same seed, same jitter), its mean and the seed spread;
 * mean down-slope speed of the block and the median c·η_s (the polymer viscosity the block carries).
 
-Verdict per variant and time (PHYSICS V1): the mechanism is *shown* iff mean Δx_f,thin > 0 and mean
+Verdict per variant and time (physics.md V1): the mechanism is *shown* iff mean Δx_f,thin > 0 and mean
 Δx_f,thick < 0, each beyond the seed spread, defined as the largest range (max − min over seeds) of
 x_f among that block's full and ablation runs. A weaker, paired reading is printed beside it: every
 seed's Δx_f (same jitter in full and ablation) has the expected sign and |mean Δx_f| > 2 sd(Δx_f). The Newtonian block (α2 = α0: β = 0, r = 0) is a
@@ -260,7 +260,7 @@ def check_tau_lambda(base, device, dtype, dt, jitter) -> dict:
 
 
 def print_tables(rows, verd, times, meta) -> None:
-    print(f"Fig. 7 ablation (PHYSICS V1), 2D, s = {2 * meta['radius']} m, dt = {meta['dt']} s, seeds {meta['seeds']}, "
+    print(f"Fig. 7 ablation (physics.md V1), 2D, s = {2 * meta['radius']} m, dt = {meta['dt']} s, seeds {meta['seeds']}, "
           f"jitter {meta['jitter']} m; x_f = p95 of the along-slope coordinate minus its initial value [m] (mean ± sd over\n"
           "seeds); Δx_f = x_f(full) − x_f(ablation) per seed [mm]; spread = largest range of x_f over seeds [mm]")
     cur = None

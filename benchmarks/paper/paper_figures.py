@@ -8,7 +8,7 @@ For each figure of ``--only`` (default all: fig01 fig06 fig07 fig09 fig10 fig11 
    at the paper's 0.1 ms and at ours' 1 ms) run too
    unless ``--no-variants``;
 2. computes the :mod:`benchmarks.lib.scene_metrics` figures (width, height, y_c, x_f, S, dy, speed, visc) per scene
-   (per body for Fig. 1) at a few times, and the figure's own metric of PHYSICS D.7:
+   (per body for Fig. 1) at a few times, and the figure's own metric of physics.md §D.7:
 
    * Fig. 1 (V6): final footprint (width per glyph, side view; bounding area p98−p2 in x times y in the
      top view) against the glyph's median viscosity; ordered iff the Spearman rank correlation is −1;
@@ -64,7 +64,7 @@ TITLE = {"fig01": "Fig. 1 — seven non-Newtonian glyphs (V6)", "fig06": "Fig. 6
          "fig11": "Fig. 11 — high-viscosity-ratio stirring (V3)", "fig12": "Fig. 12 — mix into cement (V6)"}
 VARIANTS = {"fig10": {"imm": ["method=imm"],
                       # the IMM at ours' drift drag: phase viscosities η_f for both phases (ours' drift sees
-                      # only η_f, PHYSICS 3.3b; the IMM's μ_polymer = 1 Pa s drags its drift 100× harder)
+                      # only η_f, physics.md §3.3b; the IMM's μ_polymer = 1 Pa s drags its drift 100× harder)
                       "imm_eta_f": ["method=imm", "phases.1.viscosity=0.01"]},
             # V3: the paper runs the IMM at 0.1 ms against ours at 1 ms; the IMM at ours' 1 ms too
             "fig11": {"imm_0.1ms": ["method=imm", "dt=0.0001"], "imm_1ms": ["method=imm"]}}
@@ -224,7 +224,7 @@ def coiling(g, f, y_floor, s):
 
 
 def figure_metric(fig, data, variants, T, spacing):
-    """The figure's own PHYSICS D.7 metric: a dict and markdown lines."""
+    """The figure's own physics.md §D.7 metric: a dict and markdown lines."""
     md, res = [], {}
     if fig == "fig01":
         for name, d in data.items():

@@ -1,6 +1,6 @@
 """Fig. 4 of [ZLS24]: viscosity against shear rate in the thinning and thickening intervals.
 
-Draws, for the Fig. 1 material (PHYSICS.md §6: α0 = 0.55, β0 = 0.25, η0 = 6 Pa·s, η_max = 10 Pa·s,
+Draws, for the Fig. 1 material (physics.md §6: α0 = 0.55, β0 = 0.25, η0 = 6 Pa·s, η_max = 10 Pa·s,
 λ = 6 ms; l = 10 s, N = 5, n = 1.2) and the α_2 of its seven letters (0.1 … 0.9):
 
 * left: the solution viscosity η_s(γ) of eq. 31 (:func:`torchsph.rheology.effective_viscosity`);
@@ -28,7 +28,7 @@ from torchsph.rheology import effective_viscosity, thickening_warning, thinning_
 from torchsph.rheology.cross1965 import CROSS_L, CROSS_N
 from torchsph.viscoelastic import steady_shear_conformation
 
-#: Fig. 1 material (PHYSICS.md §6) and the library's Cross defaults (docs/physics_decisions.md).
+#: Fig. 1 material (physics.md §6) and the library's Cross defaults (docs/physics_decisions.md).
 PARAMS = dict(alpha0=0.55, beta0=0.25, eta0=6.0, eta_max=10.0, relaxation_time=0.006,
               cross_l=CROSS_L, cross_N=CROSS_N, kappa_n=1.2, epsilon=1e-6)
 #: polymer fractions of the letters S, C, A, 2, 0, 2, 4 of Fig. 1 (sorted).

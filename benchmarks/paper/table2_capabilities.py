@@ -9,12 +9,12 @@ Checks (columns):
 1. **High viscosity (dt ≥ 1.5 ms).** The Table-3 drop-block scene (20 × 20 block, s = 0.008 m (``--hv-s``),
    dropped 0.1 m, T = 0.3 s, 2 jitter seeds, relaxed start; see ``table3_max_dt.py``) with
    η = 10 Pa s (``ours``: α0 = 0 so η_s = η0 = η_max = 10, λ = 6 ms, C_d0 = 1; ``imm``: μ_polymer = 10;
-   ``dfsph_*``: η = 10) is stable at dt = 1.5 ms for both seeds by all 8 criteria of PHYSICS §B (the library's
+   ``dfsph_*``: η = 10) is stable at dt = 1.5 ms for both seeds by all 8 criteria of physics.md §B (the library's
    stability monitor, ``torchsph.stability``, with the protocol's thresholds of ``table3_max_dt.py``).
    The check depends on s, and only s ∈ [5.3, 9.9] mm makes it a test of the viscosity scheme: there the
    impact CFL 0.4 s/sqrt(2 g 0.1 m) allows 1.5 ms (s ≥ 5.3 mm) while the explicit Monaghan bound
    0.153 s²ρ/η at η = 10 Pa s forbids it (s ≤ 9.9 mm). At s = 8 mm: CFL 2.3 ms, Monaghan 0.98 ms, ours'
-   Oldroyd-B bound (§B.3, Algorithm-1 ordering, λ = 6 ms) 6.0 ms, DFSPH_iv none. The first version's
+   Oldroyd-B bound (physics.md §B.3, Algorithm-1 ordering, λ = 6 ms) 6.0 ms, DFSPH_iv none. The first version's
    s = 5 mm put 1.5 ms above the CFL step (1.43 ms), so every method failed on the impact; at the protocol's
    s = 0.02 m the Monaghan bound (5.6 ms) is above 1.5 ms and every method passes.
 2. **Dynamic mixing.** Two columns side by side (left α = (1, 0), right α = (0, 1)), ρ = 1000 both,
@@ -31,19 +31,19 @@ Checks (columns):
    viscosity the solver used (η_s for ours, Σ α_k μ_k for imm, μ_i for dfsph) are sampled. A block is
    *thinning* / *thickening* when the Spearman correlation of η with γ over its samples is < −0.5 / > 0.5
    and p95/p5 of η exceeds 1.05; *Newtonian* when p95/p5 of η ≤ 1.01; *other* otherwise.
-   Blocks start 0.02 m above the floor; "stable" here means no blow-up (§B criteria 1, 2, 5, 7, 8: the
+   Blocks start 0.02 m above the floor; "stable" here means no blow-up (physics.md §B criteria 1, 2, 5, 7, 8: the
    library's finite, speed, domain, conformation and alpha; the scene's ``solver.stability`` block puts
    the volume, pressure-cap and energy thresholds out of reach, ``benchmarks.lib.scenes.BLOWUP_ONLY``, and their
    figures are reported as "soft criteria failed" at the protocol's thresholds).
    Pass iff stable and some block is thinning or thickening.
-4. **Easy mixing but separation blocked.** PHYSICS V2 scaled down: a 0.6 × 0.5 m tank (s = 0.01) of a
+4. **Easy mixing but separation blocked.** physics.md V2 scaled down: a 0.6 × 0.5 m tank (s = 0.01) of a
    uniform 50/50 mixture, once for each of V2's density pairs ρ = (900, 1000) and (1000, 1500),
    C_d0 = 0.3, C_f = 0.0005, λ = 4 ms, α0 = 0, η0 = η_max = 1, T = 2 s (V2's time), dt = 1 ms.
    ``ours``: bonding network; ``imm``: constant C_d = 0.3 (the
    reference) with both phase viscosities = the water's 0.01 Pa s, so that the drift drag (the
    (1 − C_d) viscous term) is the same in both and only C_d differs; ``dfsph_*``: single phase with the
    same α labels. Pass iff check 2 passed (easy mixing) and, for both pairs, the run is stable and
-   S(T) ≤ 0.5·S_IMM(T), S = Var_V(α2)/(ᾱ2(1 − ᾱ2)) (PHYSICS V2's 2× criterion). IMM
+   S(T) ≤ 0.5·S_IMM(T), S = Var_V(α2)/(ᾱ2(1 − ᾱ2)) (physics.md V2's 2× criterion). IMM
    is its own reference, so it can only pass by construction-free failure of the ratio (it cannot).
 5. **Multitype fluids in one simulation.** From the run of check 3: pass iff stable and the blocks of
    that one simulation fall into ≥ 2 different classes (thinning / thickening / Newtonian).
@@ -271,7 +271,7 @@ def check_rheology(m, device, dtype):
 # 4. separation blocked
 # ---------------------------------------------------------------------------------------------
 
-#: PHYSICS V2's two density pairs (water, polymer), kg/m³
+#: physics.md V2's two density pairs (water, polymer), kg/m³
 SEP_RHO = ((900.0, 1000.0), (1000.0, 1500.0))
 
 
@@ -285,7 +285,7 @@ def check_separation(m, device, dtype, T=2.0, rho=SEP_RHO[0]):
         raw.pop("material")
     else:
         # the drift of both methods is damped only by the water viscosity (the (1 − C_d) term of
-        # PHYSICS §3.3b): IMM gets μ_polymer = μ_water, so the comparison isolates C_d (constant vs
+        # physics.md §3.3b): IMM gets μ_polymer = μ_water, so the comparison isolates C_d (constant vs
         # the bonding network); ours' polymer viscosity η0 acts on the mixture only
         raw = S.settle_scene(m, dt=1e-3, t_end=T, s=0.01, rho=rho, alpha=(0.5, 0.5),
                              eta=S.WATER if m == "imm" else 1.0, speed_bound=sb)

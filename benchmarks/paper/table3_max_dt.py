@@ -1,10 +1,10 @@
 """Table 3 of the paper: the largest stable fixed time step per method and viscosity range.
 
-Protocol: PHYSICS.md §B "Reproducible maximum stable dt", scaled down (``--size small``, the
+Protocol: physics.md §B "Reproducible maximum stable dt", scaled down (``--size small``, the
 default, finishes in about 10 minutes on 2 CPU cores):
 
 * scene: a 2D block of 20 × 20 particles, spacing s = 0.005 m (h = 2s; ``--s``; at the protocol's
-  s = 0.02 m every explicit viscous bound of §B exceeds the CFL step, so the table could not tell
+  s = 0.02 m every explicit viscous bound of physics.md §B exceeds the CFL step, so the table could not tell
   the methods apart), bottom 0.1 m above the floor of an open-top box 2.5 block widths wide with
   2-layer lattice walls, T = 0.3 s (the impact is at 0.14 s),
   2 seeds of uniform ±0.05 s jitter. The jittered block is first relaxed (20 gravity-free DFSPH
@@ -19,14 +19,14 @@ default, finishes in about 10 minutes on 2 CPU cores):
 * η per range (small): ≤ 0.001 → 0.001; [0.001, 1] → 0.5; [1, 10] → 5; [10, 20] → 15 Pa s.
   A range's value is the minimum over its η values (one value per range in ``small``).
 * dt ladder (ms): 0.1, 0.2, 0.5, 1, 1.5, 2, 3, 5, 10 (``--ladder-ms``).
-* stable iff the library's stability monitor (``torchsph.stability``, every run's §B criteria) ends
+* stable iff the library's stability monitor (``torchsph.stability``, every run's physics.md §B criteria) ends
   the run ``ok``, with the protocol's thresholds in the scenes' ``solver.stability`` block
   (``benchmarks.lib.scenes.stability``): finite; max |v_k| ≤ 3 sqrt(2 g H) + 1
-  (H = initial height of the block top above the floor; §B says 1.5, but the flat-impact splash of
+  (H = initial height of the block top above the floor; physics.md §B says 1.5, but the flat-impact splash of
   a low-viscosity block already reaches ≈ 2.8 sqrt(2gH) at 0.1 ms; ``--speed-factor``); run-mean of mean (φ − 1)+ ≤ 1e-3 and
   max φ ≤ 1.05 after step 10; a pressure pass at its 100-iteration cap in ≤ 1 % of steps; no
   particle leaves the domain; no energy creation beyond 0.05 E_pot(0) (E_pot(0) from the floor, as
-  §B: ``benchmarks.lib.scenes.drop_energy_tolerance``); C with no SPD-safeguard clamp and tr C < 1e4; α ∈ [0, 1].
+  physics.md §B: ``benchmarks.lib.scenes.drop_energy_tolerance``); C with no SPD-safeguard clamp and tr C < 1e4; α ∈ [0, 1].
   A scene is frozen at its first breach; a cell's ``failed`` names that criterion (per seed).
 * dt_max = the largest rung such that it and every smaller rung are stable for all seeds
   (monotone). Climbing stops for a cell at its first unstable rung. A batch (one per method and
@@ -34,7 +34,7 @@ default, finishes in about 10 minutes on 2 CPU cores):
   cells "timeout" at that rung (the cell keeps the last stable rung, flagged).
 * "—" means even the smallest rung failed (as the paper's "-").
 
-Every cell also reports s, h, λ, ρ, η, ν and the predicted bound of §B (2: Monaghan explicit
+Every cell also reports s, h, λ, ρ, η, ν and the predicted bound of physics.md §B (2: Monaghan explicit
 0.153 s²/ν in 2D, 0.140 in 3D; 3: Oldroyd-B with the Algorithm-1 ordering, and dt ≤ λ for the
 Euler conformation update; 1: CFL 0.4 s/v with v = sqrt(2 g drop), the impact speed).
 
@@ -71,7 +71,7 @@ MONAGHAN = {2: 0.153, 3: 0.140}
 
 def predicted_bound(method: str, eta: float, s: float, lam: float, rho: float, dim: int, eta_f: float,
                     v_ref: float) -> dict:
-    """PHYSICS §B bounds (seconds) for one cell."""
+    """physics.md §B bounds (seconds) for one cell."""
     cfl = 0.4 * s / v_ref
     out = {"cfl": cfl}
     if method in ("dfsph_ev", "imm"):
@@ -124,7 +124,7 @@ def main(argv=None):
                          "a failure")
     ap.add_argument("--budget-s", type=float, default=None, help="wall-clock budget per (method, dt) batch")
     ap.add_argument("--speed-factor", type=float, default=3.0,
-                    help="criterion 2: max |v̄| ≤ F·sqrt(2 g H) + 1 m/s (PHYSICS §B says F = 1.5; the flat-impact "
+                    help="criterion 2: max |v̄| ≤ F·sqrt(2 g H) + 1 m/s (physics.md §B says F = 1.5; the flat-impact "
                          "splash of a low-viscosity block reaches ≈ 2.8 sqrt(2gH) at small dt, so default 3)")
     args = ap.parse_args(argv)
     device, dtype = S.setup(args)
@@ -155,7 +155,7 @@ def main(argv=None):
     H = drop + n * s
     speed_bound = args.speed_factor * math.sqrt(2 * S.G * H) + 1.0
     v_ref = math.sqrt(2 * S.G * drop)
-    print(f"Table 3 (max stable dt) — PHYSICS §B protocol scaled down ({args.size}): {dim}D block {n}^{dim}, "
+    print(f"Table 3 (max stable dt) — physics.md §B protocol scaled down ({args.size}): {dim}D block {n}^{dim}, "
           f"s = {s} m, h = {2 * s} m, drop {drop} m, T = {t_end} s, seeds {seeds}, jitter ±0.05 s (relaxed), "
           f"ρ = {rho:g}, λ = {args.lam * 1e3:g} ms, η_f = {eta_f}; {args.dtype} on {device}, "
           f"{torch.get_num_threads()} thread(s)")
@@ -308,7 +308,7 @@ def main(argv=None):
     else:
         print("  * = a later rung timed out (budget), value is the last stable rung; — = smallest rung unstable")
     print(f"  η used per range: {etas}; ladder top {ladder_ms[-1]:g} ms (a value equal to it means 'at least')")
-    print("\nPredicted §B bound (ms) per cell, and why each cell stopped:")
+    print("\nPredicted physics.md §B bound (ms) per cell, and why each cell stopped:")
     for m in methods:
         for r in RANGES:
             for c in details[m][r]["cells"]:

@@ -1,6 +1,6 @@
 """Table 4 of the paper: cost of stirring a high-viscosity-ratio mixture, ours vs IMM.
 
-Scene (PHYSICS V3, 2D analogue of Fig. 11): an open-top tank 0.6 m × 0.5 m filled to 0.3 m, water
+Scene (physics.md V3, 2D analogue of Fig. 11): an open-top tank 0.6 m × 0.5 m filled to 0.3 m, water
 column (η = 0.01 Pa s, left half) | polymer column (10 Pa s, right half), ρ = 1000 for both, a
 two-blade fan (one 0.26 m × 0.04 m polygon bar, Akinci volumes) rotating at 10 rad/s (tip speed
 1.3 m/s) about the centre of the fluid, s = 0.01 m (≈ 1600 fluid particles; ``--size paper``:
@@ -10,9 +10,9 @@ s = 0.004 m, ≈ 10k). ``ours``: polymer viscosity through the conformation tens
 α can mix at all). T = 0.3 s per run.
 
 Each method's dt is its largest stable rung of a short ladder (0.1, 0.2, 0.5, 1, 1.5, 2, 3 ms;
-stop at the first unstable rung; stability = the library's PHYSICS §B criteria for the whole run
+stop at the first unstable rung; stability = the library's physics.md §B criteria for the whole run
 (``torchsph.stability``, thresholds in the scene's ``solver.stability`` block, ``benchmarks.lib.scenes.stability``):
-speed bound 2 × tip speed + 1.5 sqrt(2 g fill) + 1, max φ − 1 ≤ 0.05, the run averages of §B, C and α;
+speed bound 2 × tip speed + 1.5 sqrt(2 g fill) + 1, max φ − 1 ≤ 0.05, the run averages of physics.md §B, C and α;
 the energy criterion counts the work the fan does on the fluid) unless ``--dt-ours`` / ``--dt-imm``
 fix it (then only that dt is run). The paper: IMM 0.1 ms, ours 1 ms.
 

@@ -1,4 +1,4 @@
-"""Shear-rate distribution γ̇ of the flowing particles of a scene (issue 11; PHYSICS.md §6 "choose l").
+"""Shear-rate distribution γ̇ of the flowing particles of a scene (issue 11; physics.md §6 "choose l").
 
 The Cross blend of eq. 31, 1/(1 + (l γ̇)^N), only changes the viscosity where l γ̇ ≈ 1. To choose l
 one needs the shear rates the fluid actually sees. γ̇ is not written to trajectories, so this script

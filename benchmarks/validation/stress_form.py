@@ -11,7 +11,7 @@ measurements per form:
    polymer η_p = 1 Pa s, λ = 0.05 s, η_f = 0.01), no gravity, no walls, float64; the conformation is
    set to a random SPD field near I (±0.05, seed 0) and the velocity to a random field (0.01 m/s), so the
    polymer stress acts from the first step. Relative drift max_t |P(t) − P(0)| / max_t Σ m|v|
-   (PHYSICS: ≤ 1e-6).
+   (physics.md: ≤ 1e-6).
 3. **A paper scene**: Fig. 6 (``configs/scenes/fig06_viscoelastic_2d.yaml``, full length unless
    ``--t-end``) with each form: the V4 metrics of ``benchmarks/paper/paper_figures.py`` (spread R, rebound
    ratio) and the transverse asymmetry of the symmetric diamonds: max_t |x̄(t) − x̄(0)| and the net
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
                       f"C_xy {100 * e['cxy']:5.1f} %  C_xx−1 {100 * e['cxx']:5.1f} %", flush=True)
     if "blob" not in args.skip:
         res["blob"] = {}
-        print("free viscoelastic blob, float64: max_t |P(t) − P(0)| / max_t Σ m|v|  (PHYSICS ≤ 1e-6)")
+        print("free viscoelastic blob, float64: max_t |P(t) − P(0)| / max_t Σ m|v|  (physics.md ≤ 1e-6)")
         for form in FORMS:
             t0 = time.perf_counter()
             r = res["blob"][form] = blob(form)

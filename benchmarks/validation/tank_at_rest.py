@@ -17,7 +17,7 @@ Scene (``configs/scenes/tank_rest_2d.yaml``): 0.5 m of water in a 0.8 m wide tan
 
 Unless ``--no-viscous``, the same two peers also run with ν = 0.01 m²/s (η = 10 Pa s): that is the
 viscosity SPlisHSPlasH 2.19 falls back to (its "Standard viscosity" default) when the scene writes
-``viscosity`` at its pre-2.19 place, as the earlier ANCHORS measurement (0.14 m/s at 1 s, 0.012 m/s
+``viscosity`` at its pre-2.19 place, as the earlier reference measurement (0.14 m/s at 1 s, 0.012 m/s
 at 3 s) did; its maxError was then its default 0.01 %, not 0.05 %.
 
 Figures: mean and max fluid speed at t = 0.5, 1, 2, 3 s; for (b) also the largest mean and the

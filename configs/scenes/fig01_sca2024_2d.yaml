@@ -1,4 +1,4 @@
-# Fig. 1 of Zhang, Shen et al. (SCA 2024), two 2D analogues in one batch; PHYSICS.md V6.
+# Fig. 1 of Zhang, Shen et al. (SCA 2024), two 2D analogues in one batch; physics.md V6.
 # The paper's seven letters "SCA2024" lie flat on the ground and a fork is moved across them. 2D cannot
 # hold both the fork and the weight of the letters, so the batch has two scenes:
 #   top   seen from above: gravity 0 (it points out of the plane), no floor, no walls; seven glyphs
@@ -7,11 +7,11 @@
 #         seven at 1 m/s from t = 0.2 s. Without floor friction nothing anchors the letters, so the fork
 #         pushes them ahead of it instead of cutting through them (the paper's letters are held by the floor).
 #   side  seen from the side: the same glyphs, 0.6 m apart, stand on a no-slip floor and slump under
-#         gravity, no fork; PHYSICS V6's footprint (final width) per glyph orders their viscosities.
-# Parameters (paper Sec. 6, "SCA2024" paragraph; PHYSICS.md Sec. 6): C_d0 = 0.6, C_f = 0.015, lambda = 6 ms,
+#         gravity, no fork; physics.md V6's footprint (final width) per glyph orders their viscosities.
+# Parameters (paper Sec. 6, "SCA2024" paragraph; physics.md §6): C_d0 = 0.6, C_f = 0.015, lambda = 6 ms,
 # alpha0 = 0.55, beta0 = 0.25, eta0 = 6, eta_max = 10; polymer fraction alpha2: S 0.9, C 0.7, A 0.6,
 # 2 0.5, 0 0.4, 2 0.3, 4 0.1 (S C A: thickening interval, 2 0 2 4: thinning interval).
-# Not in the paper: rho = (900, 1000) kg/m^3 (PHYSICS.md Sec. 6 default, VT-code; with gravity 0 the
+# Not in the paper: rho = (900, 1000) kg/m^3 (physics.md §6 default, VT-code; with gravity 0 the
 # densities only set the inertia and the drift under pressure), eta_f = 0.01 Pa s, Cross l = 0.5 s,
 # N = 1 (docs/physics_decisions.md; the library defaults l = 10 s, N = 5 saturate eq. 31).
 # Zero-shear / high-shear eta_s (Pa s): S 28.9/95.1, C 20.3/25.4, A 17.1/18.0; 2 0 2 4 have no Cross

@@ -1,4 +1,4 @@
-# Fig. 1 of Zhang, Shen et al. (SCA 2024), 3D; PHYSICS.md V6. For a GPU.
+# Fig. 1 of Zhang, Shen et al. (SCA 2024), 3D; physics.md V6. For a GPU.
 # The seven letters "S C A 2 0 2 4" lie flat on a no-slip floor (0.6 m cap height along z, 0.4 m wide,
 # 0.12 m strokes, 8 cm thick) and a fork with four vertical tines (2 cm x 0.3 m x 2 cm plates, 12 cm apart)
 # sweeps through them along +x at 1 m/s from t = 0.2 s. Material and per-glyph alpha2 as in

@@ -1,4 +1,4 @@
-# Fig. 6 of Zhang, Shen et al. (SCA 2024), 2D analogue; PHYSICS.md V4 (viscoelastic capacity).
+# Fig. 6 of Zhang, Shen et al. (SCA 2024), 2D analogue; physics.md V4 (viscoelastic capacity).
 # Seven pure-polymer bodies (alpha = (0, 1), alpha0 = 0 so eta_s = eta0 = eta_max and beta = 0; C_d0 = 1)
 # released in their own open-top tank (1.2 m wide), one scene each, batched:
 #   upper row (eta row):    diamonds with eta0 = eta_max = 1, 5, 15 Pa s at lambda = 0.05 s
@@ -12,7 +12,7 @@
 # lambda in [0.005, 0.3], fixed dt = 1.5 ms. Not given there, chosen here: the lambda of the eta row
 # (0.05 s, mid-range), the eta of the lambda row (5 Pa s), the ball's (15 Pa s, 0.3 s), sizes and drop
 # height, rho = 1000 for both phases, eta_f = 0.02 Pa s (Table 1's upper end: the solver warns below
-# 1e-3 x eta0, PHYSICS 3.3b). With stress_time_scale = lambda (default) the
+# 1e-3 x eta0, physics.md §3.3b). With stress_time_scale = lambda (default) the
 # modulus is G = eta/lambda, so at equal eta a larger lambda is *softer* but remembers longer; with
 # --set material.stress_time_scale=0.001 (VT-code's x1000) G = eta/0.001 for every lambda.
 # Stepping (docs/physics_decisions.md §4.2): dt: cfl and ct_integrator: split_exact, not the paper's fixed

@@ -1,4 +1,4 @@
-# Fig. 6 of Zhang, Shen et al. (SCA 2024), 3D at about the paper's size; PHYSICS.md V4. For a GPU.
+# Fig. 6 of Zhang, Shen et al. (SCA 2024), 3D at about the paper's size; physics.md V4. For a GPU.
 # As fig06_viscoelastic_2d.yaml (read its header for the parameter sources), in 3D: seven pure-polymer
 # bodies (alpha0 = 0, C_d0 = 1; dt: cfl and split_exact as in 2D), each in its own 0.9 m x 0.9 m open-top tank:
 #   eta row: diamonds eta0 = eta_max = 1, 5, 15 Pa s at lambda = 0.05 s;

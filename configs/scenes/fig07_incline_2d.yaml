@@ -1,4 +1,4 @@
-# Fig. 7 of Zhang, Shen et al. (SCA 2024), 2D plane-strain analogue; PHYSICS.md V1.
+# Fig. 7 of Zhang, Shen et al. (SCA 2024), 2D plane-strain analogue; physics.md V1.
 # Three equal 0.5 m x 0.5 m blocks, each dropped 0.3 m (smallest gap) onto a 30 deg no-slip plate:
 #   newtonian   alpha2 = 0.65 (= alpha0: beta = 0 and r = 0, eta_s = kappa*eta0 = 7.05 Pa s)
 #   thinning    alpha2 = 0.30 (< alpha0: beta = beta0*(alpha0-alpha2)/alpha0 = 0.054 1/s, eta_s = 3.07 Pa s)
@@ -6,9 +6,9 @@
 # The paper puts the three blocks side by side on one plate; a 2D scene cannot, so this file is a
 # batch of three scenes (one block and one plate each) that share dt, switches and geometry.
 # Parameters: C_d0 = 1, eta0 = 2, eta_max = 5 (paper Sec. 6, Figs. 7/8 text); alpha0 = 0.65, beta0 = 0.1
-# (taken from Fig. 8, PHYSICS.md Sec. 6); lambda = 6 ms (not given for Fig. 7; PHYSICS.md Sec. 6);
+# (taken from Fig. 8, physics.md §6); lambda = 6 ms (not given for Fig. 7; physics.md §6);
 # eta_f = 0.01 Pa s; rho = 1000 for both phases (C_d0 = 1: no drift, so the densities only scale
-# the mass); plate angle 30 deg and drop 0.3 m are PHYSICS.md V1's choices (the paper gives neither).
+# the mass); plate angle 30 deg and drop 0.3 m are physics.md V1's choices (the paper gives neither).
 # Cross l, N = 0.5 s, 1 (docs/physics_decisions.md; now also the library defaults, set here explicitly).
 # Particles: 3 x 2500 fluid (s = 1 cm), 3 x 2124 plate particles.
 # Run time on the shared 2-core machine (--threads 1): about 16 min for t_end = 3.5 s (dt: cfl, 19.7k steps: from

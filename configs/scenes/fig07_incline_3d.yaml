@@ -1,10 +1,10 @@
-# Fig. 7 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; PHYSICS.md V1. For a GPU.
+# Fig. 7 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; physics.md V1. For a GPU.
 # Three equal 0.5 m cubes side by side (0.3 m apart in z) on one 30 deg no-slip plate (8 m x 2.6 m), each
 # dropped 0.3 m (smallest gap): left Newtonian alpha2 = 0.65 (= alpha0), middle thinning alpha2 = 0.30,
 # right thickening alpha2 = 0.90 - the paper's arrangement; T = 3.5 s.
 # Parameters as in fig07_incline_2d.yaml: C_d0 = 1, eta0 = 2, eta_max = 5 (paper); alpha0 = 0.65,
 # beta0 = 0.1 (from Fig. 8); lambda = 6 ms, eta_f = 0.01 Pa s, rho = 1000 for both phases, angle and drop
-# (PHYSICS.md V1); Cross l = 0.5 s, N = 1 (docs/physics_decisions.md).
+# (physics.md V1); Cross l = 0.5 s, N = 1 (docs/physics_decisions.md).
 # Particles: 3 x 15000 fluid = 45000 (s = 2 cm, 25 x 24 x 25 per block; the paper: 52k), 104000 plate
 # particles (2 layers). Building the batch takes ~1 min on one CPU core (fluid-wall overlap check).
 # Built and stepped here only as a smoke test (--set t_end=0.004); expected GPU cost ~3500 steps of

@@ -1,4 +1,4 @@
-# Fig. 9 of Zhang, Shen et al. (SCA 2024), 2D analogue; PHYSICS.md V5 (buckling of a viscous jet).
+# Fig. 9 of Zhang, Shen et al. (SCA 2024), 2D analogue; physics.md V5 (buckling of a viscous jet).
 # The paper pours a jet of honey-like fluid onto the ground. Our scene format has no emitter (fluid is
 # only placed at t = 0), so the jet is approximated by a tall thin column (4 cm x 1.3 m) released from
 # rest with its foot 0.1 m above the floor: the foot stops on the floor while the rest keeps falling, so
@@ -7,7 +7,7 @@
 # thinned by gravity on the way down, it speeds up as it falls, and it is finite (~0.5 s of feeding).
 # A 2 % jitter of the particle positions (seed 0) breaks the left-right symmetry (5 % at this dt blows up
 # right after the foot hits the floor: see docs/physics_decisions.md, solver observations).
-# Parameters (paper Sec. 6, buckling paragraph; PHYSICS.md Sec. 6): C_d0 = 0.85, lambda = 7.5 ms,
+# Parameters (paper Sec. 6, buckling paragraph; physics.md §6): C_d0 = 0.85, lambda = 7.5 ms,
 # alpha0 = 0.1, beta0 = 0.1, eta0 = 10, eta_max = 13. Not given, chosen here: polymer fraction
 # alpha2 = 0.9 (thickening interval: eta_s blends from 29.1 Pa s at rest to kappa*eta0 = 158 Pa s under
 # shear, c*eta_s = 26 ... 143 Pa s, honey-like), rho = (900, 1000), eta_f = 0.02 Pa s (Table 1's upper

@@ -1,4 +1,4 @@
-# Fig. 9 of Zhang, Shen et al. (SCA 2024), 3D; PHYSICS.md V5 (buckling / coiling). For a GPU.
+# Fig. 9 of Zhang, Shen et al. (SCA 2024), 3D; physics.md V5 (buckling / coiling). For a GPU.
 # As fig09_buckling_2d.yaml (read its header for the parameter sources and the choice of a released
 # column instead of a jet: the scene format has no emitter): a 4 cm x 4 cm x 1.3 m column of alpha2 = 0.9
 # polymer mixture, released from rest with its foot 0.1 m above the floor, coils/folds on the floor.

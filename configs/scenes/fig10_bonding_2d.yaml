@@ -1,11 +1,11 @@
-# Fig. 10 of Zhang, Shen et al. (SCA 2024), 2D analogue; PHYSICS.md V2 (bonding network blocks separation).
+# Fig. 10 of Zhang, Shen et al. (SCA 2024), 2D analogue; physics.md V2 (bonding network blocks separation).
 # A closed-bottom box 0.5 m x 0.4 m (50 x 40 particles, the paper's 50 x 40 x 50 in 2D) filled with a
 # uniform mixture alpha = (0.3, 0.7) of a light and a heavy phase, left to separate under gravity for 5 s.
-# Two scenes: rho = (900, 1000) kg/m^3 (VT-code default, PHYSICS.md Sec. 6) and rho = (1000, 1500)
-# (PHYSICS.md V2's second density pair).
+# Two scenes: rho = (900, 1000) kg/m^3 (VT-code default, physics.md §6) and rho = (1000, 1500)
+# (physics.md V2's second density pair).
 # Parameters (paper Sec. 6, bonding paragraph): alpha = (0.3, 0.7), C_d0 = 0.3, C_f = 0.0005, lambda = 4 ms,
 # alpha0 = 0, eta0 = eta_max = 1 Pa s; eta_f = 0.01 Pa s (not given).
-# This file is "ours" (right half of Fig. 10: bonding network, normalised, PHYSICS A12). The left half of
+# This file is "ours" (right half of Fig. 10: bonding network, normalised, physics.md A12). The left half of
 # Fig. 10, the IMM with constant C_d = 0.3 and phase viscosities (0.01, 1) Pa s, is the same file with
 #   --set method=imm
 # and ours with the network off (constant C_d = C_d0) is --set material.dynamic_drag=false; the literal

@@ -1,4 +1,4 @@
-# Fig. 10 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; PHYSICS.md V2. For a GPU.
+# Fig. 10 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; physics.md V2. For a GPU.
 # As fig10_bonding_2d.yaml (read its header for the parameter sources and the IMM / network-off variants:
 # --set method=imm, --set material.dynamic_drag=false): a closed-bottom box of 50 x 40 x 50 particles
 # (0.5 m x 0.4 m x 0.5 m) of the uniform mixture alpha = (0.3, 0.7), C_d0 = 0.3, C_f = 0.0005, lambda = 4 ms,

@@ -1,4 +1,4 @@
-# Fig. 11 / Table 4 of Zhang, Shen et al. (SCA 2024), 2D analogue; PHYSICS.md V3 (high-viscosity-ratio
+# Fig. 11 / Table 4 of Zhang, Shen et al. (SCA 2024), 2D analogue; physics.md V3 (high-viscosity-ratio
 # stirring). The same geometry as benchmarks/table4_stirring.py (benchmarks/_scenes.py: stir_scene): an
 # open-top tank 0.6 m x 0.5 m filled to 0.3 m, a water column (left half) beside a polymer column (right
 # half), and a two-blade fan (one 0.26 m x 0.04 m bar through its centre, Akinci volumes) rotating at

@@ -1,4 +1,4 @@
-# Fig. 11 / Table 4 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; PHYSICS.md V3. For a GPU.
+# Fig. 11 / Table 4 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; physics.md V3. For a GPU.
 # As fig11_stirring_2d.yaml (read its header for the parameter sources; IMM: --set method=imm
 # --set dt=0.0001): an open-top tank 0.6 m x 0.5 m (high) x 0.6 m filled to 0.3 m, water (0.01 Pa s) in the
 # half x < 0.3, polymer (10 Pa s) in x > 0.3, and a four-blade fan (two crossed 0.30 m x 0.04 m x 0.04 m bars,

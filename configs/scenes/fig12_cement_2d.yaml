@@ -1,11 +1,11 @@
-# Fig. 12 of Zhang, Shen et al. (SCA 2024), 2D analogue; PHYSICS.md V6 ("mix into cement").
+# Fig. 12 of Zhang, Shen et al. (SCA 2024), 2D analogue; physics.md V6 ("mix into cement").
 # A column of pure water (left, 0.2 m x 0.5 m) and a column of pure polymer ("sediment", right,
 # 0.4 m x 0.5 m: water : polymer = 1 : 2 by volume) collapse into a 1 m wide open-top tank, where a paddle
 # (a 0.24 m x 0.03 m bar, Akinci volumes) turning at 6 rad/s about (0.4, 0.15) stirs them together; T = 4 s.
-# Parameters (paper Sec. 6, cement paragraph; PHYSICS.md Sec. 6): C_d0 = 0.4, C_f = 0.015, lambda = 6 ms,
+# Parameters (paper Sec. 6, cement paragraph; physics.md §6): C_d0 = 0.4, C_f = 0.015, lambda = 6 ms,
 # alpha0 = 0.65, beta0 = 0.2, eta0 = 6, eta_max = 13, volume ratio 1 : 2. Not given, chosen here:
-# geometry, the paddle, rho = (900, 1000) (PHYSICS.md Sec. 6 default), eta_f = 0.01 Pa s, Cross l = 0.5 s,
-# N = 1 (docs/physics_decisions.md). Pure polymer has kappa clamped at 0.05^-1.2 = 36.4 (PHYSICS A13), so
+# geometry, the paddle, rho = (900, 1000) (physics.md §6 default), eta_f = 0.01 Pa s, Cross l = 0.5 s,
+# N = 1 (docs/physics_decisions.md). Pure polymer has kappa clamped at 0.05^-1.2 = 36.4 (physics.md A13), so
 # eta_s blends from eta_max = 13 Pa s at rest to kappa*eta0 = 218 Pa s under shear; the fully mixed
 # state alpha2 = 2/3 sits just above alpha0 (eta_s 22.0 at rest -> 22.4 Pa s).
 # Particles: 3000 fluid (s = 1 cm), 600 tank + paddle particles.

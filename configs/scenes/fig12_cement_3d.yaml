@@ -1,4 +1,4 @@
-# Fig. 12 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; PHYSICS.md V6. For a GPU.
+# Fig. 12 of Zhang, Shen et al. (SCA 2024), 3D at the paper's size; physics.md V6. For a GPU.
 # As fig12_cement_2d.yaml (read its header for the parameter sources): a pure-water column
 # (0.2 m x 0.5 m x 0.4 m, left) and a pure-polymer column (0.4 m x 0.5 m x 0.4 m, right; 1 : 2 by volume)
 # collapse into a 1.0 m x 0.8 m x 0.4 m open-top tank, where a mixer (two crossed 0.24 m x 0.03 m x 0.03 m

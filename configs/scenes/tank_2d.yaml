@@ -1,4 +1,4 @@
-# Hydrostatic tank: water at rest in a closed-bottom tank must stay at rest (PHYSICS.md I2 family).
+# Hydrostatic tank: water at rest in a closed-bottom tank must stay at rest (physics.md I2 family).
 dim: 2
 method: dfsph_ev
 particle_radius: 0.01

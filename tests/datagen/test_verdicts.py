@@ -25,7 +25,7 @@ def _gen(d, sweep_set=(), scene_set=()):
 
 
 def test_blow_up_is_redrawn_then_left_out_and_recorded(tmp_path):
-    """dt = 20 ms (ten times the sweep's own): every draw goes unstable on a §B criterion."""
+    """dt = 20 ms (ten times the sweep's own): every draw goes unstable on a physics.md §B criterion."""
     s = _gen(tmp_path / "b", ONE + ["unstable.max_redraws=1"], ["dt=0.02", "frame_dt=0.02"])
     assert s["kept"] == 0 and len(s["left_out"]) == 2
     man = json.loads((tmp_path / "b" / "manifest.json").read_text())

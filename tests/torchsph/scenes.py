@@ -70,7 +70,7 @@ def boundary(sim):
 
 
 def factor(sim, pairs):
-    """(ρ̄, A) of the current state with ζ ≡ 1 (what the single-phase step computes; App. A.1)."""
+    """(ρ̄, A) of the current state with ζ ≡ 1 (what the single-phase step computes; physics.md §A.1)."""
     from torchsph.pressure import dfsph_factor
 
     f = sim.state.fluid
@@ -79,7 +79,7 @@ def factor(sim, pairs):
 
 
 def masses(sim) -> torch.Tensor:
-    """m_i = V0 Σ_k α_k ρ_k (PHYSICS §2)."""
+    """m_i = V0 Σ_k α_k ρ_k (physics.md §2)."""
     f = fluid(sim)
     return sim.layout.V0 * (f.alpha * sim.params.rho0[f.scene]).sum(1)
 
@@ -92,7 +92,7 @@ def set_velocity(sim, v: torch.Tensor) -> None:
 
 # ------------------------------------------------------------------ scenes
 def compressed_block() -> Simulator:
-    """PHYSICS I1's block: 10 × 10 particles (s = 0.05) on the 2-layer floor of a walled tank, compressed about
+    """physics.md I1's block: 10 × 10 particles (s = 0.05) on the 2-layer floor of a walled tank, compressed about
     the floor centre by 1/sqrt(1.10) to φ_max ≈ 1.10, its first row kept one spacing above the floor row."""
     sim = make_sim(tank_scene(nx=10, ny=10, eta=0.0))
     f = fluid(sim)
@@ -129,7 +129,7 @@ def polymer_material(eta_p: float, lam: float, **extra) -> dict:
 
 
 def polymer_phases(eta_f: float, rho: float = 1.0) -> list:
-    """Water (solvent viscosity η_f, PHYSICS §3.3b) and polymer phases of equal density."""
+    """Water (solvent viscosity η_f, physics.md §3.3b) and polymer phases of equal density."""
     return [{"name": "water", "density": rho, "viscosity": eta_f},
             {"name": "polymer", "density": rho, "viscosity": 0.0}]
 
@@ -140,7 +140,7 @@ SHEAR_A0 = 0.01
 
 
 def shear_wave_scene(method: str, op: str = "morris", **over) -> dict:
-    """PHYSICS I4: periodic 2D, Nx = 8, Ny = 20, L_y = 1, ρ = 1."""
+    """physics.md I4: periodic 2D, Nx = 8, Ny = 20, L_y = 1, ρ = 1."""
     raw = periodic_box(method, 8, 20, 0.05, rho=1.0, **over)
     raw["solver"]["visc_operator"] = op
     return raw
@@ -170,7 +170,7 @@ def shear_wave_amplitudes(raw: dict, dt: float, steps: int, A0: float = SHEAR_A0
 
 
 def maxwell_mode(t, A0, nu_f, G, lam, rho=1.0, k=SHEAR_K):
-    """First component of exp(M t)(A0, 0), M = [[−ν_f k², −Gk/ρ], [k, −1/λ]] (PHYSICS I4)."""
+    """First component of exp(M t)(A0, 0), M = [[−ν_f k², −Gk/ρ], [k, −1/λ]] (physics.md I4)."""
     M = np.array([[-nu_f * k * k, -G * k / rho], [k, -1.0 / lam]])
     w, V = np.linalg.eig(M)
     c = np.linalg.solve(V, np.array([A0, 0.0], dtype=complex))
@@ -184,7 +184,7 @@ TWO_PHASES = [{"name": "water", "density": 1000.0, "viscosity": 0.01},
 
 
 def mixture_box(method="ours", n=12, s=0.05, **material) -> dict:
-    """PHYSICS U22/U25's periodic 2D box of n × n particles, two phases ρ = (1000, 2000), no gravity."""
+    """physics.md U22/U25's periodic 2D box of n × n particles, two phases ρ = (1000, 2000), no gravity."""
     mat = {"C_d0": 0.5, "C_f": 0.01, "alpha0": 0.4, "beta0": 0.5, "eta0": 1.0, "eta_max": 2.0,
            "relaxation_time": 0.05, "cross_l": 1.0, "cross_N": 2.0}
     mat.update(material)
@@ -195,7 +195,7 @@ def mixture_box(method="ours", n=12, s=0.05, **material) -> dict:
 
 
 #: the boxes that :func:`randomise` jitters by 0.1 s (φ errors up to 14 %) start deliberately violently: the
-#: stability criteria of PHYSICS §B would freeze them at once, and these tests check identities, not stability
+#: stability criteria of physics.md §B would freeze them at once, and these tests check identities, not stability
 NO_STABILITY = {"enabled": False}
 
 
@@ -216,12 +216,12 @@ def randomise(sim, seed=0, vel=1e-2, jitter=0.1, drift=True):
 
 # ------------------------------------------------------------------ I5: channel flows
 CH_S = 0.05  # spacing of tests/flows.py's channel (20 rows across L = 1)
-CH_LE = 1.0 + CH_S  # effective width: no-slip at the first wall row (PHYSICS I5)
+CH_LE = 1.0 + CH_S  # effective width: no-slip at the first wall row (physics.md I5)
 
 
 def oldroyd_channel(eta_p: float, eta_f: float, lam: float, stress_form: str = "symmetric", dt: float = 5e-4,
                     t_end: float = 1.2) -> dict:
-    """PHYSICS I5 Oldroyd-B Poiseuille (tests/flows.py channel: F = 8, ρ = 1, Morris) as a pure polymer."""
+    """physics.md I5 Oldroyd-B Poiseuille (tests/flows.py channel: F = 8, ρ = 1, Morris) as a pure polymer."""
     raw = channel_scene("ours", dt=dt, t_end=t_end, phases=polymer_phases(eta_f),
                         material=polymer_material(eta_p, lam, stress_form=stress_form))
     raw["fluids"][0]["alpha"] = [0.0, 1.0]
@@ -260,7 +260,7 @@ def channel_errors(y, u, vy, C, t, lam, force=8.0, nu=1.0):
 
 # ------------------------------------------------------------------ sub-step switches
 def freeze_transport(monkeypatch) -> None:
-    """Steps 1–5 only: Step 6's phase transfer returns α unchanged (PHYSICS U22, I3)."""
+    """Steps 1–5 only: Step 6's phase transfer returns α unchanged (physics.md U22, I3)."""
     from torchsph.methods import TransportInfo, common
 
     def no_transport(setup, pairs, alpha, v_phase, dt, settling=False):
@@ -269,7 +269,7 @@ def freeze_transport(monkeypatch) -> None:
     monkeypatch.setattr(common, "phase_transfer", no_transport)
 
 def momentum(sim) -> torch.Tensor:
-    """Mass-weighted momentum P = Σ_i V0 Σ_k α_k ρ_k v_k (PHYSICS §2)."""
+    """Mass-weighted momentum P = Σ_i V0 Σ_k α_k ρ_k v_k (physics.md §2)."""
     f = fluid(sim)
     rho = sim.params.rho0[f.scene]
     return (sim.layout.V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum((0, 1))

@@ -1,4 +1,4 @@
-"""Bonding-effects network (eq. 32), PHYSICS.md §D.3 U20."""
+"""Bonding-effects network (eq. 32), physics.md §D.3 U20."""
 import pytest
 import torch
 

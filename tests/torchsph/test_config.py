@@ -26,7 +26,7 @@ def test_embedded_demo_equals_shipped_scene():
 
 
 def test_design_example_keys_are_accepted():
-    """The keys DESIGN §8 lists work as written (method ours, material block, motions, shapes)."""
+    """The keys architecture.md §8 lists work as written (method ours, material block, motions, shapes)."""
     raw = {
         "dim": 2, "method": "ours", "particle_radius": 0.01, "dt": 0.001, "t_end": 1.0, "frame_dt": 0.01,
         "gravity": [0.0, -9.81], "seed": 0, "periodic": [False, False], "domain": {"min": [0, 0], "max": [4, 3]},

@@ -1,4 +1,4 @@
-"""PHYSICS/issue 9: the 2D dam break with the adaptive step and defaults stays stable and its surge front
+"""physics.md §B and issue 9: the 2D dam break with the adaptive step and defaults stays stable and its surge front
 follows Martin & Moyce (1952) — the coarse CPU version of benchmarks/dam_break_front.py."""
 import warnings
 

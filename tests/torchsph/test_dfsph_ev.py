@@ -16,9 +16,9 @@ def _fit_slope(y, p):
 
 @pytest.mark.slow
 def test_i2_hydrostatic_column():
-    """PHYSICS I2: 8 × 16 column, s = 0.05, η = 2 Pa s, dt = 2 ms; 400 damped + 100 free steps.
+    """physics.md I2: 8 × 16 column, s = 0.05, η = 2 Pa s, dt = 2 ms; 400 damped + 100 free steps.
 
-    Morris viscosity, as PHYSICS §1.2 asks for the analytic viscous tests (the prototype's 0.022 m/s
+    Morris viscosity, as physics.md §1.2 asks for the analytic viscous tests (the prototype's 0.022 m/s
     mean speed is reproduced with it; Monaghan's lattice error gives ≈ 0.04).
     """
     s = 0.05

@@ -1,9 +1,9 @@
-"""Validation against analytic channel flows (PHYSICS.md I5, issue 4): Poiseuille (Morris et al. 1997
+"""Validation against analytic channel flows (physics.md I5, issue 4): Poiseuille (Morris et al. 1997
 series), Couette start-up, and the Oldroyd-B start-up of simple shear measured in an SPH flow.
 
 Channels are periodic in x with 20 fluid rows across L = 1 m and 2-layer lattice walls (V_b = V0);
 the no-slip plane is the first wall row, s/2 outside the geometric wall, so the reference uses
-L_e = L + s and y_e = y + s/2 (PHYSICS I5). Morris viscosity, as §1.2 asks for analytic viscous tests.
+L_e = L + s and y_e = y + s/2 (physics.md I5). Morris viscosity, as §1.2 asks for analytic viscous tests.
 """
 import math
 
@@ -82,7 +82,7 @@ def test_poiseuille_dfsph_iv_static():
 def test_poiseuille_ours_newtonian_limit():
     """`ours` at α2 = α0 with λ → 0 (2 ms): the polymer stress acts as viscosity c κ η0; steady ≤ 3 %.
 
-    Static particles (PHYSICS I5's static variant): with moving particles the 20-row channel develops
+    Static particles (physics.md I5's static variant): with moving particles the 20-row channel develops
     transverse particle motion after ~0.6 s and the error wanders between 2 and 8 % (issue note).
     """
     dt = 5e-4
@@ -94,7 +94,7 @@ def test_poiseuille_ours_newtonian_limit():
 
 @pytest.mark.slow
 def test_poiseuille_oldroyd_b_profile_and_conformation():
-    """PHYSICS I5 Oldroyd-B: η_p = 0.95, η_f = 0.05, λ = 0.05, steady at 1.2 s; profile ≤ 5 %, and away from
+    """physics.md I5 Oldroyd-B: η_p = 0.95, η_f = 0.05, λ = 0.05, steady at 1.2 s; profile ≤ 5 %, and away from
     the wall rows C_xy within 5 % of λ du/dy and C_xx − 1 within 10 % of 2(λ du/dy)² (max-norm relative to
     the peak). Static particles, as in the Newtonian-limit test above."""
     dt = 5e-4

@@ -1,11 +1,11 @@
 """Unit tests of torchsph/geometry.py (sampling) and torchsph/boundary.py (volumes, kinematic motion).
 
-Boundary volumes against PHYSICS §C (h = 2s, flat lattice walls):
+Boundary volumes against physics.md §C (h = 2s, flat lattice walls):
 * V_b = V0 gives φ = 1.0009 (2D) / 1.0000 (3D) at the first fluid row for any number of layers;
 * Akinci ψ_b = 1/Σ_{b'} W_bb' gives V_b/V0 = 1.47 (2D) / 1.43 (3D) for one layer and 1.19 / 1.18 for
   2–3 layers (fluid-facing layer), over-estimating the wall φ by +7.5 % / +6.4 % (one layer) and
   +3.1 % / +2.6 % (2–3 layers).
-Tolerances follow the digits PHYSICS gives (half a unit of the last digit).
+Tolerances follow the digits physics.md gives (half a unit of the last digit).
 """
 import math
 

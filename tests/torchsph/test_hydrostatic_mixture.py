@@ -1,10 +1,10 @@
-"""PHYSICS I2, mixture variant: the hydrostatic column as a 50/50 mixture of ρ = (1000, 2000) at C_d = 1.
+"""physics.md I2, mixture variant: the hydrostatic column as a 50/50 mixture of ρ = (1000, 2000) at C_d = 1.
 
 Setup (I2): 2D, 8 × 16 particles, s = 0.05, h = 0.1, calibrated V0, 2-layer walls with V_b = V0,
 η_f = 2 Pa s, dt = 2 ms; 400 steps with v_k *= 0.98, then 100 undamped steps. Method `ours` with constant
 C_d = 1 (bonding network off), C_f = 0, and a negligible polymer (α0 = 0 ⇒ η_s = η0 = 1e-3 Pa s, modulus
 0.08 Pa against a hydrostatic 8 kPa). The solvent term uses the Morris operator, as the single-phase I2
-test (tests/torchsph/test_dfsph_ev.py) does and as PHYSICS §1.2 asks for the analytic tests; I2's prototype
+test (tests/torchsph/test_dfsph_ev.py) does and as physics.md §1.2 asks for the analytic tests; I2's prototype
 (0.022 m/s single phase) is reproduced with it.
 
 Investigation of the probe that failed (slope 0.954, mean (φ−1)+ 9.8e-5, mean |v̄| 0.043 > 0.03). The probe
@@ -36,7 +36,7 @@ potential energy of which 0.34 / 0.44 J show up as kinetic energy (per step, gra
 0.097 J and the incompressibility pass removes 0.093 J). 400 damped steps are not enough for it to finish;
 after 800 the free-phase mean |v̄| is 0.006. The figure therefore depends chaotically on anything that
 changes the rearrangement (operator, tolerance, η_f, damping length): the Monaghan operator's ≈ 35 % low
-shear viscosity (PHYSICS §1.2) damps it less, and the probe's shorter damping left more of it.
+shear viscosity (physics.md §1.2) damps it less, and the probe's shorter damping left more of it.
 With I2's setup as written (400 damped steps) and the Morris operator every I2 figure holds.
 """
 import numpy as np
@@ -103,7 +103,7 @@ def test_i2_hydrostatic_column_mixture_variant():
 
 
 def test_mixture_at_cd_one_is_the_single_phase_fluid_of_density_rho_bar():
-    """C_d = 1 ⇒ f_k = 1, ζ = 1 (PHYSICS §2): the 50/50 mixture of ρ = (1000, 2000) moves exactly as a single
+    """C_d = 1 ⇒ f_k = 1, ζ = 1 (physics.md §2): the 50/50 mixture of ρ = (1000, 2000) moves exactly as a single
     fluid of ρ = 1500, with and without mobility correction, and its phases never drift apart (100 steps of
     the I2 protocol; 1e-12)."""
     runs = [make_sim(_mixture_tank()), make_sim(_mixture_tank(rho=(1500.0, 1500.0))),

@@ -1,4 +1,4 @@
-"""Kernel and SPH operator tests, PHYSICS.md §D.1 (U1–U4)."""
+"""Kernel and SPH operator tests, physics.md §D.1 (U1–U4)."""
 import math
 
 import numpy as np
@@ -103,7 +103,7 @@ def test_u3_lattice_sums(dim, phi_ref, self_ref, others_ref, g_ref, nb_ref):
                                                  abs(V0 * W0 + others - phi_ref),
                                                  float((G - g_ref * torch.eye(dim, dtype=torch.float64)).abs().max())))
     torch.testing.assert_close(G, g_ref * torch.eye(dim, dtype=torch.float64), rtol=0, atol=1e-6)
-    # calibrated V0 makes the interior φ exactly 1 (PHYSICS §0)
+    # calibrated V0 makes the interior φ exactly 1 (physics.md §0)
     assert abs(lattice_volume(s, h, dim) * (W0 + p.W.sum().item()) - 1.0) < 1e-12
 
 

@@ -1,7 +1,7 @@
-"""PHYSICS U3 extra rows: lattice sums at h = 3s and h = 4s (tol 1e-6, as the h = 2s table).
+"""physics.md U3 extra rows: lattice sums at h = 3s and h = 4s (tol 1e-6, as the h = 2s table).
 
 φ = Σ_j V0 W(x_j) over an infinite lattice (self included) and G = Σ_j V0 (x_j − x_i) ⊗ ∇W_ij = g I at an
-interior particle, V0 = s^d (uncalibrated). PHYSICS D.1: at h = 3s φ = 1.004115 / 1.003440 / 1.001795 and
+interior particle, V0 = s^d (uncalibrated). physics.md §D.1: at h = 3s φ = 1.004115 / 1.003440 / 1.001795 and
 g = 0.987654 / 1.006725 / 1.010123; at h = 4s φ = 1.000000 / 0.999958 / 1.000079 (1D / 2D / 3D).
 """
 import pytest
@@ -45,7 +45,7 @@ def test_u3_lattice_phi_and_g_wide_support(dim, ratio):
            g_dev=float((Gm - G[ratio][dim - 1] * torch.eye(dim, dtype=DT)).abs().max()) if ratio in G else "n/a")
     if ratio in G:
         torch.testing.assert_close(Gm, G[ratio][dim - 1] * torch.eye(dim, dtype=DT), rtol=0, atol=1e-6)
-    else:  # h = 4s: PHYSICS gives no g; G is still isotropic on the lattice
+    else:  # h = 4s: physics.md gives no g; G is still isotropic on the lattice
         torch.testing.assert_close(Gm, Gm[0, 0] * torch.eye(dim, dtype=DT), rtol=0, atol=1e-12)
     # Σ_j ∇W_ij = 0 at an interior lattice particle (symmetry), for every support
     assert float(p.gradW.sum(0).abs().max()) <= 1e-12

@@ -3,7 +3,7 @@
 5 steps of a tiny 2D two-phase dam break (6 × 6 particles, ρ = (1000, 1500), α = (0.4, 0.6) on the left
 half and (0.9, 0.1) on the right, C_d0 = 0.5 and C_f = 0.01 so that `ours`/`imm` really transport α):
 the state stays finite and the run "ok", the mass Σ_i V0 Σ_k α_k ρ_k is conserved, Σ_k α_k = 1 and
-α ∈ [0, 1]. Tolerances: 1e-12 (float64), 1e-5 relative (float32, PHYSICS §D). The scene also has to move
+α ∈ [0, 1]. Tolerances: 1e-12 (float64), 1e-5 relative (float32, physics.md §D). The scene also has to move
 (gravity), so a frozen or failed state cannot pass.
 """
 import pytest

@@ -1,4 +1,4 @@
-"""Mixture model: PHYSICS.md §2, §3.3b, Step 6 and §D.4 U21, U22 (lite), U23, U24."""
+"""Mixture model: physics.md §2, §3.3b, Step 6 and §D.4 U21, U22 (lite), U23, U24."""
 import math
 
 import pytest

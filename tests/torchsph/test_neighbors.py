@@ -1,4 +1,4 @@
-"""Neighbour search: both backends equal a brute-force reference, exactly (DESIGN.md §3, §7)."""
+"""Neighbour search: both backends equal a brute-force reference, exactly (architecture.md §3, §7)."""
 import math
 
 import pytest

@@ -1,5 +1,5 @@
 """Methods `ours` and `imm` end to end: conservation, invariance, drift settling, the Step 4 ordering
-(PHYSICS U14, U22, U25, I3)."""
+(physics.md U14, U22, U25, I3)."""
 import copy
 import math
 
@@ -28,7 +28,7 @@ def _periodic_box(method="ours", n=12, s=0.05, **material):
             "gravity": [0.0, 0.0], "periodic": [True, True], "domain": {"min": [0.0, 0.0], "max": [L, L]},
             "phases": copy.deepcopy(TWO_PHASES), "material": mat,
             # the tests jitter this box by 0.1 s (φ errors up to 14 %): a deliberately violent start that the
-            # stability criteria of PHYSICS §B would freeze at once; these tests check identities, not stability
+            # stability criteria of physics.md §B would freeze at once; these tests check identities, not stability
             "solver": {"max_volume_error": 1e-6, "max_divergence_error": 1e-6, "max_iterations": 200,
                        "stability": {"enabled": False}},
             "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [L, L], "alpha": [0.5, 0.5]}]}
@@ -56,7 +56,7 @@ def _momentum(sim):
 
 @pytest.fixture
 def no_transport(monkeypatch):
-    """Steps 1–5 only: Step 6's phase transfer returns α unchanged (PHYSICS U22, I3)."""
+    """Steps 1–5 only: Step 6's phase transfer returns α unchanged (physics.md U22, I3)."""
     freeze_transport(monkeypatch)
 
 
@@ -126,7 +126,7 @@ def _settled_mixture():
 
 @pytest.mark.slow
 def test_i3_drift_settling(no_transport):
-    """PHYSICS I3: after settling at C_d = 1, C_d := 0 gives the analytic hydrostatic drift increment."""
+    """physics.md I3: after settling at C_d = 1, C_d := 0 gives the analytic hydrostatic drift increment."""
     sim = _settled_mixture()
     f = sim.state.fluid
     assert float((f.v_phase[:, 1] - f.v_phase[:, 0]).abs().max()) < 1e-12  # C_d = 1: no drift at all
@@ -198,7 +198,7 @@ def test_ours_mixed_batch_equals_alone_and_conserves_phase_volume():
 
 
 def _shepard_drag(x: np.ndarray, alpha2: np.ndarray, h: float, C_d0: float) -> np.ndarray:
-    """C_d of eq. 32 with the Shepard-normalised blocking factor (PHYSICS A12), by brute force over all fluid
+    """C_d of eq. 32 with the Shepard-normalised blocking factor (physics.md A12), by brute force over all fluid
     pairs: B_i = Σ_{j≠i} W_ij α_2^j / Σ_{j≠i} W_ij, C_d = C_d0 + (1 − C_d0) B_i (the equal V0 cancels)."""
     from torchsph.kernels import cubic_spline
 
@@ -236,7 +236,7 @@ def test_ours_writes_material_fields(tmp_path):
 
 
 def test_material_warnings():
-    """PHYSICS A5 (eq. 31 thins where η_max > κη0) and §3.3b (η_f ≪ η_p) warn at configuration time."""
+    """physics.md A5 (eq. 31 thins where η_max > κη0) and §3.3b (η_f ≪ η_p) warn at configuration time."""
     raw = dam_scene(method="ours", r=0.02, t_end=0.1, phases=copy.deepcopy(TWO_PHASES),
                     material={"alpha0": 0.5, "eta0": 1.0, "eta_max": 10.0},
                     fluids=[{"shape": "box", "min": [0, 0], "max": [0.3, 0.3], "alpha": [0.4, 0.6]}])
@@ -267,7 +267,7 @@ def test_imm_with_unequal_phase_viscosities_keeps_alpha_at_cd_one():
 def test_u14_ordering_in_a_full_ours_step():
     """U14 through the method, not the module functions: C^n = I, a shear wave (L ≠ 0), one `ours` step with
     the solvent viscosity off and no gravity. The velocity changes, by exactly dt ∇·σ(C^{n+1})/ρ with the
-    *updated* C (PHYSICS Step 4 ordering), and against the wave. With the stress from C^n = I the change would
+    *updated* C (physics.md Step 4 ordering), and against the wave. With the stress from C^n = I the change would
     be zero. Tolerance 1e-6 relative: the incompressibility pass still runs its 2 minimum iterations on
     round-off residuals (P ≈ 5e-12 Pa), which moves v by ≈ 4e-14 against |Δv| = 1.9e-6 (measured 2e-8)."""
     raw = oldroyd_shear_wave_scene(eta_p=1.0, lam=0.2, eta_f=0.0, solvent_visc="none")
@@ -291,7 +291,7 @@ def test_u14_ordering_in_a_full_ours_step():
 
 def _u22_box(term, mobility):
     """U22's periodic 12 × 12 box; ``term`` selects which momentum source acts (the others off)."""
-    cd_one = term in ("solvent", "all")  # the solvent term conserves momentum only at C_d = 1 (§3.3b)
+    cd_one = term in ("solvent", "all")  # the solvent term conserves momentum only at C_d = 1 (physics.md §3.3b)
     raw = mixture_box("ours", n=12, s=0.05, C_f=0.0, C_d0=1.0 if cd_one else 0.5, dynamic_drag=not cd_one)
     raw["solver"] = {"max_volume_error": 1e-6, "max_divergence_error": 1e-6, "max_iterations": 200,
                      "mobility_correction": mobility, "stability": dict(NO_STABILITY)}
@@ -427,7 +427,7 @@ def test_i3_drift_increment_mobility_on(monkeypatch, settled_state, Cd):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "PHYSICS I3's mobility-off value dt g (ζ − f_2) = −7.36e-3 m/s assumes the pressure pass returns a_p = −g "
+    "physics.md I3's mobility-off value dt g (ζ − f_2) = −7.36e-3 m/s assumes the pressure pass returns a_p = −g "
     "every step. Measured 5-step mean −6.45e-3 (−12 %, outside 10 %): without mobility correction the Jacobi "
     "update over-predicts (Δv̄ = ζ a dt, not a dt) and v̄ oscillates by ±1e-3 m/s from step to step (+1.4e-3, "
     "−2.8e-3, +1.4e-3, …); the drift increment alternates −7.0e-3 / −5.5e-3 and averages to the mobility-on "

@@ -1,4 +1,4 @@
-"""PHYSICS I5, the Oldroyd-B channel with *moving* particles (tests/flows.py's channel: periodic in x,
+"""physics.md I5, the Oldroyd-B channel with *moving* particles (tests/flows.py's channel: periodic in x,
 8 × 20 particles across L = 1, 2-layer walls with V_b = V0, F = 8 m/s², ρ = 1, Morris solvent viscosity,
 dt = 0.5 ms, t = 1.2 s), as a pure polymer: α = (0, 1), α0 = 0 ⇒ η_s = η0 = η_p, σ = η_p (C − I)/λ.
 
@@ -64,14 +64,14 @@ def test_i5_oldroyd_b_moving_particles_difference_form_all_tolerances():
 
 @pytest.mark.slow
 def test_i5_oldroyd_b_without_solvent_viscosity_is_wrong():
-    """PHYSICS I5: with η_f = 0 the run must be expected-to-fail/unstable (zero-energy modes of ∇·σ(∇v)).
+    """physics.md I5: with η_f = 0 the run must be expected-to-fail/unstable (zero-energy modes of ∇·σ(∇v)).
 
     Documented, not hidden: η_p = 1, η_f = 0, moving particles, default stress form. The driver does *not*
     flag the run (status "ok" — its failure checks are finiteness, speed and domain only), but the profile
     is 16–70 % off the analytic one at every sample t ∈ {0.6, 0.8, 1.0, 1.2} s (measured 70 / 22 / 16 / 31 %)
     and max |v_y| is 32–58 % of the peak at those times. Asserted: the run is marked unstable, or it fails
     the I5 profile tolerance (5 %) at every sample and |v_y| exceeds 10 % of the peak at some sample.
-    The config-time warning of §3.3b (η_f < 1e-3 η_p) is emitted.
+    The config-time warning of physics.md §3.3b (η_f < 1e-3 η_p) is emitted.
     """
     with pytest.warns(UserWarning, match="checkerboard"):
         sim, fig = _i5_figures(oldroyd_channel(1.0, 0.0, LAM), quiet=False)

@@ -25,7 +25,7 @@ def _jitter(sim, amount, seed=0):
 
 @pytest.mark.parametrize("mobility", [False, True])
 def test_u9_factor_removes_isolated_residual(mobility):
-    """PHYSICS U9: one Jacobi update of p_i alone removes the predicted residual at i (1e-12)."""
+    """physics.md U9: one Jacobi update of p_i alone removes the predicted residual at i (1e-12)."""
     sim = _sim(tank_scene(nx=10, ny=8, phases=[{"name": "water", "density": 1000.0},
                                                 {"name": "heavy", "density": 2000.0}]))
     _jitter(sim, 0.2)
@@ -67,7 +67,7 @@ def test_u9_factor_removes_isolated_residual(mobility):
 @pytest.mark.parametrize("layout", ["edges", "dense"])
 def test_pair_sums_match_definitions(layout):
     """The pressure operator's sums (CSR products for edges, gathers for the dense (N, K) layout) equal
-    the explicit pair sums written with index_add_ over an exact radius-h pair list (DESIGN §4)."""
+    the explicit pair sums written with index_add_ over an exact radius-h pair list (architecture.md §4)."""
     raw = tank_scene(nx=12, ny=10)
     raw["neighbors"] = {"layout": layout}
     sim = _sim(raw)
@@ -103,7 +103,7 @@ def test_pair_sums_match_definitions(layout):
 
 
 def test_i1_compressed_block_converges():
-    """PHYSICS I1: a block compressed to φ_max ≈ 1.10 converges to mean (φ−1+dtD)+ ≤ 1e-4 in ≤ 100 iterations."""
+    """physics.md I1: a block compressed to φ_max ≈ 1.10 converges to mean (φ−1+dtD)+ ≤ 1e-4 in ≤ 100 iterations."""
     sim = compressed_block()
     f = sim.state.fluid
     geo = sim.geometry()
@@ -135,7 +135,7 @@ def _poisson_max(a: float, b: float, terms: int = 20) -> float:
 
 
 def test_converged_pressure_solves_the_pressure_poisson_equation():
-    """PHYSICS Step 5 on the I1 block (one pass from rest, dt = 1 ms): where the pass removes the compression,
+    """physics.md Step 5 on the I1 block (one pass from rest, dt = 1 ms): where the pass removes the compression,
     φ − 1 + dt D(u) = 0 with u = −dt ∇P/ρ, i.e. the pressure Poisson equation ∇²P = −ρ (φ − 1)/dt² with P = 0
     at the free surface and ∂P/∂n = 0 on the rigid floor. For the block's uniform compression δ = φ_max − 1 in a
     region of width a = 10 s' and height L = 9.5 s' + s/2 (s' = s/sqrt(1.1), the free surface s'/2 beyond the
@@ -214,7 +214,7 @@ def test_i1_divergence_pass_reaches_tolerance_on_a_random_field():
 
 
 def test_volume_ratio_lattice_calibrated():
-    """Interior particles of a calibrated 2D lattice have φ = 1 (PHYSICS §0), walls give φ ≈ 1.0009 at most."""
+    """Interior particles of a calibrated 2D lattice have φ = 1 (physics.md §0), walls give φ ≈ 1.0009 at most."""
     sim = _sim(tank_scene(nx=12, ny=12))
     geo = sim.geometry()
     f = sim.state.fluid

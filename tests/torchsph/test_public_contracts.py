@@ -1,8 +1,8 @@
-"""DESIGN §8 "Python functions with fixed names": each exists under its documented module and name, takes
+"""architecture.md §8 "Python functions with fixed names": each exists under its documented module and name, takes
 the documented parameters in the documented order (extra parameters only with defaults, so every
 documented call keeps working), and is tensor in → tensor out.
 
-The list is written here on purpose (not read from DESIGN.md): a change of a contract must show up as a
+The list is written here on purpose (not read from docs/architecture.md): a change of a contract must show up as a
 change of this file.
 """
 import importlib

@@ -1,4 +1,4 @@
-"""Rheology closures, PHYSICS.md §D.2 U16 and §D.3 U17–U19."""
+"""Rheology closures, physics.md §D.2 U16 and §D.3 U17–U19."""
 
 import pytest
 import torch

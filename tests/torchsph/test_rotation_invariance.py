@@ -1,4 +1,4 @@
-"""PHYSICS U26: a lattice scene rotated by 90° evolves identically up to that rotation (tol 1e-10).
+"""physics.md U26: a lattice scene rotated by 90° evolves identically up to that rotation (tol 1e-10).
 
 Full `ours` steps (bonding network, β, Cross blend, conformation update, polymer stress, solvent
 viscosity, both pressure passes, phase transport) on

@@ -1,9 +1,9 @@
-"""Unit tests of torchsph/scene.py: the batched layout of DESIGN §2 and the checks of build_batch.
+"""Unit tests of torchsph/scene.py: the batched layout of architecture.md §2 and the checks of build_batch.
 
 Layout: all fluid particles of all scenes first (scene after scene), boundary particles after (a separate
 tensor set, appended after the fluid in the driver's index space and in every output frame); ``scene``
 ids per particle; per-scene parameters as (S, ...) tensors. V0 = s^d, or in 2D by default the calibrated
-1/Σ_j W_ij of an interior lattice particle (PHYSICS §0), so that φ = 1 exactly in the interior.
+1/Σ_j W_ij of an interior lattice particle (physics.md §0), so that φ = 1 exactly in the interior.
 """
 import copy
 

@@ -1,4 +1,4 @@
-"""PHYSICS I4 (shear-wave decay) and I6 (Oldroyd-B → Newtonian limit), full methods on a periodic box.
+"""physics.md I4 (shear-wave decay) and I6 (Oldroyd-B → Newtonian limit), full methods on a periodic box.
 
 The wave u_x = A0 sin(k y), k = 2π, in a periodic 2D box of 8 × 20 particles (L_y = 1, s = 0.05, ρ = 1)
 is divergence-free, so the pressure passes do nothing and the amplitude A(t) (projection of v̄_x on
@@ -36,7 +36,7 @@ def test_i4_newtonian_morris(method):
 def test_i4_newtonian_monaghan_regression():
     """I4 with the Monaghan operator (the dfsph_ev default): a pinned regression, not correctness.
 
-    The operator is ≈ 35 % low for shear on a lattice (PHYSICS §1.2), so the wave decays with an
+    The operator is ≈ 35 % low for shear on a lattice (physics.md §1.2), so the wave decays with an
     effective ν ≈ 0.65 ν (measured 0.644) and misses the analytic amplitude by ≈ 16 % A0 (measured
     16.05 %; prototype 16 %). Pinned to ±1 % A0 and ν_eff to ±0.03 ν.
     """

@@ -1,9 +1,9 @@
-"""Unit tests of the edge operators of torchsph/sph.py (PHYSICS §1.2) on polynomial fields and pair sums.
+"""Unit tests of the edge operators of torchsph/sph.py (physics.md §1.2) on polynomial fields and pair sums.
 
 On an interior square/cubic lattice (h = 2s) every odd lattice moment vanishes and the second moments
 are isotropic, which makes the difference-form operators exact up to quadratic fields:
 * interpolate:  Σ_{j≠i} V0 f_j W_ij = f_i (φ − V0 W0) + ½ m2 ∇²f  (m2 = Σ V0 W r_x², a lattice constant);
-* gradient_diff: Σ V0 (f_j − f_i) ⊗ ∇W_ij = g ∇f                  (G = g I, PHYSICS U3);
+* gradient_diff: Σ V0 (f_j − f_i) ⊗ ∇W_ij = g ∇f                  (G = g I, physics.md U3);
 * divergence_rel: Σ V0 (u_i − u_j)·∇W_ij = −g ∇·u;
 * laplacian_morris: = (m_M/2) ∇²f with the lattice constant m_M = Morris(y²) = 1.9607 (2D), 1.9831 (3D);
 * divergence_symmetric: Σ V0 (σ_i + σ_j)·∇W_ij = g ∇·σ (the 2σ_i Σ∇W term vanishes on the lattice).
@@ -97,7 +97,7 @@ def test_divergence_rel_of_quadratic_velocity(dim):
 def test_morris_laplacian_of_quadratic_fields(dim):
     x, p, inner, s = _block(dim)
     V0 = s ** dim
-    # lattice constant from the operator on y² (the PHYSICS U4 regression value, 2 × 0.980)
+    # lattice constant from the operator on y² (the physics.md U4 regression value, 2 × 0.980)
     y2 = (x[:, 1] ** 2).unsqueeze(1)
     mM = laplacian_morris(p, y2, y2, V0)[inner][0, 0]
     assert abs(float(mM) - MORRIS[dim]) <= 1e-3
@@ -119,7 +119,7 @@ def test_monaghan_laplacian_linear_zero_and_shear_regression(dim):
     A = torch.randn(dim, dim, generator=torch.Generator().manual_seed(3), dtype=DT)
     v = x @ A.T + 1.0
     assert float(laplacian_monaghan(p, v, v, V0, dim)[inner].abs().max()) <= 1e-12 * float(v.abs().max()) / s ** 2
-    # v = (y², 0[, 0]): the regression value of PHYSICS U4 (Monaghan ≈ 35 % / 30 % low for shear)
+    # v = (y², 0[, 0]): the regression value of physics.md U4 (Monaghan ≈ 35 % / 30 % low for shear)
     w = torch.zeros_like(x)
     w[:, 0] = x[:, 1] ** 2
     lap = laplacian_monaghan(p, w, w, V0, dim)[inner]
@@ -147,7 +147,7 @@ def test_pair_sums_conserve_momentum(dim):
                       ("symmetric div", divergence_symmetric(p, sig, sig, V0))):
         tot = (V0 * out).sum(0)
         assert float(tot.abs().max()) <= 1e-12 * float((V0 * out).abs().sum()), name
-    # angular momentum: Monaghan is a central pair force, Morris is not (PHYSICS §1.2)
+    # angular momentum: Monaghan is a central pair force, Morris is not (physics.md §1.2)
     # (periodic images: use the pair displacement, Σ_pairs x_ij × F_ij / 2 = Σ_i x_i × F_i)
     if dim == 2:
         def torque(op_edge):

@@ -1,4 +1,4 @@
-"""The stability criteria of PHYSICS §B in every run (issue 9): each trips on a crafted scene, healthy
+"""The stability criteria of physics.md §B in every run (issue 9): each trips on a crafted scene, healthy
 scenes trip none, a breach freezes only its own scene, and the status says criterion, value, bound, time."""
 import copy
 import math
@@ -36,7 +36,7 @@ def test_status_names_criterion_value_bound_and_time():
 
 def test_healthy_scenes_trip_nothing():
     """A dam break with the adaptive step, a tank at rest, a zero-gravity periodic box moving at 1 m/s and
-    PHYSICS U22's mixture box (random velocities, no jitter) all end ok."""
+    physics.md U22's mixture box (random velocities, no jitter) all end ok."""
     raws = [dam_scene(r=0.02, t_end=0.4, dt="cfl"),
             dam_scene(r=0.02, t_end=0.3, fluids=[{"shape": "box", "min": [0, 0], "max": [0.8, 0.3]}]),
             periodic_box("dfsph_ev", 10, 10, 0.05, fluids=[{"shape": "box", "min": [0, 0], "max": [0.5, 0.5],
@@ -88,7 +88,7 @@ def test_domain_and_speed():
 
 
 def _compressed_block(**stability):
-    """PHYSICS I1's block: 10 × 10 particles compressed to φ_max ≈ 1.10 on a floor, at rest."""
+    """physics.md I1's block: 10 × 10 particles compressed to φ_max ≈ 1.10 on a floor, at rest."""
     raw = tank_scene(nx=10, ny=10, eta=0.01, solver={"max_iterations": 1, "min_iterations": 1, "stability": stability})
     sim = Simulator(load_config(raw), dtype=torch.float64)
     f = sim.state.fluid
@@ -124,7 +124,7 @@ def test_absurd_dt_trips_volume_max_then_energy():
 
 
 def test_relaxation_much_faster_than_dt_trips_conformation():
-    """λ ≪ dt with the explicit Euler conformation update (PHYSICS §B.3 needs dt ≤ λ): SPD clamps."""
+    """λ ≪ dt with the explicit Euler conformation update (physics.md §B.3 needs dt ≤ λ): SPD clamps."""
     raw = dam_scene(method="ours", r=0.02, t_end=0.2, dt=0.002,
                     phases=[{"name": "water", "density": 1000.0, "viscosity": 0.01},
                             {"name": "polymer", "density": 1000.0, "viscosity": 0.01}],

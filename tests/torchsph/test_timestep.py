@@ -1,4 +1,4 @@
-"""The adaptive step (issue 9 item 1): the limits of PHYSICS §B against the spec's worked values, each
+"""The adaptive step (issue 9 item 1): the limits of physics.md §B against the spec's worked values, each
 method's limits binding where they should, the frame diagnostics naming the limit, the config-time
 warning for a fixed dt that breaks one."""
 import math
@@ -16,7 +16,7 @@ from ..helpers import dam_scene
 
 
 def test_limits_reproduce_the_worked_example_of_physics_b3():
-    """PHYSICS §B.3: 3D, s = 1 cm, ρ = 1000, cη = 7 Pa s, λ = 6 ms: Oldroyd-B (Alg-1) 7.4 ms, Morris
+    """physics.md §B.3: 3D, s = 1 cm, ρ = 1000, cη = 7 Pa s, λ = 6 ms: Oldroyd-B (Alg-1) 7.4 ms, Morris
     4.9 ms, Monaghan explicit 2.0 ms; the 2λ bound is 12 ms."""
     s, rho, ceta, lam = 0.01, 1000.0, 7.0, 0.006
     nu = ceta / rho
@@ -42,7 +42,7 @@ def _binding(raw, steps=5):
 
 
 def test_each_method_binds_by_its_own_limit():
-    # a very viscous baseline: the explicit viscous limit of §B.2
+    # a very viscous baseline: the explicit viscous limit of physics.md §B.2
     name, dt = _binding(dam_scene(r=0.02, viscosity=50.0))
     assert name == "viscosity" and dt == pytest.approx(0.8 * 0.153 * 0.04 ** 2 / 0.05, rel=1e-6)
     # IMM with a viscous polymer phase
@@ -61,7 +61,7 @@ def test_each_method_binds_by_its_own_limit():
     stiff = dam_scene(**{**ours, "material": {"relaxation_time": 0.05, "C_f": 0.0, "alpha0": 0.0, "eta0": 5000.0,
                                               "eta_max": 5000.0}})
     assert _binding(stiff)[0] == "oldroyd_b"
-    # ours: strong diffusion sets §B.5
+    # ours: strong diffusion sets physics.md §B.5
     diff = dam_scene(**{**ours, "material": {"relaxation_time": 0.05, "C_f": 1.0, "alpha0": 0.0, "eta0": 0.01,
                                              "eta_max": 0.01}})
     name, dt = _binding(diff)

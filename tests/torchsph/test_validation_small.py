@@ -1,4 +1,4 @@
-"""PHYSICS D.7 validation scenes (V2, V4, V6) as small CPU versions.
+"""physics.md §D.7 validation scenes (V2, V4, V6) as small CPU versions.
 
 The scenes and metrics are the paper-figures benchmark's own: ``benchmarks/lib/scenes.py`` (``settle_scene``,
 ``stir_scene``, ``segregation_index``, ``centroid_offset``, ``phase_volumes``, ``verdicts``),
@@ -75,11 +75,11 @@ def v2_runs():
 @pytest.mark.slow
 def test_v2_bonding_network_slows_separation_small(v2_runs):
     """V2 pass criterion, small: S_ours(t) < S_IMM(t) at every sample t > 0.2 s, and at the end S_ours ≤ 0.5
-    S_IMM (PHYSICS: at 2 s; here at 0.6 s, the 2 s run costs 2 min at this size). Both separate the right way
-    (Δy > 0: light phase on top) and conserve the phase volumes (1e-12 in float64; PHYSICS 1e-6 in float32).
+    S_IMM (physics.md: at 2 s; here at 0.6 s, the 2 s run costs 2 min at this size). Both separate the right way
+    (Δy > 0: light phase on top) and conserve the phase volumes (1e-12 in float64; physics.md 1e-6 in float32).
 
     Measured (s = 2 cm): S_ours / S_IMM = 0.006/0.041 (0.3 s), 0.043/0.163 (0.5 s), 0.087/0.231 (0.6 s).
-    Note: the paper-size 2D run (50 × 40, s = 1 cm, docs/physics_decisions.md §3.1) gives the opposite order
+    Note: the paper-size 2D run (50 × 40, s = 1 cm, docs/physics_decisions.md §3 item 1) gives the opposite order
     (S(1 s) = 0.238 ours vs 0.072 IMM), so this small version passing is not evidence for the paper-size claim.
     """
     r = v2_runs
@@ -112,7 +112,7 @@ def v4_eta_row():
 def test_v4_spread_decreases_with_viscosity_before_the_walls(v4_eta_row):
     """V4 upper row: spread (width p98 − p2 of x, benchmarks/lib/scene_metrics.py) decreases with η. Measured at
     t = 0.24 s, s = 2 cm: 0.758 / 0.714 / 0.575 m for η = 1 / 5 / 15 Pa s (paper-size 2D: 0.77 / 0.66 / 0.57).
-    PHYSICS asks at t = 1 and 2 s; see the xfail below for why that reading fails."""
+    physics.md asks at t = 1 and 2 s; see the xfail below for why that reading fails."""
     sim = v4_eta_row
     w = [m["width"] for m in _per_scene_metrics(sim)]
     report("V4", part="eta_row_t0.24", t=sim.state.t, width_eta1=w[0], width_eta5=w[1], width_eta15=w[2])
@@ -122,8 +122,8 @@ def test_v4_spread_decreases_with_viscosity_before_the_walls(v4_eta_row):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "PHYSICS V4 measures the spread at t = 1 and 2 s. With the paper's η in Pa s every diamond reaches the "
-    "1.2 m tank walls by ≈ 0.4 s (docs/physics_decisions.md §3.2), so at t = 1 s the widths no longer order: "
+    "physics.md V4 measures the spread at t = 1 and 2 s. With the paper's η in Pa s every diamond reaches the "
+    "1.2 m tank walls by ≈ 0.4 s (docs/physics_decisions.md §3 item 2), so at t = 1 s the widths no longer order: "
     "measured at s = 2 cm 1.136 (η = 1, frozen: conformation SPD clamps at t = 0.30 s) / 1.150 (η = 5) / "
     "1.121 m (η = 15)."))
 def test_v4_spread_decreases_with_viscosity_at_one_second(v4_eta_row):
@@ -147,10 +147,10 @@ def _rebound_ratio(yc, dt, t_impact_max=0.35):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "PHYSICS V4 lower row: the rebound ratio of a dropped ball must increase with λ, 0 ≤ ratio < 1. Measured "
+    "physics.md V4 lower row: the rebound ratio of a dropped ball must increase with λ, 0 ≤ ratio < 1. Measured "
     "(Fig. 6's ball, radius 5 cm, η = 15 Pa s, s = 1 cm, dt = 1.5 ms, λ = 0.005 / 0.05 / 0.3 s): ratio 0.000 / "
     "0.041 / 0.000, and the λ = 0.3 s ball is frozen as unstable (conformation SPD clamps at t = 0.234 s). "
-    "The paper-size run (docs/physics_decisions.md §3.2) also finds no rebound for its λ = 0.3 s ball."))
+    "The paper-size run (docs/physics_decisions.md §3 item 2) also finds no rebound for its λ = 0.3 s ball."))
 def test_v4_rebound_increases_with_relaxation_time():
     lams = (0.005, 0.05, 0.3)
     raws = []
@@ -178,7 +178,7 @@ def test_v4_rebound_increases_with_relaxation_time():
 def test_v6_stirring_smoke_stable_and_mixing():
     """V6 smoke, small: the stirring tank of benchmarks/lib/scenes.stir_scene (water | polymer columns, 10 rad/s
     fan, `ours`, η_p = 10 Pa s, C_f = 0.015 as Fig. 11/12) at s = 2 cm, dt = 1 ms, 0.4 s. Stable by the
-    library's §B criteria with the benchmark's protocol thresholds (benchmarks/lib/scenes.stability; the energy
+    library's physics.md §B criteria with the benchmark's protocol thresholds (benchmarks/lib/scenes.stability; the energy
     criterion counts the fan's work), S(t) strictly decreasing at every 0.05 s sample, and below the same
     tank with the fan at rest, so the decrease is the stirring's and not only diffusion's. Measured (the
     0.26 m bar): S(0.4 s) = 0.657 stirred vs 0.757 still, no criterion tripped (max φ − 1 = 0.0064; speed

@@ -1,4 +1,4 @@
-"""Conformation tensor, polymer stress and its SPH operators: PHYSICS.md §D.2 U10–U15, §1.2."""
+"""Conformation tensor, polymer stress and its SPH operators: physics.md §D.2 U10–U15, §1.2."""
 import math
 
 import pytest
@@ -370,7 +370,7 @@ def test_per_particle_parameters_match_separate_calls(integrator):
 
 
 def _bernoulli(c0, lam, beta, t):
-    """Exact eigenvalue of dC/dt = −(1/λ)(C − I) − β (C − I) C from c0 (PHYSICS U10)."""
+    """Exact eigenvalue of dC/dt = −(1/λ)(C − I) − β (C − I) C from c0 (physics.md U10)."""
     k = 1.0 / lam + beta
     u0 = c0 - 1.0
     return 1.0 + u0 * math.exp(-k * t) / (1.0 + beta * u0 / k * (1.0 - math.exp(-k * t)))
@@ -397,7 +397,7 @@ def test_u10_bernoulli_relaxation_at_spec_tolerances():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "PHYSICS U4 'uncorrected jittered error < 15 %', read as the max over interior particles (issue 15), is not "
+    "physics.md U4 'uncorrected jittered error < 15 %', read as the max over interior particles (issue 15), is not "
     "reached by the difference-form gradient of a linear field on a ±0.2 s jittered 12 × 12 lattice (V0 = s², "
     "h = 2s): measured max ‖L − A‖/‖A‖ = 0.231 / 0.223 / 0.224 / 0.234 / 0.241 for seeds 1–5, "
     "mean 0.100–0.118. "

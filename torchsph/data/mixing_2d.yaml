@@ -1,7 +1,7 @@
 # Embedded scene of the main job (`make demo`): the paper's method on a 2D mixing scene in the
 # spirit of Figs. 1 and 12 — a polymer-rich column (α_polymer = 0.8, thickening: α2 > α0)
 # collapses into a shallow water pool; the mixture model transports the phases (drift + diffusion),
-# the bonding network raises C_d where polymer gathers. Material numbers of Fig. 1 (PHYSICS §6).
+# the bonding network raises C_d where polymer gathers. Material numbers of Fig. 1 (physics.md §6).
 dim: 2
 method: ours
 particle_radius: 0.01

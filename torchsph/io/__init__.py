@@ -1,4 +1,4 @@
-"""Trajectory files: the HDF5 written by ``torchsph run`` (schema of DESIGN.md §5, fields and
+"""Trajectory files: the HDF5 written by ``torchsph run`` (schema of architecture.md §5, fields and
 diagnostics declared in :mod:`torchsph.schema`; datasets and their attributes in :mod:`torchsph.io.layout`).
 
 Layout::

@@ -1,4 +1,4 @@
-"""The solvers, one registered module each, selected by the scene's ``method`` (DESIGN §3, STYLE §1).
+"""The solvers, one registered module each, selected by the scene's ``method`` (architecture.md §3, §9.1).
 
 Registered methods:
     ``ours``      (:mod:`.ours`) Algorithm 1 of the paper: implicit mixture model + VFSPH + conformation tensor.

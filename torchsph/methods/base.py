@@ -1,8 +1,8 @@
-"""The method protocol: what every registered solver declares, and the registry (STYLE §1, §3).
+"""The method protocol: what every registered solver declares, and the registry (architecture.md §9.1, §9.2).
 
 A method is one module with one :class:`Method` subclass registered under its name. The method
 object answers every question the rest of the code would otherwise branch on by name: how many
-phases it needs, which trajectory fields it writes, its explicit time-step limits (PHYSICS §B),
+phases it needs, which trajectory fields it writes, its explicit time-step limits (physics.md §B),
 its initial output fields, its config-time warnings, and ``make_step(setup)``, which fixes the
 batch's switches once and returns a pure ``step(state, pairs, dt, switches) -> (state, StepInfo)``, where
 ``switches`` (:class:`StepSwitches`: the phase timer, settling or not) are the driver's per step.
@@ -157,7 +157,7 @@ class Method:
 
     # ------------------------------------------------------------------ time step
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
-        """The method's time-step limits of PHYSICS §B (seconds, the §B safety factor applied), by name.
+        """The method's time-step limits of physics.md §B (seconds, the §B safety factor applied), by name.
 
         With ``state`` None only the hard, state-independent limits (for the config-time check of a
         fixed dt); otherwise also those that depend on the state and on the last step's ``info``

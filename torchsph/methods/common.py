@@ -182,7 +182,7 @@ def single_phase_step(setup: Setup, viscous_update, fusable: bool = True):
 # --------------------------------------------------------------------------------------------
 
 def mixture_precompute(setup: Setup, state: State, pairs, dynamic_drag: bool):
-    """Algorithm 1 Step 1: ρ̄ (eq. 6), C_d (eq. 32), f_k and ζ (eqs. 11, 26), factor A (App. A.1).
+    """Algorithm 1 Step 1: ρ̄ (eq. 6), C_d (eq. 32), f_k and ζ (eqs. 11, 26), factor A (physics.md §A.1).
 
     Returns (rho, rho0 per particle (N, K), alpha2, Cd, fk, zeta, A).
     """
@@ -226,7 +226,7 @@ def phase_transfer(setup: Setup, pairs, alpha, v_phase, dt, settling: bool = Fal
     Returns (alpha_new, v_phase_new, v5 the Step-5 v̄ that moves the particles, TransportInfo).
     """
     v5 = mixture.mixture_velocity(alpha, v_phase)
-    if settling:  # a settling scene keeps its mixture (PHYSICS: α neither drifts nor moves)
+    if settling:  # a settling scene keeps its mixture (physics.md: α neither drifts nor moves)
         z = alpha.new_zeros(())
         return alpha, v_phase, v5, TransportInfo(z, z, alpha.new_ones(()))
     alpha_new, v_new, diag = mixture.phase_transport(

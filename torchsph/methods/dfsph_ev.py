@@ -1,7 +1,7 @@
 """``dfsph_ev``: DFSPH [BK17] in volume form with explicit viscosity — the paper's DFSPH_ev baseline.
 
 Newtonian viscosity or the Cross model of eq. 28 (the scene's ``viscosity`` block), Monaghan or
-Morris operator (``solver.visc_operator``). Explicit, so the viscous time-step limit of PHYSICS
+Morris operator (``solver.visc_operator``). Explicit, so the viscous time-step limit of physics.md
 §B.2 applies.
 
 References:
@@ -21,7 +21,7 @@ class DfsphEv(Method):
     name = "dfsph_ev"
 
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
-        """PHYSICS §B.2: dt ≤ 0.8 · c s²/ν, ν = the largest viscosity the law reaches / the lightest phase."""
+        """physics.md §B.2: dt ≤ 0.8 · c s²/ν, ν = the largest viscosity the law reaches / the lightest phase."""
         p, lay = setup.params, setup.layout
         eta = p.viscosity.eta if setup.viscosity_model == "newtonian" else \
             p.viscosity.eta_zero.maximum(p.viscosity.eta_inf)

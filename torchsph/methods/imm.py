@@ -1,8 +1,8 @@
-"""``imm``: the IMM baseline [XWW23] as the paper compares against it (§3.2, eq. 12).
+"""``imm``: the IMM baseline [XWW23] as the paper compares against it ([ZLS24] §3.2, eq. 12).
 
 The same mixture model, VFSPH and phase transport as ``ours``, with constant C_d = C_d0 and each
 phase's own Newtonian viscosity μ_k (``phases[k].viscosity``, eq. 12 in the IMM-code form of
-PHYSICS §3.3b) instead of the viscoelastic stress. No conformation tensor.
+physics.md §3.3b) instead of the viscoelastic stress. No conformation tensor.
 
 References:
     [XWW23] Y. Xu, X. Wang, J. Wang et al., "An Implicitly Stable Mixture Model for Dynamic
@@ -25,9 +25,9 @@ class Imm(Method):
     fields = ("viscosity", "drag")
 
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
-        """PHYSICS §B.2 for the largest phase viscosity ν_k = μ_k/ρ_k (the operator of ``visc_operator``;
+        """physics.md §B.2 for the largest phase viscosity ν_k = μ_k/ρ_k (the operator of ``visc_operator``;
         the drift drag uses Monaghan's pair tensor, so Monaghan's coefficient when it is smaller) and
-        §B.5 for α diffusion."""
+        physics.md §B.5 for α diffusion."""
         p, lay, m = setup.params, setup.layout, setup.material
         nu = p.phase_viscosity / p.rho0 if m.viscosity_units == "dynamic" else p.phase_viscosity
         coef = min(get_operator(setup.solver.visc_operator).EULER_DT[lay.dim], monaghan1992.EULER_DT[lay.dim])

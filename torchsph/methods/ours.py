@@ -30,7 +30,7 @@ class Ours(Method):
     cpu_compile_min_particles = 30_000
 
     def config_warnings(self, setup: Setup, alpha, scene) -> list[str]:
-        """PHYSICS A5 (eq. 31 thins where it should thicken) and §3.3b (solvent viscosity too small
+        """physics.md A5 (eq. 31 thins where it should thicken) and §3.3b (solvent viscosity too small
         against the polymer viscosity: checkerboard modes)."""
         out = []
         m = setup.params.material
@@ -50,14 +50,14 @@ class Ours(Method):
             s = int(torch.nonzero(low)[0])
             out.append(f"scene {setup.scenes[s].name}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
                        f"Pa s is below 1e-3 x eta0 = {float(eta_p[s]):g} Pa s; the polymer stress alone leaves "
-                       "checkerboard modes undamped (PHYSICS §3.3b)")
+                       "checkerboard modes undamped (physics.md §3.3b)")
         return out
 
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
-        """PHYSICS §B: the solvent viscosity η_f (§B.2; the drift drag uses Monaghan's pair tensor, so
-        Monaghan's coefficient when it is smaller), the Euler conformation update dt ≤ λ (§B.3),
-        α diffusion (§B.5); with a state also the Oldroyd-B mode for the current G = c η_s/τ_σ
-        (§B.3, per particle) and the β term for the current largest eigenvalue of C (§B.4; tr C
+        """physics.md §B: the solvent viscosity η_f (§B.2; the drift drag uses Monaghan's pair tensor, so
+        Monaghan's coefficient when it is smaller), the Euler conformation update dt ≤ λ (physics.md §B.3),
+        α diffusion (physics.md §B.5); with a state also the Oldroyd-B mode for the current G = c η_s/τ_σ
+        (physics.md §B.3, per particle) and the β term for the current largest eigenvalue of C (§B.4; tr C
         bounds it)."""
         p, lay, m = setup.params, setup.layout, setup.material
         rho_min = p.rho0.min(dim=1).values
@@ -94,7 +94,7 @@ class Ours(Method):
 
         1. precompute ρ̄, C_d (bonding network, eq. 32), β (eq. 27), f_k, ζ, factor A;
         2. divergence-free solve, distribute by eq. 11;
-        3. the IMM-form solvent viscosity η_f (PHYSICS §3.3b) from the post-Step-2 velocities, then gravity;
+        3. the IMM-form solvent viscosity η_f (physics.md §3.3b) from the post-Step-2 velocities, then gravity;
         4. velocity gradient, shear rate, η_s (eqs. 29–31), conformation update (eq. 18), polymer
            stress (eqs. 16, 19, 20) from the updated C and its divergence (eq. 25), distributed by eq. 26;
         5. incompressibility solve, distribute by eq. 11;

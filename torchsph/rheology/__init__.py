@@ -2,7 +2,7 @@
 
 The solution-viscosity law of eq. 31 comes in registered variants (``material.rheology_variant``,
 :data:`VARIANTS`), one module each: :mod:`.zhang2024` (``paper``, eq. 31 literally, the default)
-and :mod:`.vtphysics` (``vtphysics``, VT-code's reading, PHYSICS A5). The classical Cross model
+and :mod:`.vtphysics` (``vtphysics``, VT-code's reading, physics.md A5). The classical Cross model
 of eq. 28 (the baselines' non-Newtonian law) is :mod:`.cross1965`.
 
 All functions are pure, element-wise tensor functions. Per-scene parameters are passed either as
@@ -10,7 +10,7 @@ Python floats or as tensors broadcastable against the per-particle inputs (typic
 gathered from ``(S,)`` with the particle's scene id). Nothing is modified in place.
 
 Conventions: phase 0 = water, phase 1 = polymer, so the paper's α_2 is ``alpha[:, 1]``.
-Viscosities are dynamic, in Pa·s (PHYSICS.md A6).
+Viscosities are dynamic, in Pa·s (physics.md A6).
 
 References:
     [ZLS24] Y. Zhang, L. Shen et al., "Multiphase Viscoelastic Non-Newtonian Fluid Simulation",
@@ -35,8 +35,8 @@ __all__ = [
 
 Scalar = Union[float, torch.Tensor]
 
-from .cross1965 import CROSS_L, CROSS_N, cross_viscosity  # noqa: E402,F401  (defaults l [s], N: PHYSICS §6)
-#: default κ exponent n and clamp δ_κ (eq. 29, PHYSICS.md A13).
+from .cross1965 import CROSS_L, CROSS_N, cross_viscosity  # noqa: E402,F401  (defaults l [s], N: physics.md §6)
+#: default κ exponent n and clamp δ_κ (eq. 29, physics.md A13).
 KAPPA_N = 1.2
 DELTA_KAPPA = 0.05
 #: default regulariser ε of eqs. 27, 31.
@@ -52,7 +52,7 @@ def shear_rate(L: torch.Tensor) -> torch.Tensor:
     """Shear rate γ = sqrt(½ tr((L + Lᵀ)²)) = sqrt(2 D:D) of the Cross model (eq. 28).
 
     The paper writes sqrt(½ tr(∇v̄ + ∇v̄ᵀ)²); the square is of the tensor, not of its trace
-    (PHYSICS.md A7, deviation from VT-code, which computes |∇·v|/√2). Simple shear L_xy = γ̇ gives
+    (physics.md A7, deviation from VT-code, which computes |∇·v|/√2). Simple shear L_xy = γ̇ gives
     γ̇, planar extension diag(ε̇, −ε̇) gives 2ε̇, rigid rotation gives 0.
 
     Args:
@@ -68,11 +68,11 @@ def shear_rate(L: torch.Tensor) -> torch.Tensor:
 
 def thinning_factor(alpha2: torch.Tensor, beta0: Scalar, alpha0: Scalar,
                     epsilon: Scalar = EPSILON) -> torch.Tensor:
-    """Thinning factor β = β0 · max(0, α0 − α_2)/(α0 + ε) (eq. 27; PHYSICS.md Step 1.4).
+    """Thinning factor β = β0 · max(0, α0 − α_2)/(α0 + ε) (eq. 27; physics.md Step 1.4).
 
-    β falls linearly from β0 at α_2 = 0 to 0 at α_2 ≥ α0 (PHYSICS.md A10). With α0 = 0 the model
+    β falls linearly from β0 at α_2 = 0 to 0 at α_2 ≥ α0 (physics.md A10). With α0 = 0 the model
     is the basic viscoelastic one and β = 0. β is a rate in 1/s with ``beta_scaling="rate"``
-    (PHYSICS.md A4); the scaling itself is applied in :func:`torchsph.viscoelastic.conformation_rate`.
+    (physics.md A4); the scaling itself is applied in :func:`torchsph.viscoelastic.conformation_rate`.
 
     Args:
         alpha2: (N,) polymer volume fraction α_2.
@@ -91,7 +91,7 @@ def thinning_factor(alpha2: torch.Tensor, beta0: Scalar, alpha0: Scalar,
 
 def concentration_scaling(alpha2: torch.Tensor, kappa_n: Scalar = KAPPA_N,
                           delta_kappa: Scalar = DELTA_KAPPA) -> torch.Tensor:
-    """Viscosity scaling κ = max(1 − α_2, δ_κ)^(−n) (eq. 29 with the clamp of PHYSICS.md A13).
+    """Viscosity scaling κ = max(1 − α_2, δ_κ)^(−n) (eq. 29 with the clamp of physics.md A13).
 
     Deviation: the paper's κ = (1 − α_2)^(−n) is infinite for pure polymer; the clamp δ_κ = 0.05
     bounds it by 0.05^(−1.2) = 36.41.
@@ -113,18 +113,18 @@ def effective_viscosity(alpha2: torch.Tensor, shear_rate: torch.Tensor, eta0: Sc
                         cross_N: Scalar = CROSS_N, kappa_n: Scalar = KAPPA_N,
                         epsilon: Scalar = EPSILON, *, delta_kappa: Scalar = DELTA_KAPPA,
                         variant: str = "paper") -> torch.Tensor:
-    """Effective solution viscosity η_s (eqs. 29–31; PHYSICS.md Step 4.2).
+    """Effective solution viscosity η_s (eqs. 29–31; physics.md Step 4.2).
 
     ``variant="paper"`` (default, ``rheology_variant``), eq. 31 taken literally:
         η_s0 = κ η0 (eq. 30, κ of eq. 29 with the A13 clamp),
         r    = max(0, α_2 − α0)/(1 − α0 + ε),
         η_s  = η_s0 + (η_max − η_s0) · r/(1 + (lγ)^N).
-    This thickens iff η_max < κη0 (PHYSICS.md A5; see :func:`thickening_warning`).
+    This thickens iff η_max < κη0 (physics.md A5; see :func:`thickening_warning`).
 
-    ``variant="vtphysics"`` (PHYSICS.md A5, VT-code's always-thinning reading):
+    ``variant="vtphysics"`` (physics.md A5, VT-code's always-thinning reading):
         η_s = η0 + (min(κη0, η_max) − η0) · min(1, α_2/α0)/(1 + (lγ)^N).
 
-    In both variants α0 = 0 gives η_s = η0 ("we simply set η_s = η0", §4.2).
+    In both variants α0 = 0 gives η_s = η0 ("we simply set η_s = η0", [ZLS24] §4.2).
 
     Args:
         alpha2: (N,) polymer volume fraction α_2.
@@ -156,7 +156,7 @@ def effective_viscosity(alpha2: torch.Tensor, shear_rate: torch.Tensor, eta0: Sc
 def thickening_warning(eta0: Scalar, eta_max: Scalar, alpha0: Scalar,
                        kappa_n: Scalar = KAPPA_N, delta_kappa: Scalar = DELTA_KAPPA,
                        alpha2: Optional[torch.Tensor] = None) -> Optional[str]:
-    """Config check for eq. 31: does the "thickening" interval actually thin? (PHYSICS.md A5, U19).
+    """Config check for eq. 31: does the "thickening" interval actually thin? (physics.md A5, U19).
 
     In the thickening interval α_2 > α0, eq. 31 blends from η_max (γ → 0) to κη0 (γ → ∞), so it
     thickens only where η_max < κ(α_2) η0. κ increases with α_2, so the interval thins for
@@ -192,7 +192,7 @@ def thickening_warning(eta0: Scalar, eta_max: Scalar, alpha0: Scalar,
     worst = torch.broadcast_to(emax - kappa_eta0, bad.shape)[bad].max().item()
     return (f"eq. 31 thins instead of thickening where eta_max > kappa*eta0: alpha2 in "
             f"({lo:.4g}, {hi:.4g}), eta_max exceeds kappa*eta0 by up to {worst:.4g} Pa s "
-            f"(PHYSICS.md A5)")
+            f"(physics.md A5)")
 
 
 from . import vtphysics, zhang2024  # noqa: E402

@@ -15,7 +15,7 @@ Scalar = Union[float, torch.Tensor]
 __all__ = ["cross_viscosity"]
 
 #: default l [s] and N of eq. 31: l = 0.5 s, N = 1, chosen from the shear rates measured in the Fig. 7 and
-#: Fig. 1 scenes (docs/physics_decisions.md, "Cross parameters l and N"; PHYSICS §6's l = 10 s, N = 5
+#: Fig. 1 scenes (docs/physics_decisions.md, "Cross parameters l and N"; physics.md §6's l = 10 s, N = 5
 #: saturated the blend at γ̇ ≈ 0.2 1/s, so thickening acted as a constant viscosity).
 CROSS_L = 0.5
 CROSS_N = 1.0

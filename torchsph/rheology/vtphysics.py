@@ -1,4 +1,4 @@
-"""VT-code's reading of eq. 31 (``rheology_variant: vtphysics``; PHYSICS A5), for fidelity comparisons.
+"""VT-code's reading of eq. 31 (``rheology_variant: vtphysics``; physics.md A5), for fidelity comparisons.
 
     η_s = η0 + (min(κη0, η_max) − η0) · min(1, α_2/α0)/(1 + (lγ)^N)
 

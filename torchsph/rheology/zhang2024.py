@@ -1,9 +1,9 @@
-"""Eq. 31 of [ZLS24] taken literally (``rheology_variant: paper``, the default; PHYSICS Step 4.2).
+"""Eq. 31 of [ZLS24] taken literally (``rheology_variant: paper``, the default; physics.md Step 4.2).
 
     η_s0 = κ η0 (eq. 30),   r = max(0, α_2 − α0)/(1 − α0 + ε),
     η_s  = η_s0 + (η_max − η_s0) · r/(1 + (lγ)^N).
 
-This thickens iff η_max < κη0 (PHYSICS A5; :func:`torchsph.rheology.thickening_warning`).
+This thickens iff η_max < κη0 (physics.md A5; :func:`torchsph.rheology.thickening_warning`).
 
 References:
     [ZLS24] Y. Zhang, L. Shen et al., "Multiphase Viscoelastic Non-Newtonian Fluid Simulation",

@@ -1,5 +1,5 @@
 """Viscosity: the Laplacian operators, the baselines' explicit and implicit viscosity and IMM's phase
-viscosity — one module per published method, selected by name (STYLE §1).
+viscosity — one module per published method, selected by name (architecture.md §9.1).
 
 Operators (the scene's ``solver.visc_operator``; :func:`get_operator`):
     :mod:`.monaghan1992`  ``monaghan`` — central-force operator (IMM-code, SPlisHSPlasH); the default.
@@ -10,7 +10,7 @@ Viscosity solvers:
                         Cross model of eq. 28, from the scene's ``viscosity`` block).
     :mod:`.weiler2018`  implicit viscosity, matrix-free CG with block-Jacobi preconditioner (``dfsph_iv``).
     :mod:`.xu2023`      IMM's phase viscosity (eq. 12, ``imm``) and the solvent viscosity of ``ours``
-                        (PHYSICS §3.3b) in IMM-code form.
+                        (physics.md §3.3b) in IMM-code form.
 
 Adding an operator is one module with NAME, EULER_DT, laplacian, factor, apply_pair, pair_block,
 listed in :data:`.operators.OPERATORS`, plus a test.

@@ -22,7 +22,7 @@ def particle_viscosity(model: str, eta: torch.Tensor, shear_rate: torch.Tensor |
     """Dynamic viscosity μ_i (Pa s) of a baseline fluid: Newtonian ``eta`` or the Cross model (eq. 28).
 
     The Cross model μ = μ_∞ + (μ_0 − μ_∞)/(1 + (l γ)^N) thins for μ_0 > μ_∞ and thickens for
-    μ_0 < μ_∞; γ is the shear rate sqrt(½ tr((L + Lᵀ)²)) of the deviatoric strain rate (PHYSICS A7).
+    μ_0 < μ_∞; γ is the shear rate sqrt(½ tr((L + Lᵀ)²)) of the deviatoric strain rate (physics.md A7).
     """
     if model == "newtonian":
         return eta

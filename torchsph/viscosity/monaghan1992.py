@@ -1,9 +1,9 @@
 """Monaghan's viscosity operator [Mon92]: the explicit Laplacian of IMM-code, VT-code and SPlisHSPlasH.
 
-    ∇²v_i ≈ 2(d+2) Σ_j V_j (v_ij·x_ij)/(r_ij² + 0.01h²) ∇W_ij      (PHYSICS.md §1.2)
+    ∇²v_i ≈ 2(d+2) Σ_j V_j (v_ij·x_ij)/(r_ij² + 0.01h²) ∇W_ij      (physics.md §1.2)
 
 Central pair forces (conserves angular momentum); about 35 % (2D) / 30 % (3D) low for shear on
-lattices at h = 2s. Explicit-Euler stability (PHYSICS.md §B.2, spectral radius on periodic
+lattices at h = 2s. Explicit-Euler stability (physics.md §B.2, spectral radius on periodic
 lattices): dt ≤ 0.153 s²/ν (2D), 0.140 s²/ν (3D).
 
 References:
@@ -17,7 +17,7 @@ import torch
 from ..sph import Pairs, laplacian_monaghan, rowdot
 
 NAME = "monaghan"
-#: explicit-Euler limit dt ≤ coefficient · s²/ν, per dimension (PHYSICS §B.2).
+#: explicit-Euler limit dt ≤ coefficient · s²/ν, per dimension (physics.md §B.2).
 EULER_DT = {2: 0.153, 3: 0.140}
 
 

@@ -1,9 +1,9 @@
 """Morris' (Brookshaw-type) componentwise Laplacian [MFZ97]: accurate for shear on lattices.
 
-    ∇²v_i ≈ 2 Σ_j V_j (v_i − v_j)(x_ij·∇W_ij)/(r_ij² + 0.01h²)      (PHYSICS.md §1.2)
+    ∇²v_i ≈ 2 Σ_j V_j (v_i − v_j)(x_ij·∇W_ij)/(r_ij² + 0.01h²)      (physics.md §1.2)
 
 Lattice value of ∇²(y², 0) = 2 at h = 2s: 1.961 (2D), 1.983 (3D); does not conserve angular
-momentum. Explicit-Euler stability (PHYSICS.md §B.2): dt ≤ 0.381 s²/ν (2D), 0.344 s²/ν (3D).
+momentum. Explicit-Euler stability (physics.md §B.2): dt ≤ 0.381 s²/ν (2D), 0.344 s²/ν (3D).
 The analytic flow tests use it.
 
 References:
@@ -17,7 +17,7 @@ import torch
 from ..sph import Pairs, laplacian_morris, rowdot
 
 NAME = "morris"
-#: explicit-Euler limit dt ≤ coefficient · s²/ν, per dimension (PHYSICS §B.2).
+#: explicit-Euler limit dt ≤ coefficient · s²/ν, per dimension (physics.md §B.2).
 EULER_DT = {2: 0.381, 3: 0.344}
 
 

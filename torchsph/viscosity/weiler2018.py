@@ -55,7 +55,7 @@ def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, 
         vb: (M, D) boundary velocities.  mu: (N,) dynamic viscosity μ_i (Pa s).  rho: (N,) density.
         tol: residual reduction per scene (‖r‖ ≤ tol ‖r_0‖).  max_iter: CG iteration cap.
         operator: ``"monaghan"`` ([WKBB18]'s operator, 2(d+2) factor; ≈ 35 % low for shear on
-            lattices, PHYSICS §1.2) or ``"morris"`` (componentwise, factor 2; same CG machinery —
+            lattices, physics.md §1.2) or ``"morris"`` (componentwise, factor 2; same CG machinery —
             its B_ij is a symmetric scalar multiple of I, so A stays SPD).
     """
     op = get_operator(operator)

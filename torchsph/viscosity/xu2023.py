@@ -1,5 +1,5 @@
-"""IMM's phase viscosity (eq. 12 with eq. 10) and the solvent viscosity of ``ours`` (PHYSICS.md §3.3b),
-in the form of IMM-code [XWW23] (PHYSICS A8): the phase velocity at i against the mixture velocity at j.
+"""IMM's phase viscosity (eq. 12 with eq. 10) and the solvent viscosity of ``ours`` (physics.md §3.3b),
+in the form of IMM-code [XWW23] (physics.md A8): the phase velocity at i against the mixture velocity at j.
 
 The mixture part uses the registered Laplacian (:func:`torchsph.viscosity.get_operator`: Monaghan by
 default, Morris for the analytic flow tests); the drift drag keeps Monaghan's pair tensor T_i.
@@ -38,7 +38,7 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
     a_k = ν_k [Δ_Mon v̄ + (1 − C_d) T_i v_k^{d,i}] with T_i = 2(d+2) Σ_j V0 ∇W_ij ⊗ x_ij/(r² + 0.01h²).
 
     ``operator="morris"`` replaces the mixture part Δ_Mon v̄ by the Morris Laplacian (accurate for
-    shear on lattices, PHYSICS §1.2; used by the analytic flow tests); the drift drag keeps T_i.
+    shear on lattices, physics.md §1.2; used by the analytic flow tests); the drift drag keeps T_i.
 
     ``nu_mix`` (N, 1): the viscosity of the C_d-weighted (mixture) part, a_k = (1 − C_d) ν_k [Δv̄ +
     T v_k^d] + C_d ν_mix Δv̄. With one viscosity for all phases (the solvent term) ν_mix = ν_k and
@@ -69,7 +69,7 @@ def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase:
                             C_d: Scalar, eta_f: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
                             dim: int = 3, wall_bc: str = "noslip",
                             viscosity_units: str = "dynamic", operator: str = "monaghan") -> torch.Tensor:
-    """Solvent (water) viscosity acceleration of PHYSICS.md §3.3b (eqs. 10/12 as IMM-code, A8):
+    """Solvent (water) viscosity acceleration of physics.md §3.3b (eqs. 10/12 as IMM-code, A8):
 
         a_k,i^f = (2(d+2) η_f/ρ̄_i) Σ_j V0 [(1 − C_d^i)(v_k^i − v̄_j) + C_d^i (v̄_i − v̄_j)]·x_ij/(r² + 0.01h²) ∇W_ij
                 + (2(d+2) η_f/ρ̄_i) Σ_b V_b (v̄_i − v_b)·x_ib/(r² + 0.01h²) ∇W_ib      (no-slip walls only).
@@ -110,7 +110,7 @@ def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: t
                           dim: int = 3, wall_bc: str = "noslip",
                           viscosity_units: str = "dynamic", operator: str = "monaghan",
                           alpha: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """IMM baseline phase viscosity (eq. 12 with eq. 10; PHYSICS.md §3.3b and the §B IMM protocol).
+    """IMM baseline phase viscosity (eq. 12 with eq. 10; physics.md §3.3b and the §B IMM protocol).
 
     The same operator as :func:`solvent_viscosity_accel`, with each phase's own viscosity μ_k:
     ν_k = μ_k/ρ_k^0 (``"dynamic"``, default; IMM-code's k_vis_inner = k_vis_inter = ν_k) or
