@@ -393,7 +393,3 @@ def rollout(model: LearnedSimulator, position: torch.Tensor, alpha: torch.Tensor
         alphas.append(nal)
         al = nal
     return torch.stack(pos, dim=1), torch.stack(alphas, dim=1)
-
-
-def count_parameters(model: nn.Module) -> int:
-    return sum(p.numel() for p in model.parameters())

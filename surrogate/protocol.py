@@ -24,7 +24,6 @@ Both sides produce the **same output frames of the same scenes on the same devic
 from __future__ import annotations
 
 import time
-from typing import Optional
 
 import numpy as np
 import torch
@@ -187,7 +186,3 @@ def batch_size_of(data_root, default: int = 4) -> int:
         return int(json.loads(p.read_text())["sweep"]["batch_size"])
     except Exception:  # noqa: BLE001 - a dataset without manifest: the caller's default
         return int(default)
-
-
-def optional_int(v) -> Optional[int]:
-    return None if v is None else int(v)
