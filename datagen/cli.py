@@ -74,7 +74,7 @@ def _cmd_generate(a) -> int:
 
 
 def _cmd_merge(a) -> int:
-    from .generate import merge
+    from .merge import merge
 
     merge(a.inputs, a.out, overwrite=a.overwrite)
     return 0
@@ -182,7 +182,7 @@ def _coverage_png(s: dict, png: Path):
 
 
 def main(argv=None) -> int:
-    from .generate import Interrupted
+    from .jobs import Interrupted
 
     parser = build_parser()
     a = parser.parse_args(argv)

@@ -30,6 +30,11 @@ def gen_args(out) -> list[str]:
     return a
 
 
+def crash_args(out, point: str) -> list[str]:
+    """:func:`gen_args` run by ``tests/datagen/crashing.py``: SIGKILLed at event ``point`` (POINT:N)."""
+    return [sys.executable, "-m", "tests.datagen.crashing", point] + gen_args(out)[3:]
+
+
 def popen(args, env=None) -> subprocess.Popen:
     """A datagen child in its own session (killed by the caller's ``finally``)."""
     e = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", **(env or {}))

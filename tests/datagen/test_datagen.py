@@ -29,9 +29,11 @@ METHOD = "ours" if "ours" in _m.METHODS else "dfsph_ev"
 SCENE_SET = [f"method={METHOD}", "t_end=0.2"]
 
 
-def _cli(args, cwd=ROOT, env=None):
+def _cli(args, cwd=ROOT, env=None, crash_at=None):
+    """``datagen ARGS`` as a child; with ``crash_at`` (POINT:N) it SIGKILLs itself there (tests/datagen/crashing.py)."""
     e = dict(os.environ, PYTHONPATH=str(ROOT), **(env or {}))
-    return subprocess.Popen([sys.executable, "-m", "datagen"] + args, cwd=cwd, env=e,
+    cmd = ["tests.datagen.crashing", crash_at] if crash_at else ["datagen"]
+    return subprocess.Popen([sys.executable, "-m", *cmd] + args, cwd=cwd, env=e,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -242,7 +244,7 @@ def test_kill9_then_resume_is_identical(reference, tmp_path, point):
         os.kill(p.pid, signal.SIGKILL)
         p.wait()
     else:
-        p = _cli(_gen_args(d), env={"DATAGEN_CRASH_AT": point})
+        p = _cli(_gen_args(d), crash_at=point)
         p.communicate()
     assert p.returncode == -signal.SIGKILL
     man = json.loads((d / "manifest.json").read_text())

@@ -25,7 +25,7 @@ from datagen.generate import build_info, generate, merge
 from datagen.lock import LOCK_NAME, DirLock
 from datagen.sweep import load_sweep
 
-from .conftest import SMOKE, flip_chunk, gen, gen_args, kill, popen, same_dataset
+from .conftest import SMOKE, crash_args, flip_chunk, gen, gen_args, kill, popen, same_dataset
 
 ONE = ["splits.train=2", "splits.valid=1", "splits.test=1", "held_out.num_test=0", "held_out.alpha=[]"]
 
@@ -134,7 +134,7 @@ def test_a_corrupt_part_is_redone_on_resume(smoke_reference, tmp_path):
     """The wedge of the issue: a part recorded in the manifest but damaged. Its checksum no longer matches,
     so the resume redoes that job instead of failing for good."""
     d = tmp_path / "ds"
-    p = popen(gen_args(d), env={"DATAGEN_CRASH_AT": "job:2"})
+    p = popen(crash_args(d, "job:2"))
     try:
         p.communicate(timeout=240)
     finally:
