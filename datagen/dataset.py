@@ -26,7 +26,7 @@ padding, container frame with ``bounds[:, 0] = 0``, ``dx``, minimum-image statis
 rules and what changed from version 1 are in :mod:`datagen.lagrangebench`.
 
 Datasets are gzip-compressed and chunked one frame per chunk. Two runs of one sweep with one
-build (:func:`datagen.generate.build_info`) write the same split files and ``metadata.json``, byte
+build (:func:`datagen.manifest.build_info`) write the same split files and ``metadata.json``, byte
 for byte: nothing in them depends on the wall clock. ``solver_s_per_frame`` (the wall time of the
 trajectory's solver batch divided by (T − 1) simulated frames and by the batch size) is therefore in
 ``manifest.json`` under ``timing[split][group]``, not in the group's attributes. Statistics in ``metadata.json`` come from the training split only; ``*_std``
@@ -38,7 +38,9 @@ import hashlib
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Optional
 
 import h5py
 import numpy as np
@@ -381,48 +383,63 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
     config, and the connectivity radius is off the lattice. A chunk that cannot be read is reported
     with its file, group and dataset, and the check goes on.
     """
-    from torchsph.schema import n_frames as _n_frames
-
     root = Path(root)
     if not root.is_dir():
         raise DatagenError(f"{root}: no such directory")
     problems: list[str] = []
-
-    def bad(msg):
-        problems.append(msg)
-
     meta = read_metadata(root)
-    for k in REQUIRED_META:
-        if k not in meta:
-            bad(f"metadata.json: missing key {k!r}")
-    if problems:
+    ctx = _check_metadata(root, meta, problems.append)
+    if ctx is None:
         return problems
+    unreadable_train: list[str] = []
+    for split in SPLITS:
+        if not _check_split(root, split, ctx, problems, max_problems, unreadable_train):
+            return problems + ["(more problems not listed)"]
+    if unreadable_train:
+        return problems + [f"statistics not checked: train.h5 has unreadable trajectories "
+                           f"({', '.join(unreadable_train[:3])})"]
+    return _check_statistics(root, meta, problems)
+
+
+@dataclass
+class _Context:
+    """What every group of a dataset is checked against (:func:`validate_dataset`)."""
+
+    meta: dict
+    v2: bool
+    dim: int
+    K: int
+    bounds: np.ndarray
+    tol: np.ndarray
+    pnames: list
+    n_frames: Callable
+
+
+def _check_metadata(root: Path, meta: dict, bad) -> Optional[_Context]:
+    """The checks of ``metadata.json`` (and of the manifest's ``complete``); None where the groups cannot
+    be checked against it."""
+    from torchsph.schema import n_frames as _n_frames
+
+    missing = [k for k in REQUIRED_META if k not in meta]
+    for k in missing:
+        bad(f"metadata.json: missing key {k!r}")
+    if missing:
+        return None
     v2 = int(meta.get("version", 1)) >= lb.LAYOUT_VERSION
     if v2:
-        for k in V2_META:
-            if k not in meta:
-                bad(f"metadata.json: missing key {k!r} (layout version {meta['version']})")
-        if problems:
-            return problems
-    man = root / "manifest.json"
-    if man.is_file():
-        try:
-            m = json.loads(man.read_text())
-        except (OSError, ValueError) as e:
-            bad(f"manifest.json: unreadable ({e})")
-        else:
-            if isinstance(m, dict) and m.get("complete") is False:
-                bad(f"manifest.json: the {m.get('kind', 'datagen')} run that writes this folder is unfinished "
-                    f"(complete: false); rerun it")
+        missing = [k for k in V2_META if k not in meta]
+        for k in missing:
+            bad(f"metadata.json: missing key {k!r} (layout version {meta['version']})")
+        if missing:
+            return None
+    _check_manifest(root, bad)
     dim, K = int(meta["dim"]), int(meta["num_phases"])
     bounds = np.asarray(meta["bounds"], np.float64)
     if bounds.shape != (dim, 2):
         bad(f"metadata.json: bounds has shape {bounds.shape}, expected ({dim}, 2)")
-        return problems
+        return None
     if v2 and np.any(bounds[:, 0] != 0):
         bad(f"metadata.json: bounds[:, 0] = {bounds[:, 0].tolist()}, expected 0 (container frame)")
-    tol = 1e-5 * (bounds[:, 1] - bounds[:, 0])
-    pnames = list(meta["param_names"])
     if abs(float(meta["dt"]) * int(meta["write_every"]) - float(meta["frame_dt"])) > 1e-9 * float(meta["frame_dt"]):
         bad("metadata.json: dt × write_every != frame_dt")
     if "dx" in meta and "particle_radius" in meta and not _close(meta["dx"], 2 * float(meta["particle_radius"])):
@@ -433,62 +450,94 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
             lb.check_connectivity_factor(R / float(meta["particle_radius"]), dim)
         except (DatagenError, TypeError, ValueError, ZeroDivisionError) as e:
             bad(f"metadata.json: default_connectivity_radius = {meta['default_connectivity_radius']!r}: {e}")
-    unreadable_train = []
-    for split in SPLITS:
-        p = root / f"{split}.h5"
-        if not p.is_file():
-            bad(f"{split}.h5 is missing (LagrangeBench loads train, valid and test)")
-            continue
-        try:
-            f = h5py.File(p, "r")
-        except OSError as e:
-            bad(f"{split}.h5: cannot open ({_first_line(e)})")
-            if split == "train":
-                unreadable_train.append("(file)")
-            continue
-        with f:
-            try:
-                keys = sorted(f.keys())
-            except Exception as e:  # noqa: BLE001 - a damaged root group
-                bad(f"{split}.h5: cannot list the root group ({_first_line(e)})")
+    tol = 1e-5 * (bounds[:, 1] - bounds[:, 0])
+    return _Context(meta, v2, dim, K, bounds, tol, list(meta["param_names"]), _n_frames)
+
+
+def _check_manifest(root: Path, bad):
+    man = root / "manifest.json"
+    if not man.is_file():
+        return
+    try:
+        m = json.loads(man.read_text())
+    except (OSError, ValueError) as e:
+        bad(f"manifest.json: unreadable ({e})")
+        return
+    if isinstance(m, dict) and m.get("complete") is False:
+        bad(f"manifest.json: the {m.get('kind', 'datagen')} run that writes this folder is unfinished "
+            f"(complete: false); rerun it")
+
+
+def _check_split(root: Path, split: str, ctx: _Context, problems: list, max_problems: int,
+                 unreadable_train: list) -> bool:
+    """The checks of one split file and its groups; False when ``max_problems`` is reached."""
+    bad = problems.append
+    p = root / f"{split}.h5"
+    if not p.is_file():
+        bad(f"{split}.h5 is missing (LagrangeBench loads train, valid and test)")
+        return True
+    try:
+        f = h5py.File(p, "r")
+    except OSError as e:
+        bad(f"{split}.h5: cannot open ({_first_line(e)})")
+        if split == "train":
+            unreadable_train.append("(file)")
+        return True
+    with f:
+        names = _split_groups(f, split, bad)
+        if names is None:
+            return True
+        T_split = ctx.meta.get(f"sequence_length_{split}")
+        for name in names:
+            if len(problems) >= max_problems:
+                return False
+            w = f"{split}.h5:{name}"
+            g = f[name]
+            broken = unreadable(g)
+            for dsname, err in broken:
+                bad(f"{w}/{dsname}: unreadable ({err})")
+            if broken:
+                if split == "train":
+                    unreadable_train.append(name)
                 continue
-            names = []
-            for k in keys:
-                try:
-                    is_group = isinstance(f.get(k), h5py.Group)
-                except Exception as e:  # noqa: BLE001
-                    bad(f"{split}.h5:{k}: unreadable object ({_first_line(e)})")
-                    continue
-                if not is_group:
-                    bad(f"{split}.h5: root key {k!r} is not a trajectory group (loaders read every root key as one)")
-                    continue
-                names.append(k)
-            want = [f"{n:05d}" for n in range(len(names))]
-            if names != want:
-                odd = [n for n in names if n not in want] or names
-                bad(f"{split}.h5: trajectory groups must be exactly {want[0] if want else '00000'} … "
-                    f"{want[-1] if want else ''} (contiguous from 00000); found {', '.join(odd[:3])}"
-                    + (" …" if len(odd) > 3 else ""))
-            if not names:
-                bad(f"{split}.h5: empty split (no trajectory; LagrangeBench cannot load it)")
-            T_split = meta.get(f"sequence_length_{split}")
-            for name in names:
-                if len(problems) >= max_problems:
-                    return problems + ["(more problems not listed)"]
-                w = f"{split}.h5:{name}"
-                g = f[name]
-                broken = unreadable(g)
-                for dsname, err in broken:
-                    bad(f"{w}/{dsname}: unreadable ({err})")
-                if broken:
-                    if split == "train":
-                        unreadable_train.append(name)
-                    continue
-                _check_group(g, w, split, meta, dim, K, bounds, tol, pnames, v2, T_split, _n_frames, bad)
+            _check_group(g, w, split, T_split, ctx, bad)
+    return True
+
+
+def _split_groups(f: h5py.File, split: str, bad) -> Optional[list]:
+    """The trajectory groups of a split file (None: its root cannot be listed); flags other root keys and
+    names that are not exactly ``00000`` … ``n−1``."""
+    try:
+        keys = sorted(f.keys())
+    except Exception as e:  # noqa: BLE001 - a damaged root group
+        bad(f"{split}.h5: cannot list the root group ({_first_line(e)})")
+        return None
+    names = []
+    for k in keys:
+        try:
+            is_group = isinstance(f.get(k), h5py.Group)
+        except Exception as e:  # noqa: BLE001
+            bad(f"{split}.h5:{k}: unreadable object ({_first_line(e)})")
+            continue
+        if not is_group:
+            bad(f"{split}.h5: root key {k!r} is not a trajectory group (loaders read every root key as one)")
+            continue
+        names.append(k)
+    want = [f"{n:05d}" for n in range(len(names))]
+    if names != want:
+        odd = [n for n in names if n not in want] or names
+        bad(f"{split}.h5: trajectory groups must be exactly {want[0] if want else '00000'} … "
+            f"{want[-1] if want else ''} (contiguous from 00000); found {', '.join(odd[:3])}"
+            + (" …" if len(odd) > 3 else ""))
+    if not names:
+        bad(f"{split}.h5: empty split (no trajectory; LagrangeBench cannot load it)")
+    return names
+
+
+def _check_statistics(root: Path, meta: dict, problems: list) -> list:
+    """``problems`` plus every metadata statistic that the split files do not give."""
+    bad = problems.append
     base = {k: meta[k] for k in meta if k not in STATS_KEYS}
-    if unreadable_train:
-        return problems + [f"statistics not checked: train.h5 has unreadable trajectories "
-                           f"({', '.join(unreadable_train[:3])})"]
     try:
         re = compute_metadata(root, base)
     except Exception as e:  # noqa: BLE001 - any damage not caught above
@@ -506,40 +555,61 @@ def validate_dataset(root, max_problems: int = 50) -> list[str]:
     return problems
 
 
-def _check_group(g, w, split, meta, dim, K, bounds, tol, pnames, v2, T_split, n_frames, bad):
+def _check_group(g, w: str, split: str, T_split, ctx: _Context, bad):
     """The checks of one readable trajectory group (:func:`validate_dataset`)."""
     miss = [k for k in ARRAYS + ("particle_type",) if k not in g]
     if miss:
         bad(f"{w}: missing datasets {', '.join(miss)}")
         return
     x, v, a, pt = g["position"], g["velocity"], g["alpha"], g["particle_type"]
-    if x.ndim != 3 or x.shape[2] != dim:
-        bad(f"{w}: position shape {x.shape}, expected (T, N, {dim})")
+    if x.ndim != 3 or x.shape[2] != ctx.dim:
+        bad(f"{w}: position shape {x.shape}, expected (T, N, {ctx.dim})")
         return
     T, N, _ = x.shape
     if T_split is not None and T != int(T_split):
         bad(f"{w}: {T} frames, but the split's sequence_length_{split} is {T_split}")
+    _check_group_config(g, w, T, ctx, bad)
+    layout = _check_group_layout(x, v, a, pt, w, ctx, bad)
+    if layout is None or x.shape != v.shape or a.shape[:2] != (T, N):
+        return
+    _check_group_values(x, v, a, w, *layout, ctx, bad)
+    amiss = [k for k in ctx.pnames + ["held_out", "config"] if k not in g.attrs]
+    if amiss:
+        bad(f"{w}: missing attrs {', '.join(amiss)}")
+    if split != "test" and int(_plain(g.attrs.get("held_out", 0))):
+        bad(f"{w}: a held-out trajectory outside the test split")
+
+
+def _check_group_config(g, w: str, T: int, ctx: _Context, bad):
+    """The group's config attr: present, giving its frame count, agreeing with the metadata."""
     sc = _group_config(g)
     if sc is None:
         bad(f"{w}: no readable config attr (the resolved scene)")
+        return
+    try:
+        want_T = ctx.n_frames(float(sc["t_end"]), float(sc["frame_dt"]))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        bad(f"{w}: its config has no usable t_end/frame_dt")
     else:
-        try:
-            want_T = n_frames(float(sc["t_end"]), float(sc["frame_dt"]))
-        except (KeyError, TypeError, ValueError, ZeroDivisionError):
-            bad(f"{w}: its config has no usable t_end/frame_dt")
-        else:
-            if T != want_T:
-                bad(f"{w}: {T} frames, but its config (t_end {sc['t_end']}, frame_dt {sc['frame_dt']}) gives "
-                    f"{want_T}: a cut trajectory")
-        for msg in _config_disagreements(sc, meta):
-            bad(f"{w}: {msg}")
+        if T != want_T:
+            bad(f"{w}: {T} frames, but its config (t_end {sc['t_end']}, frame_dt {sc['frame_dt']}) gives "
+                f"{want_T}: a cut trajectory")
+    for msg in _config_disagreements(sc, ctx.meta):
+        bad(f"{w}: {msg}")
+
+
+def _check_group_layout(x, v, a, pt, w: str, ctx: _Context, bad):
+    """Shapes, dtypes and particle types of a group; (particle types, real count, fluid mask), or None
+    where the values cannot be checked."""
+    T, N, _ = x.shape
+    dim, K = ctx.dim, ctx.K
     if v.shape != (T, N, dim):
         bad(f"{w}: velocity shape {v.shape}, expected {(T, N, dim)}")
     if a.shape != (T, N, K):
         bad(f"{w}: alpha shape {a.shape}, expected {(T, N, K)}")
     if pt.shape != (N,):
         bad(f"{w}: particle_type shape {pt.shape}, expected ({N},)")
-        return
+        return None
     for k, ds in (("position", x), ("velocity", v), ("alpha", a)):
         if ds.dtype != np.float32:
             bad(f"{w}: {k} dtype {ds.dtype}, expected float32")
@@ -550,16 +620,20 @@ def _check_group(g, w, split, meta, dim, K, bounds, tol, pnames, v2, T_split, n_
         nreal = lb.real_count(ptv)
     except DatagenError as e:
         bad(f"{w}: {e}")
-        return
+        return None
     if not np.isin(ptv[:nreal], (0, 1, 2)).all():
         bad(f"{w}: particle_type holds values other than 0, 1, 2 (and trailing -1 padding)")
-    if v2 and N != int(meta["num_particles_max"]):
-        bad(f"{w}: {N} particles (padding included), but num_particles_max is {meta['num_particles_max']}")
+    if ctx.v2 and N != int(ctx.meta["num_particles_max"]):
+        bad(f"{w}: {N} particles (padding included), but num_particles_max is {ctx.meta['num_particles_max']}")
     fl = ptv == 0
     if not fl.any():
         bad(f"{w}: no fluid particle")
-    if x.shape != v.shape or a.shape[:2] != (T, N):
-        return
+    return ptv, nreal, fl
+
+
+def _check_group_values(x, v, a, w: str, ptv, nreal: int, fl, ctx: _Context, bad):
+    """Finite values, Σα = 1 and α in [0, 1] on fluid particles, positions within bounds, padding rows."""
+    N = x.shape[1]
     X, V, A = x[()], v[()], a[()]
     for k, arr in (("position", X), ("velocity", V), ("alpha", A)):
         if not np.isfinite(arr).all():
@@ -572,24 +646,19 @@ def _check_group(g, w, split, meta, dim, K, bounds, tol, pnames, v2, T_split, n_
         if Af.min() < -1e-6 or Af.max() > 1 + 1e-6:
             bad(f"{w}: alpha outside [0, 1] (min {Af.min():.3g}, max {Af.max():.3g})")
     Xr = X[:, :nreal]
-    out = (Xr < bounds[:, 0] - tol) | (Xr > bounds[:, 1] + tol)
+    out = (Xr < ctx.bounds[:, 0] - ctx.tol) | (Xr > ctx.bounds[:, 1] + ctx.tol)
     if np.isfinite(Xr).all() and out.any():
         t, n, d = np.argwhere(out)[0]
         bad(f"{w}: particle {n} at frame {t} lies outside bounds on axis {d} ({Xr[t, n, d]:.6g})")
-    if v2 and nreal < N:
+    if ctx.v2 and nreal < N:
         try:
-            want = lb.padding_positions(N - nreal, bounds, meta["periodic_boundary_conditions"],
-                                        float(meta["default_connectivity_radius"])).astype(np.float32)
+            want = lb.padding_positions(N - nreal, ctx.bounds, ctx.meta["periodic_boundary_conditions"],
+                                        float(ctx.meta["default_connectivity_radius"])).astype(np.float32)
         except DatagenError as e:
             bad(f"{w}: {N - nreal} padding rows: {e}")
         else:
             if not np.array_equal(X[:, nreal:], np.broadcast_to(want, X[:, nreal:].shape)):
                 bad(f"{w}: padding rows are not at the padding positions of metadata.json")
-    amiss = [k for k in pnames + ["held_out", "config"] if k not in g.attrs]
-    if amiss:
-        bad(f"{w}: missing attrs {', '.join(amiss)}")
-    if split != "test" and int(_plain(g.attrs.get("held_out", 0))):
-        bad(f"{w}: a held-out trajectory outside the test split")
 
 
 def dataset_summary(root) -> dict:
