@@ -8,7 +8,9 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import h5py
 import numpy as np
@@ -124,6 +126,33 @@ def test_impossible_sweeps_are_refused(edit, needle):
     with pytest.raises(DatagenError) as e:
         load_sweep(raw, base_dir=SMOKE.parent)
     assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_holding_out_another_family_key_is_one_declaration(monkeypatch):
+    """A held-out band of a parameter (issue 24: later issues hold out eta0 and C_d0 bands) needs one more
+    key in datagen.variables.HeldOut and nothing else: declared here, its C_d0 band is cut out of every
+    train, valid and in-distribution test scene and drawn by the held-out ones."""
+    from datagen import variables as V
+
+    @dataclass
+    class HeldOut(V.HeldOut):
+        params: Optional[dict] = V.key(None, kind="raw", of="params", desc="held-out parameter bands")
+    monkeypatch.setattr(V, "HeldOut", HeldOut)
+    lo, hi = 0.55, 0.65
+    raw = _smoke_raw()
+    raw["held_out"]["params"] = {"C_d0": {"low": lo, "high": hi}}
+    sw = load_sweep(raw, base_dir=SMOKE.parent)
+    seen = {0: 0, 1: 0}
+    for split in ("train", "valid", "test"):
+        for g in range(sw.totals[split]):
+            sc, info = sw.scene(split, g)
+            c = sc.material.C_d0
+            assert (lo <= c <= hi) if info["held_out"] else not lo < c < hi, (split, g, c)
+            seen[info["held_out"]] += 1
+    assert seen[0] >= 6 and seen[1] == 1
+    raw["held_out"]["params"] = {"C_f": {"low": 0.01, "high": 0.02}}
+    with pytest.raises(DatagenError, match="held_out.params: C_f has no entry in params"):
+        load_sweep(raw, base_dir=SMOKE.parent)
 
 
 def test_cli_bad_input_is_one_line(tmp_path, capsys):
