@@ -164,7 +164,7 @@ def _plots(out: Path, plots: Path) -> list[str]:
 
 
 def _report(out: Path, m: dict, plots: Path, pre: dict, pre_plots: Path, times: dict) -> str:
-    from .evaluate import format_table
+    from .report import format_table
 
     lines = ["# torchsph main job — report", "",
              "Solver scene (`ours`, polymer-rich column collapsing into water), coloured by polymer fraction α "

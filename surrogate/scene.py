@@ -32,8 +32,9 @@ import torch
 
 from . import metrics as M
 from .errors import SurrogateError
-from .evaluate import (_check_frame, _info, _json_default, aggregate, format_table,
-                       load_checkpoint, n_frames_of, predict, trajectory_metrics, write_rollout)
+from .evaluate import load_checkpoint, predict, trajectory_metrics
+from .report import _json_default, aggregate, format_table, write_rollout
+from .truth import _check_frame, _info, n_frames_of
 from .model import FLUID
 from .protocol import (kinematic_positions, params_of_scene, resolve_scenes, solver_run,
                        speed_entry, time_surrogate)
