@@ -18,9 +18,11 @@ YAML is read strictly (:func:`read_yaml`): numbers such as ``2e-3`` are numbers 
 booleans are only ``true``/``false``, and a key given twice in one mapping is an error.
 
 Ranges follow the paper's Table 1 where it gives one (C_f, C_d0, β0, α0 ∈ [0, 1]; η_f relaxed to
-[0, 1e5] so that the baselines' tests can use other solvents; η0, η_max ∈ (0, 20] relaxed to
-(0, 1e4]; λ ∈ (0, 1] relaxed to (0, 100]) — wider than the paper on purpose, so the Table-3
-sweeps can leave the paper's range, but never unphysical.
+[0, 1e6] so that the baselines' tests can use other solvents; η0, η_max ∈ (0, 20] relaxed to
+(0, 1e6]; λ ∈ (0, 1] relaxed to (0, 100]) — wider than the paper on purpose, so the Table-3
+sweeps can leave the paper's range and the paper's 15 m²/s read as Pa·s (1.5e4 at ρ = 1000) is
+accepted, but never unphysical. Every viscosity range is the same number in either reading of
+``material.viscosity_units`` (physics.md A6).
 """
 from __future__ import annotations
 
@@ -359,10 +361,10 @@ class Material(Model):
     C_f: float = param(0.015, lo=0.0, hi=1.0, unit="m²/s", desc="diffusion coefficient, m²/s (Table 1, eq. 14)")
     beta0: float = param(0.25, lo=0.0, hi=1.0e3, unit="1/s", desc="rest shear-thinning factor, 1/s (eq. 27)")
     alpha0: float = param(0.55, lo=0.0, hi=1.0, desc="phase volume fraction threshold (eqs. 27, 31)")
-    eta0: float = param(6.0, lo=0.0, hi=1.0e4, lo_open=True, unit="Pa s",
-                        desc="basic viscosity of the solution, Pa s (eq. 30)")
-    eta_max: float = param(10.0, lo=0.0, hi=1.0e4, lo_open=True, unit="Pa s",
-                           desc="max viscosity of the solution, Pa s (eq. 31)")
+    eta0: float = param(6.0, lo=0.0, hi=1.0e6, lo_open=True, unit="Pa s",
+                        desc="basic viscosity of the solution, Pa s (eq. 30; m²/s with viscosity_units: kinematic)")
+    eta_max: float = param(10.0, lo=0.0, hi=1.0e6, lo_open=True, unit="Pa s",
+                           desc="max viscosity of the solution, Pa s (eq. 31; m²/s with viscosity_units: kinematic)")
     relaxation_time: float = param(0.006, lo=0.0, hi=100.0, lo_open=True, unit="s", desc="λ, s (eq. 18)")
     cross_l: float = param(0.5, lo=0.0, hi=1.0e6, unit="s",
                            desc="l in eqs. 28/31, s (docs/physics_decisions.md: the pooled median shear rate of Figs. 7 and 1)")
@@ -381,7 +383,9 @@ class Material(Model):
         "symmetric", desc="SPH divergence of the polymer stress: momentum-conserving symmetric (eq. 25, "
                           "physics.md §1.2) or the consistent difference form")
     solvent_visc: Literal["imm", "none"] = _batch("imm", desc="solvent viscosity term (physics.md §3.3b)")
-    viscosity_units: Literal["dynamic", "kinematic"] = _batch("dynamic", desc="physics.md A6")
+    viscosity_units: Literal["dynamic", "kinematic"] = param(
+        "dynamic", desc="how every viscosity number of the scene reads (phases, eta0, eta_max, the viscosity block): "
+                        "dynamic, Pa s; kinematic, m²/s with eta_dyn = rho nu (physics.md A6; per scene)")
 
     @classmethod
     def build(cls, raw, where, ctx):
@@ -402,8 +406,9 @@ class Phase(Model):
 
     name: str = param(desc="phase name", scope="batch")
     density: float = param(1000.0, lo=1.0, hi=1.0e5, unit="kg/m³", desc="rest density ρ_k, kg/m³")
-    viscosity: float = param(0.01, lo=0.0, hi=1.0e5, unit="Pa s",
-                             desc="phase viscosity, Pa s (η_f for phase 0 in `ours`; μ_k in `imm`)")
+    viscosity: float = param(0.01, lo=0.0, hi=1.0e6, unit="Pa s",
+                             desc="phase viscosity, Pa s (η_f for phase 0 in `ours`; μ_k in `imm`; m²/s with "
+                                  "material.viscosity_units: kinematic)")
 
     @classmethod
     def build(cls, raw, where, ctx):
@@ -412,12 +417,13 @@ class Phase(Model):
 
 @dataclass
 class Viscosity(Model):
-    """``viscosity:`` of the single-phase baselines: a number (Newtonian, Pa s) or this block."""
+    """``viscosity:`` of the single-phase baselines: a number (Newtonian, Pa s) or this block (m²/s with
+    ``material.viscosity_units: kinematic``)."""
 
     model: Literal["newtonian", "cross"] = _batch("newtonian", desc="viscosity law")
-    eta: float = param(0.01, lo=0.0, hi=1.0e5, unit="Pa s", desc="Newtonian viscosity, Pa s")
-    eta_zero: float = param(1.0, lo=0.0, hi=1.0e5, unit="Pa s", desc="Cross: viscosity at zero shear, Pa s")
-    eta_inf: float = param(0.01, lo=0.0, hi=1.0e5, unit="Pa s", desc="Cross: viscosity at infinite shear, Pa s")
+    eta: float = param(0.01, lo=0.0, hi=1.0e6, unit="Pa s", desc="Newtonian viscosity, Pa s")
+    eta_zero: float = param(1.0, lo=0.0, hi=1.0e6, unit="Pa s", desc="Cross: viscosity at zero shear, Pa s")
+    eta_inf: float = param(0.01, lo=0.0, hi=1.0e6, unit="Pa s", desc="Cross: viscosity at infinite shear, Pa s")
     cross_l: float = param(1.0, lo=0.0, hi=1.0e6, unit="s", desc="Cross: l, s")
     cross_N: float = param(1.0, lo=0.0, hi=100.0, desc="Cross: N")
 
@@ -425,7 +431,7 @@ class Viscosity(Model):
     def build(cls, raw, where, ctx):
         if isinstance(raw, dict):
             return cls(**cls.parse(raw, where, ctx))
-        eta = check_number(where, raw, Spec(lo=0.0, hi=1e5, desc="Pa s or a {model: ...} block"))
+        eta = check_number(where, raw, Spec(lo=0.0, hi=1e6, desc="Pa s or a {model: ...} block"))
         return cls(model="newtonian", eta=eta)
 
 

@@ -57,9 +57,10 @@ DIAGNOSTICS: dict = {
     "dt_limit": "index into the root attribute dt_limit_names of the limit that set dt_min (torchsph.schema.DT_LIMITS)",
 }
 
-#: The time-step limits the driver picks from (physics.md §B; torchsph.timestep): ``fixed`` is a fixed dt.
+#: The time-step limits the driver picks from (physics.md §B; torchsph.timestep): ``fixed`` is a fixed dt. New
+#: limits are appended, so that the ``dt_limit`` indices of older files keep their meaning.
 DT_LIMITS = ("fixed", "dt_max", "dt_min", "cfl", "force", "viscosity", "oldroyd_b", "euler_conformation", "beta",
-             "diffusion", "iterations")
+             "diffusion", "iterations", "elastic")
 
 def n_frames(t_end: float, frame_dt: float) -> int:
     """Frames of a run written every ``frame_dt`` from t = 0 to ``t_end`` (the first at t = 0)."""

@@ -56,6 +56,9 @@ class RunResult:
 #: with ``dt: cfl``, a step whose incompressibility pass hits the iteration cap is redone as two halves, at most
 #: this many times in a row (dt / 2**MAX_SPLITS; Simulator.step).
 MAX_SPLITS = 6
+#: with a fixed dt, the steps between two host reads of the state-dependent limits it is watched against
+#: (Simulator._watch_fixed_dt)
+WATCH_EVERY = 20
 
 
 def _dt_candidates(method, setup, state, info) -> dict:
@@ -278,15 +281,45 @@ class Simulator:
         return _Fields(viscosity=vis, max_accel=None)
 
     def _check_fixed_dt(self) -> None:
-        """A fixed dt above one of the method's limits (physics.md §B) at t = 0: a one-line warning."""
+        """A fixed dt above one of the method's limits (physics.md §B) at t = 0: a one-line warning
+        (:meth:`~torchsph.methods.Method.setup_limits`; during the run :meth:`_watch_fixed_dt`)."""
         c0 = self.configs[0]
+        self._watch = None
         if c0.dt == "cfl":
             return
-        for name, limit in self.method.dt_limits(self.setup, self.state, self._initial_info()).items():
+        for name, limit in self.method.setup_limits(self.setup, self.state, self._initial_info()).items():
             limit = float(limit)
             if c0.dt > limit:
                 warnings.warn(f"dt = {c0.dt:g} s exceeds the {name} limit {limit:.3g} s of physics.md §B (safety "
                               f"factor {SAFETY} included): expect an unstable run, or use dt: cfl", stacklevel=3)
+        self._watch = {"min": {}, "warned": set(), "steps": 0}
+
+    def _watch_fixed_dt(self, info, final: bool = False) -> None:
+        """A fixed dt against the method's state-dependent limits during the run (physics.md §B.3b: the elastic
+        limit of the current C): the smallest limit since the last look stays on the device, and every
+        WATCH_EVERY steps (and at the end) one host read; a one-line warning the first time the fixed dt
+        exceeds a limit, once per limit and run."""
+        w = self._watch
+        if w is None:
+            return
+        if info is not None:
+            for name, lim in self.method.watched_limits(self.setup, self.state, info).items():
+                if name not in w["warned"]:
+                    prev = w["min"].get(name)
+                    lim = torch.as_tensor(lim, dtype=torch.float64)
+                    w["min"][name] = lim if prev is None else torch.minimum(prev, lim)
+            w["steps"] += 1
+        if not w["min"] or not (final or w["steps"] % WATCH_EVERY == 0):
+            return
+        dt = float(self.configs[0].dt)
+        for name, lim in list(w["min"].items()):
+            limit = float(lim)
+            if dt > limit:
+                w["warned"].add(name)
+                del w["min"][name]
+                warnings.warn(f"dt = {dt:g} s exceeds the {name} limit {limit:.3g} s of the state reached by "
+                              f"t={self.state.t:.4g} s (physics.md §B.3b; safety factor {SAFETY} included): expect "
+                              f"an unstable run, or use dt: cfl", stacklevel=3)
 
     def step(self, dt: float, _split: int = 0, _pairs=None, *, settling: bool = False):
         """Advance every live scene by dt; failed scenes stay frozen. ``settling``: a step of :meth:`settle`
@@ -320,6 +353,8 @@ class Simulator:
         if info.viscosity is not None:
             self.fields = (info.viscosity, info.drag)
         self.diagnostics.add(info, dt, self.dt_bound)
+        if not settling:
+            self._watch_fixed_dt(info)
         return info
 
     def _advance_time(self, new: State, t: float) -> State:
@@ -353,6 +388,7 @@ class Simulator:
 
     def finish(self) -> None:
         """The end of a run: the run averages (mean volume error, capped share) are judged."""
+        self._watch_fixed_dt(None, final=True)
         code, value, bound = self.monitor.final()
         self._fail(code, value, bound, self.state.t)
 

@@ -15,8 +15,8 @@ numeric ``scope="scene"`` field of :class:`~torchsph.config.Material` (``params.
 (and ``Setup.viscosity_model``). The physics gathers per particle with the particles' scene ids
 (``params.material.C_d0[scene]``); nothing in the hot path looks a parameter up by string.
 
-A switch that becomes per-scene (e.g. ``viscosity_units``) moves from :class:`MaterialSwitches` to an
-(S,) field of :class:`MaterialParams`: a bool tensor built in :meth:`MaterialParams.from_models`.
+A switch that is per scene is an (S,) tensor too: ``material.viscosity_units``, which reads every viscosity
+number of a scene (phases, material, ``viscosity`` block), is the bool tensor :attr:`Params.kinematic`.
 """
 from __future__ import annotations
 
@@ -97,7 +97,6 @@ class MaterialSwitches:
     ct_integrator: Literal["euler", "split_exact"]
     stress_form: Literal["symmetric", "difference"]
     solvent_visc: Literal["imm", "none"]
-    viscosity_units: Literal["dynamic", "kinematic"]
 
     @classmethod
     def of(cls, material) -> "MaterialSwitches":
@@ -114,6 +113,9 @@ class Params:
         rho0: (S, K) phase rest densities ρ_k (kg/m³).   phase_viscosity: (S, K) η_f / μ_k (Pa s).
         material: :class:`MaterialParams`, (S,) tensors.
         viscosity: :class:`ViscosityParams` (baselines), (S,) tensors.
+        kinematic: (S,) bool, ``material.viscosity_units == "kinematic"``: the scene's viscosity numbers (the
+            phases', ``material``'s and ``viscosity``'s) are ν in m²/s, not η in Pa s (physics.md A6;
+            :mod:`torchsph.units`).
     """
 
     gravity: torch.Tensor
@@ -123,6 +125,7 @@ class Params:
     phase_viscosity: torch.Tensor
     material: MaterialParams
     viscosity: ViscosityParams
+    kinematic: torch.Tensor
 
     @staticmethod
     def from_scenes(scenes: list, **tt) -> "Params":
@@ -135,6 +138,8 @@ class Params:
             phase_viscosity=torch.tensor([[ph.viscosity for ph in s.phases] for s in scenes], **tt),
             material=MaterialParams.from_models([s.material for s in scenes], **tt),
             viscosity=ViscosityParams.from_models([s.viscosity for s in scenes], **tt),
+            kinematic=torch.tensor([s.material.viscosity_units == "kinematic" for s in scenes], dtype=torch.bool,
+                                   device=tt.get("device")),
         )
 
     def to(self, device=None, dtype=None) -> "Params":

@@ -16,7 +16,8 @@ import math
 import torch
 
 __all__ = ["SAFETY", "KAPPA_S", "DIFFUSION", "cfl_limit", "force_limit", "viscous_limit", "oldroyd_b_limit",
-           "euler_conformation_limit", "beta_limit", "diffusion_limit", "iteration_limit"]
+           "elastic_limit", "max_eigenvalue", "euler_conformation_limit", "beta_limit", "diffusion_limit",
+           "iteration_limit"]
 
 #: the safety factor of physics.md §B applied to every limit except the CFL.
 SAFETY = 0.8
@@ -84,6 +85,42 @@ def oldroyd_b_limit(G, relaxation_time, rho, s: float, dim: int):
     mode = torch.where(X > 1e-12, (torch.sqrt(1 + 4 * X) - 1) / (nu_p * k2).clamp_min(1e-300), 2 * lam)
     # no polymer stress (G = 0): nothing couples C back into the flow, no limit
     return torch.where(G > 0, torch.minimum(2 * lam, mode), torch.full_like(G, math.inf))
+
+
+def elastic_limit(G, c_max, relaxation_time, rho, s: float, dim: int):
+    """physics.md §B.3b: bound 3 (:func:`oldroyd_b_limit`) in the stretched state, with the tangent modulus
+    G·c_max instead of the rest modulus G; c_max is the largest eigenvalue of C (:func:`max_eigenvalue`).
+
+    A shear wave running along a direction n in the stretched state C feels the modulus G nᵀCn, largest,
+    G·c_max, along C's principal stretch; at rest (C = I) this is bound 3 itself. Floats or tensors
+    (broadcast); ∞ where G = 0.
+    """
+    G, c = (torch.as_tensor(a, dtype=torch.float64) for a in (G, c_max))
+    return oldroyd_b_limit(G * c, relaxation_time, rho, s, dim)
+
+
+def max_eigenvalue(C: torch.Tensor) -> torch.Tensor:
+    """Largest eigenvalue of symmetric 2×2 or 3×3 matrices ``C`` (..., d, d), in closed form (no LAPACK).
+
+    2×2: m + sqrt(((a − d)/2)² + b²), m the mean of the diagonal. 3×3: the trigonometric solution of the
+    characteristic cubic (Smith 1961), λ_max = q + 2p cos(φ), q = tr C/3, p² = ‖C − qI‖²_F/6,
+    φ = acos(det((C − qI)/p)/2)/3 (cos φ clamped); for C = qI (p = 0) λ = q. Only the symmetric part is used.
+    """
+    d = C.shape[-1]
+    A = 0.5 * (C + C.transpose(-1, -2))
+    if d == 1:
+        return A[..., 0, 0]
+    if d == 2:
+        a, b, e = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
+        return 0.5 * (a + e) + torch.sqrt((0.5 * (a - e)) ** 2 + b * b)
+    if d != 3:
+        raise ValueError(f"max_eigenvalue: 2x2 or 3x3 matrices, got {d}x{d}")
+    q = A.diagonal(dim1=-2, dim2=-1).sum(-1) / 3.0
+    B = A - q[..., None, None] * torch.eye(3, dtype=A.dtype, device=A.device)
+    p = torch.sqrt((B * B).sum((-1, -2)) / 6.0)
+    r = torch.linalg.det(B / p.clamp_min(1e-300)[..., None, None]) / 2.0
+    phi = torch.acos(r.clamp(-1.0, 1.0)) / 3.0
+    return torch.where(p > 0, q + 2.0 * p * torch.cos(phi), q)
 
 
 def euler_conformation_limit(relaxation_time):

@@ -57,10 +57,11 @@ def test_each_method_binds_by_its_own_limit():
                      fluids=[{"shape": "box", "min": [0, 0], "max": [0.3, 0.3], "alpha": [0.0, 1.0]}])
     name, dt = _binding(ours)
     assert name == "euler_conformation" and dt == pytest.approx(0.8e-3)
-    # ours: a stiff polymer (G = η/λ large) sets the Oldroyd-B mode limit
+    # ours: a stiff polymer (G = η/λ large) sets the Oldroyd-B mode limit, in the stretched state of physics.md
+    # §B.3b (G·c_max, c_max ≥ 1 once the fall stretches C): the limit `elastic`
     stiff = dam_scene(**{**ours, "material": {"relaxation_time": 0.05, "C_f": 0.0, "alpha0": 0.0, "eta0": 5000.0,
                                               "eta_max": 5000.0}})
-    assert _binding(stiff)[0] == "oldroyd_b"
+    assert _binding(stiff)[0] == "elastic"
     # ours: strong diffusion sets physics.md §B.5
     diff = dam_scene(**{**ours, "material": {"relaxation_time": 0.05, "C_f": 1.0, "alpha0": 0.0, "eta0": 0.01,
                                              "eta_max": 0.01}})

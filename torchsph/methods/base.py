@@ -166,6 +166,16 @@ class Method:
         """
         return {}
 
+    def setup_limits(self, setup: Setup, state, info) -> dict:
+        """The limits a fixed dt is checked against at set-up (:meth:`dt_limits` at the initial state by default;
+        a method may take a stiffer state the run is bound to reach, e.g. ``ours``' elastic limit)."""
+        return self.dt_limits(setup, state, info)
+
+    def watched_limits(self, setup: Setup, state, info) -> dict:
+        """The state-dependent limits a fixed dt is watched against during a run (0-d tensors by name; none by
+        default): the driver warns once when the fixed dt exceeds one of them."""
+        return {}
+
     # ------------------------------------------------------------------ fields and steps
     def initial_fields(self, setup: Setup, state, pairs) -> tuple:
         """(viscosity, drag) per particle before the first step (None where the method has none)."""

@@ -18,6 +18,7 @@ from .. import bonding, mixture, pressure
 from ..neighbors import wrap_positions
 from ..sph import scatter_sum
 from ..state import SolverData, State
+from ..units import dynamic_viscosity
 from .base import RUNNING, Setup, StepInfo, TransportInfo
 
 __all__ = ["scene_max", "walls_of", "new_state", "divergence_free_solve", "incompressibility_solve", "step_info", "advance",
@@ -110,8 +111,10 @@ def new_state(state: State, fluid, P, P_div) -> State:
 # single-phase DFSPH (the baselines dfsph_ev and dfsph_iv)
 # --------------------------------------------------------------------------------------------
 
-def baseline_viscosity(setup: Setup, state: State, pairs, v) -> torch.Tensor:
-    """μ_i (Pa s) of the single-phase baselines from the scene's ``viscosity`` block.
+def baseline_viscosity(setup: Setup, state: State, pairs, v, rho=None) -> torch.Tensor:
+    """μ_i of the single-phase baselines from the scene's ``viscosity`` block, as the scene reads it (Pa s, or
+    m²/s with ``viscosity_units: kinematic``); with the particles' density ``rho`` (N,) the dynamic μ_i in Pa s
+    (ρ_i ν_i where kinematic, physics.md A6).
 
     Newtonian: ``viscosity.eta``; Cross (eq. 28): shear rate from the velocity gradient of v
     (with the walls' velocities under no-slip), γ = sqrt(½ tr((L + Lᵀ)²)).
@@ -127,8 +130,9 @@ def baseline_viscosity(setup: Setup, state: State, pairs, v) -> torch.Tensor:
         vb, Vb = walls_of(setup, state)
         L = velocity_gradient(pairs.ff, pairs.fb, v, vb, setup.layout.V0, Vb, setup.solver.wall_bc)
         gamma = shear_rate(L)
-    return particle_viscosity(model, pv.eta[sc], gamma, pv.eta_zero[sc], pv.eta_inf[sc],
-                              pv.cross_l[sc], pv.cross_N[sc])
+    mu = particle_viscosity(model, pv.eta[sc], gamma, pv.eta_zero[sc], pv.eta_inf[sc],
+                            pv.cross_l[sc], pv.cross_N[sc])
+    return mu if rho is None else dynamic_viscosity(mu, rho, setup.params.kinematic[sc])
 
 
 def single_phase_step(setup: Setup, viscous_update, fusable: bool = True):
@@ -150,7 +154,7 @@ def single_phase_step(setup: Setup, viscous_update, fusable: bool = True):
     def body_forces(state, pairs, v, a_div, rho, dt):
         v_div = v + dt * a_div
         v = v_div + dt * params.gravity[pairs.scene]
-        v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
+        v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v, rho), rho, dt)
         return v, v_div, visc_iters, accel_max(v, v_div, dt, pairs.scene, S)
 
     def finish(state, pairs, v, a_inc, P, P_div, dt):

@@ -11,6 +11,7 @@ References:
 from __future__ import annotations
 
 from ..timestep import SAFETY, viscous_limit
+from ..units import kinematic_viscosity
 from ..viscosity import explicit_viscosity_accel, get_operator
 from .base import Method, Setup, register
 from .common import single_phase_step, walls_of
@@ -21,11 +22,12 @@ class DfsphEv(Method):
     name = "dfsph_ev"
 
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
-        """physics.md §B.2: dt ≤ 0.8 · c s²/ν, ν = the largest viscosity the law reaches / the lightest phase."""
+        """physics.md §B.2: dt ≤ 0.8 · c s²/ν, ν = the largest viscosity the law reaches / the lightest phase (the
+        number itself where the scene reads it as ν, physics.md A6)."""
         p, lay = setup.params, setup.layout
         eta = p.viscosity.eta if setup.viscosity_model == "newtonian" else \
             p.viscosity.eta_zero.maximum(p.viscosity.eta_inf)
-        nu = eta / p.rho0.min(dim=1).values
+        nu = kinematic_viscosity(eta, p.rho0.min(dim=1).values, p.kinematic)
         coef = get_operator(setup.solver.visc_operator).EULER_DT[lay.dim]
         return {"viscosity": SAFETY * viscous_limit(nu, lay.s, coef).min()}
 

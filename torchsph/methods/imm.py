@@ -10,8 +10,11 @@ References:
 """
 from __future__ import annotations
 
+import torch
+
 from .. import mixture
 from ..timestep import SAFETY, diffusion_limit, viscous_limit
+from ..units import kinematic_viscosity
 from ..viscosity import get_operator, monaghan1992, phase_viscosity_accel
 from . import common
 from .base import RUNNING, Method, Setup, register
@@ -25,11 +28,11 @@ class Imm(Method):
     fields = ("viscosity", "drag")
 
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
-        """physics.md §B.2 for the largest phase viscosity ν_k = μ_k/ρ_k (the operator of ``visc_operator``;
-        the drift drag uses Monaghan's pair tensor, so Monaghan's coefficient when it is smaller) and
-        physics.md §B.5 for α diffusion."""
-        p, lay, m = setup.params, setup.layout, setup.material
-        nu = p.phase_viscosity / p.rho0 if m.viscosity_units == "dynamic" else p.phase_viscosity
+        """physics.md §B.2 for the largest phase viscosity ν_k (μ_k/ρ_k, or μ_k where the scene reads kinematic,
+        physics.md §5.3; the operator of ``visc_operator``; the drift drag uses Monaghan's pair tensor, so
+        Monaghan's coefficient when it is smaller) and physics.md §B.5 for α diffusion."""
+        p, lay = setup.params, setup.layout
+        nu = kinematic_viscosity(p.phase_viscosity, p.rho0, p.kinematic.unsqueeze(1))
         coef = min(get_operator(setup.solver.visc_operator).EULER_DT[lay.dim], monaghan1992.EULER_DT[lay.dim])
         return {"viscosity": SAFETY * viscous_limit(nu.amax(1), lay.s, coef).min(),
                 "diffusion": SAFETY * diffusion_limit(p.material.C_f, lay.s, lay.dim).min()}
@@ -37,10 +40,10 @@ class Imm(Method):
     def initial_fields(self, setup: Setup, state, pairs):
         f, p = state.fluid, setup.params
         sc = pairs.scene
-        return (f.alpha * p.phase_viscosity[sc]).sum(1), p.material.C_d0[sc].clone()
+        return mixture_viscosity(setup, f.alpha, sc), p.material.C_d0[sc].clone()
 
     def make_step(self, setup: Setup):
-        p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
+        p, sv, lay = setup.params, setup.solver, setup.layout
         fuse = setup.fuse
 
         def precompute(state, pairs):
@@ -52,7 +55,7 @@ class Imm(Method):
             v = mixture.mixture_velocity(f.alpha, v_phase)
             a_v = phase_viscosity_accel(pairs.ff, pairs.fb, v_phase, v, vb, rho0, p.phase_viscosity[sc], Cd,
                                         lay.V0, Vb, dim=lay.dim, wall_bc=sv.wall_bc,
-                                        viscosity_units=m.viscosity_units, operator=sv.visc_operator,
+                                        viscosity_units=p.kinematic[sc], operator=sv.visc_operator,
                                         alpha=f.alpha)
             v_phase = v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
             return v_phase, accel_max(v_phase, v_div, dt, sc, lay.num_scenes)
@@ -60,7 +63,7 @@ class Imm(Method):
         def finish(state, pairs, alpha, v_phase, v5, P, P_div, dt):
             f = state.fluid
             return advance(setup, f.replace(v_phase=v_phase, alpha=alpha), v5, dt), \
-                (f.alpha * p.phase_viscosity[pairs.scene]).sum(1)
+                mixture_viscosity(setup, f.alpha, pairs.scene)
 
         precompute, viscosity, finish = fuse(precompute), fuse(viscosity), fuse(finish)
         transport = common.phase_transfer_phase(setup)
@@ -85,3 +88,12 @@ class Imm(Method):
             return new, info_fn(setup, pairs, info_div, info_inc, viscosity=visc, drag=Cd, transport=tinfo,
                                 max_accel=a_max)
         return step
+
+
+def mixture_viscosity(setup: Setup, alpha, sc):
+    """The IMM's mixture viscosity per particle as the scene reads it (the ``viscosity`` field): Σ_k α_k μ_k in
+    Pa s, or where kinematic ν̄ = Σ_k α_k ρ_k ν_k / ρ̄ in m²/s (μ_k,dyn = ρ_k ν_k, physics.md §5.3 and A6)."""
+    p = setup.params
+    mu, rho0 = p.phase_viscosity[sc], p.rho0[sc]
+    kin = p.kinematic[sc]
+    return torch.where(kin, (alpha * rho0 * mu).sum(1) / (alpha * rho0).sum(1), (alpha * mu).sum(1))

@@ -13,7 +13,9 @@ import torch
 
 from .. import mixture, rheology, viscoelastic
 from ..sph import scatter_sum
-from ..timestep import SAFETY, beta_limit, diffusion_limit, euler_conformation_limit, oldroyd_b_limit, viscous_limit
+from ..timestep import SAFETY, beta_limit, diffusion_limit, elastic_limit, euler_conformation_limit, \
+    max_eigenvalue, oldroyd_b_limit, viscous_limit
+from ..units import dynamic_viscosity, kinematic_viscosity
 from ..viscosity import get_operator, monaghan1992, solvent_viscosity_accel
 from . import common
 from .base import RUNNING, Method, Setup, register
@@ -48,21 +50,24 @@ class Ours(Method):
         low = eta_f < 1e-3 * eta_p
         if bool(low.any()):
             s = int(torch.nonzero(low)[0])
+            u = "m^2/s" if setup.scenes[s].material.viscosity_units == "kinematic" else "Pa s"
             out.append(f"scene {setup.scenes[s].name}: solvent viscosity phases[0].viscosity = {float(eta_f[s]):g} "
-                       f"Pa s is below 1e-3 x eta0 = {float(eta_p[s]):g} Pa s; the polymer stress alone leaves "
+                       f"{u} is below 1e-3 x eta0 = {float(eta_p[s]):g} {u}; the polymer stress alone leaves "
                        "checkerboard modes undamped (physics.md §3.3b)")
         return out
 
     def dt_limits(self, setup: Setup, state=None, info=None) -> dict:
         """physics.md §B: the solvent viscosity η_f (§B.2; the drift drag uses Monaghan's pair tensor, so
         Monaghan's coefficient when it is smaller), the Euler conformation update dt ≤ λ (physics.md §B.3),
-        α diffusion (physics.md §B.5); with a state also the Oldroyd-B mode for the current G = c η_s/τ_σ
-        (physics.md §B.3, per particle) and the β term for the current largest eigenvalue of C (§B.4; tr C
-        bounds it)."""
+        α diffusion (physics.md §B.5); with a state also the elastic limit of the stretched state
+        (physics.md §B.3b: bound 3 with G·c_max, c_max the largest eigenvalue of the current C, per
+        particle), the Oldroyd-B mode at the rest modulus (physics.md §B.3; the same bound at c_max = 1,
+        which binds only where C is compressed), both for the current G = c η_s,dyn/τ_σ, and the β term for
+        the current largest eigenvalue of C (physics.md §B.4; tr C bounds it). Viscosities as the scene
+        reads them (physics.md A6)."""
         p, lay, m = setup.params, setup.layout, setup.material
         rho_min = p.rho0.min(dim=1).values
-        eta_f = p.phase_viscosity[:, 0]
-        nu_f = eta_f / rho_min if m.viscosity_units == "dynamic" else eta_f
+        nu_f = kinematic_viscosity(p.phase_viscosity[:, 0], rho_min, p.kinematic)
         coef = min(get_operator(setup.solver.visc_operator).EULER_DT[lay.dim], monaghan1992.EULER_DT[lay.dim])
         out = {"viscosity": SAFETY * viscous_limit(nu_f, lay.s, coef).min(),
                "diffusion": SAFETY * diffusion_limit(p.material.C_f, lay.s, lay.dim).min()}
@@ -73,15 +78,36 @@ class Ours(Method):
         f = state.fluid
         sc = f.scene
         a2 = f.alpha[:, 1]
-        rho = mixture.mixture_density(f.alpha, p.rho0[sc])
-        lam = p.material.relaxation_time[sc]
-        G = a2 * info.viscosity / viscoelastic.stress_time(lam, m.stress_time_scale)
+        rho, lam, G = _modulus(setup, state, info.viscosity)
+        out["elastic"] = SAFETY * elastic_limit(G, max_eigenvalue(f.C), lam, rho, lay.s, lay.dim).min()
         out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, lam, rho, lay.s, lay.dim).min()
         beta = rheology.thinning_factor(a2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
         beta = viscoelastic.beta_rate(beta, lam, m.beta_scaling)
         c_max = f.C.diagonal(dim1=-2, dim2=-1).sum(-1)
         out["beta"] = SAFETY * beta_limit(beta, c_max).min()
         return out
+
+    def setup_limits(self, setup: Setup, state, info) -> dict:
+        """:meth:`dt_limits` at the initial state, with the elastic limit of physics.md §B.3b at set-up: c_max = 1
+        and the high-shear η_s (γ → ∞; the larger end of the law, so the γ = 0 end where it thins), the
+        stiffest modulus the scene's law gives without stretching."""
+        out = self.dt_limits(setup, state, info)
+        if "elastic" in out:
+            f = state.fluid
+            a2 = f.alpha[:, 1]
+            eta = torch.maximum(_solution_viscosity(setup, a2, torch.full_like(a2, _HIGH_SHEAR), f.scene),
+                                _solution_viscosity(setup, a2, torch.zeros_like(a2), f.scene))
+            rho, lam, G = _modulus(setup, state, eta)
+            out["elastic"] = SAFETY * elastic_limit(G, 1.0, lam, rho, setup.layout.s, setup.layout.dim).min()
+        return out
+
+    def watched_limits(self, setup: Setup, state, info) -> dict:
+        """During a fixed-dt run: the elastic limit of physics.md §B.3b for the current C and η_s."""
+        if info is None or getattr(info, "viscosity", None) is None:
+            return {}
+        rho, lam, G = _modulus(setup, state, info.viscosity)
+        lay = setup.layout
+        return {"elastic": SAFETY * elastic_limit(G, max_eigenvalue(state.fluid.C), lam, rho, lay.s, lay.dim).min()}
 
     def initial_fields(self, setup: Setup, state, pairs):
         """η_s and C_d at t = 0: eq. 32 on the initial pairs, eqs. 29–31 at γ = 0."""
@@ -161,7 +187,7 @@ def _phases(setup: Setup) -> _Phases:
             v = mixture.mixture_velocity(f.alpha, v_phase)
             v_phase = v_phase + dt * solvent_viscosity_accel(
                 pairs.ff, pairs.fb, v_phase, v, vb, rho, Cd, p.phase_viscosity[sc, 0], lay.V0, Vb,
-                dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=m.viscosity_units, operator=sv.visc_operator)
+                dim=lay.dim, wall_bc=sv.wall_bc, viscosity_units=p.kinematic[sc], operator=sv.visc_operator)
         return v_phase + dt * p.gravity[sc].unsqueeze(1)
 
     def conformation(state, pairs, v_phase, alpha2, beta, dt):  # Step 4.1–4.3 (the SPD repair follows)
@@ -180,7 +206,8 @@ def _phases(setup: Setup) -> _Phases:
         sc = pairs.scene
         _, Vb = walls_of(setup, state)
         tau = viscoelastic.stress_time(p.material.relaxation_time[sc], m.stress_time_scale)
-        sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, tau)
+        # η_s as the scene reads it; the stress takes the dynamic one, ρ̄ν where kinematic (physics.md A6)
+        sigma = viscoelastic.polymer_stress(C, alpha2, dynamic_viscosity(eta_s, rho, p.kinematic[sc]), tau)
         M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
         v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
         return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
@@ -190,6 +217,21 @@ def _phases(setup: Setup) -> _Phases:
 
     fuse = setup.fuse
     return _Phases(fuse(precompute), fuse(viscosity), fuse(conformation), fuse(stress), fuse(finish))
+
+
+#: the shear rate (1/s) at which :meth:`Ours.setup_limits` takes the high-shear end of the viscosity law
+_HIGH_SHEAR = 1e12
+
+
+def _modulus(setup: Setup, state, eta_s):
+    """(ρ̄, λ, G) per particle for the time-step limits of physics.md §B.3/§B.3b: G = c η_s,dyn/τ_σ, with η_s as
+    the scene reads it (``eta_s``; ρ̄ν where kinematic, physics.md A6)."""
+    p, f = setup.params, state.fluid
+    sc = f.scene
+    rho = mixture.mixture_density(f.alpha, p.rho0[sc])
+    lam = p.material.relaxation_time[sc]
+    eta = dynamic_viscosity(eta_s, rho, p.kinematic[sc])
+    return rho, lam, f.alpha[:, 1] * eta / viscoelastic.stress_time(lam, setup.material.stress_time_scale)
 
 
 def _solution_viscosity(setup: Setup, alpha2, gamma, sc):

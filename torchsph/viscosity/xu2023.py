@@ -23,6 +23,14 @@ from .operators import get_operator
 __all__ = ["solvent_viscosity_accel", "phase_viscosity_accel"]
 
 
+def _kinematic_flag(viscosity_units, like: torch.Tensor):
+    """``viscosity_units`` as a bool (0-d or per particle (N,)): ``"dynamic"`` False, ``"kinematic"`` True, or a
+    bool tensor of the scenes' readings gathered per particle (``params.kinematic[scene]``, physics.md A6)."""
+    if isinstance(viscosity_units, torch.Tensor):
+        return viscosity_units.to(device=like.device, dtype=torch.bool)
+    if viscosity_units not in ("dynamic", "kinematic"):
+        raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
+    return torch.tensor(viscosity_units == "kinematic", device=like.device)
 
 
 def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
@@ -68,7 +76,7 @@ def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase:
                             vbar: torch.Tensor, v_b: Optional[torch.Tensor], rho_bar: torch.Tensor,
                             C_d: Scalar, eta_f: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
                             dim: int = 3, wall_bc: str = "noslip",
-                            viscosity_units: str = "dynamic", operator: str = "monaghan") -> torch.Tensor:
+                            viscosity_units="dynamic", operator: str = "monaghan") -> torch.Tensor:
     """Solvent (water) viscosity acceleration of physics.md §3.3b (eqs. 10/12 as IMM-code, A8):
 
         a_k,i^f = (2(d+2) η_f/ρ̄_i) Σ_j V0 [(1 − C_d^i)(v_k^i − v̄_j) + C_d^i (v̄_i − v̄_j)]·x_ij/(r² + 0.01h²) ∇W_ij
@@ -89,17 +97,15 @@ def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase:
         eta_f: solvent viscosity, float or (N,).
         V0: rest volume, float or (N,). Vb: boundary volumes, float or (M,).
         dim: spatial dimension. wall_bc: ``"noslip"`` or ``"slip"``.
-        viscosity_units: ``"dynamic"`` or ``"kinematic"``.
+        viscosity_units: ``"dynamic"`` or ``"kinematic"``, or an (N,) bool tensor (True: kinematic) for a
+            batch whose scenes read differently.
 
     Returns:
         (N, K, D) acceleration of each phase [m/s²].
     """
-    if viscosity_units == "dynamic":
-        nu = _t(eta_f, vbar) / rho_bar
-    elif viscosity_units == "kinematic":
-        nu = _t(eta_f, vbar).expand(vbar.shape[0])
-    else:
-        raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
+    kin = _kinematic_flag(viscosity_units, vbar)
+    eta = _t(eta_f, vbar).expand(vbar.shape[0])
+    nu = torch.where(kin, eta, eta / rho_bar)
     return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu.unsqueeze(-1), V0, Vb,
                           dim, wall_bc, operator)
 
@@ -108,17 +114,17 @@ def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: t
                           vbar: torch.Tensor, v_b: Optional[torch.Tensor], rho0: torch.Tensor,
                           mu: torch.Tensor, C_d: Scalar, V0: Scalar, Vb: Optional[Scalar] = None,
                           dim: int = 3, wall_bc: str = "noslip",
-                          viscosity_units: str = "dynamic", operator: str = "monaghan",
+                          viscosity_units="dynamic", operator: str = "monaghan",
                           alpha: Optional[torch.Tensor] = None) -> torch.Tensor:
     """IMM baseline phase viscosity (eq. 12 with eq. 10; physics.md §3.3b and the §B IMM protocol).
 
     The same operator as :func:`solvent_viscosity_accel`, with each phase's own viscosity μ_k:
     ν_k = μ_k/ρ_k^0 (``"dynamic"``, default; IMM-code's k_vis_inner = k_vis_inter = ν_k) or
-    ν_k = μ_k (``"kinematic"``). As the paper notes after eq. 12, Σ_k of the phase momenta is not
-    conservative unless all μ_k/ρ_k are equal.
+    ν_k = μ_k (``"kinematic"``, i.e. μ_k,dyn = ρ_k ν_k). As the paper notes after eq. 12, Σ_k of the phase
+    momenta is not conservative unless all μ_k/ρ_k are equal.
 
     Deviation (with ``alpha`` given, as the ``imm`` method does): the C_d-weighted mixture part
-    uses the mixture viscosity ν̄ = Σ_k α_k μ_k / ρ̄ for every phase, and only the (1 − C_d) part
+    uses the mixture viscosity ν̄ = Σ_k α_k μ_k,dyn / ρ̄ for every phase, and only the (1 − C_d) part
     the phase's own ν_k — the distribution rule of eq. 11 applied to viscosity. Otherwise phases
     with different μ_k/ρ_k drift apart even at C_d = 1 (no drag blocking), contradicting U21.
 
@@ -127,26 +133,19 @@ def phase_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: t
             :func:`solvent_viscosity_accel`.
         rho0: (K,) or (N, K) phase rest densities.
         mu: (K,) or (N, K) phase viscosities μ_k [Pa·s] (or m²/s with ``"kinematic"``).
-        viscosity_units: ``"dynamic"`` or ``"kinematic"``.
+        viscosity_units: ``"dynamic"`` or ``"kinematic"``, or an (N,) bool tensor (True: kinematic).
 
     Returns:
         (N, K, D) acceleration of each phase [m/s²].
     """
-    mu_t = _t(mu, vbar)
-    if viscosity_units == "dynamic":
-        nu = mu_t / _t(rho0, vbar)
-    elif viscosity_units == "kinematic":
-        nu = mu_t
-    else:
-        raise ValueError(f"viscosity_units must be 'dynamic' or 'kinematic', got {viscosity_units!r}")
-    nu = nu.expand(vbar.shape[0], v_phase.shape[1])
+    kin = _kinematic_flag(viscosity_units, vbar)
+    N, K = vbar.shape[0], v_phase.shape[1]
+    mu_t = _t(mu, vbar).expand(N, K)
+    rho_t = _t(rho0, vbar).expand(N, K)
+    kin_k = kin.unsqueeze(-1) if kin.dim() else kin
+    nu = torch.where(kin_k, mu_t, mu_t / rho_t)
     nu_mix = None
-    if alpha is not None:
-        mu_n = mu_t.expand_as(alpha) if mu_t.dim() else mu_t
-        rho_n = _t(rho0, vbar).expand_as(alpha)
-        if viscosity_units == "dynamic":
-            nu_mix = ((alpha * mu_n).sum(-1) / (alpha * rho_n).sum(-1)).unsqueeze(-1)
-        else:
-            nu_mix = (alpha * mu_n).sum(-1, keepdim=True)
+    if alpha is not None:  # ν̄ = Σ_k α_k μ_k,dyn / ρ̄, μ_k,dyn = ρ_k ν_k where kinematic
+        nu_mix = ((alpha * torch.where(kin_k, rho_t * mu_t, mu_t)).sum(-1) / (alpha * rho_t).sum(-1)).unsqueeze(-1)
     return _imm_viscosity(pairs_ff, pairs_fb, v_phase, vbar, v_b, C_d, nu, V0, Vb, dim, wall_bc, operator,
                           nu_mix)
