@@ -10,6 +10,7 @@ file format (:mod:`torchsph.io`, written by its writer as datagen's part files a
         alpha         (T, N, K) float32   phase volume fractions (boundary and padding rows are 0)
         particle_type (N,)      int32     0 fluid, 1 static wall, 2 moving wall, −1 padding
         diagnostics/  per-frame time, mean/max volume error, solver iterations, kinetic energy, max speed
+        (every dataset carries its SI ``units`` attribute, as the solver's file does; torchsph.io.layout)
         attrs: C_d0 C_f beta0 alpha0 eta0 eta_max relaxation_time rho_0 … rho_{K-1} particle_radius
                eta_f, alpha_init_<body> (K,), alpha_init_mean (K,), held_out 0/1, config (resolved scene
                YAML), status, verdict_*, family, split, sweep_index, draw, seed, sweep values,
@@ -209,7 +210,8 @@ def copy_trajectory(src: h5py.Group, parent: h5py.Group, name: str, shift, offse
     attrs["num_padding"] = int(k)
     attrs = dict(sorted(attrs.items()))  # one attribute order whatever the source (files identical byte for byte)
     status = src["status"][()].decode() if "status" in src else str(attrs.get("status", "ok"))
-    return write_scene(parent, name, arrays, ptype, attrs, diag, status=status)
+    dattrs = {path: dict(ds.attrs) for path, ds in _datasets(src)}  # units and other dataset attributes travel too
+    return write_scene(parent, name, arrays, ptype, attrs, diag, status=status, dataset_attrs=dattrs)
 
 
 def _plain(v):

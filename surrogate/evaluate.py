@@ -489,7 +489,8 @@ def write_rollout(path, trajs: list, preds: list, ckpt: str, dim: int) -> None:
     t_max = max(len(s["position"]) for s in scenes)
     frame_dt = scenes[0]["frame_dt"]
     with TrajectoryWriter(path, dim=dim, dt=-1.0, frame_dt=frame_dt, method="surrogate",
-                          config_yaml=cfg, seed=0, scenes=infos, root_attrs=root) as w:
+                          config_yaml=cfg, seed=0, scenes=infos, root_attrs=root,
+                          dataset_attrs={"diagnostics/kinetic_energy": {"units": "m^2/s^2"}}) as w:
         for k in range(t_max):
             frames, diags = [], []
             for s in scenes:

@@ -38,6 +38,8 @@ COLORS: dict[str, tuple[str, str, str]] = {
     "viscosity": ("viscosity", r"viscosity $\eta$ (Pa s)", "magma"),
     "drag": ("drag", r"drag coefficient $C_d$ (–)", "plasma"),
 }
+#: the colorbar label of ``viscosity`` by the dataset's ``units`` (the scene's ``viscosity_units``, physics.md A6)
+VISCOSITY_LABELS = {"Pa s": r"viscosity $\eta$ (Pa s)", "m^2/s": r"kinematic viscosity $\nu$ (m²/s)"}
 STILL_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
 MOVIE_SUFFIXES = (".gif", ".mp4")
 STATIC_WALL_COLOR = "0.65"
@@ -209,8 +211,8 @@ def render(
         out: output file; the suffix picks the kind: ``.png``/``.jpg``/``.pdf``/``.svg``
             (one frame), ``.gif`` or ``.mp4`` (all frames; mp4 needs ffmpeg on PATH).
         color: ``speed`` (|velocity|, m/s), ``alpha`` (polymer fraction alpha[..., 1];
-            constant for K = 1), ``viscosity`` (Pa s) or ``drag`` (C_d) from the optional
-            datasets of those names.
+            constant for K = 1), ``viscosity`` (Pa s, or m²/s for scenes that read their viscosities
+            kinematic: the dataset's ``units``) or ``drag`` (C_d) from the optional datasets of those names.
         frame: frame index of a still (default: the last; negative counts from the end).
             Ignored for movies.
         scene: one scene (index or name), a list of them, or None for all (tiled).
@@ -247,8 +249,9 @@ def render(
         if tmax == 0:
             raise ValueError(f"{path}: no finished frames to render")
         frames = _frame_indices(tmax, still, frame, max_frames)
+        label = viscosity_label([sc.group for sc in scenes]) if color == "viscosity" else COLORS[color][1]
         norm = _colour_norm(scenes, frames, color, axes3, path)
-        fig = _make_figure(scenes, dim, axes3, color, norm, pixels, dpi)
+        fig = _make_figure(scenes, dim, axes3, color, norm, pixels, dpi, label)
 
         def draw(k: int) -> None:
             for sc in scenes:
@@ -256,6 +259,31 @@ def render(
 
         _save(fig, out, frames, draw, fps, dpi, color)
     return out
+
+
+def viscosity_unit_of(group: h5py.Group) -> str:
+    """The unit of a scene's ``viscosity`` dataset: its ``units`` attribute, else the scene's ``viscosity_units``
+    attribute, else Pa s (files written before either existed)."""
+    ds = group.get("viscosity")
+    u = _attr(ds.attrs.get("units")) if isinstance(ds, h5py.Dataset) else None
+    if u:
+        return str(u)
+    return "m^2/s" if _attr(group.attrs.get("viscosity_units", "dynamic")) == "kinematic" else "Pa s"
+
+
+def viscosity_label(groups: Sequence[h5py.Group]) -> str:
+    """The colorbar label of ``--color viscosity`` for the scene groups drawn (they share one colorbar).
+
+    Raises:
+        ValueError: one line, when the scenes' viscosities are in different units.
+    """
+    units = sorted({viscosity_unit_of(g) for g in groups})
+    if len(units) > 1:
+        names = ", ".join(f"{g.name.strip('/')}: {viscosity_unit_of(g)}" for g in groups)
+        raise ValueError(f"--color viscosity: the scenes' viscosities are in different units ({names}); "
+                         f"render them one at a time (--scene)")
+    u = units[0] if units else "Pa s"
+    return VISCOSITY_LABELS.get(u, f"viscosity ({u})")
 
 
 def _check_request(out: Path, color: str) -> None:
@@ -404,8 +432,10 @@ def _make_figure(
     norm: Normalize,
     pixels: tuple[int, int] | None,
     dpi: int,
+    label: str | None = None,
 ) -> Figure:
-    """Figure with one tile per scene, a shared colorbar, artists sized to the particles."""
+    """Figure with one tile per scene, a shared colorbar (``label``, default that of ``color``), artists sized to
+    the particles."""
     count = len(scenes)
     nrows, ncols, width, height = _tile_grid(scenes, dim, pixels, dpi)
     fig = Figure(figsize=(width, height), dpi=dpi)
@@ -447,7 +477,7 @@ def _make_figure(
     cax = fig.add_axes([right + 0.25 / width, 0.15, 0.18 / width, 0.7])
     mappable = scenes[0].artists["fluid"]
     cbar = fig.colorbar(mappable, cax=cax)
-    cbar.set_label(COLORS[color][1])
+    cbar.set_label(label or COLORS[color][1])
     _size_markers(fig, axs, scenes, dim)
     return fig
 

@@ -29,7 +29,7 @@ FIELDS: dict = {
     "velocity": ("D",),       # m/s, mixture velocity v̄ (walls: prescribed)
     "alpha": ("K",),          # phase volume fractions (wall rows 0)
     "conformation": ("D", "D"),  # conformation tensor C (wall rows I)
-    "viscosity": (),          # Pa s: η_s (ours) or Σ α_k μ_k (imm)
+    "viscosity": (),          # η_s (ours) or Σ α_k μ_k (imm), as the scene reads it: Pa s, or m²/s (kinematic)
     "drag": (),               # C_d (eq. 32)
     "volume_ratio": (),       # φ (eq. 15)
 }
@@ -93,7 +93,8 @@ def read_discretisation(*attr_sources) -> dict:
 def scene_attributes(scene) -> dict:
     """The flat attributes of a scene group: its resolved YAML (``config``, every parameter) and, for
     h5ls/ParaView users and loaders, each per-scene number of the config models as a scalar attribute
-    (``material.*`` by its own name, phase densities ``rho_k`` and viscosities ``viscosity_k``)."""
+    (``material.*`` by its own name, phase densities ``rho_k`` and viscosities ``viscosity_k``), and
+    ``viscosity_units``, how the scene's viscosity numbers read (``dynamic``: Pa s; ``kinematic``: m²/s)."""
     import yaml
 
     from .config import Material, scene_numbers
@@ -101,7 +102,8 @@ def scene_attributes(scene) -> dict:
     a = {"name": scene.name, "method": scene.method, "particle_radius": scene.particle_radius,
          "domain_min": list(scene.domain.min), "domain_max": list(scene.domain.max),
          "gravity": list(scene.gravity), "periodic": [int(p) for p in scene.periodic], "seed": scene.seed,
-         "config": yaml.safe_dump(scene.to_dict(), sort_keys=False)}
+         "config": yaml.safe_dump(scene.to_dict(), sort_keys=False),
+         "viscosity_units": scene.material.viscosity_units}
     for k in scene_numbers(Material):
         a[k] = float(getattr(scene.material, k))
     for k, ph in enumerate(scene.phases):

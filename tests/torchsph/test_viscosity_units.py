@@ -5,7 +5,8 @@
   round-off in float64, for ``ours``, ``imm``, ``dfsph_ev`` and ``dfsph_iv`` — both scenes in one batch, so the
   switch is per scene; the same numbers read dynamic give another flow.
 * With unequal densities the kinematic reading multiplies by the density the physics divides by: the
-  particle's mixture rest density ρ̄ (``ours``, the baselines), the phase's own ρ_k for the IMM μ_k (§5.3).
+  particle's mixture rest density ρ̄ (``ours``, the baselines), the phase's own ρ_k for the IMM μ_k
+  (physics.md §5.3).
 * The time-step limits and the fixed-dt warning read the scene's numbers the same way.
 """
 import copy

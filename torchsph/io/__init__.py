@@ -16,6 +16,9 @@ Layout::
         diagnostics/time (T,), mean_volume_error (T,), ..., phase_volume (T,K)
     /00001/ ...
 
+Every dataset carries its SI ``units`` attribute (:data:`torchsph.io.layout.DATASET_UNITS`; the ``viscosity``
+field's follows the scene attribute ``viscosity_units``: "Pa s" or "m^2/s"); docs/trajectory_format.md lists them.
+
 Crash safety (SWMR). The file is created with ``libver="latest"``; every group and dataset is
 created (extendible along the frame axis, one chunk per frame) before ``swmr_mode`` is switched on
 at the first frame, and each frame is appended by resize + write + ``flush()``: all data of every

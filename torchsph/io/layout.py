@@ -9,7 +9,9 @@ dataset and attribute through the functions below.
   trailing shape, dtype and own attributes. The standard ones are :data:`torchsph.schema.FIELDS`
   (:data:`FRAME_DATASETS`); a writer takes further ones as ``optional_fields``.
 * The attributes of every dataset of a group (``position``, ``particle_type``, ``status``,
-  ``diagnostics/<name>``, ...) are :data:`DATASET_ATTRS`, by the dataset's path inside the group.
+  ``diagnostics/<name>``, ...) are :data:`DATASET_ATTRS`, by the dataset's path inside the group: its SI
+  ``units`` (:func:`dataset_attrs` fills in those that depend on the scene: the viscosity reading, the
+  dimension).
 """
 from __future__ import annotations
 
@@ -21,7 +23,8 @@ from typing import Any, Iterable, Mapping
 import h5py
 import numpy as np
 
-from ..schema import FIELDS, OPTIONAL_FIELDS
+from ..schema import DIAGNOSTICS, FIELDS, OPTIONAL_FIELDS
+from ..units import viscosity_unit
 
 FORMAT = "torchsph-trajectory"
 VERSION = 1
@@ -58,9 +61,65 @@ class FrameDataset:
 #: The standard per-frame datasets (:data:`torchsph.schema.FIELDS`).
 FRAME_DATASETS: dict[str, FrameDataset] = {name: FrameDataset(name, tuple(shape)) for name, shape in FIELDS.items()}
 
+#: The SI unit of each dataset of a scene group, by its path in the group: "1" for a dimensionless number (a
+#: fraction, ratio, count, type code or index), "" for text. Templates filled in per scene (:func:`dataset_attrs`):
+#: ``{viscosity}`` the scene's viscosity reading ("Pa s" or "m^2/s", ``material.viscosity_units``),
+#: ``{volume}`` m^d, ``{energy}`` J in 3D and J/m (per unit depth) in 2D.
+DATASET_UNITS: dict[str, str] = {
+    "position": "m", "velocity": "m/s", "alpha": "1", "conformation": "1", "viscosity": "{viscosity}", "drag": "1",
+    "volume_ratio": "1", "particle_type": "1", "status": "",
+    "diagnostics/time": "s", "diagnostics/mean_volume_error": "1", "diagnostics/max_volume_error": "1",
+    "diagnostics/pressure_iterations": "1", "diagnostics/divergence_iterations": "1",
+    "diagnostics/pressure_capped_steps": "1", "diagnostics/alpha_guard_max": "1", "diagnostics/limited_fraction": "1",
+    "diagnostics/conformation_clamps": "1", "diagnostics/viscosity_iterations": "1",
+    "diagnostics/kinetic_energy": "{energy}", "diagnostics/max_speed": "m/s", "diagnostics/phase_volume": "{volume}",
+    "diagnostics/dt": "s", "diagnostics/dt_min": "s", "diagnostics/dt_limit": "1",
+}
+assert set(DATASET_UNITS) >= set(FIELDS) | {f"diagnostics/{k}" for k in DIAGNOSTICS}
+
 #: Attributes of the datasets of a scene group, by their path in the group (``position``, ``particle_type``,
-#: ``status``, ``diagnostics/time``, ...), given to the dataset by every writer when it is created; none yet.
-DATASET_ATTRS: dict[str, Mapping[str, Any]] = {}
+#: ``status``, ``diagnostics/time``, ...), given to the dataset by every writer when it is created: its ``units``
+#: (:data:`DATASET_UNITS`; templates filled in by :func:`dataset_attrs`).
+DATASET_ATTRS: dict[str, Mapping[str, Any]] = {path: {"units": u} for path, u in DATASET_UNITS.items()}
+
+
+@dataclass(frozen=True)
+class UnitsContext:
+    """What the units of a scene's datasets depend on: the dimension and the scene's viscosity reading."""
+
+    dim: int | None = None
+    viscosity_units: str = "dynamic"
+
+    def fill(self, value: Any) -> Any | None:
+        """A templated attribute value of :data:`DATASET_UNITS` for this scene (None: unknown without ``dim``)."""
+        if not isinstance(value, str) or "{" not in value:
+            return value
+        if "{viscosity}" in value:
+            return value.replace("{viscosity}", viscosity_unit(self.viscosity_units))
+        if self.dim is None:
+            return None
+        return value.replace("{volume}", f"m^{self.dim}").replace(
+            "{energy}", "J" if self.dim == 3 else f"J/m^{3 - self.dim}" if self.dim == 1 else "J/m")
+
+
+def units_context(attrs: Mapping[str, Any] | None, dim: int | None) -> UnitsContext:
+    """The :class:`UnitsContext` of a scene group with attributes ``attrs`` (``viscosity_units``, default dynamic)."""
+    vu = (attrs or {}).get("viscosity_units", "dynamic")
+    vu = vu.decode() if isinstance(vu, bytes) else str(vu)
+    return UnitsContext(dim=None if dim is None else int(dim), viscosity_units=vu)
+
+
+def dataset_attrs(path: str, context: UnitsContext | None = None, extra: Mapping[str, Any] | None = None) -> dict:
+    """The attributes a dataset at ``path`` of a scene group is created with: :data:`DATASET_ATTRS` (templates
+    filled in for ``context``), then ``extra`` (a writer's own, e.g. a source file's when a file is rewritten)."""
+    ctx = context or UnitsContext()
+    out = {}
+    for k, v in DATASET_ATTRS.get(path, {}).items():
+        v = ctx.fill(v)
+        if v is not None:
+            out[k] = v
+    out.update(extra or {})
+    return out
 
 
 def frame_dataset(name: str) -> FrameDataset:
@@ -201,34 +260,41 @@ class SceneInfo:
     params_json: bool = True
 
 
-def new_dataset(g: h5py.Group, name: str, attrs: Mapping[str, Any] | None = None, **create) -> h5py.Dataset:
-    """``g.create_dataset(name, **create)`` with the dataset's attributes: its :data:`DATASET_ATTRS` entry
-    (by its path in the scene group) and ``attrs``."""
+def new_dataset(g: h5py.Group, name: str, attrs: Mapping[str, Any] | None = None,
+                context: UnitsContext | None = None, **create) -> h5py.Dataset:
+    """``g.create_dataset(name, **create)`` with the dataset's attributes (:func:`dataset_attrs`): its
+    :data:`DATASET_ATTRS` entry (by its path in the scene group, templates filled in for ``context``) and
+    ``attrs``."""
     ds = g.create_dataset(name, **create)
     path = f"diagnostics/{name}" if g.name.rsplit("/", 1)[-1] == "diagnostics" else name
-    set_attrs(ds, {**DATASET_ATTRS.get(path, {}), **(attrs or {})})
+    set_attrs(ds, dataset_attrs(path, context, attrs))
     return ds
 
 
 def create_frame_dataset(g: h5py.Group, spec: FrameDataset, shape: tuple, compression="gzip", compression_opts=4,
-                         data=None) -> h5py.Dataset:
+                         data=None, context: UnitsContext | None = None,
+                         attrs: Mapping[str, Any] | None = None) -> h5py.Dataset:
     """A per-frame dataset (:class:`FrameDataset`), (T, N, ...), extendible along T, one chunk per frame — the
-    one dataset layout of trajectory files, streamed (:class:`TrajectoryWriter`) or whole (:func:`write_scene`)."""
+    one dataset layout of trajectory files, streamed (:class:`TrajectoryWriter`) or whole (:func:`write_scene`).
+    ``attrs`` go over the declaration's."""
     n, tail = shape[1], tuple(shape[2:])
-    return new_dataset(g, spec.name, spec.attrs, shape=shape, maxshape=(None, n) + tail,
-                       chunks=(1, max(n, 1)) + tail, dtype=spec.dtype, data=data, compression=compression,
-                       compression_opts=compression_opts if compression == "gzip" else None,
+    return new_dataset(g, spec.name, {**spec.attrs, **(attrs or {})}, context, shape=shape,
+                       maxshape=(None, n) + tail, chunks=(1, max(n, 1)) + tail, dtype=spec.dtype, data=data,
+                       compression=compression, compression_opts=compression_opts if compression == "gzip" else None,
                        shuffle=compression is not None)
 
 
-def create_diagnostic(d: h5py.Group, name: str, tail: tuple) -> h5py.Dataset:
+def create_diagnostic(d: h5py.Group, name: str, tail: tuple, context: UnitsContext | None = None,
+                      attrs: Mapping[str, Any] | None = None) -> h5py.Dataset:
     """An empty streamed diagnostic ``diagnostics/<name>``: float64 (T, *tail), extendible along T."""
-    return new_dataset(d, name, shape=(0,) + tail, maxshape=(None,) + tail, chunks=(64,) + tail, dtype=np.float64)
+    return new_dataset(d, name, attrs, context, shape=(0,) + tail, maxshape=(None,) + tail, chunks=(64,) + tail,
+                       dtype=np.float64)
 
 
-def create_status(g: h5py.Group, status: str) -> h5py.Dataset:
+def create_status(g: h5py.Group, status: str, context: UnitsContext | None = None,
+                  attrs: Mapping[str, Any] | None = None) -> h5py.Dataset:
     """The scalar fixed-length ``status`` dataset (the live status, overwritten in place)."""
-    ds = new_dataset(g, "status", shape=(), dtype=f"S{STATUS_BYTES}")
+    ds = new_dataset(g, "status", attrs, context, shape=(), dtype=f"S{STATUS_BYTES}")
     ds[()] = status_bytes(status)
     return ds
 
@@ -254,11 +320,15 @@ def checked_particle_type(info: SceneInfo) -> np.ndarray:
 
 
 def create_scene_group(parent: h5py.Group, info: SceneInfo, datasets: Mapping[str, FrameDataset], dim: int,
-                       compression: str | None, compression_opts: int | None) -> h5py.Group:
+                       compression: str | None, compression_opts: int | None,
+                       extra_attrs: Mapping[str, Mapping[str, Any]] | None = None) -> h5py.Group:
     """A scene group ready for streaming: its attributes (status ``running``, 0 frames), ``particle_type``,
-    the ``status`` dataset, an empty per-frame dataset per entry of ``datasets`` and an empty ``diagnostics``."""
+    the ``status`` dataset, an empty per-frame dataset per entry of ``datasets`` and an empty ``diagnostics``.
+    Every dataset carries its :func:`dataset_attrs` (``extra_attrs``: further ones by path)."""
     ptype = checked_particle_type(info)
     n = ptype.shape[0]
+    ctx = units_context(info.attrs, dim)
+    extra = extra_attrs or {}
     g = parent.create_group(info.name)
     set_attrs(g, flatten(info.attrs))
     if info.params_json:
@@ -267,33 +337,39 @@ def create_scene_group(parent: h5py.Group, info: SceneInfo, datasets: Mapping[st
     g.attrs["num_particles"] = int(n)
     g.attrs["status"] = "running"
     g.attrs["num_frames"] = 0
-    new_dataset(g, "particle_type", data=ptype.astype(np.int32))
-    create_status(g, "running")
+    new_dataset(g, "particle_type", extra.get("particle_type"), ctx, data=ptype.astype(np.int32))
+    create_status(g, "running", ctx, extra.get("status"))
     for spec in datasets.values():
-        create_frame_dataset(g, spec, (0, n) + spec.trailing(dim, info.num_phases), compression, compression_opts)
+        create_frame_dataset(g, spec, (0, n) + spec.trailing(dim, info.num_phases), compression, compression_opts,
+                             context=ctx, attrs=extra.get(spec.name))
     g.create_group("diagnostics")
     return g
 
 
 def write_scene(parent: h5py.Group, name: str, fields: Mapping[str, np.ndarray], particle_type: np.ndarray,
                 attrs: Mapping[str, Any], diagnostics: Mapping[str, np.ndarray] | None = None,
-                status: str = "ok") -> h5py.Group:
+                status: str = "ok", dataset_attrs: Mapping[str, Mapping[str, Any]] | None = None) -> h5py.Group:
     """A whole trajectory group (all frames at once) in the layout :class:`TrajectoryWriter` streams:
     the fields of ``fields`` ((T, N, ...) arrays), ``particle_type``, the ``status`` dataset and attr,
-    ``diagnostics/``, and ``attrs`` as given (already flat). Used to rewrite finished trajectories
-    (datagen's dataset assembly)."""
+    ``diagnostics/``, and ``attrs`` as given (already flat). Every dataset carries its declared attributes
+    (units for the scene's ``viscosity_units`` attribute and the positions' dimension), then those of
+    ``dataset_attrs`` (by path in the group: a rewritten file keeps its source's). Used to rewrite finished
+    trajectories (datagen's dataset assembly, ``torchsph repair``)."""
     g = parent.create_group(name)
+    extra = dataset_attrs or {}
+    pos = fields.get("position")
+    ctx = units_context(attrs, np.shape(pos)[-1] if pos is not None and np.ndim(pos) == 3 else None)
     T = None
     for key, arr in fields.items():
         spec = frame_dataset(key)
         arr = np.ascontiguousarray(arr, dtype=spec.dtype)
         T = arr.shape[0]
-        create_frame_dataset(g, spec, arr.shape, data=arr)
-    new_dataset(g, "particle_type", data=np.asarray(particle_type, dtype=np.int32))
-    create_status(g, status)
+        create_frame_dataset(g, spec, arr.shape, data=arr, context=ctx, attrs=extra.get(key))
+    new_dataset(g, "particle_type", extra.get("particle_type"), ctx, data=np.asarray(particle_type, dtype=np.int32))
+    create_status(g, status, ctx, extra.get("status"))
     d = g.create_group("diagnostics")
     for key, v in (diagnostics or {}).items():
-        new_dataset(d, key, data=np.asarray(v, dtype=np.float64))
+        new_dataset(d, key, extra.get(f"diagnostics/{key}"), ctx, data=np.asarray(v, dtype=np.float64))
     set_attrs(g, attrs)
     g.attrs["status"] = str(status)
     if T is not None:

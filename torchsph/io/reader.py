@@ -147,6 +147,8 @@ class SceneData:
         status: ``"ok"``, ``"running"`` (still written, or crashed), or a reason.
         num_frames: T.
         extras: other datasets of the group that are not per frame, as stored.
+        dataset_attrs: the attributes of every dataset (``units``, ...), by path in the group
+            (``position``, ``diagnostics/time``, ...).
     """
 
     name: str
@@ -158,6 +160,7 @@ class SceneData:
     status: str
     num_frames: int
     extras: dict[str, np.ndarray] = field(default_factory=dict)
+    dataset_attrs: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __getitem__(self, key: str) -> np.ndarray:
         if key == "particle_type":
@@ -205,7 +208,10 @@ def _read_scene(g: h5py.Group, dim: int, frames: slice) -> SceneData:
     k = int(g.attrs.get("num_phases", 0)) or None
     fields: dict[str, np.ndarray] = {}
     extras: dict[str, np.ndarray] = {}
+    dsattrs: dict[str, dict[str, Any]] = {}
     for key, ds in g.items():
+        if isinstance(ds, h5py.Dataset):
+            dsattrs[key] = {k: _attr_value(v) for k, v in ds.attrs.items()}
         if not isinstance(ds, h5py.Dataset) or key in ("particle_type", "status"):
             continue
         if g.file.swmr_mode:
@@ -236,6 +242,7 @@ def _read_scene(g: h5py.Group, dim: int, frames: slice) -> SceneData:
             if g.file.swmr_mode:
                 ds.refresh()
             diagnostics[key] = _read_frames(ds, t, frames)
+            dsattrs[f"diagnostics/{key}"] = {k: _attr_value(v) for k, v in ds.attrs.items()}
     attrs = {key: _attr_value(v) for key, v in g.attrs.items()}
     params = _scene_params(attrs)
     attrs["status"] = status
@@ -250,6 +257,7 @@ def _read_scene(g: h5py.Group, dim: int, frames: slice) -> SceneData:
         status=status,
         num_frames=len(range(t)[frames]),
         extras=extras,
+        dataset_attrs=dsattrs,
     )
 
 

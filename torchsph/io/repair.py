@@ -17,7 +17,7 @@ def repair_trajectory(path: str | os.PathLike, out: str | os.PathLike | None = N
     plain ``h5py.File(path)`` opens: every finished frame (``diagnostics/time``) is copied, a status still
     ``running`` becomes ``interrupted (writer killed after k frames; repaired)``, and the group attributes
     ``status``/``num_frames`` are set. HDF5 leaves such a file marked "open for SWMR write", which only
-    ``swmr=True`` readers (and h5clear) get past.
+    ``swmr=True`` readers (and h5clear) get past. Every dataset keeps its attributes (``units``, ...).
 
     Args:
         path: the trajectory.  out: where to write (default: in place, atomically).
@@ -40,7 +40,8 @@ def repair_trajectory(path: str | os.PathLike, out: str | os.PathLike | None = N
                 if status == "running":
                     status = f"interrupted (writer killed after {sc.num_frames} frames; repaired)"
                 attrs = {k: v for k, v in sc.attrs.items() if k not in ("status", "num_frames")}
-                write_scene(f, name, sc.fields, sc.particle_type, attrs, sc.diagnostics, status=status)
+                write_scene(f, name, sc.fields, sc.particle_type, attrs, sc.diagnostics, status=status,
+                            dataset_attrs=sc.dataset_attrs)
         if dst == src and backup:
             os.replace(src, src.with_name(src.name + ".unrepaired"))
         os.replace(tmp, dst)

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..schema import REQUIRED_FIELDS
 from .layout import (FrameDataset, SceneInfo, as_numpy, create_diagnostic, create_scene_group, frame_datasets,
-                     open_retrying, root_attributes, set_attrs, status_bytes)
+                     open_retrying, root_attributes, set_attrs, status_bytes, units_context)
 
 __all__ = ["SceneInfo", "TrajectoryWriter"]
 
@@ -41,6 +41,9 @@ class TrajectoryWriter:
         compression_opts: filter level (gzip: 0..9).
         root_attrs: further root attributes (the discretisation: ``particle_radius``, ``spacing``,
             ``support_radius``, ``V0``; :func:`torchsph.schema.discretisation_attrs`).
+        dataset_attrs: attributes of the datasets by their path in a scene group (``diagnostics/<name>`` for a
+            diagnostic), over the declared ones (:data:`~torchsph.io.layout.DATASET_ATTRS`: every dataset gets
+            its SI ``units``, for the scene's ``viscosity_units`` attribute).
 
     Example::
 
@@ -67,6 +70,7 @@ class TrajectoryWriter:
         compression: str | None = "gzip",
         compression_opts: int | None = 4,
         root_attrs: Mapping[str, Any] | None = None,
+        dataset_attrs: Mapping[str, Mapping[str, Any]] | None = None,
     ) -> None:
         if dim not in (1, 2, 3):
             raise ValueError(f"dim must be 1, 2 or 3, got {dim}")
@@ -86,6 +90,7 @@ class TrajectoryWriter:
         self._diag_keys: list[str] | None = None
         self._num_particles: list[int] = []
         self._closed = False
+        self._dataset_attrs = dict(dataset_attrs or {})
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = h5py.File(self.path, "w", libver="latest")
         root = root_attributes(dim=self.dim, dt=dt, frame_dt=frame_dt, method=method, config_yaml=config_yaml,
@@ -94,7 +99,8 @@ class TrajectoryWriter:
             self._file.attrs[key] = value
         opts = compression_opts if compression == "gzip" else None
         for info in self.scenes:
-            g = create_scene_group(self._file, info, self._datasets, self.dim, compression, opts)
+            g = create_scene_group(self._file, info, self._datasets, self.dim, compression, opts,
+                                   extra_attrs=self._dataset_attrs)
             self._num_particles.append(int(g["particle_type"].shape[0]))
         self._file.flush()
 
@@ -146,8 +152,9 @@ class TrajectoryWriter:
         self._diag_keys = diagnostic_keys(diagnostics)
         for info, tails in zip(self.scenes, diagnostic_tails(self.scenes, diagnostics, self._diag_keys)):
             g = self._file[info.name]["diagnostics"]
+            ctx = units_context(info.attrs, self.dim)
             for k, tail in tails.items():
-                create_diagnostic(g, k, tail)
+                create_diagnostic(g, k, tail, ctx, self._dataset_attrs.get(f"diagnostics/{k}"))
 
     def _validated_rows(self, frames, diagnostics) -> list:
         """Per scene: None (stopped) or (field arrays, diagnostic arrays), checked against the shapes."""
