@@ -283,7 +283,8 @@ class Stability(Model):
                                     desc="share of steps allowed to hit solver.max_iterations (physics.md §B criterion 4)")
     average_min_steps: int = _batch(100, lo=1, hi=10 ** 6,
                                     desc="steps before the run averages (mean volume error, capped share) are judged "
-                                         "during the run; they are always judged at its end")
+                                         "during the run; at its end a shorter run counts its missing steps as clean "
+                                         "(torchsph.stability: the short-run rule)")
     energy_tolerance: float = _batch(0.05, lo=0.0, hi=100.0,
                                      desc="allowed energy creation, fraction of max(E_kin(0), E_pot(0), wall work) "
                                           "(physics.md §B criterion 6)")

@@ -11,7 +11,7 @@ A scene breaches a criterion when (codes in :data:`CRITERIA`):
 are deliberately not physical, such as the jittered boxes of the conservation tests)
 3. ``domain``: a particle left the domain;
 4. ``volume_mean``: the run average of mean_i (φ_i − 1)+ exceeds ``mean_volume_error`` (judged during the
-   run after ``average_min_steps`` steps, and at its end);
+   run after ``average_min_steps`` steps, and at its end; see the short-run rule below);
 5. ``volume_max``: max_i φ_i − 1 exceeds ``max_volume_error`` after ``grace_steps`` steps;
 6. ``pressure_cap``: more than ``capped_fraction`` of the steps hit ``solver.max_iterations`` (as 4);
 7. ``energy``: the mechanical energy E = E_kin + E_pot exceeds E(0) plus the work W done on the fluid by
@@ -22,6 +22,15 @@ are deliberately not physical, such as the jittered boxes of the conservation te
    the momentum change that neither gravity nor the (antisymmetric) inner forces explain;
 8. ``conformation``: an SPD-safeguard clamp of C, or tr C ≥ ``max_trace``;
 9. ``alpha``: some α outside [−tol, 1 + tol].
+
+**The short-run rule** of the run averages (4 and 6). A run shorter than ``average_min_steps`` steps is judged
+at its end as if the steps it lacks up to ``average_min_steps`` were clean: an average trips only when it exceeds
+its bound *and* its sum exceeds bound × ``average_min_steps``. With the defaults (1 %, 100 steps) a short run may
+have one capped pressure pass (a cold start's first step, which alone is 1/30 of a 30-step run) but not two; a
+run of at least ``average_min_steps`` steps is judged by its plain average, as before (the second condition
+follows from the first). Without it, one capped start-up step of ``configs/scenes/fig10_bonding_2d.yaml`` run
+to t = 0.03 s (30 steps) read ``unstable: pressure_cap (0.0333 … vs 0.01)``, while the full run is ``ok``.
+The other criteria are not averages: a breach of 1–3, 5 and 7–9 is a breach at any step count.
 
 The monitor keeps no host copy: every figure is a device tensor of shape (S,), read once when a status or
 verdict is asked for.
@@ -232,8 +241,10 @@ class StabilityMonitor:
             return z, z.to(dd), z.to(dd)
         mean_vol = self.sum_mean_vol / self.steps
         frac = self.capped / self.steps
-        codes = [torch.where(mean_vol > cfg.mean_volume_error, CRITERIA.index("volume_mean"), 0),
-                 torch.where(frac > cfg.capped_fraction, CRITERIA.index("pressure_cap"), 0)]
+        codes = [torch.where(_average_breached(mean_vol, self.sum_mean_vol, cfg.mean_volume_error, cfg.average_min_steps),
+                             CRITERIA.index("volume_mean"), 0),
+                 torch.where(_average_breached(frac, self.capped, cfg.capped_fraction, cfg.average_min_steps),
+                             CRITERIA.index("pressure_cap"), 0)]
         values = [mean_vol, frac]
         bounds = [torch.full((S,), cfg.mean_volume_error, dtype=dd, device=dev),
                   torch.full((S,), cfg.capped_fraction, dtype=dd, device=dev)]
@@ -248,6 +259,12 @@ class StabilityMonitor:
             ("capped_fraction", self.capped / n), ("energy_ratio", self.energy_ratio),
             ("max_trace_C", self.max_trace), ("alpha_min", self.alpha_range[0]), ("alpha_max", self.alpha_range[1]))}
         return [{k: v[s] for k, v in h.items()} for s in range(self.S)]
+
+
+def _average_breached(average, total, bound: float, min_steps: int):
+    """The short-run rule of a run average (module docstring): above ``bound``, and its ``total`` over the run above
+    ``bound`` × ``min_steps`` (the average over at least ``min_steps`` steps, missing steps counted clean)."""
+    return (average > bound) & (total > bound * min_steps)
 
 
 def _first(codes, values, bounds):

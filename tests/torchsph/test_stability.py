@@ -111,6 +111,40 @@ def test_pressure_solve_starved_trips_volume_mean_then_pressure_cap():
         assert _criterion(sim.status()[0]) == expected, sim.status()
 
 
+def test_a_short_healthy_run_with_one_capped_start_up_step_stays_ok():
+    """The short-run rule (torchsph.stability): Fig. 10 run to t = 0.03 s (30 steps of 1 ms) caps its cold-started
+    first pressure pass in each scene, 1/30 of the steps against the 1 % bound, and ends ok (it read
+    ``unstable: pressure_cap (0.0333 …)`` before the rule); the full-length run is ok too."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "fig10_bonding_2d.yaml"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulator(load_config(path, ["t_end=0.03", "frame_dt=0.03"]))
+    from torchsph.simulate import run
+
+    res = run(sim, handle_signals=False)
+    assert sim.monitor.steps == 30 and sim.monitor.capped.tolist() == [1.0, 1.0]
+    assert res.status == ["ok", "ok"], res.status
+
+
+def test_a_short_run_that_keeps_capping_still_trips():
+    """The short-run rule tolerates what a window of average_min_steps = 100 clean steps would: a 30-step run whose
+    every pass is capped (I1's block with one Jacobi iteration) still ends volume_mean, and with that bound lifted
+    pressure_cap, with the plain share of the run (here 0.5: every other step caps) in its status."""
+    lift = {"max_volume_error": 10.0, "max_speed": 100.0, "energy_tolerance": 100.0}
+    for stability, expected in ((lift, "volume_mean"), (dict(lift, mean_volume_error=1.0), "pressure_cap")):
+        sim = _compressed_block(**stability)
+        for _ in range(30):
+            sim.step(1e-3)
+        assert sim.status()[0] == "ok"  # not judged during a run shorter than average_min_steps
+        sim.finish()
+        st = sim.status()[0]
+        assert _criterion(st) == expected, st
+    share = float(st.split("pressure_cap (", 1)[1].split(" ", 1)[0])
+    assert share == pytest.approx(sim.monitor.capped.item() / 30, rel=5e-3) and share > 0.3, st
+
+
 def test_absurd_dt_trips_volume_max_then_energy():
     """A fixed dt of 8 ms (the force/CFL limits give ~2 ms near the impact): the collapse overshoots the volume
     bound; with the volume and speed bounds lifted, the energy created by the position correction trips."""
