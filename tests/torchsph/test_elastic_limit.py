@@ -50,7 +50,7 @@ def test_shear_wave_blows_up_within_twice_the_bound(c_max):
     b = EL.bisect(lambda dt: EL.wave_blows_up(raw, c_max, dt, 100)[0], 0.5 * bound, 2.0 * bound, 2)
     assert b["bracketed"], b["runs"]  # stable at bound/2, blown up at 2 × bound
     assert 0.5 <= bound / b["hi"] and bound / b["lo"] <= 2.0
-    if c_max == 7.0:  # the rest modulus alone (bound 3 as dt: cfl took it before §B.3b) is not enough
+    if c_max == 7.0:  # the rest modulus alone (bound 3 as dt: cfl took it before physics.md §B.3b) is not enough
         rest = 0.8 * float(ts.oldroyd_b_limit(EL.WAVE_G, EL.WAVE_LAMBDA, 1.0, 0.05, 2))
         assert EL.wave_blows_up(raw, c_max, rest, 100)[0]
 
