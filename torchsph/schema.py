@@ -29,7 +29,7 @@ FIELDS: dict = {
     "velocity": ("D",),       # m/s, mixture velocity v̄ (walls: prescribed)
     "alpha": ("K",),          # phase volume fractions (wall rows 0)
     "conformation": ("D", "D"),  # conformation tensor C (wall rows I)
-    "viscosity": (),          # Pa s: η_s (ours) or Σ α_k μ_k (imm)
+    "viscosity": (),          # η_s (ours) or Σ α_k μ_k (imm), as the scene reads it: Pa s, or m²/s (kinematic)
     "drag": (),               # C_d (eq. 32)
     "volume_ratio": (),       # φ (eq. 15)
 }
@@ -57,9 +57,10 @@ DIAGNOSTICS: dict = {
     "dt_limit": "index into the root attribute dt_limit_names of the limit that set dt_min (torchsph.schema.DT_LIMITS)",
 }
 
-#: The time-step limits the driver picks from (physics.md §B; torchsph.timestep): ``fixed`` is a fixed dt.
+#: The time-step limits the driver picks from (physics.md §B; torchsph.timestep): ``fixed`` is a fixed dt. New
+#: limits are appended, so that the ``dt_limit`` indices of older files keep their meaning.
 DT_LIMITS = ("fixed", "dt_max", "dt_min", "cfl", "force", "viscosity", "oldroyd_b", "euler_conformation", "beta",
-             "diffusion", "iterations")
+             "diffusion", "iterations", "elastic")
 
 def n_frames(t_end: float, frame_dt: float) -> int:
     """Frames of a run written every ``frame_dt`` from t = 0 to ``t_end`` (the first at t = 0)."""
@@ -92,7 +93,8 @@ def read_discretisation(*attr_sources) -> dict:
 def scene_attributes(scene) -> dict:
     """The flat attributes of a scene group: its resolved YAML (``config``, every parameter) and, for
     h5ls/ParaView users and loaders, each per-scene number of the config models as a scalar attribute
-    (``material.*`` by its own name, phase densities ``rho_k`` and viscosities ``viscosity_k``)."""
+    (``material.*`` by its own name, phase densities ``rho_k`` and viscosities ``viscosity_k``), and
+    ``viscosity_units``, how the scene's viscosity numbers read (``dynamic``: Pa s; ``kinematic``: m²/s)."""
     import yaml
 
     from .config import Material, scene_numbers
@@ -100,7 +102,8 @@ def scene_attributes(scene) -> dict:
     a = {"name": scene.name, "method": scene.method, "particle_radius": scene.particle_radius,
          "domain_min": list(scene.domain.min), "domain_max": list(scene.domain.max),
          "gravity": list(scene.gravity), "periodic": [int(p) for p in scene.periodic], "seed": scene.seed,
-         "config": yaml.safe_dump(scene.to_dict(), sort_keys=False)}
+         "config": yaml.safe_dump(scene.to_dict(), sort_keys=False),
+         "viscosity_units": scene.material.viscosity_units}
     for k in scene_numbers(Material):
         a[k] = float(getattr(scene.material, k))
     for k, ph in enumerate(scene.phases):
