@@ -7,8 +7,8 @@ Solves the backward-Euler viscosity step for the mixture velocity,
 with B_ij = ∇W_ij x_ijᵀ/(r_ij² + 0.01h²) (symmetric in i, j and negative semi-definite) and
 k_ij = 2(d+2) V0² μ_ij (the Monaghan-form operator of [WKBB18], μ_ij = (μ_i + μ_j)/2), k_ib =
 2(d+2) V0 V_b μ_i for no-slip walls. The matrix A = M − dt K is symmetric positive definite, so
-matrix-free conjugate gradients with the block-Jacobi (D×D per particle) preconditioner of
-[WKBB18] apply; warm start from v*. Scenes of a batch converge independently: a scene whose
+matrix-free conjugate gradients (:func:`torchsph.krylov.cg`) with the block-Jacobi (D×D per particle)
+preconditioner of [WKBB18] apply; warm start from v*. Scenes of a batch converge independently: a scene whose
 residual fell below ``tol`` times its initial residual ‖b − A v*‖ stops updating.
 
 Deviation: [WKBB18] writes the system per unit mass with ρ_j in the neighbour volume; with the
@@ -22,22 +22,16 @@ References:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
-from ..sph import ETA2, Pairs, scatter_sum
+from ..krylov import KrylovInfo, cg
+from ..sph import ETA2, Pairs
 from .operators import get_operator
 
 __all__ = ["implicit_viscosity_solve", "CGInfo"]
 
-
-@dataclass
-class CGInfo:
-    """Per-scene CG outcome: iterations (S,), final relative residual (S,)."""
-
-    iterations: torch.Tensor
-    residual: torch.Tensor
+#: per-scene CG outcome: iterations (S,), final relative residual (S,) (the shared :class:`torchsph.krylov.KrylovInfo`)
+CGInfo = KrylovInfo
 
 
 def _edge_coeff(p: Pairs) -> torch.Tensor:
@@ -86,34 +80,6 @@ def implicit_viscosity_solve(ff: Pairs, fb: Pairs | None, v_star: torch.Tensor, 
     def precond(r):
         return torch.einsum("nab,nb->na", Pinv, r)
 
-    def sdot(a, bb):
-        return scatter_sum((a * bb).sum(1), scene, num_scenes)
-
-    v = v_star.clone()
-    r = b - A(v)
-    # residual relative to the initial one (= dt K v*, the viscous change): relative to ‖b‖ = ‖M v*‖
-    # the tolerance would be loose exactly where viscous changes per step are small.
-    bnorm = sdot(r, r).sqrt().clamp_min(1e-300)
-    z = precond(r)
-    p = z
-    rz = sdot(r, z)
-    iters = torch.zeros(num_scenes, dtype=torch.long, device=v.device)
-    active = (sdot(r, r).sqrt() / bnorm) > tol
-    for _ in range(max_iter):
-        if not bool(active.any()):
-            break
-        Ap = A(p)
-        pAp = sdot(p, Ap)
-        alpha = torch.where(active, rz / pAp.clamp_min(1e-300), torch.zeros_like(rz))
-        v = v + alpha[scene].unsqueeze(1) * p
-        r = r - alpha[scene].unsqueeze(1) * Ap
-        iters = iters + active.long()
-        res = sdot(r, r).sqrt() / bnorm
-        active = active & (res > tol)
-        z = precond(r)
-        rz_new = sdot(r, z)
-        beta = torch.where(active, rz_new / rz.clamp_min(1e-300), torch.zeros_like(rz))
-        p = z + beta[scene].unsqueeze(1) * p
-        rz = rz_new
-    res = sdot(r, r).sqrt() / bnorm
-    return v, CGInfo(iterations=iters, residual=res)
+    # warm start from v*; per-scene convergence relative to the initial residual (= dt K v*, the viscous
+    # change): relative to ‖b‖ = ‖M v*‖ the tolerance would be loose exactly where viscous changes are small.
+    return cg(A, b, v_star, scene, num_scenes, tol=tol, max_iter=max_iter, precond=precond)
