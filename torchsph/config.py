@@ -331,6 +331,10 @@ class Solver(Model):
     grad_correction: bool = _batch(False, desc="kernel-gradient correction of the velocity gradient")
     cg_tolerance: float = _batch(1e-4, lo=1e-12, hi=1.0, desc="relative residual of the implicit-viscosity CG (dfsph_iv)")
     cg_max_iterations: int = _batch(100, lo=1, hi=100000, desc="maximum CG iterations (dfsph_iv)")
+    ct_tolerance: float = _batch(1e-6, lo=1e-14, hi=1.0, desc="relative residual of the BiCGSTAB solve of "
+                                                               "ct_integrator: semi_implicit (physics.md Step 4.3)")
+    ct_max_iterations: int = _batch(200, lo=1, hi=100000,
+                                    desc="maximum BiCGSTAB iterations of ct_integrator: semi_implicit")
     max_speed: float = _batch(100.0, lo=0.0, hi=1e6, lo_open=True, unit="m/s",
                               desc="a scene faster than this (m/s) is marked unstable")
     n_min: Optional[int] = _batch(None, lo=0, hi=1000,
@@ -376,7 +380,9 @@ class Material(Model):
     beta_scaling: Literal["rate", "giesekus"] = _batch("rate", desc="physics.md A4")
     rheology_variant: Literal["paper", "vtphysics"] = _batch("paper", desc="physics.md A5")
     bond_normalise: bool = _batch(True, desc="physics.md A12")
-    ct_integrator: Literal["euler", "split_exact"] = _batch("euler", desc="conformation update")
+    ct_integrator: Literal["euler", "split_exact", "semi_implicit"] = _batch(
+        "euler", desc="conformation update (physics.md Step 4.3; semi_implicit: trapezoidal conformation-velocity "
+                      "coupling, method ours)")
     stress_form: Literal["symmetric", "difference"] = _batch(
         "symmetric", desc="SPH divergence of the polymer stress: momentum-conserving symmetric (eq. 25, "
                           "physics.md §1.2) or the consistent difference form")

@@ -42,6 +42,7 @@ class FrameDiagnostics:
         self.max_volume_error = torch.full((S,), -1.0, dtype=torch.float64, device=dev)
         self.pressure_capped, self.alpha_guard_max, self.limited_fraction = z(), z(), z()
         self.conformation_clamps, self.viscosity_iterations = z(), z()
+        self.conformation_iterations, self.conformation_residual = z(), z()
         self.dt_sum, self.dt_min, self.dt_limit = 0.0, float("inf"), -1
 
     def add(self, info, dt: float = 0.0, bound: str | None = None) -> None:
@@ -66,6 +67,10 @@ class FrameDiagnostics:
         self.conformation_clamps += info.clamps.double()
         if info.viscosity_iterations is not None:
             self.viscosity_iterations += info.viscosity_iterations.double()
+        if info.conformation_iterations is not None:
+            self.conformation_iterations += info.conformation_iterations.double()
+            self.conformation_residual = torch.maximum(self.conformation_residual,
+                                                       info.conformation_residual.double())
         tr = info.transport
         if tr is not None:  # transport figures are batch-wide scalars (one tensor op, no sync)
             self.alpha_guard_max = torch.maximum(self.alpha_guard_max, tr.max_guard_correction.double())
@@ -89,6 +94,8 @@ class FrameDiagnostics:
             "limited_fraction": self.limited_fraction / n,
             "conformation_clamps": self.conformation_clamps,
             "viscosity_iterations": self.viscosity_iterations / n,
+            "conformation_iterations": self.conformation_iterations / n,
+            "conformation_residual": self.conformation_residual,
             "dt": torch.full((S,), self.dt_sum / n if self.steps else 0.0, dtype=torch.float64),
             "dt_min": torch.full((S,), self.dt_min if self.steps else 0.0, dtype=torch.float64),
             "dt_limit": torch.full((S,), float(self.dt_limit), dtype=torch.float64),

@@ -48,6 +48,9 @@ DIAGNOSTICS: dict = {
     "limited_fraction": "mean fraction of particles the transport limiter touched (batch-wide)",
     "conformation_clamps": "SPD-safeguard clamps of C in the frame's steps",
     "viscosity_iterations": "mean CG iterations of the implicit viscosity per step (dfsph_iv)",
+    "conformation_iterations": "mean BiCGSTAB iterations of the semi-implicit conformation update per step "
+                               "(ours, ct_integrator: semi_implicit; 0 otherwise)",
+    "conformation_residual": "largest final relative residual of that solve in the frame's steps",
     "kinetic_energy": "kinetic energy of the mixture motion Σ ½ m |v̄|², J (per unit depth in 2D; not the phases' "
                       "Σ V0 Σ_k ½ α_k ρ_k |v_k|² of the stability monitor's energy criterion)",
     "max_speed": "max |v̄|, m/s",

@@ -94,7 +94,7 @@ class MaterialSwitches:
     beta_scaling: Literal["rate", "giesekus"]
     rheology_variant: Literal["paper", "vtphysics"]
     bond_normalise: bool
-    ct_integrator: Literal["euler", "split_exact"]
+    ct_integrator: Literal["euler", "split_exact", "semi_implicit"]
     stress_form: Literal["symmetric", "difference"]
     solvent_visc: Literal["imm", "none"]
     viscosity_units: Literal["dynamic", "kinematic"]

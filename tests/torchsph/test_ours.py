@@ -332,6 +332,30 @@ def test_u22_momentum_each_term_full_method(monkeypatch, term, mobility):
     assert float((fluid(sim).v_phase - fluid(sim2).v_phase).abs().max()) > 1e-5
 
 
+@pytest.mark.parametrize("term", ["polymer", "all"])
+def test_u22_momentum_semi_implicit(monkeypatch, term):
+    """U22 with ``ct_integrator: semi_implicit`` (physics.md Step 4.3): the force is re-evaluated from the solved
+    velocity as the symmetric divergence of σ̄_θ, so momentum is conserved to 1e-12·Σ m|v| whatever the Krylov
+    residual (here a loose 1e-3, few iterations). Measured |ΔP|/Σ m|v| ≤ 3e-16."""
+    freeze_transport(monkeypatch)
+    raw = _u22_box(term, True)
+    raw["material"]["ct_integrator"] = "semi_implicit"
+    raw["solver"].update(ct_tolerance=1e-3)
+    sim = make_sim(raw)
+    randomise(sim, seed=0)
+    P0 = momentum(sim)
+    worst = 0.0
+    for _ in range(3):
+        info = sim.step(1e-3)
+        assert int(info.conformation_iterations[0]) > 0
+        worst = max(worst, float((momentum(sim) - P0).abs().max()) / momentum_scale(sim))
+    report("U22", term=term, integrator="semi_implicit", dP_over_sum_m_v=worst)
+    assert worst <= 1e-12
+    sim2 = make_sim(_u22_box(term, True))
+    randomise(sim2, seed=0)
+    assert float((fluid(sim).v_phase - fluid(sim2).v_phase).abs().max()) > 1e-5
+
+
 def test_u25_galilean_invariance_with_converged_solves():
     """U25 with the solvers' own convergence tests (the existing test fixes 3 iterations): the same 50 steps,
     U = (3, −2) m/s, tolerance 1e-9 m / 1e-10. The residuals depend on relative velocities only, so the

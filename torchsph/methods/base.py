@@ -107,6 +107,8 @@ class StepInfo:
         mean_volume_error, max_volume_error: mean (φ − 1)+ and max (φ − 1) at x^n.
         clamps: SPD-safeguard clamps of the conformation tensor (0 for methods without one).
         viscosity_iterations: CG iterations of an implicit viscosity solve (or None).
+        conformation_iterations, conformation_residual: BiCGSTAB iterations and final relative residual of
+            the semi-implicit conformation–velocity update (``ct_integrator: semi_implicit``; else None).
         max_accel: largest non-pressure acceleration |a| (gravity, viscosity, polymer stress), m/s²,
             for the force criterion of the adaptive step (or None).
         viscosity, drag: (N,) η_s (or μ) and C_d of this step, for the trajectory (or None).
@@ -119,6 +121,8 @@ class StepInfo:
     max_volume_error: torch.Tensor
     clamps: torch.Tensor
     viscosity_iterations: Optional[torch.Tensor] = None
+    conformation_iterations: Optional[torch.Tensor] = None
+    conformation_residual: Optional[torch.Tensor] = None
     max_accel: Optional[torch.Tensor] = None
     viscosity: Optional[torch.Tensor] = None
     drag: Optional[torch.Tensor] = None

@@ -19,6 +19,7 @@ from . import common
 from .base import RUNNING, Method, Setup, register
 from .common import accel_max, advance, divergence_free_solve, incompressibility_solve, mixture_precompute, \
     pressure_pass, step_info, walls_of
+from .ours_semi_implicit import coupled_step4
 
 
 @register
@@ -58,7 +59,13 @@ class Ours(Method):
         Monaghan's coefficient when it is smaller), the Euler conformation update dt ≤ λ (physics.md §B.3),
         α diffusion (physics.md §B.5); with a state also the Oldroyd-B mode for the current G = c η_s/τ_σ
         (physics.md §B.3, per particle) and the β term for the current largest eigenvalue of C (§B.4; tr C
-        bounds it)."""
+        bounds it).
+
+        ``ct_integrator: semi_implicit`` (physics.md Step 4.3) drops the Oldroyd-B (elastic) bound: the elastic
+        coupling is trapezoidal, unconditionally stable for the linear Maxwell mode at any G and c_max. Still
+        bounding: the CFL and force limits (the driver's: advection and the particle motion are explicit), the
+        solvent viscosity (Step 3 stays explicit), the β term (kept as for split_exact; conservative, the
+        Bernoulli solution is exact) and α diffusion (explicit transport)."""
         p, lay, m = setup.params, setup.layout, setup.material
         rho_min = p.rho0.min(dim=1).values
         eta_f = p.phase_viscosity[:, 0]
@@ -76,7 +83,8 @@ class Ours(Method):
         rho = mixture.mixture_density(f.alpha, p.rho0[sc])
         lam = p.material.relaxation_time[sc]
         G = a2 * info.viscosity / viscoelastic.stress_time(lam, m.stress_time_scale)
-        out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, lam, rho, lay.s, lay.dim).min()
+        if m.ct_integrator != "semi_implicit":
+            out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, lam, rho, lay.s, lay.dim).min()
         beta = rheology.thinning_factor(a2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
         beta = viscoelastic.beta_rate(beta, lam, m.beta_scaling)
         c_max = f.C.diagonal(dim1=-2, dim2=-1).sum(-1)
@@ -104,6 +112,7 @@ class Ours(Method):
         ph = _phases(setup)
         transport = common.phase_transfer_phase(setup)
         info_fn = setup.fuse(step_info)
+        coupled = coupled_step4(setup, _solution_viscosity) if m.ct_integrator == "semi_implicit" else None
 
         def step(state, pairs, dt, switches=RUNNING):
             """Algorithm 1 Steps 1–6 as phases (see :meth:`make_step`)."""
@@ -116,12 +125,18 @@ class Ours(Method):
             v_div = v_phase
             with timer("viscosity"):
                 v_phase = ph.viscosity(state, pairs, v_phase, rho, Cd, dt)
+            ct = {}
             with timer("viscoelastic"):
-                C, clamped, eta_s = ph.conformation(state, pairs, v_phase, alpha2, beta, dt)
-                if m.ct_integrator == "euler":
-                    C = viscoelastic.spd_repair(C, clamped)
-                v_phase, C, eta_s, clamps, a_max = ph.stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho,
-                                                             alpha2, fk, dt)
+                if coupled is not None:  # ct_integrator: semi_implicit (physics.md Step 4.3)
+                    v_phase, C, eta_s, clamps, a_max, kry = coupled(state, pairs, v_phase, alpha2, beta, rho, fk,
+                                                                    v_div, dt)
+                    ct = {"conformation_iterations": kry.iterations, "conformation_residual": kry.residual}
+                else:
+                    C, clamped, eta_s = ph.conformation(state, pairs, v_phase, alpha2, beta, dt)
+                    if m.ct_integrator == "euler":
+                        C = viscoelastic.spd_repair(C, clamped)
+                    v_phase, C, eta_s, clamps, a_max = ph.stress(state, pairs, C, clamped, eta_s, v_phase, v_div,
+                                                                 rho, alpha2, fk, dt)
             with timer("incompressibility"):  # Step 5
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
@@ -129,7 +144,7 @@ class Ours(Method):
                 alpha, v_phase, v5, tinfo = transport(pairs, f.alpha, v_phase, dt, switches.settling)
             new = common.new_state(state, ph.finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt), P, P_div)
             return new, info_fn(setup, pairs, info_div, info_inc, clamps=clamps, viscosity=eta_s, drag=Cd,
-                                transport=tinfo, max_accel=a_max)
+                                transport=tinfo, max_accel=a_max, **ct)
         return step
 
 
