@@ -19,8 +19,9 @@ booleans are only ``true``/``false``, and a key given twice in one mapping is an
 
 Ranges follow the paper's Table 1 where it gives one (C_f, C_d0, β0, α0 ∈ [0, 1]; η_f relaxed to
 [0, 1e5] so that the baselines' tests can use other solvents; η0, η_max ∈ (0, 20] relaxed to
-(0, 1e4]; λ ∈ (0, 1] relaxed to (0, 100]) — wider than the paper on purpose, so the Table-3
-sweeps can leave the paper's range, but never unphysical.
+(0, 1e6], which admits the paper's 15 m²/s read as 1.5e4 Pa s (physics.md A6); λ ∈ (0, 1] relaxed to
+(0, 100]) — wider than the paper on purpose, so the Table-3 sweeps can leave the paper's range,
+but never unphysical.
 """
 from __future__ import annotations
 
@@ -363,9 +364,9 @@ class Material(Model):
     C_f: float = param(0.015, lo=0.0, hi=1.0, unit="m²/s", desc="diffusion coefficient, m²/s (Table 1, eq. 14)")
     beta0: float = param(0.25, lo=0.0, hi=1.0e3, unit="1/s", desc="rest shear-thinning factor, 1/s (eq. 27)")
     alpha0: float = param(0.55, lo=0.0, hi=1.0, desc="phase volume fraction threshold (eqs. 27, 31)")
-    eta0: float = param(6.0, lo=0.0, hi=1.0e4, lo_open=True, unit="Pa s",
+    eta0: float = param(6.0, lo=0.0, hi=1.0e6, lo_open=True, unit="Pa s",
                         desc="basic viscosity of the solution, Pa s (eq. 30)")
-    eta_max: float = param(10.0, lo=0.0, hi=1.0e4, lo_open=True, unit="Pa s",
+    eta_max: float = param(10.0, lo=0.0, hi=1.0e6, lo_open=True, unit="Pa s",
                            desc="max viscosity of the solution, Pa s (eq. 31)")
     relaxation_time: float = param(0.006, lo=0.0, hi=100.0, lo_open=True, unit="s", desc="λ, s (eq. 18)")
     cross_l: float = param(0.5, lo=0.0, hi=1.0e6, unit="s",
