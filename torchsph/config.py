@@ -336,6 +336,8 @@ class Solver(Model):
                                                                "ct_integrator: semi_implicit (physics.md Step 4.3)")
     ct_max_iterations: int = _batch(200, lo=1, hi=100000,
                                     desc="maximum BiCGSTAB iterations of ct_integrator: semi_implicit")
+    ct_theta: float = _batch(0.5, lo=0.5, hi=1.0, desc="θ of ct_integrator: semi_implicit (0.5 trapezoidal: no "
+                                                          "damping of elastic waves; 1 backward Euler)")
     max_speed: float = _batch(100.0, lo=0.0, hi=1e6, lo_open=True, unit="m/s",
                               desc="a scene faster than this (m/s) is marked unstable")
     n_min: Optional[int] = _batch(None, lo=0, hi=1000,

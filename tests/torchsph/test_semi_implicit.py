@@ -117,6 +117,25 @@ def test_maxwell_wave_at_three_times_the_elastic_limit():
     assert status_ex != "ok" or not np.isfinite(a_ex).all() or np.abs(a_ex).max() > SHEAR_A0, status_ex
 
 
+def test_theta_above_one_half_damps_the_wave():
+    """``solver.ct_theta`` (physics.md Step 4.3): the same 3× run with θ = 1 (backward Euler in the coupling) decays
+    much faster than the analytic mode (measured decay rate +149 %; θ-method damping per step
+    1 − (θ − ½)ω²dt² for small ω dt, 1/sqrt(1 + ω²dt²) at θ = 1), θ = 0.55 by +16 % (predicted
+    (θ − ½)ω²dt/γ ≈ 17 %): θ = ½ is what keeps the wave's energy."""
+    ny = 40
+    dt = 3.0 * float(oldroyd_b_limit(G_MOD, LAM, 1.0, 1.0 / ny, 2))
+    _, decay_ref = _analytic_mode()
+    rel = {}
+    for theta in (0.55, 1.0):
+        raw = _wave(ny, "semi_implicit")
+        raw["solver"]["ct_theta"] = theta
+        t, a, _, status = shear_wave_amplitudes(raw, dt, int(math.ceil(0.9 / dt)))
+        assert status == "ok"
+        rel[theta] = _mode(t, a)[1] / decay_ref - 1
+    report("semi_implicit", part="theta", decay_rel=rel)
+    assert rel[1.0] > 0.5 and 0.05 < rel[0.55] < 0.3
+
+
 def _one_step(integrator, dt, seed_state):
     """One step of I4's 8 × 20 wave from a smooth pre-stretched C, pressure passes off; (v̄, C) after it."""
     raw = _wave(20, integrator, eta_f=0.02)

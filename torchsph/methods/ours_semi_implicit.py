@@ -1,4 +1,6 @@
-"""Step 4 of ``ours`` with ``material.ct_integrator: semi_implicit`` (physics.md Step 4.3; :mod:`torchsph.semi_implicit`).
+"""Step 4 of ``ours`` with ``material.ct_integrator: semi_implicit`` (physics.md Step 4.3).
+
+The physics is in :mod:`torchsph.semi_implicit`.
 
 :func:`coupled_step4` builds the phase that replaces the explicit conformation update and stress force
 (Steps 4.1–4.5) by the trapezoidal conformation–velocity update: the fused pieces (set-up, operator, finish)
@@ -19,7 +21,7 @@ __all__ = ["CoupledSystem", "coupled_step4"]
 
 
 class CoupledSystem(NamedTuple):
-    """The linear system of one coupled step, (I − ¼dt² A) δv = rhs, and what its finish needs."""
+    """The linear system of one coupled step, (I − θ²dt² A) δv = rhs, and what its finish needs."""
 
     v_star: torch.Tensor  # (N, D) post-Step-3 mixture velocity v*
     L_star: torch.Tensor  # (N, D, D) L(v*)
@@ -30,7 +32,7 @@ class CoupledSystem(NamedTuple):
     b_rate: torch.Tensor  # (N,) β rate of the (C − I) C term
     pred: semi_implicit.Predictor
     rhs: torch.Tensor  # (N, D) dt ζ/ρ̄ ∇·σ̄_θ at δv = 0
-    operator: Callable  # δv → (I − ¼dt² A) δv
+    operator: Callable  # δv → (I − θ²dt² A) δv
 
 
 def coupled_step4(setup: Setup, solution_viscosity: Callable):
@@ -41,7 +43,7 @@ def coupled_step4(setup: Setup, solution_viscosity: Callable):
     ``solution_viscosity(setup, alpha2, gamma, scene)`` is η_s of eqs. 29–31 (``ours``' own).
     """
     p, m, sv, lay = setup.params, setup.material, setup.solver, setup.layout
-    S, cf = lay.num_scenes, m.convected_form
+    S, cf, th = lay.num_scenes, m.convected_form, sv.ct_theta
     eps_C = viscoelastic.EPS_C
 
     def grad(state, pairs, v, at_rest: bool):
@@ -66,22 +68,22 @@ def coupled_step4(setup: Setup, solution_viscosity: Callable):
         zeta = mixture.mobility(f.alpha, fk)
         pred = semi_implicit.predict(f.C, L, dt, lam, b_rate, convected_form=cf, eps_C=eps_C)
         w = (dt * zeta / rho).unsqueeze(1)
-        rhs = w * div(state, pairs, semi_implicit.theta_stress(G, pred, None, dt, convected_form=cf))
+        rhs = w * div(state, pairs, semi_implicit.theta_stress(G, pred, None, dt, theta=th, convected_form=cf))
         return v, L, eta_s, G, zeta, lam, b_rate, pred, rhs
 
-    def apply(state, pairs, x, G, zeta, rho, pred, dt):  # (I − ¼dt² A) x: one gradient, one divergence pass
+    def apply(state, pairs, x, G, zeta, rho, pred, dt):  # (I − θ²dt² A) x: one gradient, one divergence pass
         Gc = G.reshape(G.shape + (1, 1))
         J = semi_implicit.cayley_tangent(pred, viscoelastic._stretch_gradient(grad(state, pairs, x, True), cf), dt)
-        return x - (0.25 * dt * zeta / rho).unsqueeze(1) * div(state, pairs, Gc * J)
+        return x - (th * th * dt * zeta / rho).unsqueeze(1) * div(state, pairs, Gc * J)
 
     def finish(state, pairs, x, L_star, G, lam, b_rate, pred, v_phase, v_div, rho, fk, dt):
         f, sc = state.fluid, pairs.scene
-        sigma = semi_implicit.theta_stress(G, pred, grad(state, pairs, x, True), dt, convected_form=cf)
+        sigma = semi_implicit.theta_stress(G, pred, grad(state, pairs, x, True), dt, theta=th, convected_form=cf)
         a = div(state, pairs, sigma) / rho.unsqueeze(1)
         v_phase = mixture.distribute(v_phase, a, fk, dt)
         L_new = grad(state, pairs, mixture.mixture_velocity(f.alpha, v_phase), False)
-        C, flags = semi_implicit.finish_conformation(pred, L_star, L_new, dt, lam, b_rate, convected_form=cf,
-                                                     eps_C=eps_C)
+        C, flags = semi_implicit.finish_conformation(pred, L_star, L_new, dt, lam, b_rate, theta=th,
+                                                     convected_form=cf, eps_C=eps_C)
         return v_phase, C, scatter_sum(flags.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
 
     prepare_f, apply_f, finish_f = setup.fuse(prepare), setup.fuse(apply), setup.fuse(finish)
