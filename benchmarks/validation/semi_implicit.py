@@ -11,12 +11,16 @@
    run to t = 0.3 s: semi_implicit at a fixed 1.5 ms (the paper's Fig. 6 step) and split_exact at
    ``dt: cfl`` (the step its limits allow), plus semi_implicit at ``dt: cfl``, split_exact at 1.5 ms and —
    to separate the explicit solvent viscosity (Step 3, ν_f = 0.02 m²/s after the scaling) from the elastic
-   coupling — semi_implicit (θ = 0.5 and 0.55) and split_exact (cfl) with η_f left at 0.02 Pa s. Per run:
-   each scene's status, steps, mean/min dt and the limits that bound it, wall time, BiCGSTAB iterations
+   coupling — semi_implicit (θ = 0.5 and 0.55) and split_exact (cfl) with η_f left at 0.02 Pa s; euler at
+   ``dt: cfl`` and 1.5 ms for the explicit ladder. ``--particle-radius`` repeats the runs at a coarser s (the
+   geometry stays: s = 2 cm keeps ≈ 12 particles across a diamond, s = 5 cm ≈ 5 and needs ``--scenes``
+   without the ball), towards the paper's implied s ≈ 8.5–10 cm (physics.md A6). Per run: each scene's
+   status, steps, mean/min dt and the limits that bound it, wall time (and per step), BiCGSTAB iterations
    per step (mean, max), the largest final residual, SPD clamps.
 
     python benchmarks/validation/semi_implicit.py [--json out.json] [--skip wave fig06] [--t-end 0.3]
-        [--threads 1] [--runs split_exact_cfl ...]
+        [--threads 1] [--runs split_exact_cfl ...] [--particle-radius 0.01 0.025]
+        [--scenes eta1 eta5 ...]
 """
 from __future__ import annotations
 
@@ -46,6 +50,10 @@ FIG06_RUNS = {
     "semi_implicit_1.5ms_solvent_unscaled": ("semi_implicit", 1.5e-3, False, 0.5),
     "semi_implicit_1.5ms_solvent_unscaled_theta0.55": ("semi_implicit", 1.5e-3, False, 0.55),
     "split_exact_cfl_solvent_unscaled": ("split_exact", "cfl", False, 0.5),
+    "euler_cfl": ("euler", "cfl", True, 0.5),
+    "euler_1.5ms": ("euler", 1.5e-3, True, 0.5),
+    "euler_cfl_solvent_unscaled": ("euler", "cfl", False, 0.5),
+    "semi_implicit_cfl_solvent_unscaled": ("semi_implicit", "cfl", False, 0.5),
 }
 #: the wave runs: (integrator, solver.ct_theta)
 WAVE_RUNS = (("euler", 0.5), ("split_exact", 0.5), ("semi_implicit", 0.5), ("semi_implicit", 0.55))
@@ -157,13 +165,18 @@ def wave_table() -> dict:
 
 
 # ----------------------------------------------------------------------------- 2. Fig. 6, kinematic
-def fig06_scenes(integrator: str, dt, scale_solvent: bool, t_end: float, theta: float = 0.5) -> list:
-    """The Fig. 6 scenes with every viscosity × 1000 (ρ = 1000: the m²/s reading), η_f too unless told not."""
+def fig06_scenes(integrator: str, dt, scale_solvent: bool, t_end: float, theta: float = 0.5,
+                 particle_radius: float | None = None, names=None) -> list:
+    """The Fig. 6 scenes with every viscosity × 1000 (ρ = 1000: the m²/s reading), η_f too unless told not;
+    ``particle_radius`` replaces the config's 5 mm (s = 2r; the geometry stays, so fewer particles); ``names``
+    keeps only those scenes (the 5 cm ball holds no particle at s = 5 cm)."""
     from torchsph.config import read_yaml
 
     raw = read_yaml(FIG06, ValueError)
     out = []
     for sc in raw["scenes"]:
+        if names and sc["name"] not in names:
+            continue
         sc = copy.deepcopy(sc)
         for k, ph in enumerate(sc["phases"]):
             if k > 0 or scale_solvent:
@@ -173,18 +186,21 @@ def fig06_scenes(integrator: str, dt, scale_solvent: bool, t_end: float, theta: 
         m["ct_integrator"] = integrator
         sc.update(dt=dt, t_end=t_end, frame_dt=t_end / 10)
         sc["solver"] = {**sc["solver"], "ct_theta": theta}
+        if particle_radius is not None:
+            sc["particle_radius"] = particle_radius
         out.append(sc)
     return out
 
 
-def run_fig06(name: str, t_end: float) -> dict:
+def run_fig06(name: str, t_end: float, particle_radius: float | None = None, names=None) -> dict:
     from torchsph.config import load_config
     from torchsph.simulate import Simulator, run
 
     integrator, dt, scale_solvent, theta = FIG06_RUNS[name]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        sim = Simulator(load_config({"scenes": fig06_scenes(integrator, dt, scale_solvent, t_end, theta)}),
+        sim = Simulator(load_config({"scenes": fig06_scenes(integrator, dt, scale_solvent, t_end, theta,
+                                                            particle_radius, names)}),
                         dtype=torch.float64)
     rec = _Record()
     t0 = time.perf_counter()
@@ -192,13 +208,15 @@ def run_fig06(name: str, t_end: float) -> dict:
     wall = time.perf_counter() - t0
     dts = np.array(rec.dts) if rec.dts else np.zeros(1)
     out = {"name": name, "integrator": integrator, "dt": dt, "scale_solvent": scale_solvent, "theta": theta,
-           "steps": res.steps,
+           "particle_radius": float(sim.configs[0].particle_radius), "particles": int(sim.state.fluid.x.shape[0]),
+           "steps": res.steps, "wall_per_step_s": wall / max(res.steps, 1),
            "dt_mean": float(dts.mean()), "dt_min": float(dts.min()), "dt_bounds": dict(sim.dt_bounds),
            "wall_s": wall, "status": dict(zip([s.name for s in sim.configs], res.status)),
            "warnings": [str(w.message) for w in caught if "exceeds" in str(w.message)], **rec.summary()}
     ok = sum(s == "ok" for s in res.status)
-    print(f"fig06 {name:48s} ok {ok}/{len(res.status)} steps {res.steps} dt {out['dt_mean']:.3g} "
-          f"(min {out['dt_min']:.3g}) {wall:.0f}s iters {out['iterations_mean']:.1f}/{out['iterations_max']:.0f} "
+    print(f"fig06 r={out['particle_radius']:g} {name:48s} ok {ok}/{len(res.status)} steps {res.steps} "
+          f"dt {out['dt_mean']:.3g} (min {out['dt_min']:.3g}) {wall:.0f}s ({out['wall_per_step_s']:.3f} s/step) "
+          f"iters {out['iterations_mean']:.1f}/{out['iterations_max']:.0f} "
           f"bounds {out['dt_bounds']}", flush=True)
     for s, st in out["status"].items():
         if st != "ok":
@@ -212,6 +230,9 @@ def main(argv=None) -> int:
     ap.add_argument("--skip", nargs="*", default=[], choices=("wave", "fig06"))
     ap.add_argument("--t-end", type=float, default=0.3, help="Fig. 6 run length, s")
     ap.add_argument("--runs", nargs="*", default=list(FIG06_RUNS), choices=list(FIG06_RUNS), help="Fig. 6 runs")
+    ap.add_argument("--particle-radius", type=float, nargs="*", default=[None],
+                    help="Fig. 6 particle radii, m (default: the config's 0.005, s = 1 cm)")
+    ap.add_argument("--scenes", nargs="*", default=None, help="Fig. 6 scene names (default: all 7)")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -220,7 +241,8 @@ def main(argv=None) -> int:
     if "wave" not in a.skip:
         out["wave"] = wave_table()
     if "fig06" not in a.skip:
-        out["fig06"] = [run_fig06(n, a.t_end) for n in a.runs]
+        for r in a.particle_radius:
+            out["fig06" if r is None else f"fig06_r{r:g}"] = [run_fig06(n, a.t_end, r, a.scenes) for n in a.runs]
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=1, default=str)
