@@ -72,6 +72,7 @@ DATASET_UNITS: dict[str, str] = {
     "diagnostics/pressure_iterations": "1", "diagnostics/divergence_iterations": "1",
     "diagnostics/pressure_capped_steps": "1", "diagnostics/alpha_guard_max": "1", "diagnostics/limited_fraction": "1",
     "diagnostics/conformation_clamps": "1", "diagnostics/viscosity_iterations": "1",
+    "diagnostics/conformation_iterations": "1", "diagnostics/conformation_residual": "1",
     "diagnostics/kinetic_energy": "{energy}", "diagnostics/max_speed": "m/s", "diagnostics/phase_volume": "{volume}",
     "diagnostics/dt": "s", "diagnostics/dt_min": "s", "diagnostics/dt_limit": "1",
 }
