@@ -382,6 +382,12 @@ class Material(Model):
                           "physics.md §1.2) or the consistent difference form")
     solvent_visc: Literal["imm", "none"] = _batch("imm", desc="solvent viscosity term (physics.md §3.3b)")
     viscosity_units: Literal["dynamic", "kinematic"] = _batch("dynamic", desc="physics.md A6")
+    artificial_stress: bool = _batch(False, desc="artificial stress against the tensile instability of the polymer "
+                                                 "stress [Gray, Monaghan & Swift 2001] (physics.md §1.2; ours only)")
+    artificial_stress_epsilon: float = param(0.3, lo=0.0, hi=1.0, desc="ε of the artificial stress: R' = −ε σ' for "
+                                                                      "each tensile principal stress (physics.md §1.2)")
+    artificial_stress_n: float = param(4.0, lo=0.0, hi=16.0, lo_open=True,
+                                       desc="exponent n of f_ij^n, f_ij = W(r_ij)/W(s) (physics.md §1.2)")
 
     @classmethod
     def build(cls, raw, where, ctx):

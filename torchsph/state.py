@@ -55,6 +55,8 @@ class MaterialParams:
     kappa_n: torch.Tensor  # n of eq. 29
     kappa_delta: torch.Tensor  # clamp of 1 − α2 in eq. 29 (physics.md A13)
     epsilon: torch.Tensor  # ε of eqs. 27, 31
+    artificial_stress_epsilon: torch.Tensor  # ε of the artificial stress (physics.md §1.2)
+    artificial_stress_n: torch.Tensor  # n of f_ij^n of the artificial stress (physics.md §1.2)
 
     @classmethod
     def from_models(cls, materials: list, **tt) -> "MaterialParams":
@@ -98,6 +100,7 @@ class MaterialSwitches:
     stress_form: Literal["symmetric", "difference"]
     solvent_visc: Literal["imm", "none"]
     viscosity_units: Literal["dynamic", "kinematic"]
+    artificial_stress: bool
 
     @classmethod
     def of(cls, material) -> "MaterialSwitches":

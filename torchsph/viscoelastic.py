@@ -14,6 +14,8 @@ References:
     [FK04] R. Fattal, R. Kupferman, "Constitutive laws for the matrix-logarithm of the
         conformation tensor", J. Non-Newton. Fluid Mech. 123 (2004) 281–285 (not used: the
         ``split_exact`` integrator preserves SPD without the log transform).
+    [GMS01] J. P. Gray, J. J. Monaghan, R. P. Swift, "SPH elastic dynamics", Comput. Methods Appl.
+        Mech. Engrg. 190 (2001) 6641–6662 (the artificial stress against the tensile instability).
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from typing import Optional, Tuple, Union
 
 import torch
 
+from .kernels import cubic_spline
 from .sph import Pairs, divergence_symmetric, gradient_diff, matvec
 
 __all__ = [
@@ -33,6 +36,7 @@ __all__ = [
     "spd_safeguard",
     "polymer_stress",
     "stress_divergence",
+    "artificial_stress",
     "velocity_gradient",
     "steady_shear_conformation",
 ]
@@ -323,6 +327,83 @@ def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.T
             out = out + 2.0 * matvec(sigma, gb)
     elif wall_bc != "slip":
         raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
+    return out
+
+
+def _tensile_part(sigma: torch.Tensor) -> torch.Tensor:
+    """σ₊ = Q max(Λ, 0) Qᵀ, the tensile (positive) principal part of symmetric (N, D, D) tensors.
+
+    2D in closed form, σ₊ = ½(σ + |σ|) with |σ| = (σ² + |det σ| I)/√(tr σ² + 2|det σ|) (the square root of
+    the 2×2 SPD matrix σ²; 0 where σ = 0), which needs no eigen-solver and compiles; 3D by ``eigh``.
+    """
+    if sigma.shape[-1] == 2:
+        a, b, d = sigma[..., 0, 0], sigma[..., 0, 1], sigma[..., 1, 1]
+        det = (a * d - b * b).abs()
+        sq = sigma @ sigma
+        den = (sq[..., 0, 0] + sq[..., 1, 1] + 2.0 * det).clamp_min(0.0).sqrt()
+        inv = torch.where(den > 0, 1.0 / torch.where(den > 0, den, torch.ones_like(den)), torch.zeros_like(den))
+        absval = (sq + det[..., None, None] * _eye_like(sigma)) * inv[..., None, None]
+        return _sym(0.5 * (sigma + absval))
+    lam, Q = torch.linalg.eigh(sigma)
+    return _sym((Q * lam.clamp_min(0.0).unsqueeze(-2)) @ Q.transpose(-1, -2))
+
+
+def artificial_stress(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.Tensor, V0: Scalar,
+                      Vb: Optional[Scalar] = None, wall_bc: str = "noslip", *, epsilon: Scalar = 0.3,
+                      n: Scalar = 4.0, spacing: float) -> torch.Tensor:
+    """Artificial-stress force density against the tensile instability [GMS01], physics.md §1.2:
+
+        Σ_{j∈F} V0 (R_i + R_j) f_ij^n · ∇W_ij + Σ_{b∈B} V_b (2R_i) f_ib^n · ∇W_ib,   f_ij = W(r_ij)/W(s),
+
+    added to :func:`stress_divergence` (``material.artificial_stress``). R_i is built in the principal frame
+    of σ_i: R'_aa = −ε σ'_aa for each tensile principal stress σ'_aa > 0 and 0 for a compressive one, rotated
+    back; i.e. R_i = −ε σ₊,i with σ₊ the tensile part (:func:`_tensile_part`). [GMS01] write the mass form
+    m_j (σ_i/ρ_i² + σ_j/ρ_j² + f^n (R_i + R_j))·∇W with R' = −ε σ'/ρ²; in the volume form here (a force
+    density, divided by ρ̄ later) the same term carries σ itself.
+
+    Sign: σ = c η_s (C − I)/τ_σ is positive along a stretched direction (C > I), so tension is positive, as in
+    [GMS01]. ∇W_ij = W'(r) x_ij/r with W' < 0 points from i to j, so a pair term σ·∇W_ij with σ tensile pulls
+    i toward j: that attraction clumps particles under tension. R = −ε σ₊ is negative semi-definite and
+    repels each pair, most strongly at the closest distances (f_ij^n grows as r_ij falls below s). [GMS01]
+    build R from the total stress −pI + S; here the incompressibility pressure is solved separately and not
+    part of σ, so R is built from the polymer stress alone.
+
+    Walls (``wall_bc="noslip"``) mirror R as they mirror σ (R_b := R_i, V_b, f_ib from the wall distance):
+    a uniform R near a wall then balances as in the interior, instead of the fluid-only sum pushing a
+    tensile particle onto the wall row; ``"slip"`` drops the wall term, as it drops σ's. Fluid pair forces
+    V0² (R_i + R_j) f_ij^n ∇W_ij are antisymmetric (f_ij = f_ji; ε, n per scene), so fluid–fluid momentum is
+    conserved to round-off (physics.md U22).
+
+    Args:
+        pairs_ff, pairs_fb, sigma, V0, Vb, wall_bc: as in :func:`stress_divergence`.
+        epsilon: ε, float or (N,) per fluid particle.
+        n: exponent n, float or (N,) per fluid particle (a pair takes its target's).
+        spacing: particle spacing s [m] of f_ij = W(r_ij)/W(s).
+
+    Returns:
+        (N, D) force density [N/m³].
+    """
+    if wall_bc not in ("noslip", "slip"):
+        raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
+    R = -_per(epsilon, sigma, 2) * _tensile_part(sigma)
+    p = pairs_ff
+    W_s = cubic_spline(torch.as_tensor(float(spacing), dtype=sigma.dtype, device=sigma.device), p.h,
+                       sigma.shape[-1])
+
+    def fn(q: Pairs) -> torch.Tensor:
+        nn = q.at_i(n) if isinstance(n, torch.Tensor) and n.dim() > 0 else n
+        return torch.pow(q.W / W_s, nn)
+
+    f = fn(p)
+    g = p.gradW * (f * (p.at_j(V0) if isinstance(V0, torch.Tensor) and V0.dim() else V0)).unsqueeze(-1)
+    out = p.sum(matvec(p.at_i(R) + p.at_j(R), g))
+    if wall_bc == "noslip" and pairs_fb is not None and pairs_fb.num_edges > 0:
+        if Vb is None:
+            raise ValueError("artificial_stress: Vb is required with boundary pairs")
+        q = pairs_fb
+        wb = q.at_j(Vb) if isinstance(Vb, torch.Tensor) and Vb.dim() > 0 else Vb
+        gb = q.sum(q.gradW * (fn(q) * wb).unsqueeze(-1))  # Σ_b V_b f_ib^n ∇W_ib, (N, D)
+        out = out + 2.0 * matvec(R, gb)
     return out
 
 

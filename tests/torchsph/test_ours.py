@@ -332,6 +332,33 @@ def test_u22_momentum_each_term_full_method(monkeypatch, term, mobility):
     assert float((fluid(sim).v_phase - fluid(sim2).v_phase).abs().max()) > 1e-5
 
 
+@pytest.mark.parametrize("mobility", [True, False])
+@pytest.mark.parametrize("term", ["polymer", "all"])
+def test_u22_momentum_with_artificial_stress(monkeypatch, term, mobility):
+    """U22 with ``material.artificial_stress`` on (physics.md §1.2: its fluid pair terms are antisymmetric):
+    the polymer term alone and every term together conserve momentum to 1e-12·Σ m|v| over 3 full steps
+    without transport, and the artificial stress acted (the velocities differ from the run without it by
+    far more than the tolerance)."""
+    freeze_transport(monkeypatch)
+    runs = []
+    for on in (True, False):
+        raw = _u22_box(term, mobility)
+        raw["material"].update(artificial_stress=on, artificial_stress_epsilon=0.5, artificial_stress_n=4.0)
+        sim = make_sim(raw)
+        randomise(sim, seed=0)
+        P0 = momentum(sim)
+        worst = 0.0
+        for _ in range(3):
+            sim.step(1e-3)
+            worst = max(worst, float((momentum(sim) - P0).abs().max()) / momentum_scale(sim))
+        runs.append((sim, worst))
+    (sim_on, worst), (sim_off, _) = runs
+    dv = float((fluid(sim_on).v_phase - fluid(sim_off).v_phase).abs().max())
+    report("U22", term=f"{term}+artificial_stress", mobility=mobility, dP_over_sum_m_v=worst, dv_vs_off=dv)
+    assert worst <= 1e-12, worst
+    assert dv > 1e-5, dv  # measured 3.1e-4 (polymer), 6.5e-5 (all); the momentum tolerance is ~1e-14 m/s here
+
+
 def test_u25_galilean_invariance_with_converged_solves():
     """U25 with the solvers' own convergence tests (the existing test fixes 3 iterations): the same 50 steps,
     U = (3, −2) m/s, tolerance 1e-9 m / 1e-10. The residuals depend on relative velocities only, so the
@@ -471,3 +498,32 @@ def test_i3_cd_one_100_steps_and_transport_sinking(settled_state):
     assert float(f.alpha.min()) >= 0.0 and float(f.alpha.max()) <= 1.0
     assert float((f.alpha.sum(1) - 1).abs().max()) <= 1e-12
     assert centroid(0) > ys[-1]
+
+
+def test_artificial_stress_config_and_layouts():
+    """``material.artificial_stress`` is a batch switch with per-scene ε and n (one-line errors out of range); on a
+    jittered `ours` scene the dense and edge layouts agree with it on (physics.md §1.2), and it changes the run."""
+    from torchsph.config import ConfigError, load_config
+
+    from .test_method_smoke import _tiny
+    from .test_pair_layouts import _run, _same
+
+    raw = _tiny("ours")
+    raw.setdefault("material", {})
+    for bad, msg in (({"artificial_stress_epsilon": 1.5}, "allowed range"), ({"artificial_stress_n": 0.0}, "allowed range"),
+                     ({"artificial_stress": "yes"}, "expected true or false")):
+        with pytest.raises(ConfigError, match=msg):
+            load_config({**raw, "material": {**raw["material"], **bad}})
+    two = {"scenes": [copy.deepcopy(raw), copy.deepcopy(raw)]}
+    two["scenes"][1]["name"], two["scenes"][0]["name"] = "b", "a"
+    two["scenes"][1]["material"]["artificial_stress_epsilon"] = 0.1  # numbers per scene: fine
+    assert [s.material.artificial_stress_epsilon for s in load_config(two)] == [0.3, 0.1]
+    two["scenes"][1]["material"]["artificial_stress"] = True  # the switch is the batch's
+    with pytest.raises(ConfigError, match="shared by a batch"):
+        load_config(two)
+    on = copy.deepcopy(raw)
+    on["material"]["artificial_stress"] = True
+    dense, edges = _run(on, "dense"), _run(on, "edges")
+    _same(dense, edges)
+    off = _run(raw, "edges")
+    assert float((off.state.fluid.v_phase - edges.state.fluid.v_phase).abs().max()) > 1e-9

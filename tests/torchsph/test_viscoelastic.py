@@ -412,3 +412,101 @@ def test_u4_uncorrected_jittered_gradient_error_max_below_15_percent():
     err = (L[inner] - A).norm(dim=(-1, -2)) / A.norm()
     report("U4", part="jitter_max_reading", uncorrected_max=err.max(), uncorrected_mean=err.mean())
     assert float(err.max()) < 0.15, float(err.max())
+
+
+# ------------------------------------------------------------------ artificial stress (physics.md §1.2, [GMS01])
+def _random_sym(N, d, seed):
+    B = torch.randn(N, d, d, generator=torch.Generator().manual_seed(seed), dtype=DT)
+    return B + B.transpose(-1, -2)
+
+
+def _tensile_by_eigh(sig):
+    lam, Q = torch.linalg.eigh(sig)
+    return (Q * lam.clamp_min(0.0).unsqueeze(-2)) @ Q.transpose(-1, -2)
+
+
+def test_artificial_stress_tensile_part():
+    """R = −ε σ₊: the 2D closed form equals the principal-frame construction (eigh) for random, diagonal,
+    zero, purely compressive and purely tensile tensors; 3D uses eigh. σ₊ keeps σ's eigenvectors, takes the
+    positive eigenvalues and drops the negative ones."""
+    sig = _random_sym(200, 2, 0)
+    sig[0] = 0.0
+    sig[1] = torch.diag(torch.tensor([3.0, -2.0], dtype=DT))
+    sig[2] = -torch.eye(2, dtype=DT)
+    sig[3] = 5.0 * torch.eye(2, dtype=DT)
+    tp = ve._tensile_part(sig)
+    assert torch.allclose(tp, _tensile_by_eigh(sig), atol=1e-12, rtol=0)
+    assert torch.equal(tp[0], torch.zeros(2, 2, dtype=DT)) and torch.allclose(tp[2], torch.zeros(2, 2, dtype=DT))
+    assert torch.allclose(tp[1], torch.diag(torch.tensor([3.0, 0.0], dtype=DT)))
+    assert torch.allclose(tp[3], sig[3])
+    assert float(torch.linalg.eigvalsh(tp).min()) >= -1e-12
+    s3 = _random_sym(50, 3, 1)
+    assert torch.allclose(ve._tensile_part(s3), _tensile_by_eigh(s3), atol=1e-12, rtol=0)
+
+
+def test_artificial_stress_pair_repels_under_tension():
+    """Two particles at distance s along x, uniaxial tension σ = diag(T, 0) on both: the polymer-stress pair
+    term pulls them together (the tensile instability), the artificial stress pushes them apart, with exactly
+    V0 (R_i + R_j) f^n ∇W_ij, R = −ε σ₊, f = W(s)/W(s) = 1; compression (T < 0) gets none."""
+    s, dim, V0, eps, T = 0.1, 2, 0.01, 0.3, 7.0
+    x = torch.tensor([[0.0, 0.0], [s, 0.0]], dtype=DT)
+    p = brute_pairs(x, x, 2 * s, dim)
+    sig = torch.diag(torch.tensor([T, 0.0], dtype=DT)).expand(2, 2, 2)
+    f_sig = ve.stress_divergence(p, None, sig, V0)
+    f_art = ve.artificial_stress(p, None, sig, V0, epsilon=eps, n=4.0, spacing=s)
+    assert float(f_sig[0, 0]) > 0 and float(f_sig[1, 0]) < 0  # 0 pulled toward 1 (+x), 1 toward 0
+    assert float(f_art[0, 0]) < 0 and float(f_art[1, 0]) > 0  # pushed apart
+    torch.testing.assert_close(f_art, -eps * f_sig, rtol=1e-13, atol=0)
+    assert torch.equal(ve.artificial_stress(p, None, -sig, V0, epsilon=eps, spacing=s), torch.zeros(2, 2, dtype=DT))
+    # closer than s, f > 1 and f^n grows: the repulsion rises faster than the attraction
+    xc = torch.tensor([[0.0, 0.0], [0.6 * s, 0.0]], dtype=DT)
+    pc = brute_pairs(xc, xc, 2 * s, dim)
+    ratio = ve.artificial_stress(pc, None, sig, V0, epsilon=eps, spacing=s)[0, 0] / \
+        ve.stress_divergence(pc, None, sig, V0)[0, 0]
+    assert float(ratio) < -eps * 1.5
+
+
+def test_artificial_stress_wall_mirroring_and_slip():
+    """A uniform tensile σ next to a 2-layer wall: with no-slip the mirrored R (R_b := R_i) balances as σ does
+    (zero force on the rows next to the wall); without the wall term (slip, or fluid pairs only) the tensile
+    particles are pushed toward the wall."""
+    xf, xb, pff, pfb, s = _wall_scene()
+    sig = torch.tensor([[2.0, 0.5], [0.5, 1.5]], dtype=DT).expand(xf.shape[0], 2, 2)
+    V0 = s * s
+    bottom = xf[:, 1] < 3 * s
+    f = ve.artificial_stress(pff, pfb, sig, V0, V0, "noslip", spacing=s)
+    assert f[bottom].abs().max() < 1e-9
+    fs = ve.artificial_stress(pff, pfb, sig, V0, V0, "slip", spacing=s)
+    assert torch.equal(fs, ve.artificial_stress(pff, None, sig, V0, spacing=s))
+    assert float(fs[bottom & (xf[:, 1] < s)][:, 1].max()) < -1.0  # first row: pushed down, toward the wall
+
+
+def test_artificial_stress_momentum_and_layouts():
+    """Fluid pair terms are antisymmetric: Σ_i V0 f_i = 0 to round-off on a jittered periodic box (2D and 3D),
+    with per-particle ε and n of two scenes; the dense (N, K) layout gives the edge-list result."""
+    from torchsph.sph import dense_pairs
+
+    dim, n, s = 2, 8, 0.05
+    x, wrap = periodic_box(n, s, dim, jitter=0.3, seed=3)
+    p = brute_pairs(x, x, 2 * s, dim, wrap)
+    N = x.shape[0]
+    sig = _random_sym(N, dim, 4)
+    scene = (torch.arange(N) >= N // 2).long()
+    eps = torch.tensor([0.3, 0.1], dtype=DT)[scene]  # per-particle ε (R_i = −ε_i σ₊,i keeps the pair sum symmetric)
+    nn = torch.full((N,), 4.0, dtype=DT)  # n must agree across a pair (one scene): here everywhere
+    V0 = s * s
+    f = ve.artificial_stress(p, None, sig, V0, epsilon=eps, n=nn, spacing=s)
+    assert float((V0 * f).sum(0).abs().max()) <= 1e-12 * float((V0 * f).abs().sum())
+    assert float(f.abs().max()) > 0
+    d = wrap(x[:, None, :] - x[None, :, :]).norm(dim=-1)
+    mask = (d < 2 * s) & ~torch.eye(N, dtype=torch.bool)
+    K = int(mask.sum(1).max())
+    order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :K]
+    pad = ~torch.gather(mask, 1, order)
+    pd = dense_pairs(order, pad, x, x, 2 * s, dim, wrap)
+    torch.testing.assert_close(ve.artificial_stress(pd, None, sig, V0, epsilon=eps, n=nn, spacing=s), f,
+                               rtol=1e-12, atol=1e-12 * float(f.abs().max()))
+    x3, wrap3 = periodic_box(5, s, 3, jitter=0.3, seed=5)
+    p3 = brute_pairs(x3, x3, 2 * s, 3, wrap3)
+    f3 = ve.artificial_stress(p3, None, _random_sym(x3.shape[0], 3, 6), s ** 3, spacing=s)
+    assert float((s ** 3 * f3).sum(0).abs().max()) <= 1e-12 * float((s ** 3 * f3).abs().sum())

@@ -182,6 +182,10 @@ def _phases(setup: Setup) -> _Phases:
         tau = viscoelastic.stress_time(p.material.relaxation_time[sc], m.stress_time_scale)
         sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, tau)
         M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
+        if m.artificial_stress:  # physics.md §1.2 [GMS01]
+            M = M + viscoelastic.artificial_stress(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc,
+                                                   epsilon=p.material.artificial_stress_epsilon[sc],
+                                                   n=p.material.artificial_stress_n[sc], spacing=lay.s)
         v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
         return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
 
