@@ -45,13 +45,14 @@ def channel(form: str) -> dict:
     return {"status": sim.status()[0], **{str(t): channel_errors(*snaps[t], t, 0.05) for t in SAMPLES}}
 
 
-def blob(form: str, steps: int = 500, dt: float = 1e-3) -> dict:
+def blob(form: str, steps: int = 500, dt: float = 1e-3, material: dict | None = None) -> dict:
+    """The free-blob momentum check; ``material`` adds keys (e.g. the artificial stress)."""
     repo_tests()
     from tests.torchsph.scenes import fluid, make_sim, momentum, momentum_scale, polymer_material, polymer_phases
     raw = {"dim": 2, "method": "ours", "particle_radius": 0.005, "dt": dt, "t_end": steps * dt,
            "frame_dt": steps * dt, "gravity": [0.0, 0.0], "domain": {"min": [-1.0, -1.0], "max": [1.0, 1.0]},
            "phases": polymer_phases(0.01, rho=1000.0),
-           "material": polymer_material(1.0, 0.05, stress_form=form),
+           "material": polymer_material(1.0, 0.05, stress_form=form, **(material or {})),
            "solver": {"max_volume_error": 1e-4, "max_divergence_error": 1e-3},
            "fluids": [{"shape": "sphere", "center": [0.0, 0.0], "radius": 0.1, "alpha": [0.0, 1.0]}]}
     sim = make_sim(raw)

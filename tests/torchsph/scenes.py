@@ -258,6 +258,55 @@ def channel_errors(y, u, vy, C, t, lam, force=8.0, nu=1.0):
     return {"profile": prof, "vy": vy_rel, "cxy": cxy, "cxx": cxx}
 
 
+def artificial_stress_weight(n: float = 4.0, dim: int = 2) -> float:
+    """k = Σ_j f_j^n x_j ∂_x W_j / Σ_j x_j ∂_x W_j over an interior lattice (h = 2s, f = W(r)/W(s)): to leading
+    order the artificial stress's pair sum is k ∇·R, so on a smooth flow it acts as the extra stress
+    k R = −ε k σ₊ (physics.md §1.2; 0.674 in 2D, 0.469 in 3D at n = 4)."""
+    from torchsph.kernels import cubic_spline, cubic_spline_grad
+    from torchsph.lattice import lattice_offsets
+
+    x = lattice_offsets(1.0, 2.0, dim)
+    r = torch.linalg.vector_norm(x, dim=1)
+    keep = (r > 0) & (r < 2.0)
+    x, r = x[keep], r[keep]
+    f = (cubic_spline(r, 2.0, dim) / cubic_spline(torch.tensor(1.0, dtype=r.dtype), 2.0, dim)) ** n
+    g = cubic_spline_grad(x, r, 2.0, dim)
+    return float((f * x[:, 0] * g[:, 0]).sum() / (x[:, 0] * g[:, 0]).sum())
+
+
+def biased_channel(ye, eps: float, k: float, eta_p=0.95, eta_f=0.05, lam=0.05, force=8.0, rho=1.0, Le=CH_LE):
+    """Steady I5 Oldroyd-B channel with the artificial stress's extra stress −ε k σ₊: u(y_e) and γ̇(y_e).
+
+    Steady shear has σ = G [[2Wi², Wi], [Wi, 0]], Wi = λγ̇, whose tensile part has the shear component
+    σ₊_xy = σ_xy r(Wi), r(Wi) = ½(1 + Wi/√(1 + Wi²)) (½ as Wi → 0). The x-momentum balance
+    ρF(L_e/2 − y_e) = η_f γ̇ + η_p γ̇ (1 − ε k r(λγ̇)) gives γ̇(y) (bisection) and u = ∫ γ̇ dy_e from the wall;
+    ε = 0 is the Newtonian steady profile F/(2ν) y_e (L_e − y_e), ν = (η_f + η_p)/ρ.
+    """
+    y = np.linspace(0.0, Le, 4001)
+    tau = np.abs(rho * force * (Le / 2 - y))
+    lo, hi = np.zeros_like(tau), tau / (eta_f + eta_p * (1 - eps * k)) + 1.0
+    for _ in range(200):
+        g = 0.5 * (lo + hi)
+        W = lam * g
+        res = eta_f * g + eta_p * g * (1 - eps * k * 0.5 * (1 + W / np.sqrt(1 + W * W))) - tau
+        lo, hi = np.where(res < 0, g, lo), np.where(res < 0, hi, g)
+    g = 0.5 * (lo + hi) * np.sign(Le / 2 - y)
+    u = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(y))])
+    return np.interp(ye, y, u), np.interp(ye, y, g)
+
+
+def biased_channel_errors(y, u, C, eps, k, lam):
+    """The I5 norms of :func:`channel_errors` (profile rel-L2; C_xy, C_xx − 1 max-norm away from the wall rows)
+    against :func:`biased_channel` instead of the plain Oldroyd-B solution."""
+    ye = y + CH_S / 2
+    ub, gb = biased_channel(ye, eps, k, lam=lam)
+    inner = (y > 1.5 * CH_S) & (y < 1.0 - 1.5 * CH_S)
+    cxy_ref, cxx_ref = lam * gb[inner], 2 * (lam * gb[inner]) ** 2
+    return {"profile_biased": float(np.linalg.norm(u - ub) / np.linalg.norm(ub)),
+            "cxy_biased": float(np.abs(C[inner, 0, 1] - cxy_ref).max() / np.abs(cxy_ref).max()),
+            "cxx_biased": float(np.abs(C[inner, 0, 0] - 1 - cxx_ref).max() / np.abs(cxx_ref).max())}
+
+
 # ------------------------------------------------------------------ sub-step switches
 def freeze_transport(monkeypatch) -> None:
     """Steps 1–5 only: Step 6's phase transfer returns α unchanged (physics.md U22, I3)."""

@@ -4,7 +4,9 @@ dt = 0.5 ms, t = 1.2 s), as a pure polymer: α = (0, 1), α0 = 0 ⇒ η_s = η0 
 
 The existing tests/torchsph/test_flows.py covers static particles with the default (symmetric) stress form and
 moving particles with ``stress_form: difference`` (profile and |v_y| only). Here: the default form with
-moving particles (I5 as written), the difference form against all I5 tolerances, and η_f = 0.
+moving particles (I5 as written), the difference form against all I5 tolerances, η_f = 0, and the default
+form with ``material.artificial_stress`` (physics.md §1.2), which removes the transverse motion but biases
+the flow (docs/physics_decisions.md §8), so the xfail stays.
 
 The profile is compared with the Newtonian series (ν = (η_p + η_f)/ρ = 1) only at t ≥ 0.6 s: the
 Oldroyd-B start-up overshoots (elastic), so early times are not the Newtonian transient.
@@ -12,7 +14,7 @@ Oldroyd-B start-up overshoots (elastic), so early times are not the Newtonian tr
 import pytest
 
 from ..measure import report
-from .scenes import channel_errors, oldroyd_channel, run_channel
+from .scenes import artificial_stress_weight, biased_channel_errors, channel_errors, oldroyd_channel, run_channel
 
 DT_CH = 5e-4
 LAM = 0.05
@@ -43,6 +45,33 @@ def test_i5_oldroyd_b_moving_particles_default_stress_form():
     assert max(f["vy"] for f in fig.values()) <= 0.01, {t: f["vy"] for t, f in fig.items()}
     assert end["cxy"] <= 0.05, end
     assert end["cxx"] <= 0.10, end
+
+
+@pytest.mark.slow
+def test_i5_artificial_stress_removes_the_transverse_motion_with_a_known_bias():
+    """The default form with the artificial stress (ε = 0.3, n = 4, walls mirroring R; physics.md §1.2): the
+    transverse instability is gone, |v_y| ≤ 1 % of the peak at every sample (measured ≤ 0.69 %, off 6.4 %),
+    and what it costs is the bias it predicts. On a smooth flow R acts as the extra stress −ε k σ₊ (k = 0.674,
+    the lattice weight of f⁴), which in shear removes ≈ ε k/2 of the polymer shear stress: the flow runs
+    ≈ 12 % fast, so I5 itself fails (profile 10.5–12 %, C_xx − 1 13–26 %: docs/physics_decisions.md §8).
+    Against the steady flow with that bias the profile is within 5 % at every sample (measured ≤ 2.8 %) and
+    C_xx − 1 within 15 % (measured ≤ 11.7 %); against the plain solution the profile misses by more than 5 %."""
+    raw = oldroyd_channel(0.95, 0.05, LAM)
+    raw["material"].update(artificial_stress=True, artificial_stress_epsilon=0.3, artificial_stress_n=4.0)
+    sim, snaps = run_channel(raw, DT_CH, SAMPLES)
+    k = artificial_stress_weight()
+    fig = {t: {**channel_errors(*snaps[t], t, LAM), **biased_channel_errors(snaps[t][0], snaps[t][1], snaps[t][3],
+                                                                           0.3, k, LAM)} for t in SAMPLES}
+    report("I5", part="oldroyd_b_moving_artificial_stress", status=sim.status()[0],
+           vy_max=max(f["vy"] for f in fig.values()), profile_max=max(f["profile"] for f in fig.values()),
+           profile_biased_max=max(f["profile_biased"] for f in fig.values()),
+           cxx_max=max(f["cxx"] for f in fig.values()), cxx_biased_max=max(f["cxx_biased"] for f in fig.values()))
+    assert sim.status() == ["ok"]
+    for t, f in fig.items():
+        assert f["vy"] <= 0.01, (t, f)
+        assert f["profile_biased"] <= 0.05, (t, f)
+        assert f["cxx_biased"] <= 0.15, (t, f)
+        assert f["profile"] > 0.05, (t, f)  # the bias is real: this is why the option stays off
 
 
 @pytest.mark.slow
