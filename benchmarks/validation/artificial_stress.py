@@ -13,7 +13,7 @@ R_i = −ε σ₊,i. Measurements, each with the option off and on:
    (``tests/torchsph/scenes.py``'s ``biased_channel``, k = 0.674 the 2D lattice weight of f^n): what is left is not the bias.
 2. **Momentum of a free viscoelastic blob** — the float64 check of ``benchmarks/validation/stress_form.py``
    (276 particles, random C near I, 500 steps): relative drift max_t |P(t) − P(0)| / max_t Σ m|v|.
-3. **Colliding rubber rings** (Gray et al. 2001 §6, their set-up scaled to SI): two 2D rings of inner radius
+3. **Colliding rubber rings** (Gray et al. 2001, their section 6, set-up scaled to SI): two 2D rings of inner radius
    3 cm and outer radius 4 cm, 2 mm apart, head on at ±0.126 c with c = sqrt(G/ρ) the shear-wave speed
    (their 0.059 bulk sound speed at Poisson ratio 0.3975); Oldroyd-B at λ = 1 s ≫ the collision, G = 1e4 Pa,
    ρ = 100 kg/m³ (c = 10 m/s, v = ±1.26 m/s), η_f = 0.05 Pa s, s = 1 mm (10 particles across a ring),
@@ -29,7 +29,7 @@ R_i = −ε σ₊,i. Measurements, each with the option off and on:
    (their status; the figures' metrics are the lead's).
 
     python benchmarks/validation/artificial_stress.py [--json out.json] [--skip channel blob rings scenes]
-        [--eps 0.1 0.3 0.5] [--fluid-only-walls] [--rings-t-end 0.05] [--rings-mach 0.126]
+        [--eps 0.1 0.3 0.5] [--fluid-only-walls] [--rings-t-end 0.05] [--rings-mach 0.126] [--rings-dt-max 2e-5]
         [--figure docs/figures/x.png]
         [--threads 1]
 """
@@ -132,7 +132,7 @@ def rings_scene(eps: float | None, t_end: float, p: dict = RING) -> dict:
             "gravity": [0.0, 0.0], "domain": {"min": [-0.25, -0.1], "max": [0.25, 0.1]},
             "phases": polymer_phases(p["eta_f"], rho=p["rho"]), "material": mat,
             # the collision flings the rings' free parts beyond the 'auto' bound 1 + 2|v0| (3.5 m/s): 1 + 4|v0|
-            "solver": {"stability": {"max_speed": 1.0 + 4.0 * v}},
+            "solver": {"stability": {"max_speed": 1.0 + 4.0 * v}}, **({"dt_max": p["dt_max"]} if p.get("dt_max") else {}),
             "fluids": [_ring(-cx, p["ri"], p["ro"], v), _ring(cx, p["ri"], p["ro"], -v)]}
 
 
@@ -202,7 +202,8 @@ def rings(eps: float | None, t_end: float, snap_times=(), p: dict = RING) -> dic
             "series": series}, snaps
 
 
-def figure(path: Path, snaps_off: dict, snaps_on: dict, res_off: dict, res_on: dict, eps: float) -> None:
+def figure(path: Path, snaps_off: dict, snaps_on: dict, res_off: dict, res_on: dict, eps: float,
+           p: dict = RING) -> None:
     """The off/on picture pair: each row its snapshots (the last one where the run stopped, with its status)."""
     import matplotlib
     matplotlib.use("Agg")
@@ -231,8 +232,9 @@ def figure(path: Path, snaps_off: dict, snaps_on: dict, res_off: dict, res_on: d
             ax.set_title(title, fontsize=6)
             if col == 0:
                 ax.set_ylabel(f"artificial stress {label}", fontsize=7)
-    fig.suptitle("Colliding rings (Gray, Monaghan & Swift 2001 set-up): Oldroyd-B λ = 1 s, G = 1e4 Pa, ρ = 100, "
-                 "v = ±0.126 sqrt(G/ρ), s = 1 mm", fontsize=7)
+    fig.suptitle(f"Colliding rings (Gray, Monaghan & Swift 2001 set-up): Oldroyd-B λ = {p['lam']:g} s, "
+                 f"G = {p['G']:g} Pa, ρ = {p['rho']:g} kg/m³, v = ±{p['mach']:g} sqrt(G/ρ), s = {1e3 * p['s']:g} mm",
+                 fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=150)
@@ -267,6 +269,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rings-eps", type=float, default=0.3)
     ap.add_argument("--rings-t-end", type=float, default=0.05)
     ap.add_argument("--rings-mach", type=float, default=RING["mach"], help="impact speed / sqrt(G/ρ) of each ring")
+    ap.add_argument("--rings-dt-max", type=float, default=None,
+                    help="cap of the rings' adaptive step (the limits of physics.md §B do not cover the artificial "
+                         "stress's close-range stiffness)")
     ap.add_argument("--figure", default=None, help="png of the rings, off and on (e.g. docs/figures/...png)")
     ap.add_argument("--scene-t-end", type=float, default=0.05)
     ap.add_argument("--runs", default=str(ROOT / "runs" / "artificial_stress"))
@@ -299,9 +304,10 @@ def main(argv=None) -> int:
                   flush=True)
     if "rings" not in args.skip:
         c = math.sqrt(RING["G"] / RING["rho"])
-        res["rings"] = {"parameters": dict(RING, mach=args.rings_mach, c=c, v=args.rings_mach * c), "runs": {}}
+        res["rings"] = {"parameters": dict(RING, mach=args.rings_mach, dt_max=args.rings_dt_max, c=c,
+                                           v=args.rings_mach * c), "runs": {}}
         T = args.rings_t_end
-        ring_p = dict(RING, mach=args.rings_mach)
+        ring_p = dict(RING, mach=args.rings_mach, dt_max=args.rings_dt_max)
         snap_t = tuple(round(T * k / 10, 6) for k in (0, 1, 2, 4, 6, 8))
         print(f"colliding rings to t = {T} s: min distance/s, integrity (nn < 1.5 s), rebound ratio")
         out = {}
@@ -314,7 +320,7 @@ def main(argv=None) -> int:
                   f"{r['integrity']:.4f}, cohesion {r['cohesion']:.3f}, rebound {r['rebound_ratio']:+.3f}, separated {r['separated']}", flush=True)
         if args.figure:
             (ro, so), (rn, sn) = out["off"], out[f"eps={args.rings_eps:g}"]
-            figure(Path(args.figure), so, sn, ro, rn, args.rings_eps)
+            figure(Path(args.figure), so, sn, ro, rn, args.rings_eps, ring_p)
             print(f"wrote {args.figure}")
     if "scenes" not in args.skip:
         print(f"paper scenes with --set material.artificial_stress=true, t_end = {args.scene_t_end} s")
