@@ -533,6 +533,7 @@ _SHAPE_KEYS = {
     "sphere": ({"center", "radius"}, {"center", "radius", "solid"}),
     "polygon": ({"vertices"}, {"vertices"}),
     "text": ({"text", "origin", "height"}, {"text", "origin", "height"}),
+    "emitter": (None, {"position", "direction", "width", "velocity", "start", "stop", "alpha", "footprint"}),
 }
 SHAPES_FLUID = tuple(k for k, v in _SHAPE_KEYS.items() if v[0] is not None)
 SHAPES_BOUNDARY = tuple(_SHAPE_KEYS)
@@ -568,13 +569,14 @@ class Body(Model):
             raise _err(f"{where}.shape", shape, f"allowed: {', '.join(shapes)}")
         if shape in ("polygon", "text") and ctx["dim"] != 2:
             raise _err(f"{where}.shape", shape, f"{shape} is 2D only")
-        allowed = cls._common() | _SHAPE_KEYS[shape][0 if cls.FLUID else 1]
+        allowed = cls._allowed(shape)
         for k in raw:
             if k not in allowed:
                 raise _err(f"{where}.{k}", raw[k], f"unknown key for shape '{shape}'; allowed: "
                            f"{', '.join(sorted(allowed))}")
         required = {"box": ("min", "max"), "plate": ("center", "size"), "sphere": ("center", "radius"),
-                    "polygon": ("vertices",), "text": ("text", "origin", "height")}[shape]
+                    "polygon": ("vertices",), "text": ("text", "origin", "height"),
+                    "emitter": ("position", "direction", "width", "velocity")}[shape]
         for k in required:
             if k not in raw:
                 raise ConfigError(f"config error: {where}.{k} is required for shape '{shape}'")
@@ -593,6 +595,11 @@ class Body(Model):
     @classmethod
     def _common(cls) -> set:
         return {"shape", "name"}
+
+    @classmethod
+    def _allowed(cls, shape: str) -> set:
+        """The keys a body of ``shape`` may have: the common ones and the shape's own."""
+        return cls._common() | _SHAPE_KEYS[shape][0 if cls.FLUID else 1]
 
     def _check_geometry(self, where, ctx):
         if self.shape == "box":
@@ -641,17 +648,56 @@ class BoundaryBody(Body):
         "auto", desc="boundary volumes: V0 (lattice walls), Akinci ψ, or auto by shape (physics.md §C)")
     motion: Optional[Motion] = param(None, desc="kinematic motion")
     until: Optional[Literal["settle"]] = param(None, desc="'settle': the body exists only while settling (a gate)")
+    # shape: emitter — an inflow (torchsph.emitter): lattice layers of fluid placed on a segment (2D), disk or
+    # square (3D) through ``position`` normal to ``direction``, moving at ``velocity`` along it
+    position: Optional[list] = param(None, kind="vec", unit="m", desc="emitter: centre of the emitting segment/disk/square")
+    direction: Optional[list] = param(None, kind="vec", desc="emitter: emission direction (normalised when read)")
+    width: Optional[float] = param(None, lo=0.0, hi=1e4, lo_open=True, unit="m",
+                                   desc="emitter: length of the segment (2D), diameter of the disk or side of the square (3D)")
+    velocity: Optional[float] = param(None, lo=0.0, hi=1e3, lo_open=True, unit="m/s",
+                                      desc="emitter: speed of the emitted fluid along direction")
+    start: Optional[float] = param(None, lo=0.0, hi=1e9, unit="s", desc="emitter: first layer at this time (default 0)")
+    stop: Optional[float] = param(None, lo=0.0, hi=1e9, unit="s",
+                                  desc="emitter: no layer after this time (default: the run's t_end)")
+    alpha: Optional[list] = param(None, kind="alpha", desc="emitter: volume fractions of the emitted fluid (K values)")
+    footprint: Optional[Literal["disk", "square"]] = param(None, desc="emitter (3D): disk (default) or square")
 
     @classmethod
     def _common(cls) -> set:
         return {"shape", "name", "motion", "layers", "volume", "until"}
 
+    @classmethod
+    def _allowed(cls, shape: str) -> set:
+        if shape == "emitter":  # no wall particles: no layers, volumes, motion or gate
+            return {"shape", "name"} | _SHAPE_KEYS[shape][1]
+        return super()._allowed(shape)
+
     def _check_geometry(self, where, ctx):
         super()._check_geometry(where, ctx)
+        if self.shape == "emitter":
+            self._check_emitter(where, ctx)
         if self.shape == "box" and self.open_top is None:
             self.open_top = False
         if self.shape == "sphere" and self.solid is None:
             self.solid = True
+
+    def _check_emitter(self, where, ctx):
+        """Defaults and checks of an emitter: unit direction, start ≤ stop, α, the 3D footprint."""
+        n = math.sqrt(sum(d * d for d in self.direction))
+        if n < 1e-12:
+            raise _err(f"{where}.direction", self.direction, "must not be the zero vector")
+        self.direction = [d / n for d in self.direction]
+        if self.start is None:
+            self.start = 0.0
+        if self.stop is not None and self.stop < self.start:
+            raise _err(f"{where}.stop", self.stop, f"must not be before start = {self.start}")
+        if self.alpha is None:
+            self.alpha = [1.0] + [0.0] * (ctx["K"] - 1)
+        if ctx["dim"] == 2 and self.footprint is not None:
+            raise _err(f"{where}.footprint", self.footprint, "3D only (a 2D emitter is a segment)")
+        if ctx["dim"] == 3 and self.footprint is None:
+            self.footprint = "disk"
+        self.layers = self.volume = None  # not a wall
 
 
 @dataclass
@@ -783,8 +829,11 @@ class Scene(Model):
             raise _err(f"{p}boundaries", bnds, "expected a list of bodies")
         vals["boundaries"] = [BoundaryBody.build(b, f"{p}boundaries[{n}]", ctx) for n, b in enumerate(bnds)]
         fl = raw.get("fluids")
-        if not isinstance(fl, list) or not fl:
-            raise _err(f"{p}fluids", fl, "expected a non-empty list of fluid bodies (empty scene)")
+        if fl in (None, []) and any(b.shape == "emitter" for b in vals["boundaries"]):
+            fl = []  # a scene fed by an emitter may start empty
+        elif not isinstance(fl, list) or not fl:
+            raise _err(f"{p}fluids", fl, "expected a non-empty list of fluid bodies (empty scene; a scene with an "
+                                         "emitter may have none)")
         vals["fluids"] = [FluidBody.build(b, f"{p}fluids[{n}]", ctx) for n, b in enumerate(fl)]
         sc = cls(**vals)
         sc._finish(p)
@@ -808,6 +857,9 @@ class Scene(Model):
         if self.name and ("/" in self.name or "\0" in self.name or self.name in (".", "..")):
             raise _err(f"{p}name", self.name, "must be a single HDF5 name (the scene's output group): "
                                               "no '/' or NUL, not '.' or '..'")
+        for n, b in enumerate(self.boundaries):
+            if b.shape == "emitter":
+                _check_emitter_in_scene(f"{p}boundaries[{n}]", b, self)
         if self.settle is None and any(b.until == "settle" for b in self.boundaries):
             raise ConfigError(f"config error: {p}boundaries: a body with until: settle needs a settle block")
         h = self.support_radius
@@ -818,6 +870,23 @@ class Scene(Model):
             if self.periodic[a]:
                 for n, b in enumerate(self.boundaries):
                     _check_periodic_wall(f"{p}boundaries[{n}]", b, a, self.domain, self.spacing, dim)
+
+
+def _check_emitter_in_scene(key: str, b: "BoundaryBody", sc: "Scene") -> None:
+    """An emitter lies inside the domain, starts before t_end, is at least one spacing wide; a fixed dt that
+    moves its fluid more than a spacing per step (fewer layers than its flux) is a warning."""
+    s = sc.spacing
+    for a in range(sc.dim):
+        if not sc.domain.min[a] <= b.position[a] <= sc.domain.max[a]:
+            raise _err(f"{key}.position", b.position, f"outside the domain [{sc.domain.min}, {sc.domain.max}]")
+    if b.width < s * (1 - 1e-9):
+        raise _err(f"{key}.width", b.width, f"must be at least one spacing 2r = {s:g} m")
+    if b.start >= sc.t_end:
+        raise _err(f"{key}.start", b.start, f"must be before t_end = {sc.t_end}")
+    if sc.dt != "cfl" and b.velocity * sc.dt > s:
+        warnings.warn(f"config: {key}: velocity x dt = {b.velocity * sc.dt:.3g} m exceeds the spacing {s:g} m: "
+                      "at most one layer per step, so less fluid than velocity x width; use a smaller dt or dt: cfl",
+                      stacklevel=3)
 
 
 def _check_whole_steps(key: str, value: float, dt: float) -> None:

@@ -10,7 +10,8 @@ points and vertex cells, with point data
 - every other per-frame dataset of the scene: ``viscosity``, ``drag``, ``volume_ratio``
   (scalars), ``conformation`` (a 9-component tensor, padded to 3x3), ...
 
-and field data ``TimeValue``. Arrays are written inline, base64-encoded binary by default
+and field data ``TimeValue``. The rows of an emitter's slots not yet placed (``frame_particle_type`` −1:
+padding) are left out of a frame. Arrays are written inline, base64-encoded binary by default
 (``header_type="UInt64"``, header and data encoded as one stream, as VTK's own writer
 does), or as ASCII.
 """
@@ -233,9 +234,10 @@ def export_vtk(
             per_frame = [
                 k
                 for k, ds in g.items()
-                if getattr(ds, "ndim", 0) >= 2 and k not in ("particle_type",)
+                if getattr(ds, "ndim", 0) >= 2 and k not in ("particle_type", "frame_particle_type")
                 and ds.shape[1] == len(ptype)
             ]
+            frame_types = g["frame_particle_type"] if "frame_particle_type" in g else None
             order = ["position", "velocity", "alpha"]
             per_frame = [k for k in order if k in per_frame] + sorted(
                 k for k in per_frame if k not in order
@@ -246,12 +248,17 @@ def export_vtk(
             vtps = []
             for k in range(t)[frames]:
                 frame = {key: g[key][k] for key in per_frame}
+                types = ptype
+                if frame_types is not None:  # an emitter's slots not placed yet (type −1) are left out
+                    keep = np.asarray(frame_types[k]) != -1
+                    frame = {key: v[keep] for key, v in frame.items()}
+                    types = ptype[keep]
                 fname = f"{name}_{k:05d}.vtp"
                 vtps.append(
                     write_vtp(
                         sub / fname,
                         frame["position"],
-                        point_arrays(frame, ptype, dim),
+                        point_arrays(frame, types, dim),
                         time=float(times[k]),
                         binary=binary,
                     )

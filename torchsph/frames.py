@@ -11,7 +11,7 @@ import torch
 
 from .sph import scatter_sum
 
-__all__ = ["FrameDiagnostics", "mixture_kinetic_energy", "frame_arrays", "particle_types"]
+__all__ = ["FrameDiagnostics", "mixture_kinetic_energy", "frame_arrays", "particle_types", "frame_particle_types"]
 
 
 def mixture_kinetic_energy(m: torch.Tensor, v: torch.Tensor, scene: torch.Tensor, num_scenes: int) -> torch.Tensor:
@@ -77,6 +77,11 @@ class FrameDiagnostics:
         S, sc, V0 = self.S, f.scene, sim.layout.V0
         m = torch.einsum("nk,nk->n", f.alpha, sim.params.rho0[sc]) * V0
         v = f.v
+        alpha = f.alpha
+        if f.active is not None:  # the emitters' inactive slots: in no figure
+            m = torch.where(f.active, m, torch.zeros_like(m))
+            v = torch.where(f.active.unsqueeze(1), v, torch.zeros_like(v))
+            alpha = torch.where(f.active.unsqueeze(1), alpha, torch.zeros_like(alpha))
         n = max(self.steps, 1)
         stats = {
             "time": torch.full((S,), sim.state.t, dtype=torch.float64),
@@ -96,12 +101,18 @@ class FrameDiagnostics:
             "max_speed": torch.zeros(S, dtype=v.dtype, device=v.device).scatter_reduce(
                 0, sc, torch.linalg.vector_norm(v, dim=1), reduce="amax"),
         }
+        emitters = getattr(sim, "emitters", None)
+        if emitters is not None:
+            stats["fluid_particles"] = scatter_sum(f.active.double(), sc, S)
         host = {k: t.detach().double().cpu().numpy() for k, t in stats.items()}
-        pv = scatter_sum(V0 * f.alpha, sc, S).detach().double().cpu().numpy()
+        pv = scatter_sum(V0 * alpha, sc, S).detach().double().cpu().numpy()
+        ev = emitters.emitted_volume(S, alpha.shape[1], V0) if emitters is not None else None
         out = []
         for s in range(S):
             d = {k: float(val[s]) for k, val in host.items()}
             d["phase_volume"] = pv[s]
+            if ev is not None:
+                d["emitted_volume"] = ev[s]
             out.append(d)
         self.reset()
         return out
@@ -110,11 +121,13 @@ class FrameDiagnostics:
 def frame_arrays(state, layout, fields: tuple, values) -> list[dict]:
     """Per-scene numpy arrays of ``state``: position, velocity (v̄), alpha, and the method's optional
     ``fields`` (conformation from the state; viscosity and drag from ``values = (viscosity, drag)``).
-    Fluid particles first, then the scene's walls (α 0, C = I, viscosity and drag 0)."""
+    Fluid particles first, then the scene's walls (α 0, C = I, viscosity and drag 0). The rows of the
+    emitters' inactive slots are padding: NaN positions, every other field 0 (:mod:`torchsph.emitter`)."""
     f, bd = state.fluid, state.boundary
     x = f.x.detach().cpu().float().numpy()
     v = f.v.detach().cpu().float().numpy()
     al = f.alpha.detach().cpu().float().numpy()
+    off = None if f.active is None else ~f.active.cpu().numpy()
     xb = bd.x.detach().cpu().float().numpy()
     vb = bd.v.detach().cpu().float().numpy()
     K, D = layout.num_phases, layout.dim
@@ -125,6 +138,13 @@ def frame_arrays(state, layout, fields: tuple, values) -> list[dict]:
         for k, val in zip(("viscosity", "drag"), values):
             if k in fields:
                 extra[k] = val.detach().cpu().float().numpy()
+    if off is not None and off.any():  # copies: the arrays may share memory with the state's tensors
+        x, v, al = x.copy(), v.copy(), al.copy()
+        x[off] = np.nan
+        v[off] = al[off] = 0.0
+        for k in extra:
+            extra[k] = extra[k].copy()
+            extra[k][off] = 0.0
     out = []
     fo = bo = 0
     for s in range(layout.num_scenes):
@@ -147,7 +167,8 @@ def frame_arrays(state, layout, fields: tuple, values) -> list[dict]:
 
 
 def particle_types(layout, walls) -> list[np.ndarray]:
-    """Per-scene (N,) particle types: 0 fluid, then the walls' 1 (static) or 2 (moving)."""
+    """Per-scene (N,) particle types: 0 fluid (an emitter's slots too: their type once placed), then the walls'
+    1 (static) or 2 (moving)."""
     pt = walls.ptype.cpu().numpy()
     out = []
     bo = 0
@@ -155,4 +176,18 @@ def particle_types(layout, walls) -> list[np.ndarray]:
         nf, nb = layout.fluid_counts[s], layout.boundary_counts[s]
         out.append(np.concatenate([np.zeros(nf, np.int8), pt[bo:bo + nb].astype(np.int8)]))
         bo += nb
+    return out
+
+
+def frame_particle_types(static: list[np.ndarray], active, layout) -> list[np.ndarray]:
+    """Per-scene (N,) particle types of the current frame: the ``static`` ones, −1 (padding) on the rows of the
+    emitters' inactive slots (``active``: (N_fluid,) bool of the batch)."""
+    act = active.cpu().numpy()
+    out, fo = [], 0
+    for s, pt in enumerate(static):
+        nf = layout.fluid_counts[s]
+        t = pt.copy()
+        t[:nf][~act[fo:fo + nf]] = -1
+        out.append(t)
+        fo += nf
     return out

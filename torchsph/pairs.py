@@ -7,6 +7,7 @@ once per step at x^n"). :class:`PairBuilder` owns the Verlet neighbour list that
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
@@ -45,6 +46,9 @@ class StepPairs:
         scene: (N,) scene ids.  counts: (S,) fluid particles per scene (float, ≥ 1).
         A_ref: Σ_j V0²|∇W_ij|² of a full interior lattice particle (the geometric part of A_ref,
             physics.md Step 1.6: particles with A_i < 1e-6 A_ref get no pressure).
+        active: (N,) bool, the rows that hold fluid in a batch with emitters (None: all): the one mask of the
+            step's per-scene reductions. Inactive rows are in no pair, and ``counts`` counts active rows
+            (:mod:`torchsph.emitter`).
     """
 
     ff: Pairs
@@ -55,6 +59,7 @@ class StepPairs:
     scene: torch.Tensor
     counts: torch.Tensor
     A_ref: float
+    active: Optional[torch.Tensor] = None
 
 
 class PairGeometry(NamedTuple):
@@ -144,6 +149,8 @@ class PairBuilder:
         self.pair_capacity = [0, 0]  # allocated K of the packed pair matrices
         self.reallocations = 0
         self.pack = True
+        self._active = None  # the active mask the search index below belongs to (emitters; by identity)
+        self._search = self._counts = None
         # the dense layout's shapes are static between reallocations: its evaluation is a compiled phase
         self._evaluate = (fuse or EAGER)(evaluate) if pair_layout == "dense" else evaluate
 
@@ -191,7 +198,13 @@ class PairBuilder:
         are split once into fluid–fluid and fluid–wall lists (dense: matrices) and boundary rows
         are dropped.
         """
-        ci, cj, rebuilt = self.nlist.candidates(x_all, s_all)
+        if self._search is not None:  # emitters: search the active particles only, pairs mapped back
+            ci, cj, rebuilt = self.nlist.candidates(x_all.index_select(0, self._search),
+                                                    s_all.index_select(0, self._search))
+            if rebuilt or self._cand is None:
+                ci, cj = self._search.index_select(0, ci), self._search.index_select(0, cj)
+        else:
+            ci, cj, rebuilt = self.nlist.candidates(x_all, s_all)
         if rebuilt or self._cand is None:
             cand = self._split(ci, cj, N)
             self._cand = self._dense(*cand, N, walls, x, bx) if self.pair_layout == "dense" else cand
@@ -204,21 +217,43 @@ class PairBuilder:
         N = f.x.shape[0]
         x_all = torch.cat([f.x, bx]) if walls else f.x
         s_all = torch.cat([f.scene, self.wall_scene]) if walls else f.scene
+        counts = lay.counts
+        if f.active is not None:
+            counts = self._track_active(f.active, f.scene, bx.shape[0], lay.num_scenes)
         cand_ff, cand_fb = self._candidates(x_all, s_all, N, walls, f.x, bx)
         Vb = self.wall_volume if walls else None
         if self.pair_layout == "edges":
             cut = lay.h if self.skin > 0 else None  # candidates within h + skin: keep the pairs within h
-            return self._evaluate(f.x, bx, cand_ff, cand_fb if walls else None, f.scene, lay.counts, Vb,
-                                  self.geometry, "edges", cut=cut)[0]
+            return self._with_active(self._evaluate(f.x, bx, cand_ff, cand_fb if walls else None, f.scene, counts, Vb,
+                                                    self.geometry, "edges", cut=cut)[0], f.active)
         while True:
-            pairs, overflow = self._evaluate(f.x, bx, cand_ff, cand_fb, f.scene, lay.counts, Vb, self.geometry,
+            pairs, overflow = self._evaluate(f.x, bx, cand_ff, cand_fb, f.scene, counts, Vb, self.geometry,
                                              "dense", k=tuple(self.pair_capacity) if self.pack else None)
             over = overflow.tolist()  # one sync per step: more pairs than packed columns?
             if not any(over):
-                return pairs
+                return self._with_active(pairs, f.active)
             for which in (0, 1):
                 if over[which]:
                     self._grow(self.pair_capacity, which, self.pair_capacity[which] + 1)
+
+
+    def _track_active(self, active, scene, num_walls: int, num_scenes: int):
+        """A new active mask (emitters placed a layer; masks are never changed in place, so identity tells):
+        the index of the particles to search (active fluid, then every wall) and the active counts per scene,
+        (S,) float ≥ 1; a new index forces a rebuild of the candidates."""
+        if active is not self._active:
+            self._active = active
+            keep = torch.cat([active, torch.ones(num_walls, dtype=torch.bool, device=active.device)])
+            self._search = torch.nonzero(keep).squeeze(1)
+            self._counts = torch.zeros(num_scenes, dtype=self.layout.counts.dtype, device=active.device).index_add(
+                0, scene, active.to(self.layout.counts.dtype)).clamp_min(1)
+            self.nlist.reset()
+            self._cand = None
+        return self._counts
+
+    @staticmethod
+    def _with_active(pairs: StepPairs, active) -> StepPairs:
+        return pairs if active is None else dataclasses.replace(pairs, active=active)
 
 
 def assemble(ff: Pairs, fb: Pairs | None, scene, counts, Vb, V0: float, W0: float, A_ref: float) -> StepPairs:

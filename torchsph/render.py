@@ -152,16 +152,27 @@ def _project(x: np.ndarray, axes: tuple[int, int, int | None]) -> np.ndarray:
     return np.stack([x[:, h], x[:, v]], 1)
 
 
+def _fluid_at(sc: _Scene, t: int) -> np.ndarray:
+    """The fluid rows present at frame t: all of them, except an emitter's slots not yet placed (the per-frame
+    type −1 of ``frame_particle_type``: padding rows, NaN positions)."""
+    g = sc.group
+    if "frame_particle_type" not in g:
+        return sc.fluid
+    ft = np.asarray(g["frame_particle_type"][t])
+    return sc.fluid[ft[sc.fluid] != -1]
+
+
 def _colour_values(sc: _Scene, color: str, t: int) -> np.ndarray:
     """(N_fluid,) colour values of a scene's fluid at frame t."""
     g = sc.group
+    fl = _fluid_at(sc, t)
     if color == "speed":
-        v = g["velocity"][t][sc.fluid]
+        v = g["velocity"][t][fl]
         return np.linalg.norm(v, axis=-1)
     if color == "alpha":
-        a = g["alpha"][t][sc.fluid]
+        a = g["alpha"][t][fl]
         return a[:, 1] if a.shape[-1] >= 2 else np.ones(len(a))
-    return np.asarray(g[COLORS[color][0]][t][sc.fluid], dtype=np.float64)
+    return np.asarray(g[COLORS[color][0]][t][fl], dtype=np.float64)
 
 
 def _frame_indices(tmax: int, still: bool, frame: int | None, max_frames: int | None) -> list[int]:
@@ -335,7 +346,8 @@ def _colour_norm(scenes: list, frames: list, color: str, axes3, path) -> Normali
         local = sorted({min(k, sc.num_frames - 1) for k in frames})
         if sc.radius <= 0:
             x0 = sc.group["position"][local[0]]
-            pick = sc.fluid if len(sc.fluid) >= 2 else np.arange(len(x0))
+            fl = _fluid_at(sc, local[0])
+            pick = fl if len(fl) >= 2 else np.flatnonzero(np.isfinite(x0).all(1))
             sc.radius = estimate_radius(x0[pick])
             warnings.warn(f"{path}: scene {sc.name} carries no particle_radius attribute; markers are sized "
                           f"from the particle spacing ({2 * sc.radius:.4g} m)", stacklevel=3)
@@ -498,7 +510,7 @@ def _update_scene(sc: _Scene, k: int, color: str, axes3: tuple[int, int, int | N
         if len(idx):
             sc.artists[kind].set_offsets(_project(x[idx], axes3))
     if len(sc.fluid):
-        xf = x[sc.fluid]
+        xf = x[_fluid_at(sc, t)]
         c = _colour_values(sc, color, t)
         depth = axes3[2]
         if depth is not None and xf.shape[1] == 3:

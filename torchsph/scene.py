@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -44,6 +44,7 @@ class Batch:
     params: Params
     walls: Walls
     state: State
+    emitters: list = field(default_factory=list)  # EmitterSpec of every emitter (torchsph.emitter), slot order
 
     @property
     def fluid(self) -> FluidState:
@@ -71,14 +72,15 @@ class Batch:
 
         st = self.state
         f = st.fluid
-        fluid = FluidState(cv(f.x), cv(f.v_phase), cv(f.alpha), cv(f.C), cv(f.scene))
+        fluid = FluidState(cv(f.x), cv(f.v_phase), cv(f.alpha), cv(f.C), cv(f.scene),
+                           None if f.active is None else f.active.to(device=device))
         lay = self.layout
         layout = Layout(lay.dim, lay.num_phases, lay.num_scenes, lay.s, lay.h, lay.V0, lay.fluid_counts,
                         lay.boundary_counts, cv(lay.counts), lay.periodic, cv(lay.box_min), cv(lay.box_max))
         walls = self.walls.to(device=device, dtype=dtype)
         state = State(fluid, walls.state_at(st.t), SolverData(cv(st.solver.pressure), cv(st.solver.pressure_div)),
                       st.t)
-        return Batch(self.scenes, layout, self.params.to(device=device, dtype=dtype), walls, state)
+        return Batch(self.scenes, layout, self.params.to(device=device, dtype=dtype), walls, state, self.emitters)
 
 
 def _sample_fluid(body, s: float, origin, dim: int) -> np.ndarray:
@@ -175,10 +177,13 @@ def estimate_particles(configs: list[Scene]) -> int:
     boxes (the shipped scenes), within about 15 % for spheres, polygons, plates and text; overlapping
     fluid bodies are counted twice."""
     total = 0.0
+    from .emitter import emitter_specs
+
     for cfg in configs:
         s = cfg.spacing
         total += sum(_body_estimate(b, s, cfg.dim, True) for b in cfg.fluids)
-        total += sum(_body_estimate(b, s, cfg.dim, False) for b in cfg.boundaries)
+        total += sum(_body_estimate(b, s, cfg.dim, False) for b in cfg.boundaries if b.shape != "emitter")
+        total += sum(e.slots for e in emitter_specs(cfg, 0, 0))  # the emitters' slots (capacity)
     return int(math.ceil(total))
 
 
@@ -255,16 +260,26 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
     dim, K = c0.dim, c0.num_phases
     s, h = c0.spacing, c0.support_radius
     V0 = rest_volume(c0.particle_radius, dim, c0.calibrate_V0)
-    samples = []
+    samples, emitters, first = [], [], 0
     for si, cfg in enumerate(configs):
         where = f"scenes[{si}]" if len(configs) > 1 else "scene"
         x, v, alpha = _sample_scene_fluid(cfg, where, s, c0.particle_radius, dim)
         walls = _sample_scene_walls(cfg, where, si, s, dim)
         _check_wall_overlap(where, walls, x, s)
-        samples.append(_SceneSample(x, v, alpha, walls))
+        ems = _scene_emitters(cfg, where, si, first + len(x), walls)
+        emitters += ems
+        sample = _SceneSample(x, v, alpha, walls, np.ones(len(x), bool))
+        for e in ems:  # the emitters' slots after the scene's fluid, parked (torchsph.emitter)
+            sample = _SceneSample(np.concatenate([sample.x, e.parked()]), np.concatenate([sample.v, np.zeros((e.slots, dim))]),
+                                  np.concatenate([sample.alpha, np.tile(e.alpha[None], (e.slots, 1))]), walls,
+                                  np.concatenate([sample.active, np.zeros(e.slots, bool)]))
+        first += len(sample.x)
+        samples.append(sample)
 
     tt = dict(device=device, dtype=dtype)
     fluid = _fluid_state(samples, K, dim, tt)
+    if emitters:
+        fluid = fluid.replace(active=torch.tensor(np.concatenate([sm.active for sm in samples]), device=device))
     walls = _batch_walls([w for sample in samples for w in sample.walls], V0, h, dim, pair_fn, tt)
     params = Params.from_scenes(configs, **tt)
     _check_periodic(configs)
@@ -276,7 +291,31 @@ def build_batch(configs: list[Scene], device=None, dtype=torch.float64, pair_fn=
     N = fluid.x.shape[0]
     state = State(fluid=fluid, boundary=walls.state_at(0.0),
                   solver=SolverData(pressure=torch.zeros(N, **tt), pressure_div=torch.zeros(N, **tt)), t=0.0)
-    return Batch(scenes=configs, layout=layout, params=params, walls=walls, state=state)
+    return Batch(scenes=configs, layout=layout, params=params, walls=walls, state=state, emitters=emitters)
+
+
+def _scene_emitters(cfg: Scene, where: str, si: int, first: int, walls: list) -> list:
+    """The emitters of scene ``si`` (:func:`torchsph.emitter.emitter_specs`), their slots from ``first``.
+
+    Raises:
+        ConfigError: a layer point outside the domain or inside a wall.
+    """
+    from .emitter import emitter_specs
+
+    specs = emitter_specs(cfg, si, first)
+    dmin, dmax = np.asarray(cfg.domain.min), np.asarray(cfg.domain.max)
+    for e in specs:
+        pts = e.position[None] + e.offsets
+        out = np.any((pts < dmin) | (pts > dmax), axis=1)
+        if out.any():
+            raise ConfigError(f"config error: {where}.boundaries[{e.index}]: emitter point "
+                              f"{pts[int(np.argmax(out))].round(6).tolist()} lies outside the domain "
+                              f"[{dmin.tolist()}, {dmax.tolist()}]")
+        try:
+            _check_wall_overlap(where, walls, pts, cfg.spacing)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc} (the emitter boundaries[{e.index}])") from None
+    return specs
 
 
 @dataclass
@@ -300,6 +339,7 @@ class _SceneSample:
     v: np.ndarray
     alpha: np.ndarray
     walls: list
+    active: np.ndarray  # (n,) bool: false for the emitters' slots
 
 
 def _sample_scene_fluid(cfg: Scene, where: str, s: float, r: float, dim: int) -> tuple[np.ndarray, ...]:
@@ -316,6 +356,9 @@ def _sample_scene_fluid(cfg: Scene, where: str, s: float, r: float, dim: int) ->
     dmin = np.asarray(cfg.domain.min)
     dmax = np.asarray(cfg.domain.max)
     rng = np.random.default_rng(cfg.seed)
+    if not cfg.fluids:  # a scene fed by an emitter only
+        K = cfg.num_phases
+        return np.zeros((0, dim)), np.zeros((0, dim)), np.zeros((0, K))
     fpts = []
     for n, body in enumerate(cfg.fluids):
         p = _sample_fluid(body, s, origin, dim)
@@ -352,6 +395,8 @@ def _sample_scene_walls(cfg: Scene, where: str, si: int, s: float, dim: int) -> 
     """
     bodies = []
     for n, body in enumerate(cfg.boundaries):
+        if body.shape == "emitter":  # fluid slots, no wall particles (_scene_emitters)
+            continue
         p, aligned = _sample_boundary(body, s, cfg.domain.min, dim)
         if len(p) == 0:
             raise ConfigError(f"config error: {where}.boundaries[{n}]: shape holds no particle at spacing {s}")

@@ -55,6 +55,9 @@ DIAGNOSTICS: dict = {
     "dt": "mean time step of the frame's steps, s",
     "dt_min": "smallest time step of the frame, s",
     "dt_limit": "index into the root attribute dt_limit_names of the limit that set dt_min (torchsph.schema.DT_LIMITS)",
+    # batches with an emitter (torchsph.emitter) only:
+    "fluid_particles": "fluid particles in the scene (the initial fluid and every emitted layer)",
+    "emitted_volume": "(T, K) Σ V0 α_k over the particles emitted so far: phase_volume − emitted_volume is conserved",
 }
 
 #: The time-step limits the driver picks from (physics.md §B; torchsph.timestep): ``fixed`` is a fixed dt.

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .frames import FrameDiagnostics, frame_arrays, particle_types
+from .emitter import Emitters
+from .frames import FrameDiagnostics, frame_arrays, frame_particle_types, particle_types
 from .methods import NO_TIMER, Setup, StepSwitches, get_method
 from .fuse import Fuser, resolve as resolve_compile
 from .neighbors import default_backend, radius_pairs, wrap_positions
@@ -123,6 +124,7 @@ class Simulator:
             batch = build_batch(configs, device=self.device, dtype=dtype,
                                 pair_fn=lambda x, r, grp: radius_pairs(x, r, grp, backend=self.backend))
         self.state: State = batch.state
+        self.emitters = Emitters(batch.emitters, batch.state.fluid, batch.layout.s) if batch.emitters else None
         self._assemble(batch.layout, batch.params, batch.walls)
         S = self.num_scenes
         self.alive = torch.ones(S, dtype=torch.bool, device=self.device)
@@ -225,7 +227,8 @@ class Simulator:
     def batch(self) -> Batch:
         """The batch as :func:`~torchsph.scene.build_batch` describes it, at the current state."""
         s = self.setup
-        return Batch(scenes=list(s.scenes), layout=s.layout, params=s.params, walls=s.walls, state=self.state)
+        return Batch(scenes=list(s.scenes), layout=s.layout, params=s.params, walls=s.walls, state=self.state,
+                     emitters=list(self.emitters.specs) if self.emitters is not None else [])
 
     def set_fluid(self, **changes) -> None:
         """Replace fluid fields of the current state (x, v_phase, alpha, C): for scripted set-ups. The
@@ -253,7 +256,10 @@ class Simulator:
         vals = torch.stack([cand[k] for k in names]).tolist()  # one sync
         got = dict(zip(names, vals))
         lay = self.layout
-        limits = {"dt_max": c0.dt_max, "cfl": cfl_limit(got.pop("vmax"), lay.s, c0.cfl_factor)}
+        vmax = got.pop("vmax")
+        if self.emitters is not None:  # the fluid an emitter is about to place moves at its velocity
+            vmax = max(vmax, self.emitters.open_speed(self.state.t))
+        limits = {"dt_max": c0.dt_max, "cfl": cfl_limit(vmax, lay.s, c0.cfl_factor)}
         if "amax" in got:
             limits["force"] = SAFETY * force_limit(got.pop("amax"), lay.h)
         iters = got.pop("iters", None)
@@ -314,6 +320,8 @@ class Simulator:
             return self.step(0.5 * dt, _split + 1, settling=settling)
         new = self._advance_time(new, old.t + dt)
         self.state = self._check(old, new, info, dt)
+        if self.emitters is not None:
+            self.state = self._emit(self.state, settling)
         self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1
         self.steps += 1
         self._last_info = info
@@ -341,6 +349,16 @@ class Simulator:
             old.fluid, new.fluid, code, value, bound, t, self.alive, self.fail_code, self.fail_value, self.fail_bound,
             self.fail_time)
         return new.replace(fluid=fluid)
+
+    def _emit(self, state: State, settling: bool) -> State:
+        """After a step: the emitters' inactive slots parked again, then the layers due now placed
+        (:mod:`torchsph.emitter`; not while settling) and their energy booked as the emitters' work."""
+        fluid, solver = self.emitters.park(state.fluid, state.solver)
+        if not settling:
+            fluid, newly = self.emitters.emit(fluid, state.t, self.alive)
+            if newly is not None:
+                self.monitor.add_inflow(newly, fluid)
+        return state.replace(fluid=fluid, solver=solver)
 
     def _fail(self, code, value, bound, t: float) -> None:
         t = torch.tensor(t, dtype=torch.float64, device=self.device)
@@ -372,9 +390,14 @@ class Simulator:
         """Per-scene numpy arrays of the current state, fluid particles first then boundary."""
         if self.fields is None and any(k in self.method.fields for k in ("viscosity", "drag")):
             self.fields = self.method.initial_fields(self.setup, self.state, self.pairs(self.state))
-        return frame_arrays(self.state, self.layout, self.method.fields, self.fields)
+        out = frame_arrays(self.state, self.layout, self.method.fields, self.fields)
+        if self.emitters is not None:  # the rows of inactive slots are padding in this frame
+            for d, pt in zip(out, frame_particle_types(self.particle_types(), self.state.fluid.active, self.layout)):
+                d["frame_particle_type"] = pt
+        return out
 
     def particle_types(self) -> list[np.ndarray]:
+        """Per scene (N,) particle types (0 fluid, 1 static wall, 2 moving wall; an emitter's slots 0)."""
         return particle_types(self.layout, self.walls)
 
     def status(self) -> list[str]:
@@ -628,6 +651,7 @@ class TrajectoryOutput:
                  final_attrs=None):
         from .config import to_yaml
         from .io import SceneInfo, TrajectoryWriter
+        from .io.layout import frame_dataset
         from .schema import discretisation_attrs, scene_attributes
 
         c0 = sim.configs[0]
@@ -636,9 +660,12 @@ class TrajectoryOutput:
                            attrs={**scene_attributes(c), **((extra_attrs or [{}] * len(names))[n])},
                            params_json=False)
                  for n, (name, c, pt) in enumerate(zip(names, sim.configs, sim.particle_types()))]
+        optional = {name: frame_dataset(name) for name in sim.method.fields}
+        if sim.emitters is not None:
+            optional["frame_particle_type"] = frame_dataset("frame_particle_type")
         self.writer = TrajectoryWriter(path, dim=c0.dim, dt=c0.dt if c0.dt != "cfl" else -1.0, frame_dt=c0.frame_dt,
                                        method=c0.method, config_yaml=config_yaml or to_yaml(sim.configs),
-                                       seed=c0.seed, scenes=infos, optional_fields=sim.method.fields,
+                                       seed=c0.seed, scenes=infos, optional_fields=optional,
                                        root_attrs={**discretisation_attrs(sim.layout),
                                                    "settled_steps": int(sim.settle_steps)})
         self.final_attrs = final_attrs

@@ -15,7 +15,10 @@ are deliberately not physical, such as the jittered boxes of the conservation te
 5. ``volume_max``: max_i φ_i − 1 exceeds ``max_volume_error`` after ``grace_steps`` steps;
 6. ``pressure_cap``: more than ``capped_fraction`` of the steps hit ``solver.max_iterations`` (as 4);
 7. ``energy``: the mechanical energy E = E_kin + E_pot exceeds E(0) plus the work W done on the fluid by
-   moving walls plus a tolerance ``energy_tolerance`` · max(E_kin(0), E_pot(0), W) + ½ M v_floor². E_kin
+   moving walls plus the work W_in of the emitters (the kinetic and potential energy of every layer they
+   placed, :meth:`StabilityMonitor.add_inflow`) plus a tolerance ``energy_tolerance`` · max(E_kin(0),
+   E_pot(0), W, W_in') + ½ M v_floor² (W_in' the emitted kinetic energy plus m|g| times the emitted
+   particles' height above the domain's lowest point; M the fluid's mass, growing with emission). E_kin
    counts every phase, Σ V0 Σ_k ½ α_k ρ_k |v_k|²; E_pot = −Σ m g·x with the body force g on *unwrapped*
    positions (so a periodic driving force is work, not a leak); E_pot(0) is taken from the lowest fluid
    particle along g. W is bounded above by ∫ |F_walls| max|v_b| dt with F_walls = dP/dt − M g, the part of
@@ -24,7 +27,8 @@ are deliberately not physical, such as the jittered boxes of the conservation te
 9. ``alpha``: some α outside [−tol, 1 + tol].
 
 The monitor keeps no host copy: every figure is a device tensor of shape (S,), read once when a status or
-verdict is asked for.
+verdict is asked for. In a batch with emitters every per-particle figure is taken over the active
+particles only (``state.fluid.active``; :mod:`torchsph.emitter`).
 """
 from __future__ import annotations
 
@@ -43,13 +47,24 @@ _UNITS = {"speed": "m/s", "energy": "J", "volume_mean": "", "volume_max": "", "p
           "finite": "", "conformation": "", "alpha": ""}
 
 
-def _smax(values, scene, S, init=-math.inf):
+def _smax(values, scene, S, init=-math.inf, active=None):
+    """(S,) max of ``values`` (N,) per scene over the ``active`` particles (None: all); ``init`` where none."""
+    if active is not None:
+        values = torch.where(active, values, torch.full_like(values, init))
     out = torch.full((S,), init, dtype=values.dtype, device=values.device)
     return out.scatter_reduce(0, scene, values, reduce="amax")
 
 
 def _ssum(values, scene, S):
     return scatter_sum(values, scene, S)
+
+
+def _active(f, values):
+    """``values`` (N, ...) with the rows of inactive emitter slots set to 0 (``f.active`` None: unchanged)."""
+    if f.active is None:
+        return values
+    a = f.active.view((-1,) + (1,) * (values.dim() - 1))
+    return torch.where(a, values, torch.zeros_like(values))
 
 
 class StabilityMonitor:
@@ -71,7 +86,11 @@ class StabilityMonitor:
         ghat = torch.where(gnorm.unsqueeze(1) > 0, g / gnorm.clamp_min(1e-300).unsqueeze(1), torch.zeros_like(g))
         extent = (p.domain_max - p.domain_min).to(dd).abs()
         H = (extent * ghat.abs()).sum(1)
-        v0 = _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0)
+        v0 = _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0, f.active)
+        emitters = getattr(sim, "emitters", None)
+        if emitters is not None:  # an emitter's fluid starts at its velocity: an initial speed of its scene
+            for sp in emitters.specs:
+                v0[sp.scene] = max(float(v0[sp.scene]), sp.velocity)
         vwall = sim.walls.max_speed_per_scene(S).to(dev)
         cap = torch.full((S,), float(sim.configs[0].solver.max_speed), dtype=dd, device=dev)
         if not st.enabled:
@@ -82,6 +101,8 @@ class StabilityMonitor:
             bound = torch.full((S,), float(st.max_speed), dtype=dd, device=dev)
         self.speed_bound = torch.minimum(bound, cap)
         self.g, self.ghat, self.gnorm = g, ghat, gnorm
+        # the domain's lowest point along g (the reference height of the emitted potential energy's scale)
+        self.floor_depth = torch.maximum(p.domain_min.to(dd) * ghat, p.domain_max.to(dd) * ghat).sum(1)
         self.moving_walls = sim.walls.moving
         # the minimum image of a step's displacements on the periodic axes (None: no periodic axis)
         self._wrap = periodic_wrap(tuple(lay.periodic), box_lengths(lay.box_min, lay.box_max)) \
@@ -109,24 +130,46 @@ class StabilityMonitor:
         self.M = _ssum(m, sc, S)
         self.E0 = self._energy(f, self.x_u)
         along = (self.x_u * self.ghat[sc]).sum(1)  # height "down" along g
-        low = _smax(along, sc, S)  # the lowest particle along g
-        ep_ref = _ssum(m * self.gnorm[sc] * (low[sc] - along), sc, S)
+        low = _smax(along, sc, S, active=f.active)  # the lowest (active) particle along g
+        ep_ref = _ssum(_active(f, m * self.gnorm[sc] * (low[sc] - along)), sc, S)
         ek0 = _ssum(self.phase_kinetic_energy(f), sc, S)
         self.E_scale = torch.maximum(ek0, ep_ref)
         self.E_floor = 0.5 * self.M * self.cfg.energy_floor_speed ** 2
         self.P = self._momentum(f)
         self.W = torch.zeros(S, dtype=dd, device=f.x.device)
+        self.W_in = torch.zeros(S, dtype=dd, device=f.x.device)  # the emitters' work (their layers' energy)
+        self.W_in_scale = torch.zeros(S, dtype=dd, device=f.x.device)  # its kinetic part + m|g| × height
+
+    def add_inflow(self, newly, fluid) -> None:
+        """The layers an emitter just placed (``newly``: (N,) bool): their mass, momentum and energy enter the
+        budget — W_in += their E_kin + E_pot (the work of the emitter on the system), M and the momentum
+        reference grow (so the walls' work estimate does not count the inflow), their unwrapped positions
+        start where they are placed."""
+        S, dd, sc = self.S, torch.float64, fluid.scene
+        w = newly.to(dd)
+        self.x_u = torch.where(newly.unsqueeze(1), fluid.x.to(dd), self.x_u)
+        V0, rho = self.sim.layout.V0, self.sim.params.rho0[sc]
+        m = V0 * (fluid.alpha * rho).sum(1).double() * w
+        ek = (0.5 * V0 * fluid.alpha * rho * (fluid.v_phase * fluid.v_phase).sum(-1)).sum(1).double() * w
+        ep = -(m * (self.g[sc] * self.x_u).sum(1))
+        height = (self.floor_depth[sc] - (self.x_u * self.ghat[sc]).sum(1)).clamp_min(0.0)
+        self.W_in = self.W_in + _ssum(ek + ep, sc, S)
+        self.W_in_scale = self.W_in_scale + _ssum(ek + m * self.gnorm[sc] * height, sc, S)
+        self.M = self.M + _ssum(m, sc, S)
+        self.E_floor = 0.5 * self.M * self.cfg.energy_floor_speed ** 2
+        p = (V0 * (fluid.alpha * rho).unsqueeze(-1) * fluid.v_phase).sum(1).double() * w.unsqueeze(1)
+        self.P = self.P + _ssum(p, sc, S)
 
     # ------------------------------------------------------------------ energy and momentum
     def _mass(self, f):
-        return self.sim.layout.V0 * (f.alpha * self.sim.params.rho0[f.scene]).sum(1).double()
+        return _active(f, self.sim.layout.V0 * (f.alpha * self.sim.params.rho0[f.scene]).sum(1).double())
 
     def phase_kinetic_energy(self, f):
         """(N,) kinetic energy of the *phases* per particle, V0 Σ_k ½ α_k ρ_k |v_k|² (J): the E_kin of the energy
         criterion (7), drift motion included. Not the trajectory files' ``kinetic_energy`` diagnostic, which is
         the mixture's Σ ½ m |v̄|² (:func:`torchsph.frames.mixture_kinetic_energy`), smaller by the drift's share."""
         rho = self.sim.params.rho0[f.scene]
-        return (0.5 * self.sim.layout.V0 * f.alpha * rho * (f.v_phase * f.v_phase).sum(-1)).sum(1).double()
+        return _active(f, (0.5 * self.sim.layout.V0 * f.alpha * rho * (f.v_phase * f.v_phase).sum(-1)).sum(1).double())
 
     def _energy(self, f, x_u):
         """(S,) mechanical energy E = E_kin + E_pot of criterion 7, E_kin that of the phases
@@ -138,7 +181,7 @@ class StabilityMonitor:
     def _momentum(self, f):
         rho = self.sim.params.rho0[f.scene]
         p = (self.sim.layout.V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum(1).double()
-        return _ssum(p, f.scene, self.S)
+        return _ssum(_active(f, p), f.scene, self.S)
 
     # ------------------------------------------------------------------ one step
     def check(self, old, new, info, dt: float):
@@ -153,13 +196,14 @@ class StabilityMonitor:
         sc = f.scene
         dd = torch.float64
         self.steps_t = self.steps_t + 1
+        act = f.active
         finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
             torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
-        nonfinite = _ssum((~finite).to(dd), sc, S) > 0
-        speed = _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0)
+        nonfinite = _ssum(_active(f, (~finite).to(dd)), sc, S) > 0
+        speed = _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0, act)
         p = self.sim.params
         out_by = torch.maximum((p.domain_min[sc] - f.x).amax(1), (f.x - p.domain_max[sc]).amax(1)).to(dd)
-        outside = _smax(out_by, sc, S)
+        outside = _smax(out_by, sc, S, active=act)
         zero = torch.zeros(S, dtype=dd, device=speed.device)
         codes, values, bounds = [], [], []
 
@@ -188,13 +232,13 @@ class StabilityMonitor:
             crit("pressure_cap", (frac > cfg.capped_fraction) & judged, frac, cfg.capped_fraction)
             excess, tol = self._energy_excess(old, new, dt)
             crit("energy", excess > tol, excess, tol)
-            tr = _smax(f.C.diagonal(dim1=-2, dim2=-1).sum(-1).to(dd), sc, S, 0.0)
+            tr = _smax(f.C.diagonal(dim1=-2, dim2=-1).sum(-1).to(dd), sc, S, 0.0, act)
             self.max_trace = torch.maximum(self.max_trace, tr)
             clamps = info.clamps.to(dd)
             crit("conformation", (clamps > 0) | (tr >= cfg.max_trace), torch.where(clamps > 0, clamps, tr),
                  torch.where(clamps > 0, zero, torch.full_like(zero, cfg.max_trace)))
-            lo = -_smax(-f.alpha.amin(1).to(dd), sc, S)
-            hi = _smax(f.alpha.amax(1).to(dd), sc, S)
+            lo = -_smax(-f.alpha.amin(1).to(dd), sc, S, active=act)
+            hi = _smax(f.alpha.amax(1).to(dd), sc, S, active=act)
             self.alpha_range = (torch.minimum(self.alpha_range[0], lo), torch.maximum(self.alpha_range[1], hi))
             dev_a = torch.maximum(-lo, hi - 1.0)
             crit("alpha", dev_a > cfg.alpha_tolerance, dev_a, cfg.alpha_tolerance)
@@ -216,8 +260,8 @@ class StabilityMonitor:
             if w.num:
                 vb = _smax(torch.linalg.vector_norm(new.boundary.v, dim=1).double(), w.scene, self.S, 0.0)
             self.W = self.W + torch.linalg.vector_norm(F, dim=1) * vb * dt
-        excess = self._energy(f, self.x_u) - self.E0 - self.W
-        scale = torch.maximum(self.E_scale, self.W)
+        excess = self._energy(f, self.x_u) - self.E0 - self.W - self.W_in
+        scale = torch.maximum(torch.maximum(self.E_scale, self.W), self.W_in_scale)
         self.energy_ratio = torch.maximum(self.energy_ratio, excess / torch.maximum(scale, self.E_floor).clamp_min(1e-300))
         return excess, self.cfg.energy_tolerance * scale + self.E_floor
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal, Union
+from typing import Literal, Optional, Union
 
 import torch
 
@@ -149,13 +149,17 @@ class Params:
 
 @dataclass
 class FluidState:
-    """Fluid particles. Shapes: x (N, D), v_phase (N, K, D), alpha (N, K), C (N, D, D), scene (N,)."""
+    """Fluid particles. Shapes: x (N, D), v_phase (N, K, D), alpha (N, K), C (N, D, D), scene (N,).
+
+    ``active`` (N,) bool: which rows hold fluid in a batch with emitters (the rest are parked slots that
+    pair with nothing and enter no per-scene sum: :mod:`torchsph.emitter`); None: every row (no emitter)."""
 
     x: torch.Tensor
     v_phase: torch.Tensor
     alpha: torch.Tensor
     C: torch.Tensor
     scene: torch.Tensor
+    active: Optional[torch.Tensor] = None
 
     @property
     def v(self) -> torch.Tensor:

@@ -55,8 +55,10 @@ class FrameDataset:
         return tuple(sizes[s] if isinstance(s, str) else int(s) for s in self.shape)
 
 
-#: The standard per-frame datasets (:data:`torchsph.schema.FIELDS`).
+#: The standard per-frame datasets (:data:`torchsph.schema.FIELDS`), and the per-frame particle types of a scene
+#: with an emitter (−1 on the rows of its inactive slots: padding; :mod:`torchsph.emitter`).
 FRAME_DATASETS: dict[str, FrameDataset] = {name: FrameDataset(name, tuple(shape)) for name, shape in FIELDS.items()}
+FRAME_DATASETS["frame_particle_type"] = FrameDataset("frame_particle_type", (), np.int8)
 
 #: Attributes of the datasets of a scene group, by their path in the group (``position``, ``particle_type``,
 #: ``status``, ``diagnostics/time``, ...), given to the dataset by every writer when it is created; none yet.

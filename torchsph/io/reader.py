@@ -169,6 +169,12 @@ class SceneData:
         """(T,) simulated time of each frame (s)."""
         return self.diagnostics["time"]
 
+    def particle_type_at(self, frame: int) -> np.ndarray:
+        """(N,) particle types in ``frame``: ``particle_type``, with −1 (padding: NaN positions) on the rows of an
+        emitter's slots not placed yet where the scene has an emitter (``frame_particle_type``)."""
+        ft = self.fields.get("frame_particle_type")
+        return self.particle_type if ft is None else np.asarray(ft[frame], np.int32)
+
 
 @dataclass
 class Trajectory:

@@ -32,11 +32,14 @@ def scene_max(values: torch.Tensor, scene: torch.Tensor, num_scenes: int) -> tor
     return out.scatter_reduce(0, scene, values, reduce="amax")
 
 
-def accel_max(v_after, v_before, dt, scene, num_scenes) -> torch.Tensor:
-    """(S,) largest |Δv|/dt over particles (and phases): the non-pressure acceleration of a step."""
+def accel_max(v_after, v_before, dt, scene, num_scenes, active=None) -> torch.Tensor:
+    """(S,) largest |Δv|/dt over the (``active``: (N,) bool, None: all) particles and phases: the non-pressure
+    acceleration of a step."""
     dv = torch.linalg.vector_norm(v_after - v_before, dim=-1)
     if dv.dim() > 1:
         dv = dv.amax(-1)
+    if active is not None:
+        dv = torch.where(active, dv, torch.zeros_like(dv))
     return scene_max(dv / dt, scene, num_scenes)
 
 
@@ -82,8 +85,12 @@ def step_info(setup: Setup, pairs, info_div, info_inc, **extra) -> StepInfo:
     """StepInfo with the per-scene volume errors at x^n: mean (φ − 1)+ and max (φ − 1)."""
     S = setup.layout.num_scenes
     over = (pairs.phi - 1.0).clamp_min(0.0)
+    err = pairs.phi - 1.0
+    if pairs.active is not None:  # emitters' inactive slots: in no sum (mean over the active counts)
+        over = torch.where(pairs.active, over, torch.zeros_like(over))
+        err = torch.where(pairs.active, err, torch.full_like(err, -torch.inf))
     mx = torch.full((S,), -torch.inf, dtype=over.dtype, device=over.device)
-    mx = mx.scatter_reduce(0, pairs.scene, pairs.phi - 1.0, reduce="amax")
+    mx = mx.scatter_reduce(0, pairs.scene, err, reduce="amax")
     mean = scatter_sum(over, pairs.scene, S) / pairs.counts
     extra.setdefault("clamps", torch.zeros(S, dtype=torch.long, device=over.device))
     return StepInfo(div=info_div, inc=info_inc, mean_volume_error=mean, max_volume_error=mx, **extra)
@@ -151,7 +158,7 @@ def single_phase_step(setup: Setup, viscous_update, fusable: bool = True):
         v_div = v + dt * a_div
         v = v_div + dt * params.gravity[pairs.scene]
         v, visc_iters = viscous_update(state, pairs, v, baseline_viscosity(setup, state, pairs, v), rho, dt)
-        return v, v_div, visc_iters, accel_max(v, v_div, dt, pairs.scene, S)
+        return v, v_div, visc_iters, accel_max(v, v_div, dt, pairs.scene, S, pairs.active)
 
     def finish(state, pairs, v, a_inc, P, P_div, dt):
         v = v + dt * a_inc
@@ -232,4 +239,6 @@ def phase_transfer(setup: Setup, pairs, alpha, v_phase, dt, settling: bool = Fal
     alpha_new, v_new, diag = mixture.phase_transport(
         pairs.ff, alpha, v_phase, v5, setup.layout.V0, setup.params.material.C_f[pairs.scene], dt,
         limiter=setup.solver.transport_limiter)
+    if pairs.active is not None and alpha.shape[0]:  # the fraction of the active particles (a lone slot: θ = 1)
+        diag["frac_limited"] = diag["frac_limited"] * alpha.shape[0] / pairs.active.sum().clamp_min(1)
     return alpha_new, v_new, v5, TransportInfo(**diag)

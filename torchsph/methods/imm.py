@@ -55,7 +55,7 @@ class Imm(Method):
                                         viscosity_units=m.viscosity_units, operator=sv.visc_operator,
                                         alpha=f.alpha)
             v_phase = v_phase + dt * (a_v + p.gravity[sc].unsqueeze(1))
-            return v_phase, accel_max(v_phase, v_div, dt, sc, lay.num_scenes)
+            return v_phase, accel_max(v_phase, v_div, dt, sc, lay.num_scenes, pairs.active)
 
         def finish(state, pairs, alpha, v_phase, v5, P, P_div, dt):
             f = state.fluid

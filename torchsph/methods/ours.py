@@ -76,11 +76,11 @@ class Ours(Method):
         rho = mixture.mixture_density(f.alpha, p.rho0[sc])
         lam = p.material.relaxation_time[sc]
         G = a2 * info.viscosity / viscoelastic.stress_time(lam, m.stress_time_scale)
-        out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, lam, rho, lay.s, lay.dim).min()
+        out["oldroyd_b"] = SAFETY * _active_min(oldroyd_b_limit(G, lam, rho, lay.s, lay.dim), f.active)
         beta = rheology.thinning_factor(a2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
         beta = viscoelastic.beta_rate(beta, lam, m.beta_scaling)
         c_max = f.C.diagonal(dim1=-2, dim2=-1).sum(-1)
-        out["beta"] = SAFETY * beta_limit(beta, c_max).min()
+        out["beta"] = SAFETY * _active_min(beta_limit(beta, c_max), f.active)
         return out
 
     def initial_fields(self, setup: Setup, state, pairs):
@@ -183,13 +183,21 @@ def _phases(setup: Setup) -> _Phases:
         sigma = viscoelastic.polymer_stress(C, alpha2, eta_s, tau)
         M = viscoelastic.stress_divergence(pairs.ff, pairs.fb, sigma, lay.V0, Vb, sv.wall_bc, form=m.stress_form)
         v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
-        return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
+        return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S,
+                                                                              pairs.active)
 
     def finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt):
         return advance(setup, state.fluid.replace(v_phase=v_phase, alpha=alpha, C=C), v5, dt)
 
     fuse = setup.fuse
     return _Phases(fuse(precompute), fuse(viscosity), fuse(conformation), fuse(stress), fuse(finish))
+
+
+def _active_min(limit: torch.Tensor, active) -> torch.Tensor:
+    """The smallest per-particle limit over the active particles (``active`` None: all; emitters' slots)."""
+    if active is not None and limit.dim() > 0:
+        limit = torch.where(active, limit, torch.full_like(limit, torch.inf))
+    return limit.min()
 
 
 def _solution_viscosity(setup: Setup, alpha2, gamma, sc):
