@@ -16,11 +16,14 @@ EXAMPLES = """examples:
   torchsph render runs/dam.h5 --out runs/dam.gif --color speed
   torchsph export runs/dam.h5 --vtk runs/dam_vtk
   torchsph repair runs/dam.h5          # a file left by kill -9: make it open with plain h5py
+  torchsph run configs/scenes/dam_break_2d.yaml --resume runs/dam.h5 --set t_end=2.0   # go on to a later t_end
   torchsph demo --out runs/demo
 
 run refuses an --out that exists (pass --overwrite to replace it) or that is the input config, and a
 scene whose particle count, estimated from its geometry before anything is allocated, is above the limit
-(--max-particles N, default: what fits in 80 % of the memory available).
+(--max-particles N, default: what fits in 80 % of the memory available). run --resume FILE (instead of
+--out) continues FILE from its last finished frame to the config's t_end (which may be later than the
+file's); the config must otherwise be the file's; a file left by kill -9 needs `torchsph repair` first.
 
 exit status of run: 0 every scene ok; 1 a scene unstable (its status says which criterion, value, bound
 and time); 3 the run stopped on a write error (e.g. a full disk; finished frames stay readable);
@@ -35,13 +38,16 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="simulate a scene file (one scene or scenes: [...]) into an HDF5 trajectory")
     r.add_argument("config", help="scene YAML (architecture.md §8)")
-    r.add_argument("--out", required=True, help="output trajectory .h5 (must not exist, unless --overwrite)")
+    r.add_argument("--out", default=None, help="output trajectory .h5 (must not exist, unless --overwrite)")
+    r.add_argument("--resume", default=None, metavar="FILE",
+                   help="continue this trajectory from its last finished frame to the config's t_end (no --out)")
     r.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     r.add_argument("--max-particles", type=int, default=None, metavar="N",
                    help="refuse scenes estimated above N particles (default: the estimate must fit in 80 %% of "
                         "the memory available on the device)")
     _add_simulation_args(r)
-    r.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    r.add_argument("--dtype", default=None, choices=("float32", "float64"),
+                   help="default float32 (with --resume: the file's)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's choice; 1 is often fastest on a busy machine)")
@@ -132,6 +138,10 @@ def cmd_run(args) -> int:
     from . import scene as _scene
     from .config import load_config
 
+    if (args.out is None) == (args.resume is None):
+        raise ValueError("run needs --out OUT.h5, or --resume FILE to continue a trajectory (not both)")
+    if args.resume is not None:
+        return _resume(args)
     out = Path(args.out)
     _refuse_input_as_output(args.config, out, "config")
     if out.is_dir():
@@ -148,11 +158,43 @@ def cmd_run(args) -> int:
         torch.set_num_threads(args.threads)
     configs = load_config(args.config, args.overrides)
     dev = _check_device(args.device)
-    _scene.check_size(configs, dev, _dtype(args.dtype), args.max_particles)  # before anything is allocated
+    dtype = _dtype(args.dtype or "float32")
+    _scene.check_size(configs, dev, dtype, args.max_particles)  # before anything is allocated
     out.parent.mkdir(parents=True, exist_ok=True)
-    res = _simulate(configs, out, device=dev, dtype=_dtype(args.dtype), progress=not args.quiet)
-    bad = [(c.name, s) for c, s in zip(configs, res.status) if s != "ok"]
+    res = _simulate(configs, out, device=dev, dtype=dtype, progress=not args.quiet)
     print(f"wrote {out}: {len(configs)} scene(s), {res.num_frames} frames, {res.steps} steps in {res.seconds:.1f} s")
+    return _run_status(configs, res)
+
+
+def _resume(args) -> int:
+    """``run CONFIG --resume FILE``: the trajectory FILE continued to the config's t_end (torchsph.restart)."""
+    from .config import load_config, to_yaml
+    from .resume import resume
+
+    path = Path(args.resume)
+    if not path.is_file():
+        raise ValueError(f"--resume {path}: no such file")
+    _refuse_input_as_output(args.config, path, "config")
+    if args.overwrite or args.max_particles is not None:
+        raise ValueError("--resume continues the file with its own particles: --overwrite and --max-particles "
+                         "do not apply")
+    _at_least_one("--threads", args.threads)
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    configs = load_config(args.config, args.overrides)
+    res = resume(configs, path, device=_check_device(args.device), dtype=_dtype(args.dtype) if args.dtype else None,
+                 progress=not args.quiet,
+                 config_yaml=to_yaml(configs))
+    print(f"resumed {path}: {len(configs)} scene(s), {res.num_frames} frames, {res.steps} steps in total "
+          f"({res.seconds:.1f} s now)")
+    return _run_status(configs, res)
+
+
+def _run_status(configs, res) -> int:
+    """The exit status of a run (EXAMPLES), after printing the scenes that are not ok."""
+    bad = [(c.name, s) for c, s in zip(configs, res.status) if s != "ok"]
     for name, s in bad:
         print(f"torchsph: scene {name}: {s}", file=sys.stderr)
     if res.interrupted:

@@ -193,14 +193,18 @@ class Simulator:
         f = self.state.fluid
         eye = torch.eye(f.C.shape[-1], dtype=f.C.dtype, device=f.C.device).expand_as(f.C).clone()
         fluid = f.replace(v_phase=torch.zeros_like(f.v_phase), C=eye)
+        self.drop_gates()
+        self.state = State(fluid=fluid, boundary=self.walls.state_at(0.0),
+                           solver=SolverData(torch.zeros_like(f.x[:, 0]), torch.zeros_like(f.x[:, 0])), t=0.0)
+        self._reset_run()
+
+    def drop_gates(self) -> None:
+        """Remove the ``until: settle`` bodies (the end of :meth:`settle`; a resumed run starts without them)."""
         walls = self.walls.without_gates()
         if walls is not self.walls:
             lay = self.layout
             counts = [int((walls.scene == k).sum()) for k in range(lay.num_scenes)]
             self._assemble(dataclasses.replace(lay, boundary_counts=counts), self.params, walls)
-        self.state = State(fluid=fluid, boundary=self.walls.state_at(0.0),
-                           solver=SolverData(torch.zeros_like(f.x[:, 0]), torch.zeros_like(f.x[:, 0])), t=0.0)
-        self._reset_run()
 
     # ---------------------------------------------------------------- views
     @property
@@ -506,7 +510,7 @@ class SignalGuard:
 
 
 def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = None, *, on_frame=None,
-        hooks=(), progress: bool = False, handle_signals: bool = True) -> RunResult:
+        hooks=(), progress: bool = False, handle_signals: bool = True, first_frame: int = 0) -> RunResult:
     """Advance ``sim`` to ``t_end``, calling ``on_frame(k, sim)`` at every frame (k = 0 at the start).
 
     The one driver loop of ``torchsph run``, datagen and the benchmarks. Steps of ``sim.stable_dt()``
@@ -523,13 +527,15 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
     Args:
         t_end, frame_dt: default to the scenes' own.
         progress: a progress bar (frames, simulated time, particle-steps/s).
+        first_frame: the first frame to produce (a resumed run, :mod:`torchsph.restart`: ``sim`` is at the time
+            of frame ``first_frame − 1``, which is not produced again).
     """
     from .schema import n_frames as _n_frames
 
     c0 = sim.configs[0]
     frame_dt = c0.frame_dt if frame_dt is None else frame_dt
     loop = _RunLoop(sim, _n_frames(c0.t_end if t_end is None else t_end, frame_dt), frame_dt, on_frame, hooks,
-                    progress)
+                    progress, first_frame)
     interrupted = error = None
     try:
         with SignalGuard(handle_signals) as signals:
@@ -552,8 +558,9 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
 class _RunLoop:
     """The frames and steps of one :func:`run`: the hooks by kind, the frames written so far, the progress bar."""
 
-    def __init__(self, sim, n_frames: int, frame_dt: float, on_frame, hooks, progress: bool):
+    def __init__(self, sim, n_frames: int, frame_dt: float, on_frame, hooks, progress: bool, first_frame: int = 0):
         self.sim, self.n_frames, self.frame_dt, self.on_frame = sim, n_frames, frame_dt, on_frame
+        self.first = first_frame
         self.calls = {name: [getattr(h, name) for h in hooks if hasattr(h, name)]
                       for name in ("on_start", "on_step", "on_frame", "stop", "on_end")}
         self.t0 = time.perf_counter()
@@ -561,17 +568,18 @@ class _RunLoop:
         if progress:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{sim.configs[0].method} x{sim.num_scenes}",
-                            dynamic_ncols=True)
-        self.frames_done = 0
+            self.bar = tqdm(total=n_frames - max(first_frame, 1), unit="frame",
+                            desc=f"{sim.configs[0].method} x{sim.num_scenes}", dynamic_ncols=True)
+        self.frames_done = first_frame
 
     def frames(self, signals) -> None:
         """The start hooks and frame 0, then steps and frames to the last one; ends early at a signal, a hook's
         stop, or when no scene is alive."""
         for fn in self.calls["on_start"]:
             fn(self.sim)
-        self.frame(0)
-        for k in range(1, self.n_frames):
+        if self.first == 0:
+            self.frame(0)
+        for k in range(max(self.first, 1), self.n_frames):
             stopped = self.advance_to(k * self.frame_dt, signals)
             if signals.received:
                 break
@@ -645,15 +653,21 @@ class TrajectoryOutput:
         names: group names per scene (default: the scenes' names).  extra_attrs: per-scene attributes
             beyond :func:`torchsph.schema.scene_attributes` (e.g. datagen's sweep labels).
         final_attrs: ``final_attrs(sim) -> [dict per scene]``, attributes written when the run ends.
+        restart: write the restart data of every frame (:mod:`torchsph.restart`; ``torchsph run`` does).
+        resume: go on writing ``path`` after its first ``resume`` frames (a resumed run) instead of creating it.
     """
 
     def __init__(self, path, sim: "Simulator", config_yaml: str | None = None, names=None, extra_attrs=None,
-                 final_attrs=None):
+                 final_attrs=None, restart: bool = False, resume: int | None = None):
         from .config import to_yaml
         from .io import SceneInfo, TrajectoryWriter
         from .io.layout import frame_dataset
         from .schema import discretisation_attrs, scene_attributes
 
+        self.final_attrs, self.restart = final_attrs, restart
+        if resume is not None:
+            self.writer = TrajectoryWriter.append(path, resume, root_attrs={"config": config_yaml or to_yaml(sim.configs)})
+            return
         c0 = sim.configs[0]
         names = names or [c.name if c.name else f"{n:05d}" for n, c in enumerate(sim.configs)]
         infos = [SceneInfo(name=name, particle_type=pt, num_phases=sim.layout.num_phases,
@@ -668,10 +682,15 @@ class TrajectoryOutput:
                                        seed=c0.seed, scenes=infos, optional_fields=optional,
                                        root_attrs={**discretisation_attrs(sim.layout),
                                                    "settled_steps": int(sim.settle_steps)})
-        self.final_attrs = final_attrs
 
     def on_frame(self, sim, k) -> None:
-        self.writer.write_frame(sim.frame_arrays(), sim.frame_diagnostics())
+        arrays, diagnostics = sim.frame_arrays(), sim.frame_diagnostics()
+        if self.restart:
+            from .restart import snapshot
+
+            self.writer.write_frame(arrays, diagnostics, restart=snapshot(sim, k))
+        else:
+            self.writer.write_frame(arrays, diagnostics)
 
     def on_end(self, sim) -> None:
         try:
@@ -695,7 +714,7 @@ def simulate(configs: list, *, device="cpu", dtype=torch.float32, out=None, prog
     hooks = list(hooks)
     frames = []
     if out is not None:
-        hooks.append(TrajectoryOutput(out, sim, config_yaml))
+        hooks.append(TrajectoryOutput(out, sim, config_yaml, restart=True))
     on_frame = None
     if keep_frames:
         def on_frame(k, sim_):

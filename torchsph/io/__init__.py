@@ -14,6 +14,8 @@ Layout::
         conformation (T,N,D,D), viscosity (T,N), drag (T,N), volume_ratio (T,N)   optional
         status    ()        fixed-length bytes, written in place (see below)
         diagnostics/time (T,), mean_volume_error (T,), ..., phase_volume (T,K)
+        frame_particle_type (T,N)  int8, batches with an emitter: −1 on padding rows (NaN positions)
+        restart/  per-frame restart data (torchsph.io.restart; ``torchsph run --resume``)
     /00001/ ...
 
 Crash safety (SWMR). The file is created with ``libver="latest"``; every group and dataset is
@@ -29,7 +31,8 @@ How this was verified is in ``docs/trajectory_format.md``.
 
 Modules: :mod:`~torchsph.io.layout` (what a file holds; groups, datasets and attributes are created there),
 :mod:`~torchsph.io.writer` (frame by frame in SWMR mode, with the disk-space check),
-:mod:`~torchsph.io.reader` (lazy and in-memory reading) and :mod:`~torchsph.io.repair` (after kill -9).
+:mod:`~torchsph.io.reader` (lazy and in-memory reading), :mod:`~torchsph.io.repair` (after kill -9) and
+:mod:`~torchsph.io.restart` (the per-frame restart data).
 """
 from __future__ import annotations
 

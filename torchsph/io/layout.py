@@ -294,8 +294,9 @@ def write_scene(parent: h5py.Group, name: str, fields: Mapping[str, np.ndarray],
     new_dataset(g, "particle_type", data=np.asarray(particle_type, dtype=np.int32))
     create_status(g, status)
     d = g.create_group("diagnostics")
-    for key, v in (diagnostics or {}).items():
-        new_dataset(d, key, data=np.asarray(v, dtype=np.float64))
+    for key, v in (diagnostics or {}).items():  # extendible, like the streamed ones (a resume appends rows)
+        v = np.asarray(v, dtype=np.float64)
+        new_dataset(d, key, data=v, maxshape=(None,) + v.shape[1:], chunks=(64,) + v.shape[1:])
     set_attrs(g, attrs)
     g.attrs["status"] = str(status)
     if T is not None:

@@ -15,6 +15,7 @@ import numpy as np
 from ..schema import REQUIRED_FIELDS
 from .layout import (FrameDataset, SceneInfo, as_numpy, create_diagnostic, create_scene_group, frame_datasets,
                      open_retrying, root_attributes, set_attrs, status_bytes)
+from .restart import RESTART_GROUP, append_restart, create_restart, truncate_restart
 
 __all__ = ["SceneInfo", "TrajectoryWriter"]
 
@@ -86,6 +87,7 @@ class TrajectoryWriter:
         self._diag_keys: list[str] | None = None
         self._num_particles: list[int] = []
         self._closed = False
+        self._compression = (compression, compression_opts if compression == "gzip" else None)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = h5py.File(self.path, "w", libver="latest")
         root = root_attributes(dim=self.dim, dt=dt, frame_dt=frame_dt, method=method, config_yaml=config_yaml,
@@ -98,11 +100,69 @@ class TrajectoryWriter:
             self._num_particles.append(int(g["particle_type"].shape[0]))
         self._file.flush()
 
+    @classmethod
+    def append(cls, path: str | os.PathLike, frames: int, root_attrs: Mapping[str, Any] | None = None,
+               fields: Iterable[str] = REQUIRED_FIELDS) -> "TrajectoryWriter":
+        """Go on writing a closed (or repaired) trajectory after its first ``frames`` frames (a resume,
+        :mod:`torchsph.restart`): every per-frame dataset (scene fields, diagnostics, restart data) is cut to
+        ``frames`` rows, the statuses become ``running``, ``root_attrs`` are updated (the new ``config``), and
+        SWMR mode is switched on; :meth:`write_frame` then appends frame ``frames``, ``frames + 1``, ...
+
+        Raises:
+            ValueError: one line, if the file is still marked open by a killed writer (``torchsph repair`` it)
+                or is not a trajectory this writer can extend.
+        """
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        try:
+            f = h5py.File(self.path, "r+", libver="latest")
+        except OSError as exc:
+            raise ValueError(f"{self.path}: cannot open it for writing ({' '.join(str(exc).split())[:120]}); a file "
+                             f"left by a killed run needs `torchsph repair {self.path}` first") from None
+        self._file = f
+        names = sorted(k for k in f if isinstance(f[k], h5py.Group))
+        self.dim = int(f.attrs["dim"])
+        self.scenes = []
+        self._num_particles = []
+        for name in names:
+            g = f[name]
+            pt = np.asarray(g["particle_type"][()])
+            self.scenes.append(SceneInfo(name=name, particle_type=pt, num_phases=int(g.attrs.get("num_phases", 0))))
+            self._num_particles.append(int(pt.shape[0]))
+        g0 = f[names[0]]
+        n0 = self._num_particles[0]
+        self._datasets = {k: FrameDataset(k, tuple(ds.shape[2:]), ds.dtype) for k, ds in g0.items()
+                          if isinstance(ds, h5py.Dataset) and ds.ndim >= 2 and ds.shape[1] == n0}
+        self._diag_keys = list(g0["diagnostics"].keys())
+        if "time" not in self._diag_keys:
+            raise ValueError(f"{self.path}: scene {names[0]} has no diagnostics/time")
+        for name in names:
+            g = f[name]
+            for ds in list(g.values()) + list(g["diagnostics"].values()):
+                if isinstance(ds, h5py.Dataset) and ds.ndim >= 1 and ds.shape[0] > frames and ds.name.rsplit("/", 1)[-1] \
+                        not in ("particle_type", "status"):
+                    ds.resize(frames, axis=0)
+            g["status"][()] = status_bytes("running")
+            g.attrs["status"] = "running"
+            truncate_restart(g, frames)
+        set_attrs(f, dict(root_attrs or {}))
+        self._frames = [int(frames)] * len(self.scenes)
+        self._final_attrs = [{} for _ in self.scenes]
+        self._stopped = [False] * len(self.scenes)
+        self._status = ["running"] * len(self.scenes)
+        self._closed = False
+        ds = f[names[0]]["diagnostics"]["time"]
+        self._compression = (ds.compression, ds.compression_opts)
+        f.flush()
+        f.swmr_mode = True
+        return self
+
     # ----------------------------------------------------------------------------- writing
     def write_frame(
         self,
         frames: Sequence[Mapping[str, np.ndarray] | None],
         diagnostics: Sequence[Mapping[str, float | np.ndarray] | None],
+        restart: tuple[Mapping[str, np.ndarray], Mapping[str, Any]] | None = None,
     ) -> None:
         """Append one frame to every scene.
 
@@ -115,6 +175,8 @@ class TrajectoryWriter:
             diagnostics: one dict per scene: ``time`` (s) is required; the keys of the
                 first frame fix the diagnostic datasets (scalars -> (T,), arrays of shape
                 S -> (T, *S)). A later frame may omit a key (written as NaN) but not add one.
+            restart: per scene ``(arrays, host)``, the frame's restart snapshot (:mod:`torchsph.io.restart`),
+                written with the frame's data; the first frame's fixes the datasets. None: no restart data.
 
         Raises:
             ValueError: wrong number of scenes, missing field, or wrong shape.
@@ -131,12 +193,21 @@ class TrajectoryWriter:
                 self._stopped[i] = True
             elif self._stopped[i]:
                 raise ValueError(f"scene {self.scenes[i].name} was stopped; it takes no frames")
+        if restart is not None and len(restart) != len(self.scenes):
+            raise ValueError(f"expected restart data of {len(self.scenes)} scenes, got {len(restart)}")
         if self._diag_keys is None:
             self._create_diagnostics(diagnostics)
+            for info, snap in zip(self.scenes, restart or ()):
+                create_restart(self._file[info.name], snap[0], *self._compression)
             self._file.swmr_mode = True  # from here on: no new objects or attributes
+        if restart is not None and any(RESTART_GROUP not in self._file[i.name] for i in self.scenes):
+            raise ValueError("restart data from a later frame on: the first frame fixes the restart datasets")
         rows = self._validated_rows(frames, diagnostics)  # a bad frame writes nothing
         check_space(self.path, rows)
         self._append_data(rows)
+        for i, (info, snap) in enumerate(zip(self.scenes, restart or ())):
+            if rows[i] is not None:
+                append_restart(self._file[info.name], self._frames[i], *snap)
         self._file.flush()
         self._advance_frame_counters(rows)
         self._file.flush()
