@@ -143,6 +143,8 @@ class Simulator:
         self._check_fixed_dt()
         if settle and c0.settle is not None:
             self.settle()
+        if self.emitters is not None:  # the layers due at t = 0 are in the first frame
+            self.state = self._emit(self.state, settling=False)
 
     def _assemble(self, layout, params, walls) -> None:
         """Setup, pair builder and step function for the batch's (current) walls."""

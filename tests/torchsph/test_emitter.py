@@ -89,7 +89,11 @@ def test_mass_in_domain_equals_mass_emitted():
     raw["boundaries"][1]["alpha"] = [0.3, 0.7]
     raw["fluids"] = [{"shape": "box", "min": [0.0, 0.0], "max": [0.6, 0.06], "alpha": [0.8, 0.2]}]
     sim = Simulator(load_config(raw), dtype=torch.float64)
-    m0 = _mass(sim)
+    assert sim.emitters.layers == [1]  # the layer due at t = 0 is placed before the first frame
+    f = sim.state.fluid
+    body = torch.zeros_like(f.active)
+    body[:sim.emitters.specs[0].first] = True
+    m0 = (sim.layout.V0 * (f.alpha * sim.params.rho0[f.scene]).sum(1))[body].sum().item()  # the initial fluid
     seen = set()
     for _ in range(120):
         sim.step(0.001)
@@ -185,7 +189,8 @@ def test_trajectory_padding_rows(tmp_path):
     static = sc.particle_type
     assert ft.shape == (sc.num_frames, static.shape[0])
     pad = ft == -1
-    assert pad[0, :static.shape[0] - int((static != 0).sum())].all()  # at t = 0 every slot is padding
+    n_slots = static.shape[0] - int((static != 0).sum())
+    assert not pad[0, :4].any() and pad[0, 4:n_slots].all()  # at t = 0 the first layer (4 points) is placed
     assert pad[0].sum() > pad[2].sum() > pad[3].sum() > 0  # fewer padding rows as the jet runs
     assert pad[-1].sum() == 0  # the capacity is the layers due by t_end: all placed
     assert np.isnan(sc["position"][pad]).all() and np.isfinite(sc["position"][~pad]).all()
