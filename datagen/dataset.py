@@ -179,27 +179,50 @@ def copy_trajectory(src: h5py.Group, parent: h5py.Group, name: str, shift, offse
     ``coordinate_offset`` (the frame's, scene = stored + offset) and ``num_padding`` are set.
     """
     pt = np.asarray(src["particle_type"][()])
-    n = lb.real_count(pt)
+    placed = lb.placed_rows(src)  # an emitter's scene: rows placed per frame (datagen.lagrangebench, emitters)
+    rows = np.arange(lb.real_count(pt)) if placed is None else np.flatnonzero(placed.any(0))
+    n = len(rows)
     k = int(num_particles) - n
     if k < 0:
         raise DatagenError(f"{src.name}: {n} particles, more than num_particles_max = {num_particles}")
+    parked = None
+    if placed is not None:
+        placed = placed[:, rows]
+        parked = ~placed
+        spots = np.flatnonzero(parked.any(0))
+        if len(pad_positions) < k + len(spots):
+            raise DatagenError(f"{src.name}: {len(spots)} emitter rows to park need {k + len(spots)} padding "
+                               f"positions, got {len(pad_positions)} (datagen.lagrangebench.padding_count)")
+        park_at = np.zeros((n, src["position"].shape[2]), np.float32)
+        park_at[spots] = np.asarray(pad_positions[k:k + len(spots)], np.float32)
+        first = placed.argmax(0)  # the frame each row is placed in
     arrays = {}
     for key in ARRAYS:
-        a = np.asarray(src[key][()], np.float32)[:, :n]
+        a = np.asarray(src[key][()], np.float32)[:, rows]
         if key == "position":
             a = lb.shift_positions(a, shift)
+        if parked is not None:  # parked rows: at their spot, at rest, with the α they are placed with
+            fill = {"position": np.broadcast_to(park_at[None], a.shape), "velocity": np.zeros_like(a),
+                    "alpha": np.broadcast_to(a[first, np.arange(n)][None], a.shape)}[key]
+            a = np.where(parked[..., None], fill, a).astype(np.float32)
         if k:
             fill = np.zeros((a.shape[0], k, a.shape[2]), np.float32)
             if key == "position":
                 fill[:] = np.asarray(pad_positions[:k], np.float32)[None]
             a = np.concatenate([a, fill], axis=1)
         arrays[key] = a
-    ptype = np.concatenate([pt[:n].astype(np.int32), np.full(k, lb.PAD_TYPE, np.int32)])
+    ptype = np.concatenate([pt[rows].astype(np.int32), np.full(k, lb.PAD_TYPE, np.int32)])
     for key in src:  # the optional per-frame fields travel too (real rows; padding rows 0)
         ds = src[key]
         if key in ARRAYS or key in ("particle_type", "status") or not isinstance(ds, h5py.Dataset) or ds.ndim < 2:
             continue
-        a = np.asarray(ds[()], np.float32)[:, :n]
+        if key == "frame_particle_type":  # per-frame types: −1 on parked and padding rows
+            a = np.asarray(ds[()], np.int8)[:, rows]
+            arrays[key] = np.concatenate([a, np.full((a.shape[0], k), lb.PAD_TYPE, np.int8)], axis=1)
+            continue
+        a = np.asarray(ds[()], np.float32)[:, rows]
+        if parked is not None:
+            a = np.where(parked.reshape(parked.shape + (1,) * (a.ndim - 2)), np.float32(0), a)
         if k:
             a = np.concatenate([a, np.zeros((a.shape[0], k) + a.shape[2:], np.float32)], axis=1)
         arrays[key] = a
@@ -284,11 +307,20 @@ def compute_metadata(root: Path, base: dict, files: dict | None = None) -> dict:
                 fl = np.asarray(g["particle_type"][()]) == 0
                 x = np.asarray(g["position"][()], np.float64)[:, fl]
                 v = lb.minimum_image(x[1:] - x[:-1], periodic, bounds)
-                vel.add(v)
-                acc.add(v[1:] - v[:-1])
                 a = np.asarray(g["alpha"][()], np.float64)[:, fl]
-                al.add(a)
-                ar.add(a[1:] - a[:-1])
+                placed = lb.placed_rows(g)
+                if placed is None:
+                    vel.add(v)
+                    acc.add(v[1:] - v[:-1])
+                    al.add(a)
+                    ar.add(a[1:] - a[:-1])
+                else:  # an emitter's rows count from the frame they are placed in
+                    pl = placed[:, fl]
+                    both = pl[1:] & pl[:-1]
+                    vel.add(v[both])
+                    acc.add((v[1:] - v[:-1])[both[1:] & both[:-1]])
+                    al.add(a[pl])
+                    ar.add((a[1:] - a[:-1])[both])
                 par.add(np.asarray([float(_plain(g.attrs[k])) for k in pnames]))
     meta = dict(base)
     meta["vel_mean"], meta["vel_std"] = vel.result()
@@ -573,6 +605,9 @@ def _check_group(g, w, split, meta, dim, K, bounds, tol, pnames, v2, T_split, n_
             bad(f"{w}: alpha outside [0, 1] (min {Af.min():.3g}, max {Af.max():.3g})")
     Xr = X[:, :nreal]
     out = (Xr < bounds[:, 0] - tol) | (Xr > bounds[:, 1] + tol)
+    placed = lb.placed_rows(g)
+    if placed is not None and placed.shape == (T, N):  # an emitter's rows before they are placed sit outside
+        out &= placed[:, :nreal, None]
     if np.isfinite(Xr).all() and out.any():
         t, n, d = np.argwhere(out)[0]
         bad(f"{w}: particle {n} at frame {t} lies outside bounds on axis {d} ({Xr[t, n, d]:.6g})")

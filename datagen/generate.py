@@ -352,8 +352,7 @@ def _base_metadata(sweep: Sweep, chash: str, build: dict) -> dict:
 
 def _write_split(tmp: Path, split: str, items, fr: dict, R: float, n_max: int):
     """One split file in the LagrangeBench layout: ``items`` = [(source group, shift)] in order."""
-    pad = lb.padding_positions(n_max - min((lb.real_count(g["particle_type"][()]) for g, _ in items),
-                                           default=n_max), fr["bounds"], fr["periodic"], R)
+    pad = lb.padding_positions(lb.padding_count([g for g, _ in items], n_max), fr["bounds"], fr["periodic"], R)
     with h5py.File(tmp, "w") as f:
         f.attrs["format"] = "torchsph-dataset"
         f.attrs["split"] = split

@@ -41,6 +41,16 @@ What version 2 changed against version 1 (also recorded in ``metadata.json`` und
   list drops them (their cell hash is past the last cell), so they get no edge at all.
   Padding needs room outside the box, so a dataset with a periodic axis must have one
   particle count for all trajectories (refused otherwise, with a one-line error).
+* **emitters** (a scene with an inflow emitter, ``torchsph.emitter``; not a v1 → v2 change): LagrangeBench
+  has one static ``particle_type`` per trajectory, so the rows of an emitter's slots that are ever placed
+  are fluid (type 0) for the whole trajectory, and the slots never placed are dropped (they become
+  padding). While a slot is not placed yet (``frame_particle_type`` −1 in that frame, kept as an extra
+  dataset of the group, int8 (T, N)) its row is *parked* at a padding slot of its own (slots k, k + 1, …
+  after the trajectory's k padding rows: 2R from everything, outside the container, so it gets no
+  edge), at rest, with the α it is emitted with. Statistics (``vel``/``acc``/α) use only the frames in
+  which a row is placed (:func:`placed_rows`); ``datagen validate`` checks the bounds and α on placed
+  rows only. The callers pass padding positions for ``num_particles_max`` + the parked rows
+  (:func:`padding_count`).
 * **dx** = 2r, the initial particle spacing.
 * **statistics**: ``vel = x[t+1] − x[t]`` with the minimum image on periodic axes (period
   ``bounds[:, 1]``); ``acc`` the difference of those; fluid particles of the train split.
@@ -61,7 +71,7 @@ from .errors import DatagenError
 
 __all__ = ["LAYOUT_VERSION", "PAD_TYPE", "LAYOUT_CHANGES", "check_connectivity_factor", "frame",
            "padding_positions", "layout_metadata", "minimum_image", "real_count", "shift_positions",
-           "frame_of_metadata"]
+           "frame_of_metadata", "placed_rows", "padding_count"]
 
 LAYOUT_VERSION = 2
 PAD_TYPE = -1
@@ -230,3 +240,26 @@ def shift_positions(x: np.ndarray, shift) -> np.ndarray:
     if not shift.any():
         return np.asarray(x, np.float32)
     return (np.asarray(x, np.float64) + shift).astype(np.float32)
+
+
+def placed_rows(group) -> np.ndarray | None:
+    """(T, N) bool: which rows of a trajectory group are placed in each frame (its ``frame_particle_type`` is not
+    −1), or None for a group without an emitter (every real row in every frame)."""
+    if "frame_particle_type" not in group:
+        return None
+    return np.asarray(group["frame_particle_type"][()]) != PAD_TYPE
+
+
+def padding_count(groups, num_particles: int) -> int:
+    """How many padding positions the trajectories of ``groups`` need at most: their padding rows plus the rows
+    parked while an emitter has not placed them (module docstring, emitters)."""
+    need = 0
+    for g in groups:
+        placed = placed_rows(g)
+        if placed is None:
+            need = max(need, num_particles - real_count(g["particle_type"][()]))
+            continue
+        ever = placed.any(0)
+        parked = int((~placed[:, ever]).any(0).sum())
+        need = max(need, num_particles - int(ever.sum()) + parked)
+    return need

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Round trip: a fresh torchsph smoke dataset, trained and evaluated by LagrangeBench 0.2.0 unmodified.
 #
-#   bash benchmarks/validation/lagrangebench_roundtrip.sh [STEPS]          (default STEPS=300)
+#   bash benchmarks/validation/lagrangebench_roundtrip.sh [STEPS [SWEEP]]   (default STEPS=300,
+#        SWEEP=configs/datagen/smoke.yaml; configs/datagen/smoke_emitter.yaml has an inflow emitter)
 #
 # 1. A virtualenv with LagrangeBench 0.2.0 and the pins known to work together (wheels only;
 #    its wheels say Python <= 3.11, so --ignore-requires-python on 3.11.x patch releases; its
@@ -9,9 +10,10 @@
 #    itself and jax-sph are installed --no-deps). Reused if present: $LB_VENV, default
 #    runs/lb-venv. `wget` (imported at top level by lagrangebench.data) ships only as a
 #    one-file source distribution, so it is the one package not installed from a wheel.
-# 2. `datagen generate configs/datagen/smoke.yaml` into a new temporary folder, with this
-#    checkout's datagen ($TORCHSPH_PY, default .venv/bin/python).
-# 3. LagrangeBench's own neighbour list checked against the real radius graph (no padding edge);
+# 2. `datagen generate SWEEP` into a new temporary folder, with this checkout's datagen
+#    ($TORCHSPH_PY, default .venv/bin/python).
+# 3. LagrangeBench's own neighbour list checked against the real radius graph (no edge touching padding,
+#    nor an emitter's row that is parked outside the container until it is emitted);
 #    LagrangeBench's GNS trained with its defaults (default neighbour backend jaxmd_vmap,
 #    input_seq_length 6, noise, pushforward schedule, batch size, optimiser) except the length
 #    of training and how often it logs/evaluates, then its inference on the test split; its
@@ -28,6 +30,7 @@ if [[ -n "${CI:-}" ]]; then
     exit 2
 fi
 STEPS="${1:-300}"
+SWEEP="${2:-configs/datagen/smoke.yaml}"
 if ! [[ "$STEPS" =~ ^[0-9]+$ ]] || (( STEPS < 1 )); then
     echo "lagrangebench_roundtrip: STEPS must be a positive integer, got '$STEPS'" >&2
     exit 2
@@ -66,9 +69,10 @@ fi
 WORK="$(mktemp -d "${TMPDIR:-/tmp}/lb-roundtrip.XXXXXX")"
 echo "== work folder $WORK"
 t0=$(date +%s)
-echo "== datagen generate configs/datagen/smoke.yaml (fresh)"
+echo "== datagen generate $SWEEP (fresh)"
+[[ "$SWEEP" = /* ]] || SWEEP="$REPO/$SWEEP"
 PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" "$TORCHSPH_PY" -m datagen.cli generate \
-    "$REPO/configs/datagen/smoke.yaml" --out "$WORK/data" --quiet
+    "$SWEEP" --out "$WORK/data" --quiet
 PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" "$TORCHSPH_PY" -m datagen.cli validate "$WORK/data"
 t1=$(date +%s)
 
@@ -112,8 +116,10 @@ for t in range(len(data_train.traj_keys)):
     _, _, _, nbrs = case.allocate(jax.random.PRNGKey(0), (pos, ptype))
     recv, send = (np.asarray(a) for a in nbrs.idx)
     keep = recv < ptype.shape[0]
-    recv, send, pad = recv[keep], send[keep], ptype == -1
-    x = np.asarray(pos[:, defaults.model.input_seq_length - 1], np.float64)[~pad]
+    recv, send, pad = recv[keep], send[keep], np.asarray(ptype) == -1
+    x = np.asarray(pos[:, defaults.model.input_seq_length - 1], np.float64)
+    pad = pad | ((x < bounds[:, 0]) | (x > bounds[:, 1])).any(1)  # and emitter rows parked outside
+    x = x[~pad]
     brute = int((np.linalg.norm(x[:, None] - x[None], axis=-1) < R).sum())
     touching = int((pad[recv] | pad[send]).sum())
     print(f"neighbour list, train trajectory {t}: {int(pad.sum())} padding nodes, {len(recv)} edges "

@@ -260,3 +260,40 @@ def test_a_connectivity_radius_on_the_lattice_is_refused(factor):
     with pytest.raises(DatagenError) as e:
         load_sweep(copy.deepcopy(raw), base_dir=SMOKE.parent)
     assert "lattice neighbours" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_emitter_scenes_in_the_lagrangebench_layout(tmp_path):
+    """configs/datagen/smoke_emitter.yaml (a jet from an emitter): every trajectory has num_particles_max rows
+    with one static type; an emitter's rows are fluid, parked at their own padding slot (2R from everything,
+    outside the container, at rest, α of the jet) until emitted, inside the container after; the split files
+    keep frame_particle_type; statistics come from placed frames only; validate passes."""
+    import json
+
+    from datagen.dataset import validate_dataset
+    from datagen.generate import generate
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "ds"
+    generate(root / "configs" / "datagen" / "smoke_emitter.yaml", out, scene_set=["t_end=0.2"], progress=False,
+             log=lambda m: None)
+    assert validate_dataset(out) == []
+    meta = json.loads((out / "metadata.json").read_text())
+    b = np.asarray(meta["bounds"])
+    R = float(meta["default_connectivity_radius"])
+    with h5py.File(out / "train.h5", "r") as f:
+        for name in f:
+            g = f[name]
+            x, pt, ft = g["position"][()], g["particle_type"][()], g["frame_particle_type"][()]
+            assert x.shape[1] == meta["num_particles_max"] and ft.shape == x.shape[:2]
+            placed = ft != -1
+            parked = placed.any(0)[None] & ~placed
+            assert parked[0].any() and not parked[-1].any()  # the jet grows
+            assert (pt[parked.any(0)] == 0).all()
+            inside = ((x >= b[:, 0]) & (x <= b[:, 1])).all(-1)
+            assert inside[placed].all() and not inside[~placed].any()
+            for t in (0, x.shape[0] // 2):  # parked and padding rows 2R from every other row
+                d = np.linalg.norm(x[t][:, None] - x[t][None], axis=-1)
+                np.fill_diagonal(d, np.inf)
+                assert d[~placed[t]].min() > 2 * R - 1e-6
+            assert (g["velocity"][()][parked] == 0).all()
+            np.testing.assert_allclose(g["alpha"][()][parked].sum(-1), 1.0, atol=1e-6)
