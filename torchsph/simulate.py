@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .frames import FrameDiagnostics, frame_arrays, particle_types
+from .emitter import Emitters
+from .frames import FrameDiagnostics, frame_arrays, frame_particle_types, particle_types
 from .methods import NO_TIMER, Setup, StepSwitches, get_method
 from .fuse import Fuser, resolve as resolve_compile
 from .neighbors import default_backend, radius_pairs, wrap_positions
@@ -126,6 +127,7 @@ class Simulator:
             batch = build_batch(configs, device=self.device, dtype=dtype,
                                 pair_fn=lambda x, r, grp: radius_pairs(x, r, grp, backend=self.backend))
         self.state: State = batch.state
+        self.emitters = Emitters(batch.emitters, batch.state.fluid, batch.layout.s) if batch.emitters else None
         self._assemble(batch.layout, batch.params, batch.walls)
         S = self.num_scenes
         self.alive = torch.ones(S, dtype=torch.bool, device=self.device)
@@ -144,6 +146,8 @@ class Simulator:
         self._check_fixed_dt()
         if settle and c0.settle is not None:
             self.settle()
+        if self.emitters is not None:  # the layers due at t = 0 are in the first frame
+            self.state = self._emit(self.state, settling=False)
 
     def _assemble(self, layout, params, walls) -> None:
         """Setup, pair builder and step function for the batch's (current) walls."""
@@ -194,14 +198,18 @@ class Simulator:
         f = self.state.fluid
         eye = torch.eye(f.C.shape[-1], dtype=f.C.dtype, device=f.C.device).expand_as(f.C).clone()
         fluid = f.replace(v_phase=torch.zeros_like(f.v_phase), C=eye)
+        self.drop_gates()
+        self.state = State(fluid=fluid, boundary=self.walls.state_at(0.0),
+                           solver=SolverData(torch.zeros_like(f.x[:, 0]), torch.zeros_like(f.x[:, 0])), t=0.0)
+        self._reset_run()
+
+    def drop_gates(self) -> None:
+        """Remove the ``until: settle`` bodies (the end of :meth:`settle`; a resumed run starts without them)."""
         walls = self.walls.without_gates()
         if walls is not self.walls:
             lay = self.layout
             counts = [int((walls.scene == k).sum()) for k in range(lay.num_scenes)]
             self._assemble(dataclasses.replace(lay, boundary_counts=counts), self.params, walls)
-        self.state = State(fluid=fluid, boundary=self.walls.state_at(0.0),
-                           solver=SolverData(torch.zeros_like(f.x[:, 0]), torch.zeros_like(f.x[:, 0])), t=0.0)
-        self._reset_run()
 
     # ---------------------------------------------------------------- views
     @property
@@ -228,7 +236,8 @@ class Simulator:
     def batch(self) -> Batch:
         """The batch as :func:`~torchsph.scene.build_batch` describes it, at the current state."""
         s = self.setup
-        return Batch(scenes=list(s.scenes), layout=s.layout, params=s.params, walls=s.walls, state=self.state)
+        return Batch(scenes=list(s.scenes), layout=s.layout, params=s.params, walls=s.walls, state=self.state,
+                     emitters=list(self.emitters.specs) if self.emitters is not None else [])
 
     def set_fluid(self, **changes) -> None:
         """Replace fluid fields of the current state (x, v_phase, alpha, C): for scripted set-ups. The
@@ -256,7 +265,10 @@ class Simulator:
         vals = torch.stack([cand[k] for k in names]).tolist()  # one sync
         got = dict(zip(names, vals))
         lay = self.layout
-        limits = {"dt_max": c0.dt_max, "cfl": cfl_limit(got.pop("vmax"), lay.s, c0.cfl_factor)}
+        vmax = got.pop("vmax")
+        if self.emitters is not None:  # the fluid an emitter is about to place moves at its velocity
+            vmax = max(vmax, self.emitters.open_speed(self.state.t))
+        limits = {"dt_max": c0.dt_max, "cfl": cfl_limit(vmax, lay.s, c0.cfl_factor)}
         if "amax" in got:
             limits["force"] = SAFETY * force_limit(got.pop("amax"), lay.h)
         iters = got.pop("iters", None)
@@ -347,6 +359,8 @@ class Simulator:
             return self.step(0.5 * dt, _split + 1, settling=settling)
         new = self._advance_time(new, old.t + dt)
         self.state = self._check(old, new, info, dt)
+        if self.emitters is not None:
+            self.state = self._emit(self.state, settling)
         self.dt_bounds[self.dt_bound] = self.dt_bounds.get(self.dt_bound, 0) + 1
         self.steps += 1
         self._last_info = info
@@ -376,6 +390,16 @@ class Simulator:
             old.fluid, new.fluid, code, value, bound, t, self.alive, self.fail_code, self.fail_value, self.fail_bound,
             self.fail_time)
         return new.replace(fluid=fluid)
+
+    def _emit(self, state: State, settling: bool) -> State:
+        """After a step: the emitters' inactive slots parked again, then the layers due now placed
+        (:mod:`torchsph.emitter`; not while settling) and their energy booked as the emitters' work."""
+        fluid, solver = self.emitters.park(state.fluid, state.solver)
+        if not settling:
+            fluid, newly = self.emitters.emit(fluid, state.t, self.alive)
+            if newly is not None:
+                self.monitor.add_inflow(newly, fluid)
+        return state.replace(fluid=fluid, solver=solver)
 
     def _fail(self, code, value, bound, t: float) -> None:
         t = torch.tensor(t, dtype=torch.float64, device=self.device)
@@ -408,9 +432,14 @@ class Simulator:
         """Per-scene numpy arrays of the current state, fluid particles first then boundary."""
         if self.fields is None and any(k in self.method.fields for k in ("viscosity", "drag")):
             self.fields = self.method.initial_fields(self.setup, self.state, self.pairs(self.state))
-        return frame_arrays(self.state, self.layout, self.method.fields, self.fields)
+        out = frame_arrays(self.state, self.layout, self.method.fields, self.fields)
+        if self.emitters is not None:  # the rows of inactive slots are padding in this frame
+            for d, pt in zip(out, frame_particle_types(self.particle_types(), self.state.fluid.active, self.layout)):
+                d["frame_particle_type"] = pt
+        return out
 
     def particle_types(self) -> list[np.ndarray]:
+        """Per scene (N,) particle types (0 fluid, 1 static wall, 2 moving wall; an emitter's slots 0)."""
         return particle_types(self.layout, self.walls)
 
     def status(self) -> list[str]:
@@ -519,7 +548,7 @@ class SignalGuard:
 
 
 def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = None, *, on_frame=None,
-        hooks=(), progress: bool = False, handle_signals: bool = True) -> RunResult:
+        hooks=(), progress: bool = False, handle_signals: bool = True, first_frame: int = 0) -> RunResult:
     """Advance ``sim`` to ``t_end``, calling ``on_frame(k, sim)`` at every frame (k = 0 at the start).
 
     The one driver loop of ``torchsph run``, datagen and the benchmarks. Steps of ``sim.stable_dt()``
@@ -536,13 +565,15 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
     Args:
         t_end, frame_dt: default to the scenes' own.
         progress: a progress bar (frames, simulated time, particle-steps/s).
+        first_frame: the first frame to produce (a resumed run, :mod:`torchsph.restart`: ``sim`` is at the time
+            of frame ``first_frame − 1``, which is not produced again).
     """
     from .schema import n_frames as _n_frames
 
     c0 = sim.configs[0]
     frame_dt = c0.frame_dt if frame_dt is None else frame_dt
     loop = _RunLoop(sim, _n_frames(c0.t_end if t_end is None else t_end, frame_dt), frame_dt, on_frame, hooks,
-                    progress)
+                    progress, first_frame)
     interrupted = error = None
     try:
         with SignalGuard(handle_signals) as signals:
@@ -565,8 +596,9 @@ def run(sim: "Simulator", t_end: float | None = None, frame_dt: float | None = N
 class _RunLoop:
     """The frames and steps of one :func:`run`: the hooks by kind, the frames written so far, the progress bar."""
 
-    def __init__(self, sim, n_frames: int, frame_dt: float, on_frame, hooks, progress: bool):
+    def __init__(self, sim, n_frames: int, frame_dt: float, on_frame, hooks, progress: bool, first_frame: int = 0):
         self.sim, self.n_frames, self.frame_dt, self.on_frame = sim, n_frames, frame_dt, on_frame
+        self.first = first_frame
         self.calls = {name: [getattr(h, name) for h in hooks if hasattr(h, name)]
                       for name in ("on_start", "on_step", "on_frame", "stop", "on_end")}
         self.t0 = time.perf_counter()
@@ -574,17 +606,18 @@ class _RunLoop:
         if progress:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=n_frames - 1, unit="frame", desc=f"{sim.configs[0].method} x{sim.num_scenes}",
-                            dynamic_ncols=True)
-        self.frames_done = 0
+            self.bar = tqdm(total=n_frames - max(first_frame, 1), unit="frame",
+                            desc=f"{sim.configs[0].method} x{sim.num_scenes}", dynamic_ncols=True)
+        self.frames_done = first_frame
 
     def frames(self, signals) -> None:
         """The start hooks and frame 0, then steps and frames to the last one; ends early at a signal, a hook's
         stop, or when no scene is alive."""
         for fn in self.calls["on_start"]:
             fn(self.sim)
-        self.frame(0)
-        for k in range(1, self.n_frames):
+        if self.first == 0:
+            self.frame(0)
+        for k in range(max(self.first, 1), self.n_frames):
             stopped = self.advance_to(k * self.frame_dt, signals)
             if signals.received:
                 break
@@ -658,29 +691,44 @@ class TrajectoryOutput:
         names: group names per scene (default: the scenes' names).  extra_attrs: per-scene attributes
             beyond :func:`torchsph.schema.scene_attributes` (e.g. datagen's sweep labels).
         final_attrs: ``final_attrs(sim) -> [dict per scene]``, attributes written when the run ends.
+        restart: write the restart data of every frame (:mod:`torchsph.restart`; ``torchsph run`` does).
+        resume: go on writing ``path`` after its first ``resume`` frames (a resumed run) instead of creating it.
     """
 
     def __init__(self, path, sim: "Simulator", config_yaml: str | None = None, names=None, extra_attrs=None,
-                 final_attrs=None):
+                 final_attrs=None, restart: bool = False, resume: int | None = None):
         from .config import to_yaml
         from .io import SceneInfo, TrajectoryWriter
+        from .io.layout import frame_dataset
         from .schema import discretisation_attrs, scene_attributes
 
+        self.final_attrs, self.restart = final_attrs, restart
+        if resume is not None:
+            self.writer = TrajectoryWriter.append(path, resume, root_attrs={"config": config_yaml or to_yaml(sim.configs)})
+            return
         c0 = sim.configs[0]
         names = names or [c.name if c.name else f"{n:05d}" for n, c in enumerate(sim.configs)]
         infos = [SceneInfo(name=name, particle_type=pt, num_phases=sim.layout.num_phases,
                            attrs={**scene_attributes(c), **((extra_attrs or [{}] * len(names))[n])},
                            params_json=False)
                  for n, (name, c, pt) in enumerate(zip(names, sim.configs, sim.particle_types()))]
+        optional = {name: frame_dataset(name) for name in sim.method.fields}
+        if sim.emitters is not None:
+            optional["frame_particle_type"] = frame_dataset("frame_particle_type")
         self.writer = TrajectoryWriter(path, dim=c0.dim, dt=c0.dt if c0.dt != "cfl" else -1.0, frame_dt=c0.frame_dt,
                                        method=c0.method, config_yaml=config_yaml or to_yaml(sim.configs),
-                                       seed=c0.seed, scenes=infos, optional_fields=sim.method.fields,
+                                       seed=c0.seed, scenes=infos, optional_fields=optional,
                                        root_attrs={**discretisation_attrs(sim.layout),
                                                    "settled_steps": int(sim.settle_steps)})
-        self.final_attrs = final_attrs
 
     def on_frame(self, sim, k) -> None:
-        self.writer.write_frame(sim.frame_arrays(), sim.frame_diagnostics())
+        arrays, diagnostics = sim.frame_arrays(), sim.frame_diagnostics()
+        if self.restart:
+            from .restart import snapshot
+
+            self.writer.write_frame(arrays, diagnostics, restart=snapshot(sim, k))
+        else:
+            self.writer.write_frame(arrays, diagnostics)
 
     def on_end(self, sim) -> None:
         try:
@@ -704,7 +752,7 @@ def simulate(configs: list, *, device="cpu", dtype=torch.float32, out=None, prog
     hooks = list(hooks)
     frames = []
     if out is not None:
-        hooks.append(TrajectoryOutput(out, sim, config_yaml))
+        hooks.append(TrajectoryOutput(out, sim, config_yaml, restart=True))
     on_frame = None
     if keep_frames:
         def on_frame(k, sim_):

@@ -58,8 +58,10 @@ class FrameDataset:
         return tuple(sizes[s] if isinstance(s, str) else int(s) for s in self.shape)
 
 
-#: The standard per-frame datasets (:data:`torchsph.schema.FIELDS`).
+#: The standard per-frame datasets (:data:`torchsph.schema.FIELDS`), and the per-frame particle types of a scene
+#: with an emitter (−1 on the rows of its inactive slots: padding; :mod:`torchsph.emitter`).
 FRAME_DATASETS: dict[str, FrameDataset] = {name: FrameDataset(name, tuple(shape)) for name, shape in FIELDS.items()}
+FRAME_DATASETS["frame_particle_type"] = FrameDataset("frame_particle_type", (), np.int8)
 
 #: The SI unit of each dataset of a scene group, by its path in the group: "1" for a dimensionless number (a
 #: fraction, ratio, count, type code or index), "" for text. Templates filled in per scene (:func:`dataset_attrs`):
@@ -73,6 +75,7 @@ DATASET_UNITS: dict[str, str] = {
     "diagnostics/pressure_capped_steps": "1", "diagnostics/alpha_guard_max": "1", "diagnostics/limited_fraction": "1",
     "diagnostics/conformation_clamps": "1", "diagnostics/viscosity_iterations": "1",
     "diagnostics/conformation_iterations": "1", "diagnostics/conformation_residual": "1",
+    "diagnostics/fluid_particles": "1", "diagnostics/emitted_volume": "{volume}", "frame_particle_type": "1",
     "diagnostics/kinetic_energy": "{energy}", "diagnostics/max_speed": "m/s", "diagnostics/phase_volume": "{volume}",
     "diagnostics/dt": "s", "diagnostics/dt_min": "s", "diagnostics/dt_limit": "1",
 }
@@ -369,8 +372,10 @@ def write_scene(parent: h5py.Group, name: str, fields: Mapping[str, np.ndarray],
     new_dataset(g, "particle_type", extra.get("particle_type"), ctx, data=np.asarray(particle_type, dtype=np.int32))
     create_status(g, status, ctx, extra.get("status"))
     d = g.create_group("diagnostics")
-    for key, v in (diagnostics or {}).items():
-        new_dataset(d, key, extra.get(f"diagnostics/{key}"), ctx, data=np.asarray(v, dtype=np.float64))
+    for key, v in (diagnostics or {}).items():  # extendible, like the streamed ones (a resume appends rows)
+        v = np.asarray(v, dtype=np.float64)
+        new_dataset(d, key, extra.get(f"diagnostics/{key}"), ctx, data=v, maxshape=(None,) + v.shape[1:],
+                    chunks=(64,) + v.shape[1:])
     set_attrs(g, attrs)
     g.attrs["status"] = str(status)
     if T is not None:

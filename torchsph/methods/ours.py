@@ -87,12 +87,13 @@ class Ours(Method):
         a2 = f.alpha[:, 1]
         rho, lam, G = _modulus(setup, state, info.viscosity)
         if m.ct_integrator != "semi_implicit":
-            out["elastic"] = SAFETY * elastic_limit(G, max_eigenvalue(f.C), lam, rho, lay.s, lay.dim).min()
-            out["oldroyd_b"] = SAFETY * oldroyd_b_limit(G, lam, rho, lay.s, lay.dim).min()
+            out["elastic"] = SAFETY * _active_min(elastic_limit(G, max_eigenvalue(f.C), lam, rho, lay.s, lay.dim),
+                                                  f.active)
+            out["oldroyd_b"] = SAFETY * _active_min(oldroyd_b_limit(G, lam, rho, lay.s, lay.dim), f.active)
         beta = rheology.thinning_factor(a2, p.material.beta0[sc], p.material.alpha0[sc], p.material.epsilon[sc])
         beta = viscoelastic.beta_rate(beta, lam, m.beta_scaling)
         c_max = f.C.diagonal(dim1=-2, dim2=-1).sum(-1)
-        out["beta"] = SAFETY * beta_limit(beta, c_max).min()
+        out["beta"] = SAFETY * _active_min(beta_limit(beta, c_max), f.active)
         return out
 
     def setup_limits(self, setup: Setup, state, info) -> dict:
@@ -106,7 +107,8 @@ class Ours(Method):
             eta = torch.maximum(_solution_viscosity(setup, a2, torch.full_like(a2, _HIGH_SHEAR), f.scene),
                                 _solution_viscosity(setup, a2, torch.zeros_like(a2), f.scene))
             rho, lam, G = _modulus(setup, state, eta)
-            out["elastic"] = SAFETY * elastic_limit(G, 1.0, lam, rho, setup.layout.s, setup.layout.dim).min()
+            out["elastic"] = SAFETY * _active_min(elastic_limit(G, 1.0, lam, rho, setup.layout.s, setup.layout.dim),
+                                                  f.active)
         return out
 
     def watched_limits(self, setup: Setup, state, info) -> dict:
@@ -115,7 +117,8 @@ class Ours(Method):
             return {}
         rho, lam, G = _modulus(setup, state, info.viscosity)
         lay = setup.layout
-        return {"elastic": SAFETY * elastic_limit(G, max_eigenvalue(state.fluid.C), lam, rho, lay.s, lay.dim).min()}
+        return {"elastic": SAFETY * _active_min(elastic_limit(G, max_eigenvalue(state.fluid.C), lam, rho, lay.s, lay.dim),
+                                                state.fluid.active)}
 
     def initial_fields(self, setup: Setup, state, pairs):
         """η_s and C_d at t = 0: eq. 32 on the initial pairs, eqs. 29–31 at γ = 0."""
@@ -229,7 +232,8 @@ def _phases(setup: Setup) -> _Phases:
                                                    epsilon=p.material.artificial_stress_epsilon[sc],
                                                    n=p.material.artificial_stress_n[sc], spacing=lay.s)
         v_phase = mixture.distribute(v_phase, M / rho.unsqueeze(1), fk, dt)
-        return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
+        return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S,
+                                                                              pairs.active)
 
     def finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt):
         return advance(setup, state.fluid.replace(v_phase=v_phase, alpha=alpha, C=C), v5, dt)
@@ -251,6 +255,13 @@ def _modulus(setup: Setup, state, eta_s):
     lam = p.material.relaxation_time[sc]
     eta = dynamic_viscosity(eta_s, rho, p.kinematic[sc])
     return rho, lam, f.alpha[:, 1] * eta / viscoelastic.stress_time(lam, setup.material.stress_time_scale)
+
+
+def _active_min(limit: torch.Tensor, active) -> torch.Tensor:
+    """The smallest per-particle limit over the active particles (``active`` None: all; emitters' slots)."""
+    if active is not None and limit.dim() > 0:
+        limit = torch.where(active, limit, torch.full_like(limit, torch.inf))
+    return limit.min()
 
 
 def _solution_viscosity(setup: Setup, alpha2, gamma, sc):
