@@ -7,8 +7,10 @@ STAMP := $(VENV)/.installed
 .PHONY: venv demo test bench clean
 
 # Set-up: a virtualenv with the CPU build of torch 2.13.0, ninja (so torch-cluster compiles
-# on all cores) and torch-cluster built from source against that torch.
-$(STAMP): pyproject.toml
+# on all cores) and torch-cluster built from source against that torch; the editable install of
+# this package compiles its C++ pair passes (setup.py, csrc/: ~30 s; without a compiler it
+# installs without them and runs the pure-PyTorch path).
+$(STAMP): pyproject.toml setup.py $(wildcard csrc/*.cpp csrc/*.h)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 	$(BIN)/pip install torch==2.13.0

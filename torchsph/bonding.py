@@ -45,6 +45,8 @@ def blocking_factor(pairs_ff: Pairs, alpha2: torch.Tensor, V0: Scalar,
     Returns:
         (N,) B.
     """
+    if getattr(pairs_ff, "fused", False):  # the C++ pair pass (torchsph._ext)
+        return pairs_ff.passes.blocking_factor(pairs_ff, alpha2, V0, normalise)
     w = pairs_ff.W * _edge(V0, pairs_ff.j, alpha2) * (pairs_ff.i != pairs_ff.j).to(alpha2.dtype)
     num = pairs_ff.sum(w * pairs_ff.at_j(alpha2))
     if not normalise:

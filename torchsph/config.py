@@ -319,6 +319,11 @@ class Solver(Model):
         "auto", desc="torch.compile the step's phases (off = the eager reference path); auto = on CUDA; on CPU only "
                      "where it measured faster (ours from 30k particles; docs/performance.md); TORCHSPH_COMPILE=0|1 "
                      "overrides auto")
+    pair_backend: Literal["auto", "reference", "fused"] = _batch(
+        "auto", desc="pair sums: fused (the C++ pair passes of torchsph._ext: a cell list per step, one loop per sum), "
+                     "reference (the pure-PyTorch pair lists); auto = fused on CPU when the extension is built and the "
+                     "step is eager, else reference (docs/performance.md); TORCHSPH_PAIR_BACKEND=reference|fused "
+                     "overrides auto")
     check_every: int = _batch(0, lo=0, hi=64, desc="Jacobi iterations between host checks of convergence (0 = auto: "
                                                    "1 on CPU, 4 on CUDA); the result does not depend on it")
     divergence_solve: bool = _batch(True, desc="run the divergence-free pass (Step 2)")

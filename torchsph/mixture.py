@@ -27,7 +27,10 @@ __all__ = [
     "distribution_factor",
     "mobility",
     "distribute",
+    "drift_flux_velocity",
     "phase_fluxes",
+    "theta_of_outflow",
+    "transport_change",
     "phase_transport",
 ]
 
@@ -149,6 +152,17 @@ def distribute(v_phase: torch.Tensor, accel: torch.Tensor, f: torch.Tensor,
 # phase transport (eqs. 13-14; physics.md Step 6)
 
 
+def drift_flux_velocity(alpha: torch.Tensor, v_phase: torch.Tensor) -> torch.Tensor:
+    """u_k = α_k (v_k − v̄) of eq. 13 (N, K, D), written as Σ_l (α_k α_l)(v_k − v_l).
+
+    Equal when Σ_l α_l = 1; this form is exactly zero when the phase velocities are equal (no round-off drift from
+    Σα ≠ 1 in the last bit, so C_d = 1 keeps α bit-identical, physics.md I3) and, for K = 2, Σ_k u_k = 0 exactly.
+    """
+    w = alpha.unsqueeze(-1) * alpha.unsqueeze(-2)  # (N, K, K), symmetric
+    dv = v_phase.unsqueeze(-2) - v_phase.unsqueeze(-3)  # (N, K, K, D): v_k − v_l
+    return (w.unsqueeze(-1) * dv).sum(-2)  # (N, K, D)
+
+
 def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vbar: torch.Tensor,
                  V0: Scalar, C_f: Scalar, dt: Scalar) -> torch.Tensor:
     """Pair volume-fraction fluxes over one step (eqs. 13, 14 times dt; physics.md Step 6.1–6.2):
@@ -170,12 +184,7 @@ def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vb
         (E, K) F_k,ij, the change of α_k^i due to pair (i, j).
     """
     p = pairs_ff
-    # u_k = α_k (v_k − v̄) written as Σ_l (α_k α_l)(v_k − v_l), equal when Σ_l α_l = 1. This form is
-    # exactly zero when the phase velocities are equal (no round-off drift from Σα ≠ 1 in the last
-    # bit, so C_d = 1 keeps α bit-identical, physics.md I3) and, for K = 2, Σ_k u_k = 0 exactly.
-    w = alpha.unsqueeze(-1) * alpha.unsqueeze(-2)  # (N, K, K), symmetric
-    dv = v_phase.unsqueeze(-2) - v_phase.unsqueeze(-3)  # (N, K, K, D): v_k − v_l
-    u = (w.unsqueeze(-1) * dv).sum(-2)  # (N, K, D)
+    u = drift_flux_velocity(alpha, v_phase)
     adv = ((p.at_i(u) + p.at_j(u)) * p.gradW.unsqueeze(-2)).sum(-1)  # (E, K)
     lap_w = (p.x_ij * p.gradW).sum(-1) / (p.r * p.r + ETA2 * p.h * p.h)  # (E,)
     diff = (p.at_i(alpha) - p.at_j(alpha)) * lap_w.unsqueeze(-1)
@@ -190,13 +199,18 @@ def phase_fluxes(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vb
 def _theta_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor):
     """One-pass conservative positivity limiter (physics.md Step 6.3): θ_i, per-pair θ_ij."""
     p = pairs_ff
-    O = p.sum(torch.clamp(F, max=0.0))  # (N, K) outflow ≤ 0
+    theta = theta_of_outflow(alpha, p.sum(torch.clamp(F, max=0.0)))
+    return theta, torch.minimum(p.at_i(theta), p.at_j(theta))
+
+
+def theta_of_outflow(alpha: torch.Tensor, O: torch.Tensor) -> torch.Tensor:
+    """θ_i = min(1, min_{k: O<0} α_k^i/(−O_k^i)), ≥ 0 (physics.md Step 6.3) from the outflow O_k^i = Σ_j min(F_k,ij, 0)
+    (N, K). (N,)."""
     neg = O < 0
     ratio = torch.where(neg, alpha / torch.where(neg, -O, torch.ones_like(O)),
                         torch.full_like(O, float("inf")))
     theta = torch.clamp(ratio.min(dim=-1).values, max=1.0)  # (N,)
-    theta = torch.clamp(theta, min=0.0)
-    return theta, torch.minimum(p.at_i(theta), p.at_j(theta))
+    return torch.clamp(theta, min=0.0)
 
 
 def _exclusion_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor, max_iter: int = 20):
@@ -218,6 +232,25 @@ def _exclusion_limiter(pairs_ff: Pairs, alpha: torch.Tensor, F: torch.Tensor, ma
     lost = p.sum((valid & ~active).to(alpha.dtype)) > 0
     theta = torch.where(lost, torch.zeros_like(theta), theta)
     return theta, active.to(F.dtype)
+
+
+def transport_change(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor, vbar: torch.Tensor, V0: Scalar,
+                     C_f: Scalar, dt: Scalar, limiter: str):
+    """Steps 6.1–6.3 of :func:`phase_transport`: the limited change dA_k^i = Σ_j θ_ij F_k,ij (N, K) and θ (N,)."""
+    if getattr(pairs_ff, "fused", False):  # the C++ pair passes (torchsph._ext)
+        return pairs_ff.passes.transport_change(pairs_ff, alpha, v_phase, vbar, V0, C_f, dt, limiter)
+    p = pairs_ff
+    F = phase_fluxes(p, alpha, v_phase, vbar, V0, C_f, dt)
+    if limiter == "pairwise_theta":
+        theta, w = _theta_limiter(p, alpha, F)
+        Fl = F * w.unsqueeze(-1)
+    elif limiter == "imm_exclusion":
+        theta, w = _exclusion_limiter(p, alpha, F)
+        Fl = F * w.unsqueeze(-1)
+    else:
+        theta = torch.ones_like(alpha[:, 0])
+        Fl = F
+    return p.sum(Fl), theta
 
 
 def phase_transport(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor,
@@ -257,20 +290,9 @@ def phase_transport(pairs_ff: Pairs, alpha: torch.Tensor, v_phase: torch.Tensor,
         ``max_guard_correction`` (largest |α change| made by step 3), ``frac_limited`` (fraction
         of particles with θ_i < 1), ``theta_min``.
     """
-    p = pairs_ff
-    F = phase_fluxes(p, alpha, v_phase, vbar, V0, C_f, dt)
-    if limiter == "pairwise_theta":
-        theta, w = _theta_limiter(p, alpha, F)
-        Fl = F * w.unsqueeze(-1)
-    elif limiter == "imm_exclusion":
-        theta, w = _exclusion_limiter(p, alpha, F)
-        Fl = F * w.unsqueeze(-1)
-    elif limiter == "none":
-        theta = torch.ones_like(alpha[:, 0])
-        Fl = F
-    else:
+    if limiter not in ("pairwise_theta", "imm_exclusion", "none"):
         raise ValueError(f"limiter must be 'pairwise_theta', 'imm_exclusion' or 'none', got {limiter!r}")
-    dA = p.sum(Fl)
+    dA, theta = transport_change(pairs_ff, alpha, v_phase, vbar, V0, C_f, dt, limiter)
     raw = alpha + dA
     touched = (dA != 0).any(dim=-1, keepdim=True)
     clamped = torch.clamp(raw, min=0.0)

@@ -137,7 +137,10 @@ def dfsph_factor(op: PairOperator, rho: torch.Tensor, zeta: torch.Tensor) -> tor
     """
     ff, V0 = op.ff, op.V0
     m = rho * V0
-    second = ff.sum(ff.at_j(zeta / m) * (V0 * V0) * rowdot(ff.gradW, ff.gradW))
+    if getattr(op, "fused", False):  # the C++ pair pass (torchsph._ext)
+        second = op.neighbour_factor(zeta / m)
+    else:
+        second = ff.sum(ff.at_j(zeta / m) * (V0 * V0) * rowdot(ff.gradW, ff.gradW))
     return zeta * (op.g * op.g).sum(-1) / m + second
 
 
@@ -224,6 +227,10 @@ def _jacobi(op: PairOperator, u: torch.Tensor, vb, phi, nn, n_min, dt, A: torch.
     from .fuse import EAGER
 
     fuse = fuse or EAGER
+    if getattr(op, "fused", False) and not fuse.enabled:  # the whole loop in one C++ op (torchsph._ext)
+        u, a_total, P, iters, err = op.jacobi(u, vb, phi, nn, n_min, dt, A, rho, zeta, scene, num_scenes, counts, tol,
+                                              min_it, max_it, p_init, A_ref)
+        return u, a_total, P, SolveInfo(iterations=iters, error=err, capped=err > tol)
     m = max(1, fuse.check_every)
     carry, inv, vb_term = fuse(_jacobi_start)(op, u, vb, dt, A, rho, zeta, p_init, A_ref, num_scenes)
     step = fuse(_jacobi_iterations)

@@ -12,6 +12,7 @@ import contextlib
 import dataclasses
 import errno
 import math
+import os
 import signal
 import threading
 import time
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ._ext import resolve_pair_backend
 from .frames import FrameDiagnostics, frame_arrays, particle_types
 from .methods import NO_TIMER, Setup, StepSwitches, get_method
 from .fuse import Fuser, resolve as resolve_compile
@@ -145,16 +147,25 @@ class Simulator:
     def _assemble(self, layout, params, walls) -> None:
         """Setup, pair builder and step function for the batch's (current) walls."""
         c0 = self.configs[0]
+        nb = c0.neighbors
         if not hasattr(self, "fuser"):
             sv = c0.solver
-            on = resolve_compile(sv.compile, self.device, self.method.cpu_compile_min_particles,
-                                 int(sum(layout.fluid_counts)) + int(sum(layout.boundary_counts)))
+            forced = sv.compile == "on" or (sv.compile == "auto" and os.environ.get("TORCHSPH_COMPILE") == "1")
+            self.pair_backend = resolve_pair_backend(sv.pair_backend, self.device, forced, nb.layout, layout.dim)
+            # the fused passes replace the eager path's pair phase; they measured faster than the compiled step too
+            on = self.pair_backend != "fused" and resolve_compile(
+                sv.compile, self.device, self.method.cpu_compile_min_particles,
+                int(sum(layout.fluid_counts)) + int(sum(layout.boundary_counts)))
             self.fuser = Fuser(on, sv.check_every or (4 if self.device.type == "cuda" else 1))
         self.setup = Setup(scenes=tuple(self.configs), layout=layout, params=params, walls=walls, fuse=self.fuser)
-        nb = c0.neighbors
-        pair_layout = nb.layout if nb.layout != "auto" else ("dense" if self.fuser.enabled else "edges")
-        self.pairs = PairBuilder(layout, walls.volume, walls.scene, self.backend, nb.skin * layout.h, pair_layout,
-                                 fuse=self.fuser)
+        if self.pair_backend == "fused":
+            from ._ext.pairs import FusedPairBuilder
+
+            self.pairs = FusedPairBuilder(layout, walls.volume, walls.scene)
+        else:
+            pair_layout = nb.layout if nb.layout != "auto" else ("dense" if self.fuser.enabled else "edges")
+            self.pairs = PairBuilder(layout, walls.volume, walls.scene, self.backend, nb.skin * layout.h, pair_layout,
+                                     fuse=self.fuser)
         self._step = self.method.make_step(self.setup)
 
     def _reset_run(self) -> None:

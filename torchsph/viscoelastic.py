@@ -301,6 +301,8 @@ def stress_divergence(pairs_ff: Pairs, pairs_fb: Optional[Pairs], sigma: torch.T
     Returns:
         (N, D) force density [N/m³].
     """
+    if getattr(pairs_ff, "fused", False):  # the C++ pair pass (torchsph._ext)
+        return pairs_ff.passes.stress_divergence(pairs_ff, pairs_fb, sigma, V0, Vb, wall_bc, form)
     if form == "difference":
         # Σ_j V0 (σ_j − σ_i)·∇W_ij: exact for constant stress on any particle arrangement, so no
         # spurious σ_i Σ_j ∇W_ij force on disordered particles; not momentum-conserving; walls
@@ -353,6 +355,9 @@ def velocity_gradient(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v: torch.Tenso
     Returns:
         (N, D, D) L [1/s].
     """
+    if getattr(pairs_ff, "fused", False):  # the C++ pair passes (torchsph._ext)
+        return pairs_ff.passes.velocity_gradient(pairs_ff, pairs_fb, v, v_b, V0, Vb, wall_bc,
+                                                 grad_correction=grad_correction, cond_max=cond_max)
     if wall_bc not in ("noslip", "slip"):
         raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
     use_b = wall_bc == "noslip" and pairs_fb is not None and pairs_fb.num_edges > 0

@@ -47,6 +47,8 @@ def explicit_viscosity_accel(ff: Pairs, fb: Pairs | None, v: torch.Tensor, vb: t
     ``"morris"`` [MFZ97]: Δ_ij v = 2 v_ij (x_ij·∇W_ij)/(r² + 0.01h²). With constant μ this is ν∇²v.
     Walls (``wall_bc="noslip"``) enter with their prescribed velocity and μ_ib = μ_i.
     """
+    if getattr(ff, "fused", False):  # the C++ pair pass (torchsph._ext)
+        return ff.passes.explicit_viscosity_accel(ff, fb, v, vb, V0, Vb, mu, rho, dim, operator, wall_bc)
     lap_op = get_operator(operator).laplacian
     lap = lap_op(ff, v, v, V0, dim, edge_weight=pair_viscosity(ff, mu, mu))
     if fb is not None and fb.num_edges and wall_bc == "noslip":

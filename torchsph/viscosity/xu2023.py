@@ -46,6 +46,22 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
     """
     if wall_bc not in ("noslip", "slip"):
         raise ValueError(f"wall_bc must be 'noslip' or 'slip', got {wall_bc!r}")
+    lap, T = imm_pair_sums(pairs_ff, pairs_fb, vbar, v_b, V0, Vb, dim, wall_bc, operator)
+    vd = v_phase - vbar.unsqueeze(-2)
+    drift_term = torch.einsum("nab,nkb->nka", T, vd)
+    cd = _col(C_d, vbar, 2)
+    if nu_mix is None:
+        return nu.unsqueeze(-1) * (lap.unsqueeze(-2) + (1.0 - cd) * drift_term)
+    nk = nu.unsqueeze(-1)
+    return (1.0 - cd) * nk * (lap.unsqueeze(-2) + drift_term) + cd * nu_mix.unsqueeze(-1) * lap.unsqueeze(-2)
+
+
+def imm_pair_sums(pairs_ff: Pairs, pairs_fb: Optional[Pairs], vbar: torch.Tensor, v_b: Optional[torch.Tensor],
+                  V0: Scalar, Vb: Optional[Scalar], dim: int, wall_bc: str, operator: str = "monaghan"):
+    """The pair sums of :func:`_imm_viscosity`: the mixture Laplacian Δv̄ (N, D) (walls with ``noslip``) and
+    T_i = 2(d+2) Σ_j V0 ∇W_ij ⊗ x_ij/(r² + 0.01h²) (N, D, D)."""
+    if getattr(pairs_ff, "fused", False):  # the C++ pair passes (torchsph._ext)
+        return pairs_ff.passes.imm_pair_sums(pairs_ff, pairs_fb, vbar, v_b, V0, Vb, dim, wall_bc, operator)
     lap_op = get_operator(operator).laplacian
     lap = lap_op(pairs_ff, vbar, vbar, V0, dim)  # (N, D)
     if wall_bc == "noslip" and pairs_fb is not None and pairs_fb.num_edges > 0:
@@ -55,13 +71,7 @@ def _imm_viscosity(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Te
     p = pairs_ff
     w = 2.0 * (dim + 2) * _edge(V0, p.j, vbar) / (p.r * p.r + ETA2 * p.h * p.h)
     T = p.sum((w.unsqueeze(-1) * p.gradW).unsqueeze(-1) * p.x_ij.unsqueeze(-2))
-    vd = v_phase - vbar.unsqueeze(-2)
-    drift_term = torch.einsum("nab,nkb->nka", T, vd)
-    cd = _col(C_d, vbar, 2)
-    if nu_mix is None:
-        return nu.unsqueeze(-1) * (lap.unsqueeze(-2) + (1.0 - cd) * drift_term)
-    nk = nu.unsqueeze(-1)
-    return (1.0 - cd) * nk * (lap.unsqueeze(-2) + drift_term) + cd * nu_mix.unsqueeze(-1) * lap.unsqueeze(-2)
+    return lap, T
 
 
 def solvent_viscosity_accel(pairs_ff: Pairs, pairs_fb: Optional[Pairs], v_phase: torch.Tensor,
