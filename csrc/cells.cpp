@@ -9,6 +9,8 @@
 
 #include "common.h"
 
+#include <memory>
+
 namespace torchsph_ext {
 namespace {
 
@@ -196,6 +198,80 @@ inline int cell_ranges(const Grid& g, const std::vector<int32_t>& start, int64_t
   return m;
 }
 
+// A thread's growing pair buffer (columns and D values per pair), uninitialised storage.
+template <typename T>
+struct Buf {
+  std::unique_ptr<int32_t[]> col;
+  std::unique_ptr<T[]> val;
+  size_t n = 0, cap = 0;
+  int D = 2;
+  void init(size_t c, int dim) {
+    D = dim;
+    cap = c < 64 ? 64 : c;
+    col.reset(new int32_t[cap]);
+    val.reset(new T[cap * D]);
+  }
+  inline void ensure(size_t more) {
+    if (n + more <= cap) return;
+    size_t c = 2 * cap;
+    if (c < n + more) c = n + more;
+    std::unique_ptr<int32_t[]> nc(new int32_t[c]);
+    std::unique_ptr<T[]> nv(new T[c * D]);
+    std::copy(col.get(), col.get() + n, nc.get());
+    std::copy(val.get(), val.get() + n * D, nv.get());
+    col = std::move(nc);
+    val = std::move(nv);
+    cap = c;
+  }
+};
+
+// The pairs of target x_i among sorted points xs in the slot ranges [rb, re): those within h (self slot skipped)
+// go to buf with val = V_j (dW/dr / r) x_ij; returns their number and adds V_j W_ij to phi and val to acc.
+// V: per-slot source volumes (walls), or nullptr for the constant V0.
+template <int D, typename T>
+inline int32_t scan_rows(const T* xi, const T* xs, const int32_t* order, const T* V, int32_t self_slot,
+                         const int32_t* rb, const int32_t* re, int m, const Geom& geo, T h2, const Spline<T>& sp,
+                         T V0, Buf<T>& buf, T& phi, T* acc) {
+  size_t cand = 0;
+  for (int q = 0; q < m; ++q) cand += (size_t)(re[q] - rb[q]);
+  buf.ensure(cand);
+  int32_t* oc = buf.col.get() + buf.n;
+  T* ov = buf.val.get() + buf.n * D;
+  int32_t k = 0;
+  T dx[3];
+  const bool per = geo.periodic != 0;
+  for (int q = 0; q < m; ++q)
+    for (int32_t u = rb[q]; u < re[q]; ++u) {
+      if (u == self_slot) continue;
+      const T* xj = xs + (int64_t)u * D;
+      T r2;
+      if (per) {
+        r2 = displacement<D, T>(xi, xj, geo, dx);
+      } else {
+        dx[0] = xi[0] - xj[0];
+        r2 = dx[0] * dx[0];
+        for (int d = 1; d < D; ++d) {
+          dx[d] = xi[d] - xj[d];
+          r2 = r2 + dx[d] * dx[d];
+        }
+      }
+      if (!(r2 < h2)) continue;
+      T w, sc;
+      sp.eval(std::sqrt(r2), w, sc);
+      const T Vj = V ? V[u] : V0;
+      phi += Vj * w;
+      oc[k] = order[u];
+      for (int d = 0; d < D; ++d) {
+        const T v = Vj * (sc * dx[d]);
+        ov[(int64_t)k * D + d] = v;
+        acc[d] += v;
+      }
+      ++k;
+    }
+  buf.n += k;
+  return k;
+}
+
 template <int D, typename T>
 std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, const at::Tensor& bx,
                               const at::Tensor& bscene, const at::Tensor& bvol, const uint8_t* active, double h,
@@ -237,24 +313,23 @@ std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, cons
   const T tV0 = (T)V0;
   const T self = (T)(V0 * kernel_norm(h, D));  // V0 W(0), as torchsph.pairs (a float64 product)
   const int nt = threads_for(N);
-  std::vector<std::vector<int32_t>> lcf(nt), lcb(nt);
-  std::vector<std::vector<T>> lvf(nt), lvb(nt);
+  std::vector<Buf<T>> lf(nt), lb(nt);
   std::vector<int64_t> blk(nt + 1, N);
   int used = 1;
+  // the sorted slot of each fluid particle (its own slot is skipped: no self pairs)
+  std::vector<int32_t> slot(N, -1);
+  for (size_t u = 0; u < ford.size(); ++u) slot[ford[u]] = (int32_t)u;
 
   parallel(nt, [&](int t, int ntt) {
     int64_t b, e;
     block_of(N, t, ntt, b, e);
     blk[t] = b;
     if (t == 0) used = ntt;
-    auto& cf = lcf[t];
-    auto& cb = lcb[t];
-    auto& vf = lvf[t];
-    auto& vb = lvb[t];
-    cf.reserve((size_t)(e - b) * 24);
-    vf.reserve((size_t)(e - b) * 24 * D);
+    Buf<T>& bf = lf[t];
+    Buf<T>& bb = lb[t];
+    bf.init((size_t)(e - b) * 16, D);
+    bb.init(M ? (size_t)(e - b) * 4 : 0, D);
     int32_t rb[2 * (2 * MAX_K + 1) * (2 * MAX_K + 1)], re[2 * (2 * MAX_K + 1) * (2 * MAX_K + 1)];
-    T dx[3];
     for (int64_t i = b; i < e; ++i) {
       T phf = 0, phb = 0;
       T af[3] = {0, 0, 0}, ab[3] = {0, 0, 0};
@@ -264,44 +339,11 @@ std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, cons
         int64_t c[3];
         for (int d = 0; d < D; ++d) c[d] = g.coord((double)xi[d], d);
         const int64_t s = psc[i];
-        // fluid neighbours
         int m = cell_ranges(g, fstart, s, c, rb, re);
-        for (int q = 0; q < m; ++q)
-          for (int32_t u = rb[q]; u < re[q]; ++u) {
-            const int32_t j = ford[u];
-            if (j == (int32_t)i) continue;
-            const T r2 = displacement<D, T>(xi, fxs.data() + (int64_t)u * D, geo, dx);
-            if (!(r2 < h2)) continue;
-            T w, sc;
-            sp.eval(std::sqrt(r2), w, sc);
-            phf += tV0 * w;
-            cf.push_back(j);
-            for (int d = 0; d < D; ++d) {
-              const T v = tV0 * (sc * dx[d]);
-              vf.push_back(v);
-              af[d] += v;
-            }
-            ++nf;
-          }
-        // wall neighbours
+        nf = scan_rows<D, T>(xi, fxs.data(), ford.data(), nullptr, slot[i], rb, re, m, geo, h2, sp, tV0, bf, phf, af);
         if (M) {
           m = cell_ranges(g, wstart, s, c, rb, re);
-          for (int q = 0; q < m; ++q)
-            for (int32_t u = rb[q]; u < re[q]; ++u) {
-              const T r2 = displacement<D, T>(xi, wxs.data() + (int64_t)u * D, geo, dx);
-              if (!(r2 < h2)) continue;
-              T w, sc;
-              sp.eval(std::sqrt(r2), w, sc);
-              const T Vj = wvs[u];
-              phb += Vj * w;
-              cb.push_back(word[u]);
-              for (int d = 0; d < D; ++d) {
-                const T v = Vj * (sc * dx[d]);
-                vb.push_back(v);
-                ab[d] += v;
-              }
-              ++nb;
-            }
+          nb = scan_rows<D, T>(xi, wxs.data(), word.data(), wvs.data(), -1, rb, re, m, geo, h2, sp, tV0, bb, phb, ab);
         }
       }
       cnt_f[i] = nf;
@@ -341,10 +383,10 @@ std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, cons
   parallel(used, [&](int t0, int ntt) {
     for (int t = t0; t < used; t += ntt) {
       const int64_t of = pf[blk[t]], ob = pbp[blk[t]];
-      std::copy(lcf[t].begin(), lcf[t].end(), ocf + of);
-      std::copy(lvf[t].begin(), lvf[t].end(), ovf + of * D);
-      std::copy(lcb[t].begin(), lcb[t].end(), ocb + ob);
-      std::copy(lvb[t].begin(), lvb[t].end(), ovb + ob * D);
+      std::copy(lf[t].col.get(), lf[t].col.get() + lf[t].n, ocf + of);
+      std::copy(lf[t].val.get(), lf[t].val.get() + lf[t].n * D, ovf + of * D);
+      std::copy(lb[t].col.get(), lb[t].col.get() + lb[t].n, ocb + ob);
+      std::copy(lb[t].val.get(), lb[t].val.get() + lb[t].n * D, ovb + ob * D);
     }
   });
   return {ptr_f, col_f, val_f, ptr_b, col_b, val_b, phi, nn, gF, gB};
@@ -402,11 +444,11 @@ TORCH_LIBRARY(torchsph_ext, m) {
       "int num_scenes, float[] box_lo, float[] box_len, int periodic, int cells_per_h) -> Tensor[]");
   m.def("csr_matvec(Tensor ptr, Tensor col, Tensor val, Tensor p) -> Tensor");
   m.def("csr_vdot(Tensor ptr, Tensor col, Tensor val, Tensor u) -> Tensor");
-  m.def("csr_factor(Tensor ptr, Tensor col, Tensor val, Tensor w) -> Tensor");
+  m.def("csr_factor(Tensor ptr, Tensor col, Tensor val, Tensor g, Tensor rho, Tensor zeta, float V0) -> Tensor");
   m.def(
-      "jacobi(Tensor ptr, Tensor col, Tensor val, Tensor g, Tensor u, Tensor a_total, Tensor P, Tensor? ub, "
-      "Tensor inv, Tensor? phi, Tensor? nn, int n_min, float dt, Tensor rho, Tensor zeta, Tensor scene, "
-      "Tensor counts, float tol, int min_it, int max_it) -> Tensor[]");
+      "jacobi(Tensor ptr, Tensor col, Tensor val, Tensor g, Tensor? bptr, Tensor? bcol, Tensor? bval, Tensor? vb, "
+      "Tensor u, Tensor A, Tensor rho, Tensor zeta, Tensor? p_init, Tensor? phi, Tensor? nn, int n_min, float dt, "
+      "float V0, float A_ref, Tensor scene, Tensor counts, float tol, int min_it, int max_it) -> Tensor[]");
   m.def(
       "pair_interp(Tensor ptr, Tensor col, Tensor xi, Tensor xj, Tensor f, Tensor V, float h, int periodic, "
       "float[] box_len) -> Tensor");
@@ -422,6 +464,10 @@ TORCH_LIBRARY(torchsph_ext, m) {
   m.def(
       "phase_flux(Tensor ptr, Tensor col, Tensor val, Tensor xi, Tensor u, Tensor alpha, Tensor dt, Tensor cf, "
       "Tensor? theta, int mode, float h, int periodic, float[] box_len) -> Tensor");
+  m.def(
+      "stability_figures(Tensor x, Tensor x_old, Tensor x_u, Tensor v_phase, Tensor alpha, Tensor C, Tensor scene, "
+      "Tensor rho0, Tensor g, Tensor dmin, Tensor dmax, float V0, int num_scenes, int periodic, float[] box_len) "
+      "-> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(torchsph_ext, CPU, m) { m.impl("cell_pairs", &torchsph_ext::cell_pairs); }

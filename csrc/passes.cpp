@@ -99,9 +99,14 @@ at::Tensor csr_vdot(const at::Tensor& ptr, const at::Tensor& col, const at::Tens
   return out;
 }
 
-// out_i = sum_j w_j |val_ij|^2  (N,): the neighbour part of the VFSPH factor A
+// The VFSPH factor A_i = zeta_i |g_i|^2 / m_i + sum_j (zeta_j / m_j) |val_ij|^2, m = rho V0 (physics.md §A.1;
+// torchsph.pressure.dfsph_factor).
 template <int D, typename T>
-void factor_impl(Csr c, const T* val, const T* w, T* out) {
+void factor_impl(Csr c, const T* val, const T* g, const T* rho, const T* zeta, T V0, T* out) {
+  std::vector<T> w(c.n);
+  parallel_rows(c.n, [&](int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) w[i] = zeta[i] / (rho[i] * V0);
+  });
   parallel_rows(c.n, [&](int64_t b, int64_t e) {
     for (int64_t i = b; i < e; ++i) {
       T s = 0;
@@ -111,44 +116,102 @@ void factor_impl(Csr c, const T* val, const T* w, T* out) {
         for (int d = 1; d < D; ++d) g2 += v[d] * v[d];
         s += w[c.col[q]] * g2;
       }
-      out[i] = s;
+      T gg = g[i * D] * g[i * D];
+      for (int d = 1; d < D; ++d) gg += g[i * D + d] * g[i * D + d];
+      out[i] = zeta[i] * gg / (rho[i] * V0) + s;
     }
   });
 }
 
-at::Tensor csr_factor(const at::Tensor& ptr, const at::Tensor& col, const at::Tensor& val_, const at::Tensor& w_) {
+at::Tensor csr_factor(const at::Tensor& ptr, const at::Tensor& col, const at::Tensor& val_, const at::Tensor& g_,
+                      const at::Tensor& rho_, const at::Tensor& zeta_, double V0) {
   Csr c = csr_of(ptr, col);
   auto val = val_.contiguous();
-  auto w = cont(w_, val);
+  auto g = cont(g_, val), rho = cont(rho_, val), zeta = cont(zeta_, val);
   const int D = (int)val.size(1);
   auto out = at::empty({c.n}, val.options());
   AT_DISPATCH_FLOATING_TYPES(val.scalar_type(), "csr_factor", [&] {
-    (D == 2 ? factor_impl<2, scalar_t> : factor_impl<3, scalar_t>)(c, val.data_ptr<scalar_t>(),
-                                                                   w.data_ptr<scalar_t>(), out.data_ptr<scalar_t>());
+    using T = scalar_t;
+    (D == 2 ? factor_impl<2, T> : factor_impl<3, T>)(c, val.data_ptr<T>(), g.data_ptr<T>(), rho.data_ptr<T>(),
+                                                     zeta.data_ptr<T>(), (T)V0, out.data_ptr<T>());
   });
   return out;
 }
 
 // ---------------------------------------------------------------------------------------------- the Jacobi solve
-// torchsph.pressure._jacobi_iterations until no scene is active (the eager path checks after every iteration):
+// A whole pressure pass (torchsph.pressure._jacobi with a convergence check after every iteration).
+// Start (torchsph.pressure._jacobi_start): ub_i = sum_b val_ib.v_b over the wall CSR; inv_i = 1/(dt^2 V0 A_i) where
+// A_i > A_min = 1e-6 A_ref/(rho_i V0) (A_ref < 0: A_min = 0), else 0; with p_init the warm start p = p_init/2 is
+// applied once. Iteration it (torchsph.pressure._jacobi_iterations):
 //   r_i = max(phi_i - 1 + dt D_i, 0) (or max(dt D_i, 0) without phi), 0 where nn_i < n_min;
 //   err_s = sum_{i in s} r_i / counts_s; active_s &= (it < min_it or err_s > tol) and it < max_it;
 //   p_i = r_i inv_i on active scenes; a_i = -(p_i g_i + sum_j val_ij p_j)/rho_i; u += dt zeta a; a_total += a;
-//   P += p; iters_s += active_s.
-// D_i = u_i.g_i - sum_j val_ij.u_j - ub_i. The last iteration (no scene active) updates nothing and is skipped:
-// it would add zeros.
+//   P += p; iters_s += active_s;
+// with D_i = u_i.g_i - sum_j val_ij.u_j - ub_i. It stops after the first iteration in which no scene is active;
+// that iteration's update would add zeros and is skipped.
 template <int D, typename T>
-void jacobi_impl(Csr c, const T* val, const T* g, T* u, T* at, T* P, const T* ub, const T* inv, const T* phi,
-                 const int64_t* nn, int64_t n_min, T dt, const T* rho, const T* zeta, const int64_t* scene,
-                 const T* counts, int64_t S, T tol, int64_t min_it, int64_t max_it, int64_t* iters, T* err) {
+struct Jacobi {
+  Csr c;
+  const T *val, *g, *rho, *zeta;
+  T dt;
+
+  // a_i = -(p_i g_i + sum_j val_ij p_j)/rho_i; u += dt zeta a; a_total += a; P += p
+  void apply(const T* p, T* u, T* at, T* P) const {
+    parallel_rows(c.n, [&](int64_t b, int64_t e) {
+      for (int64_t i = b; i < e; ++i) {
+        T a[3] = {0, 0, 0};
+        for (int32_t q = c.ptr[i]; q < c.ptr[i + 1]; ++q) {
+          const T pj = p[c.col[q]];
+          for (int d = 0; d < D; ++d) a[d] += val[(int64_t)q * D + d] * pj;
+        }
+        const T pi = p[i], f = dt * zeta[i];
+        for (int d = 0; d < D; ++d) {
+          const T ad = -(pi * g[i * D + d] + a[d]) / rho[i];
+          u[i * D + d] += f * ad;
+          at[i * D + d] += ad;
+        }
+        P[i] += pi;
+      }
+    });
+  }
+};
+
+template <int D, typename T>
+void jacobi_impl(Csr c, const T* val, const T* g, Csr cb, const T* bval, const T* vb, T* u, T* at, T* P,
+                 const T* A, const T* rho, const T* zeta, const T* p_init, const T* phi, const int64_t* nn,
+                 int64_t n_min, T dt, T V0, double A_ref, const int64_t* scene, const T* counts, int64_t S, T tol,
+                 int64_t min_it, int64_t max_it, int64_t* iters, T* err) {
   const int64_t N = c.n;
-  std::vector<T> r(N), p(N);
+  std::vector<T> r(N), p(N), inv(N), ub;
+  const Jacobi<D, T> J{c, val, g, rho, zeta, dt};
+  if (vb) {
+    ub.resize(N);
+    vdot_impl<D, T>(cb, bval, vb, ub.data());
+  }
+  const T floor_c = (T)(1e-6 * A_ref);
+  parallel_rows(N, [&](int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) {
+      const T A_min = A_ref < 0 ? T(0) : floor_c / (rho[i] * V0);
+      const T Ai = A[i] < (T)1e-300 ? (T)1e-300 : A[i];
+      inv[i] = A[i] > A_min ? T(1) / (dt * dt * V0 * Ai) : T(0);
+      at[i * D] = at[i * D + 1] = T(0);
+      if (D == 3) at[i * D + 2] = T(0);
+      P[i] = T(0);
+    }
+  });
+  if (p_init) {
+    parallel_rows(N, [&](int64_t b, int64_t e) {
+      for (int64_t i = b; i < e; ++i) p[i] = T(0.5) * p_init[i];
+    });
+    J.apply(p.data(), u, at, P);
+  }
   std::vector<uint8_t> active(S, 1);
   const int nt = threads_for(N);
   std::vector<double> part((size_t)nt * S);
   for (int64_t s = 0; s < S; ++s) iters[s] = 0;
   bool any = true;
   int used = 1;
+  const T* pub = vb ? ub.data() : nullptr;
   for (int64_t it = 0; any; ++it) {
     // r and the per-scene residual sums (per thread, added in thread order: deterministic)
     std::fill(part.begin(), part.end(), 0.0);
@@ -170,7 +233,7 @@ void jacobi_impl(Csr c, const T* val, const T* g, T* u, T* at, T* P, const T* ub
           ug += ui[d] * g[i * D + d];
         }
         T div = ug - gu;
-        if (ub) div = div - ub[i];
+        if (pub) div = div - pub[i];
         const T Dv = dt * div;
         T ri = phi ? (phi[i] - T(1)) + Dv : Dv;
         ri = ri < T(0) ? T(0) : ri;
@@ -192,43 +255,37 @@ void jacobi_impl(Csr c, const T* val, const T* g, T* u, T* at, T* P, const T* ub
     parallel_rows(N, [&](int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i) p[i] = active[scene[i]] ? r[i] * inv[i] : T(0);
     });
-    parallel_rows(N, [&](int64_t b, int64_t e) {
-      for (int64_t i = b; i < e; ++i) {
-        T a[3] = {0, 0, 0};
-        for (int32_t q = c.ptr[i]; q < c.ptr[i + 1]; ++q) {
-          const T pj = p[c.col[q]];
-          for (int d = 0; d < D; ++d) a[d] += val[(int64_t)q * D + d] * pj;
-        }
-        const T pi = p[i], f = dt * zeta[i];
-        for (int d = 0; d < D; ++d) {
-          const T ad = -(pi * g[i * D + d] + a[d]) / rho[i];
-          u[i * D + d] += f * ad;
-          at[i * D + d] += ad;
-        }
-        P[i] += pi;
-      }
-    });
+    J.apply(p.data(), u, at, P);
   }
 }
 
 std::vector<at::Tensor> jacobi(const at::Tensor& ptr, const at::Tensor& col, const at::Tensor& val_,
-                               const at::Tensor& g_, const at::Tensor& u_, const at::Tensor& a_total_,
-                               const at::Tensor& P_, const c10::optional<at::Tensor>& ub_, const at::Tensor& inv_,
-                               const c10::optional<at::Tensor>& phi_, const c10::optional<at::Tensor>& nn_,
-                               int64_t n_min, double dt, const at::Tensor& rho_, const at::Tensor& zeta_,
-                               const at::Tensor& scene_, const at::Tensor& counts_, double tol, int64_t min_it,
-                               int64_t max_it) {
+                               const at::Tensor& g_, const c10::optional<at::Tensor>& bptr_,
+                               const c10::optional<at::Tensor>& bcol_, const c10::optional<at::Tensor>& bval_,
+                               const c10::optional<at::Tensor>& vb_, const at::Tensor& u_, const at::Tensor& A_,
+                               const at::Tensor& rho_, const at::Tensor& zeta_,
+                               const c10::optional<at::Tensor>& p_init_, const c10::optional<at::Tensor>& phi_,
+                               const c10::optional<at::Tensor>& nn_, int64_t n_min, double dt, double V0,
+                               double A_ref, const at::Tensor& scene_, const at::Tensor& counts_, double tol,
+                               int64_t min_it, int64_t max_it) {
   Csr c = csr_of(ptr, col);
   auto val = val_.contiguous();
   const int D = (int)val.size(1);
   auto g = cont(g_, val);
   auto u = cont(u_, val).clone();
-  auto at_ = cont(a_total_, val).clone();
-  auto P = cont(P_, val).clone();
-  auto inv = cont(inv_, val), rho = cont(rho_, val), zeta = cont(zeta_, val), counts = cont(counts_, val);
+  auto A = cont(A_, val), rho = cont(rho_, val), zeta = cont(zeta_, val), counts = cont(counts_, val);
   auto scene = scene_.to(at::kLong).contiguous();
-  at::Tensor ub, phi, nn;
-  if (ub_.has_value() && ub_->defined()) ub = cont(*ub_, val);
+  auto at_ = at::empty({c.n, D}, val.options());
+  auto P = at::empty({c.n}, val.options());
+  at::Tensor vb, bval, p_init, phi, nn;
+  Csr cb{nullptr, nullptr, c.n};
+  if (vb_.has_value() && vb_->defined()) {
+    TORCH_CHECK(bptr_.has_value() && bcol_.has_value() && bval_.has_value(), "torchsph_ext.jacobi: vb needs the wall CSR");
+    cb = csr_of(*bptr_, *bcol_);
+    bval = bval_->contiguous();
+    vb = cont(*vb_, val);
+  }
+  if (p_init_.has_value() && p_init_->defined()) p_init = cont(*p_init_, val);
   if (phi_.has_value() && phi_->defined()) phi = cont(*phi_, val);
   if (nn_.has_value() && nn_->defined()) nn = nn_->to(at::kLong).contiguous();
   const int64_t S = counts.numel();
@@ -237,11 +294,12 @@ std::vector<at::Tensor> jacobi(const at::Tensor& ptr, const at::Tensor& col, con
   AT_DISPATCH_FLOATING_TYPES(val.scalar_type(), "jacobi", [&] {
     using T = scalar_t;
     (D == 2 ? jacobi_impl<2, T> : jacobi_impl<3, T>)(
-        c, val.data_ptr<T>(), g.data_ptr<T>(), u.data_ptr<T>(), at_.data_ptr<T>(), P.data_ptr<T>(),
-        ub.defined() ? ub.data_ptr<T>() : nullptr, inv.data_ptr<T>(), phi.defined() ? phi.data_ptr<T>() : nullptr,
-        nn.defined() ? nn.data_ptr<int64_t>() : nullptr, n_min, (T)dt, rho.data_ptr<T>(), zeta.data_ptr<T>(),
-        scene.data_ptr<int64_t>(), counts.data_ptr<T>(), S, (T)tol, min_it, max_it, iters.data_ptr<int64_t>(),
-        err.data_ptr<T>());
+        c, val.data_ptr<T>(), g.data_ptr<T>(), cb, vb.defined() ? bval.data_ptr<T>() : nullptr,
+        vb.defined() ? vb.data_ptr<T>() : nullptr, u.data_ptr<T>(), at_.data_ptr<T>(), P.data_ptr<T>(),
+        A.data_ptr<T>(), rho.data_ptr<T>(), zeta.data_ptr<T>(), p_init.defined() ? p_init.data_ptr<T>() : nullptr,
+        phi.defined() ? phi.data_ptr<T>() : nullptr, nn.defined() ? nn.data_ptr<int64_t>() : nullptr, n_min, (T)dt,
+        (T)V0, A_ref, scene.data_ptr<int64_t>(), counts.data_ptr<T>(), S, (T)tol, min_it, max_it,
+        iters.data_ptr<int64_t>(), err.data_ptr<T>());
   });
   return {u, at_, P, iters, err};
 }
@@ -533,6 +591,128 @@ at::Tensor phase_flux(const at::Tensor& ptr, const at::Tensor& col, const at::Te
   return out;
 }
 
+// ---------------------------------------------------------------------------------------------- stability figures
+// The per-particle part of torchsph.stability.StabilityMonitor._check_step in one pass: per scene (S, 7) float64
+// [non-finite particles, max |v_k|, max distance outside the domain, E = E_kin + E_pot, max tr C, min alpha,
+// max alpha], the momentum (S, D), and the unwrapped positions x_u + wrap(x - x_old). E_kin = sum V0 sum_k
+// 1/2 alpha_k rho_k |v_k|^2, E_pot = -sum m g.x_u with m = V0 sum_k alpha_k rho_k. Per-particle terms in the
+// state's dtype, sums in float64 (per thread, added in thread order).
+template <int D, typename T>
+void figures_impl(int64_t N, int64_t K, const T* x, const T* xo, const double* xu, const T* vp, const T* al,
+                  const T* C, const int64_t* sc, const T* rho0, const double* g, const T* dmin, const T* dmax, T V0,
+                  int64_t S, const Geom& geo, double* xun, double* red, double* mom) {
+  constexpr int R = 7;
+  const int nt = threads_for(N);
+  std::vector<double> part((size_t)nt * S * (R + D));
+  int used = 1;
+  for (int t = 0; t < nt; ++t)
+    for (int64_t s = 0; s < S; ++s) {
+      double* q = part.data() + ((size_t)t * S + s) * (R + D);
+      q[0] = 0; q[1] = 0; q[2] = -INFINITY; q[3] = 0; q[4] = 0; q[5] = INFINITY; q[6] = -INFINITY;
+      for (int d = 0; d < D; ++d) q[R + d] = 0;
+    }
+  const T hV0 = (T)(0.5 * (double)V0);
+  parallel(nt, [&](int t, int ntt) {
+    if (t == 0) used = ntt;
+    int64_t b, e;
+    block_of(N, t, ntt, b, e);
+    for (int64_t i = b; i < e; ++i) {
+      const int64_t s = sc[i];
+      double* q = part.data() + ((size_t)t * S + s) * (R + D);
+      bool fin = true;
+      for (int d = 0; d < D; ++d) fin = fin && std::isfinite(x[i * D + d]);
+      for (int64_t k = 0; k < K * D; ++k) fin = fin && std::isfinite(vp[i * K * D + k]);
+      for (int64_t k = 0; k < K; ++k) fin = fin && std::isfinite(al[i * K + k]);
+      for (int k = 0; k < D * D; ++k) fin = fin && std::isfinite(C[i * D * D + k]);
+      if (!fin) q[0] += 1.0;
+      T vmax = T(0), m = T(0), ke = T(0), amin = T(0), amax = T(0);
+      T pm[3] = {0, 0, 0};
+      for (int64_t k = 0; k < K; ++k) {
+        const T* v = vp + (i * K + k) * D;
+        T vv = v[0] * v[0];
+        for (int d = 1; d < D; ++d) vv += v[d] * v[d];
+        const T sp = std::sqrt(vv);
+        vmax = k == 0 ? sp : (sp > vmax || sp != sp ? sp : vmax);
+        const T a = al[i * K + k], rk = rho0[s * K + k];
+        m = k == 0 ? a * rk : m + a * rk;
+        const T ek = hV0 * a * rk * vv;
+        ke = k == 0 ? ek : ke + ek;
+        for (int d = 0; d < D; ++d) pm[d] += V0 * (a * rk) * v[d];
+        amin = k == 0 ? a : (a < amin ? a : amin);
+        amax = k == 0 ? a : (a > amax ? a : amax);
+      }
+      if ((double)vmax > q[1] || vmax != vmax) q[1] = (double)vmax;
+      T out = T(0);
+      for (int d = 0; d < D; ++d) {
+        const T lo = dmin[s * D + d] - x[i * D + d], hi = x[i * D + d] - dmax[s * D + d];
+        const T o = lo > hi ? lo : hi;
+        out = d == 0 ? o : (o > out ? o : out);
+      }
+      if ((double)out > q[2]) q[2] = (double)out;
+      double gx = 0;
+      for (int d = 0; d < D; ++d) {
+        double dx = (double)(x[i * D + d] - xo[i * D + d]);
+        if (geo.periodic & (1 << d)) dx = dx - geo.len[d] * std::nearbyint(dx / geo.len[d]);
+        const double u = xu[i * D + d] + dx;
+        xun[i * D + d] = u;
+        gx = d == 0 ? g[s * D] * u : gx + g[s * D + d] * u;
+      }
+      q[3] += (double)ke + (-((double)(V0 * m) * gx));
+      T tr = C[i * D * D];
+      for (int d = 1; d < D; ++d) tr += C[i * D * D + d * D + d];
+      if ((double)tr > q[4]) q[4] = (double)tr;
+      if ((double)amin < q[5]) q[5] = (double)amin;
+      if ((double)amax > q[6]) q[6] = (double)amax;
+      for (int d = 0; d < D; ++d) q[R + d] += (double)pm[d];
+    }
+  });
+  for (int64_t s = 0; s < S; ++s) {
+    double* o = red + s * R;
+    o[0] = 0; o[1] = 0; o[2] = -INFINITY; o[3] = 0; o[4] = 0; o[5] = INFINITY; o[6] = -INFINITY;
+    for (int d = 0; d < D; ++d) mom[s * D + d] = 0;
+    for (int t = 0; t < used; ++t) {
+      const double* q = part.data() + ((size_t)t * S + s) * (R + D);
+      o[0] += q[0];
+      o[1] = q[1] > o[1] || q[1] != q[1] ? q[1] : o[1];
+      o[2] = q[2] > o[2] ? q[2] : o[2];
+      o[3] += q[3];
+      o[4] = q[4] > o[4] ? q[4] : o[4];
+      o[5] = q[5] < o[5] ? q[5] : o[5];
+      o[6] = q[6] > o[6] ? q[6] : o[6];
+      for (int d = 0; d < D; ++d) mom[s * D + d] += q[R + d];
+    }
+  }
+}
+
+std::vector<at::Tensor> stability_figures(const at::Tensor& x_, const at::Tensor& x_old_, const at::Tensor& x_u_,
+                                          const at::Tensor& v_phase_, const at::Tensor& alpha_, const at::Tensor& C_,
+                                          const at::Tensor& scene_, const at::Tensor& rho0_, const at::Tensor& g_,
+                                          const at::Tensor& dmin_, const at::Tensor& dmax_, double V0,
+                                          int64_t num_scenes, int64_t periodic, c10::ArrayRef<double> box_len) {
+  check_cpu(x_, "x");
+  auto x = x_.contiguous();
+  auto xo = cont(x_old_, x), vp = cont(v_phase_, x), al = cont(alpha_, x), C = cont(C_, x);
+  auto rho0 = cont(rho0_, x), dmin = cont(dmin_, x), dmax = cont(dmax_, x);
+  auto xu = x_u_.to(at::kDouble).contiguous();
+  auto g = g_.to(at::kDouble).contiguous();
+  auto scene = scene_.to(at::kLong).contiguous();
+  const int64_t N = x.size(0), D = x.size(1), K = al.size(1), S = num_scenes;
+  TORCH_CHECK(D == 2 || D == 3, "torchsph_ext.stability_figures: D must be 2 or 3");
+  auto dopt = x.options().dtype(at::kDouble);
+  auto xun = at::empty({N, D}, dopt);
+  auto red = at::empty({S, 7}, dopt);
+  auto mom = at::empty({S, D}, dopt);
+  Geom geo = make_geom(0.0, periodic, box_len);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "stability_figures", [&] {
+    using T = scalar_t;
+    (D == 2 ? figures_impl<2, T> : figures_impl<3, T>)(
+        N, K, x.data_ptr<T>(), xo.data_ptr<T>(), xu.data_ptr<double>(), vp.data_ptr<T>(), al.data_ptr<T>(),
+        C.data_ptr<T>(), scene.data_ptr<int64_t>(), rho0.data_ptr<T>(), g.data_ptr<double>(), dmin.data_ptr<T>(),
+        dmax.data_ptr<T>(), (T)V0, S, geo, xun.data_ptr<double>(), red.data_ptr<double>(), mom.data_ptr<double>());
+  });
+  return {xun, red, mom};
+}
+
 }  // namespace
 }  // namespace torchsph_ext
 
@@ -546,4 +726,5 @@ TORCH_LIBRARY_IMPL(torchsph_ext, CPU, m) {
   m.impl("pair_laplacian", &torchsph_ext::pair_laplacian);
   m.impl("pair_stress_div", &torchsph_ext::pair_stress_div);
   m.impl("phase_flux", &torchsph_ext::phase_flux);
+  m.impl("stability_figures", &torchsph_ext::stability_figures);
 }

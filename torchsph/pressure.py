@@ -135,12 +135,11 @@ def dfsph_factor(op: PairOperator, rho: torch.Tensor, zeta: torch.Tensor) -> tor
     With ζ ≡ 1 this is the DFSPH factor of [BK17] written for volumes. Boundary neighbours enter
     g_i only (they do not move).
     """
+    if getattr(op, "fused", False):  # the C++ pair pass (torchsph._ext)
+        return op.factor(rho, zeta)
     ff, V0 = op.ff, op.V0
     m = rho * V0
-    if getattr(op, "fused", False):  # the C++ pair pass (torchsph._ext)
-        second = op.neighbour_factor(zeta / m)
-    else:
-        second = ff.sum(ff.at_j(zeta / m) * (V0 * V0) * rowdot(ff.gradW, ff.gradW))
+    second = ff.sum(ff.at_j(zeta / m) * (V0 * V0) * rowdot(ff.gradW, ff.gradW))
     return zeta * (op.g * op.g).sum(-1) / m + second
 
 

@@ -86,6 +86,10 @@ class StabilityMonitor:
         # the minimum image of a step's displacements on the periodic axes (None: no periodic axis)
         self._wrap = periodic_wrap(tuple(lay.periodic), box_lengths(lay.box_min, lay.box_max)) \
             if any(lay.periodic) else None
+        # the fused path's one-pass figures (torchsph._ext): periodic axis mask and lengths
+        self._fused = getattr(sim, "pair_backend", "reference") == "fused"
+        self._periodic = (sum(1 << d for d, q in enumerate(lay.periodic) if q),
+                          list(box_lengths(lay.box_min, lay.box_max)) if any(lay.periodic) else [0.0] * lay.dim)
         self.rebaseline(sim.state)
         # running figures
         self.steps = 0
@@ -149,17 +153,11 @@ class StabilityMonitor:
     def _check_step(self, old, new, info, dt: torch.Tensor):
         """:meth:`check` on the device (dt a 0-d tensor): compiled with the step's phases (no Python number
         that changes from step to step reaches it)."""
-        S, cfg, f = self.S, self.cfg, new.fluid
-        sc = f.scene
+        S, cfg = self.S, self.cfg
         dd = torch.float64
         self.steps_t = self.steps_t + 1
-        finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
-            torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
-        nonfinite = _ssum((~finite).to(dd), sc, S) > 0
-        speed = _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0)
-        p = self.sim.params
-        out_by = torch.maximum((p.domain_min[sc] - f.x).amax(1), (f.x - p.domain_max[sc]).amax(1)).to(dd)
-        outside = _smax(out_by, sc, S)
+        fig = self._particle_figures(old, new)
+        speed = fig["speed"]
         zero = torch.zeros(S, dtype=dd, device=speed.device)
         codes, values, bounds = [], [], []
 
@@ -168,9 +166,9 @@ class StabilityMonitor:
             values.append(value.to(dd))
             bounds.append(torch.as_tensor(bound, dtype=dd, device=speed.device).expand(S))
 
-        crit("finite", nonfinite, zero, 0.0)
+        crit("finite", fig["nonfinite"], zero, 0.0)
         crit("speed", speed > self.speed_bound, speed, self.speed_bound)
-        crit("domain", outside > 0, outside, 0.0)
+        crit("domain", fig["outside"] > 0, fig["outside"], 0.0)
         if self.enabled:
             n = self.steps_t
             self.sum_mean_vol = self.sum_mean_vol + info.mean_volume_error.to(dd)
@@ -186,37 +184,73 @@ class StabilityMonitor:
             crit("volume_max", self.max_vol > cfg.max_volume_error, self.max_vol, cfg.max_volume_error)
             frac = self.capped / n
             crit("pressure_cap", (frac > cfg.capped_fraction) & judged, frac, cfg.capped_fraction)
-            excess, tol = self._energy_excess(old, new, dt)
+            excess, tol = self._energy_excess(fig, new, dt)
             crit("energy", excess > tol, excess, tol)
-            tr = _smax(f.C.diagonal(dim1=-2, dim2=-1).sum(-1).to(dd), sc, S, 0.0)
+            tr = fig["trace"]
             self.max_trace = torch.maximum(self.max_trace, tr)
             clamps = info.clamps.to(dd)
             crit("conformation", (clamps > 0) | (tr >= cfg.max_trace), torch.where(clamps > 0, clamps, tr),
                  torch.where(clamps > 0, zero, torch.full_like(zero, cfg.max_trace)))
-            lo = -_smax(-f.alpha.amin(1).to(dd), sc, S)
-            hi = _smax(f.alpha.amax(1).to(dd), sc, S)
+            lo, hi = fig["alpha_min"], fig["alpha_max"]
             self.alpha_range = (torch.minimum(self.alpha_range[0], lo), torch.maximum(self.alpha_range[1], hi))
             dev_a = torch.maximum(-lo, hi - 1.0)
             crit("alpha", dev_a > cfg.alpha_tolerance, dev_a, cfg.alpha_tolerance)
         return _first(codes, values, bounds)
 
-    def _energy_excess(self, old, new, dt):
-        """E(t) − E(0) − W and its tolerance (criterion 7), (S,) each; updates the unwrapped positions."""
-        f = new.fluid
-        dx = (f.x - old.fluid.x).double()
-        if self._wrap is not None:
-            dx = self._wrap(dx)
-        self.x_u = self.x_u + dx
+    def _particle_figures(self, old, new) -> dict:
+        """The per-scene reductions over the particles of a step, (S,) float64 each: ``nonfinite`` (bool),
+        ``speed`` (max |v_k|), ``outside`` (the farthest distance outside the domain); with the criteria enabled
+        also ``trace`` (max tr C), ``alpha_min``, ``alpha_max``, ``energy`` (E on the unwrapped positions, which it
+        advances) and, with moving walls, ``momentum`` (S, D). One C++ pass on the fused path (torchsph._ext)."""
+        S, f = self.S, new.fluid
+        sc = f.scene
+        dd = torch.float64
+        if self._fused:
+            from ._ext.ops import OPS
+
+            p, lay = self.sim.params, self.sim.layout
+            x_u, red, mom = OPS.stability_figures(f.x, old.fluid.x, self.x_u, f.v_phase, f.alpha, f.C, sc, p.rho0,
+                                                  self.g, p.domain_min, p.domain_max, float(lay.V0), S,
+                                                  self._periodic[0], self._periodic[1])
+            out = {"nonfinite": red[:, 0] > 0, "speed": red[:, 1], "outside": red[:, 2]}
+            if self.enabled:
+                self.x_u = x_u
+                out.update(energy=red[:, 3], trace=red[:, 4], alpha_min=red[:, 5], alpha_max=red[:, 6],
+                           momentum=mom)
+            return out
+        finite = torch.isfinite(f.x).all(1) & torch.isfinite(f.v_phase).flatten(1).all(1) & \
+            torch.isfinite(f.alpha).all(1) & torch.isfinite(f.C).flatten(1).all(1)
+        out = {"nonfinite": _ssum((~finite).to(dd), sc, S) > 0,
+               "speed": _smax(torch.linalg.vector_norm(f.v_phase, dim=-1).amax(1).to(dd), sc, S, 0.0)}
+        p = self.sim.params
+        out_by = torch.maximum((p.domain_min[sc] - f.x).amax(1), (f.x - p.domain_max[sc]).amax(1)).to(dd)
+        out["outside"] = _smax(out_by, sc, S)
+        if self.enabled:
+            dx = (f.x - old.fluid.x).double()
+            if self._wrap is not None:
+                dx = self._wrap(dx)
+            self.x_u = self.x_u + dx
+            if self.moving_walls:
+                out["momentum"] = self._momentum(f)
+            out["energy"] = self._energy(f, self.x_u)
+            out["trace"] = _smax(f.C.diagonal(dim1=-2, dim2=-1).sum(-1).to(dd), sc, S, 0.0)
+            out["alpha_min"] = -_smax(-f.alpha.amin(1).to(dd), sc, S)
+            out["alpha_max"] = _smax(f.alpha.amax(1).to(dd), sc, S)
+        return out
+
+    def _energy_excess(self, fig, new, dt):
+        """E(t) − E(0) − W and its tolerance (criterion 7), (S,) each, from the step's figures
+        (:meth:`_particle_figures`: E on the unwrapped positions, the momentum)."""
         if self.moving_walls:
-            P = self._momentum(f)
+            P = fig["momentum"]
             F = (P - self.P) / dt - self.M.unsqueeze(1) * self.g
             self.P = P
             w = self.sim.walls
-            vb = torch.zeros(self.S, dtype=torch.float64, device=f.x.device)
+            vb = torch.zeros(self.S, dtype=torch.float64, device=P.device)
             if w.num:
                 vb = _smax(torch.linalg.vector_norm(new.boundary.v, dim=1).double(), w.scene, self.S, 0.0)
             self.W = self.W + torch.linalg.vector_norm(F, dim=1) * vb * dt
-        excess = self._energy(f, self.x_u) - self.E0 - self.W
+        excess = fig["energy"] - self.E0 - self.W
         scale = torch.maximum(self.E_scale, self.W)
         self.energy_ratio = torch.maximum(self.energy_ratio, excess / torch.maximum(scale, self.E_floor).clamp_min(1e-300))
         return excess, self.cfg.energy_tolerance * scale + self.E_floor

@@ -159,7 +159,7 @@ base.init(useGui=False, outputDir=spec["outdir"], sceneFile=spec["scene"], initi
           stopAt=spec["stop_at"])
 rec = sorted(spec.get("record_times", []))
 track = bool(spec.get("track", False))
-stamps, its, itsv, times, dts, stats = [], [], [], [], [], []
+stamps, cpu_stamps, its, itsv, times, dts, stats = [], [], [], [], [], [], []
 snaps = {"t": [], "x": [], "v": []}
 bnd = {}
 
@@ -176,6 +176,7 @@ def snap(t):
 
 def cb():
     stamps.append(time.perf_counter())
+    cpu_stamps.append(time.process_time())
     sim = sph.Simulation.getCurrent()
     ts = sim.getTimeStep()
     tm = sph.TimeManager.getCurrent()
@@ -239,7 +240,7 @@ x, v = fluid()
 n = len(x)
 np.savez_compressed(spec["npz"], t=np.array(snaps["t"]), x=np.array(snaps["x"]), v=np.array(snaps["v"]),
                     step_t=np.array(times), step_dt=np.array(dts), its=np.array(its), itsv=np.array(itsv),
-                    stamps=np.array(stamps), stats=np.array(stats).reshape(-1, 5),
+                    stamps=np.array(stamps), cpu_stamps=np.array(cpu_stamps), stats=np.array(stats).reshape(-1, 5),
                     boundary_x=bnd.get("x", np.zeros((0, 2))), boundary_volume=bnd.get("volume", np.zeros(0)))
 res = {"fluid_particles": int(n), "boundary_particles": int(len(bnd.get("x", []))), "steps": len(stamps),
        "init_s": t1 - t0, "run_start": t1, "run_s": (stamps[-1] - t1) if stamps else 0.0, "t_end": float(sph.TimeManager.getCurrent().getTime()),
@@ -258,7 +259,8 @@ def run_worker(scene: dict, *, stop_at: float, venv=DEFAULT_VENV, python: str = 
     Returns the worker's RESULT dict (``init_s``: scene loading and fluid sampling; ``run_start``: the
     worker's perf_counter when stepping began, the clock of ``stamps``) plus numpy arrays: ``t`` (K,), ``x``/``v`` (K, N, 2) snapshots at
     the first step ending at or after each of ``record_times``; per step ``step_t``, ``step_dt``,
-    ``its``, ``itsv``, ``stamps`` (perf_counter after each step), ``stats`` (steps, 5) = (t, x_max,
+    ``its``, ``itsv``, ``stamps`` (perf_counter after each step), ``cpu_stamps`` (the process's CPU time then:
+    time.process_time, all its threads), ``stats`` (steps, 5) = (t, x_max,
     y_max, mean |v|, max |v|) with ``track``; ``boundary_x`` (M, 2), ``boundary_volume`` (M,);
     ``ld_preload``, ``version``. Raises RuntimeError with one line when it cannot run.
     """

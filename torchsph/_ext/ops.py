@@ -40,15 +40,15 @@ def _(ptr, col, val, u):
 
 
 @torch.library.register_fake("torchsph_ext::csr_factor")
-def _(ptr, col, val, w):
+def _(ptr, col, val, g, rho, zeta, V0):
     return val.new_empty((_rows(ptr),))
 
 
 @torch.library.register_fake("torchsph_ext::jacobi")
-def _(ptr, col, val, g, u, a_total, P, ub, inv, phi, nn, n_min, dt, rho, zeta, scene, counts, tol, min_it, max_it):
-    S = counts.shape[0]
-    return [torch.empty_like(u, dtype=val.dtype), torch.empty_like(u, dtype=val.dtype),
-            torch.empty_like(P, dtype=val.dtype), counts.new_empty((S,), dtype=torch.long),
+def _(ptr, col, val, g, bptr, bcol, bval, vb, u, A, rho, zeta, p_init, phi, nn, n_min, dt, V0, A_ref, scene, counts,
+      tol, min_it, max_it):
+    S, n, D = counts.shape[0], _rows(ptr), val.shape[1]
+    return [val.new_empty((n, D)), val.new_empty((n, D)), val.new_empty((n,)), counts.new_empty((S,), dtype=torch.long),
             val.new_empty((S,))]
 
 
@@ -79,3 +79,10 @@ def _(ptr, col, val, xi, sigma, form, R, n, inv_wdp, h, periodic, box_len):
 @torch.library.register_fake("torchsph_ext::phase_flux")
 def _(ptr, col, val, xi, u, alpha, dt, cf, theta, mode, h, periodic, box_len):
     return val.new_empty((_rows(ptr), alpha.shape[1]))
+
+
+@torch.library.register_fake("torchsph_ext::stability_figures")
+def _(x, x_old, x_u, v_phase, alpha, C, scene, rho0, g, dmin, dmax, V0, num_scenes, periodic, box_len):
+    N, D = x.shape
+    f64 = dict(dtype=torch.float64)
+    return [x.new_empty((N, D), **f64), x.new_empty((num_scenes, 7), **f64), x.new_empty((num_scenes, D), **f64)]

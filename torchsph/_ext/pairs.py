@@ -119,26 +119,25 @@ class FusedOperator:
             return None
         return OPS.csr_vdot(fb.ptr, fb.col, fb.val, vb)
 
-    def neighbour_factor(self, w: torch.Tensor) -> torch.Tensor:
-        """Σ_j w_j V0² |∇W_ij|² (the neighbour part of the factor A, :func:`torchsph.pressure.dfsph_factor`)."""
+    def factor(self, rho: torch.Tensor, zeta: torch.Tensor) -> torch.Tensor:
+        """The VFSPH factor A_i = ζ_i |g_i|²/m_i + Σ_j ζ_j V0² |∇W_ij|²/m_j, m = ρ̄ V0
+        (:func:`torchsph.pressure.dfsph_factor`)."""
         ff = self.ff
-        return OPS.csr_factor(ff.ptr, ff.col, ff.val, w)
+        return OPS.csr_factor(ff.ptr, ff.col, ff.val, self.g, rho, zeta, float(self.V0))
 
     def jacobi(self, u, vb, phi, nn, n_min, dt, A, rho, zeta, scene, num_scenes, counts, tol, min_it, max_it,
                p_init, A_ref):
-        """The Jacobi loop of :func:`torchsph.pressure._jacobi` (same start, then every iteration in one op).
+        """:func:`torchsph.pressure._jacobi` in one op: its start (:func:`~torchsph.pressure._jacobi_start`: the wall
+        term, the A_min floor, the warm start) and every iteration with its convergence check.
 
         Returns (u, a_total, P, iterations (S,), error (S,)).
         """
-        from ..pressure import _jacobi_start
-
-        (u, a_total, P, _, _, _, _), inv, vb_term = _jacobi_start(self, u, vb, dt, A, rho, zeta, p_init, A_ref,
-                                                                  num_scenes)
-        ff = self.ff
-        u, a_total, P, iters, err = OPS.jacobi(ff.ptr, ff.col, ff.val, self.g, u, a_total, P, vb_term, inv, phi, nn,
-                                               int(n_min), float(dt), rho, zeta, scene, counts, float(tol),
-                                               int(min_it), int(max_it))
-        return u, a_total, P, iters, err
+        ff, fb = self.ff, self.fb
+        walls = vb is not None and fb is not None and fb.num_edges > 0
+        b = (fb.ptr, fb.col, fb.val, vb) if walls else (None, None, None, None)
+        return OPS.jacobi(ff.ptr, ff.col, ff.val, self.g, *b, u, A, rho, zeta, p_init, phi, nn, int(n_min), float(dt),
+                          float(self.V0), -1.0 if A_ref is None else float(A_ref), scene, counts, float(tol),
+                          int(min_it), int(max_it))
 
 
 def _geometry(layout: Layout):
