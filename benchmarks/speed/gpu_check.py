@@ -4,7 +4,8 @@
 2. pairs: our ``cell`` grid against torch-cluster's ``radius_graph`` on jittered 3D lattices of 100k
    and 1M particles (ms per query, edges, identical tensors);
 3. solver: a 3D dam break (``benchmarks/speed/throughput.py``'s scene) with ``dfsph_ev`` and ``ours`` at
-   about 50k, 300k and 1M fluid particles, compiled (and eager at the smallest size, for the ratio):
+   about 50k, 300k and 1M fluid particles, compiled (and, at the smallest size, the eager reference and the
+   fused C++ pair passes of ``torchsph._ext``, which run on the CPU; on CUDA that row says it was skipped):
    ms/step, M particle-steps/s, peak allocated memory per particle, kernel launches per step;
 4. surrogate: one training step (forward, loss, backward, optimiser) of the GNS model on a 50k-particle
    graph.
@@ -83,10 +84,14 @@ def check_steps(dev, sizes, steps, budget_end):
     rows = []
     for method in ("dfsph_ev", "ours"):
         for k, n in enumerate(sizes):
-            paths = ("compiled", "eager") if k == 0 else ("compiled",)
+            paths = ("compiled", "eager", "fused") if k == 0 else ("compiled",)
             for path in paths:
                 if time.perf_counter() > budget_end:
                     rows.append({"method": method, "target": n, "path": path, "skipped": "time budget"})
+                    continue
+                if path == "fused" and dev.type != "cpu":
+                    rows.append({"method": method, "target": n, "path": path,
+                                 "skipped": "the fused pair passes run on the CPU (CUDA: the reference path)"})
                     continue
                 try:
                     raw = dam_break(3, _side(n), method, path)
@@ -111,7 +116,8 @@ def check_steps(dev, sizes, steps, budget_end):
                         sim.step(sim.stable_dt())
                         _sync(dev)
                     launches = sum(1 for e in prof.events() if "LaunchKernel" in e.name)
-                    row = {"method": method, "path": path, "fluid": nf, "walls": nb, "ms_per_step": 1e3 * sec,
+                    row = {"method": method, "path": path, "pair_layout": sim.pairs.pair_layout, "fluid": nf,
+                           "walls": nb, "ms_per_step": 1e3 * sec,
                            "mpsps": nf / sec / 1e6, "setup_and_compile_s": warm_s, "kernel_launches": launches,
                            "status": sorted(set(sim.status()))}
                     if dev.type == "cuda":

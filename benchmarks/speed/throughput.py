@@ -5,12 +5,16 @@ Cases are dam breaks (a water column collapsing in a tank, the scene of
 (α = 0.5/0.5 of two phases), one scene and batched (8 copies of a scene; 64 small 900-particle scenes).
 Each case runs in a subprocess of its own, once per path:
 
-* ``eager`` — ``solver.compile: off`` (the reference path; pair layout ``edges``, CSR pressure sums);
+* ``fused`` — ``solver.pair_backend: fused`` (the default of ``torchsph run``: the C++ pair passes of
+  ``torchsph._ext``, a cell list per step, the Jacobi solves in one op each);
+* ``eager`` — ``pair_backend: reference``, ``solver.compile: off`` (the pure-PyTorch reference path; pair layout
+  ``edges``, CSR pressure sums);
 * ``compiled`` — ``solver.compile: on`` (torch.compile of the step's phases; pair layout ``dense``).
 
-Both paths of a case are built in the same process and stepped in alternation (``--rounds`` rounds of
-``--steps`` steps after ``--warmup`` steps), and each figure is the fastest round, so the ratio
-compiled/eager is measured under the same load. Reported per case and path: fluid and wall particles,
+All paths of a case are built in the same process and stepped in alternation (``--rounds`` rounds of
+``--steps`` steps after ``--warmup`` steps, default 5 rounds), so their ratios are measured under the same
+load; each figure is the median over the rounds with its range [min, max], in wall time and in process CPU
+time (the steadier figure on a shared machine). Reported per case and path: fluid and wall particles,
 ms/step, M particle-steps/s (fluid particles, as SPlisHSPlasH counts; and fluid + wall), the mean
 pressure iterations per step, calls per step (torch.profiler over a few steps: top-level aten ops plus
 compiled-graph calls; on CUDA also kernel launches), time per phase (neighbours, precompute, divergence,
@@ -27,7 +31,7 @@ PASSIVE (busy-waiting OpenMP threads distort a shared machine). ``--quick`` runs
 steps (the dry mode of ``benchmarks/speed/gpu.sh`` on a machine without CUDA).
 
     python benchmarks/speed/throughput.py [--device cpu] [--threads 1] [--methods dfsph_ev,ours]
-        [--paths eager,compiled] [--quick] [--no-memory] [--json out.json]
+        [--paths fused,eager,compiled] [--quick] [--no-memory] [--json out.json]
 """
 from __future__ import annotations
 
@@ -61,7 +65,7 @@ def dam_break(dim: int, n: int, method: str, path: str, name: str = "00000") -> 
         "domain": {"min": [-0.1, -0.1], "max": [1.7, 1.6]},
         "solver": {"max_volume_error": 5e-4, "max_divergence_error": 1e-3, "min_iterations": 2,
                    "max_iterations": 100, "warm_start": True, "compile": "on" if path == "compiled" else "off",
-                   "stability": {"enabled": True}},
+                   "pair_backend": "fused" if path == "fused" else "reference", "stability": {"enabled": True}},
         "viscosity": 0.01,
         "boundaries": [{"shape": "box", "min": [0.0] * dim, "max": tank, "open_top": True}],
         "fluids": [{"shape": "box", "min": [0.0] * dim, "max": [col] * dim}],
@@ -147,26 +151,30 @@ def _worker_speed(spec: dict) -> dict:
         out["paths"][path] = {"setup_s": time.perf_counter() - t0, "first_steps_s": first, "pair_layout":
                               sim.pairs.pair_layout, "compiled": sim.fuser.enabled}
     rounds = {p: [] for p in sims}
+    cpu = {p: [] for p in sims}
     iters = {p: 0.0 for p in sims}
     for _ in range(spec["rounds"]):
         for p, sim in sims.items():
             _sync(dev)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             for _ in range(spec["steps"]):
                 info = sim.step(sim.stable_dt())
                 iters[p] += float(info.inc.iterations.double().mean())
             _sync(dev)
             rounds[p].append((time.perf_counter() - t) / spec["steps"])
+            cpu[p].append((time.process_time() - c) / spec["steps"])
     for p, sim in sims.items():
         lay = sim.layout
         nf, nb = int(sum(lay.fluid_counts)), int(sum(lay.boundary_counts))
-        s = min(rounds[p])
+        w, c = _median_range(rounds[p]), _median_range(cpu[p])
+        s = w[0]
         r = out["paths"][p]
-        steady = sorted(rounds[p])[len(rounds[p]) // 2]
         r.update(fluid_particles=nf, wall_particles=nb, scenes=sim.num_scenes, ms_per_step=1e3 * s,
-                 ms_per_step_median=1e3 * steady, mpsps=nf / s / 1e6, mpsps_with_walls=(nf + nb) / s / 1e6,
+                 ms_per_step_range=[1e3 * w[1], 1e3 * w[2]], cpu_ms_per_step=1e3 * c[0],
+                 cpu_ms_per_step_range=[1e3 * c[1], 1e3 * c[2]], ms_per_step_fastest=1e3 * w[1],
+                 mpsps=nf / s / 1e6, mpsps_with_walls=(nf + nb) / s / 1e6, cpu_mpsps=nf / c[0] / 1e6,
                  pressure_iterations=iters[p] / (spec["rounds"] * spec["steps"]),
-                 compile_s=max(0.0, sum(r["first_steps_s"][:3]) - 3 * s), status=sorted(set(sim.status())))
+                 compile_s=max(0.0, sum(r["first_steps_s"][:3]) - 3 * w[1]), status=sorted(set(sim.status())))
         timers = PhaseTimers(device=dev)
         timers.on_start(sim)
         for _ in range(spec["steps"]):
@@ -177,6 +185,14 @@ def _worker_speed(spec: dict) -> dict:
         r["phase_ms"] = {k: 1e3 * per[k] for k in PHASES if k in per}
         r["calls_per_step"] = _calls_per_step(sim, 3)
     return out
+
+
+def _median_range(vals: list) -> tuple:
+    """(median, min, max) of a list of numbers."""
+    v = sorted(vals)
+    n = len(v)
+    med = v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+    return med, v[0], v[-1]
 
 
 def _worker_memory(spec: dict) -> dict:
@@ -271,7 +287,7 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads (default 1)")
     ap.add_argument("--methods", default="dfsph_ev,ours", type=lambda s: s.split(","))
-    ap.add_argument("--paths", default="eager,compiled", type=lambda s: s.split(","))
+    ap.add_argument("--paths", default="fused,eager,compiled", type=lambda s: s.split(","))
     ap.add_argument("--warmup", type=int, default=None, help="untimed steps first (default 20; quick 4)")
     ap.add_argument("--steps", type=int, default=None, help="steps per timed round (default 10; quick 2)")
     ap.add_argument("--rounds", type=int, default=None, help="timed rounds per path (default 5; quick 2)")
@@ -290,9 +306,10 @@ def main(argv=None) -> int:
     steps = args.steps if args.steps is not None else (2 if args.quick else 10)
     rounds = args.rounds if args.rounds is not None else (2 if args.quick else 5)
     print(f"torchsph throughput: device {args.device}, {args.threads} thread(s), OMP_WAIT_POLICY="
-          f"{os.environ.get('OMP_WAIT_POLICY', 'PASSIVE')}, warmup {warm}, {rounds} rounds x {steps} steps, "
-          "fastest round", flush=True)
-    results = {"device": args.device, "threads": args.threads, "cases": [], "memory": {}}
+          f"{os.environ.get('OMP_WAIT_POLICY', 'PASSIVE')}, warmup {warm}, {rounds} interleaved rounds x {steps} "
+          f"steps, median [min, max] of the rounds; load {os.getloadavg()[0]:.2f}", flush=True)
+    results = {"device": args.device, "threads": args.threads, "cases": [], "memory": {},
+               "loadavg_before": list(os.getloadavg())}
     for c in cases(args):
         spec = dict(c, device=args.device, threads=args.threads, paths=args.paths, warmup=warm, steps=steps,
                     rounds=rounds)
@@ -305,10 +322,15 @@ def main(argv=None) -> int:
             continue
         row = [label]
         for p, r in res["paths"].items():
-            row.append(f"{p}: {r['fluid_particles']}+{r['wall_particles']} {r['ms_per_step']:.2f} ms "
-                       f"{r['mpsps']:.3f} Mps/s calls {r['calls_per_step']['calls']:.0f}")
-        if "eager" in res["paths"] and "compiled" in res["paths"]:
-            row.append(f"compiled/eager speed {res['paths']['eager']['ms_per_step'] / res['paths']['compiled']['ms_per_step']:.2f}x")
+            lo, hi = r["ms_per_step_range"]
+            row.append(f"{p}: {r['fluid_particles']}+{r['wall_particles']} {r['ms_per_step']:.2f} [{lo:.2f}, {hi:.2f}] "
+                       f"ms (CPU {r['cpu_ms_per_step']:.2f}) {r['mpsps']:.3f} Mps/s calls "
+                       f"{r['calls_per_step']['calls']:.0f}")
+        pp = res["paths"]
+        for a in ("fused", "compiled"):
+            if "eager" in pp and a in pp:
+                row.append(f"{a}/eager speed {pp['eager']['ms_per_step'] / pp[a]['ms_per_step']:.2f}x (CPU "
+                           f"{pp['eager']['cpu_ms_per_step'] / pp[a]['cpu_ms_per_step']:.2f}x)")
         print(" | ".join(row), flush=True)
     if not args.no_memory:
         sizes = QUICK_SIZES if args.quick else SIZES
@@ -325,6 +347,7 @@ def main(argv=None) -> int:
                     results["memory"][key] = {"points": pts, "bytes_per_particle": slope}
                     print(f"memory {key}: " + (f"{slope / 1024:.2f} KB per particle (fluid + wall)" if slope
                                                else "n/a") + f"  {pts}", flush=True)
+    results["loadavg_after"] = list(os.getloadavg())
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
         print(f"wrote {args.json}")
