@@ -9,6 +9,9 @@
 
 #include "common.h"
 
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
 #include <memory>
 
 namespace torchsph_ext {
@@ -284,6 +287,9 @@ std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, cons
   const int64_t* pbs = M ? bscene.data_ptr<int64_t>() : nullptr;
   const T* pV = M ? bvol.data_ptr<T>() : nullptr;
   const int64_t limit = 4 * (N + M) + 4096;
+  static const bool timing = std::getenv("TORCHSPH_EXT_TIMING") != nullptr;  // development: phase times
+  auto now = [] { return std::chrono::steady_clock::now(); };
+  auto t0 = now();
   Grid g = make_grid<T>(px, N, pb, M, active, D, S, h, k, box_lo, box_len, periodic, limit);
   Geom geo;
   geo.h = h;
@@ -294,6 +300,7 @@ std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, cons
   std::vector<T> fxs, wxs;
   sort_points<T>(g, px, psc, N, active, ford, fstart, fxs);
   sort_points<T>(g, pb, pbs, M, nullptr, word, wstart, wxs);
+  auto t1 = now();
   std::vector<T> wvs(word.size());
   for (size_t s = 0; s < word.size(); ++s) wvs[s] = pV[word[s]];
 
@@ -357,6 +364,7 @@ std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, cons
     }
   });
   blk[used] = N;
+  auto t2 = now();
 
   auto ptr_f = at::empty({N + 1}, opt.dtype(at::kInt));
   auto ptr_b = at::empty({N + 1}, opt.dtype(at::kInt));
@@ -389,6 +397,12 @@ std::vector<at::Tensor> build(const at::Tensor& x, const at::Tensor& scene, cons
       std::copy(lb[t].val.get(), lb[t].val.get() + lb[t].n * D, ovb + ob * D);
     }
   });
+  if (timing) {
+    auto t3 = now();
+    auto us = [](auto a, auto b) { return std::chrono::duration<double, std::micro>(b - a).count(); };
+    std::fprintf(stderr, "cell_pairs: keys %lld, sort %.0f us, scan %.0f us, copy %.0f us\n", (long long)g.keys(),
+                 us(t0, t1), us(t1, t2), us(t2, t3));
+  }
   return {ptr_f, col_f, val_f, ptr_b, col_b, val_b, phi, nn, gF, gB};
 }
 

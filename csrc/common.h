@@ -70,21 +70,19 @@ template <typename T>
 struct Spline {
   T ih, lam, lam_h;
   Spline(double h, int dim) : ih((T)(1.0 / h)), lam((T)kernel_norm(h, dim)), lam_h((T)(kernel_norm(h, dim) / h)) {}
+  // branch-free (both pieces evaluated, then selected): the inner/outer choice is unpredictable per pair
   inline void eval(T r, T& w, T& scale) const {
     const T q = r * ih;
     const T q2 = q * q;
     T om = T(1) - q;
     om = om < T(0) ? T(0) : om;
     const T om2 = om * om;
-    T dw;
-    if (q <= T(0.5)) {
-      w = (T(6) * (q2 * q - q2) + T(1)) * lam;
-      dw = (T(6) * (T(3) * q2 - T(2) * q)) * lam_h;
-    } else {
-      w = (T(2) * om2 * om) * lam;
-      dw = (T(-6) * om2) * lam_h;
-    }
-    scale = r > T(0) ? dw / r : T(0);
+    const bool inner = q <= T(0.5);
+    const T w_in = (T(6) * (q2 * q - q2) + T(1)) * lam, w_out = (T(2) * om2 * om) * lam;
+    const T d_in = (T(6) * (T(3) * q2 - T(2) * q)) * lam_h, d_out = (T(-6) * om2) * lam_h;
+    w = inner ? w_in : w_out;
+    const T dw = inner ? d_in : d_out;
+    scale = r > T(0) ? dw / (r > T(0) ? r : T(1)) : T(0);
   }
   inline T value(T r) const {
     const T q = r * ih;

@@ -347,6 +347,8 @@ class Simulator:
         """The stability criteria of physics.md §B per scene (:mod:`torchsph.stability`), no host sync.
         Returns ``new`` with the scenes that breached one (now or before) frozen at ``old``."""
         code, value, bound = self.monitor.check(old, new, info, dt)
+        if self.pair_backend == "fused" and not bool((code > 0).any() | ~self.alive.all()):
+            return new  # nothing to freeze (a host check is free on the CPU path): _freeze_failed would change nothing
         t = torch.tensor(new.t, dtype=torch.float64, device=self.device)
         fluid, self.alive, self.fail_code, self.fail_value, self.fail_bound, self.fail_time = self._freeze(
             old.fluid, new.fluid, code, value, bound, t, self.alive, self.fail_code, self.fail_value, self.fail_bound,
