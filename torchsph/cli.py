@@ -5,6 +5,7 @@ Every subcommand exits non-zero with a one-line message (no traceback) on bad in
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -44,7 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--dtype", default="float32", choices=("float32", "float64"))
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (default: torch's choice; 1 is often fastest on a busy machine)")
+                   help="torch CPU threads (default: OMP_NUM_THREADS if set, else the cores the other processes leave "
+                        "idle, from the affinity mask and the load average, at least 1: torchsph.threads)")
     d = sub.add_parser("render", help="draw a trajectory: PNG of a frame, GIF/MP4 of the run")
     d.add_argument("trajectory")
     d.add_argument("--out", required=True, help=".png, .gif or .mp4")
@@ -142,10 +144,14 @@ def cmd_run(args) -> int:
     _at_least_one("--threads", args.threads)
     if args.max_particles is not None:
         _scene.MAX_PARTICLES = args.max_particles
-    if args.threads is not None:
-        import torch
+    import torch
 
+    from .threads import default_threads
+
+    if args.threads is not None:
         torch.set_num_threads(args.threads)
+    elif "OMP_NUM_THREADS" not in os.environ:  # the environment's choice stands
+        torch.set_num_threads(default_threads())
     configs = load_config(args.config, args.overrides)
     dev = _check_device(args.device)
     _scene.check_size(configs, dev, _dtype(args.dtype), args.max_particles)  # before anything is allocated

@@ -254,3 +254,4 @@ def test_ops_have_fake_implementations_and_compile_as_one_op():
                           test_utils=("test_schema", "test_faketensor"))
     out = torch.compile(f, fullgraph=True, backend="eager")(ff.ptr, ff.col, ff.val, p)
     torch.testing.assert_close(out, f(ff.ptr, ff.col, ff.val, p))
+
