@@ -31,7 +31,7 @@ PASSIVE (busy-waiting OpenMP threads distort a shared machine). ``--quick`` runs
 steps (the dry mode of ``benchmarks/speed/gpu.sh`` on a machine without CUDA).
 
     python benchmarks/speed/throughput.py [--device cpu] [--threads 1] [--methods dfsph_ev,ours]
-        [--paths fused,eager,compiled] [--quick] [--no-memory] [--json out.json]
+        [--paths fused,eager,compiled] [--quick] [--no-memory | --memory-only] [--json out.json]
 """
 from __future__ import annotations
 
@@ -293,6 +293,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=None, help="timed rounds per path (default 5; quick 2)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes and few steps (a dry run)")
     ap.add_argument("--no-memory", action="store_true", help="skip the memory subprocesses")
+    ap.add_argument("--memory-only", action="store_true", help="only the memory subprocesses")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per subprocess")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--worker", nargs=2, help=argparse.SUPPRESS)
@@ -310,7 +311,7 @@ def main(argv=None) -> int:
           f"steps, median [min, max] of the rounds; load {os.getloadavg()[0]:.2f}", flush=True)
     results = {"device": args.device, "threads": args.threads, "cases": [], "memory": {},
                "loadavg_before": list(os.getloadavg())}
-    for c in cases(args):
+    for c in ([] if args.memory_only else cases(args)):
         spec = dict(c, device=args.device, threads=args.threads, paths=args.paths, warmup=warm, steps=steps,
                     rounds=rounds)
         res = _run_worker("speed", spec, args.timeout)
