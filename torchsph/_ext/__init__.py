@@ -29,6 +29,8 @@ _STATE: dict = {}
 def _load() -> bool:
     if "ok" not in _STATE:
         try:
+            import torch  # noqa: F401  (loads libc10 / libtorch, which _C links against without an rpath)
+
             from . import _C  # noqa: F401  (registers torch.ops.torchsph_ext.*)
             from . import ops  # noqa: F401  (their fake implementations)
             _STATE["ok"], _STATE["why"] = True, None
