@@ -255,3 +255,30 @@ def test_ops_have_fake_implementations_and_compile_as_one_op():
     out = torch.compile(f, fullgraph=True, backend="eager")(ff.ptr, ff.col, ff.val, p)
     torch.testing.assert_close(out, f(ff.ptr, ff.col, ff.val, p))
 
+
+
+def test_artificial_stress_hook_adds_the_pair_term():
+    """The hook for the artificial-stress pair term: ``artificial=(R, n, 1/W(Δp))`` adds
+    Σ_j V0 (W_ij/W(Δp))^n (R_i + R_j)·∇W_ij to the symmetric stress divergence, summed over the reference pairs here."""
+    from torchsph._ext import passes
+    from torchsph.kernels import cubic_spline
+    from torchsph.sph import matvec
+
+    sim = _run(_tiny("ours"), "fused", steps=3)
+    pairs = sim.geometry()
+    ff, fb = pairs.ff, pairs.fb
+    n, D = sim.state.fluid.x.shape
+    g = torch.Generator().manual_seed(3)
+    sigma, R = (torch.randn(n, D, D, generator=g, dtype=torch.float64) for _ in range(2))
+    sigma, R = sigma + sigma.transpose(1, 2), R + R.transpose(1, 2)
+    V0, Vb, h = sim.layout.V0, sim.walls.volume, sim.layout.h
+    inv = 1.0 / float(cubic_spline(torch.tensor(sim.layout.s, dtype=torch.float64), h, D))
+    base = passes.stress_divergence(ff, fb, sigma, V0, Vb)
+    got = passes.stress_divergence(ff, fb, sigma, V0, Vb, artificial=(R, 4.0, inv))
+    p = ff.pairs()
+    f = float(V0) * (p.W * inv) ** 4
+    want = p.sum(f.unsqueeze(-1) * matvec(p.at_i(R) + p.at_j(R), p.gradW))
+    assert float(want.abs().max()) > 0
+    torch.testing.assert_close(got - base, want, rtol=1e-10, atol=1e-10 * float(want.abs().max()))
+    with pytest.raises(NotImplementedError, match="symmetric form"):
+        passes.stress_divergence(ff, fb, sigma, V0, Vb, form="difference", artificial=(R, 4.0, inv))
