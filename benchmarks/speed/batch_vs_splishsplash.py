@@ -18,7 +18,7 @@ median and range [min, max]; wall time is what a user waits for, CPU time (torch
 two workers) the steadier measure on a shared machine. SPlisHSPlasH's settings are read back from the simulation.
 
     python benchmarks/speed/batch_vs_splishsplash.py [--scenes 64] [--steps 60] [--warmup 20] [--repeats 5]
-        [--threads 2] [--paths fused,eager] [--sph-venv DIR] [--no-splishsplash] [--json out.json]
+        [--threads 2] [--paths fused,eager] [--torchsph-boundary akinci|lattice] [--sph-venv DIR] [--no-splishsplash] [--json out.json]
 """
 from __future__ import annotations
 
@@ -40,15 +40,17 @@ COLUMN = (0.3, 0.3)
 NU = 1e-5
 
 
-def torchsph_scene(name: str, path: str) -> dict:
+def torchsph_scene(name: str, path: str, boundary: str = "akinci") -> dict:
+    walls = {"shape": "box", "min": [0.0, 0.0], "max": list(TANK), "open_top": True}
+    if boundary == "akinci":
+        walls["volume"] = "akinci"
     return {"name": name, "dim": 2, "method": "dfsph_ev", "particle_radius": R, "dt": DT, "t_end": 1.0,
             "frame_dt": 0.01, "domain": {"min": [-0.1, -0.1], "max": [TANK[0] + 0.1, TANK[1] + 0.5]},
             "solver": {"max_volume_error": 5e-4, "max_divergence_error": 1e-3, "min_iterations": 2,
                        "max_iterations": 100, "warm_start": True, "compile": "off",
                        "pair_backend": "fused" if path == "fused" else "reference"},
             "phases": [{"name": "water", "density": 1000.0, "viscosity": NU * 1000.0}], "viscosity": NU * 1000.0,
-            "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": list(TANK), "open_top": True,
-                            "volume": "akinci"}],
+            "boundaries": [walls],
             "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": list(COLUMN)}]}
 
 
@@ -57,19 +59,21 @@ def run_torchsph(args, path: str, threads: int) -> dict:
     from torchsph.api import Simulator, load_config
 
     torch.set_num_threads(threads)
-    configs = load_config({"scenes": [torchsph_scene(f"{k:05d}", path) for k in range(args.scenes)]})
+    configs = load_config({"scenes": [torchsph_scene(f"{k:05d}", path, args.torchsph_boundary)
+                                      for k in range(args.scenes)]})
     sim = Simulator(configs, dtype=torch.float32)
     for _ in range(args.warmup):
         sim.step(DT)
+    its = 0.0
     t, c = time.perf_counter(), time.process_time()
     for _ in range(args.steps):
-        sim.step(DT)
+        its += float(sim.step(DT).inc.iterations.double().mean())
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     nf = int(sum(sim.layout.fluid_counts))
     return {"path": path, "threads": threads, "fluid_particles": nf,
             "boundary_particles": int(sum(sim.layout.boundary_counts)), "s_per_step": wall / args.steps,
             "cpu_s_per_step": cpu / args.steps, "psps": nf * args.steps / wall, "cpu_psps": nf * args.steps / cpu,
-            "status": sorted(set(sim.status()))}
+            "pressure_iterations": its / args.steps, "status": sorted(set(sim.status()))}
 
 
 def splishsplash_scene() -> dict:
@@ -111,6 +115,9 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2, help="the torchsph run on both cores (a 1-thread run is added)")
+    ap.add_argument("--torchsph-boundary", choices=("akinci", "lattice"), default="akinci",
+                    help="torchsph wall volumes (SPlisHSPlasH: Akinci); at r = 5 mm torchsph's Akinci walls leave a "
+                         "density-error floor near the 0.05 %% tolerance (96 pressure iterations per step)")
     ap.add_argument("--paths", default="fused", help="torchsph paths: fused and/or eager (the reference)")
     ap.add_argument("--sph-venv", default=S.DEFAULT_VENV)
     ap.add_argument("--sph-timeout", type=float, default=600.0)
@@ -136,7 +143,7 @@ def main(argv=None) -> int:
         loads.append(os.getloadavg()[0])
         print(f"repeat {rep + 1}/{args.repeats} done (load {loads[-1]:.2f})", flush=True)
     sph_ok = sph if len(sph) == args.repeats else None
-    out = {"scenes": args.scenes, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
+    out = {"scenes": args.scenes, "torchsph_boundary": args.torchsph_boundary, "steps": args.steps, "warmup": args.warmup, "repeats": args.repeats,
            "dt": DT, "particle_radius": R, "loadavg_per_repeat": loads, "splishsplash_error": sph_error, "torchsph": {}}
     print(f"{args.scenes} scenes x 900 fluid particles, {args.warmup} + {args.steps} steps of {DT * 1e3:g} ms; "
           f"median [min, max] of {args.repeats} interleaved repeats; M fluid particle-steps/s")
@@ -144,7 +151,8 @@ def main(argv=None) -> int:
         out["splishsplash"] = {"psps": _stats([s["psps"] for s in sph_ok]),
                                "cpu_psps": _stats([s["cpu_psps"] for s in sph_ok]), "runs": sph_ok}
         st = sph_ok[0]["settings"]
-        print(f"SPlisHSPlasH {sph_ok[0]['version']} x 2 processes: wall {_fmt_m(out['splishsplash']['psps'])}, "
+        print(f"SPlisHSPlasH {sph_ok[0]['version']} x 2 processes, {sph_ok[0]['pressure_iterations']:.1f} pressure "
+              f"iterations per step: wall {_fmt_m(out['splishsplash']['psps'])}, "
               f"CPU {_fmt_m(out['splishsplash']['cpu_psps'])}; maxError {st['maxError_pct']:.3g} %, maxErrorV "
               f"{st['maxErrorV_pct']:.3g} %, viscosityMethod {st['viscosityMethod']}, nu {st['viscosity_nu']:.3g}")
     for (p, t), rs in tor.items():
@@ -154,8 +162,9 @@ def main(argv=None) -> int:
             row["cpu_ratio"] = _stats([r["cpu_psps"] / s["cpu_psps"] for r, s in zip(rs, sph_ok) if s["cpu_psps"]])
         out["torchsph"][f"{p}/{t}"] = row
         extra = f"; vs SPlisHSPlasH x2: wall {_fmt_r(row['ratio'])}, CPU {_fmt_r(row['cpu_ratio'])}" if sph_ok else ""
-        print(f"torchsph {p} {rs[0]['fluid_particles']} + {rs[0]['boundary_particles']} particles, {t} thread(s): "
-              f"wall {_fmt_m(row['psps'])}, CPU {_fmt_m(row['cpu_psps'])}{extra}")
+        print(f"torchsph {p} ({args.torchsph_boundary} walls) {rs[0]['fluid_particles']} + "
+              f"{rs[0]['boundary_particles']} particles, {t} thread(s), {rs[0]['pressure_iterations']:.1f} pressure "
+              f"iterations per step: wall {_fmt_m(row['psps'])}, CPU {_fmt_m(row['cpu_psps'])}{extra}")
     if sph_error:
         print(f"SPlisHSPlasH: {sph_error}")
     if args.json:
