@@ -156,9 +156,12 @@ struct Jacobi {
   T dt;
 
   // a_i = -(p_i g_i + sum_j val_ij p_j)/rho_i; u += dt zeta a; a_total += a; P += p
-  void apply(const T* p, T* u, T* at, T* P) const {
+  // With active, rows of the scenes that are not active are left alone: pairs never cross scenes and p = 0 on
+  // those scenes, so their update would add zeros.
+  void apply(const T* p, T* u, T* at, T* P, const int64_t* scene = nullptr, const uint8_t* active = nullptr) const {
     parallel_rows(c.n, [&](int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i) {
+        if (active && !active[scene[i]]) continue;
         T a[3] = {0, 0, 0};
         for (int32_t q = c.ptr[i]; q < c.ptr[i + 1]; ++q) {
           const T pj = p[c.col[q]];
@@ -221,6 +224,7 @@ void jacobi_impl(Csr c, const T* val, const T* g, Csr cb, const T* bval, const T
       block_of(N, t, ntt, b, e);
       double* ps = part.data() + (size_t)t * S;
       for (int64_t i = b; i < e; ++i) {
+        if (!active[scene[i]]) continue;  // a converged scene: its u, r and err no longer change
         const T* ui = u + i * D;
         T a[3] = {0, 0, 0};
         for (int32_t q = c.ptr[i]; q < c.ptr[i + 1]; ++q) {
@@ -244,6 +248,7 @@ void jacobi_impl(Csr c, const T* val, const T* g, Csr cb, const T* bval, const T
     });
     any = false;
     for (int64_t s = 0; s < S; ++s) {
+      if (!active[s]) continue;  // err[s] keeps the value of its last swept iteration (the same number)
       double tot = 0;
       for (int t = 0; t < used; ++t) tot += part[(size_t)t * S + s];
       err[s] = (T)tot / counts[s];
@@ -255,7 +260,7 @@ void jacobi_impl(Csr c, const T* val, const T* g, Csr cb, const T* bval, const T
     parallel_rows(N, [&](int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i) p[i] = active[scene[i]] ? r[i] * inv[i] : T(0);
     });
-    J.apply(p.data(), u, at, P);
+    J.apply(p.data(), u, at, P, scene, active.data());
   }
 }
 
