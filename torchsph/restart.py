@@ -106,7 +106,9 @@ def batch_snapshot(sim, frame: int) -> tuple[dict, dict]:
             "last_dt": sim._last_dt, "monitor_steps": int(mon.steps), "info": info is not None,
             "info_accel": accel is not None, "info_inc": inc is not None,
             "emitter_layers": list(sim.emitters.layers) if sim.emitters is not None else [],
-            "pair_capacity": list(sim.pairs.pair_capacity), "candidate_capacity": list(sim.pairs.capacity),
+            # the reference pair builder's buffer sizes (the fused builder keeps none: its cell lists are per step)
+            "pair_capacity": list(getattr(sim.pairs, "pair_capacity", None) or []),
+            "candidate_capacity": list(getattr(sim.pairs, "capacity", None) or []),
             "dtype": str(sim.dtype).replace("torch.", "")}
     return arrays, host
 
@@ -149,8 +151,10 @@ def restore(sim, arrays: dict, host: dict) -> None:
             max_accel=t("dt.max_accel").to(sim.dtype) if host["info_accel"] else None,
             inc=SimpleNamespace(iterations=t("dt.iterations")) if host["info_inc"] else None,
             viscosity=t("dt.viscosity") if "dt.viscosity" in arrays else None)
-    sim.pairs.pair_capacity = [int(k) for k in host["pair_capacity"]]
-    sim.pairs.capacity = [int(k) for k in host["candidate_capacity"]]
+    if hasattr(sim.pairs, "pair_capacity") and host["pair_capacity"]:
+        sim.pairs.pair_capacity = [int(k) for k in host["pair_capacity"]]
+    if hasattr(sim.pairs, "capacity") and host["candidate_capacity"]:
+        sim.pairs.capacity = [int(k) for k in host["candidate_capacity"]]
     sim.fields = None
 
 

@@ -123,10 +123,11 @@ def test_inactive_slots_pair_with_nothing_and_are_parked():
 
 def test_batch_with_an_emitter_equals_its_scenes_alone():
     """float64, fixed dt: two emitter scenes (different α, speeds) and a plain dam break in one batch equal
-    each scene run alone, bit for bit."""
+    each scene run alone, bit for bit (on the same pair path: the reference one, which emitter batches take)."""
     a = jet("ours", dt=0.001, t_end=0.06, name="a", phases=[{"name": "water", "density": 1000.0, "viscosity": 0.02},
                                                           {"name": "polymer", "density": 1000.0, "viscosity": 1.0}])
     a["boundaries"][1]["alpha"] = [0.2, 0.8]
+    a.setdefault("solver", {})["pair_backend"] = "reference"  # as a batch with an emitter runs (c alone: fused)
     b = copy.deepcopy(a)
     b["name"] = "b"
     b["boundaries"][1].update(velocity=0.8, width=0.06, alpha=[0.7, 0.3])

@@ -282,3 +282,23 @@ def test_artificial_stress_hook_adds_the_pair_term():
     torch.testing.assert_close(got - base, want, rtol=1e-10, atol=1e-10 * float(want.abs().max()))
     with pytest.raises(NotImplementedError, match="symmetric form"):
         passes.stress_divergence(ff, fb, sigma, V0, Vb, form="difference", artificial=(R, 4.0, inv))
+
+
+def test_artificial_stress_runs_on_the_reference_path():
+    """``material.artificial_stress`` is not in the fused passes: ``auto`` takes the reference path for such a
+    batch (the term is then computed, not silently dropped), and ``fused`` refuses it with one line."""
+    raw = _with(_tiny("ours"), material={"artificial_stress": True})
+    assert make_sim(raw).pairs.pair_layout == "edges"
+    assert make_sim(_tiny("ours")).pairs.pair_layout == "fused"
+    with pytest.raises(ValueError, match="artificial_stress is not in the fused passes"):
+        make_sim(_with(raw, solver={"pair_backend": "fused"}))
+
+
+def test_a_batch_with_an_emitter_runs_on_the_reference_path():
+    """The fused passes do not place an emitter's layers: a batch with an emitter takes the reference path."""
+    from .test_emitter import jet
+
+    from torchsph.config import load_config
+    from torchsph.simulate import Simulator
+
+    assert Simulator(load_config(jet("ours", dt=0.001, t_end=0.02))).pairs.pair_layout == "edges"
