@@ -122,12 +122,20 @@ def _row(key, fam, held, s, cv, ff, sa, ua, act):
 
 
 def test_aggregate_skills_best_baseline_and_alpha_goal():
+    # the two baselines' means differ (constant velocity 4, free fall 5), so the best one is
+    # determined and a wrong pick (max instead of min, or the wrong name) changes both assertions
     rows = [_row("a", "f", 0, 1.0, 4.0, 2.0, [0.1, 0.2], [0.2, 0.8], [0.01, 0.06]),
-            _row("b", "f", 0, 3.0, 4.0, 6.0, [0.3, 0.1], [0.3, 0.2], [0.07, 0.01])]
+            _row("b", "f", 0, 3.0, 4.0, 8.0, [0.3, 0.1], [0.3, 0.2], [0.07, 0.01])]
     agg = aggregate(rows)
-    # means: surrogate 2, constant velocity 4, free fall 4 → skill 1 − 2/4
+    # means: surrogate 2, constant velocity 4, free fall 5 → skill 1 − 2/4 against constant velocity
     assert agg["skill"]["skill_mse20"] == pytest.approx(0.5)
-    assert agg["skill"]["best_baseline_mse20"] in ("constant_velocity", "free_fall")
+    assert agg["skill"]["best_baseline_mse20"] == "constant_velocity"
+    # the other way round: free fall best (mean 1.5 < 4) → skill 1 − 2/1.5 and its name
+    rows_ff = [_row("a", "f", 0, 1.0, 4.0, 1.0, [0.1], [0.2], [0.0]),
+               _row("b", "f", 0, 3.0, 4.0, 2.0, [0.1], [0.2], [0.0])]
+    agg_ff = aggregate(rows_ff)
+    assert agg_ff["skill"]["skill_mse20"] == pytest.approx(1 - 2.0 / 1.5)
+    assert agg_ff["skill"]["best_baseline_mse20"] == "free_fall"
     # α: surrogate 0.2, unchanged 0.25 → 0.2
     assert agg["skill"]["skill_alpha_mae20"] == pytest.approx(0.2)
     # α-active frames: row a step 1 (0.2 vs 0.8), row b step 0 (0.3 vs 0.3): 1 − 0.5/1.1
