@@ -17,7 +17,7 @@ from .dataset import fsync_dir, fsync_file, sha256_file
 from .errors import DatagenError
 from .sweep import Sweep
 
-__all__ = ["Interrupted", "run_job"]
+__all__ = ["Interrupted", "run_job", "CappedSteps", "scene_verdict"]
 
 _WARNED: set = set()
 
@@ -55,7 +55,7 @@ def _isolate_invalid(scenes: list[dict]) -> dict:
     return bad
 
 
-class _Capped:
+class CappedSteps:
     """Hook: per-scene count of steps whose incompressibility pass hit solver.max_iterations."""
 
     def __init__(self):
@@ -153,7 +153,7 @@ def _simulate(sweep: Sweep, entries, built, device: str, tmp: Path, on_frame):
             out = TrajectoryOutput(tmp, sim, names=[f"{entries[n][0]}-{entries[n][1]:05d}" for n in run_idx],
                                    extra_attrs=[dict(_labels(*built[n]), split=entries[n][0],
                                                      sweep_index=int(entries[n][1])) for n in run_idx])
-            capped = _Capped()
+            capped = CappedSteps()
             progress = _Progress(on_frame, _n_frames(todo[0].t_end, todo[0].frame_dt))
             out.final_attrs = _final_attrs
             res = run(sim, hooks=[out, capped, progress])
@@ -187,7 +187,7 @@ def _records(sweep: Sweep, entries, scenes, res, capped, invalid: dict, run_idx:
             records.append(rec)
             continue
         k = run_idx.index(n)
-        st = _verdict(sweep, status[k], cap[k], T, _n_frames(scenes[n].t_end, scenes[n].frame_dt))
+        st = scene_verdict(sweep, status[k], cap[k], T, _n_frames(scenes[n].t_end, scenes[n].frame_dt))
         rec.update(status=st, ok=st == "ok")
         if st == "ok":
             rec["solver_s_per_frame"] = per_frame
@@ -196,8 +196,9 @@ def _records(sweep: Sweep, entries, scenes, res, capped, invalid: dict, run_idx:
     return records, kept
 
 
-def _verdict(sweep: Sweep, status: str, capped_steps: int, frames: int, expected: int) -> str:
-    """A scene's status: the solver's, unless too many steps hit solver.max_iterations or it stopped short."""
+def scene_verdict(sweep: Sweep, status: str, capped_steps: int, frames: int, expected: int) -> str:
+    """A scene's status: the solver's, unless too many steps hit solver.max_iterations or it stopped short
+    (datagen's rule; ``surrogate evaluate --sweep`` applies it to its fresh runs too)."""
     if status == "ok" and capped_steps > sweep.max_capped_steps:
         status = (f"unstable: the pressure solve hit solver.max_iterations in {int(capped_steps)} steps "
                   f"(allowed: unstable.max_capped_steps = {sweep.max_capped_steps})")

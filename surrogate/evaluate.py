@@ -20,7 +20,9 @@ Predictors, each rolled out from the same input window (frames 0 … C, C = hist
 * ours, fluid particles: ``mse_fluid5/20/full`` (|Δx|² summed over axes), ``sinkhorn_fluid20``,
   ``ekin_fluid_mse`` (½⟨|v|²⟩), ``volume_error`` (mean |φ − 1|, φ_i = Σ_j V0 W_ij);
 * LagrangeBench's: ``mse_lb5/20`` (None where LagrangeBench reports none: horizon ≥ rollout),
-  ``mse_lb_full``, ``ekin_lb_mse``, ``sinkhorn_lb`` (frames ``0::sinkhorn_stride``);
+  ``mse_lb_full``, ``ekin_lb_mse``, ``sinkhorn_lb`` (frames ``0::sinkhorn_stride``), over the
+  trajectory's own rows (fluid and walls): a stored split's LagrangeBench padding is left out, so a
+  trajectory has one value whether it comes from ``--data`` or ``--sweep``;
 * α: ``alpha_mae20/full``, ``phase_volume_drift`` (max over the rollout of
   max_k |ΔΣ_i α_k| / N_fluid; the solver's own value on the same frames is reported as
   ``solver.phase_volume_drift``).
@@ -134,13 +136,7 @@ def _position_metrics(pp, tp, traj, c1, fl, sinkhorn_stride, with_volume=True) -
            "ekin_lb_mse": ek_lb["mse"], "sinkhorn_lb": None, "volume_error": None,
            "mse_fluid_per_step": mse.tolist(), "mse_lb_per_step": lb.tolist()}
     if sinkhorn_stride:
-        def cloud(x):
-            pad = traj.get("padding")
-            if pad is None or pad.numel() == 0:
-                return x
-            return torch.cat([x, pad.to(x.dtype)[None].expand(x.shape[0], -1, -1)], dim=1)
-        out["sinkhorn_lb"] = _mean(M.lagrangebench_sinkhorn(cloud(pp[c1:]), cloud(tp[c1:]),
-                                                            sinkhorn_stride))
+        out["sinkhorn_lb"] = _mean(M.lagrangebench_sinkhorn(pp[c1:], tp[c1:], sinkhorn_stride))
     if with_volume:
         out["volume_error"] = _volume_error(pp[c1:], fl, traj)
     return out
@@ -161,7 +157,8 @@ def trajectory_metrics(traj: dict, pred: dict, sinkhorn_stride: int = 1,
     tp = traj["position"][:, :c1 + steps].transpose(0, 1)
     ta = traj["alpha"][:, :c1 + steps].transpose(0, 1)
     row = {"key": traj["key"], "family": traj["family"], "held_out": traj["held_out"],
-           "steps": steps, "num_fluid": int(fl.sum()), "num_rows": int(traj["num_rows"])}
+           "steps": steps, "num_fluid": int(fl.sum()), "num_rows": int(traj["num_rows"]),
+           "padded_rows": int(traj.get("padded_rows", traj["num_rows"]))}
     sp, sa = (x.transpose(0, 1) for x in pred["surrogate"])
     row["surrogate"] = _position_metrics(sp, tp, traj, c1, fl, sinkhorn_stride)
     for b in POSITION_BASELINES:
@@ -261,9 +258,10 @@ def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="c
         dim = int(meta["dim"])
     else:
         frames = None if num_steps is None else int(num_steps)
-        trajs, runs, B = sweep_trajectories(module, sweep, split, num_scenes, frames, device,
-                                            speed_batch)
-        source = {"sweep": str(sweep), "split": split, "fresh_solver_rollouts": True}
+        trajs, unstable, B = sweep_trajectories(module, sweep, split, num_scenes, frames, device,
+                                                speed_batch, warn=warn)
+        source = {"sweep": str(sweep), "split": split, "fresh_solver_rollouts": True,
+                  "unstable": unstable}
         dim = int(trajs[0]["position"].shape[-1])
     speed = speed_protocol(module, trajs, speed_frames, speed_scenes, B, device, warn) \
         if speed_scenes else {}

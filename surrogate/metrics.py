@@ -19,6 +19,10 @@ Two families of definitions, named for what they are:
   squared-Euclidean cost, ε = 0.05 · mean cost of the (pred, true) pair shared by the three
   terms, convergence threshold 1e-4 on the L1 marginal error), averaged over the frames
   ``0::stride`` (LagrangeBench's inference default: stride 1).
+  :mod:`surrogate.evaluate` applies them to the trajectory's own rows (fluid and walls), never to a
+  dataset's padding rows: LagrangeBench itself, run on a padded dataset, divides ``mse`` by the padded
+  row count (``num_rows`` of :func:`lagrangebench_mse` reproduces that), which makes a trajectory's
+  value depend on the largest trajectory of its dataset.
 
 Baselines (:func:`baseline_positions`): *constant velocity* x_{t+1} = 2x_t − x_{t−1};
 *free fall* x_{t+1} = 2x_t − x_{t−1} + g Δt² (exact for a ballistic particle, g from the scene's

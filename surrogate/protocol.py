@@ -59,14 +59,19 @@ def resolve_scenes(config_yaml_or_scenes, name: str = "") -> list:
 
 
 def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
-               dtype=torch.float32, collect: bool = False, name: str = "") -> dict:
+               dtype=torch.float32, collect: bool = False, name: str = "",
+               keep_going: bool = False) -> dict:
     """Run the solver on one batch of resolved scenes for frames 0 … start_frame + num_frames.
 
     Returns ``{"seconds": wall time of frames start_frame+1 … start_frame+num_frames (host copies
-    excluded), "frames": [per frame: [per scene (position (N, D), alpha (N, K)) numpy]] if
-    collect, "particle_type": [per scene (N,)], "fluid_counts": [...], "walls": the Simulator's
-    walls, "boundary_counts": [...], "frame_dt": ..., "status": [...]}``.
-    Raises a one-line SurrogateError if a scene fails before the last frame.
+    excluded; None if the run stopped before), "frames": [per frame: [per scene (position (N, D),
+    alpha (N, K)) numpy]] if collect, "particle_type": [per scene (N,)], "fluid_counts": [...],
+    "walls": the Simulator's walls, "boundary_counts": [...], "frame_dt": ..., "status": [...],
+    "num_frames": frames run, "capped_steps": [per scene: steps whose pressure solve hit
+    solver.max_iterations] (with ``keep_going``)}``.
+    Raises a one-line SurrogateError if a scene fails before the last frame, unless ``keep_going``:
+    then a failed scene is frozen by the solver while the others run on, and the caller judges the
+    statuses (:func:`surrogate.truth.sweep_trajectories` applies the sweep's ``unstable`` policy).
     """
     from torchsph.api import Simulator, run
 
@@ -94,13 +99,21 @@ def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
             if start_frame <= k < end:
                 excluded += time.perf_counter() - now
 
-    res = run(sim, t_end=end * frame_dt, frame_dt=frame_dt, on_frame=on_frame)
+    hooks = []
+    if keep_going:
+        from datagen.jobs import CappedSteps
+
+        hooks.append(CappedSteps())
+    res = run(sim, t_end=end * frame_dt, frame_dt=frame_dt, on_frame=on_frame, hooks=hooks)
     bad = [st for st in res.status if st != "ok"]
-    if res.num_frames < end + 1 or bad:
+    if not keep_going and (res.num_frames < end + 1 or bad):
         why = bad[0] if bad else f"stopped after {res.num_frames} of {end + 1} frames"
         raise SurrogateError(f"solver run of {name or 'the scene'} failed: {why}")
     lay = sim.layout
-    return {"seconds": stamps[end] - stamps[start_frame] - excluded, "frames": frames,
+    capped = hooks[0].count if hooks else None
+    seconds = stamps[end] - stamps[start_frame] - excluded if end in stamps and start_frame in stamps else None
+    return {"seconds": seconds, "frames": frames, "num_frames": res.num_frames,
+            "capped_steps": capped.tolist() if capped is not None else [0] * sim.num_scenes,
             "particle_type": [np.asarray(p, np.int64) for p in sim.particle_types()],
             "fluid_counts": list(lay.fluid_counts), "boundary_counts": list(lay.boundary_counts),
             "walls": sim.walls, "frame_dt": frame_dt, "status": list(res.status),

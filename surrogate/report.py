@@ -14,7 +14,8 @@ import numpy as np
 from . import metrics as M
 from .model import FLUID
 
-__all__ = ["aggregate", "groups_of", "definitions", "format_table", "speed_table", "make_plots", "write_rollout",
+__all__ = ["aggregate", "groups_of", "definitions", "format_table", "speed_table", "unstable_line", "make_plots",
+           "write_rollout",
            "PREDICTORS", "POSITION_BASELINES", "POSITION_KEYS", "ALPHA_KEYS", "METRIC_KEYS"]
 
 PREDICTORS = ("surrogate", "constant_velocity", "free_fall", "alpha_unchanged")
@@ -113,10 +114,11 @@ def _json_default(o):
 def definitions() -> dict:
     return {
         "mse_fluid*": "ours: mean over fluid particles of |dx|^2 summed over axes; 5/20/full steps",
-        "mse_lb*": "LagrangeBench: mean over all rows (incl. walls, padding) and axes of dx^2; "
+        "mse_lb*": "LagrangeBench: mean over the trajectory's rows (fluid and walls; never the "
+                   "dataset's padding rows) and axes of dx^2; "
                    "mse_lb5/20 absent (null) where the rollout is not longer than the horizon",
         "sinkhorn_fluid20": "ours: debiased Sinkhorn divergence of the fluid clouds, first 20 steps",
-        "sinkhorn_lb": "LagrangeBench: ott-jax Sinkhorn divergence of all rows, frames 0::stride",
+        "sinkhorn_lb": "LagrangeBench: ott-jax Sinkhorn divergence of the trajectory's rows, frames 0::stride",
         "ekin_fluid_mse": "ours: MSE of 0.5 mean |v|^2 of the fluid (m^2/s^2)^2",
         "ekin_lb_mse": "LagrangeBench: MSE of dx^D sum_rows |v|^2 over predicted frames",
         "alpha_mae*": "mean |alpha_pred - alpha_true| over fluid particles and phases",
@@ -167,7 +169,18 @@ def format_table(report: dict) -> str:
     if report.get("speed"):
         lines.append("")
         lines.append(speed_table(report["speed"]))
+    if report.get("unstable"):
+        lines.append("")
+        lines.append(unstable_line(report["unstable"]))
     return "\n".join(lines)
+
+
+def unstable_line(u: dict) -> str:
+    """One line on the scenes the sweep's ``unstable`` policy re-drew or skipped (``--sweep``)."""
+    red = "; ".join(f"{e['key']} draw {e['draw']} ({e['status']})" for e in u["redrawn"]) or "none"
+    sk = "; ".join(f"{e['key']} after {e['draws']} draw(s) ({e['status']})" for e in u["skipped"]) or "none"
+    return (f"Unstable scenes (sweep policy {u['policy']}, at most {u['max_redraws']} re-draws, as datagen): "
+            f"re-drawn: {red}. Skipped: {sk}.")
 
 
 def speed_table(speed: dict) -> str:

@@ -100,7 +100,7 @@ def _traj(module, sc, run, T: int, truth: bool) -> dict:
             "config": None, "scene": sc, "position": torch.from_numpy(pos), "alpha": torch.from_numpy(al),
             "particle_type": pt,
             "params": torch.tensor(params_of_scene(sc, _info(module)["param_names"]), dtype=torch.float32),
-            "gravity": np.asarray(sc.gravity, np.float64), "num_rows": n, "padding": None,
+            "gravity": np.asarray(sc.gravity, np.float64), "num_rows": n, "padded_rows": n,
             "offset": np.zeros(D), "frame_dt": float(sc.frame_dt), "radius": r,
             "V0": rest_volume(r, D, bool(sc.calibrate_V0)), "dx": 2 * r}
 

@@ -10,8 +10,11 @@
 
 A trajectory dict holds ``key``, ``family``, ``held_out``, ``attrs``, ``config`` (or ``scene``),
 ``position`` (N, T, D), ``alpha`` (N, T, K), ``particle_type``, ``params``, ``gravity``, ``num_rows``
-(the row count LagrangeBench's metrics divide by), ``padding``, ``offset``, ``frame_dt``, ``radius``,
-``V0`` and ``dx``.
+(the row count LagrangeBench's metrics divide by), ``padded_rows``, ``offset``, ``frame_dt``, ``radius``,
+``V0`` and ``dx``. ``num_rows`` is the trajectory's own rows (fluid and walls) whichever the source: a
+stored split's trailing LagrangeBench padding (type −1 rows that make every trajectory of a dataset one
+size) is a property of the dataset, not of the trajectory, and never enters a metric, so one trajectory
+gets one ``mse_lb`` through ``--data`` and ``--sweep`` (``padded_rows`` records the stored row count).
 """
 from __future__ import annotations
 
@@ -73,28 +76,28 @@ def dataset_trajectories(module, data, split: str = "test", select=None) -> tupl
             disc = read_discretisation(attrs, meta)
         except ValueError:
             raise SurrogateError(f"trajectory {tf.keys[i]} has no particle_radius attr") from None
-        n = tf.num_particles[i]
-        pad = np.asarray(tf.file()[tf.keys[i]]["position"][0, n:], np.float32)
         off = np.asarray(attrs.get("coordinate_offset", np.zeros(dim)), np.float64).reshape(-1)
         out.append({
             "key": tf.keys[i], "family": str(attrs.get("family", "") or "all"),
             "held_out": int(attrs.get("held_out", 0)), "attrs": attrs,
             "config": attrs.get("config"), "position": d["position"], "alpha": d["alpha"],
             "particle_type": d["particle_type"], "params": d["params"],
-            "gravity": _gravity(attrs, attrs.get("config"), dim), "num_rows": tf.num_rows[i],
-            "padding": torch.from_numpy(pad), "offset": off, "frame_dt": frame_dt,
+            "gravity": _gravity(attrs, attrs.get("config"), dim), "num_rows": tf.num_particles[i],
+            "padded_rows": tf.num_rows[i], "offset": off, "frame_dt": frame_dt,
             "radius": disc["particle_radius"], "V0": disc["V0"], "dx": float(meta.get("dx", 2 * disc["particle_radius"])),
         })
     return meta, out
 
 
-def trajectories_from_solver(run: dict, scenes: list, param_names: list, labels: list) -> list:
-    """Trajectory dicts from :func:`surrogate.protocol.solver_run` frames (scene coordinates, no
-    padding)."""
+def trajectories_from_solver(run: dict, scenes: list, param_names: list, labels: list,
+                             which: Optional[list] = None) -> list:
+    """Trajectory dicts from :func:`surrogate.protocol.solver_run` frames (scene coordinates), for the
+    scenes ``which`` of the run (default: all)."""
     from torchsph.schema import rest_volume
 
     out = []
-    for s, sc in enumerate(scenes):
+    for s in (range(len(scenes)) if which is None else which):
+        sc = scenes[s]
         pos = np.stack([f[s][0] for f in run["frames"]], axis=1)      # (N, T, D)
         al = np.stack([f[s][1] for f in run["frames"]], axis=1)
         r = float(sc.particle_radius)
@@ -107,20 +110,38 @@ def trajectories_from_solver(run: dict, scenes: list, param_names: list, labels:
             "particle_type": torch.from_numpy(run["particle_type"][s]),
             "params": torch.tensor(params_of_scene(sc, param_names), dtype=torch.float32),
             "gravity": np.asarray(sc.gravity, np.float64), "num_rows": pos.shape[0],
-            "padding": None, "offset": np.zeros(sc.dim), "frame_dt": float(sc.frame_dt),
+            "padded_rows": pos.shape[0], "offset": np.zeros(sc.dim), "frame_dt": float(sc.frame_dt),
             "radius": r, "V0": rest_volume(r, sc.dim, bool(sc.calibrate_V0)), "dx": 2 * r,
         })
     return out
 
 
+def _label(split: str, i: int, info: dict) -> dict:
+    return {"key": f"{split}/{i:05d}", "family": info["family"], "held_out": info["held_out"],
+            "draw": int(info["draw"]), "band": info.get("band"),
+            "attrs": {"family": info["family"], "draw": int(info["draw"]),
+                      **{k: v for k, v in info["values"].items()}}}
+
+
 def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Optional[int] = None,
                        num_frames: Optional[int] = None, device="cpu", batch_size=None,
-                       start_frame: Optional[int] = None, indices: Optional[list] = None):
+                       start_frame: Optional[int] = None, indices: Optional[list] = None, warn=None):
     """Fresh solver rollouts of a sweep's ``split`` scenes (datagen's scene builder; the first
     ``num_scenes``, or the sweep indices ``indices``), batched as datagen batches them, for
     ``num_frames`` frames after the input window (None: to the scenes' t_end).
-    Returns (trajectories, [solver_run results per batch], batch size)."""
+
+    The sweep's ``unstable`` policy is applied as ``datagen generate`` applies it
+    (:func:`datagen.jobs.scene_verdict`: the solver's status, ``unstable.max_capped_steps``, a run
+    stopped short): a failed scene does not stop its batch; with ``policy: redraw`` it is re-drawn
+    (draw + 1, the point datagen would have stored) up to ``max_redraws`` times, the re-draws of a
+    batch run together; a scene that still fails, or any failed scene with ``policy: drop``, is
+    skipped. One failed scene never ends the evaluation (only a split with no scene left does).
+
+    Returns (trajectories in sweep-index order, {"policy", "max_redraws", "redrawn": [{key, draw,
+    status}], "skipped": [{key, draws, status}]}, batch size); ``warn`` gets one line per event.
+    """
     from datagen.errors import DatagenError
+    from datagen.jobs import scene_verdict
     from datagen.sweep import load_sweep
 
     try:
@@ -136,25 +157,45 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
     bad = [i for i in idx if not 0 <= i < sw.totals[split]]
     if bad:
         raise SurrogateError(f"sweep {str(sweep_path)!r}: no {split} scene {bad[0]}")
-    pairs = [sw.scene(split, i) for i in idx]
-    n = len(idx)
-    scenes = [p[0] for p in pairs]
-    labels = [{"key": f"{split}/{i:05d}", "family": p[1]["family"], "held_out": p[1]["held_out"],
-               "attrs": {"family": p[1]["family"], **{k: v for k, v in p[1]["values"].items()}}}
-              for i, p in zip(idx, pairs)]
     c1 = module.history + 1
-    frames = n_frames_of(scenes[0]) if num_frames is None else min(int(num_frames) + c1, n_frames_of(scenes[0]))
+    first = sw.scene(split, idx[0])[0]
+    frames = n_frames_of(first) if num_frames is None else min(int(num_frames) + c1, n_frames_of(first))
+    start = c1 - 1 if start_frame is None else int(start_frame)
     B = int(batch_size or sw.batch_size)
-    trajs, runs = [], []
-    for b in range(0, n, B):
-        chunk = scenes[b:b + B]
-        run = solver_run(chunk, c1 - 1 if start_frame is None else start_frame,
-                         frames - c1, device=device, collect=True,
-                         name=f"{split} scenes {b}–{b + len(chunk) - 1} of {sweep_path}")
-        run["keys"] = [lab["key"] for lab in labels[b:b + B]]
-        runs.append(run)
-        trajs += trajectories_from_solver(run, chunk, info["param_names"], labels[b:b + B])
-    return trajs, runs, B
+    report = {"policy": sw.policy, "max_redraws": sw.max_redraws, "redrawn": [], "skipped": []}
+    got = {}
+    for b in range(0, len(idx), B):
+        todo = [(i, 0) for i in idx[b:b + B]]
+        while todo:
+            pairs = [sw.scene(split, i, d) for i, d in todo]
+            scenes = [p[0] for p in pairs]
+            labels = [_label(split, i, p[1]) for (i, _), p in zip(todo, pairs)]
+            run = solver_run(scenes, start, frames - 1 - start, device=device, collect=True, keep_going=True,
+                             name=f"{split} scenes {labels[0]['key']}–{labels[-1]['key']} of {sweep_path}")
+            verdicts = [scene_verdict(sw, st, cap, run["num_frames"], frames)
+                        for st, cap in zip(run["status"], run["capped_steps"])]
+            ok = [k for k, v in enumerate(verdicts) if v == "ok"]
+            for k, t in zip(ok, trajectories_from_solver(run, scenes, info["param_names"], labels, ok)):
+                got[todo[k][0]] = t
+            retry = []
+            for k, v in enumerate(verdicts):
+                if v == "ok":
+                    continue
+                (i, d), key = todo[k], labels[k]["key"]
+                if sw.policy == "redraw" and d < sw.max_redraws:
+                    report["redrawn"].append({"key": key, "draw": d, "status": v})
+                    retry.append((i, d + 1))
+                    what = f"re-drawn (draw {d + 1})"
+                else:
+                    report["skipped"].append({"key": key, "draws": d + 1, "status": v})
+                    what = "skipped" + (f" after {d + 1} draws" if sw.policy == "redraw" else " (policy drop)")
+                if warn is not None:
+                    warn(f"{key} draw {d}: {v}; {what}")
+            todo = retry
+    if not got:
+        raise SurrogateError(f"every {split} scene of {str(sweep_path)!r} failed under the sweep's "
+                             f"unstable policy (first: {report['skipped'][0]['status']})")
+    return [got[i] for i in idx if i in got], report, B
 
 
 def n_frames_of(scene) -> int:

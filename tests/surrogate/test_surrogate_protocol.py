@@ -133,8 +133,10 @@ def test_evaluate_reruns_the_solver_for_every_timed_scene(module, tiny_dataset, 
         assert e["num_scenes"] == n and e["frames"] == 4 and e["start_frame"] == module.history
         assert e["solver"]["s_per_frame"] < 1.0e3 and e["speedup"] > 0
     assert set(rep["groups"]) >= {"all", "in_distribution", "held_out", "family:collapse", "family:drop"}
-    # LagrangeBench's MSE counts the padding rows: per trajectory it is ours x N_fluid / (N_rows D)
+    # LagrangeBench's MSE over the trajectory's rows (walls included, the dataset's padding not):
+    # per trajectory it is ours x N_fluid / (N_rows D)
     for r in rep["per_trajectory"]:
+        assert r["padded_rows"] >= r["num_rows"]
         ratio = r["num_fluid"] / (r["num_rows"] * 2)
         assert r["surrogate"]["mse_lb_full"] == pytest.approx(r["surrogate"]["mse_fluid_full"] * ratio,
                                                               rel=1e-4)
@@ -152,3 +154,63 @@ def test_rollout_data_writes_scene_coordinates(module, tiny_dataset, tmp_path):
         g = f[list(f.keys())[0]]
         np.testing.assert_allclose(g["position"][0], g0["position"][0, :n] + off, atol=1e-6)
         assert not np.allclose(off, 0)
+
+
+def test_lagrangebench_metrics_do_not_depend_on_the_entry_point(tmp_path):
+    """One trajectory, one ``mse_lb``: the stored split (``--data``, whose rows carry LagrangeBench's
+    trailing padding) and a fresh solver run of the same sweep scenes (``--sweep``, no padding) give the
+    same LagrangeBench figures; they used to differ by N_padded / N_real (issue 22)."""
+    from datagen.generate import generate
+
+    raw = yaml.safe_load(SWEEP.read_text())
+    raw["splits"] = {"train": 1, "valid": 1, "test": 1}       # per family: two test scenes
+    for fam in raw["families"]:
+        fam["set"] = ["t_end=0.12"]
+        fam.pop("held_out", None)
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(raw))
+    data = tmp_path / "data"
+    generate(str(sweep), data, progress=False, log=lambda m: None)
+    kw = dict(speed_scenes=0, sinkhorn_stride=3, quiet=True)
+    by_data = E.evaluate("pretrained", str(data), tmp_path / "d.json", **kw)["per_trajectory"]
+    by_sweep = E.evaluate("pretrained", sweep=str(sweep), out=tmp_path / "s.json", **kw)["per_trajectory"]
+    with h5py.File(data / "test.h5", "r") as f:
+        padded = [f[k]["position"].shape[1] for k in sorted(f.keys())]
+    assert len(by_data) == len(by_sweep) == 2
+    assert any(p > r["num_rows"] for p, r in zip(padded, by_data)), "no trajectory carries padding"
+    for d, s in zip(by_data, by_sweep):
+        assert d["num_rows"] == s["num_rows"]
+        for key in ("mse_fluid_full", "mse_lb5", "mse_lb_full", "sinkhorn_lb", "ekin_lb_mse"):
+            assert d["surrogate"][key] == pytest.approx(s["surrogate"][key], rel=2e-2), key
+            assert d["constant_velocity"][key] == pytest.approx(s["constant_velocity"][key], rel=2e-2), key
+
+
+@pytest.mark.parametrize("policy", ["redraw", "drop"])
+def test_evaluate_sweep_applies_the_unstable_policy(tmp_path, capsys, policy):
+    """A scene that leaves the domain no longer aborts ``evaluate --sweep`` (issue 22): it is re-drawn
+    as datagen re-draws it, then skipped, and the report names it; the other scene is evaluated."""
+    raw = yaml.safe_load(SWEEP.read_text())
+    fam = raw["families"][0]
+    fam["set"] = ["t_end=0.12"]
+    fam.pop("held_out", None)
+    # test scene 1 starts with its column shot upwards at 25 m/s: out of the domain within 0.05 s
+    fam["params"] = {**fam["params"], "fluids.0.velocity.1": {"values": [0.0, 25.0]}}
+    raw["families"] = [fam]
+    raw["splits"] = {"train": 1, "valid": 1, "test": 2}
+    raw["unstable"] = {"policy": policy, "max_redraws": 1, "max_capped_steps": 50}
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(raw))
+    rep = E.evaluate("pretrained", sweep=str(sweep), out=tmp_path / "m.json", speed_scenes=0,
+                     sinkhorn_stride=0, quiet=True)
+    assert [r["key"] for r in rep["per_trajectory"]] == ["test/00000"]
+    u = rep["unstable"]
+    assert [e["key"] for e in u["skipped"]] == ["test/00001"]
+    assert "domain" in u["skipped"][0]["status"] or "unstable" in u["skipped"][0]["status"]
+    if policy == "redraw":
+        assert [(e["key"], e["draw"]) for e in u["redrawn"]] == [("test/00001", 0)]
+        assert u["skipped"][0]["draws"] == 2
+    else:
+        assert u["redrawn"] == [] and u["skipped"][0]["draws"] == 1
+    err = capsys.readouterr().err
+    assert "test/00001" in err and "skipped" in err
+    assert json.loads((tmp_path / "m.json").read_text())["unstable"]["skipped"][0]["key"] == "test/00001"
