@@ -257,6 +257,7 @@ def dataset_info_from_metadata(meta: dict, *, history: int, noise_std: float,
         "frame_dt": float(meta["dt"]) * float(meta["write_every"]),
         "particle_radius": (float(meta["particle_radius"]) if meta.get("particle_radius") is not None
                             else None),
+        "V0": float(meta["V0"]) if meta.get("V0") is not None else None,
         "dataset_name": str(meta.get("name", "")), "dataset_hash": str(meta.get("config_hash", "")),
         "history": int(history),
         "noise_std": float(noise_std),

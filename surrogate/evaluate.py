@@ -74,6 +74,8 @@ def load_checkpoint(path, device="cpu") -> SurrogateModule:
     hp = {k: v for k, v in dict(ckpt.get("hyper_parameters") or {}).items() if not k.startswith("_")}
     if not hp.get("dataset_info"):
         raise SurrogateError(f"checkpoint {str(path)!r} holds no dataset_info")
+    if "alpha_flux" not in hp:   # trained before issue 22: the pair-flux head (surrogate.model)
+        hp["alpha_flux"] = "pair_legacy"
     try:
         module = SurrogateModule(**hp)
         module.load_state_dict(ckpt["state_dict"])

@@ -8,19 +8,37 @@ fractions α as node inputs *and* outputs:
   the nearest-wall features (below), and the normalised per-scene material parameters
   (concatenated to the node inputs, or as FiLM modulation of every processor layer);
 * edges: relative displacement (x_sender − x_receiver)/R and its norm, radius graph of radius R
-  (``default_connectivity_radius``) with self edges, built per scene with torch-cluster;
+  (``graph_radius`` particle radii, default the dataset's ``default_connectivity_radius``) with self
+  edges, built per scene with torch-cluster;
 * processor: ``num_layers`` *unshared* interaction-network layers; each updates edge latents
   from (edge, sender, receiver) and node latents from (node, Σ incoming edges), both with
   residual connections and LayerNorm;
 * decoder: normalised acceleration (D) per node;
-* phase fractions **the solver's way** (:mod:`torchsph.mixture` ``phase_transport``): an edge
-  head predicts a pair flux F_ij ∈ R^K on every fluid–fluid edge i ≠ j,
-  ``F_ij = ψ(v_i, v_j, g_ij) − ψ(v_j, v_i, g_ji)`` (g: the edge geometry and α_j − α_i), so
-  ``F_ji = −F_ij`` exactly, projected onto Σ_k F_k,ij = 0. The one-pass θ limiter of the
-  solver keeps α ≥ 0: O_k^i = Σ_j min(F_k,ij, 0), θ_i = min(1, min_{k: O<0} α_k^i / (−O_k^i)),
-  θ_ij = min(θ_i, θ_j), and dα_i = Σ_j θ_ij F_ij. Because θ_ij F_ij is antisymmetric, every
-  phase volume Σ_i α_k^i is conserved exactly (up to float round-off), Σ_k α_k stays 1 and
-  α_k ≥ 0 (hence ≤ 1) without any clamp or renormalisation.
+* phase fractions in the **gradient form** of the solver's transport (:mod:`torchsph.mixture`
+  ``phase_fluxes``: a diffusive part C_f V0 (α_j − α_i)(x_ij·∇W_ij)/(r² + 0.01h²) and a drift part that
+  lives on the phases' slip velocities, which vanish at equal phase densities), ``alpha_flux: gradient``:
+
+  - diffusive: ``F_ij = D_ij (α_j − α_i)`` on every fluid–fluid edge i ≠ j, with a learned scalar
+    ``D_ij = softplus(φ([v_i, v_j, |d|, |Δα|]) + φ([v_j, v_i, |d|, |Δα|]) − 4) = D_ji ≥ 0``, scaled by
+    ``1 / max(1, S_i, S_j)`` (S_i = Σ_j D_ij), so Σ_j D_ij ≤ 1 for every particle and frame. Then
+    α_i + Σ_j F_ij = (1 − Σ_j D_ij) α_i + Σ_j D_ij α_j is a convex combination: **exactly zero at
+    uniform α**, and α stays within its neighbours' bounds (so in [0, 1], Σ_k α_k = 1), without limiter;
+  - drift: ``G_ij = γ_s (ψ(v_i, v_j, g_ij) − ψ(v_j, v_i, g_ji))`` (g: the edge geometry and α_j − α_i),
+    antisymmetric and projected onto Σ_k G_k,ij = 0, gated by the scene's phase-density contrast
+    γ_s = (max_k ρ_k − min_k ρ_k) / mean_k ρ_k (the ``rho_k`` scene parameters; γ = 0 where they are
+    equal or unknown, so at equal densities the α update is the diffusive part alone). It need not
+    vanish at uniform α. The one-pass θ limiter of the solver keeps α ≥ 0 after the diffusive step:
+    O_k^i = Σ_j min(G_k,ij, 0), θ_i = min(1, min_{k: O<0} α*_k^i / (−O_k^i)), θ_ij = min(θ_i, θ_j),
+    dα_i = Σ_j F_ij + Σ_j θ_ij G_ij.
+
+  Both parts are antisymmetric (F_ji = −F_ij exactly: D is computed symmetrically), so every phase
+  volume Σ_i α_k^i is conserved exactly (up to float round-off). ``alpha_flux: pair_legacy`` is the
+  head of checkpoints trained before issue 22 (one antisymmetric pair flux ψ(v_i, v_j, g) − ψ(v_j, v_i, g)
+  under the θ limiter, which produced flux at uniform α); it is kept only to load those.
+
+* density feature (``density_feature``): the solver's volume ratio φ_i = Σ_j V0 W(|x_i − x_j|, h)
+  (fluid and wall neighbours, h = 4r the solver's support; physics.md §1.2), as φ_i − 1, on the model's
+  graph (its radius must cover h: ``graph_radius`` ≥ 4 particle radii).
 
 Wall features (``wall_distance``): the displacement d_i from particle i to its nearest wall
 particle (types 1 and 2, the actual container and obstacles; a k-nearest-neighbour search, no
@@ -48,9 +66,10 @@ import torch
 from torch import nn
 
 __all__ = ["MLP", "InteractionLayer", "LearnedSimulator", "build_radius_graph", "rollout",
-           "theta_limited_divergence", "nearest_wall", "FLUID"]
+           "theta_limited_divergence", "nearest_wall", "FLUID", "ALPHA_FLUXES"]
 
 FLUID = 0
+ALPHA_FLUXES = ("gradient", "pair_legacy")
 
 
 class MLP(nn.Sequential):
@@ -196,6 +215,12 @@ class LearnedSimulator(nn.Module):
         wall_feature_radius: L / R, the distance (in connectivity radii) at which the wall
             feature saturates.
         max_num_neighbors: initial cap for the radius graph (grown automatically).
+        alpha_flux: ``"gradient"`` (diffusive D_ij (α_j − α_i) plus a density-gated drift) or
+            ``"pair_legacy"`` (the pre-issue-22 head, for old checkpoints); module docstring.
+        density_index: indices of the phase densities ρ_0 … ρ_{K−1} in ``params`` (the drift gate);
+            None: unknown, no drift.
+        density_feature: the solver's volume ratio φ_i − 1 as a node input (needs R ≥ 4 r).
+        particle_radius, V0: the data's discretisation (the density feature's h = 4r and V0).
     """
 
     def __init__(self, dim: int, num_phases: int, num_params: int, connectivity_radius: float,
@@ -203,12 +228,32 @@ class LearnedSimulator(nn.Module):
                  latent: int = 128, hidden: int = 128, num_layers: int = 10,
                  mlp_layers: int = 2, type_embedding: int = 16, num_types: int = 3,
                  conditioning: str = "concat", wall_distance: bool = True,
-                 wall_feature_radius: float = 4.0, max_num_neighbors: int = 32):
+                 wall_feature_radius: float = 4.0, max_num_neighbors: int = 32,
+                 alpha_flux: str = "gradient", density_index: Optional[list] = None,
+                 density_feature: bool = False, particle_radius: Optional[float] = None,
+                 V0: Optional[float] = None):
         super().__init__()
         if conditioning not in ("concat", "film"):
             raise ValueError(f"conditioning must be 'concat' or 'film', got {conditioning!r}")
+        if alpha_flux not in ALPHA_FLUXES:
+            raise ValueError(f"alpha_flux must be one of {', '.join(ALPHA_FLUXES)}, got {alpha_flux!r}")
         self.dim, self.num_phases, self.num_params = dim, num_phases, num_params
         self.radius = float(connectivity_radius)
+        self.alpha_flux = alpha_flux
+        self.density_index = None if density_index is None else [int(i) for i in density_index]
+        if self.density_index is not None and len(self.density_index) != num_phases:
+            raise ValueError(f"density_index needs {num_phases} entries, got {self.density_index}")
+        self.density_feature = bool(density_feature)
+        if self.density_feature:
+            from torchsph.lattice import rest_volume, support_radius
+
+            if particle_radius is None:
+                raise ValueError("density_feature needs the data's particle_radius")
+            self.support = support_radius(particle_radius)
+            if self.radius < self.support:
+                raise ValueError(f"density_feature needs a graph radius covering the solver's support "
+                                 f"h = {self.support:g} (4 particle radii), got R = {self.radius:g}")
+            self.V0 = float(V0) if V0 is not None else rest_volume(particle_radius, dim, dim == 2)
         self.history = int(history)
         self.conditioning = conditioning
         self.max_num_neighbors = int(max_num_neighbors)
@@ -236,6 +281,7 @@ class LearnedSimulator(nn.Module):
         self.type_embedding = nn.Embedding(num_types, type_embedding)
         d_node = history * dim + num_phases + type_embedding
         d_node += dim + 1 if self.use_walls else 0
+        d_node += 1 if self.density_feature else 0
         d_node += num_params if conditioning == "concat" else 0
         cond_dim = num_params if conditioning == "film" and num_params > 0 else 0
         self.node_encoder = MLP(d_node, hidden, latent, mlp_layers)
@@ -243,8 +289,13 @@ class LearnedSimulator(nn.Module):
         self.processor = nn.ModuleList(
             InteractionLayer(latent, hidden, mlp_layers, cond_dim) for _ in range(num_layers))
         self.decoder = MLP(latent, hidden, dim, mlp_layers, layer_norm=False)
-        self.flux_head = MLP(2 * latent + dim + 1 + num_phases, hidden, num_phases, mlp_layers,
-                             layer_norm=False)
+        if alpha_flux == "pair_legacy":
+            self.flux_head = MLP(2 * latent + dim + 1 + num_phases, hidden, num_phases, mlp_layers,
+                                 layer_norm=False)
+        else:
+            self.diffusion_head = MLP(2 * latent + 2, hidden, 1, mlp_layers, layer_norm=False)
+            self.drift_head = MLP(2 * latent + dim + 1 + num_phases, hidden, num_phases, mlp_layers,
+                                  layer_norm=False)
 
     # ---------------------------------------------------------------- graph and features
     def graph(self, x: torch.Tensor, batch: Optional[torch.Tensor]):
@@ -262,13 +313,25 @@ class LearnedSimulator(nn.Module):
         unit = torch.where(dist > 0, d / dist.clamp(min=1e-30), torch.zeros_like(d))
         return torch.cat([q, unit * (1.0 - q)], dim=-1)
 
-    def node_features(self, positions, alpha, particle_type, batch, params):
+    def volume_ratio(self, x, graph):
+        """(N, 1) φ_i = Σ_j V0 W(|x_i − x_j|, h) over the graph's edges (self edges included; W = 0
+        beyond h ≤ R): the solver's volume ratio ([ZLS24] eq. 15, physics.md §1.2, V_b = V0)."""
+        from torchsph.kernels import cubic_spline
+
+        senders, receivers = graph
+        w = cubic_spline((x[senders] - x[receivers]).norm(dim=-1), self.support, self.dim)
+        return torch.zeros(x.shape[0], 1, dtype=x.dtype, device=x.device).index_add_(
+            0, receivers, (self.V0 * w).to(x.dtype).unsqueeze(-1))
+
+    def node_features(self, positions, alpha, particle_type, batch, params, graph=None):
         n = positions.shape[0]
         vel = positions[:, 1:] - positions[:, :-1]                         # (N, C, D)
         vel = (vel - self.vel_mean) / self.vel_std
         feats = [vel.reshape(n, -1), alpha, self.type_embedding(particle_type)]
         if self.use_walls:
             feats.append(self.wall_features(positions[:, -1], particle_type, batch))
+        if self.density_feature:
+            feats.append(self.volume_ratio(positions[:, -1], graph) - 1.0)
         cond = None
         if self.num_params:
             p = ((params - self.param_mean) / self.param_std)
@@ -283,19 +346,64 @@ class LearnedSimulator(nn.Module):
         d = (x[senders] - x[receivers]) / self.radius
         return torch.cat([d, d.norm(dim=-1, keepdim=True)], dim=-1)
 
-    def phase_flux(self, v, x, alpha, particle_type, senders, receivers):
-        """(E, K) antisymmetric, zero-sum pair fluxes F_ij (physical α units per frame); zero on
-        self edges and on edges that touch a non-fluid particle."""
+    @staticmethod
+    def _fluid_pairs(particle_type, senders, receivers):
+        """(E,) mask of the fluid–fluid edges i ≠ j (the only ones that carry α)."""
+        return (senders != receivers) & (particle_type[senders] == FLUID) & \
+            (particle_type[receivers] == FLUID)
+
+    def _antisymmetric(self, head, v, x, alpha, senders, receivers):
+        """(E, K) ψ(v_i, v_j, g_ij) − ψ(v_j, v_i, g_ji), projected onto Σ_k = 0."""
         d = (x[senders] - x[receivers]) / self.radius
         dn = d.norm(dim=-1, keepdim=True)
         da = alpha[senders] - alpha[receivers]
-        fwd = self.flux_head(torch.cat([v[receivers], v[senders], d, dn, da], dim=-1))
-        bwd = self.flux_head(torch.cat([v[senders], v[receivers], -d, dn, -da], dim=-1))
+        fwd = head(torch.cat([v[receivers], v[senders], d, dn, da], dim=-1))
+        bwd = head(torch.cat([v[senders], v[receivers], -d, dn, -da], dim=-1))
         f = fwd - bwd
-        f = f - f.mean(-1, keepdim=True)
-        keep = (senders != receivers) & (particle_type[senders] == FLUID) & \
-            (particle_type[receivers] == FLUID)
+        return f - f.mean(-1, keepdim=True)
+
+    def phase_flux(self, v, x, alpha, particle_type, senders, receivers):
+        """``pair_legacy``: (E, K) antisymmetric, zero-sum pair fluxes F_ij (physical α units per
+        frame); zero on self edges and on edges that touch a non-fluid particle."""
+        f = self._antisymmetric(self.flux_head, v, x, alpha, senders, receivers)
+        keep = self._fluid_pairs(particle_type, senders, receivers)
         return f * keep.unsqueeze(-1).to(f.dtype) * self.alpha_rate_std
+
+    def diffusion_coefficients(self, v, x, alpha, particle_type, senders, receivers):
+        """(E,) D_ij = D_ji ≥ 0 with Σ_j D_ij ≤ 1 for every particle (module docstring); zero on self
+        edges and on edges that touch a non-fluid particle."""
+        dn = ((x[senders] - x[receivers]) / self.radius).norm(dim=-1, keepdim=True)
+        dal = (alpha[senders] - alpha[receivers]).abs().sum(-1, keepdim=True)
+        a = self.diffusion_head(torch.cat([v[receivers], v[senders], dn, dal], dim=-1))
+        b = self.diffusion_head(torch.cat([v[senders], v[receivers], dn, dal], dim=-1))
+        keep = self._fluid_pairs(particle_type, senders, receivers).to(a.dtype)
+        D = torch.nn.functional.softplus((a + b).squeeze(-1) - 4.0) * keep
+        S = torch.zeros(alpha.shape[0], dtype=D.dtype, device=D.device).index_add_(0, receivers, D)
+        return D / torch.maximum(torch.maximum(S[receivers], S[senders]), torch.ones_like(D))
+
+    def density_contrast(self, params, batch, n):
+        """(N,) γ = (max_k ρ_k − min_k ρ_k) / mean_k ρ_k of each particle's scene (0 if unknown)."""
+        if self.density_index is None or params is None or params.shape[-1] == 0:
+            return None
+        rho = params[:, self.density_index]
+        g = (rho.max(-1).values - rho.min(-1).values) / rho.mean(-1).clamp(min=1e-12)
+        return g[batch] if batch is not None else g.expand(n)
+
+    def alpha_change(self, v, x, alpha, particle_type, senders, receivers, params=None, batch=None):
+        """(N, K) dα of one frame (module docstring): Σ_j D_ij (α_j − α_i) + Σ_j θ_ij G_ij."""
+        if self.alpha_flux == "pair_legacy":
+            flux = self.phase_flux(v, x, alpha, particle_type, senders, receivers)
+            return theta_limited_divergence(flux, alpha, receivers, senders)[0]
+        D = self.diffusion_coefficients(v, x, alpha, particle_type, senders, receivers)
+        F = D.unsqueeze(-1) * (alpha[senders] - alpha[receivers])
+        da = torch.zeros_like(alpha).index_add_(0, receivers, F)
+        gamma = self.density_contrast(params, batch, alpha.shape[0])
+        if gamma is None:
+            return da
+        keep = self._fluid_pairs(particle_type, senders, receivers)
+        g = self._antisymmetric(self.drift_head, v, x, alpha, senders, receivers)
+        g = g * (keep.to(g.dtype) * gamma[receivers]).unsqueeze(-1) * self.alpha_rate_std
+        return da + theta_limited_divergence(g, alpha + da, receivers, senders)[0]
 
     # ---------------------------------------------------------------- network
     def forward(self, positions: torch.Tensor, alpha: torch.Tensor,
@@ -311,8 +419,8 @@ class LearnedSimulator(nn.Module):
             params: (S, P) per-scene material parameters (raw units).
 
         Returns:
-            acc_norm (N, D), rate_norm (N, K) = dα / alpha_rate_std with dα = Σ_j θ_ij F_ij
-            (Σ_k dα_k = 0, Σ_i dα_i = 0 per scene and phase, α + dα ≥ 0); with
+            acc_norm (N, D), rate_norm (N, K) = dα / alpha_rate_std with dα of
+            :meth:`alpha_change` (Σ_k dα_k = 0, Σ_i dα_i = 0 per scene and phase, α + dα ≥ 0); with
             ``return_latents`` also the list of (node, edge) latents after the encoder and
             every layer.
         """
@@ -323,7 +431,7 @@ class LearnedSimulator(nn.Module):
             params = positions.new_zeros(1, self.num_params)
         x = positions[:, -1]
         senders, receivers = self.graph(x, batch)
-        nf, cond = self.node_features(positions, alpha, particle_type, batch, params)
+        nf, cond = self.node_features(positions, alpha, particle_type, batch, params, (senders, receivers))
         v = self.node_encoder(nf)
         e = self.edge_encoder(self.edge_features(x, senders, receivers))
         lat = [(v, e)]
@@ -331,8 +439,7 @@ class LearnedSimulator(nn.Module):
             v, e = layer(v, e, senders, receivers, cond)
             lat.append((v, e))
         acc = self.decoder(v)
-        flux = self.phase_flux(v, x, alpha, particle_type, senders, receivers)
-        dalpha, _ = theta_limited_divergence(flux, alpha, receivers, senders)
+        dalpha = self.alpha_change(v, x, alpha, particle_type, senders, receivers, params, batch)
         rate = dalpha / self.alpha_rate_std
         return (acc, rate, lat) if return_latents else (acc, rate)
 

@@ -53,6 +53,13 @@ class SurrogateModule(LightningModule):
         pushforward_probs: weights of 0, 1, … unroll steps (length ≤ data.pushforward_steps+1);
             None: no pushforward.
         pushforward_start_step: global step before which no unroll is used.
+        alpha_flux: ``gradient`` (the diffusive D_ij (α_j − α_i) plus a density-gated drift) or
+            ``pair_legacy`` (the pre-issue-22 head; only to load old checkpoints):
+            :mod:`surrogate.model`.
+        density_feature: the solver's volume ratio φ_i − 1 as a node input.
+        graph_radius: the graph's radius in particle radii (None: the dataset's connectivity radius,
+            LagrangeBench's 3 r = 1.5 spacings; the solver's support is 4 r, so 4.2 covers it while
+            staying off the lattice distance 2 spacings).
     """
 
     def __init__(self, dataset_info: Optional[dict] = None, latent_size: int = 128,
@@ -63,11 +70,18 @@ class SurrogateModule(LightningModule):
                  alpha_loss_weight: float = 1.0, lr: float = 1e-4, lr_final: float = 1e-6,
                  lr_decay_steps: int = 1_000_000, weight_decay: float = 0.0,
                  pushforward_probs: Optional[list[float]] = None,
-                 pushforward_start_step: int = 0):
+                 pushforward_start_step: int = 0, alpha_flux: str = "gradient",
+                 density_feature: bool = False, graph_radius: Optional[float] = None):
         super().__init__()
         if conditioning not in ("concat", "film"):
             raise SurrogateError(f"model.conditioning must be 'concat' or 'film', "
                                  f"got {conditioning!r}")
+        from .model import ALPHA_FLUXES
+
+        if alpha_flux not in ALPHA_FLUXES:
+            raise SurrogateError(f"model.alpha_flux must be one of {', '.join(ALPHA_FLUXES)}, got {alpha_flux!r}")
+        if graph_radius is not None and not graph_radius > 0:
+            raise SurrogateError(f"model.graph_radius must be > 0 (particle radii), got {graph_radius!r}")
         self.save_hyperparameters()
         self.model: Optional[LearnedSimulator] = None
         if dataset_info is not None:
@@ -76,14 +90,25 @@ class SurrogateModule(LightningModule):
     # ------------------------------------------------------------------ construction
     def _build(self, info: dict):
         h = self.hparams
+        names = list(info["param_names"])
+        rho = [f"rho_{k}" for k in range(info["num_phases"])]
+        r = info.get("particle_radius")
+        R = info["connectivity_radius"]
+        if h.get("graph_radius") is not None:
+            if r is None:
+                raise SurrogateError("model.graph_radius is in particle radii; the dataset records none")
+            R = float(h.graph_radius) * float(r)
         self.model = LearnedSimulator(
-            dim=info["dim"], num_phases=info["num_phases"], num_params=len(info["param_names"]),
-            connectivity_radius=info["connectivity_radius"], history=info["history"],
+            dim=info["dim"], num_phases=info["num_phases"], num_params=len(names),
+            connectivity_radius=R, history=info["history"],
             stats=info["stats"], noise_std=info.get("noise_std", 0.0),
             latent=h.latent_size, hidden=h.hidden_size, num_layers=h.num_layers,
             mlp_layers=h.mlp_layers, type_embedding=h.type_embedding_size,
             conditioning=h.conditioning, wall_distance=h.wall_distance,
-            wall_feature_radius=h.wall_feature_radius, max_num_neighbors=h.max_num_neighbors)
+            wall_feature_radius=h.wall_feature_radius, max_num_neighbors=h.max_num_neighbors,
+            alpha_flux=h.get("alpha_flux", "gradient"),
+            density_index=[names.index(p) for p in rho] if all(p in names for p in rho) else None,
+            density_feature=bool(h.get("density_feature", False)), particle_radius=r, V0=info.get("V0"))
 
     def setup(self, stage: str):
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None

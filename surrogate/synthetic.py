@@ -171,7 +171,7 @@ def _metadata(trajs, params, dim, dt, write_every, r, n_frames, splits, n_max):
         "dim": dim, "dt": dt, "write_every": write_every,
         "bounds": [[0.0, 1.0]] * dim,
         "periodic_boundary_conditions": [False] * dim,
-        "default_connectivity_radius": 4 * r,
+        "default_connectivity_radius": 4 * r, "particle_radius": r, "dx": 2 * r,
         "sequence_length_train": n_frames, "num_trajs_train": splits["train"],
         "sequence_length_test": n_frames, "num_trajs_test": splits["test"],
         "num_particles_max": n_max,

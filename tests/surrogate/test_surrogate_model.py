@@ -154,3 +154,99 @@ def test_rollout_keeps_alpha_valid_conservative_and_kinematic_exact(traj):
     assert not torch.allclose(af[:, -1], al[fl, 13])   # α was actually predicted
     torch.testing.assert_close(p[~fl], pos[~fl, :14])
     torch.testing.assert_close(a[~fl], al[~fl, :14])
+
+
+def _fluid_graph(model, d, t=0, c1=4):
+    x = d["position"][:, t + c1 - 1]
+    s, r = model.graph(x, None)
+    keep = model._fluid_pairs(d["particle_type"], s, r)
+    return s, r, keep
+
+
+def test_alpha_change_is_exactly_zero_at_uniform_alpha(traj):
+    """The α head produced flux at uniform α (issue 22): with equal phase densities the update is the
+    diffusive D_ij (α_j − α_i) alone, exactly zero when every fluid particle has the same α."""
+    meta, d = traj
+    model = make_model(meta)
+    pos, al, pt, b, par = inputs(d)
+    uniform = torch.where((pt == 0).unsqueeze(-1), torch.tensor([0.3, 0.7]), al)
+    with torch.no_grad():
+        _, rate = model(pos, uniform, pt, b, par)
+    assert torch.equal(rate[pt == 0], torch.zeros_like(rate[pt == 0]))
+    # the same with the phase densities known and equal (the drift gate is 0)
+    dm = make_model(meta, density_index=[PARAM_NAMES.index("rho_0"), PARAM_NAMES.index("rho_1")])
+    par_eq = par.clone()
+    par_eq[0, PARAM_NAMES.index("rho_1")] = par_eq[0, PARAM_NAMES.index("rho_0")]
+    with torch.no_grad():
+        _, rate = dm(pos, uniform, pt, b, par_eq)
+    assert torch.equal(rate[pt == 0], torch.zeros_like(rate[pt == 0]))
+
+
+def test_diffusion_coefficients_symmetric_capped_and_alpha_within_neighbour_bounds(traj):
+    """D_ij = D_ji ≥ 0, Σ_j D_ij ≤ 1 even when the head asks for far more, and every new α_i lies within
+    the bounds of its fluid neighbours' (and its own) α."""
+    meta, d = traj
+    model = make_model(meta)
+    with torch.no_grad():
+        model.diffusion_head[-1].bias.fill_(5.0)          # D ~ softplus(10 - 4) ≈ 6 per edge: the cap binds
+    pos, al, pt, b, par = inputs(d)
+    fl = pt == 0
+    g = torch.Generator().manual_seed(3)
+    a1 = torch.rand(al.shape[0], generator=g)
+    alpha = torch.where(fl.unsqueeze(-1), torch.stack([1 - a1, a1], -1), al)
+    s, r, keep = _fluid_graph(model, d)
+    with torch.no_grad():
+        v = torch.randn(alpha.shape[0], 16, generator=g)
+        D = model.diffusion_coefficients(v, pos[:, -1], alpha, pt, s, r)
+        _, rate = model(pos, alpha, pt, b, par)
+    assert (D >= 0).all() and (D[~keep] == 0).all()
+    pair = {(int(i), int(j)): float(x) for i, j, x in zip(r, s, D)}
+    assert all(pair[(j, i)] == x for (i, j), x in pair.items())
+    rows = torch.zeros(alpha.shape[0]).index_add_(0, r, D)
+    assert float(rows.max()) <= 1 + 1e-6 and float(rows.max()) > 0.9      # capped, and the cap binds
+    new = alpha + rate * model.alpha_rate_std
+    nb_lo, nb_hi = alpha[:, 1].clone(), alpha[:, 1].clone()
+    for i, j, k in zip(r.tolist(), s.tolist(), keep.tolist()):
+        if k:
+            nb_lo[i] = min(nb_lo[i], alpha[j, 1])
+            nb_hi[i] = max(nb_hi[i], alpha[j, 1])
+    assert (new[fl, 1] >= nb_lo[fl] - 1e-6).all() and (new[fl, 1] <= nb_hi[fl] + 1e-6).all()
+    assert (new[fl, 1] - alpha[fl, 1]).abs().max() > 1e-2                # α did move
+    torch.testing.assert_close(new[fl].sum(0), alpha[fl].sum(0))        # phase volumes kept
+
+
+def test_drift_part_acts_only_with_a_density_contrast_and_conserves(traj):
+    meta, d = traj
+    i0, i1 = PARAM_NAMES.index("rho_0"), PARAM_NAMES.index("rho_1")
+    model = make_model(meta, density_index=[i0, i1])
+    with torch.no_grad():
+        model.alpha_rate_std.fill_(0.5)                   # exaggerate the drift so the limiter works
+    pos, al, pt, b, par = inputs(d)
+    fl = pt == 0
+    uniform = torch.where(fl.unsqueeze(-1), torch.tensor([0.3, 0.7]), al)
+    par_c = par.clone()
+    par_c[0, i0], par_c[0, i1] = 1000.0, 1300.0
+    with torch.no_grad():
+        _, rate = model(pos, uniform, pt, b, par_c)
+    da = rate * model.alpha_rate_std
+    assert da[fl].abs().max() > 1e-3                      # the drift need not vanish at uniform α
+    new = uniform + da
+    assert (new[fl] >= -1e-6).all() and (new[fl] <= 1 + 1e-6).all()
+    torch.testing.assert_close(new[fl].sum(0), uniform[fl].sum(0))
+    torch.testing.assert_close(new[fl].sum(-1), torch.ones(int(fl.sum())))
+
+
+def test_density_feature_is_the_solvers_volume_ratio(traj):
+    """φ_i on the model's graph equals surrogate.metrics.volume_ratio (the solver's eq. 15 sum)."""
+    from surrogate import metrics as M
+
+    meta, d = traj
+    r = float(meta["particle_radius"])
+    model = make_model(meta, connectivity_radius=4.2 * r, density_feature=True, particle_radius=r)
+    x = d["position"][:, 3]
+    fl = d["particle_type"] == 0
+    phi = model.volume_ratio(x, model.graph(x, None))[:, 0]
+    want = M.volume_ratio(x[fl], x[~fl], r, 2, model.V0)
+    torch.testing.assert_close(phi[fl], want, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="support"):
+        make_model(meta, connectivity_radius=3.0 * r, density_feature=True, particle_radius=r)
