@@ -31,6 +31,7 @@ def _labels(sc, info: dict) -> dict:
     (:func:`torchsph.schema.scene_attributes`): the sweep labels and the initial mixtures."""
     a = {f"alpha_init_{b}": [float(x) for x in fl.alpha] for b, fl in enumerate(sc.fluids)}
     a["held_out"] = int(info["held_out"])
+    a["held_out_band"] = str(info.get("band") or "")
     a["family"] = info["family"]
     a["draw"] = int(info["draw"])
     for k, v in info["values"].items():

@@ -34,14 +34,20 @@ Top-level keys::
           boundaries.1.angle_deg: {low: -40, high: -20}
         geometry:                 # block sizes and positions
           - {body: 0, size: [{low: 0.2, high: 0.3}, 0.4], offset: [{low: 0, high: 0.1}, 0]}
-        held_out:                 # test-only mixtures (attr held_out = 1)
+        held_out:                 # test-only regions (attrs held_out = 1, held_out_band = name)
           num_test: 2
           alpha: [{body: 0, low: 0.45, high: 0.55}]
+        # or a list of named bands, each cut out of every regular region, each varying one thing:
+        # held_out:
+        #   - {name: contrast, num_test: 4, contrast: [{bodies: [0, 1], low: 0.6}]}   # |α_0 − α_1| ≥ 0.6
+        #   - {name: eta0_top, num_test: 4, params: {eta0: {low: 5.66, high: 8.0}}}
+        #   - {name: tall, num_test: 4, geometry: [{body: 0, size: [0.28, {low: 0.48, high: 0.52}]}]}
 
 A scalar specification is a number (fixed), ``{value: x}``, ``{values: [...]}`` (a grid: the
 cartesian product of all ``values`` lists is cycled through in order) or ``{low, high[, log]}``
-(a continuous dimension of the sampler). Held-out α ranges are cut out of the regular ranges,
-so train and valid never see them.
+(a continuous dimension of the sampler). Held-out ranges are cut out of the regular ranges,
+so train, valid and the in-distribution test scenes never see them; a band's scenes take the band's
+variables from the band and the others from their regular ranges.
 
 Every key is declared once with its type, default, range, unit and description: the file's keys
 below (:class:`SweepFile`, :class:`FamilyFile`), the keys of the ``alpha``, ``geometry`` and
@@ -106,7 +112,8 @@ class FamilyFile(Model):
                                                           "viscosity_K) and dotted scene paths")
     geometry: Optional[list] = param(None, kind="raw", desc="block sizes, radii and offsets "
                                                             "(datagen.variables.GeometryEntry)")
-    held_out: Optional[dict] = param(None, kind="raw", desc="test-only regions (datagen.variables.HeldOut)")
+    held_out: Optional[Any] = param(None, kind="raw", desc="test-only regions: one band or a list of named "
+                                                          "bands (datagen.variables.HeldOut)")
 
 
 FAMILY_KEYS = {f.name for f in fields(FamilyFile)}
@@ -196,6 +203,20 @@ class Family:
     vars: list
     num_held_out: int
     num_phases: int
+    bands: list = None        # [datagen.variables.Band], in the order their test scenes come
+    contrasts: list = None    # [datagen.variables.Contrast]
+
+    def band_of(self, split: str, j: int):
+        """(band or None, index within the band or the regular scenes) of scene ``j`` of ``split``."""
+        n_reg = self.splits[split] - (self.num_held_out if split == "test" else 0)
+        if split != "test" or j < n_reg:
+            return None, j
+        off = j - n_reg
+        for b in self.bands:
+            if off < b.num_test:
+                return b, off
+            off -= b.num_test
+        raise AssertionError
 
 
 def _check_inside(scene, where: str):
@@ -270,15 +291,16 @@ def _family(fi: int, fr, fk: str, base_dir: Path, top_splits) -> Family:
         raise _err(f"{fk}scene is required (a path or an inline scene)")
     tpl = _load_template(fk, fr["scene"], base_dir, fr.get("set"))
     sp = _splits(fk, fr.get("splits"), top_splits)
-    nh, held = held_out_vars(fk, fr.get("held_out"), tpl, sp["test"])
+    nh, bands = held_out_vars(fk, fr.get("held_out"), tpl, sp["test"])
     vars_ = alpha_vars(fk, fr.get("alpha"), tpl) + param_vars(fk, fr.get("params"), tpl) \
         + geometry_vars(fk, fr.get("geometry"), tpl)
-    hold_out(fk, vars_, held)
+    contrasts = hold_out(fk, vars_, bands)
     names = [v.name for v in vars_]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise _err(f"{fk}: {dup[0]} is swept twice")
-    return Family(fi, str(fr.get("name", f"family{fi}")), tpl, sp, vars_, nh, len(tpl["phases"]))
+    return Family(fi, str(fr.get("name", f"family{fi}")), tpl, sp, vars_, nh, len(tpl["phases"]), bands,
+                  contrasts)
 
 
 class Sweep:
@@ -346,8 +368,10 @@ class Sweep:
 
     def _precheck(self, fam: Family):
         picks = []
-        for held in (False, True):
-            regs = [v.region_for(held) for v in fam.vars]
+        for band in [None] + [b.name for b in fam.bands]:
+            regs = [v.region_for(band) for v in fam.vars]
+            for c in fam.contrasts:
+                c.check(regs[c.a], regs[c.b], c.band == band)
             picks.append({n: r.extremes()[0] for n, r in enumerate(regs)})
             picks.append({n: r.extremes()[-1] for n, r in enumerate(regs)})
             for n, r in enumerate(regs):
@@ -408,17 +432,17 @@ class Sweep:
     def scene(self, split: str, index: int, draw: int = 0) -> tuple[dict, dict]:
         """The resolved scene of sweep point (split, index) at re-draw ``draw``, and its labels.
 
-        Returns (scene, info) with info = {family, family_index, held_out, draw, values: {attr: value}}.
+        Returns (scene, info) with info = {family, family_index, held_out, band (its name, or None), draw,
+        values: {attr: value}}.
         """
         fi, j = self._slots[split][index]
         fam = self.families[fi]
-        n_reg = fam.splits[split] - (fam.num_held_out if split == "test" else 0)
-        held = split == "test" and j >= n_reg
-        k = j - n_reg if held else j
-        regs = [v.region_for(held) for v in fam.vars]
+        band, k = fam.band_of(split, j)
+        bname = band.name if band is not None else None
+        regs = [v.region_for(bname) for v in fam.vars]
         cont = [n for n, r in enumerate(regs) if r.continuous()]
-        # the sampler dimension counts every variable continuous in either form, so it is fixed per family
-        ucols = [n for n, v in enumerate(fam.vars) if v.region.continuous() or (v.held and v.held.continuous())]
+        # the sampler dimension counts every variable continuous in any form, so it is fixed per family
+        ucols = [n for n, v in enumerate(fam.vars) if v.continuous_somewhere()]
         u = self._unit(fam, split, j, draw, len(ucols))
         grid = [n for n, r in enumerate(regs) if r.kind == "values"]
         gi = k
@@ -431,13 +455,17 @@ class Sweep:
         for n, r in enumerate(regs):
             uu = float(u[ucols.index(n)]) if n in cont else 0.0
             vals[n] = r.at(uu, gvals.get(n))
+        for c in fam.contrasts:  # held-out contrasts: the pair drawn inside (its band) or outside (the rest)
+            vals[c.a], vals[c.b] = c.draw(regs[c.a], regs[c.b], float(u[ucols.index(c.a)]),
+                                          float(u[ucols.index(c.b)]), c.band == bname)
         seed = _seed(self.seed, fam.index, SPLIT_ID[split], j, draw, 4) % (2 ** 31)
         raw = self._build(fam, vals, seed=seed, name=f"{split}-{index:05d}")  # one HDF5 name
         try:
             sc = resolve_scene(raw)
         except ConfigError as e:
             raise _err(f"{split}/{index:05d} (family {fam.name!r}): {e}") from None
-        info = {"family": fam.name, "family_index": fi, "held_out": int(held), "draw": draw,
+        info = {"family": fam.name, "family_index": fi, "held_out": int(band is not None), "band": bname,
+                "draw": draw,
                 "values": {v.attr: vals[n] for n, v in enumerate(fam.vars) if v.attr}}
         return sc, info
 

@@ -6,10 +6,15 @@ against its declaration, with one-line errors naming key, value and allowed rang
 lists come from the declarations too. What a variable does to the scene (its ``apply``) is the only
 code per key.
 
-Held-out regions (``held_out:``) are declared the same way. Each :class:`HeldOut` key names the family
-key whose variables it restricts (``of``); its entries are read into variables like that key's, matched
-to the regular variables by name, and cut out of their regions (:func:`hold_out`), so train and valid
-never see them. Holding out another family key's variables is one more declaration in :class:`HeldOut`.
+Held-out regions (``held_out:``) are declared the same way: one band (a :class:`HeldOut` mapping) or a
+list of named bands. Each :class:`HeldOut` key names the family key whose variables it restricts (``of``);
+its entries are read into variables like that key's, matched to the regular variables by name, and cut
+out of their regions (:func:`hold_out`), so train, valid and the in-distribution test scenes never see
+any band. A band's test scenes draw the band's variables from the band and every other variable from its
+regular region, so each band varies one thing. ``contrast`` bands (:class:`ContrastEntry`) hold out the
+difference |α_a − α_b| of two bodies' swept fractions (a joint region: :class:`Contrast` draws the pair
+conditionally, a pure function of the sampler point). Holding out another family key's variables is one
+more declaration in :class:`HeldOut`.
 """
 from __future__ import annotations
 
@@ -25,8 +30,8 @@ from torchsph.config import Material, Spec, check_number, scene_numbers, set_pat
 from .errors import DatagenError
 
 __all__ = ["Region", "parse_region", "Var", "key", "Entry", "AlphaEntry", "HeldAlphaEntry", "GeometryEntry",
-           "PhaseNumbers", "HeldOut", "alpha_vars", "param_vars", "geometry_vars", "held_out_vars", "hold_out",
-           "MATERIAL_NUMBERS"]
+           "PhaseNumbers", "HeldOut", "ContrastEntry", "Contrast", "Band", "alpha_vars", "param_vars",
+           "geometry_vars", "held_out_vars", "hold_out", "MATERIAL_NUMBERS"]
 
 MATERIAL_NUMBERS = scene_numbers(Material)
 
@@ -153,15 +158,24 @@ class Var:
     name: str
     region: Region
     apply: Callable  # (raw scene dict, value) -> None
-    held: Region | None = None
+    held: dict = field(default_factory=dict)  # band name -> the band's region of this variable
     attr: str | None = None  # attribute name written to the trajectory group (None: none)
     key: str = ""
     form: str = ""
     full: bool = False
     label: str = ""  # how messages name it ("body 0")
 
-    def region_for(self, held_out: bool) -> Region:
-        return self.held if (held_out and self.held is not None) else self.region
+    def __post_init__(self):
+        if self.held is None:
+            self.held = {}
+
+    def region_for(self, band: Optional[str]) -> Region:
+        """The region of a scene of held-out band ``band`` (None: a regular scene)."""
+        return self.held.get(band, self.region) if band is not None else self.region
+
+    def continuous_somewhere(self) -> bool:
+        """Whether the variable takes a sampler dimension (continuous in its regular region or a band)."""
+        return self.region.continuous() or any(h.continuous() for h in self.held.values())
 
 
 # ----------------------------------------------------------------------------- declarations
@@ -172,7 +186,8 @@ def key(default=None, *, lo=None, hi=None, lo_open=False, upto=None, unit="", de
 
     ``kind`` says how the value reads: ``""`` a number of the annotation's type; ``scalar`` one part of a
     scalar specification (value, values, low, high: read together, :meth:`Entry.region`); ``region`` a
-    whole scalar specification; ``axes`` one scalar specification per axis; ``weights`` K non-negative
+    whole scalar specification; ``axes`` one scalar specification per axis (``null``: the axis is left
+    alone, e.g. in a held-out band of one axis); ``weights`` K non-negative
     weights; ``mixture`` K volume fractions summing to 1; ``mixtures`` a non-empty list of mixtures;
     ``raw`` read by its owner. ``upto`` names the template count the value indexes (``fluids``,
     ``phases``): the range ends at that count − 1. ``shapes``: the only body shapes the key applies to.
@@ -242,12 +257,32 @@ class PhaseNumbers:
 
 @dataclass
 class HeldOut:
-    """``held_out:`` — test-only regions (trajectory attr held_out = 1): the last ``num_test`` test
-    trajectories of the family are drawn from them, and they are cut out of the regular regions."""
+    """``held_out:`` — one band of test-only regions (trajectory attrs held_out = 1, held_out_band = its
+    name), or a list of such bands: the last test trajectories of the family are drawn from them, band after
+    band (``num_test`` each), and every band is cut out of the regular regions."""
 
+    name: Optional[str] = key(None, kind="raw", desc="the band's label in reports (default held_out; "
+                                                      "band<i> in a list)")
     num_test: int = key(0, lo=0, desc="test trajectories drawn from the held-out regions")
     alpha: Optional[list] = key(None, kind="raw", of="alpha", desc="held-out mixtures, per body "
                                                                      "(held_out.alpha entries)")
+    params: Optional[dict] = key(None, kind="raw", of="params", desc="held-out ranges of swept parameters, "
+                                                                      "as in params (name -> specification)")
+    geometry: Optional[list] = key(None, kind="raw", of="geometry", desc="held-out geometry jitters, as in "
+                                                                          "geometry (per body)")
+    contrast: Optional[list] = key(None, kind="raw", of="alpha", desc="held-out contrasts |α_a − α_b| of two "
+                                                                       "bodies (held_out.contrast entries)")
+
+
+@dataclass
+class ContrastEntry:
+    """One entry of ``held_out.contrast:`` — the contrast |α_a − α_b| between two bodies' swept fractions
+    (both given as a fraction of a phase in ``alpha``, both continuous) held out in [low, high]: regular
+    scenes have a contrast outside it, the band's scenes inside it."""
+
+    bodies: list = key(required=True, kind="raw", desc="the two bodies [a, b] (indices into the fluids)")
+    low: float = key(required=True, lo=0.0, hi=1.0, desc="smallest held-out contrast")
+    high: float = key(1.0, lo=0.0, hi=1.0, desc="largest held-out contrast")
 
 
 class Entry:
@@ -295,7 +330,8 @@ class Entry:
             dim = self.counts["dim"]
             if not isinstance(v, list) or len(v) != dim:
                 raise _err(f"{k} = {v!r}: expected {dim} per-axis specifications")
-            return [parse_region(f"{k}[{a}]", s, sp.lo, sp.hi, sp.lo_open) for a, s in enumerate(v)]
+            return [None if s is None else parse_region(f"{k}[{a}]", s, sp.lo, sp.hi, sp.lo_open)
+                    for a, s in enumerate(v)]
         if sp.kind == "weights":
             K = self.counts["phases"]
             if not isinstance(v, list) or len(v) != K:
@@ -416,12 +452,13 @@ def _alpha_region(e: Entry) -> tuple[Region, bool]:
     return e.region(), False
 
 
-def _held_alpha_vars(fam_key: str, specs, template: dict) -> list[Var]:
-    """held_out.alpha entries as variables named like the alpha variables they restrict."""
+def _held_alpha_vars(where: str, specs, template: dict) -> list[Var]:
+    """held_out.alpha entries (of the band at ``where``) as variables named like the alpha variables they
+    restrict."""
     counts = _counts(template)
     out, seen = [], set()
-    for n, h in enumerate(_entries(fam_key, "held_out.alpha", specs, "per-body held-out mixtures")):
-        e = Entry(HeldAlphaEntry, h, f"{fam_key}held_out.alpha[{n}]", counts)
+    for n, h in enumerate(_entries(f"{where}.", "alpha", specs, "per-body held-out mixtures")):
+        e = Entry(HeldAlphaEntry, h, f"{where}.alpha[{n}]", counts)
         e.check_keys()
         body = e.get("body")
         if body in seen:
@@ -489,6 +526,8 @@ def geometry_vars(fam_key: str, geo, template: dict) -> list[Var]:
         if "size" in e:
             e.check_shape("size", shape, body)
             for a, reg in enumerate(e.get("size")):
+                if reg is None:
+                    continue
                 out.append(Var(f"fluids.{body}.size.{a}", reg, _size_setter(body, a), None, f"size_{body}_{a}",
                                key=f"{e.where}.size[{a}]"))
         if "radius" in e:
@@ -498,6 +537,8 @@ def geometry_vars(fam_key: str, geo, template: dict) -> list[Var]:
                            f"radius_{body}", key=f"{e.where}.radius"))
         if "offset" in e:
             for a, reg in enumerate(e.get("offset")):
+                if reg is None:
+                    continue
                 out.append(Var(f"fluids.{body}.offset.{a}", reg, _offset_setter(body, a), None,
                                f"offset_{body}_{a}", key=f"{e.where}.offset[{a}]"))
     return out
@@ -527,52 +568,193 @@ def _offset_setter(body: int, a: int):
 
 
 # ----------------------------------------------------------------------------- held out
-def _held_param_vars(fam_key: str, specs, template: dict) -> list[Var]:
-    return param_vars(f"{fam_key}held_out.", specs, template)
+def _held_param_vars(where: str, specs, template: dict) -> list[Var]:
+    return param_vars(f"{where}.", specs, template)
 
 
-def _held_geometry_vars(fam_key: str, specs, template: dict) -> list[Var]:
-    return geometry_vars(f"{fam_key}held_out.", specs, template)
+def _held_geometry_vars(where: str, specs, template: dict) -> list[Var]:
+    return geometry_vars(f"{where}.", specs, template)
+
+
+def _held_contrasts(where: str, specs, template: dict) -> list:
+    """held_out.contrast entries (of the band at ``where``) as (where, body a, body b, low, high)."""
+    counts = _counts(template)
+    out = []
+    for n, c in enumerate(_entries(f"{where}.", "contrast", specs, "contrast entries")):
+        e = Entry(ContrastEntry, c, f"{where}.contrast[{n}]", counts)
+        e.check_keys()
+        bodies = e.get("bodies")
+        nf = counts["fluids"]
+        if (not isinstance(bodies, list) or len(bodies) != 2 or len(set(map(str, bodies))) != 2
+                or not all(isinstance(b, int) and not isinstance(b, bool) and 0 <= b < nf for b in bodies)):
+            raise _err(f"{e.where}.bodies = {bodies!r}: expected two different body indices in [0, {nf - 1}]")
+        lo, hi = e.get("low"), e.get("high")
+        if hi <= lo:
+            raise _err(f"{e.where}: high {hi} must exceed low {lo}")
+        out.append((e.where, bodies[0], bodies[1], lo, hi))
+    return out
 
 
 #: How the entries of a held-out key are read: like those of the family key it restricts (its ``of``), into
 #: variables named like the ones they restrict.
 HELD_READERS = {"alpha": _held_alpha_vars, "params": _held_param_vars, "geometry": _held_geometry_vars}
+#: Held-out keys read otherwise: ``contrast`` restricts pairs of ``alpha`` variables (:class:`Contrast`).
+PAIR_READERS = {"contrast": _held_contrasts}
 
 
-def held_out_vars(fam_key: str, ho, template: dict, num_test_max: int) -> tuple[int, dict]:
-    """(num_test, {held-out key: its entries as variables}) of a family's ``held_out:`` mapping."""
-    ho = ho or {}
+@dataclass
+class Band:
+    """One held-out band of a family: its name, test count, held-out variables per key, contrasts."""
+
+    name: str
+    num_test: int
+    held: dict            # held-out key -> [Var] (alpha, params, geometry)
+    contrasts: list       # [(where, body a, body b, low, high)], resolved to Contrast by hold_out
+
+
+def held_out_vars(fam_key: str, ho, template: dict, num_test_max: int) -> tuple[int, list]:
+    """(test trajectories held out in all, [Band]) of a family's ``held_out:`` (one band mapping or a
+    list of them)."""
+    if ho is None:
+        return 0, []
+    many = isinstance(ho, list)
+    specs = ho if many else [ho]
+    bands, names = [], set()
+    for i, spec in enumerate(specs):
+        where = f"{fam_key}held_out" + (f"[{i}]" if many else "")
+        band = _band(where, spec, template, f"band{i}" if many else "held_out")
+        if band is None:
+            continue
+        if band.name in names:
+            raise _err(f"{where}.name = {band.name!r}: band named twice")
+        names.add(band.name)
+        bands.append(band)
+    nh = sum(b.num_test for b in bands)
+    if nh > num_test_max:
+        raise _err(f"{fam_key}held_out: {nh} held-out test trajectories, more than the {num_test_max} "
+                   f"test trajectories")
+    return nh, bands
+
+
+def _band(where: str, ho, template: dict, default_name: str):
     names = [f.name for f in dataclasses.fields(HeldOut)]
     if not isinstance(ho, dict) or set(ho) - set(names):
-        raise _err(f"{fam_key}held_out = {ho!r}: allowed keys: {', '.join(names)}")
-    e = Entry(HeldOut, ho, f"{fam_key}held_out", _counts(template))
+        raise _err(f"{where} = {ho!r}: allowed keys: {', '.join(names)}")
+    e = Entry(HeldOut, ho, where, _counts(template))
     nh = e.get("num_test")
-    if nh > num_test_max:
-        raise _err(f"{fam_key}held_out.num_test = {nh}: more than the {num_test_max} test trajectories")
     regions = {n: ho.get(n) for n, f in e.fields.items() if f.metadata["of"]}
     if nh and not any(regions.values()):
         needs = " or ".join(f"held_out.{n}" for n in regions)
-        raise _err(f"{fam_key}held_out: num_test > 0 needs {needs} "
-                   f"(the held-out {'mixtures' if list(regions) == ['alpha'] else 'regions'})")
+        raise _err(f"{where}: num_test > 0 needs {needs} (the held-out regions)")
     given = [n for n, v in regions.items() if v]
     if given and not nh:
-        raise _err(f"{fam_key}held_out.{given[0]} given but held_out.num_test is 0")
-    return nh, {n: HELD_READERS[e.fields[n].metadata["of"]](fam_key, v, template) for n, v in regions.items()}
+        raise _err(f"{where}.{given[0]} given but held_out.num_test is 0")
+    if not nh:
+        return None
+    name = e.get("name") or default_name
+    if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
+        raise _err(f"{where}.name = {name!r}: expected a word (letters, digits, _ and -)")
+    held = {n: HELD_READERS[e.fields[n].metadata["of"]](where, v, template)
+            for n, v in regions.items() if n not in PAIR_READERS}
+    pairs = [c for n, read in PAIR_READERS.items() for c in read(where, regions.get(n), template)]
+    return Band(name, nh, held, pairs)
 
 
-def hold_out(fam_key: str, vars_: list[Var], held: dict):
-    """Give each variable its held-out region and cut that region out of its regular one."""
+def hold_out(fam_key: str, vars_: list[Var], bands: list) -> list:
+    """Give each variable its held-out regions (one per band) and cut every band out of its regular region;
+    returns the family's :class:`Contrast` constraints."""
     of = {f.name: f.metadata["of"] for f in dataclasses.fields(HeldOut)}
     regular = {v.name: v for v in vars_ if v.attr is not None}  # not the copies (same_as)
-    for name, hvars in held.items():
-        for hv in hvars:
-            v = regular.get(hv.name)
-            if v is None:
-                raise _err(f"{fam_key}held_out.{name}: {hv.label or hv.name} has no entry in {fam_key}{of[name]} "
-                           f"to hold out from")
-            v.held = hv.region
-            v.region = _cut(v, hv)
+    contrasts = []
+    for band in bands:
+        for name, hvars in band.held.items():
+            for hv in hvars:
+                v = regular.get(hv.name)
+                if v is None:
+                    raise _err(f"{fam_key}held_out.{name}: {hv.label or hv.name} has no entry in "
+                               f"{fam_key}{of[name]} to hold out from")
+                v.held[band.name] = hv.region
+                v.region = _cut(v, hv)
+        for where, a, b, lo, hi in band.contrasts:
+            va, vb = regular.get(f"alpha[{a}]"), regular.get(f"alpha[{b}]")
+            for body, v in ((a, va), (b, vb)):
+                if v is None or v.full or not v.region.continuous():
+                    raise _err(f"{where}: body {body} needs a continuous fraction in {fam_key}alpha "
+                               f"(low/high) for a contrast")
+            contrasts.append(Contrast(band.name, vars_.index(va), vars_.index(vb), lo, hi, where))
+    return contrasts
+
+
+def _intersect(A: list, B: list) -> list:
+    """The intersection of two unions of closed intervals (ascending, pieces of zero length dropped)."""
+    out = []
+    for a0, a1 in A:
+        for b0, b1 in B:
+            lo, hi = max(a0, b0), min(a1, b1)
+            if hi > lo + 1e-12:
+                out.append((lo, hi))
+    return sorted(out)
+
+
+def _union(pieces: list) -> list:
+    out = []
+    for lo, hi in sorted(pieces):
+        if out and lo <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], hi))
+        else:
+            out.append((lo, hi))
+    return out
+
+
+@dataclass
+class Contrast:
+    """A held-out contrast band: |x_a − x_b| of variables ``a`` and ``b`` (indices into the family's variables)
+    lies in [low, high] for the band's scenes and outside it for every other scene.
+
+    The pair is drawn conditionally from the sampler's two unit coordinates (u_a, u_b): x_a uniformly from
+    the part of its region where some x_b is allowed, then x_b uniformly from its region's allowed part
+    given x_a. A pure function of (u_a, u_b): resumed and sharded runs draw the same pairs."""
+
+    band: str
+    a: int
+    b: int
+    low: float
+    high: float
+    where: str = ""
+
+    def _allowed(self, x: float, inside: bool) -> list:
+        if inside:
+            return _union([(x - self.high, x - self.low), (x + self.low, x + self.high)])
+        out = [(x - self.low, x + self.low)]
+        if self.high < 1.0:
+            out += [(-math.inf, x - self.high), (x + self.high, math.inf)]
+        return _union(out)
+
+    def _feasible(self, B: list, inside: bool) -> list:
+        """The x_a for which some x_b in ``B`` is allowed."""
+        pieces = []
+        for p, q in B:
+            if inside:
+                pieces += [(p + self.low, q + self.high), (p - self.high, q - self.low)]
+            else:
+                pieces.append((p - self.low, q + self.low))
+                if self.high < 1.0:
+                    pieces += [(-math.inf, q - self.high), (p + self.high, math.inf)]
+        return _union(pieces)
+
+    def check(self, reg_a: Region, reg_b: Region, inside: bool):
+        if not _intersect(reg_a.intervals, self._feasible(reg_b.intervals, inside)):
+            raise _err(f"{self.where}: no pair of fractions has a contrast {'inside' if inside else 'outside'} "
+                       f"[{self.low}, {self.high}]")
+
+    def draw(self, reg_a: Region, reg_b: Region, ua: float, ub: float, inside: bool) -> tuple[float, float]:
+        fa = _intersect(reg_a.intervals, self._feasible(reg_b.intervals, inside))
+        xa = Region("range", intervals=fa).at(ua)
+        fb = _intersect(reg_b.intervals, self._allowed(xa, inside))
+        if not fb:  # x_a on the edge of its feasible part (round-off): the nearest allowed x_b
+            fb = [min(((p, p) if abs(p - xa) < abs(q - xa) else (q, q) for p, q in reg_b.intervals),
+                      key=lambda iv: abs(iv[0] - xa))]
+        return xa, Region("range", intervals=fb).at(ub)
 
 
 def _cut(v: Var, hv: Var) -> Region:
