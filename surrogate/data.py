@@ -28,7 +28,7 @@ from .errors import SurrogateError
 
 __all__ = ["load_metadata", "TrajectoryFile", "WindowDataset", "collate_windows",
            "SurrogateDataModule", "dataset_info_from_metadata", "add_random_walk_noise",
-           "SPLITS", "calibrated_noise_std"]
+           "SPLITS", "calibrated_noise_std", "mirror_windows"]
 
 SPLITS = ("train", "valid", "test")
 REQUIRED_KEYS = ("dim", "dt", "write_every", "bounds", "default_connectivity_radius",
@@ -215,6 +215,20 @@ def add_random_walk_noise(batch: dict, history: int, noise_std: float,
     return out
 
 
+def mirror_windows(batch: dict, axes: list, generator=None) -> dict:
+    """Each window of the batch (scene of ``batch["batch"]``) mirrored along each of ``axes`` with
+    probability ½: x_a → −x_a for all its particles and frames (walls included)."""
+    pos = batch["position"]
+    S = int(batch["params"].shape[0])
+    sign = torch.ones(S, pos.shape[-1], dtype=pos.dtype, device=pos.device)
+    for a in axes:
+        flip = torch.rand(S, generator=generator, device=pos.device) < 0.5
+        sign[flip, a] = -1.0
+    out = dict(batch)
+    out["position"] = pos * sign[batch["batch"]].unsqueeze(1)
+    return out
+
+
 def estimate_alpha_rate_std(traj: TrajectoryFile, max_trajs: int = 8) -> float:
     """Std of α[t+1] − α[t] over fluid particles of up to ``max_trajs`` trajectories."""
     s, s2, cnt = 0.0, 0.0, 0
@@ -290,7 +304,13 @@ class SurrogateDataModule(LightningDataModule):
         noise_scale: the calibration factor (default 0.5: the noise on the last input velocity is
             half a typical per-frame acceleration, and the widened acceleration std is
             sqrt(1 + 0.5²) = 1.12× the data's).
-        alpha_noise_std: optional noise on the input α.
+        alpha_noise_std: noise std on the input α (zero-sum over phases, then clamped and
+            renormalised; the α target corrects it, as the acceleration target corrects the position
+            noise). None: ``alpha_noise_scale`` × the training split's α-rate std.
+        alpha_noise_scale: the calibration factor of ``alpha_noise_std`` (default 0: no α noise).
+        mirror_axes: axes along which each training window is mirrored (x_a → −x_a for every particle,
+            walls included) with probability ½, independently per window: an exact symmetry of a
+            translation-invariant model whenever gravity has no component along the axis. None: none.
         val_rollout_steps: length of validation/test rollouts (clipped to the trajectories).
         val_windows_per_traj: rollout windows per validation trajectory.
         val_batch_size: rollout windows per validation batch.
@@ -300,8 +320,10 @@ class SurrogateDataModule(LightningDataModule):
 
     def __init__(self, root: str, history: int = 5, pushforward_steps: int = 0,
                  batch_size: int = 2, num_workers: int = 0, noise_std: Optional[float] = None,
-                 noise_scale: float = 0.5, alpha_noise_std: float = 0.0, val_rollout_steps: int = 20,
-                 val_windows_per_traj: int = 1, val_batch_size: int = 1, train_stride: int = 1):
+                 noise_scale: float = 0.5, alpha_noise_std: Optional[float] = None,
+                 alpha_noise_scale: float = 0.0, mirror_axes: Optional[list[int]] = None,
+                 val_rollout_steps: int = 20, val_windows_per_traj: int = 1, val_batch_size: int = 1,
+                 train_stride: int = 1):
         super().__init__()
         self.save_hyperparameters()
         self.root = Path(root)
@@ -313,7 +335,15 @@ class SurrogateDataModule(LightningDataModule):
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.noise_std = (calibrated_noise_std(self.meta, noise_scale) if noise_std is None
                           else float(noise_std))
-        self.alpha_noise_std = float(alpha_noise_std)
+        if alpha_noise_scale < 0 or (alpha_noise_std is not None and alpha_noise_std < 0):
+            raise SurrogateError("data.alpha_noise_std and data.alpha_noise_scale must be >= 0")
+        self._alpha_noise_std = None if alpha_noise_std is None else float(alpha_noise_std)
+        self.alpha_noise_scale = float(alpha_noise_scale)
+        dim = int(self.meta["dim"])
+        self.mirror_axes = [int(a) for a in (mirror_axes or [])]
+        bad = [a for a in self.mirror_axes if not 0 <= a < dim]
+        if bad:
+            raise SurrogateError(f"data.mirror_axes: axis {bad[0]} of a {dim}D dataset")
         self.val_rollout_steps = int(val_rollout_steps)
         self.val_windows_per_traj = int(val_windows_per_traj)
         self.val_batch_size = int(val_batch_size)
@@ -383,9 +413,19 @@ class SurrogateDataModule(LightningDataModule):
     def test_dataloader(self):
         return self._loader(self.test_set, self.val_batch_size, False)
 
+    @property
+    def alpha_noise_std(self) -> float:
+        """The α input noise std (``alpha_noise_std``, or calibrated from the training split)."""
+        if self._alpha_noise_std is None:
+            self._alpha_noise_std = (self.alpha_noise_scale * float(self.dataset_info["stats"]["alpha_rate_std"])
+                                     if self.alpha_noise_scale > 0 else 0.0)
+        return self._alpha_noise_std
+
     def on_after_batch_transfer(self, batch, dataloader_idx):
         trainer = getattr(self, "trainer", None)
         if trainer is not None and trainer.training:
+            if self.mirror_axes:
+                batch = mirror_windows(batch, self.mirror_axes)
             batch = add_random_walk_noise(batch, self.history, self.noise_std,
                                           self.alpha_noise_std)
         return batch

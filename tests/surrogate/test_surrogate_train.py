@@ -98,3 +98,28 @@ def test_empty_split_is_an_error(tmp_path):
 def test_not_a_dataset_is_an_error(tmp_path):
     with pytest.raises(SurrogateError, match="not a dataset"):
         SurrogateDataModule(str(tmp_path))
+
+
+def test_mirror_windows_flips_whole_windows_along_the_axis():
+    from surrogate.data import mirror_windows
+
+    g = torch.Generator().manual_seed(0)
+    S, n = 64, 5
+    pos = torch.rand(S * n, 4, 2, generator=g) + 1.0
+    batch = {"position": pos, "batch": torch.arange(S).repeat_interleave(n), "params": torch.zeros(S, 3)}
+    out = mirror_windows(batch, [0], generator=torch.Generator().manual_seed(1))
+    x = out["position"].view(S, n, 4, 2)
+    flipped = (x[..., 0] < 0).view(S, -1)
+    assert (flipped.all(1) | (~flipped).all(1)).all()          # a window flips as a whole, walls too
+    assert 10 < int(flipped.all(1).sum()) < 54                 # about half of them
+    torch.testing.assert_close(x[..., 0].abs(), pos.view(S, n, 4, 2)[..., 0])
+    torch.testing.assert_close(x[..., 1], pos.view(S, n, 4, 2)[..., 1])   # the other axis untouched
+
+
+def test_alpha_noise_is_calibrated_from_the_alpha_rate(tiny_root):
+    dm = SurrogateDataModule(str(tiny_root), history=3, alpha_noise_scale=0.5)
+    assert dm.alpha_noise_std == pytest.approx(0.5 * dm.dataset_info["stats"]["alpha_rate_std"])
+    assert SurrogateDataModule(str(tiny_root), history=3).alpha_noise_std == 0.0
+    assert SurrogateDataModule(str(tiny_root), history=3, alpha_noise_std=0.01).alpha_noise_std == 0.01
+    with pytest.raises(SurrogateError, match="mirror_axes"):
+        SurrogateDataModule(str(tiny_root), history=3, mirror_axes=[2])
