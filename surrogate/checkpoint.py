@@ -24,7 +24,8 @@ import torch
 from .errors import SurrogateError
 
 __all__ = ["SAFE_GLOBALS", "load_checkpoint_dict", "strip_checkpoint", "pretrained_path",
-           "resolve_checkpoint_path", "PRETRAINED_NAME"]
+           "resolve_checkpoint_path", "pretrained_seeds", "PRETRAINED_NAME", "PRETRAINED_SWEEP",
+           "LAGRANGEBENCH_REFERENCE"]
 
 #: Types (beyond tensors and plain containers) a checkpoint may contain; see the module docstring.
 SAFE_GLOBALS: tuple = ()
@@ -32,9 +33,16 @@ SAFE_GLOBALS: tuple = ()
 _GLOBAL = re.compile(r"GLOBAL ([\w.]+)")
 
 #: ``--ckpt pretrained`` names the shipped checkpoint (package data, under 5 MB; trained by the
-#: commands in ``configs/surrogate/pretrained_2d.yaml`` on ``configs/surrogate/pretrained_2d_sweep.yaml``).
+#: commands in ``configs/surrogate/pretrained_2d.yaml`` on :data:`PRETRAINED_SWEEP`).
 PRETRAINED_NAME = "pretrained"
 PRETRAINED_FILE = "pretrained_2d.ckpt"
+#: The sweep the shipped checkpoint was trained on (its test split is what ``make demo`` evaluates). The
+#: checkpoint shipped now predates issue 22 (pair-flux α head): its sweep is ``pretrained_2d_sweep_v1.yaml``
+#: until it is retrained on ``pretrained_2d_sweep.yaml`` (held-out bands, a density-contrast family).
+PRETRAINED_SWEEP = "configs/surrogate/pretrained_2d_sweep_v1.yaml"
+#: LagrangeBench's GNS on the shipped checkpoint's data (:mod:`surrogate.lagrangebench_ref`), package data
+#: written by ``python -m surrogate.study --ship``; ``make demo`` shows it when present.
+LAGRANGEBENCH_REFERENCE = "lagrangebench_reference.json"
 
 
 def pretrained_path() -> Path:
@@ -44,11 +52,25 @@ def pretrained_path() -> Path:
     return Path(str(resources.files("surrogate") / "data" / PRETRAINED_FILE))
 
 
+def pretrained_seeds() -> list:
+    """The names of the shipped checkpoints: ``pretrained`` and, where shipped, the other training seeds of
+    the same model (``pretrained_seed1`` … → ``surrogate/data/pretrained_2d_seed1.ckpt`` …)."""
+    base = pretrained_path()
+    extra = sorted(base.parent.glob(base.stem + "_seed*.ckpt"), key=lambda p: int(p.stem.rsplit("seed", 1)[1]))
+    return [PRETRAINED_NAME] + [f"{PRETRAINED_NAME}_seed{p.stem.rsplit('seed', 1)[1]}" for p in extra]
+
+
 def resolve_checkpoint_path(path) -> Path:
-    """``path``, or the shipped checkpoint for the name ``pretrained`` (when no such file exists)."""
+    """``path``, or a shipped checkpoint for the names ``pretrained`` and ``pretrained_seedN`` (when no such
+    file exists)."""
     p = Path(path)
-    if str(path) == PRETRAINED_NAME and not p.exists():
+    if p.exists():
+        return p
+    if str(path) == PRETRAINED_NAME:
         return pretrained_path()
+    if str(path).startswith(PRETRAINED_NAME + "_seed") and str(path).rsplit("seed", 1)[1].isdigit():
+        base = pretrained_path()
+        return base.with_name(f"{base.stem}_seed{str(path).rsplit('seed', 1)[1]}.ckpt")
     return p
 
 

@@ -8,9 +8,10 @@
   ``--checkpoint.*`` (``save_last`` too).
 * ``surrogate rollout --ckpt C --data DIR [--split test] --out R.h5``
 * ``surrogate rollout --ckpt C --scene SCENE.yaml --out R.h5 [--compare]`` (:mod:`surrogate.scene`)
-* ``surrogate evaluate --ckpt C (--data DIR | --sweep SWEEP.yaml) --out M.json [--plots DIR]
-  [--rollout-out R.h5] [--speed-scenes N --speed-frames F --speed-batch B]``
-  (:mod:`surrogate.evaluate`; speed under :mod:`surrogate.protocol`)
+* ``surrogate evaluate --ckpt C [--ckpt C2 …] (--data DIR | --sweep SWEEP.yaml) --out M.json [--plots DIR]
+  [--rollout-out R.h5] [--speed-scenes N --speed-frames F --speed-batch B --speed-repeats R]
+  [--counterfactual eta0=2:8 …]`` (:mod:`surrogate.evaluate`; speed under :mod:`surrogate.protocol`,
+  intervals :mod:`surrogate.uncertainty`, swaps :mod:`surrogate.counterfactual`)
 
 Bad input (not a dataset, incompatible checkpoint, empty split, unknown config key) ends
 with one line ``surrogate: error: …`` on stderr and exit status 2.
@@ -137,7 +138,12 @@ def _own_command(argv: list[str]) -> int:
                    description="roll a checkpoint out on a dataset split or on a scene of yours"
                    if cmd == "rollout" else
                    "roll out, compare with the solver and trivial baselines, time both sides")
-    p.add_argument("--ckpt", required=True, help="checkpoint (.ckpt) written by surrogate fit")
+    if cmd == "rollout":
+        p.add_argument("--ckpt", required=True, help="checkpoint (.ckpt) written by surrogate fit")
+    else:
+        p.add_argument("--ckpt", required=True, action="append",
+                       help="checkpoint (.ckpt) written by surrogate fit; repeat it for the training seeds of "
+                            "one model (intervals: bootstrap over scenes with the seeds nested)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--data", help="dataset directory (datagen generate output)")
     if cmd == "rollout":
@@ -177,9 +183,26 @@ def _own_command(argv: list[str]) -> int:
                        help="output frames timed on both sides, after the input window")
         p.add_argument("--speed-batch", type=int, default=None,
                        help="scenes in the timed batch (default: the dataset's datagen batch size)")
-        p.add_argument("--alpha-threshold", type=float, default=0.05,
-                       help="alpha-active frames: mean |alpha(t) - alpha(C)| >= this")
+        p.add_argument("--speed-repeats", type=int, default=5,
+                       help="interleaved timings of each side; the medians are reported with their range")
+        p.add_argument("--alpha-contrast", type=float, default=0.3,
+                       help="mixing scenes (chosen before any error is seen): initial alpha contrast "
+                            "(max - min over the fluid) >= this")
+        p.add_argument("--alpha-rate-threshold", type=float, default=1e-3,
+                       help="alpha-active frames: the solver's own mean |alpha(t) - alpha(t-1)| >= this")
+        p.add_argument("--resamples", type=int, default=2000,
+                       help="bootstrap resamples of the 90 %% intervals (scenes, seeds nested)")
+        p.add_argument("--counterfactual", action="append", default=[], metavar="NAME=A:B[,NAME=A:B]",
+                       help="a counterfactual swap (e.g. eta0=2:8): the solver and the surrogate run each "
+                            "scene with the parameter at A and at B; repeatable")
+        p.add_argument("--counterfactual-scenes", type=int, default=8,
+                       help="scenes of each counterfactual swap (the first N)")
+        p.add_argument("--alpha-threshold", type=float, default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv[1:])
+    if getattr(a, "alpha_threshold", None) is not None:
+        raise SurrogateError("--alpha-threshold was removed (issue 22: it selected frames by the 'alpha "
+                             "unchanged' baseline's own error); use --alpha-contrast (mixing scenes chosen "
+                             "in advance) or --alpha-rate-threshold (the solver's |alpha(t) - alpha(t-1)|)")
     from .evaluate import evaluate, run_rollout
 
     if cmd == "rollout":
@@ -204,7 +227,10 @@ def _own_command(argv: list[str]) -> int:
         evaluate(a.ckpt, a.data, a.out, a.split, a.device, a.plots, a.num_steps, a.rollout_out,
                  sweep=a.sweep, num_scenes=a.num_scenes, speed_scenes=a.speed_scenes,
                  speed_frames=a.speed_frames, speed_batch=a.speed_batch,
-                 sinkhorn_stride=a.sinkhorn_stride, alpha_threshold=a.alpha_threshold)
+                 sinkhorn_stride=a.sinkhorn_stride, alpha_contrast=a.alpha_contrast,
+                 alpha_rate_threshold=a.alpha_rate_threshold, resamples=a.resamples,
+                 speed_repeats=a.speed_repeats, counterfactuals=a.counterfactual,
+                 counterfactual_scenes=a.counterfactual_scenes)
     return 0
 
 

@@ -28,14 +28,17 @@ Predictors, each rolled out from the same input window (frames 0 … C, C = hist
   ``solver.phase_volume_drift``).
 
 Skill = 1 − metric / the best baseline's metric, per group (``all``, ``in_distribution``,
-``held_out``, ``family:<name>``), on group means, over 20 steps and the full rollout:
-``skill_mse20`` / ``skill_mse_full`` (ours), ``skill_mse_lb20`` / ``skill_mse_lb_full``
+``held_out``, ``family:<name>``, ``band:<held-out band>``), on group means, over 20 steps and the full
+rollout: ``skill_mse20`` / ``skill_mse_full`` (ours), ``skill_mse_lb20`` / ``skill_mse_lb_full``
 (LagrangeBench's), ``skill_alpha_mae20`` / ``skill_alpha_mae_full`` (against α unchanged).
 
-The α goal (``alpha_active``): on *mixing* scenes (initial α not uniform: max − min over the fluid
-of some phase > 0.05 at frame 0) and on the predicted frames where the true α has changed by
-mean_i,k |α(t) − α(C)| ≥ ``alpha_threshold`` (default 0.05) since the last input frame:
-α-MAE skill = 1 − Σ MAE_surrogate / Σ MAE_unchanged over those frames.
+Several checkpoints (``--ckpt A --ckpt B …``, training seeds of one model): the group means use the
+per-trajectory metrics averaged over the seeds, and ``uncertainty`` (:mod:`surrogate.uncertainty`) gives
+every headline figure with a 90 % bootstrap interval over scenes with the seeds nested: skills at horizons
+1/5/20/full, the horizon at which the fluid RMS error reaches one particle spacing, the α skill on every
+frame of the mixing scenes (chosen in advance: initial contrast ≥ ``alpha_contrast``, 0.3) and on the frames
+where the solver's own |α(t) − α(t−1)| ≥ ``alpha_rate_threshold``. ``alpha_targets``: the per held-out scene
+α checks of issue 22 item 3. ``counterfactual``: parameter swaps (:mod:`surrogate.counterfactual`).
 
 Speed (``speed``): :mod:`surrogate.protocol` (solver re-run, same frames, same batching).
 """
@@ -46,24 +49,28 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import torch
 
 from . import metrics as M
+from . import uncertainty as U
 from .checkpoint import load_checkpoint_dict
 from .errors import SurrogateError
 from .model import FLUID, rollout
 from .module import SurrogateModule
 from .protocol import batch_size_of, resolve_scenes, solver_run, speed_entry, time_surrogate
+from .counterfactual import counterfactual
 from .report import (ALPHA_KEYS, METRIC_KEYS, POSITION_BASELINES, POSITION_KEYS, PREDICTORS,  # noqa: F401
+                     alpha_targets, group_aggregates,
                      _json_default, _strip, aggregate, definitions, format_table, groups_of, make_plots,
                      speed_table, write_rollout)
 from .truth import dataset_trajectories, n_frames_of, sweep_trajectories, trajectories_from_solver  # noqa: F401
 
 __all__ = ["load_checkpoint", "dataset_trajectories", "sweep_trajectories", "predict",
            "trajectory_metrics", "aggregate", "evaluate", "write_rollout", "run_rollout", "speed_protocol",
-           "PREDICTORS", "POSITION_BASELINES", "METRIC_KEYS", "MIXING_SPREAD"]
+           "PREDICTORS", "POSITION_BASELINES", "METRIC_KEYS", "MIXING_CONTRAST", "mean_rows"]
 
-MIXING_SPREAD = 0.05
+MIXING_CONTRAST = U.MIXING_CONTRAST
 
 
 # ---------------------------------------------------------------------------- loading
@@ -152,38 +159,77 @@ def _volume_error(frames, fl, traj) -> float:
 
 
 def trajectory_metrics(traj: dict, pred: dict, sinkhorn_stride: int = 1,
-                       alpha_threshold: float = 0.05) -> dict:
-    """Per-predictor metrics of one trajectory (module docstring)."""
+                       alpha_contrast: float = MIXING_CONTRAST, reuse: Optional[dict] = None) -> dict:
+    """Per-predictor metrics of one trajectory (module docstring). ``reuse``: a row of the same trajectory
+    (another checkpoint's) whose baseline and solver entries are taken as they are."""
     c1, steps = pred["c1"], pred["steps"]
     fl = traj["particle_type"] == FLUID
     tp = traj["position"][:, :c1 + steps].transpose(0, 1)
     ta = traj["alpha"][:, :c1 + steps].transpose(0, 1)
     row = {"key": traj["key"], "family": traj["family"], "held_out": traj["held_out"],
-           "steps": steps, "num_fluid": int(fl.sum()), "num_rows": int(traj["num_rows"]),
-           "padded_rows": int(traj.get("padded_rows", traj["num_rows"]))}
+           "band": traj.get("band") or None, "steps": steps, "num_fluid": int(fl.sum()),
+           "num_rows": int(traj["num_rows"]), "padded_rows": int(traj.get("padded_rows", traj["num_rows"])),
+           "dx": float(traj["dx"]), "frame_dt": float(traj["frame_dt"])}
     sp, sa = (x.transpose(0, 1) for x in pred["surrogate"])
     row["surrogate"] = _position_metrics(sp, tp, traj, c1, fl, sinkhorn_stride)
+    mae = M.alpha_mae(sa[c1:, fl], ta[c1:, fl])
+    row["surrogate"].update({"alpha_mae20": _mean(mae, 20), "alpha_mae_full": _mean(mae),
+                             "phase_volume_drift": float(M.phase_volume_drift(sa[c1 - 1:, fl]).max()),
+                             "alpha_mae_per_step": mae.tolist(),
+                             "alpha_min": float(sa[c1:, fl].min()) if fl.any() else None,
+                             "alpha_max": float(sa[c1:, fl].max()) if fl.any() else None})
+    if reuse is not None:
+        for k in POSITION_BASELINES + ("alpha_unchanged", "solver", "alpha_activity"):
+            row[k] = reuse[k]
+        return row
     for b in POSITION_BASELINES:
         row[b] = _position_metrics(pred[b].transpose(0, 1), tp, traj, c1, fl, sinkhorn_stride)
     ua = pred["alpha_unchanged"].transpose(0, 1)
-    for name, a in (("surrogate", sa), ("alpha_unchanged", ua)):
-        mae = M.alpha_mae(a[c1:, fl], ta[c1:, fl])
-        d = row.setdefault(name, {})
-        d.update({"alpha_mae20": _mean(mae, 20), "alpha_mae_full": _mean(mae),
-                  "phase_volume_drift": float(M.phase_volume_drift(a[c1 - 1:, fl]).max()),
-                  "alpha_mae_per_step": mae.tolist()})
+    umae = M.alpha_mae(ua[c1:, fl], ta[c1:, fl])
+    row["alpha_unchanged"] = {"alpha_mae20": _mean(umae, 20), "alpha_mae_full": _mean(umae),
+                              "phase_volume_drift": float(M.phase_volume_drift(ua[c1 - 1:, fl]).max()),
+                              "alpha_mae_per_step": umae.tolist()}
     row["solver"] = {"phase_volume_drift": float(M.phase_volume_drift(ta[c1 - 1:, fl]).max()),
                      "volume_error": _volume_error(tp[c1:], fl, traj),
                      "alpha_min": float(ta[c1:, fl].min()) if fl.any() else None}
     a0 = ta[0, fl]
     spread = float((a0.max(0).values - a0.min(0).values).max()) if fl.any() else 0.0
     act = M.alpha_activity(ta[c1 - 1:, fl])[1:]
-    row["alpha_activity"] = {"mixing": spread > MIXING_SPREAD, "initial_spread": spread,
-                             "threshold": alpha_threshold, "per_step": act.tolist(),
-                             "max": float(act.max()) if act.numel() else 0.0}
-    row["surrogate"]["alpha_min"] = float(sa[c1:, fl].min()) if fl.any() else None
-    row["surrogate"]["alpha_max"] = float(sa[c1:, fl].max()) if fl.any() else None
+    rate = (ta[c1:, fl] - ta[c1 - 1:-1, fl]).abs().mean(dim=(-1, -2)) if fl.any() else act
+    row["alpha_activity"] = {"mixing": spread >= alpha_contrast, "initial_spread": spread,
+                             "contrast": alpha_contrast, "per_step": act.tolist(),
+                             "rate_per_step": rate.tolist(),
+                             "max": float(act.max()) if act.numel() else 0.0,
+                             "max20": float(act[:20].max()) if act.numel() else 0.0}
     return row
+
+
+def mean_rows(rows_per_seed: list) -> list:
+    """Per-trajectory rows with the surrogate's entries averaged over the checkpoints (seeds); every other
+    entry is the first seed's (they do not depend on the checkpoint)."""
+    if len(rows_per_seed) == 1:
+        return rows_per_seed[0]
+    out = []
+    for rs in zip(*rows_per_seed):
+        r = dict(rs[0])
+        sur = {}
+        for k, v in rs[0]["surrogate"].items():
+            vals = [x["surrogate"][k] for x in rs]
+            if isinstance(v, list):
+                sur[k] = np.mean(np.asarray(vals, float), axis=0).tolist()
+            elif isinstance(v, (int, float)) and all(isinstance(x, (int, float)) for x in vals):
+                sur[k] = float(np.mean(vals))
+            else:
+                sur[k] = v
+        for k in ("alpha_min",):
+            if all(x["surrogate"].get(k) is not None for x in rs):
+                sur[k] = min(x["surrogate"][k] for x in rs)
+        for k in ("alpha_max",):
+            if all(x["surrogate"].get(k) is not None for x in rs):
+                sur[k] = max(x["surrogate"][k] for x in rs)
+        r["surrogate"] = sur
+        out.append(r)
+    return out
 
 
 # ---------------------------------------------------------------------------- speed
@@ -208,51 +254,80 @@ def _scenes_of(ts: list) -> list:
 
 
 def speed_protocol(module, trajs: list, num_frames: int, speed_scenes: int, batch: int,
-                   device, warn=None) -> dict:
+                   device, warn=None, repeats: int = 5) -> dict:
     """The speed protocol (:mod:`surrogate.protocol`) on trajectories: ``single`` on the first
     ``speed_scenes`` (the solver re-run for each alone), ``batch`` on the first ``batch`` together
-    (one solver batch, one graph); ``num_frames`` output frames after the input window."""
+    (one solver batch, one graph); ``num_frames`` output frames after the input window. Each side is
+    timed ``repeats`` times, interleaved (solver, surrogate, solver, …), and the entry reports the medians
+    and every repeat (:func:`surrogate.protocol.speed_entry`)."""
     c1 = module.history + 1
     n = min(int(num_frames), min(t["position"].shape[1] for t in trajs) - c1)
     if n < 1:
         raise SurrogateError("trajectories too short to time any frame after the input window")
-    out = {}
-
-    def entry(mode, ts, solver_s):
-        return speed_entry(mode, [t["key"] for t in ts],
-                           [int((t["particle_type"] == FLUID).sum()) for t in ts], n, c1 - 1,
-                           solver_s, time_surrogate(module.model, ts, n, device,
-                                                    batched=mode == "batch"), device)
+    R = max(int(repeats), 1)
+    modes = {}
     single = trajs[:max(int(speed_scenes), 0)]
     if single:
-        sol = sum(solver_run(_scenes_of([t]), c1 - 1, n, device=device, name=t["key"])["seconds"]
-                  for t in single)
-        out["single"] = entry("single", single, sol)
+        modes["single"] = single
     bt = trajs[:max(int(batch), 0)]
     if len(bt) > 1:
-        sol = solver_run(_scenes_of(bt), c1 - 1, n, device=device,
-                         name=f"the batch of {len(bt)}")["seconds"]
-        out["batch"] = entry("batch", bt, sol)
+        modes["batch"] = bt
     elif warn is not None:
         warn(f"batch speed not measured: batch size {batch} with {len(trajs)} trajectories")
-    return out
+    times = {m: ([], []) for m in modes}
+    for _ in range(R):
+        for mode, ts in modes.items():
+            if mode == "single":
+                sol = sum(solver_run(_scenes_of([t]), c1 - 1, n, device=device, name=t["key"])["seconds"]
+                          for t in ts)
+            else:
+                sol = solver_run(_scenes_of(ts), c1 - 1, n, device=device, name=f"the batch of {len(ts)}")["seconds"]
+            times[mode][0].append(sol)
+            times[mode][1].append(time_surrogate(module.model, ts, n, device, batched=mode == "batch"))
+    return {mode: speed_entry(mode, [t["key"] for t in ts], [int((t["particle_type"] == FLUID).sum()) for t in ts],
+                              n, c1 - 1, times[mode][0], times[mode][1], device)
+            for mode, ts in modes.items()}
 
 
 # ---------------------------------------------------------------------------- evaluate
+def _load_all(ckpts: list, device) -> list:
+    """The checkpoints (training seeds) of one evaluation; they must agree on what they read."""
+    modules = [load_checkpoint(c, device) for c in ckpts]
+    ref = modules[0].hparams["dataset_info"]
+    for c, m in zip(ckpts[1:], modules[1:]):
+        info = m.hparams["dataset_info"]
+        for k in ("dim", "num_phases", "param_names", "history", "frame_dt", "particle_radius"):
+            if info.get(k) != ref.get(k):
+                raise SurrogateError(f"checkpoint {str(c)!r} differs from {str(ckpts[0])!r} in {k} "
+                                     f"({info.get(k)!r} vs {ref.get(k)!r}): seeds of one model must share the data")
+    return modules
+
+
 def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="cpu",
              plots: Optional[str] = None, num_steps: Optional[int] = None,
              rollout_out: Optional[str] = None, quiet: bool = False, sweep=None,
              num_scenes: Optional[int] = None, speed_scenes: int = 2,
              speed_frames: int = 20, speed_batch: Optional[int] = None,
-             sinkhorn_stride: int = 1, alpha_threshold: float = 0.05) -> dict:
-    """Roll out, compare with the solver and the baselines, time both sides, write ``out``."""
+             sinkhorn_stride: int = 1, alpha_contrast: float = U.MIXING_CONTRAST,
+             alpha_rate_threshold: float = U.RATE_THRESHOLD, resamples: int = U.RESAMPLES,
+             speed_repeats: int = 5, counterfactuals: Optional[list] = None,
+             counterfactual_scenes: int = 8) -> dict:
+    """Roll out, compare with the solver and the baselines, time both sides, write ``out``.
+
+    ``ckpt``: one checkpoint or a list (training seeds of one model: every metric is reported with its
+    bootstrap interval over scenes with the seeds nested, :mod:`surrogate.uncertainty`).
+    ``counterfactuals``: swap texts ``NAME=A:B[,…]`` (:mod:`surrogate.counterfactual`) run on the first
+    ``counterfactual_scenes`` trajectories."""
     def warn(msg):
         print(f"surrogate evaluate: warning: {msg}", file=sys.stderr)
 
     if (data is None) == (sweep is None):
         raise SurrogateError("give one of --data DIR or --sweep SWEEP.yaml")
-    module = load_checkpoint(ckpt, device)
-    c1 = module.history + 1
+    ckpts = [ckpt] if isinstance(ckpt, (str, Path)) else list(ckpt)
+    if not ckpts:
+        raise SurrogateError("give at least one --ckpt")
+    modules = _load_all(ckpts, device)
+    module = modules[0]
     if data is not None:
         meta, trajs = dataset_trajectories(module, data, split)
         B = int(speed_batch or batch_size_of(data))
@@ -265,26 +340,44 @@ def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="c
         source = {"sweep": str(sweep), "split": split, "fresh_solver_rollouts": True,
                   "unstable": unstable}
         dim = int(trajs[0]["position"].shape[-1])
-    speed = speed_protocol(module, trajs, speed_frames, speed_scenes, B, device, warn) \
+    speed = speed_protocol(module, trajs, speed_frames, speed_scenes, B, device, warn, speed_repeats) \
         if speed_scenes else {}
-    preds = [predict(module, t, num_steps, device) for t in trajs]
-    rows = [trajectory_metrics(t, p, sinkhorn_stride, alpha_threshold) for t, p in zip(trajs, preds)]
-    groups = groups_of(rows)
+    rows_per_seed, preds0 = [], None
+    for mod in modules:
+        preds = [predict(mod, t, num_steps, device) for t in trajs]
+        first = rows_per_seed[0] if rows_per_seed else [None] * len(trajs)
+        rows_per_seed.append([trajectory_metrics(t, p, sinkhorn_stride, alpha_contrast, reuse=f)
+                              for t, p, f in zip(trajs, preds, first)])
+        preds0 = preds if preds0 is None else preds0
+    rows = mean_rows(rows_per_seed)
+    gidx = groups_of(rows)
+    groups = group_aggregates(rows, gidx)
+    unc = {"resamples": int(resamples), "level": U.LEVEL, "unit": "scene, seeds nested",
+           "checkpoints": [str(c) for c in ckpts], "contrast": alpha_contrast,
+           "rate_threshold": alpha_rate_threshold,
+           "groups": {g: U.uncertainty_of(rows_per_seed, idx, resamples, 0, alpha_contrast, alpha_rate_threshold)
+                      for g, idx in gidx.items()}}
+    cfs = [counterfactual(modules, trajs, c, counterfactual_scenes, device, num_steps, warn)
+           for c in (counterfactuals or [])]
     report = {
-        "checkpoint": str(ckpt), **source, "device": str(device), "history": module.history,
-        "frame_dt": trajs[0]["frame_dt"], "sinkhorn_stride": sinkhorn_stride,
-        "predictors": list(PREDICTORS), "groups": groups, "speed": speed,
-        "alpha_active": groups["all"]["alpha_active"],
+        "checkpoint": str(ckpts[0]), "checkpoints": [str(c) for c in ckpts], **source, "device": str(device),
+        "history": module.history, "frame_dt": trajs[0]["frame_dt"], "sinkhorn_stride": sinkhorn_stride,
+        "predictors": list(PREDICTORS), "groups": groups, "speed": speed, "uncertainty": unc,
+        "alpha_mixing": groups["all"]["alpha_mixing"],
+        "alpha_targets": alpha_targets(rows, unc["groups"].get("held_out", {}).get("alpha_mixing"))
+        if gidx.get("held_out") else None,
+        "counterfactual": {"swaps": cfs} if cfs else None,
         "per_trajectory": _strip(rows),
+        "per_seed": [_strip(r) for r in rows_per_seed] if len(rows_per_seed) > 1 else None,
         "definitions": definitions(),
     }
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2, default=_json_default))
     plot_dir = Path(plots) if plots else out.parent / (out.stem + "_plots")
-    make_plots(trajs, preds, rows, plot_dir)
+    make_plots(trajs, preds0, rows, plot_dir)
     if rollout_out:
-        write_rollout(rollout_out, trajs, preds, str(ckpt), dim)
+        write_rollout(rollout_out, trajs, preds0, str(ckpts[0]), dim)
     if not quiet:
         print(format_table(report))
         print(f"wrote {out} and plots in {plot_dir}")

@@ -10,7 +10,7 @@
    one protocol of :mod:`surrogate.protocol`);
 5. evaluate the **shipped pretrained checkpoint** (``--ckpt pretrained``, trained by the command in
    ``configs/surrogate/pretrained_2d.yaml``) on fresh solver rollouts of the test scenes of its
-   sweep (``surrogate evaluate --sweep configs/surrogate/pretrained_2d_sweep.yaml``), with the same
+   sweep (``surrogate evaluate --sweep`` :data:`surrogate.checkpoint.PRETRAINED_SWEEP`), with the same
    baselines and speed protocol, and render its rollout next to the solver's;
 6. write ``report.md`` with both metric tables, the speed tables and the plots.
 
@@ -138,7 +138,10 @@ def run_pipeline(out: Path, device: str = "cpu", threads: int = 1, fit_steps: in
     pre_metrics = out / "pretrained_metrics.json"
     pre_plots = out / "plots_pretrained"
     pre_roll = out / "rollout_pretrained.h5"
-    times["pretrained"] = _run("pretrained", [py, "-m", "surrogate", "evaluate", "--ckpt", "pretrained",
+    from .checkpoint import pretrained_seeds
+
+    seeds = [a for name in pretrained_seeds() for a in ("--ckpt", name)]
+    times["pretrained"] = _run("pretrained", [py, "-m", "surrogate", "evaluate", *seeds,
                                               "--sweep", str(_cfg(PRETRAINED_SWEEP)), "--split", "test",
                                               "--out", str(pre_metrics), "--plots", str(pre_plots),
                                               "--device", device, "--rollout-out", str(pre_roll)],
@@ -155,7 +158,7 @@ def run_pipeline(out: Path, device: str = "cpu", threads: int = 1, fit_steps: in
     return report
 
 
-PRETRAINED_SWEEP = "configs/surrogate/pretrained_2d_sweep.yaml"
+from .checkpoint import PRETRAINED_SWEEP  # noqa: E402  (the shipped checkpoint's own sweep)
 
 
 def _plots(out: Path, plots: Path) -> list[str]:
@@ -172,15 +175,18 @@ def _report(out: Path, m: dict, plots: Path, pre: dict, pre_plots: Path, times: 
              "![alpha](mixing_2d_alpha.png) ![viscosity](mixing_2d_viscosity.png)", "",
              "Animation: [mixing_2d_alpha.gif](mixing_2d_alpha.gif)", "",
              "## The shipped pretrained surrogate on fresh solver rollouts", "",
-             f"Checkpoint `{pre['checkpoint']}` (trained by the commands in `configs/surrogate/pretrained_2d.yaml`), "
+             f"Checkpoint(s) {', '.join(f'`{c}`' for c in pre.get('checkpoints') or [pre['checkpoint']])} (training "
+             "seeds of one model, trained by the commands in `configs/surrogate/pretrained_2d.yaml`; intervals: "
+             "bootstrap over the scenes with the seeds nested), "
              f"evaluated on the {pre['groups']['all']['num_trajectories']} test scenes of `{PRETRAINED_SWEEP}`, each "
-             "re-run now with the solver (never seen in training; the held-out ones have every body's polymer "
-             "fraction in [0.45, 0.55], a band removed from training). Each metric sits next to the trivial "
+             "re-run now with the solver (never seen in training; the held-out ones come from bands removed "
+             "from training: see the sweep file and the band groups below). Each metric sits next to the trivial "
              "baselines of the same rollouts (constant velocity, free fall, α unchanged); skill = 1 − surrogate / "
              "best baseline. `mse_fluid*` are ours (fluid particles, |Δx|² summed over axes), `mse_lb*` "
-             "LagrangeBench's (all rows and axes).", "",
+             "LagrangeBench's (the trajectory's rows and axes).", "",
              format_table(pre), "",
              "Rollout of the pretrained surrogate: [rollout_pretrained.gif](rollout_pretrained.gif)", ""]
+    lines += _lagrangebench_section()
     lines += _plots(out, pre_plots) + [""]
     lines += ["## The smoke fit on the smoke dataset (test split)", "",
               "The smoke surrogate is tiny and trained for a few hundred steps on 4 trajectories: these figures "
@@ -191,6 +197,26 @@ def _report(out: Path, m: dict, plots: Path, pre: dict, pre_plots: Path, times: 
         lines += ["## Wall time per stage (s)", "", "| stage | s |", "| --- | --- |"]
         lines += [f"| {k} | {v:.0f} |" for k, v in times.items()] + [""]
     return "\n".join(lines)
+
+
+def _lagrangebench_section() -> list[str]:
+    """LagrangeBench's own GNS on the shipped checkpoint's data (stored by ``python -m surrogate.study --ship``)."""
+    from importlib import resources
+
+    from .checkpoint import LAGRANGEBENCH_REFERENCE
+
+    p = Path(str(resources.files("surrogate") / "data" / LAGRANGEBENCH_REFERENCE))
+    head = ["## LagrangeBench's GNS on the same data (stored reference)", ""]
+    if not p.is_file():
+        return head + ["Not measured for the shipped checkpoint yet (`python -m surrogate.study --stages "
+                       "lagrangebench,ship --ship`; docs/surrogate_frontier.md).", ""]
+    from .lagrangebench_ref import table
+
+    ref = json.loads(p.read_text())
+    run = ref.get("lb_run") or {}
+    return head + [f"LagrangeBench {run.get('lagrangebench')} GNS, {run.get('steps')} training steps, scored by the "
+                   f"same code as ours on the stored test split ({ref.get('trajectories')} trajectories). Its inputs "
+                   "are positions only: no phase fractions, no material parameters.", "", table(ref), ""]
 
 
 def main(argv=None) -> int:

@@ -24,6 +24,7 @@ Both sides produce the **same output frames of the same scenes on the same devic
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 import torch
@@ -32,6 +33,9 @@ from .errors import SurrogateError
 from .model import rollout
 
 __all__ = ["solver_run", "time_surrogate", "speed_entry", "params_of_scene", "resolve_scenes"]
+
+
+_WARNED: set = set()
 
 
 def _sync(device) -> None:
@@ -80,7 +84,15 @@ def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
     frame_dt = float(scenes[0].frame_dt)
     end = int(start_frame) + int(num_frames)
     try:
-        sim = Simulator(scenes, device=device, dtype=dtype)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            sim = Simulator(scenes, device=device, dtype=dtype)
+        for w in caught:  # material warnings (physics.md A5): once per kind and process, not once per run
+            kind = str(w.message).split(":")[0][:60]
+            if kind not in _WARNED:
+                _WARNED.add(kind)
+                warnings.warn(f"{w.message} (first run with it; later runs are not reported)", w.category,
+                              stacklevel=2)
     except Exception as exc:  # noqa: BLE001 - a scene the solver cannot build is bad input here
         raise SurrogateError(f"solver cannot start {name or 'the scene'}: "
                              f"{(str(exc).splitlines() or [type(exc).__name__])[0][:200]}") from None
@@ -173,20 +185,30 @@ def time_surrogate(model, trajs: list[dict], num_frames: int, device="cpu",
 
 
 def speed_entry(mode: str, keys: list, fluid: list, num_frames: int, start_frame: int,
-                solver_s: float, surrogate_s: float, device) -> dict:
-    """One row of the speed table (module docstring)."""
+                solver_s, surrogate_s, device) -> dict:
+    """One row of the speed table (module docstring). ``solver_s`` / ``surrogate_s``: the seconds of one
+    timing or of several interleaved repeats (lists, repeat r of both sides paired): the figures are the
+    medians, ``speedup`` the median of the paired ratios, with their range over the repeats."""
     S = len(keys)
     pf = float(sum(fluid)) * num_frames
+    sol = [float(x) for x in (solver_s if isinstance(solver_s, (list, tuple)) else [solver_s])]
+    sur = [float(x) for x in (surrogate_s if isinstance(surrogate_s, (list, tuple)) else [surrogate_s])]
+    if len(sol) != len(sur):
+        raise ValueError(f"{len(sol)} solver timings for {len(sur)} surrogate timings")
+    ratios = [a / b for a, b in zip(sol, sur) if b > 0]
 
-    def side(sec):
-        return {"seconds": sec,
+    def side(xs):
+        sec = float(np.median(xs))
+        return {"seconds": sec, "seconds_min": min(xs), "seconds_max": max(xs), "seconds_repeats": xs,
                 "s_per_frame": sec / num_frames / (S if mode == "single" else 1),
                 "s_per_scene_frame": sec / (num_frames * S),
                 "particle_frames_per_s": pf / sec if sec > 0 else None}
     return {"mode": mode, "scenes": list(keys), "num_scenes": S, "start_frame": int(start_frame),
             "frames": int(num_frames), "fluid_particles": int(sum(fluid)), "device": str(device),
-            "solver": side(solver_s), "surrogate": side(surrogate_s),
-            "speedup": solver_s / surrogate_s if surrogate_s > 0 else None}
+            "repeats": len(sol), "solver": side(sol), "surrogate": side(sur),
+            "speedup": float(np.median(ratios)) if ratios else None,
+            "speedup_min": min(ratios) if ratios else None, "speedup_max": max(ratios) if ratios else None,
+            "speedup_repeats": ratios}
 
 
 def batch_size_of(data_root, default: int = 4) -> int:

@@ -14,8 +14,9 @@ import numpy as np
 from . import metrics as M
 from .model import FLUID
 
-__all__ = ["aggregate", "groups_of", "definitions", "format_table", "speed_table", "unstable_line", "make_plots",
-           "write_rollout",
+__all__ = ["aggregate", "groups_of", "group_aggregates", "alpha_targets", "ALPHA_TARGETS", "definitions",
+           "format_table", "uncertainty_table", "alpha_targets_table", "counterfactual_table", "speed_table",
+           "unstable_line", "make_plots", "write_rollout",
            "PREDICTORS", "POSITION_BASELINES", "POSITION_KEYS", "ALPHA_KEYS", "METRIC_KEYS"]
 
 PREDICTORS = ("surrogate", "constant_velocity", "free_fall", "alpha_unchanged")
@@ -36,18 +37,15 @@ def _group_mean(rows, pred, key):
     return float(np.mean(vals)) if vals else None
 
 
-def _alpha_active(rows: list) -> dict:
-    s_mod = s_base = 0.0
-    frames = 0
+def _alpha_mixing(rows: list) -> dict:
+    """α skill over every predicted frame of the mixing scenes (initial contrast ≥ the rows' threshold),
+    chosen before looking at any error (:mod:`surrogate.uncertainty` has the interval)."""
     mixing = [r for r in rows if r["alpha_activity"]["mixing"]]
-    for r in mixing:
-        act = np.asarray(r["alpha_activity"]["per_step"])
-        sel = act >= r["alpha_activity"]["threshold"]
-        frames += int(sel.sum())
-        s_mod += float(np.asarray(r["surrogate"]["alpha_mae_per_step"])[sel].sum())
-        s_base += float(np.asarray(r["alpha_unchanged"]["alpha_mae_per_step"])[sel].sum())
+    s_mod = sum(float(np.sum(r["surrogate"]["alpha_mae_per_step"])) for r in mixing)
+    s_base = sum(float(np.sum(r["alpha_unchanged"]["alpha_mae_per_step"])) for r in mixing)
+    frames = sum(len(r["surrogate"]["alpha_mae_per_step"]) for r in mixing)
     return {"mixing_trajectories": len(mixing), "frames": frames,
-            "threshold": rows[0]["alpha_activity"]["threshold"] if rows else None,
+            "contrast": rows[0]["alpha_activity"]["contrast"] if rows else None,
             "max_activity": max((r["alpha_activity"]["max"] for r in mixing), default=0.0),
             "alpha_mae_surrogate": s_mod / frames if frames else None,
             "alpha_mae_unchanged": s_base / frames if frames else None,
@@ -55,7 +53,7 @@ def _alpha_active(rows: list) -> dict:
 
 
 def aggregate(rows: list) -> Optional[dict]:
-    """Group means per predictor, skills and the α goal of a list of trajectory rows."""
+    """Group means per predictor, skills and the α skill on mixing scenes of a list of trajectory rows."""
     if not rows:
         return None
     out = {"num_trajectories": len(rows)}
@@ -73,17 +71,53 @@ def aggregate(rows: list) -> Optional[dict]:
     for name, key in ALPHA_SKILLS.items():
         sk[name] = M.skill(out["surrogate"][key], [out["alpha_unchanged"][key]])
     out["skill"] = sk
-    out["alpha_active"] = _alpha_active(rows)
+    out["alpha_mixing"] = _alpha_mixing(rows)
     return out
 
 
 def groups_of(rows: list) -> dict:
-    g = {"all": aggregate(rows),
-         "in_distribution": aggregate([r for r in rows if not r["held_out"]]),
-         "held_out": aggregate([r for r in rows if r["held_out"]])}
+    """Row indices per group: ``all``, ``in_distribution``, ``held_out``, ``family:<f>``, ``band:<b>``."""
+    g = {"all": list(range(len(rows))),
+         "in_distribution": [i for i, r in enumerate(rows) if not r["held_out"]],
+         "held_out": [i for i, r in enumerate(rows) if r["held_out"]]}
     for fam in sorted({r["family"] for r in rows}):
-        g[f"family:{fam}"] = aggregate([r for r in rows if r["family"] == fam])
-    return {k: v for k, v in g.items() if v is not None}
+        g[f"family:{fam}"] = [i for i, r in enumerate(rows) if r["family"] == fam]
+    for band in sorted({r.get("band") for r in rows if r.get("band")}):
+        g[f"band:{band}"] = [i for i, r in enumerate(rows) if r.get("band") == band]
+    return {k: v for k, v in g.items() if v}
+
+
+def group_aggregates(rows: list, groups: dict) -> dict:
+    return {k: aggregate([rows[i] for i in idx]) for k, idx in groups.items()}
+
+
+#: The α targets of issue 22 item 3 on the held-out scenes.
+ALPHA_TARGETS = {"active": 0.02, "min_skill20": 0.0, "max_mae20_quiet": 1e-3, "pooled_mixing_skill": 0.7}
+
+
+def alpha_targets(rows: list, pooled: Optional[dict]) -> dict:
+    """Per held-out scene: α skill over 20 frames ≥ 0 where the solver's α activity (max over the first 20
+    predicted frames of mean |α(t) − α(C)|) is ≥ 0.02, else α-MAE20 ≤ 1e-3; and the α skill pooled over
+    the held-out mixing scenes (``pooled``: :mod:`surrogate.uncertainty`'s ``alpha_mixing``) ≥ 0.7."""
+    t = ALPHA_TARGETS
+    per = []
+    for r in rows:
+        if not r["held_out"]:
+            continue
+        act = r["alpha_activity"]["max20"]
+        s20 = M.skill(r["surrogate"]["alpha_mae20"], [r["alpha_unchanged"]["alpha_mae20"]])
+        if act >= t["active"]:
+            ok = s20 is not None and s20 >= t["min_skill20"]
+            rule = f"skill20 >= {t['min_skill20']:g}"
+        else:
+            ok = r["surrogate"]["alpha_mae20"] <= t["max_mae20_quiet"]
+            rule = f"alpha_mae20 <= {t['max_mae20_quiet']:g}"
+        per.append({"key": r["key"], "band": r.get("band"), "activity20": act, "skill20": s20,
+                    "alpha_mae20": r["surrogate"]["alpha_mae20"], "rule": rule, "ok": bool(ok)})
+    pv = (pooled or {}).get("value")
+    pooled_ok = pv is not None and pv >= t["pooled_mixing_skill"]
+    return {"targets": dict(t), "per_scene": per, "pooled_mixing": pooled,
+            "pooled_ok": bool(pooled_ok), "met": bool(per) and all(p["ok"] for p in per) and pooled_ok}
 
 
 # ---------------------------------------------------------------------------- writing
@@ -125,8 +159,12 @@ def definitions() -> dict:
         "phase_volume_drift": "max over the rollout of max_k |sum_i alpha_k(t) - sum_i alpha_k(C)| / N_fluid",
         "skill_*": "1 - surrogate / best baseline (group means); positions vs constant_velocity and "
                    "free_fall, alpha vs alpha_unchanged",
-        "alpha_active": "mixing scenes (initial alpha spread > 0.05), predicted frames with mean "
-                        "|alpha(t) - alpha(C)| >= threshold: skill = 1 - sum MAE / sum MAE_unchanged",
+        "alpha_mixing": "mixing scenes chosen in advance (initial alpha contrast, max - min over the fluid at "
+                        "frame 0, >= contrast): skill = 1 - sum MAE / sum MAE_unchanged over all their frames",
+        "uncertainty": "surrogate.uncertainty: bootstrap over scenes with the seeds nested, 90 % intervals; "
+                       "skills at horizons 1/5/20/full, the horizon at which the fluid RMS error reaches one "
+                       "spacing, alpha skill on mixing scenes and on frames where the solver's own "
+                       "|alpha(t) - alpha(t-1)| >= rate threshold",
         "speed": "surrogate.protocol: solver re-run, same scenes, frames C+1..C+n, warm-up excluded, "
                  "single scenes and one batch, fluid particle-frames per second",
     }
@@ -156,22 +194,89 @@ def format_table(report: dict) -> str:
                          + " | ".join(_f(d.get(k)) for k in keys) + " |")
     lines.append("")
     lines.append("| group | skill_mse20 | skill_mse_full | skill_mse_lb20 | skill_mse_lb_full | "
-                 "best baseline (20) | skill_alpha_mae20 | skill_alpha_mae_full | α-active skill "
-                 "(frames) | solver phase drift |")
+                 "best baseline (20) | skill_alpha_mae20 | skill_alpha_mae_full | α skill, mixing scenes "
+                 "(scenes) | solver phase drift |")
     lines.append("|" + " --- |" * 10)
     for g, agg in report["groups"].items():
-        s, aa = agg["skill"], agg["alpha_active"]
+        s, aa = agg["skill"], agg["alpha_mixing"]
         lines.append(f"| {g} | {_f(s['skill_mse20'])} | {_f(s['skill_mse_full'])} | "
                      f"{_f(s['skill_mse_lb20'])} | {_f(s['skill_mse_lb_full'])} | "
                      f"{s['best_baseline_mse20']} | {_f(s['skill_alpha_mae20'])} | "
-                     f"{_f(s['skill_alpha_mae_full'])} | {_f(aa['skill'])} ({aa['frames']}; max "
-                     f"activity {_f(aa['max_activity'])}) | {_f(agg['solver']['phase_volume_drift'])} |")
+                     f"{_f(s['skill_alpha_mae_full'])} | {_f(aa['skill'])} ({aa['mixing_trajectories']}) | "
+                     f"{_f(agg['solver']['phase_volume_drift'])} |")
+    if report.get("uncertainty"):
+        lines.append("")
+        lines.append(uncertainty_table(report["uncertainty"]))
+    if report.get("alpha_targets"):
+        lines.append("")
+        lines.append(alpha_targets_table(report["alpha_targets"]))
+    if report.get("counterfactual"):
+        lines.append("")
+        lines.append(counterfactual_table(report["counterfactual"]))
     if report.get("speed"):
         lines.append("")
         lines.append(speed_table(report["speed"]))
     if report.get("unstable"):
         lines.append("")
         lines.append(unstable_line(report["unstable"]))
+    return "\n".join(lines)
+
+
+def uncertainty_table(unc: dict) -> str:
+    """Skills with their 90 % intervals (bootstrap over scenes, seeds nested) per group."""
+    from .uncertainty import interval_text
+
+    first = next(iter(unc["groups"].values()))
+    lines = [f"Mean [90 % interval], bootstrap over scenes with {first['n_seeds']} seed(s) nested "
+             f"({unc['resamples']} resamples); horizon: first predicted frame at which the fluid RMS error "
+             f"reaches one particle spacing.", "",
+             "| group | scenes | skill mse1 | skill mse5 | skill mse20 | skill mse full | horizon 1 spacing "
+             "[frames] | α skill, mixing, all frames (scenes) | α skill, mixing, 20 | α skill, active frames "
+             "(frames) |", "|" + " --- |" * 10]
+    for g, u in unc["groups"].items():
+        am, ar = u.get("alpha_mixing") or {}, u.get("alpha_rate_active") or {}
+        lines.append(f"| {g} | {u['n_scenes']} | {interval_text(u.get('skill_mse1'))} | "
+                     f"{interval_text(u.get('skill_mse5'))} | {interval_text(u.get('skill_mse20'))} | "
+                     f"{interval_text(u.get('skill_mse_full'))} | "
+                     f"{interval_text(u.get('horizon_one_spacing'), '{:.1f}')} | "
+                     f"{interval_text(am)} ({am.get('n_scenes', 0)}) | "
+                     f"{interval_text(u.get('alpha_mixing20'))} | {interval_text(ar)} ({ar.get('frames', 0)}) |")
+    per = first.get("skill_mse20", {}).get("per_seed") or []
+    if len(per) > 1:
+        lines += ["", "Per seed, all scenes: skill mse20 " + ", ".join(f"{x:.3g}" for x in
+                                                                       unc["groups"]["all"]["skill_mse20"]["per_seed"])
+                  + "; skill mse full " + ", ".join(f"{x:.3g}" for x in
+                                                   unc["groups"]["all"]["skill_mse_full"]["per_seed"])]
+    return "\n".join(lines)
+
+
+def alpha_targets_table(t: dict) -> str:
+    """The per held-out scene α checks of issue 22 item 3 and the pooled mixing skill."""
+    from .uncertainty import interval_text
+
+    lines = ["| held-out scene | band | solver α activity (20) | rule | α skill 20 | α-MAE20 | ok |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for p in t["per_scene"]:
+        lines.append(f"| {p['key']} | {p['band'] or '–'} | {_f(p['activity20'])} | {p['rule']} | {_f(p['skill20'])} | "
+                     f"{_f(p['alpha_mae20'])} | {'yes' if p['ok'] else 'NO'} |")
+    lines.append("")
+    lines.append(f"Pooled over the held-out mixing scenes: α skill {interval_text(t['pooled_mixing'])} "
+                 f"(target ≥ {t['targets']['pooled_mixing_skill']:g}: {'met' if t['pooled_ok'] else 'not met'}); "
+                 f"all α targets {'met' if t['met'] else 'NOT met'}.")
+    return "\n".join(lines)
+
+
+def counterfactual_table(cf: dict) -> str:
+    """The counterfactual swaps (:mod:`surrogate.counterfactual`)."""
+    lines = ["| swap | scenes | solver RMS response [m] (median) | surrogate RMS response [m] (median) | "
+             "response ratio (median [min, max]) | surrogate RMS error [m] (median) | shift / error (median) | "
+             "solver ignores it | target | met |",
+             "|" + " --- |" * 10]
+    for sw in cf["swaps"]:
+        lines.append(f"| {sw['label']} | {sw['n_scenes']} | {_f(sw['solver_response'])} | "
+                     f"{_f(sw['surrogate_response'])} | {_f(sw['ratio'])} [{_f(sw['ratio_min'])}, "
+                     f"{_f(sw['ratio_max'])}] | {_f(sw['model_error'])} | {_f(sw['shift_over_error'])} | "
+                     f"{'yes' if sw['ignored'] else 'no'} | {sw['target']} | {'yes' if sw['met'] else 'NO'} |")
     return "\n".join(lines)
 
 
@@ -184,14 +289,17 @@ def unstable_line(u: dict) -> str:
 
 
 def speed_table(speed: dict) -> str:
-    lines = ["| mode | scenes | fluid particles | frames | solver s/frame | surrogate s/frame | "
-             "solver particle-frames/s | surrogate particle-frames/s | speedup |",
-             "|" + " --- |" * 9]
+    """Medians over interleaved repeats, with the range of the paired speedups."""
+    lines = ["| mode | device | scenes | fluid particles | frames | repeats | solver s/frame (median) | "
+             "surrogate s/frame (median) | solver particle-frames/s | surrogate particle-frames/s | "
+             "speedup (median [min, max]) |",
+             "|" + " --- |" * 11]
     for mode, e in speed.items():
-        lines.append(f"| {mode} | {e['num_scenes']} | {e['fluid_particles']} | {e['frames']} | "
-                     f"{_f(e['solver']['s_per_frame'])} | {_f(e['surrogate']['s_per_frame'])} | "
+        lines.append(f"| {mode} | {e['device']} | {e['num_scenes']} | {e['fluid_particles']} | {e['frames']} | "
+                     f"{e.get('repeats', 1)} | {_f(e['solver']['s_per_frame'])} | {_f(e['surrogate']['s_per_frame'])} | "
                      f"{_f(e['solver']['particle_frames_per_s'])} | "
-                     f"{_f(e['surrogate']['particle_frames_per_s'])} | {_f(e['speedup'])} |")
+                     f"{_f(e['surrogate']['particle_frames_per_s'])} | {_f(e['speedup'])} "
+                     f"[{_f(e.get('speedup_min'))}, {_f(e.get('speedup_max'))}] |")
     return "\n".join(lines)
 
 

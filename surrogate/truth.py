@@ -8,7 +8,8 @@
   into trajectories by :func:`trajectories_from_solver`;
 * one scene of the user's (``surrogate rollout --scene``): :mod:`surrogate.scene`.
 
-A trajectory dict holds ``key``, ``family``, ``held_out``, ``attrs``, ``config`` (or ``scene``),
+A trajectory dict holds ``key``, ``family``, ``held_out``, ``band`` (the held-out band's name or None),
+``attrs``, ``config`` (or ``scene``),
 ``position`` (N, T, D), ``alpha`` (N, T, K), ``particle_type``, ``params``, ``gravity``, ``num_rows``
 (the row count LagrangeBench's metrics divide by), ``padded_rows``, ``offset``, ``frame_dt``, ``radius``,
 ``V0`` and ``dx``. ``num_rows`` is the trajectory's own rows (fluid and walls) whichever the source: a
@@ -79,7 +80,8 @@ def dataset_trajectories(module, data, split: str = "test", select=None) -> tupl
         off = np.asarray(attrs.get("coordinate_offset", np.zeros(dim)), np.float64).reshape(-1)
         out.append({
             "key": tf.keys[i], "family": str(attrs.get("family", "") or "all"),
-            "held_out": int(attrs.get("held_out", 0)), "attrs": attrs,
+            "held_out": int(attrs.get("held_out", 0)), "band": str(attrs.get("held_out_band") or "") or None,
+            "attrs": attrs,
             "config": attrs.get("config"), "position": d["position"], "alpha": d["alpha"],
             "particle_type": d["particle_type"], "params": d["params"],
             "gravity": _gravity(attrs, attrs.get("config"), dim), "num_rows": tf.num_particles[i],
@@ -104,7 +106,7 @@ def trajectories_from_solver(run: dict, scenes: list, param_names: list, labels:
         lab = labels[s]
         out.append({
             "key": lab.get("key", sc.name or f"{s:05d}"), "family": lab.get("family", "all"),
-            "held_out": int(lab.get("held_out", 0)), "attrs": lab.get("attrs", {}),
+            "held_out": int(lab.get("held_out", 0)), "band": lab.get("band"), "attrs": lab.get("attrs", {}),
             "config": None, "scene": sc, "position": torch.from_numpy(pos),
             "alpha": torch.from_numpy(al),
             "particle_type": torch.from_numpy(run["particle_type"][s]),

@@ -31,13 +31,14 @@ def main(argv=None) -> int:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--data", default=None, help="dataset directory: time its --split trajectories")
     src.add_argument("--sweep", default=None, help="sweep YAML: time fresh solver runs of its scenes "
-                                                   "(default: configs/surrogate/pretrained_2d_sweep.yaml)")
+                                                   "(default: the shipped checkpoint's sweep, surrogate.checkpoint.PRETRAINED_SWEEP)")
     p.add_argument("--split", default="test")
     p.add_argument("--scenes", type=int, default=4, help="scenes timed one at a time")
     p.add_argument("--batch", type=int, default=None, help="scenes of the timed batch (default: datagen's)")
     p.add_argument("--frames", type=int, default=20, help="output frames timed after the input window")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (both sides)")
+    p.add_argument("--repeats", type=int, default=5, help="interleaved timings of each side (medians reported)")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     if a.threads:
@@ -56,12 +57,14 @@ def main(argv=None) -> int:
             B = a.batch or batch_size_of(a.data)
             source = {"data": a.data, "split": a.split}
         else:
-            sweep = a.sweep or str(ROOT / "configs/surrogate/pretrained_2d_sweep.yaml")
+            from surrogate.checkpoint import PRETRAINED_SWEEP
+
+            sweep = a.sweep or str(ROOT / PRETRAINED_SWEEP)
             trajs, _, B = sweep_trajectories(module, sweep, a.split, max(need, a.batch or 8),
                                              a.frames, a.device, a.batch)
             source = {"sweep": sweep, "split": a.split}
         speed = speed_protocol(module, trajs, a.frames, a.scenes, B, a.device,
-                               lambda m: print(f"warning: {m}", file=sys.stderr))
+                               lambda m: print(f"warning: {m}", file=sys.stderr), a.repeats)
     except SurrogateError as exc:
         print(f"surrogate_speed: error: {exc}", file=sys.stderr)
         return 2

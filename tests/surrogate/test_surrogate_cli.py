@@ -213,3 +213,34 @@ def test_weights_only_false_is_refused(fitted, tmp_path, capsys):
                  "--weights_only", "false", "--trainer.default_root_dir", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "weights_only" in err[0], err
+
+
+def test_evaluate_several_seeds_gives_intervals(fitted, capsys):
+    """Two checkpoints as two seeds: every headline figure with its bootstrap interval (issue 22 item 1)."""
+    root, ckpt, work = fitted
+    out = work / "m2.json"
+    assert main(["evaluate", "--ckpt", str(ckpt), "--ckpt", str(work / "ckpt" / "last.ckpt"), "--data", str(root),
+                 "--out", str(out), "--speed-scenes", "0", "--resamples", "200", "--sinkhorn-stride", "0"]) == 0
+    m = json.loads(out.read_text())
+    assert len(m["checkpoints"]) == 2 and len(m["per_seed"]) == 2
+    u = m["uncertainty"]["groups"]["all"]
+    assert u["n_seeds"] == 2 and u["n_scenes"] == 2
+    for key in ("skill_mse1", "skill_mse5", "skill_mse20", "skill_mse_full"):
+        d = u[key]
+        assert d["lo"] <= d["value"] <= d["hi"] and len(d["per_seed"]) == 2, (key, d)
+    assert "horizon_one_spacing" in u and "alpha_mixing" in u and "alpha_rate_active" in u
+    # the group means are the seed means of the per-trajectory metrics
+    a, b = (s[0]["surrogate"]["mse_fluid_full"] for s in m["per_seed"])
+    assert m["per_trajectory"][0]["surrogate"]["mse_fluid_full"] == pytest.approx((a + b) / 2)
+    text = capsys.readouterr().out
+    assert "90 % interval" in text and "held-out scene" in text
+
+
+def test_removed_alpha_threshold_is_a_one_line_error(tmp_path, capsys):
+    """--alpha-threshold (frames selected by the "α unchanged" baseline's own error) is gone: one line
+    naming its replacements, before anything is loaded."""
+    assert main(["evaluate", "--ckpt", str(tmp_path / "none.ckpt"), "--data", str(tmp_path), "--out",
+                 str(tmp_path / "m.json"), "--alpha-threshold", "0.05"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--alpha-threshold was removed" in err[0] and "--alpha-contrast" in err[0], err
+    assert not (tmp_path / "m.json").exists()

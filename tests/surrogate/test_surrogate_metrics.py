@@ -1,6 +1,7 @@
 """Every surrogate metric against a value computed by hand (issue 13 item 2)."""
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -105,7 +106,7 @@ def test_phase_volume_drift_alpha_activity_and_skill():
     assert M.skill(None, [1.0]) is None and M.skill(0.1, [None]) is None
 
 
-def _row(key, fam, held, s, cv, ff, sa, ua, act):
+def _row(key, fam, held, s, cv, ff, sa, ua, act, mixing=True):
     def pos(v):
         return {k: v for k in ("mse_fluid5", "mse_fluid20", "mse_fluid_full", "mse_lb5", "mse_lb20",
                                "mse_lb_full", "sinkhorn_fluid20", "sinkhorn_lb", "ekin_fluid_mse",
@@ -117,7 +118,8 @@ def _row(key, fam, held, s, cv, ff, sa, ua, act):
          "alpha_unchanged": {"alpha_mae20": ua[0], "alpha_mae_full": ua[0], "phase_volume_drift": 0.0,
                              "alpha_mae_per_step": ua},
          "solver": {"phase_volume_drift": 0.0, "volume_error": 0.1},
-         "alpha_activity": {"mixing": True, "threshold": 0.05, "per_step": act, "max": max(act)}}
+         "alpha_activity": {"mixing": mixing, "contrast": 0.3, "initial_spread": 0.5 if mixing else 0.1,
+                            "per_step": act, "rate_per_step": act, "max": max(act), "max20": max(act)}}
     return r
 
 
@@ -138,9 +140,12 @@ def test_aggregate_skills_best_baseline_and_alpha_goal():
     assert agg_ff["skill"]["best_baseline_mse20"] == "free_fall"
     # α: surrogate 0.2, unchanged 0.25 → 0.2
     assert agg["skill"]["skill_alpha_mae20"] == pytest.approx(0.2)
-    # α-active frames: row a step 1 (0.2 vs 0.8), row b step 0 (0.3 vs 0.3): 1 − 0.5/1.1
-    aa = agg["alpha_active"]
-    assert aa["frames"] == 2 and aa["skill"] == pytest.approx(1 - 0.5 / 1.1)
+    # α on every frame of the mixing scenes (chosen by their initial contrast, not by any error): row a
+    # 0.1 + 0.2 vs 0.2 + 0.8, row b 0.3 + 0.1 vs 0.3 + 0.2 → 1 − 0.7/1.5; a non-mixing row is left out
+    aa = aggregate(rows + [_row("c", "f", 0, 1.0, 4.0, 2.0, [0.9, 0.9], [0.0, 0.0], [0.0, 0.0],
+                                mixing=False)])["alpha_mixing"]
+    assert aa["frames"] == 4 and aa["mixing_trajectories"] == 2
+    assert aa["skill"] == pytest.approx(1 - 0.7 / 1.5)
 
 
 def test_speed_entry_figures():
@@ -173,3 +178,61 @@ def test_frontier_points_read_speedup_and_skill(tmp_path):
     q = tmp_path / "nospeed.json"
     q.write_text(json.dumps({**rep, "speed": {}}))
     assert main([str(q), "--out", str(tmp_path / "g.png")]) == 2
+
+
+def _urow(key, sur, cv, ff, sa=(0.1,), ua=(0.2,), spread=0.5, rate=(0.0,), dx=0.04):
+    """A row for surrogate.uncertainty: per-step position MSEs and α MAEs."""
+    return {"key": key, "dx": dx, "frame_dt": 0.01,
+            "surrogate": {"mse_fluid_per_step": list(sur), "alpha_mae_per_step": list(sa)},
+            "constant_velocity": {"mse_fluid_per_step": list(cv)},
+            "free_fall": {"mse_fluid_per_step": list(ff)},
+            "alpha_unchanged": {"alpha_mae_per_step": list(ua)},
+            "alpha_activity": {"initial_spread": spread, "rate_per_step": list(rate)}}
+
+
+def test_horizon_one_spacing_interpolates_between_frames():
+    from surrogate.uncertainty import horizon_one_spacing
+
+    # RMS 0.5, 0.9, 1.2 spacings: crosses 1 a third of the way from frame 2 to frame 3
+    assert horizon_one_spacing(np.array([0.25, 0.81, 1.44])) == pytest.approx(2 + 1 / 3)
+    assert horizon_one_spacing(np.array([0.25, 0.5])) == math.inf
+    assert horizon_one_spacing(np.array([4.0, 9.0])) == pytest.approx(0.5)     # 2 spacings at frame 1
+
+
+def test_uncertainty_point_values_and_nested_intervals():
+    from surrogate.uncertainty import uncertainty_of
+
+    T = 25
+    steps = np.arange(1, T + 1, dtype=float)
+    cv = (steps * 0.01) ** 2 * 4            # constant velocity worse than free fall everywhere
+    ff = (steps * 0.01) ** 2
+    # three identical scenes; two seeds: seed 0 at half the free-fall error, seed 1 at 0.7 of it
+    seeds = [[_urow(f"s{i}", 0.5 * ff, cv, ff) for i in range(3)], [_urow(f"s{i}", 0.7 * ff, cv, ff) for i in range(3)]]
+    u = uncertainty_of(seeds, [0, 1, 2], resamples=400)
+    for name in ("skill_mse1", "skill_mse5", "skill_mse20", "skill_mse_full"):
+        assert u[name]["value"] == pytest.approx(1 - 0.6)                  # mean of 0.5 and 0.7 vs free fall
+        assert u[name]["per_seed"] == pytest.approx([0.5, 0.3])
+        # only the seeds vary: the interval lies within [0.3, 0.5] and is not a point
+        assert 0.3 - 1e-9 <= u[name]["lo"] < u[name]["hi"] <= 0.5 + 1e-9
+    # one seed only: identical scenes leave no spread at all
+    one = uncertainty_of(seeds[:1], [0, 1, 2], resamples=200)
+    assert one["skill_mse20"]["lo"] == pytest.approx(0.5) and one["skill_mse20"]["hi"] == pytest.approx(0.5)
+    # horizon: the mean MSE 0.6 ff = 0.6 (0.01 t)² reaches dx² = 0.0016 where t = 4 / sqrt(0.6) = 5.164
+    h = u["horizon_one_spacing"]
+    assert h["value"] == pytest.approx(4 / math.sqrt(0.6), rel=2e-2) and h["seconds"] == pytest.approx(h["value"] * 0.01)
+    assert not h["censored"]
+
+
+def test_alpha_mixing_is_chosen_by_contrast_and_rate_frames_by_the_solver():
+    from surrogate.uncertainty import uncertainty_of
+
+    z = [0.0] * 3
+    rows = [_urow("mix", z, [1.0] * 3, [1.0] * 3, sa=[0.1, 0.1, 0.1], ua=[0.2, 0.4, 0.6], spread=0.8,
+                  rate=[0.0, 0.01, 0.0]),
+            _urow("quiet", z, [1.0] * 3, [1.0] * 3, sa=[0.5, 0.5, 0.5], ua=[0.0, 0.0, 0.0], spread=0.1,
+                  rate=[0.0, 0.0, 0.0])]
+    u = uncertainty_of([rows], [0, 1], resamples=100)
+    am = u["alpha_mixing"]
+    assert am["scenes"] == ["mix"] and am["value"] == pytest.approx(1 - 0.3 / 1.2)
+    ar = u["alpha_rate_active"]                  # only frame 1 of "mix" moved in the solver: 0.1 vs 0.4
+    assert ar["frames"] == 1 and ar["value"] == pytest.approx(1 - 0.1 / 0.4)

@@ -1,7 +1,7 @@
 """The shipped checkpoint, ``surrogate rollout --scene`` and the speed protocol, on real solver runs.
 
 Everything here uses the shipped checkpoint (``--ckpt pretrained``) on tiny scenes of its own sweep
-(``configs/surrogate/pretrained_2d_sweep.yaml``, t_end cut to a few frames), so no training runs.
+(``surrogate.checkpoint.PRETRAINED_SWEEP``, t_end cut to a few frames), so no training runs.
 """
 import json
 from pathlib import Path
@@ -13,11 +13,11 @@ import torch
 import yaml
 
 from surrogate import evaluate as E
-from surrogate.checkpoint import pretrained_path
+from surrogate.checkpoint import PRETRAINED_SWEEP, pretrained_path
 from surrogate.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
-SWEEP = REPO / "configs" / "surrogate" / "pretrained_2d_sweep.yaml"
+SWEEP = REPO / PRETRAINED_SWEEP        # the shipped checkpoint's own sweep
 
 
 @pytest.fixture(scope="module")
@@ -126,11 +126,13 @@ def test_evaluate_reruns_the_solver_for_every_timed_scene(module, tiny_dataset, 
         for k in f:
             f[k].attrs["solver_s_per_frame"] = 1.0e6
     rep = E.evaluate("pretrained", str(tiny_dataset), tmp_path / "m.json", speed_scenes=2,
-                     speed_frames=4, speed_batch=3, sinkhorn_stride=0, quiet=True)
-    assert calls == [1, 1, 3]                     # two single scenes, one batch of three
+                     speed_frames=4, speed_batch=3, sinkhorn_stride=0, quiet=True, speed_repeats=2)
+    assert calls == [1, 1, 3] * 2                 # two single scenes, one batch of three; twice, interleaved
     for mode, n in (("single", 2), ("batch", 3)):
         e = rep["speed"][mode]
         assert e["num_scenes"] == n and e["frames"] == 4 and e["start_frame"] == module.history
+        assert e["repeats"] == 2 and len(e["speedup_repeats"]) == 2
+        assert e["speedup_min"] <= e["speedup"] <= e["speedup_max"]
         assert e["solver"]["s_per_frame"] < 1.0e3 and e["speedup"] > 0
     assert set(rep["groups"]) >= {"all", "in_distribution", "held_out", "family:collapse", "family:drop"}
     # LagrangeBench's MSE over the trajectory's rows (walls included, the dataset's padding not):
@@ -214,3 +216,42 @@ def test_evaluate_sweep_applies_the_unstable_policy(tmp_path, capsys, policy):
     err = capsys.readouterr().err
     assert "test/00001" in err and "skipped" in err
     assert json.loads((tmp_path / "m.json").read_text())["unstable"]["skipped"][0]["key"] == "test/00001"
+
+
+def test_counterfactual_swaps_compare_the_surrogate_response_with_the_solvers(tmp_path, monkeypatch):
+    """``evaluate --counterfactual`` (issue 22 item 4) on the shipped (small) model: η0 2 → 8 moves the
+    solver and the surrogate; C_d0 0.4 → 0.8 at equal phase densities is ignored by the solver; a model whose
+    material inputs are cut off does not respond at all (ratio 0, target missed)."""
+    raw = yaml.safe_load(SWEEP.read_text())
+    fam = raw["families"][0]
+    fam["set"] = ["t_end=0.16"]
+    fam.pop("held_out", None)
+    raw["families"], raw["splits"] = [fam], {"train": 1, "valid": 1, "test": 2}
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(raw))
+    kw = dict(sweep=str(sweep), speed_scenes=0, sinkhorn_stride=0, quiet=True, resamples=50,
+              counterfactuals=["eta0=2:8", "C_d0=0.4:0.8"], counterfactual_scenes=2)
+    rep = E.evaluate("pretrained", out=tmp_path / "m.json", **kw)
+    eta, cd = rep["counterfactual"]["swaps"]
+    assert eta["n_scenes"] == cd["n_scenes"] == 2
+    assert eta["solver_response"] > 1e-4 and not eta["ignored"]
+    for p in eta["per_scene"]:
+        assert p["ratio"] == pytest.approx(p["surrogate_response"] / p["solver_response"])
+    assert eta["surrogate_response"] > 0 and eta["target"].startswith("ratio in")
+    assert cd["ignored"] and cd["solver_response"] < 0.1 * cd["model_error"]
+    assert cd["met"] == (cd["shift_over_error"] <= 0.1)
+
+    real = E.load_checkpoint
+
+    def deaf(path, device="cpu"):          # the network cannot see the material parameters
+        m = real(path, device)
+        with torch.no_grad():
+            P = m.model.num_params
+            m.model.node_encoder[0].weight[:, -P:] = 0.0
+        return m
+    monkeypatch.setattr(E, "load_checkpoint", deaf)
+    rep = E.evaluate("pretrained", out=tmp_path / "d.json", **{**kw, "counterfactuals": ["eta0=2:8"]})
+    sw = rep["counterfactual"]["swaps"][0]
+    assert sw["surrogate_response"] < 1e-6 * sw["solver_response"] + 1e-9     # the same window: no response
+    assert sw["ratio"] < 1e-3 and not sw["met"]
+    assert sw["surrogate_response_own_windows"] > 0    # from its own (solver-made) window it would seem to respond
