@@ -21,6 +21,14 @@
 #
 # Minutes on 2 CPU cores (the venv install once, several GB). Never run in CI: it needs
 # the network for the first install and is a benchmark, not a test.
+#
+# The reference run of issue 22 item 5 (python -m surrogate.study runs it) sets, in the environment:
+#   LB_DATA=DIR          train on this dataset (e.g. the shipped checkpoint's) instead of a fresh smoke one
+#   LB_LATENT, LB_MP_STEPS, LB_MLP_LAYERS   a GNS of a size comparable to ours (default: LagrangeBench's)
+#   LB_ROLLOUT_STEPS=-1  full test rollouts (default 20, LagrangeBench's)
+#   LB_OUT=DIR           keep the results: DIR/lb_metrics.json (its own metrics per test rollout) and
+#                        DIR/rollouts/rollout_<i>.npz (predicted and true positions, (T, N, D), all rows)
+# Its inputs are positions only (and the particle type): no phase fractions, no material parameters.
 set -euo pipefail
 
 if [[ -n "${CI:-}" ]]; then
@@ -66,11 +74,18 @@ fi
 WORK="$(mktemp -d "${TMPDIR:-/tmp}/lb-roundtrip.XXXXXX")"
 echo "== work folder $WORK"
 t0=$(date +%s)
-echo "== datagen generate configs/datagen/smoke.yaml (fresh)"
-PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" "$TORCHSPH_PY" -m datagen.cli generate \
-    "$REPO/configs/datagen/smoke.yaml" --out "$WORK/data" --quiet
+if [[ -n "${LB_DATA:-}" ]]; then
+    echo "== dataset $LB_DATA"
+    ln -s "$(cd "$LB_DATA" && pwd)" "$WORK/data"
+else
+    echo "== datagen generate configs/datagen/smoke.yaml (fresh)"
+    PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" "$TORCHSPH_PY" -m datagen.cli generate \
+        "$REPO/configs/datagen/smoke.yaml" --out "$WORK/data" --quiet
+fi
 PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}" "$TORCHSPH_PY" -m datagen.cli validate "$WORK/data"
 t1=$(date +%s)
+export LB_OUT="${LB_OUT:-}" LB_LATENT="${LB_LATENT:-}" LB_MP_STEPS="${LB_MP_STEPS:-}" LB_MLP_LAYERS="${LB_MLP_LAYERS:-}"
+export LB_ROLLOUT_STEPS="${LB_ROLLOUT_STEPS:-20}"
 
 echo "== LagrangeBench 0.2.0: train GNS for $STEPS steps, then infer on the test split"
 cd "$WORK"
@@ -107,7 +122,7 @@ bounds = np.asarray(meta["bounds"])
 case = case_builder(box=bounds[:, 1] - bounds[:, 0], metadata=meta,
                     input_seq_length=defaults.model.input_seq_length)
 R, per_traj = meta["default_connectivity_radius"], data_train.num_samples // len(data_train.traj_keys)
-for t in range(len(data_train.traj_keys)):
+for t in range(len(data_train.traj_keys) if meta["num_particles_max"] <= 4000 else 1):  # brute force: O(N²)
     pos, ptype = data_train[t * per_traj]
     _, _, _, nbrs = case.allocate(jax.random.PRNGKey(0), (pos, ptype))
     recv, send = (np.asarray(a) for a in nbrs.idx)
@@ -123,13 +138,20 @@ for t in range(len(data_train.traj_keys)):
 
 # LagrangeBench's defaults, except: how long to train and how often to log/evaluate/checkpoint,
 # evaluation on every (few) valid/test trajectory, and the test split for the final inference.
+model = {"name": "gns"}
+for env, key in (("LB_LATENT", "latent_dim"), ("LB_MP_STEPS", "num_mp_steps"), ("LB_MLP_LAYERS", "num_mlp_layers")):
+    if os.environ.get(env):
+        model[key] = int(os.environ[env])
+out_dir = os.environ.get("LB_OUT") or ""
+rollout_dir = os.path.join(out_dir or work, "rollouts")
 cfg = OmegaConf.merge(defaults, OmegaConf.create({
     "mode": "all",
     "dataset": {"src": os.path.join(work, "data"), "name": "torchsph_smoke"},
-    "model": {"name": "gns"},
+    "model": model,
     "train": {"step_max": steps},
     "logging": {"log_steps": max(1, steps // 6), "eval_steps": steps, "ckp_dir": os.path.join(work, "ckp")},
-    "eval": {"test": True, "train": {"n_trajs": -1}, "infer": {"n_trajs": -1}},
+    "eval": {"test": True, "train": {"n_trajs": -1}, "infer": {"n_trajs": -1}, "rollout_dir": rollout_dir,
+             "n_rollout_steps": int(os.environ.get("LB_ROLLOUT_STEPS") or 20)},
 }))
 print("neighbour backend:", cfg.neighbors.backend, "| model:", cfg.model.name, "latent", cfg.model.latent_dim,
       "mp steps", cfg.model.num_mp_steps, "| batch", cfg.train.batch_size, "| noise", cfg.train.noise_std,
@@ -143,11 +165,25 @@ import pickle
 
 import numpy as np
 
-files = sorted(glob.glob(os.path.join(work, "rollout", "**", "metrics*.pkl"), recursive=True))
+files = sorted(glob.glob(os.path.join(rollout_dir, "**", "metrics*.pkl"), recursive=True)) or \
+    sorted(glob.glob(os.path.join(work, "rollout", "**", "metrics*.pkl"), recursive=True))
 if not files:
     sys.exit("no metrics file written by LagrangeBench's inference")
 with open(files[-1], "rb") as fh:
     per = pickle.load(fh)
+if out_dir:  # keep them in plain numpy / JSON, readable without jax
+    for f in sorted(glob.glob(os.path.join(os.path.dirname(files[-1]), "rollout_*.pkl"))):
+        with open(f, "rb") as fh:
+            r = pickle.load(fh)
+        np.savez(f[:-4] + ".npz", predicted=np.asarray(r["predicted_rollout"]),
+                 true=np.asarray(r["ground_truth_rollout"]))
+    plain = lambda v: np.asarray(v).tolist() if hasattr(v, "shape") else (  # noqa: E731
+        {k: plain(x) for k, x in v.items()} if isinstance(v, dict) else v)
+    json.dump({"lagrangebench": lagrangebench.__version__, "steps": steps, "model": dict(cfg.model),
+               "train": {"batch_size": cfg.train.batch_size, "noise_std": cfg.train.noise_std},
+               "n_rollout_steps": int(cfg.eval.n_rollout_steps), "input_seq_length": int(cfg.model.input_seq_length),
+               "metrics_file": files[-1], "per_rollout": {k: plain(v) for k, v in per.items()}},
+              open(os.path.join(out_dir, "lb_metrics.json"), "w"), indent=1)
 rows = {"MSE5": [], "MSE20": [], "Sinkhorn": [], "e_kin MSE": []}
 for r in per.values():
     rows["MSE5"].append(float(np.mean(r["mse5"])))

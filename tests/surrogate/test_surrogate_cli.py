@@ -9,6 +9,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from surrogate.cli import main
 from surrogate.synthetic import make_synthetic_dataset
@@ -244,3 +245,60 @@ def test_removed_alpha_threshold_is_a_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--alpha-threshold was removed" in err[0] and "--alpha-contrast" in err[0], err
     assert not (tmp_path / "m.json").exists()
+
+
+def test_lagrangebench_reference_is_scored_by_our_code(fitted, tmp_path):
+    """Rollouts in the layout the roundtrip script keeps (LB_OUT): a perfect one scores 0 on every metric, a
+    shifted one its shift², and the comparison puts both models on the same trajectories (issue 22 item 5)."""
+    from surrogate.lagrangebench_ref import compare, score_rollouts, table
+
+    root, ckpt, work = fitted
+    lb = tmp_path / "lb"
+    (lb / "rollouts").mkdir(parents=True)
+    with h5py.File(root / "test.h5", "r") as f:
+        keys = sorted(f.keys())
+        for i, k in enumerate(keys):
+            x = f[k]["position"][()]
+            pred = x.copy()
+            if i == 1:
+                pred[4:, f[k]["particle_type"][()] == 0, 0] += 0.01       # fluid shifted by 1 cm after the window
+            np.savez(lb / "rollouts" / f"rollout_{i}.npz", predicted=pred, true=x)
+    (lb / "lb_metrics.json").write_text(json.dumps({"lagrangebench": "0.2.0", "steps": 40, "input_seq_length": 4,
+                                                    "per_rollout": {"rollout_0": {"mse": [0.0]}}}))
+    s = score_rollouts(root, lb, "test", stride=0)
+    r0, r1 = (r["lagrangebench_gns"] for r in s["rows"])
+    assert r0["mse_lb_full"] == 0 and r0["mse_fluid_full"] == 0
+    assert r1["mse_fluid_full"] == pytest.approx(1e-4, rel=1e-4)
+    res = compare(root, lb, [str(ckpt)], tmp_path / "cmp.json", stride=0)
+    assert res["trajectories"] == 2 and set(res["groups"]) >= {"all"}
+    assert "positions" in res["inputs"]["lagrangebench_gns"]
+    assert res["groups"]["all"]["lagrangebench_gns"]["mse_fluid_full"] == pytest.approx(0.5e-4, rel=1e-4)
+    assert "LagrangeBench GNS" in table(res)
+
+
+def test_frontier_doc_renders_every_table_from_stored_results(fitted, tmp_path):
+    """The page is written from stored reports alone, and names what has not run (issue 22 item 7)."""
+    from surrogate.frontier_doc import render_doc
+    from surrogate.study import load_study
+
+    root, ckpt, work = fitted
+    out = tmp_path / "study"
+    (out / "eval").mkdir(parents=True)
+    assert main(["evaluate", "--ckpt", str(ckpt), "--ckpt", str(ckpt), "--data", str(root), "--out",
+                 str(out / "eval" / "shipped.json"), "--speed-scenes", "0", "--resamples", "100",
+                 "--sinkhorn-stride", "0"]) == 0
+    study = tmp_path / "study.yaml"
+    study.write_text(yaml.safe_dump({"out": str(out), "models": [
+        {"name": "shipped", "label": "tiny", "sweep": "s.yaml", "config": "c.yaml", "seeds": [0, 1], "ship": "x.ckpt"},
+        {"name": "other", "sweep": "s.yaml", "config": "c.yaml"}]}))
+    text = render_doc(load_study(study), str(study), out)
+    for needle in ("90 % intervals", "Held-out bands", "horizon", "Not run yet: `other`",
+                   "LagrangeBench's GNS on the same data", "Not run yet (`python -m surrogate.study --stages "
+                   "lagrangebench"):
+        assert needle in text, needle
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"models": [{"name": "a", "sweep": "s", "config": "c", "colour": 1}]}))
+    from surrogate.study import StudyError
+
+    with pytest.raises(StudyError, match="colour"):
+        load_study(bad)
