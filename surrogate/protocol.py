@@ -24,6 +24,7 @@ Both sides produce the **same output frames of the same scenes on the same devic
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 import torch
@@ -32,6 +33,9 @@ from .errors import SurrogateError
 from .model import rollout
 
 __all__ = ["solver_run", "time_surrogate", "speed_entry", "params_of_scene", "resolve_scenes"]
+
+
+_WARNED: set = set()
 
 
 def _sync(device) -> None:
@@ -59,14 +63,19 @@ def resolve_scenes(config_yaml_or_scenes, name: str = "") -> list:
 
 
 def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
-               dtype=torch.float32, collect: bool = False, name: str = "") -> dict:
+               dtype=torch.float32, collect: bool = False, name: str = "",
+               keep_going: bool = False) -> dict:
     """Run the solver on one batch of resolved scenes for frames 0 … start_frame + num_frames.
 
     Returns ``{"seconds": wall time of frames start_frame+1 … start_frame+num_frames (host copies
-    excluded), "frames": [per frame: [per scene (position (N, D), alpha (N, K)) numpy]] if
-    collect, "particle_type": [per scene (N,)], "fluid_counts": [...], "walls": the Simulator's
-    walls, "boundary_counts": [...], "frame_dt": ..., "status": [...]}``.
-    Raises a one-line SurrogateError if a scene fails before the last frame.
+    excluded; None if the run stopped before), "frames": [per frame: [per scene (position (N, D),
+    alpha (N, K)) numpy]] if collect, "particle_type": [per scene (N,)], "fluid_counts": [...],
+    "walls": the Simulator's walls, "boundary_counts": [...], "frame_dt": ..., "status": [...],
+    "num_frames": frames run, "capped_steps": [per scene: steps whose pressure solve hit
+    solver.max_iterations] (with ``keep_going``)}``.
+    Raises a one-line SurrogateError if a scene fails before the last frame, unless ``keep_going``:
+    then a failed scene is frozen by the solver while the others run on, and the caller judges the
+    statuses (:func:`surrogate.truth.sweep_trajectories` applies the sweep's ``unstable`` policy).
     """
     from torchsph.api import Simulator, run
 
@@ -75,7 +84,15 @@ def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
     frame_dt = float(scenes[0].frame_dt)
     end = int(start_frame) + int(num_frames)
     try:
-        sim = Simulator(scenes, device=device, dtype=dtype)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            sim = Simulator(scenes, device=device, dtype=dtype)
+        for w in caught:  # material warnings (physics.md A5): once per kind and process, not once per run
+            kind = str(w.message).split(":")[0][:60]
+            if kind not in _WARNED:
+                _WARNED.add(kind)
+                warnings.warn(f"{w.message} (first run with it; later runs are not reported)", w.category,
+                              stacklevel=2)
     except Exception as exc:  # noqa: BLE001 - a scene the solver cannot build is bad input here
         raise SurrogateError(f"solver cannot start {name or 'the scene'}: "
                              f"{(str(exc).splitlines() or [type(exc).__name__])[0][:200]}") from None
@@ -94,13 +111,21 @@ def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
             if start_frame <= k < end:
                 excluded += time.perf_counter() - now
 
-    res = run(sim, t_end=end * frame_dt, frame_dt=frame_dt, on_frame=on_frame)
+    hooks = []
+    if keep_going:
+        from datagen.jobs import CappedSteps
+
+        hooks.append(CappedSteps())
+    res = run(sim, t_end=end * frame_dt, frame_dt=frame_dt, on_frame=on_frame, hooks=hooks)
     bad = [st for st in res.status if st != "ok"]
-    if res.num_frames < end + 1 or bad:
+    if not keep_going and (res.num_frames < end + 1 or bad):
         why = bad[0] if bad else f"stopped after {res.num_frames} of {end + 1} frames"
         raise SurrogateError(f"solver run of {name or 'the scene'} failed: {why}")
     lay = sim.layout
-    return {"seconds": stamps[end] - stamps[start_frame] - excluded, "frames": frames,
+    capped = hooks[0].count if hooks else None
+    seconds = stamps[end] - stamps[start_frame] - excluded if end in stamps and start_frame in stamps else None
+    return {"seconds": seconds, "frames": frames, "num_frames": res.num_frames,
+            "capped_steps": capped.tolist() if capped is not None else [0] * sim.num_scenes,
             "particle_type": [np.asarray(p, np.int64) for p in sim.particle_types()],
             "fluid_counts": list(lay.fluid_counts), "boundary_counts": list(lay.boundary_counts),
             "walls": sim.walls, "frame_dt": frame_dt, "status": list(res.status),
@@ -160,20 +185,30 @@ def time_surrogate(model, trajs: list[dict], num_frames: int, device="cpu",
 
 
 def speed_entry(mode: str, keys: list, fluid: list, num_frames: int, start_frame: int,
-                solver_s: float, surrogate_s: float, device) -> dict:
-    """One row of the speed table (module docstring)."""
+                solver_s, surrogate_s, device) -> dict:
+    """One row of the speed table (module docstring). ``solver_s`` / ``surrogate_s``: the seconds of one
+    timing or of several interleaved repeats (lists, repeat r of both sides paired): the figures are the
+    medians, ``speedup`` the median of the paired ratios, with their range over the repeats."""
     S = len(keys)
     pf = float(sum(fluid)) * num_frames
+    sol = [float(x) for x in (solver_s if isinstance(solver_s, (list, tuple)) else [solver_s])]
+    sur = [float(x) for x in (surrogate_s if isinstance(surrogate_s, (list, tuple)) else [surrogate_s])]
+    if len(sol) != len(sur):
+        raise ValueError(f"{len(sol)} solver timings for {len(sur)} surrogate timings")
+    ratios = [a / b for a, b in zip(sol, sur) if b > 0]
 
-    def side(sec):
-        return {"seconds": sec,
+    def side(xs):
+        sec = float(np.median(xs))
+        return {"seconds": sec, "seconds_min": min(xs), "seconds_max": max(xs), "seconds_repeats": xs,
                 "s_per_frame": sec / num_frames / (S if mode == "single" else 1),
                 "s_per_scene_frame": sec / (num_frames * S),
                 "particle_frames_per_s": pf / sec if sec > 0 else None}
     return {"mode": mode, "scenes": list(keys), "num_scenes": S, "start_frame": int(start_frame),
             "frames": int(num_frames), "fluid_particles": int(sum(fluid)), "device": str(device),
-            "solver": side(solver_s), "surrogate": side(surrogate_s),
-            "speedup": solver_s / surrogate_s if surrogate_s > 0 else None}
+            "repeats": len(sol), "solver": side(sol), "surrogate": side(sur),
+            "speedup": float(np.median(ratios)) if ratios else None,
+            "speedup_min": min(ratios) if ratios else None, "speedup_max": max(ratios) if ratios else None,
+            "speedup_repeats": ratios}
 
 
 def batch_size_of(data_root, default: int = 4) -> int:

@@ -1,7 +1,7 @@
 """The shipped checkpoint, ``surrogate rollout --scene`` and the speed protocol, on real solver runs.
 
 Everything here uses the shipped checkpoint (``--ckpt pretrained``) on tiny scenes of its own sweep
-(``configs/surrogate/pretrained_2d_sweep.yaml``, t_end cut to a few frames), so no training runs.
+(``surrogate.checkpoint.PRETRAINED_SWEEP``, t_end cut to a few frames), so no training runs.
 """
 import json
 from pathlib import Path
@@ -13,11 +13,11 @@ import torch
 import yaml
 
 from surrogate import evaluate as E
-from surrogate.checkpoint import pretrained_path
+from surrogate.checkpoint import PRETRAINED_SWEEP, pretrained_path
 from surrogate.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
-SWEEP = REPO / "configs" / "surrogate" / "pretrained_2d_sweep.yaml"
+SWEEP = REPO / PRETRAINED_SWEEP        # the shipped checkpoint's own sweep
 
 
 @pytest.fixture(scope="module")
@@ -126,15 +126,19 @@ def test_evaluate_reruns_the_solver_for_every_timed_scene(module, tiny_dataset, 
         for k in f:
             f[k].attrs["solver_s_per_frame"] = 1.0e6
     rep = E.evaluate("pretrained", str(tiny_dataset), tmp_path / "m.json", speed_scenes=2,
-                     speed_frames=4, speed_batch=3, sinkhorn_stride=0, quiet=True)
-    assert calls == [1, 1, 3]                     # two single scenes, one batch of three
+                     speed_frames=4, speed_batch=3, sinkhorn_stride=0, quiet=True, speed_repeats=2)
+    assert calls == [1, 1, 3] * 2                 # two single scenes, one batch of three; twice, interleaved
     for mode, n in (("single", 2), ("batch", 3)):
         e = rep["speed"][mode]
         assert e["num_scenes"] == n and e["frames"] == 4 and e["start_frame"] == module.history
+        assert e["repeats"] == 2 and len(e["speedup_repeats"]) == 2
+        assert e["speedup_min"] <= e["speedup"] <= e["speedup_max"]
         assert e["solver"]["s_per_frame"] < 1.0e3 and e["speedup"] > 0
     assert set(rep["groups"]) >= {"all", "in_distribution", "held_out", "family:collapse", "family:drop"}
-    # LagrangeBench's MSE counts the padding rows: per trajectory it is ours x N_fluid / (N_rows D)
+    # LagrangeBench's MSE over the trajectory's rows (walls included, the dataset's padding not):
+    # per trajectory it is ours x N_fluid / (N_rows D)
     for r in rep["per_trajectory"]:
+        assert r["padded_rows"] >= r["num_rows"]
         ratio = r["num_fluid"] / (r["num_rows"] * 2)
         assert r["surrogate"]["mse_lb_full"] == pytest.approx(r["surrogate"]["mse_fluid_full"] * ratio,
                                                               rel=1e-4)
@@ -152,3 +156,102 @@ def test_rollout_data_writes_scene_coordinates(module, tiny_dataset, tmp_path):
         g = f[list(f.keys())[0]]
         np.testing.assert_allclose(g["position"][0], g0["position"][0, :n] + off, atol=1e-6)
         assert not np.allclose(off, 0)
+
+
+def test_lagrangebench_metrics_do_not_depend_on_the_entry_point(tmp_path):
+    """One trajectory, one ``mse_lb``: the stored split (``--data``, whose rows carry LagrangeBench's
+    trailing padding) and a fresh solver run of the same sweep scenes (``--sweep``, no padding) give the
+    same LagrangeBench figures; they used to differ by N_padded / N_real (issue 22)."""
+    from datagen.generate import generate
+
+    raw = yaml.safe_load(SWEEP.read_text())
+    raw["splits"] = {"train": 1, "valid": 1, "test": 1}       # per family: two test scenes
+    for fam in raw["families"]:
+        fam["set"] = ["t_end=0.12"]
+        fam.pop("held_out", None)
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(raw))
+    data = tmp_path / "data"
+    generate(str(sweep), data, progress=False, log=lambda m: None)
+    kw = dict(speed_scenes=0, sinkhorn_stride=3, quiet=True)
+    by_data = E.evaluate("pretrained", str(data), tmp_path / "d.json", **kw)["per_trajectory"]
+    by_sweep = E.evaluate("pretrained", sweep=str(sweep), out=tmp_path / "s.json", **kw)["per_trajectory"]
+    with h5py.File(data / "test.h5", "r") as f:
+        padded = [f[k]["position"].shape[1] for k in sorted(f.keys())]
+    assert len(by_data) == len(by_sweep) == 2
+    assert any(p > r["num_rows"] for p, r in zip(padded, by_data)), "no trajectory carries padding"
+    for d, s in zip(by_data, by_sweep):
+        assert d["num_rows"] == s["num_rows"]
+        for key in ("mse_fluid_full", "mse_lb5", "mse_lb_full", "sinkhorn_lb", "ekin_lb_mse"):
+            assert d["surrogate"][key] == pytest.approx(s["surrogate"][key], rel=2e-2), key
+            assert d["constant_velocity"][key] == pytest.approx(s["constant_velocity"][key], rel=2e-2), key
+
+
+@pytest.mark.parametrize("policy", ["redraw", "drop"])
+def test_evaluate_sweep_applies_the_unstable_policy(tmp_path, capsys, policy):
+    """A scene that leaves the domain no longer aborts ``evaluate --sweep`` (issue 22): it is re-drawn
+    as datagen re-draws it, then skipped, and the report names it; the other scene is evaluated."""
+    raw = yaml.safe_load(SWEEP.read_text())
+    fam = raw["families"][0]
+    fam["set"] = ["t_end=0.12"]
+    fam.pop("held_out", None)
+    # test scene 1 starts with its column shot upwards at 25 m/s: out of the domain within 0.05 s
+    fam["params"] = {**fam["params"], "fluids.0.velocity.1": {"values": [0.0, 25.0]}}
+    raw["families"] = [fam]
+    raw["splits"] = {"train": 1, "valid": 1, "test": 2}
+    raw["unstable"] = {"policy": policy, "max_redraws": 1, "max_capped_steps": 50}
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(raw))
+    rep = E.evaluate("pretrained", sweep=str(sweep), out=tmp_path / "m.json", speed_scenes=0,
+                     sinkhorn_stride=0, quiet=True)
+    assert [r["key"] for r in rep["per_trajectory"]] == ["test/00000"]
+    u = rep["unstable"]
+    assert [e["key"] for e in u["skipped"]] == ["test/00001"]
+    assert "domain" in u["skipped"][0]["status"] or "unstable" in u["skipped"][0]["status"]
+    if policy == "redraw":
+        assert [(e["key"], e["draw"]) for e in u["redrawn"]] == [("test/00001", 0)]
+        assert u["skipped"][0]["draws"] == 2
+    else:
+        assert u["redrawn"] == [] and u["skipped"][0]["draws"] == 1
+    err = capsys.readouterr().err
+    assert "test/00001" in err and "skipped" in err
+    assert json.loads((tmp_path / "m.json").read_text())["unstable"]["skipped"][0]["key"] == "test/00001"
+
+
+def test_counterfactual_swaps_compare_the_surrogate_response_with_the_solvers(tmp_path, monkeypatch):
+    """``evaluate --counterfactual`` (issue 22 item 4) on the shipped (small) model: η0 2 → 8 moves the
+    solver and the surrogate; C_d0 0.4 → 0.8 at equal phase densities is ignored by the solver; a model whose
+    material inputs are cut off does not respond at all (ratio 0, target missed)."""
+    raw = yaml.safe_load(SWEEP.read_text())
+    fam = raw["families"][0]
+    fam["set"] = ["t_end=0.16"]
+    fam.pop("held_out", None)
+    raw["families"], raw["splits"] = [fam], {"train": 1, "valid": 1, "test": 2}
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(raw))
+    kw = dict(sweep=str(sweep), speed_scenes=0, sinkhorn_stride=0, quiet=True, resamples=50,
+              counterfactuals=["eta0=2:8", "C_d0=0.4:0.8"], counterfactual_scenes=2)
+    rep = E.evaluate("pretrained", out=tmp_path / "m.json", **kw)
+    eta, cd = rep["counterfactual"]["swaps"]
+    assert eta["n_scenes"] == cd["n_scenes"] == 2
+    assert eta["solver_response"] > 1e-4 and not eta["ignored"]
+    for p in eta["per_scene"]:
+        assert p["ratio"] == pytest.approx(p["surrogate_response"] / p["solver_response"])
+    assert eta["surrogate_response"] > 0 and eta["target"].startswith("ratio in")
+    assert cd["ignored"] and cd["solver_response"] < 0.1 * cd["model_error"]
+    assert cd["met"] == (cd["shift_over_error"] <= 0.1)
+
+    real = E.load_checkpoint
+
+    def deaf(path, device="cpu"):          # the network cannot see the material parameters
+        m = real(path, device)
+        with torch.no_grad():
+            P = m.model.num_params
+            m.model.node_encoder[0].weight[:, -P:] = 0.0
+        return m
+    monkeypatch.setattr(E, "load_checkpoint", deaf)
+    rep = E.evaluate("pretrained", out=tmp_path / "d.json", **{**kw, "counterfactuals": ["eta0=2:8"]})
+    sw = rep["counterfactual"]["swaps"][0]
+    assert sw["surrogate_response"] < 1e-6 * sw["solver_response"] + 1e-9     # the same window: no response
+    assert sw["ratio"] < 1e-3 and not sw["met"]
+    assert sw["surrogate_response_own_windows"] > 0    # from its own (solver-made) window it would seem to respond
