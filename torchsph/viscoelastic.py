@@ -206,11 +206,31 @@ def _exact_relaxation(C: torch.Tensor, dt: torch.Tensor, inv_lam: torch.Tensor, 
     return _sym((Q * c.unsqueeze(-2)) @ Q.transpose(-1, -2)), bad
 
 
+def _matrix_relaxation(C: torch.Tensor, dt: torch.Tensor, inv_lam: torch.Tensor, b: torch.Tensor,
+                       eps_C: float) -> Tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_exact_relaxation` as a matrix function, without ``eigh`` (the differentiable rollouts of
+    :mod:`torchsph.diff`): with U0 = C − I, C' = I + e^{−k dt} U0 (I + b dt φ(k dt) U0)⁻¹ — the same map
+    of each eigenvalue, so the same C' up to round-off, but smooth at repeated eigenvalues (C = I), where
+    the backward of ``eigh`` is infinite. No clamp: the tensors with an eigenvalue below ε_C are flagged
+    (``cholesky_ex``) and left as they are."""
+    k = inv_lam + b
+    x = k * dt
+    small = x.abs() < 1e-8
+    x_safe = torch.where(small, torch.ones_like(x), x)
+    phi = torch.where(small, 1.0 - 0.5 * x, -torch.expm1(-x_safe) / x_safe)
+    I = _eye_like(C)
+    U0 = C - I
+    col = (lambda t: t.unsqueeze(-1) if isinstance(t, torch.Tensor) and t.dim() > 0 else t)
+    c = col(b * dt * phi)
+    out = I + col(torch.exp(-x)) * torch.linalg.solve(I + c * U0, U0)
+    return _sym(out), spd_flags(out, eps_C)
+
+
 def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
                         relaxation_time: Scalar, beta: Scalar, *, integrator: str = "euler",
                         convected_form: str = "upper", beta_scaling: str = "rate",
                         eps_C: float = EPS_C, return_flags: bool = False,
-                        repair: bool = True) -> Tuple[torch.Tensor, torch.Tensor]:
+                        repair: bool = True, spectral: bool = True) -> Tuple[torch.Tensor, torch.Tensor]:
     """One conformation step C^n → C^{n+1} of eq. 18 (physics.md Step 4.3, ``ct_integrator``).
 
     ``integrator="euler"`` (default; the paper's explicit scheme):
@@ -236,6 +256,8 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         return_flags: return the (N,) bool flags of the clamped tensors instead of their number.
         repair: ``False`` leaves the Euler safeguard's repair to the caller (:func:`spd_repair` with the
             returned flags; implies ``return_flags``): the update itself then has no host sync.
+        spectral: ``split_exact`` relaxes in C's eigenbasis (``eigh``); ``False`` (the differentiable
+            rollouts) uses :func:`_matrix_relaxation`, the same map without ``eigh``.
 
     Returns:
         (C_new (N, D, D), n_clamped 0-d int64 tensor: tensors touched by the safeguard).
@@ -255,7 +277,7 @@ def update_conformation(C: torch.Tensor, grad_v: torch.Tensor, dt: Scalar,
         b = beta_rate(beta, relaxation_time, beta_scaling, C)
         b = b.reshape(b.shape + (1,)) if b.dim() > 0 else b
         C1 = _cayley_stretch(C, M, 0.5 * dt3)
-        C2, flags = _exact_relaxation(C1, dt1, inv_lam, b, eps_C)
+        C2, flags = (_exact_relaxation if spectral else _matrix_relaxation)(C1, dt1, inv_lam, b, eps_C)
         return _cayley_stretch(C2, M, 0.5 * dt3), (flags if return_flags or not repair else flags.sum())
     raise ValueError(f"integrator must be 'euler' or 'split_exact', got {integrator!r}")
 

@@ -67,6 +67,8 @@ class Setup:
             per scene are in ``params.material``), from the scenes.
         viscosity_model: the baselines' viscosity law (``viscosity.model``: newtonian or cross; its
             numbers per scene are in ``params.viscosity``), from the scenes.
+        diff_mode: a differentiable rollout (:mod:`torchsph.diff`): γ̇ regularised by
+            ``rheology.DIFF_SHEAR_EPS``, the ``split_exact`` relaxation without ``eigh``; off for a run.
     """
 
     scenes: tuple[Scene, ...]
@@ -74,6 +76,7 @@ class Setup:
     params: Params
     walls: Walls
     fuse: Fuser = EAGER
+    diff_mode: bool = False
     material: MaterialSwitches = field(init=False)
     viscosity_model: str = field(init=False)
 

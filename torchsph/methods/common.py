@@ -126,7 +126,7 @@ def baseline_viscosity(setup: Setup, state: State, pairs, v, rho=None) -> torch.
     Newtonian: ``viscosity.eta``; Cross (eq. 28): shear rate from the velocity gradient of v
     (with the walls' velocities under no-slip), γ = sqrt(½ tr((L + Lᵀ)²)).
     """
-    from ..rheology import shear_rate
+    from ..rheology import DIFF_SHEAR_EPS, shear_rate
     from ..viscoelastic import velocity_gradient
     from ..viscosity import particle_viscosity
 
@@ -136,7 +136,7 @@ def baseline_viscosity(setup: Setup, state: State, pairs, v, rho=None) -> torch.
     if model == "cross":
         vb, Vb = walls_of(setup, state)
         L = velocity_gradient(pairs.ff, pairs.fb, v, vb, setup.layout.V0, Vb, setup.solver.wall_bc)
-        gamma = shear_rate(L)
+        gamma = shear_rate(L, eps=DIFF_SHEAR_EPS if setup.diff_mode else 0.0)
     mu = particle_viscosity(model, pv.eta[sc], gamma, pv.eta_zero[sc], pv.eta_inf[sc],
                             pv.cross_l[sc], pv.cross_N[sc])
     return mu if rho is None else dynamic_viscosity(mu, rho, setup.params.kinematic[sc])

@@ -214,10 +214,12 @@ def _phases(setup: Setup) -> _Phases:
         v = mixture.mixture_velocity(f.alpha, v_phase)
         L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, v, vb, lay.V0, Vb, sv.wall_bc,
                                            grad_correction=sv.grad_correction)
-        eta_s = _solution_viscosity(setup, alpha2, rheology.shear_rate(L), sc)
+        gamma = rheology.shear_rate(L, eps=rheology.DIFF_SHEAR_EPS if setup.diff_mode else 0.0)
+        eta_s = _solution_viscosity(setup, alpha2, gamma, sc)
         C, clamped = viscoelastic.update_conformation(
             f.C, L, dt, p.material.relaxation_time[sc], beta, integrator=m.ct_integrator,
-            convected_form=m.convected_form, beta_scaling=m.beta_scaling, repair=False)
+            convected_form=m.convected_form, beta_scaling=m.beta_scaling, repair=False,
+            spectral=not setup.diff_mode)
         return C, clamped, eta_s
 
     def stress(state, pairs, C, clamped, eta_s, v_phase, v_div, rho, alpha2, fk, dt):  # Step 4.4–4.5

@@ -48,7 +48,12 @@ def _as(x: Scalar, like: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(x, dtype=like.dtype, device=like.device)
 
 
-def shear_rate(L: torch.Tensor) -> torch.Tensor:
+#: the regulariser of γ̇ = sqrt(2 D:D + ε_γ²) in differentiable rollouts (``torchsph.diff``, 1/s): the
+#: gradient of sqrt at 0 (a particle at rest) is infinite; with ε_γ it is 0 there.
+DIFF_SHEAR_EPS = 1e-4
+
+
+def shear_rate(L: torch.Tensor, eps: float = 0.0) -> torch.Tensor:
     """Shear rate γ = sqrt(½ tr((L + Lᵀ)²)) = sqrt(2 D:D) of the Cross model (eq. 28).
 
     The paper writes sqrt(½ tr(∇v̄ + ∇v̄ᵀ)²); the square is of the tensor, not of its trace
@@ -58,12 +63,16 @@ def shear_rate(L: torch.Tensor) -> torch.Tensor:
     Args:
         L: (..., D, D) velocity gradient, ``L[..., a, b] = ∂v_a/∂x_b``.
 
+        eps: ε_γ of the differentiable rollouts (:data:`DIFF_SHEAR_EPS`): sqrt(2 D:D + ε²); 0 (the
+            default) is the plain formula, bit for bit.
+
     Returns:
         (...) shear rate [1/s], ≥ 0.
     """
     S = L + L.transpose(-1, -2)
     # tr(S²) = Σ_ab S_ab S_ba = Σ_ab S_ab² for symmetric S.
-    return torch.sqrt(0.5 * (S * S).sum(dim=(-1, -2)))
+    g2 = 0.5 * (S * S).sum(dim=(-1, -2))
+    return torch.sqrt(g2 + eps * eps) if eps else torch.sqrt(g2)
 
 
 def thinning_factor(alpha2: torch.Tensor, beta0: Scalar, alpha0: Scalar,
