@@ -174,6 +174,15 @@ def spd_repair(C: torch.Tensor, flag: torch.Tensor, eps_C: float = EPS_C) -> tor
     return out
 
 
+def spd_repair_straight_through(C: torch.Tensor, flag: torch.Tensor, eps_C: float = EPS_C) -> torch.Tensor:
+    """:func:`spd_repair` in the forward, the identity in the backward (the differentiable rollouts of
+    :mod:`torchsph.diff`): the backward of ``eigh`` is unbounded for the nearly repeated eigenvalues that a
+    tensor driven to the SPD boundary has, so the repair passes the gradient straight through."""
+    if C.shape[0] == 0 or not bool(flag.any()):
+        return C
+    return C + (spd_repair(C.detach(), flag, eps_C) - C.detach())
+
+
 def _cayley_stretch(C: torch.Tensor, M: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
     """C' = F C Fᵀ with F = (I − ½dt M)⁻¹(I + ½dt M): the Cayley (implicit-midpoint) solution of
     dC/dt = M C + C Mᵀ for constant M; an exact rotation when M is antisymmetric."""

@@ -163,7 +163,8 @@ class Ours(Method):
                 else:
                     C, clamped, eta_s = ph.conformation(state, pairs, v_phase, alpha2, beta, dt)
                     if m.ct_integrator == "euler":
-                        C = viscoelastic.spd_repair(C, clamped)
+                        repair = viscoelastic.spd_repair_straight_through if setup.diff_mode else viscoelastic.spd_repair
+                        C = repair(C, clamped)
                     v_phase, C, eta_s, clamps, a_max = ph.stress(state, pairs, C, clamped, eta_s, v_phase, v_div,
                                                                  rho, alpha2, fk, dt)
             with timer("incompressibility"):  # Step 5
