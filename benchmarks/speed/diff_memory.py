@@ -8,7 +8,7 @@ before the rollout (the scene, the pairs and torch itself excluded), and the sec
 The children run with ``MALLOC_MMAP_THRESHOLD_=65536`` (blocks above 64 kB are mapped and returned to the
 OS when freed), so that the peak measures what autograd holds rather than glibc's heap fragmentation.
 
-    python benchmarks/diff_memory.py --json mem.json [--horizons 25 50 100 200] [--no-plain-above 100]
+    python benchmarks/speed/diff_memory.py --json mem.json [--horizons 25 50 100 200] [--no-plain-above 100]
 """
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ the checkpoint recomputation and its backward, each converted by its measured wa
 forward step of the same run. The Gauss–Newton Hessian of the loss at the truth (central differences of
 the observables, one batch of 1 + 2P scenes) gives the condition number.
 
-    python benchmarks/inverse_rheology.py --quick --json out.json
+    python benchmarks/experiments/inverse_rheology.py --quick --json out.json
 
 writes ``{"params": {name: {"true", "start", "recovered", "rel_err"}}, "solver_steps": {"gradient",
 "baseline"}, ...}`` and prints the table of docs/inverse.md.
@@ -182,6 +182,19 @@ def gauss_newton_condition(args, observed_shape, sigma, obs) -> float:
     return float(ev.max() / ev.min()), 1 + 2 * P
 
 
+def group_scale(o: torch.Tensor) -> torch.Tensor:
+    """(T, F) the largest magnitude of each observable's group (x_f; the height bins; the polymer bins;
+    the mixing index; the two centroids) over all times: one noise level per group, so that bins where
+    the observable is near 0 do not get huge weights."""
+    nb = (o.shape[-1] - 4) // 2
+    groups = [slice(0, 1), slice(1, 1 + nb), slice(1 + nb, 1 + 2 * nb), slice(1 + 2 * nb, 2 + 2 * nb),
+              slice(2 + 2 * nb, 4 + 2 * nb)]
+    out = torch.empty_like(o)
+    for g in groups:
+        out[..., g] = o[..., g].abs().max().clamp_min(1e-12)
+    return out
+
+
 def observe(args):
     """The observed flow: finer particles, the hidden parameters, noisy observables."""
     ro = make_rollout(args.r_obs, args.dt, args.t_end, args.jacobi)
@@ -189,8 +202,7 @@ def observe(args):
     with torch.no_grad():
         clean = trajectory_observables(ro, {}, args.steps, args.every, obs)[0]
     g = torch.Generator().manual_seed(args.seed)
-    scale = clean.abs().mean(0, keepdim=True).clamp_min(1e-3)  # per observable (T,)-mean magnitude
-    sigma = args.noise * scale.expand_as(clean)
+    sigma = args.noise * group_scale(clean)
     noisy = clean + sigma * torch.randn(clean.shape, generator=g, dtype=DT)
     return noisy, sigma, clean
 
@@ -217,12 +229,16 @@ def main(argv=None):
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--noise", type=float, default=0.01, help="noise, relative to each observable's mean magnitude")
+    ap.add_argument("--same-resolution", action="store_true",
+                    help="observe at the fit's particle size (the inverse crime: a check of the optimiser only)")
     a = ap.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     if a.quick:
         a.r_fit, a.r_obs, a.dt, a.steps, a.every, a.jacobi, a.max_grad, a.max_nm = 0.005, 0.00375, 2e-3, 60, 10, 4, 15, 60
     else:
         a.r_fit, a.r_obs, a.dt, a.steps, a.every, a.jacobi, a.max_grad, a.max_nm = 0.0025, 0.001875, 1e-3, 150, 15, 8, 40, 300
+    if a.same_resolution:
+        a.r_obs = a.r_fit
     a.t_end = a.steps * a.dt
     t_all = time.perf_counter()
     observed, sigma, clean = observe(a)
@@ -259,9 +275,11 @@ def main(argv=None):
            "wall_s": {"gradient": wall_g, "baseline": wall_b, "total": time.perf_counter() - t_all},
            "hessian_condition_number": cond, "hessian_scenes": cond_scenes,
            "setup": {"quick": a.quick, "r_fit": a.r_fit, "r_obs": a.r_obs, "dt": a.dt, "steps": a.steps,
-                     "observed_every": a.every, "jacobi_iterations": a.jacobi, "noise": a.noise, "seed": a.seed,
+                     "observed_every": a.every, "inverse_crime": a.r_obs == a.r_fit, "jacobi_iterations": a.jacobi,
+                     "noise": a.noise, "seed": a.seed,
                      "forward_step_s": t_step, "fit_particles": int(prob.ro.sim.state.fluid.x.shape[0])}}
-    print(f"inverse rheology ({'quick' if a.quick else 'full'}): fit r = {a.r_fit} m, observed r = {a.r_obs} m, "
+    crime = " (same particle size: the inverse crime)" if a.r_obs == a.r_fit else ""
+    print(f"inverse rheology ({'quick' if a.quick else 'full'}): fit r = {a.r_fit} m, observed r = {a.r_obs} m{crime}, "
           f"{a.steps} steps of {a.dt:g} s, noise {a.noise:.0%}, cond(H) at the truth = {cond:.3g}")
     print(f"{'param':16s} {'true':>9s} {'start':>9s} {'L-BFGS':>10s} {'err':>7s} {'Nelder-Mead':>12s} {'err':>7s}")
     for n in NAMES:
