@@ -78,7 +78,8 @@ class Observables:
             Kb = Kb / (math.sqrt(2 * math.pi) * 0.6 * self.db)
             h = V0 * Kb.sum(1)  # fluid area per unit length (m)
             a = V0 * (Kb * a2s).sum(1)  # polymer area per unit length
-            Kf = torch.exp(-0.5 * ((xs.unsqueeze(0) - self.fine.unsqueeze(1)) / 0.01) ** 2) / (math.sqrt(2 * math.pi) * 0.01)
+            Kf = torch.exp(-0.5 * ((xs.unsqueeze(0) - self.fine.unsqueeze(1)) / 0.01) ** 2)
+            Kf = Kf / (math.sqrt(2 * math.pi) * 0.01)
             hf = V0 * Kf.sum(1)
             xf = torch.sigmoid((hf - 0.01) / 0.002).sum() * float(self.fine[1] - self.fine[0])
             ys = f.x[m, 1]
@@ -228,15 +229,15 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="the CI-sized problem (< 10 min on 2 CPU cores)")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--noise", type=float, default=0.01, help="noise, relative to each observable's mean magnitude")
+    ap.add_argument("--noise", type=float, default=0.01,
+                    help="noise, relative to the largest magnitude of each observable group")
     ap.add_argument("--same-resolution", action="store_true",
                     help="observe at the fit's particle size (the inverse crime: a check of the optimiser only)")
     a = ap.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    if a.quick:
-        a.r_fit, a.r_obs, a.dt, a.steps, a.every, a.jacobi, a.max_grad, a.max_nm = 0.005, 0.00375, 2e-3, 60, 10, 4, 15, 60
-    else:
-        a.r_fit, a.r_obs, a.dt, a.steps, a.every, a.jacobi, a.max_grad, a.max_nm = 0.0025, 0.001875, 1e-3, 150, 15, 8, 40, 300
+    # (r_fit, r_obs, dt, steps, every, Jacobi iterations, gradient evaluations, Nelder-Mead evaluations)
+    sizes = (0.005, 0.00375, 2e-3, 60, 10, 4, 15, 60) if a.quick else (0.0025, 0.001875, 1e-3, 150, 15, 8, 40, 300)
+    a.r_fit, a.r_obs, a.dt, a.steps, a.every, a.jacobi, a.max_grad, a.max_nm = sizes
     if a.same_resolution:
         a.r_obs = a.r_fit
     a.t_end = a.steps * a.dt
