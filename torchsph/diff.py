@@ -30,8 +30,9 @@ What diff mode fixes, and what the gradient is where the forward map is not smoo
 * **conformation**: ``split_exact`` relaxes with the matrix form of its eigenvalue map
   (:func:`torchsph.viscoelastic._matrix_relaxation`) instead of ``eigh``, whose backward is infinite at
   repeated eigenvalues (C = I). The Euler SPD safeguard (physics.md Step 4.3) rebuilds only flagged
-  tensors (none in a stable run) through ``eigh``: its gradient is that of Q max(Λ, ε_C) Qᵀ (0 in the
-  clamped eigenvalue, straight through in the others), finite for distinct eigenvalues.
+  tensors (none in a stable run); in diff mode its gradient is straight through (the identity:
+  :func:`torchsph.viscoelastic.spd_repair_straight_through`), since ``eigh``'s backward is unbounded at
+  the nearly repeated eigenvalues of a tensor at the SPD boundary.
 * **clamps and limiters**: the transport limiter θ (eq. 13 limiter, a min of ratios clamped to [0, 1]),
   the round-off guard of α, C_d's clamp to [C_d0, 1] (eq. 32), β's max(α0 − α2, 0) (eq. 27) and eq. 31's
   max(α2 − α0, 0) take torch's subgradients: the derivative of the branch that is active (for ``min``,
