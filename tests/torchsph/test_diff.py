@@ -220,8 +220,15 @@ def test_refuses_adaptive_dt():
         Rollout(raw)
 
 
-@pytest.mark.skipif("pair_backend" not in {f.name for f in dataclasses.fields(Solver)},
-                    reason="no fused pair op (solver.pair_backend) in this tree")
+def _fused_available() -> bool:
+    if "pair_backend" not in {f.name for f in dataclasses.fields(Solver)}:
+        return False
+    from torchsph import _ext
+
+    return _ext.available()
+
+
+@pytest.mark.skipif(not _fused_available(), reason="no fused pair op here (solver.pair_backend, the C++ extension)")
 def test_fused_pair_backend_is_forced_to_reference():
     """Issue 25 item 5: the fused pair op has no backward; a rollout always runs the reference path, so a
     scene that asks for the fused op gets the reference gradients, and its loss equals the fused forward."""
@@ -236,7 +243,7 @@ def test_fused_pair_backend_is_forced_to_reference():
         loss = (x ** 2).sum()
         loss.backward()
         grads.append(torch.stack([p["eta0"].grad, p["C_d0"].grad]))
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     torch.testing.assert_close(grads[0], grads[1], rtol=1e-12, atol=0)
     from torchsph.simulate import Simulator
     from torchsph.config import load_config
@@ -244,7 +251,8 @@ def test_fused_pair_backend_is_forced_to_reference():
 
     raw = tank_scene()
     raw["solver"]["pair_backend"] = "fused"
-    over = [o for o in forced_overrides(3) if "pair_backend" not in o]
+    # the fused passes need neighbors.layout: auto (dense and edges name the reference path's layouts)
+    over = [o for o in forced_overrides(3) if "pair_backend" not in o and "layout" not in o]
     sim = Simulator(load_config(raw, over), dtype=DT)
     for _ in range(5):
         sim.step(5e-4)
