@@ -53,6 +53,7 @@ import yaml
 
 from benchmarks.lib import ROOT
 from benchmarks.lib.scene_metrics import _frame_times, metrics
+from benchmarks.paper import figure_verdicts as fv
 
 FIGS = ("fig01", "fig06", "fig07", "fig09", "fig10", "fig11", "fig12")
 CONFIG = {"fig01": "fig01_sca2024_2d", "fig06": "fig06_viscoelastic_2d", "fig07": "fig07_incline_2d",
@@ -149,11 +150,43 @@ def scene_series(g, f, slope=None, by_body=False):
         for gname, sel in groups.items():
             m = metrics(x[sel], v[sel], a2[sel], None if visc is None else visc[sel], y_floor, slope)
             m["t"] = float(tt[k])
+            if sel.any():
+                m.update(y_min=float(x[sel][:, 1].min()), x_min=float(x[sel][:, 0].min()),
+                         x_max=float(x[sel][:, 0].max()))
             if gname != "all":
                 xs = x[sel]
                 m["area"] = float(np.ptp(np.percentile(xs[:, 0], [2, 98])) * np.ptp(np.percentile(xs[:, 1], [2, 98])))
             rows[gname].append(m)
-    return {"t": tt[:n], "groups": rows, "y_floor": y_floor, "status": _status(g), "fluid": int(fl.sum())}
+    return {"t": tt[:n], "groups": rows, "y_floor": y_floor, "status": _status(g), "fluid": int(fl.sum()),
+            "walls": wall_geometry(g, slope)}
+
+
+def wall_geometry(g, slope=None) -> dict:
+    """The static walls of a scene at frame 0, as the verdicts need them (spacing s from the file): the
+    floor's surface under the fluid (top layer + s/2), the inner surfaces of the side walls above it, and
+    for a slope the along-slope extent of the walls (the plate)."""
+    s = float(g.file.attrs.get("spacing", 2 * float(g.file.attrs.get("particle_radius", 0.005))))
+    pt = g["particle_type"][:]
+    x0 = g["position"][0]
+    fl, wall = x0[pt == 0], x0[pt == 1]
+    out = {"s": s, "floor_surface": None, "left_surface": None, "right_surface": None, "plate": None}
+    if len(wall) == 0 or len(fl) == 0:
+        return out
+    lo, hi = fl[:, 0].min(), fl[:, 0].max()
+    below = wall[(wall[:, 0] >= lo) & (wall[:, 0] <= hi) & (wall[:, 1] < fl[:, 1].min())]
+    if len(below):
+        out["floor_surface"] = float(below[:, 1].max() + s / 2)
+        side = wall[wall[:, 1] > out["floor_surface"]]
+        xc = 0.5 * (lo + hi)
+        left, right = side[side[:, 0] < xc], side[side[:, 0] > xc]
+        out["left_surface"] = float(left[:, 0].max() + s / 2) if len(left) else None
+        out["right_surface"] = float(right[:, 0].min() - s / 2) if len(right) else None
+    if slope is not None:
+        c, sn = math.cos(math.radians(slope)), math.sin(math.radians(slope))
+        along = wall[:, 0] * c - wall[:, 1] * sn
+        out["plate"] = (float(along.min()), float(along.max()))
+        out["block_width"] = float(hi - lo + s)
+    return out
 
 
 def _at(series_rows, t):
@@ -352,6 +385,82 @@ def figure_metric(fig, data, variants, T, spacing):
     return res, md
 
 
+def _paddle_stop(cfg_path: Path) -> float | None:
+    """The stop time of the config's rotating wall (Fig. 12's paddle), None if it never stops."""
+    doc = yaml.safe_load(cfg_path.read_text())
+    sc = doc["scenes"][0] if "scenes" in doc else doc
+    for b in sc.get("boundaries", []):
+        rot = (b.get("motion") or {}).get("rotate")
+        if rot is not None and rot.get("stop") is not None:
+            return float(rot["stop"])
+    return None
+
+
+def _zero_shear_nu(cfg_path: Path) -> dict:
+    """Per fluid body of the config's side view (Fig. 1): the prescribed zero-shear ν of eq. 31 at its
+    initial α (:func:`benchmarks.paper.figure_scales.scales`), keyed by the body's initial α2 as
+    :func:`scene_series` names its groups."""
+    from benchmarks.paper.figure_scales import scales
+    from torchsph.config import load_config
+    out = {}
+    for cfg in load_config(cfg_path):
+        if cfg.name != "side":
+            continue
+        for body in cfg.fluids:
+            row = [r for r in scales(cfg_path) if r["scene"] == "side" and r["body"] == (body.name or body.shape)][0]
+            out[f"a2={round(float(body.alpha[1]), 6):g}"] = row["nu_p0"]
+    return out
+
+
+def figure_criteria(fig, data, variants, cfg_path: Path) -> list[dict] | None:
+    """The figure's criteria of :mod:`benchmarks.paper.figure_verdicts` (None for a figure without any)."""
+    if fig == "fig06":
+        ball = data.get("ball")
+        b = {"rise_ratio": 0.0, "lift": 0.0}
+        if ball is not None:
+            rows, w = ball["groups"]["all"], ball["walls"]
+            b = fv.ball_bounce([r["t"] for r in rows], [r["y_min"] for r in rows], [r["y_c"] for r in rows],
+                               w["floor_surface"], w["s"])
+        widths = {n: _at(d["groups"]["all"], 1.0)["width"] for n, d in data.items() if n.startswith("eta")
+                  and d["t"][-1] >= 1.0 - 1e-9}
+        clear = {}
+        for n, d in data.items():
+            w = d["walls"]
+            if w["left_surface"] is None or w["right_surface"] is None:
+                continue
+            rows = d["groups"]["all"]
+            clear[n] = min(min(r["x_min"] - w["left_surface"], w["right_surface"] - r["x_max"]) for r in rows)
+        s = next(iter(data.values()))["walls"]["s"]
+        crit = fv.fig06_criteria(b, widths, clear, s)
+        crit[0]["value"], crit[1]["value"] = b["rise_ratio"], b["lift"]
+        return crit
+    if fig == "fig09":
+        return fv.fig09_criteria(next(iter(data.values()))["coiling"])
+    if fig == "fig12":
+        d = next(iter(data.values()))
+        rows = d["groups"]["all"]
+        return fv.fig12_criteria([r["t"] for r in rows], [1 - r["S"] for r in rows], _paddle_stop(cfg_path))
+    if fig == "fig01":
+        d = data.get("side")
+        if d is None:
+            return None
+        bodies = {k: v for k, v in d["groups"].items() if k != "all"}
+        growth = {k: v[-1]["width"] / max(v[0]["width"], 1e-12) for k, v in bodies.items()}
+        return fv.fig01_criteria(growth, _zero_shear_nu(cfg_path))
+    if fig == "fig07":
+        xf15 = {n: _at(d["groups"]["all"], 1.5)["x_f"] for n, d in data.items()}
+        xfmax = {n: max(r["x_f"] for r in d["groups"]["all"]) for n, d in data.items()}
+        w = next(iter(data.values()))["walls"]
+        lo, hi = w["plate"]
+        return fv.fig07_criteria(xf15, xfmax, hi, (hi - lo) / w["block_width"])
+    if fig == "fig11":
+        d = next(iter(data.values()))
+        imm = variants.get("imm_0.1ms", {})
+        imm_status = next(iter(imm.values()))["status"] if imm else None
+        return fv.fig11_criteria(imm_status, d["status"], 1 - _at(d["groups"]["all"], 3.0)["S"])
+    return None
+
+
 # ------------------------------------------------------------------------------------------
 # the page
 # ------------------------------------------------------------------------------------------
@@ -371,11 +480,111 @@ def metric_table(data, times, by_body):
     return lines
 
 
+#: The paper's claim per figure, quoted (Zhang, Shen et al., SCA 2024: captions and Sec. 6)
+CLAIM = {
+    "fig01": "“The letters in S-C-A come with decreasing shear thickening, whereas the numbers in 2-0-2-4 use "
+             "gradually enhanced shear thinning … Moving a fork across the seven characters shows different flow "
+             "behaviors and dynamic interactions after fluid contact.” (Fig. 1)",
+    "fig06": "“The timeline in the upper part shows the flow of different viscosity parameters (η0, ηmax) with equal "
+             "elastic coefficients (relaxation time λ) … The last small ball demonstrates the bouncing effect at high "
+             "viscoelasticity.” (Fig. 6); “the other scenarios adopt a fixed time step of 1.5ms, which cannot be "
+             "achieved by … the existing explicit viscosity solvers” (Sec. 6)",
+    "fig07": "“0–1.5s: the shear thinning fluid reduces the viscosity due to shear effect, and promotes the flow; the "
+             "shear thickening fluid increases viscosity and blocks flow.” (Fig. 7)",
+    "fig09": "“The buckling effect is a complex flow behavior of highly viscous fluids, which can be correctly "
+             "reproduced by our model” (Sec. 6); “The scenes have a stable and obvious buckling effect.” (Fig. 9)",
+    "fig10": "“We visually observe the blocking effect of the bonding network on phase separation through a simple "
+             "scenario” (Sec. 6, Fig. 10)",
+    "fig11": "“we set the time step of IMM to 0.1 ms and the time step of our method to 1 ms. Our method is able to "
+             "stably mix the fluid” (Sec. 6); “At high speed mixing, the IMM is not stable, while our method is able "
+             "to operate stably.” (Fig. 11)",
+    "fig12": "“It can be seen that the two liquid columns can be stably mixed and maintain a high viscoelastic "
+             "mixing state.” (Fig. 12)",
+}
+#: the two readings of the paper's viscosity numbers (physics.md A6): config suffix and label
+READINGS = {"paper": ("", "the paper's reading: ν in m²/s at s = 8 cm"),
+            "pas": ("_pas", "the Pa·s reading at s ≈ 1 cm (variant)")}
+
+
+def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
+    """One figure at one reading: runs (and variants), metrics, criteria, pictures, size table."""
+    from torchsph.render import render
+    from benchmarks.paper.figure_scales import markdown as size_markdown, scales
+
+    stem = CONFIG[fig] + READINGS[reading][0]
+    cfgp = ROOT / "configs" / "scenes" / f"{stem}.yaml"
+    print(f"== {fig} ({reading}): {cfgp.name}", flush=True)
+    traj = runs / f"{stem}.h5"
+    sets = [x.split(":", 1)[1] if x.split("=", 1)[0].count(":") else x for x in args.sets
+            if not x.split("=", 1)[0].count(":") or x.split(":", 1)[0] == fig]
+    info = run_scene(cfgp, traj, args.t_end, sets, args.threads, args.reuse, args.device)
+    T = info["t_end"]
+    vinfo, vdata = {}, {}
+    if not args.no_variants:
+        for vname, vsets in VARIANTS.get(fig, {}).items():
+            vp = runs / f"{stem}__{vname}.h5"
+            vinfo[vname] = run_scene(cfgp, vp, args.t_end, sets + vsets, args.threads, args.reuse, args.device)
+            with h5py.File(vp, "r") as f:
+                vdata[vname] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
+    by_body = fig == "fig01"
+    with h5py.File(traj, "r") as f:
+        spacing = float(f.attrs.get("spacing", 0.01))
+        data = {n: scene_series(f[n], f, SLOPE.get(fig), by_body) for n in _scenes(f)}
+        if fig == "fig09":
+            for n in data:
+                data[n]["coiling"] = coiling(f[n], f, data[n]["y_floor"], spacing)
+        nfr = min(len(d["t"]) for d in data.values())
+    fres, fmd = figure_metric(fig, data, vdata, T, spacing)
+    crit = figure_criteria(fig, data, vdata, cfgp)
+    ks = sorted({int(round(q * (nfr - 1))) for q in args.frames})
+    pics = []
+    view = VIEW.get(fig)
+    if view is not None and reading == "paper":
+        view = tuple(tuple(8 * c for c in p) for p in view)
+    for color in ("alpha", "viscosity"):
+        for k in ks:
+            png = out / f"{fig}_{reading}_{color}_{k:03d}.png"
+            render(traj, png, color=color, frame=k, dpi=args.dpi, bounds=view)
+            pics.append((color, k, png.name))
+    tshow = sorted({float(data[next(iter(data))]["t"][k]) for k in ks})
+    tab = metric_table(data, tshow, by_body)
+    print("\n".join(tab))
+    print("\n".join(fmd), "\n", flush=True)
+    if crit is not None:
+        print("\n".join(fv.markdown(crit)), flush=True)
+    tt = data[next(iter(data))]["t"]
+    md = [f"### {READINGS[reading][1]}", "", f"`{info['command']}`"
+          + (f" ({info['seconds']:.0f} s wall)" if info["seconds"] else ""), ""]
+    for vname, vi in vinfo.items():
+        md += [f"variant {vname}: `{vi['command']}`", ""]
+    md += ["Status: " + ", ".join(f"{n}: {d['status']}" for n, d in data.items()), ""]
+    md += ["Sizes and groups (`python benchmarks/paper/figure_scales.py " + f"configs/scenes/{stem}.yaml`):", "",
+           size_markdown(scales(cfgp)), ""]
+    for color in ("alpha", "viscosity"):
+        cells = [p for p in pics if p[0] == color]
+        md.append("| " + " | ".join(f"{color}, t = {float(tt[k]):.2f} s" for _, k, _ in cells) + " |")
+        md.append("|" + "---|" * len(cells))
+        md.append("| " + " | ".join(f"![{fig} {reading} {color} {k}]({name})" for _, k, name in cells) + " |")
+        md.append("")
+    if crit is not None:
+        md += [f"Verdict: **{'reproduced' if fv.verdict(crit) else 'not reproduced'}**", ""] + fv.markdown(crit) + [""]
+    md += fmd + [""] + tab + [""]
+    return {"run": info, "variants": vinfo, "t_end": T, "figure_metric": fres, "criteria": crit,
+            "verdict": None if crit is None else fv.verdict(crit),
+            "status": {n: d["status"] for n, d in data.items()},
+            "rows": {n: {gn: [_at(rows, t) for t in tshow] for gn, rows in d["groups"].items()}
+                     for n, d in data.items()},
+            "variant_status": {v: {n: d["status"] for n, d in vd.items()} for v, vd in vdata.items()},
+            "markdown": md}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--out", required=True, help="page folder: index.md, PNGs, paper_figures.json")
     ap.add_argument("--only", nargs="+", choices=FIGS, default=list(FIGS))
+    ap.add_argument("--readings", nargs="+", choices=list(READINGS), default=list(READINGS),
+                    help="paper: the configs at the paper's reading (ν in m²/s, s = 8 cm); pas: the Pa·s variants")
     ap.add_argument("--t-end", type=float, default=None, help="quick mode: simulated time per figure, s")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "paper_figures"), help="trajectory folder")
     ap.add_argument("--threads", type=int, default=1)
@@ -388,72 +597,33 @@ def main(argv=None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="[FIG:]KEY=VALUE",
                     help="config override for every figure's runs (or only FIG's, e.g. fig07:dt=cfl); repeatable")
     args = ap.parse_args(argv)
-    from torchsph.render import render
-
     out, runs = Path(args.out), Path(args.runs)
     out.mkdir(parents=True, exist_ok=True)
-    page = ["# Paper figures (2D analogues): metrics and pictures", "",
+    page = ["# Paper figures (2D analogues): claims, pictures at both readings, metrics and verdicts", "",
             "Generated by `benchmarks/paper/paper_figures.py`; do not edit by hand. Command:", "",
             "    python benchmarks/paper/paper_figures.py " + " ".join(argv if argv is not None else sys.argv[1:]), "",
+            "Each figure runs at two readings of the paper's viscosity numbers (docs/physics.md A6): **the paper's** "
+            "(`configs/scenes/<fig>_2d.yaml`: every viscosity number is ν in m²/s, at the spacing s = 8 cm its "
+            "time-step statements imply; generated from the variant by `benchmarks/paper/paper_scale.py`) and "
+            "**Pa·s** (`configs/scenes/<fig>_2d_pas.yaml`, s ≈ 1 cm). The verdict is the paper's reading's; the "
+            "criteria are defined in `benchmarks/paper/figure_verdicts.py`.", "",
             "Metric columns (`benchmarks/lib/scene_metrics.py`): width = p98 − p2 of x, height = p98 of y above the "
             "floor, y_c centroid height, x_f = p95 of x (Fig. 7: of the along-slope coordinate), "
-            "S = Var(α2)/(ᾱ2(1 − ᾱ2)), dy = ȳ_water − ȳ_polymer, speed = mean |v|, visc = median viscosity "
-            "[Pa s]. Lengths in m.", ""]
-    allres = {}
+            "S = Var(α2)/(ᾱ2(1 − ᾱ2)), M = 1 − S, dy = ȳ_water − ȳ_polymer, speed = mean |v|, visc = median "
+            "viscosity as the scene reads it (Pa s, or m²/s at the paper's reading). Lengths in m.", ""]
+    allres, summary = {}, []
     for fig in args.only:
-        cfgp = ROOT / "configs" / "scenes" / f"{CONFIG[fig]}.yaml"
-        print(f"== {fig}: {cfgp.name}", flush=True)
-        traj = runs / f"{CONFIG[fig]}.h5"
-        sets = [x.split(":", 1)[1] if x.split("=", 1)[0].count(":") else x for x in args.sets
-                if not x.split("=", 1)[0].count(":") or x.split(":", 1)[0] == fig]
-        info = run_scene(cfgp, traj, args.t_end, sets, args.threads, args.reuse, args.device)
-        T = info["t_end"]
-        vinfo, vdata = {}, {}
-        if not args.no_variants:
-            for vname, vsets in VARIANTS.get(fig, {}).items():
-                vp = runs / f"{CONFIG[fig]}__{vname}.h5"
-                vinfo[vname] = run_scene(cfgp, vp, args.t_end, sets + vsets, args.threads, args.reuse, args.device)
-                with h5py.File(vp, "r") as f:
-                    vdata[vname] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
-        by_body = fig == "fig01"
-        spacing = 2 * float(yaml.safe_load(cfgp.read_text()).get("particle_radius", 0.005) or 0.005)
-        with h5py.File(traj, "r") as f:
-            data = {n: scene_series(f[n], f, SLOPE.get(fig), by_body) for n in _scenes(f)}
-            if fig == "fig09":
-                for n in data:
-                    data[n]["coiling"] = coiling(f[n], f, data[n]["y_floor"], spacing)
-            nfr = min(len(d["t"]) for d in data.values())
-        fres, fmd = figure_metric(fig, data, vdata, T, spacing)
-        ks = sorted({int(round(q * (nfr - 1))) for q in args.frames})
-        pics = []
-        for color in ("alpha", "viscosity"):
-            for k in ks:
-                png = out / f"{fig}_{color}_{k:03d}.png"
-                render(traj, png, color=color, frame=k, dpi=args.dpi, bounds=VIEW.get(fig))
-                pics.append((color, k, png.name))
-        tshow = sorted({float(data[next(iter(data))]["t"][k]) for k in ks})
-        tab = metric_table(data, tshow, by_body)
-        print(f"\n### {TITLE[fig]}  (T = {T:g} s)\n")
-        print("\n".join(tab))
-        print("\n".join(fmd), "\n", flush=True)
-        allres[fig] = {"run": info, "variants": vinfo, "t_end": T, "figure_metric": fres,
-                       "status": {n: d["status"] for n, d in data.items()},
-                       "rows": {n: {gn: [_at(rows, t) for t in tshow] for gn, rows in d["groups"].items()}
-                                for n, d in data.items()},
-                       "variant_status": {v: {n: d["status"] for n, d in vd.items()} for v, vd in vdata.items()}}
-        page += [f"## {TITLE[fig]}", "",
-                 f"`{info['command']}`" + (f" ({info['seconds']:.0f} s wall)" if info["seconds"] else ""), ""]
-        for vname, vi in vinfo.items():
-            page += [f"variant {vname}: `{vi['command']}`", ""]
-        page += ["Status: " + ", ".join(f"{n}: {d['status']}" for n, d in data.items()), ""]
-        tt = data[next(iter(data))]["t"]
-        for color in ("alpha", "viscosity"):
-            cells = [p for p in pics if p[0] == color]
-            page.append("| " + " | ".join(f"{color}, t = {float(tt[k]):.2f} s" for _, k, _ in cells) + " |")
-            page.append("|" + "---|" * len(cells))
-            page.append("| " + " | ".join(f"![{fig} {color} {k}]({name})" for _, k, name in cells) + " |")
-            page.append("")
-        page += fmd + [""] + tab + [""]
+        res = {r: run_figure(fig, r, args, out, runs) for r in args.readings}
+        page += [f"## {TITLE[fig]}", "", "The paper: " + CLAIM[fig], ""]
+        for r in args.readings:
+            page += res[r].pop("markdown")
+        v = {r: res[r]["verdict"] for r in args.readings}
+        summary.append(f"| {TITLE[fig]} | " + " | ".join("—" if v[r] is None else ("✓" if v[r] else "✗")
+                                                         for r in args.readings) + " |")
+        allres[fig] = res
+    head = ["## Summary", "", "| figure | " + " | ".join(READINGS[r][1] for r in args.readings) + " |",
+            "|---|" + "---|" * len(args.readings)] + summary + [""]
+    page[10:10] = head
     (out / "index.md").write_text("\n".join(page) + "\n")
     (out / "paper_figures.json").write_text(json.dumps(allres, indent=1, default=float))
     print(f"wrote {out / 'index.md'} and {out / 'paper_figures.json'}")

@@ -11,7 +11,7 @@ The limit: bound 3 of physics.md §B.3 with the tangent modulus G·c_max, c_max 
    ``steps`` steps blows up when max |v| exceeds 10 A or turns non-finite. ``stress_form: difference``: with the
    default symmetric form a uniform tension (c_max ≥ 3) is itself unstable at every dt (the SPH tensile
    instability, not a time-step limit; the run reports it with ``--stress-form symmetric``).
-2. **Fig. 6 at τ_σ = 1 ms** (``configs/scenes/fig06_viscoelastic_2d.yaml``, scene eta15: a diamond with
+2. **Fig. 6 at τ_σ = 1 ms** (``configs/scenes/fig06_viscoelastic_2d_pas.yaml``, scene eta15: a diamond with
    G = 15 kPa, λ = 0.05 s; ``--set material.stress_time_scale=0.001``), 0.25 s: the impact stretches C. A run
    blows up when the library's stability criteria mark it unstable. The limit compared with the edge is the
    smallest elastic limit the adaptive step (``dt: cfl``) meets on the same scene; a ladder below the bisected
@@ -36,7 +36,7 @@ import torch
 
 from benchmarks.lib import ROOT
 
-FIG6 = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d.yaml"
+FIG6 = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d_pas.yaml"
 WAVE_A = 0.01  # m/s
 WAVE_G, WAVE_TAU, WAVE_LAMBDA = 100.0, 0.01, 100.0
 

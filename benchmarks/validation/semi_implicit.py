@@ -6,7 +6,7 @@
    (no safety factor, 14.9 ms), f ∈ {0.5, 1, 2, 3, 5, 10}: the status, max |A − A_exact| / A0 against the
    first component of exp(Mt)(A0, 0), the frequency and decay rate (Prony fit) against the analytic mode,
    BiCGSTAB iterations per step (mean, max) and wall time.
-2. **Fig. 6 at the kinematic reading**: ``configs/scenes/fig06_viscoelastic_2d.yaml`` (7 scenes, s = 1 cm)
+2. **Fig. 6 at the kinematic reading**: ``configs/scenes/fig06_viscoelastic_2d_pas.yaml`` (7 scenes, s = 1 cm)
    with every viscosity × 1000 (equal densities ρ = 1000, so this is the m²/s reading of physics.md A6),
    run to t = 0.3 s: semi_implicit at a fixed 1.5 ms (the paper's Fig. 6 step) and split_exact at
    ``dt: cfl`` (the step its limits allow), plus semi_implicit at ``dt: cfl``, split_exact at 1.5 ms and —
@@ -40,7 +40,7 @@ from benchmarks.lib import ROOT
 FACTORS = (0.5, 1.0, 2.0, 3.0, 5.0, 10.0)
 K, A0 = 2 * math.pi, 0.01
 ETA_P, LAM, ETA_F, NY = 1.0, 0.2, 0.002, 40
-FIG06 = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d.yaml"
+FIG06 = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d_pas.yaml"
 #: the Fig. 6 runs: name → (integrator, dt, scale the solvent η_f too, solver.ct_theta)
 FIG06_RUNS = {
     "semi_implicit_1.5ms": ("semi_implicit", 1.5e-3, True, 0.5),

@@ -12,7 +12,7 @@ measurements per form:
    set to a random SPD field near I (±0.05, seed 0) and the velocity to a random field (0.01 m/s), so the
    polymer stress acts from the first step. Relative drift max_t |P(t) − P(0)| / max_t Σ m|v|
    (physics.md: ≤ 1e-6).
-3. **A paper scene**: Fig. 6 (``configs/scenes/fig06_viscoelastic_2d.yaml``, full length unless
+3. **A paper scene**: Fig. 6 (``configs/scenes/fig06_viscoelastic_2d_pas.yaml``, full length unless
    ``--t-end``) with each form: the V4 metrics of ``benchmarks/paper/paper_figures.py`` (spread R, rebound
    ratio) and the transverse asymmetry of the symmetric diamonds: max_t |x̄(t) − x̄(0)| and the net
    horizontal momentum max_t |Σ v_x| / Σ |v| (0 for a mirror-symmetric flow).
@@ -76,7 +76,7 @@ def blob(form: str, steps: int = 500, dt: float = 1e-3, material: dict | None = 
 
 def scene(form: str, runs: Path, t_end, threads: int, extra: list) -> dict:
     from benchmarks.paper.paper_figures import _scenes, figure_metric, run_scene, scene_series
-    cfg = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d.yaml"
+    cfg = ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d_pas.yaml"
     out = runs / ("fig06_viscoelastic_2d.h5" if form == "symmetric" else f"fig06_viscoelastic_2d__{form}.h5")
     sets = list(extra) + ([] if form == "symmetric" else [f"material.stress_form={form}"])
     info = run_scene(cfg, out, t_end, sets, threads, True, "cpu")

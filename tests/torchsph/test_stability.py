@@ -117,7 +117,7 @@ def test_a_short_healthy_run_with_one_capped_start_up_step_stays_ok():
     ``unstable: pressure_cap (0.0333 …)`` before the rule); the full-length run is ok too."""
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "fig10_bonding_2d.yaml"
+    path = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "fig10_bonding_2d_pas.yaml"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sim = Simulator(load_config(path, ["t_end=0.03", "frame_dt=0.03"]))

@@ -2,7 +2,7 @@
 
 The scenes and metrics are the paper-figures benchmark's own: ``benchmarks/lib/scenes.py`` (``settle_scene``,
 ``stir_scene``, ``segregation_index``, ``centroid_offset``, ``phase_volumes``, ``verdicts``),
-``benchmarks/lib/scene_metrics.py`` (``metrics``: width, y_c) and ``configs/scenes/fig06_viscoelastic_2d.yaml``,
+``benchmarks/lib/scene_metrics.py`` (``metrics``: width, y_c) and ``configs/scenes/fig06_viscoelastic_2d_pas.yaml``,
 coarsened to s = 2 cm (1 cm for the balls) and shortened so that each test stays under ~30 s on one CPU
 thread. The large versions stay in the benchmarks (docs/physics_decisions.md §3 has their measurements).
 
@@ -29,8 +29,8 @@ DT64 = torch.float64
 
 
 def _fig06_scenes(names, s, t_end, **material):
-    """Scenes ``names`` of configs/scenes/fig06_viscoelastic_2d.yaml at particle spacing ``s``."""
-    doc = yaml.safe_load((ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d.yaml").read_text())
+    """Scenes ``names`` of configs/scenes/fig06_viscoelastic_2d_pas.yaml at particle spacing ``s``."""
+    doc = yaml.safe_load((ROOT / "configs" / "scenes" / "fig06_viscoelastic_2d_pas.yaml").read_text())
     by_name = {sc["name"]: sc for sc in doc["scenes"]}
     out = []
     for nm in names:

@@ -1,0 +1,171 @@
+"""The paper's 2D figure scenes at the paper's reading (physics.md A6): viscosities in m²/s, at its implied size.
+
+The paper gives no unit for the viscosities of Figs. 1, 6, 7, 9, 10 and 12, and its time-step statements
+imply ν(η = 1)/s² ≈ 93–140 s⁻¹ (physics.md A6): with the numbers read as ν in m²/s that is a particle
+spacing s ≈ 8.5–10 cm. Figs. 6 and 11 bound it from their own statements: explicit viscosity cannot reach
+Fig. 6's 1.5 ms if s < 9.9 cm, and the IMM fails at Fig. 11's 0.1 ms only if s ≤ 8 cm. We run every figure
+at s = 8 cm, the one size that satisfies both.
+
+This script writes ``configs/scenes/<fig>_2d.yaml`` from the Pa·s variant ``configs/scenes/<fig>_2d_pas.yaml``
+(the numbers as written by the paper, at s ≈ 1 cm, read as Pa·s): every length is multiplied by
+``factor = 0.08 m / s_variant`` (particle radius, domain, boundary and fluid geometry, the centres of moving
+walls), every prescribed wall velocity by the same factor (so a wall sweeps the same fraction of the scene
+in the same time), angular velocities and times are kept (the paper's times are at its own size) unless a
+figure sets ``time_factor`` (a falling column with no paper time scales its times by √factor, Froude), and
+every scene gets ``material.viscosity_units: kinematic``. The numbers are not changed: they are the
+paper's, now read as ν.
+
+    python benchmarks/paper/paper_scale.py [--only fig06 ...] [--check]
+
+``--check`` fails (exit 1) when a written config differs from what the variant gives (CI-friendly).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import yaml
+
+from benchmarks.lib import ROOT
+
+TARGET_S = 0.08  # m, the paper's implied spacing (module docstring)
+
+#: figure → (config stem, reason line for the header, time factor rule)
+FIGURES = {
+    "fig01": ("fig01_sca2024_2d", "no time-step statement of its own; s from Table 3 and Fig. 11 (A6)", 1.0),
+    "fig06": ("fig06_viscoelastic_2d", "Fig. 6: explicit viscosity cannot reach 1.5 ms, so s < 9.9 cm (A6)", 1.0),
+    "fig07": ("fig07_incline_2d", "no time-step statement of its own; s from Table 3 and Fig. 11 (A6)", 1.0),
+    "fig09": ("fig09_buckling_2d", "no time-step statement of its own; s from Table 3 and Fig. 11 (A6); the "
+                                   "paper gives no times, so times scale by sqrt(factor) (Froude)", "froude"),
+    "fig10": ("fig10_bonding_2d", "no time-step statement of its own; s from Table 3 and Fig. 11 (A6)", 1.0),
+    "fig11": ("fig11_stirring_2d", "Fig. 11: the IMM fails at 0.1 ms at eta = 10 only if s <= 8 cm (A6)", 1.0),
+    "fig12": ("fig12_cement_2d", "no time-step statement of its own; s from Table 3 and Fig. 11 (A6)", 1.0),
+}
+
+#: keys whose values are lengths (numbers or lists of numbers, or lists of points), wherever they appear in a
+#: boundary, fluid, domain or motion block
+LENGTH_KEYS = {"particle_radius", "min", "max", "center", "radius", "vertices", "size", "origin", "height",
+               "width", "length", "thickness", "position", "points", "start_point", "end_point"}
+#: keys whose values are velocities (scaled by the length factor: the same motion per time)
+VELOCITY_KEYS = {"velocity"}
+#: keys whose values are times (scaled by the time factor)
+TIME_KEYS = {"t_end", "frame_dt", "start", "stop"}
+#: blocks in which lengths live (the material and solver blocks hold none)
+GEOMETRY_BLOCKS = {"domain", "boundaries", "fluids", "motion", "translate", "rotate", "emitters"}
+
+
+def _scale(v, f):
+    if isinstance(v, bool) or v is None or isinstance(v, str):
+        return v
+    if isinstance(v, (int, float)):
+        return float(f"{float(v) * f:.10g}")
+    if isinstance(v, list):
+        return [_scale(x, f) for x in v]
+    raise ValueError(f"cannot scale {v!r}")
+
+
+def _walk(node, fl, fv, ft, in_geometry):
+    if isinstance(node, list):
+        return [_walk(x, fl, fv, ft, in_geometry) for x in node]
+    if not isinstance(node, dict):
+        return node
+    out = {}
+    for k, v in node.items():
+        if k in LENGTH_KEYS and (in_geometry or k == "particle_radius"):
+            out[k] = _scale(v, fl)
+        elif k in VELOCITY_KEYS and in_geometry:
+            out[k] = _scale(v, fv)
+        elif k in TIME_KEYS and (not in_geometry or k in ("start", "stop")):
+            out[k] = _scale(v, ft)
+        elif k == "dt" and isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[k] = float(v) * ft
+        else:
+            out[k] = _walk(v, fl, fv, ft, in_geometry or k in GEOMETRY_BLOCKS)
+    return out
+
+
+def _scenes(doc):
+    return doc["scenes"] if "scenes" in doc else [doc]
+
+
+def scale_doc(doc: dict, factor: float, time_factor: float) -> dict:
+    """The variant's document with lengths × ``factor``, wall velocities × ``factor``, times × ``time_factor``,
+    and ``material.viscosity_units: kinematic`` in every scene."""
+    out = _walk(doc, factor, factor, time_factor, False)
+    for sc in _scenes(out):
+        sc.setdefault("material", {})["viscosity_units"] = "kinematic"
+    return out
+
+
+def spacing_of(doc: dict) -> float:
+    r = {float(sc.get("particle_radius", 0.005)) for sc in _scenes(doc)}
+    if len(r) != 1:
+        raise ValueError(f"scenes of one config differ in particle_radius: {sorted(r)}")
+    return 2.0 * r.pop()
+
+
+def header(fig: str, variant: Path, factor: float, time_factor: float, s: float, reason: str,
+           edit: str | None = None) -> str:
+    old = [ln for ln in variant.read_text().splitlines() if ln.startswith("#")]
+    return "\n".join([
+        f"# {fig}, at the paper's reading: every viscosity number as nu in m^2/s (viscosity_units: kinematic, eta_dyn = rho nu)",
+        f"# at s = {100 * s:.0f} cm (particle_radius {s / 2:g} m). Why this s: {reason}.",
+        f"# GENERATED by benchmarks/paper/paper_scale.py from {variant.name} (do not edit by hand; edit the variant):",
+        f"# lengths and wall velocities x {factor:g}, times x {time_factor:.4g}, the numbers unchanged"
+        + (f"; then {edit}." if edit else "."),
+        "# The dimensionless groups at this size (Re, El, De, t_v, drift, dt limits):",
+        f"#   python benchmarks/paper/figure_scales.py configs/scenes/{FIGURES[fig][0]}.yaml",
+        "# The Pa s reading at s ~ 1 cm is the variant; its header follows (its lengths are the variant's):",
+        "#", *["#  " + ln[1:] for ln in old], ""])
+
+
+def _fig06_ball(doc: dict) -> str:
+    """Fig. 6's ball: 20 particles across at s = 8 cm (R = 0.8 m; scaled it would be 0.4 m, 10 across)."""
+    for sc in _scenes(doc):
+        for fl in sc.get("fluids", []):
+            if fl.get("name") == "ball":
+                fl["radius"] = 0.8
+    return "the ball's radius set to 0.8 m (20 particles across; scaled it would have 10)"
+
+
+#: figure → an edit after scaling (what it changes, for the header)
+AFTER = {"fig06": _fig06_ball}
+
+
+def build(fig: str) -> tuple[Path, str]:
+    stem, reason, tf = FIGURES[fig]
+    variant = ROOT / "configs" / "scenes" / f"{stem}_pas.yaml"
+    doc = yaml.safe_load(variant.read_text())
+    s0 = spacing_of(doc)
+    factor = TARGET_S / s0
+    time_factor = math.sqrt(factor) if tf == "froude" else float(tf)
+    new = scale_doc(doc, factor, time_factor)
+    edit = AFTER[fig](new) if fig in AFTER else None
+    body = yaml.safe_dump(new, sort_keys=False, default_flow_style=None, width=120)
+    return ROOT / "configs" / "scenes" / f"{stem}.yaml", header(fig, variant, factor, time_factor, TARGET_S, reason, edit) + body
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", nargs="+", choices=sorted(FIGURES), default=sorted(FIGURES))
+    ap.add_argument("--check", action="store_true", help="exit 1 if a written config is out of date")
+    args = ap.parse_args(argv)
+    stale = []
+    for fig in args.only:
+        path, text = build(fig)
+        if args.check:
+            if not path.exists() or path.read_text() != text:
+                stale.append(path.name)
+            continue
+        path.write_text(text)
+        print(f"wrote {path.relative_to(ROOT)}")
+    if stale:
+        print("out of date (run benchmarks/paper/paper_scale.py): " + ", ".join(stale), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
