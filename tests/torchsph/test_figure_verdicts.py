@@ -99,3 +99,18 @@ def test_paper_reading_configs_are_generated_from_their_variants():
         assert np.allclose(np.asarray(d1["max"]), f * np.asarray(d0["max"])), fig
         # the viscosity numbers are the paper's, unchanged
         assert scenes[0]["phases"] == paper_scale._scenes(var)[0]["phases"], fig
+
+
+def test_cross_inversion_recovers_the_shear_rate():
+    """benchmarks/experiments/shear_rates_from_trajectory.py inverts eq. 31 exactly in the thickening interval."""
+    import torch
+
+    from benchmarks.experiments.shear_rates_from_trajectory import invert_cross
+    from torchsph.rheology import effective_viscosity
+
+    a2 = torch.full((5,), 0.9, dtype=torch.float64)
+    g = torch.tensor([0.05, 0.5, 2.0, 7.0, 40.0], dtype=torch.float64)
+    eta = effective_viscosity(a2, g, 2.0, 5.0, 0.65, 0.5, 1.0).numpy()
+    A = effective_viscosity(a2, torch.zeros_like(g), 2.0, 5.0, 0.65, 0.5, 1.0).numpy()
+    B = effective_viscosity(a2, torch.full_like(g, 1e12), 2.0, 5.0, 0.65, 0.5, 1.0).numpy()
+    assert np.allclose(invert_cross(eta, A, B, 0.5, 1.0), g.numpy(), rtol=1e-6)
