@@ -69,6 +69,9 @@ VARIANTS = {"fig10": {"imm": ["method=imm"],
                       "imm_eta_f": ["method=imm", "phases.1.viscosity=0.01"]},
             # V3: the paper runs the IMM at 0.1 ms against ours at 1 ms; the IMM at ours' 1 ms too
             "fig11": {"imm_0.1ms": ["method=imm", "dt=0.0001"], "imm_1ms": ["method=imm"]}}
+#: a figure's body run at its own size, in its own config (figure, reading) → config stem; its scenes replace
+#: the batch's of the same name in the verdict (Fig. 6's ball: docs/physics_decisions.md §10)
+COMPANION = {("fig06", "paper"): "fig06_ball_2d"}
 SLOPE = {"fig07": 30.0}
 #: render window (view-plane lo, hi) where the domain is much larger than the flow
 VIEW = {"fig07": ((-0.5, -3.0), (12.0, 6.0))}
@@ -88,6 +91,9 @@ def _config_frame_dt_t_end(path: Path) -> tuple[float, float]:
 def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], threads: int, reuse: bool,
               device: str) -> dict:
     frame_dt, t_cfg = _config_frame_dt_t_end(config)
+    for x in sets:  # a figure's own shorter run (--set FIG:t_end=...)
+        if x.split("=", 1)[0] == "t_end":
+            t_cfg = float(x.split("=", 1)[1])
     T = t_cfg if t_end is None else frame_dt * math.ceil(t_end / frame_dt - 1e-9)
     sets = list(sets) + ([f"t_end={T:g}"] if t_end is not None else [])
     cmd = [sys.executable, "-m", "torchsph", "run", str(config), "--out", str(out), "--overwrite", "--quiet",
@@ -415,7 +421,8 @@ def _zero_shear_nu(cfg_path: Path) -> dict:
 def figure_criteria(fig, data, variants, cfg_path: Path) -> list[dict] | None:
     """The figure's criteria of :mod:`benchmarks.paper.figure_verdicts` (None for a figure without any)."""
     if fig == "fig06":
-        ball = data.get("ball")
+        # the ball's own run where the figure has one (COMPANION), else the ball scene of the batch
+        ball = variants.get("companion", {}).get("ball", data.get("ball"))
         b = {"rise_ratio": 0.0, "lift": 0.0}
         if ball is not None:
             rows, w = ball["groups"]["all"], ball["walls"]
@@ -516,7 +523,7 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
     print(f"== {fig} ({reading}): {cfgp.name}", flush=True)
     traj = runs / f"{stem}.h5"
     sets = [x.split(":", 1)[1] if x.split("=", 1)[0].count(":") else x for x in args.sets
-            if not x.split("=", 1)[0].count(":") or x.split(":", 1)[0] == fig]
+            if not x.split("=", 1)[0].count(":") or x.split(":", 1)[0] in (fig, f"{fig}@{reading}")]
     info = run_scene(cfgp, traj, args.t_end, sets, args.threads, args.reuse, args.device)
     T = info["t_end"]
     vinfo, vdata = {}, {}
@@ -526,6 +533,12 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
             vinfo[vname] = run_scene(cfgp, vp, args.t_end, sets + vsets, args.threads, args.reuse, args.device)
             with h5py.File(vp, "r") as f:
                 vdata[vname] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
+    comp = COMPANION.get((fig, reading))
+    if comp is not None:
+        cp = ROOT / "configs" / "scenes" / f"{comp}.yaml"
+        vinfo["companion"] = run_scene(cp, runs / f"{comp}.h5", None, [], args.threads, args.reuse, args.device)
+        with h5py.File(runs / f"{comp}.h5", "r") as f:
+            vdata["companion"] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
     by_body = fig == "fig01"
     with h5py.File(traj, "r") as f:
         spacing = float(f.attrs.get("spacing", 0.01))
@@ -546,6 +559,13 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
             png = out / f"{fig}_{reading}_{color}_{k:03d}.png"
             render(traj, png, color=color, frame=k, dpi=args.dpi, bounds=view)
             pics.append((color, k, png.name))
+    if comp is not None:
+        with h5py.File(runs / f"{comp}.h5", "r") as f:
+            nc = min(f[n]["position"].shape[0] for n in _scenes(f))
+        for k in sorted({int(round(q * (nc - 1))) for q in args.frames}):
+            png = out / f"{fig}_{reading}_{comp}_{k:03d}.png"
+            render(runs / f"{comp}.h5", png, color="alpha", frame=k, dpi=args.dpi)
+            pics.append(("companion", k, png.name))
     tshow = sorted({float(data[next(iter(data))]["t"][k]) for k in ks})
     tab = metric_table(data, tshow, by_body)
     print("\n".join(tab))
@@ -560,8 +580,20 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
     md += ["Status: " + ", ".join(f"{n}: {d['status']}" for n, d in data.items()), ""]
     md += ["Sizes and groups (`python benchmarks/paper/figure_scales.py " + f"configs/scenes/{stem}.yaml`):", "",
            size_markdown(scales(cfgp)), ""]
-    for color in ("alpha", "viscosity"):
+    if comp is not None:
+        md += [f"and of `configs/scenes/{comp}.yaml`:", "", size_markdown(scales(ROOT / "configs" / "scenes" / f"{comp}.yaml")), ""]
+    for color in ("alpha", "viscosity", "companion"):
         cells = [p for p in pics if p[0] == color]
+        if not cells:
+            continue
+        if color == "companion":
+            fdt = float(yaml.safe_load((ROOT / "configs" / "scenes" / f"{comp}.yaml").read_text())["frame_dt"])
+            md += [f"The ball at its own size (`configs/scenes/{comp}.yaml`):", ""]
+            md.append("| " + " | ".join(f"alpha, t = {k * fdt:.2f} s" for _, k, _ in cells) + " |")
+            md.append("|" + "---|" * len(cells))
+            md.append("| " + " | ".join(f"![{fig} {comp} {k}]({name})" for _, k, name in cells) + " |")
+            md.append("")
+            continue
         md.append("| " + " | ".join(f"{color}, t = {float(tt[k]):.2f} s" for _, k, _ in cells) + " |")
         md.append("|" + "---|" * len(cells))
         md.append("| " + " | ".join(f"![{fig} {reading} {color} {k}]({name})" for _, k, name in cells) + " |")
@@ -594,8 +626,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=float, nargs="+", default=[0, 1 / 3, 2 / 3, 1],
                     help="render times as fractions of the run")
     ap.add_argument("--dpi", type=int, default=60)
-    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="[FIG:]KEY=VALUE",
-                    help="config override for every figure's runs (or only FIG's, e.g. fig07:dt=cfl); repeatable")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="[FIG[@READING]:]KEY=VALUE",
+                    help="config override for every figure's runs (or only FIG's, e.g. fig07:dt=cfl, or only at one "
+                         "reading, e.g. fig07@paper:t_end=1.5); repeatable")
     args = ap.parse_args(argv)
     out, runs = Path(args.out), Path(args.runs)
     out.mkdir(parents=True, exist_ok=True)

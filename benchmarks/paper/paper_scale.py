@@ -130,8 +130,28 @@ def _fig06_ball(doc: dict) -> str:
     return "the ball's radius set to 0.8 m (20 particles across; scaled it would have 10)"
 
 
+def _fig12_semi_implicit(doc: dict) -> str:
+    """Fig. 12 at ν = 6–218 m²/s: the pure polymer's modulus G = ρν/λ reaches 3.6e7 Pa, the explicit
+    conformation update blows up (speed) 0.09 s after the paddle starts; the semi-implicit one runs."""
+    for sc in _scenes(doc):
+        sc["material"]["ct_integrator"] = "semi_implicit"
+    return ("ct_integrator: semi_implicit (with split_exact the stiff polymer, G up to 3.6e7 Pa, blows up 0.09 s "
+            "after the paddle starts; docs/physics_decisions.md §10)")
+
+
+def _semi_implicit(doc: dict) -> str:
+    """Every figure but Fig. 6 has λ ≈ 6 ms and ν up to 10–218 m²/s at this reading: G = c ρ ν/λ of 1e6–4e7 Pa,
+    elastic waves of 30–190 m/s, and the explicit conformation update's elastic limit (physics.md §B.3b) at
+    0.05–0.5 ms; the semi-implicit update (physics.md Step 4.3) has none."""
+    for sc in _scenes(doc):
+        sc["material"]["ct_integrator"] = "semi_implicit"
+    return ("ct_integrator: semi_implicit (G = c rho nu / lambda reaches 1e6-4e7 Pa here: the explicit update's "
+            "elastic limit is 0.05-0.5 ms; docs/physics_decisions.md §10)")
+
+
 #: figure → an edit after scaling (what it changes, for the header)
-AFTER = {"fig06": _fig06_ball}
+AFTER = {"fig06": _fig06_ball, "fig12": _fig12_semi_implicit, "fig01": _semi_implicit, "fig07": _semi_implicit,
+         "fig09": _semi_implicit, "fig10": _semi_implicit, "fig11": _semi_implicit}
 
 
 def build(fig: str) -> tuple[Path, str]:

@@ -29,7 +29,7 @@ phases:
   - {name: polymer, density: 1000.0, viscosity: 10.0}
 material: {C_d0: 0.6, C_f: 0.015, beta0: 0.0, alpha0: 0.0, eta0: 10.0, eta_max: 10.0, relaxation_time: 0.006}
 boundaries:
-  - {shape: box, min: [0.0, 0.0], max: [0.6, 0.5], open_top: true}
+  - {shape: box, min: [0.0, 0.0], max: [0.6, 1.0], open_top: true}  # walls 1 m tall: at the paper reading the fan (tip 10 m/s) flings fluid over 0.5 m walls
   - shape: polygon
     name: fan
     vertices: [[0.17, 0.13], [0.43, 0.13], [0.43, 0.17], [0.17, 0.17]]
