@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
 GROUPS = ("paper", "validation", "speed", "experiments", "lib")
 #: library modules without a command line (every other file of the groups is a script)
-LIBRARY = {"lib/scenes.py", "lib/splishsplash.py"}
+LIBRARY = {"lib/scenes.py", "lib/splishsplash.py", "lib/figure_verdicts.py"}
 
 
 def _sys_path_edits(path: Path) -> list[int]:

@@ -16,8 +16,8 @@ is simulated):
 * the drift speed of `ours` (terminal, with the (1 − C_d) η_f drift drag: |1 − ρ̄/ρ_k| g s² / (c_d ν_f),
   c_d the lattice coefficient of the drag's local part), and for the IMM with its phase viscosities;
 * the time-step limits of physics.md §B: CFL 0.4 s/U (§B.1), the explicit solvent viscosity (§B.2, Monaghan,
-  with the 0.8 safety), the Oldroyd-B mode at rest (§B.3) and in the stretched state G → G c_max for
-  c_max = 7 (§B.3b, the impact of a ball), all at the rest and the high-shear η_s; the explicit
+  with the 0.8 safety), the Oldroyd-B mode at rest (physics.md §B.3) and in the stretched state G → G c_max for
+  c_max = 7 (physics.md §B.3b, the impact of a ball), all at the rest and the high-shear η_s; the explicit
   viscosity limit of the IMM/DFSPH_ev at the polymer's ν (what the paper's baselines would need).
 
     python benchmarks/paper/figure_scales.py configs/scenes/fig06_viscoelastic_2d.yaml [--set k=v ...]
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("config")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--c-max", type=float, default=7.0, help="stretch of the §B.3b elastic limit (default 7)")
+    ap.add_argument("--c-max", type=float, default=7.0, help="stretch of the physics.md §B.3b elastic limit (default 7)")
     ap.add_argument("--json", metavar="PATH")
     args = ap.parse_args(argv)
     rows = scales(args.config, args.set, args.c_max)

@@ -53,7 +53,7 @@ import yaml
 
 from benchmarks.lib import ROOT
 from benchmarks.lib.scene_metrics import _frame_times, metrics
-from benchmarks.paper import figure_verdicts as fv
+from benchmarks.lib import figure_verdicts as fv
 
 FIGS = ("fig01", "fig06", "fig07", "fig09", "fig10", "fig11", "fig12")
 CONFIG = {"fig01": "fig01_sca2024_2d", "fig06": "fig06_viscoelastic_2d", "fig07": "fig07_incline_2d",
@@ -88,8 +88,12 @@ def _config_frame_dt_t_end(path: Path) -> tuple[float, float]:
     return float(sc["frame_dt"]), float(sc["t_end"])
 
 
+class NotRun(Exception):
+    """``--no-run``: a trajectory the page needs is not there (or not finished)."""
+
+
 def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], threads: int, reuse: bool,
-              device: str) -> dict:
+              device: str, no_run: bool = False) -> dict:
     frame_dt, t_cfg = _config_frame_dt_t_end(config)
     for x in sets:  # a figure's own shorter run (--set FIG:t_end=...)
         if x.split("=", 1)[0] == "t_end":
@@ -98,14 +102,22 @@ def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], thr
     sets = list(sets) + ([f"t_end={T:g}"] if t_end is not None else [])
     cmd = [sys.executable, "-m", "torchsph", "run", str(config), "--out", str(out), "--overwrite", "--quiet",
            "--threads", str(threads), "--device", device] + [a for s in sets for a in ("--set", s)]
-    shown = "python -m torchsph run " + " ".join(str(c) for c in cmd[4:])
+    def rel(c):
+        try:
+            return str(Path(c).resolve().relative_to(ROOT)) if os.sep in str(c) else str(c)
+        except ValueError:
+            return str(c)
+    shown = "python -m torchsph run " + " ".join(rel(c) for c in cmd[4:])
     if reuse and out.exists():
         with h5py.File(out, "r") as f:
-            done = all(abs(float(_frame_times(f[k], f)[-1]) - T) < 0.5 * frame_dt for k in f.keys()
-                       if isinstance(f[k], h5py.Group) and "position" in f[k])
+            # finished: every scene at T, or frozen earlier by a stability criterion (its file ends there)
+            done = all(abs(float(_frame_times(f[k], f)[-1]) - T) < 0.5 * frame_dt or _status(f[k]) != "ok"
+                       for k in f.keys() if isinstance(f[k], h5py.Group) and "position" in f[k])
         if done:
             print(f"  reuse {out}", flush=True)
             return {"command": shown, "t_end": T, "seconds": None, "rc": 0, "reused": True}
+    if no_run:
+        raise NotRun(shown)
     out.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                OMP_NUM_THREADS=str(threads))
@@ -419,13 +431,15 @@ def _zero_shear_nu(cfg_path: Path) -> dict:
 
 
 def figure_criteria(fig, data, variants, cfg_path: Path) -> list[dict] | None:
-    """The figure's criteria of :mod:`benchmarks.paper.figure_verdicts` (None for a figure without any)."""
+    """The figure's criteria of :mod:`benchmarks.lib.figure_verdicts` (None for a figure without any)."""
     if fig == "fig06":
         # the ball's own run where the figure has one (COMPANION), else the ball scene of the batch
         ball = variants.get("companion", {}).get("ball", data.get("ball"))
         b = {"rise_ratio": 0.0, "lift": 0.0}
+        ball_s = None
         if ball is not None:
             rows, w = ball["groups"]["all"], ball["walls"]
+            ball_s = w["s"]
             b = fv.ball_bounce([r["t"] for r in rows], [r["y_min"] for r in rows], [r["y_c"] for r in rows],
                                w["floor_surface"], w["s"])
         widths = {n: _at(d["groups"]["all"], 1.0)["width"] for n, d in data.items() if n.startswith("eta")
@@ -438,7 +452,7 @@ def figure_criteria(fig, data, variants, cfg_path: Path) -> list[dict] | None:
             rows = d["groups"]["all"]
             clear[n] = min(min(r["x_min"] - w["left_surface"], w["right_surface"] - r["x_max"]) for r in rows)
         s = next(iter(data.values()))["walls"]["s"]
-        crit = fv.fig06_criteria(b, widths, clear, s)
+        crit = fv.fig06_criteria(b, widths, clear, s, ball_s)
         crit[0]["value"], crit[1]["value"] = b["rise_ratio"], b["lift"]
         return crit
     if fig == "fig09":
@@ -524,19 +538,19 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
     traj = runs / f"{stem}.h5"
     sets = [x.split(":", 1)[1] if x.split("=", 1)[0].count(":") else x for x in args.sets
             if not x.split("=", 1)[0].count(":") or x.split(":", 1)[0] in (fig, f"{fig}@{reading}")]
-    info = run_scene(cfgp, traj, args.t_end, sets, args.threads, args.reuse, args.device)
+    info = run_scene(cfgp, traj, args.t_end, sets, args.threads, args.reuse, args.device, args.no_run)
     T = info["t_end"]
     vinfo, vdata = {}, {}
     if not args.no_variants:
         for vname, vsets in VARIANTS.get(fig, {}).items():
             vp = runs / f"{stem}__{vname}.h5"
-            vinfo[vname] = run_scene(cfgp, vp, args.t_end, sets + vsets, args.threads, args.reuse, args.device)
+            vinfo[vname] = run_scene(cfgp, vp, args.t_end, sets + vsets, args.threads, args.reuse, args.device, args.no_run)
             with h5py.File(vp, "r") as f:
                 vdata[vname] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
     comp = COMPANION.get((fig, reading))
     if comp is not None:
         cp = ROOT / "configs" / "scenes" / f"{comp}.yaml"
-        vinfo["companion"] = run_scene(cp, runs / f"{comp}.h5", None, [], args.threads, args.reuse, args.device)
+        vinfo["companion"] = run_scene(cp, runs / f"{comp}.h5", None, [], args.threads, args.reuse, args.device, args.no_run)
         with h5py.File(runs / f"{comp}.h5", "r") as f:
             vdata["companion"] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
     by_body = fig == "fig01"
@@ -622,6 +636,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--reuse", action="store_true", help="reuse a finished trajectory of the same length")
+    ap.add_argument("--no-run", action="store_true",
+                    help="with --reuse: run nothing; a figure whose trajectories are missing says so on the page")
     ap.add_argument("--no-variants", action="store_true", help="skip the comparison runs (Fig. 10 and Fig. 11: the IMM)")
     ap.add_argument("--frames", type=float, nargs="+", default=[0, 1 / 3, 2 / 3, 1],
                     help="render times as fractions of the run")
@@ -639,14 +655,20 @@ def main(argv=None) -> int:
             "(`configs/scenes/<fig>_2d.yaml`: every viscosity number is ν in m²/s, at the spacing s = 8 cm its "
             "time-step statements imply; generated from the variant by `benchmarks/paper/paper_scale.py`) and "
             "**Pa·s** (`configs/scenes/<fig>_2d_pas.yaml`, s ≈ 1 cm). The verdict is the paper's reading's; the "
-            "criteria are defined in `benchmarks/paper/figure_verdicts.py`.", "",
+            "criteria are defined in `benchmarks/lib/figure_verdicts.py`.", "",
             "Metric columns (`benchmarks/lib/scene_metrics.py`): width = p98 − p2 of x, height = p98 of y above the "
             "floor, y_c centroid height, x_f = p95 of x (Fig. 7: of the along-slope coordinate), "
             "S = Var(α2)/(ᾱ2(1 − ᾱ2)), M = 1 − S, dy = ȳ_water − ȳ_polymer, speed = mean |v|, visc = median "
             "viscosity as the scene reads it (Pa s, or m²/s at the paper's reading). Lengths in m.", ""]
     allres, summary = {}, []
     for fig in args.only:
-        res = {r: run_figure(fig, r, args, out, runs) for r in args.readings}
+        res = {}
+        for r in args.readings:
+            try:
+                res[r] = run_figure(fig, r, args, out, runs)
+            except NotRun as e:
+                res[r] = {"verdict": None, "not_run": str(e),
+                          "markdown": [f"### {READINGS[r][1]}", "", f"Not run for this page (`--no-run`): `{e}`", ""]}
         page += [f"## {TITLE[fig]}", "", "The paper: " + CLAIM[fig], ""]
         for r in args.readings:
             page += res[r].pop("markdown")

@@ -1,8 +1,8 @@
-"""benchmarks/paper/figure_verdicts.py: each figure's criteria on hand-made series (no simulation)."""
+"""benchmarks/lib/figure_verdicts.py: each figure's criteria on hand-made series (no simulation)."""
 import numpy as np
 import pytest
 
-from benchmarks.paper import figure_verdicts as fv
+from benchmarks.lib import figure_verdicts as fv
 
 
 def test_ball_bounce_on_a_hand_made_drop():

@@ -70,13 +70,15 @@ def ball_bounce(t, y_min, y_c, floor_surface: float, s: float) -> dict:
     return out
 
 
-def fig06_criteria(ball: dict, widths_1s: dict, clearance: dict, s: float) -> list[dict]:
+def fig06_criteria(ball: dict, widths_1s: dict, clearance: dict, s: float, ball_s: float | None = None) -> list[dict]:
     """``ball``: :func:`ball_bounce`; ``widths_1s``: width at 1 s of eta1, eta5, eta15 (those present);
-    ``clearance``: per scene the smallest distance of any fluid particle to a side wall's surface, m."""
+    ``clearance``: per scene the smallest distance of any fluid particle to a side wall's surface, m; ``s`` the
+    diamonds' spacing, ``ball_s`` the ball's where it runs at its own size (default ``s``)."""
+    bs = s if ball_s is None else ball_s
     out = [criterion("ball: centroid rise after contact / fall to contact", ball["rise_ratio"],
                      f"≥ {BOUNCE_RISE}", ball["rise_ratio"] >= BOUNCE_RISE),
-           criterion("ball: lowest particle's lift after contact [m]", ball["lift"], f"≥ s = {s:g}",
-                     ball["lift"] >= s)]
+           criterion("ball: lowest particle's lift after contact [m]", ball["lift"], f"≥ s = {bs:g}",
+                     ball["lift"] >= bs)]
     names = [n for n in ("eta1", "eta5", "eta15") if n in widths_1s]
     steps = [widths_1s[a] - widths_1s[b] for a, b in zip(names, names[1:])]
     out.append(criterion("η row: width decrease per η step at 1 s [m]", steps,
