@@ -76,9 +76,10 @@ def _rms(a: torch.Tensor, b: torch.Tensor) -> float:
 
 def counterfactual(modules: list, trajs: list, swap_text: str, num_scenes: int, device="cpu",
                    num_steps: Optional[int] = None, warn=None, ignore_fraction: float = IGNORE_FRACTION,
-                   max_shift: float = MAX_SHIFT, ratio_band: tuple = RATIO_BAND) -> dict:
-    """One swap on the first ``num_scenes`` trajectories (module docstring)."""
-    from . import evaluate as E
+                   max_shift: float = MAX_SHIFT, ratio_band: tuple = RATIO_BAND, *, predict, scenes_of) -> dict:
+    """One swap on the first ``num_scenes`` trajectories (module docstring). ``predict(module, traj, steps,
+    device)`` and ``scenes_of(trajs)`` are :mod:`surrogate.evaluate`'s (passed in, so that this module does not
+    import the one that imports it)."""
     from .truth import trajectories_from_solver
     from .protocol import solver_run
 
@@ -88,7 +89,7 @@ def counterfactual(modules: list, trajs: list, swap_text: str, num_scenes: int, 
     pick = trajs[:max(int(num_scenes), 0)]
     if not pick:
         raise SurrogateError("--counterfactual needs at least one scene (--counterfactual-scenes)")
-    base = E._scenes_of(pick)
+    base = scenes_of(pick)
     info = module.hparams["dataset_info"]
     versions = []
     for side in (0, 1):
@@ -116,9 +117,9 @@ def counterfactual(modules: list, trajs: list, swap_text: str, num_scenes: int, 
         r_sur, r_own, err = [], [], []
         ta_b = dict(ta, params=tb["params"])          # A's window, B's parameters
         for mod in modules:
-            pa = E.predict(mod, ta, steps, device)["surrogate"][0][fl, c1:]
-            pab = E.predict(mod, ta_b, steps, device)["surrogate"][0][fl, c1:]
-            pb = E.predict(mod, tb, steps, device)["surrogate"][0][fl, c1:]
+            pa = predict(mod, ta, steps, device)["surrogate"][0][fl, c1:]
+            pab = predict(mod, ta_b, steps, device)["surrogate"][0][fl, c1:]
+            pb = predict(mod, tb, steps, device)["surrogate"][0][fl, c1:]
             r_sur.append(_rms(pab, pa))
             r_own.append(_rms(pb, pa))
             err.append(_rms(pa, xa))

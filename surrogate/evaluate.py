@@ -357,7 +357,8 @@ def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="c
            "rate_threshold": alpha_rate_threshold,
            "groups": {g: U.uncertainty_of(rows_per_seed, idx, resamples, 0, alpha_contrast, alpha_rate_threshold)
                       for g, idx in gidx.items()}}
-    cfs = [counterfactual(modules, trajs, c, counterfactual_scenes, device, num_steps, warn)
+    cfs = [counterfactual(modules, trajs, c, counterfactual_scenes, device, num_steps, warn, predict=predict,
+                          scenes_of=_scenes_of)
            for c in (counterfactuals or [])]
     report = {
         "checkpoint": str(ckpts[0]), "checkpoints": [str(c) for c in ckpts], **source, "device": str(device),
