@@ -104,12 +104,18 @@ def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], thr
            "--threads", str(threads), "--device", device] + [a for s in sets for a in ("--set", s)]
     def rel(c):
         try:
-            return str(Path(c).resolve().relative_to(ROOT)) if os.sep in str(c) else str(c)
+            return str(Path(os.path.abspath(c)).relative_to(ROOT)) if os.sep in str(c) else str(c)
         except ValueError:
             return str(c)
     shown = "python -m torchsph run " + " ".join(rel(c) for c in cmd[4:])
+    done = False
     if reuse and out.exists():
-        with h5py.File(out, "r") as f:
+        try:
+            f = h5py.File(out, "r")
+        except OSError:  # still being written (or left unrepaired by a killed run): not finished
+            f = None
+    if reuse and out.exists() and f is not None:
+        with f:
             # finished: every scene at T, or frozen earlier by a stability criterion (its file ends there)
             done = all(abs(float(_frame_times(f[k], f)[-1]) - T) < 0.5 * frame_dt or _status(f[k]) != "ok"
                        for k in f.keys() if isinstance(f[k], h5py.Group) and "position" in f[k])

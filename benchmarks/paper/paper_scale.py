@@ -91,7 +91,7 @@ def _scenes(doc):
 
 
 #: Cross l of eq. 31 at this reading: the rule of docs/physics_decisions.md §1.3 on the paper-reading runs of
-#: Figs. 7 and 1 (pooled median γ̇ 0.34 1/s → l = 2 s; §10), where the variant carries l at all
+#: Figs. 7 and 1 (pooled median γ̇ 0.34 1/s → l = 2 s; docs/physics_decisions.md §10), where the variant carries l at all
 CROSS_L_PAPER = 2.0
 
 
