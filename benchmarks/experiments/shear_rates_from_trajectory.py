@@ -26,19 +26,10 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import torch
 
+from benchmarks.paper.figure_scales import solution_viscosity
 from benchmarks.validation.shear_rate_distribution import LOG_HI, LOG_LO, NBINS, PCTS, percentiles_from_hist
-from torchsph import rheology
 from torchsph.config import load_config
-
-
-def _eta(cfg, a2: np.ndarray, gamma: float) -> np.ndarray:
-    m = cfg.material
-    t = torch.as_tensor(a2, dtype=torch.float64)
-    return rheology.effective_viscosity(t, torch.full_like(t, gamma), m.eta0, m.eta_max, m.alpha0, m.cross_l,
-                                        m.cross_N, m.kappa_n, m.epsilon, delta_kappa=m.kappa_delta,
-                                        variant=m.rheology_variant).numpy()
 
 
 def invert_cross(eta: np.ndarray, A: np.ndarray, B: np.ndarray, l: float, N: float) -> np.ndarray:
@@ -75,7 +66,7 @@ def measure(traj: Path, config: Path, t_start: float, v_min: float) -> dict:
                     flowing = (np.linalg.norm(v, axis=1) > v_min) & (a2 > m.alpha0)
                     if not flowing.any():
                         continue
-                    A, B = _eta(cfg, a2[flowing], 0.0), _eta(cfg, a2[flowing], 1e12)
+                    A, B = solution_viscosity(m, a2[flowing], 0.0), solution_viscosity(m, a2[flowing], 1e12)
                     gam = invert_cross(eta[flowing], A, B, m.cross_l, m.cross_N)
                     b = ((np.log10(gam) - LOG_LO) / (LOG_HI - LOG_LO) * NBINS).astype(int).clip(0, NBINS - 1)
                     h += np.bincount(b, minlength=NBINS)

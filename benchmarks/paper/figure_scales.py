@@ -87,6 +87,16 @@ def _floor_and_wall_speed(cfg, s: float, dim: int) -> tuple[float, float]:
     return (0.0 if floor == math.inf else floor), vmax
 
 
+def solution_viscosity(material, alpha2, gamma: float) -> np.ndarray:
+    """η_s of eqs. 29–31 (:func:`torchsph.rheology.effective_viscosity`) for a config's ``material`` block at the
+    polymer fractions ``alpha2`` and one shear rate ``gamma``, as the scene reads the numbers (float64)."""
+    m = material
+    t = torch.as_tensor(np.atleast_1d(np.asarray(alpha2, dtype=float)), dtype=torch.float64)
+    return rheology.effective_viscosity(t, torch.full_like(t, float(gamma)), m.eta0, m.eta_max, m.alpha0, m.cross_l,
+                                        m.cross_N, m.kappa_n, m.epsilon, delta_kappa=m.kappa_delta,
+                                        variant=m.rheology_variant).numpy()
+
+
 def body_scales(cfg, body, s: float, c_max: float) -> dict:
     """The groups and limits of one fluid body of one resolved scene (see the module docstring)."""
     dim = cfg.dim
@@ -109,13 +119,9 @@ def body_scales(cfg, body, s: float, c_max: float) -> dict:
     nu_f = to_nu(cfg.phases[0].viscosity)
     if cfg.method == "ours":
         c = float(a[1])
-        t = torch.tensor([c], dtype=torch.float64)
 
         def eta_s(gamma):
-            return float(rheology.effective_viscosity(t, torch.tensor([gamma], dtype=torch.float64), m.eta0,
-                                                      m.eta_max, m.alpha0, m.cross_l, m.cross_N, m.kappa_n,
-                                                      m.epsilon, delta_kappa=m.kappa_delta,
-                                                      variant=m.rheology_variant)[0])
+            return float(solution_viscosity(m, c, gamma)[0])
         nu0, nuinf = c * to_nu(eta_s(0.0)), c * to_nu(eta_s(1e9))
         tau = m.relaxation_time if m.stress_time_scale == "lambda" else float(m.stress_time_scale)
         lam = m.relaxation_time

@@ -108,13 +108,13 @@ def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], thr
         except ValueError:
             return str(c)
     shown = "python -m torchsph run " + " ".join(rel(c) for c in cmd[4:])
-    done = False
+    f = None
     if reuse and out.exists():
         try:
             f = h5py.File(out, "r")
         except OSError:  # still being written (or left unrepaired by a killed run): not finished
             f = None
-    if reuse and out.exists() and f is not None:
+    if f is not None:
         with f:
             # finished: every scene at T, or frozen earlier by a stability criterion (its file ends there)
             done = all(abs(float(_frame_times(f[k], f)[-1]) - T) < 0.5 * frame_dt or _status(f[k]) != "ok"
@@ -218,11 +218,7 @@ def _at(series_rows, t):
     return series_rows[int(np.argmin(np.abs(ts - t)))]
 
 
-def _spearman(a, b):
-    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    if len(a) < 2 or np.std(ra) == 0 or np.std(rb) == 0:
-        return float("nan")
-    return float(np.corrcoef(ra, rb)[0, 1])
+_spearman = fv.spearman  # Spearman's rank correlation (NaN for fewer than 2 values or constant ranks)
 
 
 def rebound_ratio(yc):
