@@ -559,7 +559,8 @@ _SHAPE_KEYS = {
     "sphere": ({"center", "radius"}, {"center", "radius", "solid"}),
     "polygon": ({"vertices"}, {"vertices"}),
     "text": ({"text", "origin", "height"}, {"text", "origin", "height"}),
-    "emitter": (None, {"position", "direction", "width", "velocity", "start", "stop", "alpha", "footprint"}),
+    "emitter": (None, {"position", "direction", "width", "velocity", "start", "stop", "alpha", "footprint",
+                       "nozzle_length"}),
 }
 SHAPES_FLUID = tuple(k for k, v in _SHAPE_KEYS.items() if v[0] is not None)
 SHAPES_BOUNDARY = tuple(_SHAPE_KEYS)
@@ -687,6 +688,10 @@ class BoundaryBody(Body):
                                   desc="emitter: no layer after this time (default: the run's t_end)")
     alpha: Optional[list] = param(None, kind="alpha", desc="emitter: volume fractions of the emitted fluid (K values)")
     footprint: Optional[Literal["disk", "square"]] = param(None, desc="emitter (3D): disk (default) or square")
+    nozzle_length: Optional[float] = param(None, lo=0.0, hi=1e4, unit="m",
+                                           desc="emitter: the fluid up to this far ahead of the plane, within the "
+                                                "width, moves at the emitter's velocity while it emits (its pipe; "
+                                                "default 1.5 support radii, 0: none)")
 
     @classmethod
     def _common(cls) -> set:

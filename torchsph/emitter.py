@@ -26,6 +26,16 @@ scene's initial fluid (:func:`emitter_capacity`: every layer due in [start, min(
   ``state.fluid.active`` outside), and per-scene means divide by the active counts
   (``StepPairs.counts``).
 
+**The nozzle.** While an emitter emits (up to its last layer, not after ``stop``), the active fluid of its
+scene within ``nozzle_length`` ahead of the plane (default 1.5 support radii; from s/2 behind it) and
+within the width (± s/2) moves at the emitter's velocity: after every step its phase velocities are set
+to v d (:meth:`Emitters.nozzle`). That is the pipe the fluid leaves: it holds the jet up against
+gravity, so a viscous jet hangs from its nozzle and stretches, where free layers would fall away from it
+one by one and the jet would tear into clumps. SPlisHSPlasH's emitters do the same in a box reaching
+1.5 support radii ahead of their plane (its ``Emitter::emitParticles``); ``nozzle_length: 0`` turns it off.
+The kinetic energy and momentum that setting the velocity adds or removes are booked as the emitter's work
+(:meth:`torchsph.stability.StabilityMonitor.add_work`).
+
 The mass, kinetic and potential energy and momentum of every emitted layer are the emitter's work on
 the fluid: the stability monitor adds them to its energy budget (:meth:`torchsph.stability.StabilityMonitor.add_inflow`).
 In trajectory files inactive rows are padding: ``frame_particle_type`` −1, NaN positions, zero
@@ -39,10 +49,20 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["EmitterSpec", "emitter_specs", "emitter_capacity", "layer_offsets", "Emitters"]
+__all__ = ["EmitterSpec", "emitter_specs", "emitter_capacity", "layer_offsets", "plane_axes", "Emitters"]
 
 #: layer k is due at start + k s/v; a step ending within this fraction of s/v before that counts as on time
 _DUE_TOL = 1e-9
+
+
+def plane_axes(direction) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the 3D plane normal to ``direction`` (the axes of a ``square`` layer)."""
+    d = np.asarray(direction, float)
+    d = d / np.linalg.norm(d)
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = a - (a @ d) * d
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(d, e1)
 
 
 def layer_offsets(direction, width: float, s: float, dim: int, footprint: str | None = None) -> np.ndarray:
@@ -59,10 +79,7 @@ def layer_offsets(direction, width: float, s: float, dim: int, footprint: str | 
     if dim == 2:
         t = np.array([-d[1], d[0]])
         return c[:, None] * t[None]
-    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = a - (a @ d) * d
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(d, e1)
+    e1, e2 = plane_axes(d)
     u, w = (g.reshape(-1) for g in np.meshgrid(c, c, indexing="ij"))
     pts = u[:, None] * e1[None] + w[:, None] * e2[None]
     if footprint == "disk":
@@ -90,7 +107,8 @@ class EmitterSpec:
         position, direction: (D,) centre and unit direction.  offsets: (n, D) points of a layer.
         velocity, start, stop: m/s, s, s (stop ∞ when the config gives none).  alpha: (K,).
         period: s/v, the time between layers.  layers: capacity in layers.  first: index of its first slot in
-            the batch's fluid.
+            the batch's fluid.  nozzle: m, the nozzle's length ahead of the plane (0: none).  width, footprint:
+            the config's.
     """
 
     scene: int
@@ -105,6 +123,9 @@ class EmitterSpec:
     period: float
     layers: int
     first: int
+    nozzle: float = 0.0
+    width: float = 0.0
+    footprint: str | None = None
 
     @property
     def points(self) -> int:
@@ -136,7 +157,9 @@ def emitter_specs(cfg, scene: int, first: int, t_end: float | None = None) -> li
                            velocity=float(b.velocity), start=float(b.start),
                            stop=math.inf if b.stop is None else float(b.stop), alpha=np.asarray(b.alpha, float),
                            period=s / float(b.velocity),
-                           layers=emitter_capacity(b, cfg.t_end if t_end is None else t_end, s), first=first)
+                           layers=emitter_capacity(b, cfg.t_end if t_end is None else t_end, s), first=first,
+                           nozzle=1.5 * cfg.support_radius if b.nozzle_length is None else float(b.nozzle_length),
+                           width=float(b.width), footprint=b.footprint)
         out.append(spec)
         first += spec.slots
     return out
@@ -177,6 +200,8 @@ class Emitters:
         D = f.x.shape[1]
         self.position = torch.as_tensor(np.array([sp.position for sp in specs]).reshape(-1, D), **tt)
         self.direction = torch.as_tensor(np.array([sp.direction for sp in specs]).reshape(-1, D), **tt)
+        # the 3D plane axes of each emitter (for a square nozzle's lateral extent)
+        self.axes = [torch.as_tensor(np.array(plane_axes(sp.direction)), **tt) if D == 3 else None for sp in specs]
         self.initial_active = f.active.clone()
         self.active = f.active
 
@@ -200,6 +225,39 @@ class Emitters:
         return max(v, default=0.0)
 
     # ------------------------------------------------------------------ per step
+    def nozzle(self, fluid, t: float, alive: torch.Tensor | None = None):
+        """The fluid in the nozzles of the emitters still emitting at ``t`` set moving at their velocities.
+
+        Returns ``(fluid, held)``: ``held`` (N,) the particles set, or ``(fluid, None)`` when no nozzle is open
+        (the same fluid object). A particle is in a nozzle when it is active, of the emitter's scene (one still
+        ``alive``, (S,) bool, when given: a failed scene stays frozen), at
+        −s/2 ≤ (x − p)·d ≤ ``nozzle`` and laterally within w/2 + s/2 of the axis (the square's half side per
+        axis, 3D ``square``)."""
+        open_ = [e for e, sp in enumerate(self.specs)
+                 if sp.nozzle > 0 and self.layers[e] < sp.layers and t <= sp.stop]
+        if not open_:
+            return fluid, None
+        held = torch.zeros_like(fluid.active)
+        live = fluid.active if alive is None else fluid.active & alive.index_select(0, fluid.scene)
+        v_set = torch.zeros_like(fluid.x)
+        for e in open_:
+            sp = self.specs[e]
+            p, d = self.position[e], self.direction[e]
+            r = fluid.x - p
+            xi = r @ d
+            perp = r - xi.unsqueeze(1) * d
+            half = 0.5 * (sp.width + self.s)
+            if sp.footprint == "square":
+                lat = (perp @ self.axes[e].T).abs().amax(1)
+            else:
+                lat = perp.norm(dim=1)
+            inside = (live & (fluid.scene == sp.scene) & (xi >= -0.5 * self.s) & (xi <= sp.nozzle)
+                      & (lat <= half))
+            held = held | inside
+            v_set = torch.where(inside.unsqueeze(1), (sp.velocity * d).expand_as(v_set), v_set)
+        v_phase = torch.where(held.view(-1, 1, 1), v_set.unsqueeze(1).expand_as(fluid.v_phase), fluid.v_phase)
+        return fluid.replace(v_phase=v_phase), held
+
     def park(self, fluid, solver):
         """Inactive slots back at their parked values (a step moved them as lone particles), pressures 0."""
         act = fluid.active

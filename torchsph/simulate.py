@@ -409,10 +409,15 @@ class Simulator:
         return new.replace(fluid=fluid)
 
     def _emit(self, state: State, settling: bool) -> State:
-        """After a step: the emitters' inactive slots parked again, then the layers due now placed
-        (:mod:`torchsph.emitter`; not while settling) and their energy booked as the emitters' work."""
+        """After a step: the emitters' inactive slots parked again, the fluid in their nozzles set moving at their
+        velocities, then the layers due now placed (:mod:`torchsph.emitter`; not while settling), the energy of
+        both booked as the emitters' work."""
         fluid, solver = self.emitters.park(state.fluid, state.solver)
         if not settling:
+            held_fluid, held = self.emitters.nozzle(fluid, state.t, self.alive)
+            if held is not None:
+                self.monitor.add_work(fluid, held_fluid, held)
+                fluid = held_fluid
             fluid, newly = self.emitters.emit(fluid, state.t, self.alive)
             if newly is not None:
                 self.monitor.add_inflow(newly, fluid)

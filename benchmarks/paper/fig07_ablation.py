@@ -72,9 +72,12 @@ def base_scenes(radius: float, t_end: float) -> dict:
 
 
 def variant_scenes(base: dict, label: str, *, cross=None, ablation=False, seeds=(0, 1, 2), jitter=0.05,
-                   beta_scaling="rate", tau="lambda") -> list[dict]:
+                   beta_scaling="rate", tau="lambda", blocks=BLOCKS, relaxation_time=None,
+                   beta0=None) -> list[dict]:
+    """The scenes of one variant: ``blocks`` × ``seeds``; ``relaxation_time`` and ``beta0`` replace the file's
+    (in the ablation too, where β0 = 0 and l = 0 then switch the shear dependence off)."""
     scenes = []
-    for blk in BLOCKS:
+    for blk in blocks:
         for seed in seeds:
             sc = copy.deepcopy(base[blk])
             sc["name"] = f"{label}|{blk}|{seed}"
@@ -83,6 +86,10 @@ def variant_scenes(base: dict, label: str, *, cross=None, ablation=False, seeds=
             m = sc["material"]
             m["beta_scaling"] = beta_scaling
             m["stress_time_scale"] = tau
+            if relaxation_time is not None:
+                m["relaxation_time"] = float(relaxation_time)
+            if beta0 is not None:
+                m["beta0"] = float(beta0)
             if ablation:
                 m["beta0"] = 0.0
                 m["cross_l"] = 0.0
@@ -96,6 +103,19 @@ def along(x: torch.Tensor) -> torch.Tensor:
     return x[:, 0] * math.cos(ANGLE) - x[:, 1] * math.sin(ANGLE)
 
 
+def weissenberg(sim, lam: torch.Tensor) -> torch.Tensor:
+    """(N,) λγ̇ per fluid particle at the current state: the shear rate of eq. 28 from the velocity gradient the
+    step uses (physics.md Step 4.1), times the scene's relaxation time (float64)."""
+    from torchsph import rheology, viscoelastic
+    st = sim.state
+    pairs = sim.geometry()
+    has_walls = sim.setup.walls.num > 0
+    L = viscoelastic.velocity_gradient(pairs.ff, pairs.fb, st.fluid.v, st.boundary.v if has_walls else None,
+                                       sim.layout.V0, sim.setup.walls.volume if has_walls else None,
+                                       sim.setup.solver.wall_bc)
+    return rheology.shear_rate(L).double() * lam.to(L.device)[st.fluid.scene]
+
+
 def run_batch(raws: list[dict], times, device, dtype, dt: float) -> dict:
     """Step the batch at fixed dt; at each time record x_f, mean down-slope speed, median c·η_s per scene."""
     cfgs = load_config({"scenes": raws})
@@ -103,7 +123,8 @@ def run_batch(raws: list[dict], times, device, dtype, dt: float) -> dict:
     b = sim.batch
     S = sim.num_scenes
     sc = b.fluid.scene
-    rec = {c["name"]: {"x_f": [], "speed": [], "c_eta": []} for c in cfgs}
+    rec = {c["name"]: {"x_f": [], "speed": [], "c_eta": [], "wi_flowing": []} for c in cfgs}
+    lam = torch.as_tensor([c.material.relaxation_time for c in cfgs], dtype=torch.float64)
     xi0 = along(b.fluid.x)
     x_f0 = [float(torch.quantile(xi0[sc == s].double(), 0.95)) for s in range(S)]
     t0 = time.perf_counter()
@@ -113,16 +134,25 @@ def run_batch(raws: list[dict], times, device, dtype, dt: float) -> dict:
         while n_done < n_target:
             sim.step(dt)
             n_done += 1
-        xi = along(b.fluid.x).double()
-        v = b.fluid.v.double()
+        fl = sim.state.fluid  # the current state (sim.batch is a snapshot)
+        xi = along(fl.x).double()
+        v = fl.v.double()
         vs = v[:, 0] * math.cos(ANGLE) - v[:, 1] * math.sin(ANGLE)
-        ceta = (b.fluid.alpha[:, 1] * b.extra["viscosity"]).double() if "viscosity" in b.extra else None
+        visc = sim.fields[0] if sim.fields is not None else None
+        ceta = (fl.alpha[:, 1] * visc).double() if visc is not None else None
+        wi = weissenberg(sim, lam)
+        speed = v.norm(dim=1)
         for s, c in enumerate(cfgs):
             m = sc == s
             r = rec[c["name"]]
             r["x_f"].append(float(torch.quantile(xi[m], 0.95)) - x_f0[s])
             r["speed"].append(float(vs[m].mean()))
             r["c_eta"].append(float(ceta[m].median()) if ceta is not None else float("nan"))
+            # λγ̇ over the flowing particles (speed ≥ 10 % of the block's 95th percentile): 5/50/95th percentiles
+            flow = m & (speed >= 0.1 * torch.quantile(speed[m], 0.95))
+            q = torch.quantile(wi[flow], torch.tensor([0.05, 0.5, 0.95], dtype=torch.float64)) if flow.any() \
+                else torch.full((3,), float("nan"))
+            r["wi_flowing"].append(q.tolist())
         print(f"    t = {T:g} s ({time.perf_counter() - t0:.0f} s wall)", file=sys.stderr, flush=True)
     status = dict(zip([c["name"] for c in cfgs], sim.status()))
     for name, st in status.items():
@@ -131,11 +161,11 @@ def run_batch(raws: list[dict], times, device, dtype, dt: float) -> dict:
             "steps": n_done}
 
 
-def summarise(records: dict, times, variants: list[str], ablation_of: dict, seeds) -> list[dict]:
+def summarise(records: dict, times, variants: list[str], ablation_of: dict, seeds, blocks=BLOCKS) -> list[dict]:
     rows = []
     for var in variants:
         abl = ablation_of[var]
-        for blk in BLOCKS:
+        for blk in blocks:
             for k, T in enumerate(times):
                 xf = np.array([records[f"{var}|{blk}|{s}"]["x_f"][k] for s in seeds])
                 xa = np.array([records[f"{abl}|{blk}|{s}"]["x_f"][k] for s in seeds])
@@ -153,15 +183,22 @@ def summarise(records: dict, times, variants: list[str], ablation_of: dict, seed
                              "speed_full": float(np.mean([records[f"{var}|{blk}|{s}"]["speed"][k] for s in seeds])),
                              "speed_ablation": float(np.mean([records[f"{abl}|{blk}|{s}"]["speed"][k] for s in seeds])),
                              "c_eta_full": float(np.mean([records[f"{var}|{blk}|{s}"]["c_eta"][k] for s in seeds])),
-                             "c_eta_ablation": float(np.mean([records[f"{abl}|{blk}|{s}"]["c_eta"][k] for s in seeds]))})
+                             "c_eta_ablation": float(np.mean([records[f"{abl}|{blk}|{s}"]["c_eta"][k] for s in seeds])),
+                             # λγ̇ of the flowing particles of the full runs: p5, p50, p95 (means over seeds)
+                             "wi_flowing_full": np.mean([records[f"{var}|{blk}|{s}"]["wi_flowing"][k] for s in seeds],
+                                                        axis=0).tolist()
+                             if "wi_flowing" in records[f"{var}|{blk}|{seeds[0]}"] else None})
     return rows
 
 
-def verdicts(rows: list[dict], variants, times) -> list[dict]:
+def verdicts(rows: list[dict], variants, times, blocks=BLOCKS) -> list[dict]:
+    """Per variant and time; with a subset of ``blocks`` the missing blocks' entries are False (0 for the
+    Newtonian control)."""
     out = []
+    nan = {"dx_f_mean": float("nan"), "beyond_spread": False, "paired_consistent": False, "dx_f": [0.0]}
     for var in variants:
         for T in times:
-            r = {blk: next(x for x in rows if x["variant"] == var and x["block"] == blk and x["t"] == T)
+            r = {blk: next((x for x in rows if x["variant"] == var and x["block"] == blk and x["t"] == T), nan)
                  for blk in BLOCKS}
             thin, thick = r["thinning"], r["thickening"]
             ok_thin = thin["dx_f_mean"] > 0 and thin["beyond_spread"]
@@ -276,7 +313,9 @@ def print_tables(rows, verd, times, meta) -> None:
               f"{r['x_f_ablation_mean']:>8.3f} ±{np.std(r['x_f_ablation'], ddof=1):<6.3f} {1e3 * r['dx_f_mean']:>+10.1f} "
               f"{per:>26} {1e3 * r['seed_spread']:>7.1f} {'yes' if r['beyond_spread'] else 'no':>6} "
               f"{'yes' if r['paired_consistent'] else 'no':>6} "
-              f"{r['c_eta_full']:>6.2f}/{r['c_eta_ablation']:<6.2f}")
+              f"{r['c_eta_full']:>6.2f}/{r['c_eta_ablation']:<6.2f}"
+              + ("" if not r.get("wi_flowing_full") else
+                 "  λγ̇ p5/p50/p95 " + "/".join(f"{w:.3g}" for w in r["wi_flowing_full"])))
     print("\nverdict (shown iff Δx_f,thin > 0 and Δx_f,thick < 0, both beyond the seed spread):")
     print(f"{'variant':<40} " + " ".join(f"{'t=' + format(T, 'g'):>17}" for T in times))
     for var in dict.fromkeys(v["variant"] for v in verd):
@@ -323,6 +362,12 @@ def main(argv=None) -> int:
     ap.add_argument("--cross", action="append", default=None, metavar="L,N")
     ap.add_argument("--tau", type=float, default=0.001, help="the fixed stress_time_scale in seconds")
     ap.add_argument("--beta-scalings", nargs="+", default=["rate", "giesekus"])
+    ap.add_argument("--taus", nargs="+", default=None, metavar="TAU",
+                    help="stress_time_scale values: 'lambda' and/or seconds (default: lambda and --tau)")
+    ap.add_argument("--blocks", nargs="+", choices=BLOCKS, default=list(BLOCKS))
+    ap.add_argument("--lambda", dest="relaxation_time", type=float, default=None, metavar="S",
+                    help="relaxation time λ for every scene, full and ablation (default: the scene file's)")
+    ap.add_argument("--beta0", type=float, default=None, help="β0 of the full runs (default: the scene file's)")
     ap.add_argument("--check-tau-lambda", action="store_true")
     ap.add_argument("--batch-dependence", action="store_true",
                     help="only compare the Newtonian block run alone and batched with the thinning block (float32, float64)")
@@ -370,18 +415,20 @@ def main(argv=None) -> int:
         return 0
     records, runs, variants, ablation_of = {}, [], [], {}
     t_all = time.perf_counter()
-    for tau in ("lambda", args.tau):
+    taus = ["lambda", args.tau] if args.taus is None else [x if x == "lambda" else float(x) for x in args.taus]
+    over = dict(blocks=tuple(args.blocks), relaxation_time=args.relaxation_time, beta0=args.beta0)
+    for tau in taus:
         tau_lab = "tau=lambda" if tau == "lambda" else f"tau={tau:g}s"
         abl_label = f"ablation {tau_lab}"
         for n, bs in enumerate(args.beta_scalings):
             raws = []
             if n == 0:
                 raws += variant_scenes(base, abl_label, ablation=True, seeds=args.seeds, jitter=args.jitter,
-                                       beta_scaling=bs, tau=tau)
+                                       beta_scaling=bs, tau=tau, **over)
             for (l, N) in crosses:
                 lab = f"full l={l:g},N={N:g} {bs} {tau_lab}"
                 raws += variant_scenes(base, lab, cross=(l, N), seeds=args.seeds, jitter=args.jitter,
-                                       beta_scaling=bs, tau=tau)
+                                       beta_scaling=bs, tau=tau, **over)
                 variants.append(lab)
                 ablation_of[lab] = abl_label
             print(f"batch beta_scaling={bs} stress_time_scale={tau}: {len(raws)} scenes", file=sys.stderr, flush=True)
@@ -390,10 +437,11 @@ def main(argv=None) -> int:
             runs.append({"beta_scaling": bs, "stress_time_scale": tau, "scenes": len(raws),
                          "particles": out["particles"], "steps": out["steps"], "seconds": out["seconds"]})
     bad = {k: v["status"] for k, v in records.items() if v["status"] != "ok"}
-    rows = summarise(records, times, variants, ablation_of, args.seeds)
-    verd = verdicts(rows, variants, times)
+    rows = summarise(records, times, variants, ablation_of, args.seeds, tuple(args.blocks))
+    verd = verdicts(rows, variants, times, tuple(args.blocks))
     meta = {"radius": args.radius, "dt": args.dt, "seeds": args.seeds, "jitter": args.jitter * 2 * args.radius,
-            "crosses": crosses, "tau_seconds": args.tau, "times": times}
+            "crosses": crosses, "tau_seconds": args.tau, "taus": [str(x) for x in taus], "times": times,
+            "blocks": list(args.blocks), "relaxation_time": args.relaxation_time, "beta0": args.beta0}
     print_tables(rows, verd, times, meta)
     if bad:
         print("\nWARNING, scenes not ok:", bad)

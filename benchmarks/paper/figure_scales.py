@@ -71,6 +71,8 @@ def _floor_and_wall_speed(cfg, s: float, dim: int) -> tuple[float, float]:
     """The lowest wall particle along gravity (the floor) and the fastest wall point of the scene."""
     floor, vmax = math.inf, 0.0
     for b in cfg.boundaries:
+        if b.shape == "emitter":
+            continue
         pts, _ = _sample_boundary(b, s, cfg.domain.min, dim)
         pts = np.asarray(pts, float)
         if len(pts):
@@ -97,25 +99,45 @@ def solution_viscosity(material, alpha2, gamma: float) -> np.ndarray:
                                         variant=m.rheology_variant).numpy()
 
 
-def body_scales(cfg, body, s: float, c_max: float) -> dict:
-    """The groups and limits of one fluid body of one resolved scene (see the module docstring)."""
+def _fluid_geometry(cfg, body, s: float) -> dict:
+    """Name, extent W × H, speed scale U and α of one fluid body: U is the larger of the free fall onto the floor
+    (or √(gH) when it rests there), the fastest wall and the body's own velocity."""
     dim = cfg.dim
     pts = _body_points(body, s, cfg.domain.min, dim)
     ext = pts.max(0) - pts.min(0) + s
     W, H = float(ext[0]), float(ext[1])
-    L = min(W, H)
     g = float(np.linalg.norm(cfg.gravity)) or 9.81
     floor, v_wall = _floor_and_wall_speed(cfg, s, dim)
     drop = max(float(pts[:, 1].min()) - 0.5 * s - floor, 0.0) if cfg.gravity[1] != 0 else 0.0
     U = max(math.sqrt(2 * g * drop) if drop > 2 * s else math.sqrt(g * H), v_wall,
             float(np.linalg.norm(body.velocity)))
-    a = np.asarray(body.alpha, float)
+    return {"body": body.name or body.shape, "W": W, "H": H, "U": U, "alpha": body.alpha}
+
+
+def _emitter_geometry(cfg, em, s: float) -> dict:
+    """The same for the jet of an inflow emitter: W its width, H the nozzle's height over the floor and U the
+    free-fall speed at the floor, √(v² + 2gH) (the jet's fastest, thinnest point)."""
+    g = float(np.linalg.norm(cfg.gravity)) or 9.81
+    floor, _ = _floor_and_wall_speed(cfg, s, cfg.dim)
+    H = max(float(em.position[1]) - floor, 0.0)
+    U = math.sqrt(float(em.velocity) ** 2 + 2 * g * H)
+    return {"body": em.name or "emitter", "W": float(em.width), "H": H, "U": U, "alpha": em.alpha}
+
+
+def body_scales(cfg, geom: dict, s: float, c_max: float) -> dict:
+    """The groups and limits of one fluid body (or emitted jet) of one resolved scene (see the module docstring);
+    ``geom`` from :func:`_fluid_geometry` or :func:`_emitter_geometry`."""
+    dim = cfg.dim
+    W, H, U = geom["W"], geom["H"], geom["U"]
+    L = min(W, H)
+    g = float(np.linalg.norm(cfg.gravity)) or 9.81
+    a = np.asarray(geom["alpha"], float)
     rho = np.asarray([ph.density for ph in cfg.phases], float)
     rho_bar = float((a * rho).sum())
     kinematic = cfg.material.viscosity_units == "kinematic"
     to_nu = (lambda eta: eta) if kinematic else (lambda eta: eta / rho_bar)
     m = cfg.material
-    out = {"scene": cfg.name, "body": body.name or body.shape, "s": s, "W": W, "H": H, "U": U}
+    out = {"scene": cfg.name, "body": geom["body"], "s": s, "W": W, "H": H, "U": U}
     nu_f = to_nu(cfg.phases[0].viscosity)
     if cfg.method == "ours":
         c = float(a[1])
@@ -156,7 +178,10 @@ def scales(config, overrides=(), c_max: float = 7.0) -> list[dict]:
     for cfg in load_config(config, list(overrides)):
         s = 2 * cfg.particle_radius
         for body in cfg.fluids:
-            rows.append(body_scales(cfg, body, s, c_max))
+            rows.append(body_scales(cfg, _fluid_geometry(cfg, body, s), s, c_max))
+        for b in cfg.boundaries:
+            if b.shape == "emitter":
+                rows.append(body_scales(cfg, _emitter_geometry(cfg, b, s), s, c_max))
     return rows
 
 

@@ -71,7 +71,10 @@ VARIANTS = {"fig10": {"imm": ["method=imm"],
             "fig11": {"imm_0.1ms": ["method=imm", "dt=0.0001"], "imm_1ms": ["method=imm"]}}
 #: a figure's body run at its own size, in its own config (figure, reading) → config stem; its scenes replace
 #: the batch's of the same name in the verdict (Fig. 6's ball: docs/physics_decisions.md §10)
-COMPANION = {("fig06", "paper"): "fig06_ball_2d"}
+COMPANION = {("fig06", "paper"): "fig06_ball_2d", ("fig09", "paper"): "fig09_jet_2d"}
+#: what the page calls a companion run
+COMPANION_LABEL = {"fig06_ball_2d": "The ball at its own size",
+                   "fig09_jet_2d": "Fig. 9 as a poured jet at its own size (20 particles across at s = 2 cm)"}
 SLOPE = {"fig07": 30.0}
 #: render window (view-plane lo, hi) where the domain is much larger than the flow
 VIEW = {"fig07": ((-0.5, -3.0), (12.0, 6.0))}
@@ -90,6 +93,17 @@ def _config_frame_dt_t_end(path: Path) -> tuple[float, float]:
 
 class NotRun(Exception):
     """``--no-run``: a trajectory the page needs is not there (or not finished)."""
+
+
+def _stale(f, config: Path, sets: list[str]) -> str | None:
+    """What differs between the scenes a trajectory was run with and ``config`` with ``sets`` (t_end aside), or
+    None: a finished file of the same length is reused only for the same physics."""
+    from torchsph.config import load_config
+    from torchsph.restart import config_difference
+    if "config" not in f.attrs:
+        return "no config in the file"
+    return config_difference(load_config(yaml.safe_load(str(f.attrs["config"]))),
+                             load_config(config, [x for x in sets if x.split("=", 1)[0] != "t_end"]))
 
 
 def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], threads: int, reuse: bool,
@@ -119,7 +133,10 @@ def run_scene(config: Path, out: Path, t_end: float | None, sets: list[str], thr
             # finished: every scene at T, or frozen earlier by a stability criterion (its file ends there)
             done = all(abs(float(_frame_times(f[k], f)[-1]) - T) < 0.5 * frame_dt or _status(f[k]) != "ok"
                        for k in f.keys() if isinstance(f[k], h5py.Group) and "position" in f[k])
-        if done:
+            stale = _stale(f, config, sets) if done else None
+        if stale:
+            print(f"  {out.name} is stale ({stale}): not reused", flush=True)
+        elif done:
             print(f"  reuse {out}", flush=True)
             return {"command": shown, "t_end": T, "seconds": None, "rc": 0, "reused": True}
     if no_run:
@@ -171,7 +188,9 @@ def scene_series(g, f, slope=None, by_body=False):
         v = g["velocity"][k][fl]
         a2 = g["alpha"][k][fl][:, 1]
         visc = g["viscosity"][k][fl] if "viscosity" in g else None
-        for gname, sel in groups.items():
+        live = np.isfinite(x[:, 0])  # an emitter's inactive slots are NaN padding
+        for gname, sel0 in groups.items():
+            sel = sel0 & live
             m = metrics(x[sel], v[sel], a2[sel], None if visc is None else visc[sel], y_floor, slope)
             m["t"] = float(tt[k])
             if sel.any():
@@ -229,7 +248,15 @@ def rebound_ratio(yc):
     return float(max(0.0, (yc[k + 1:].max() - yc[k]) / (yc[0] - yc[k]))), k
 
 
-def coiling(g, f, y_floor, s):
+def _nozzle(cfg_path: Path) -> tuple[float, float] | None:
+    """(axis x, width) of the first emitter of a scene config, or None."""
+    cfg = yaml.safe_load(Path(cfg_path).read_text())
+    sc = cfg["scenes"][0] if "scenes" in cfg else cfg
+    em = next((b for b in sc.get("boundaries", []) if b.get("shape") == "emitter"), None)
+    return None if em is None else (float(em["position"][0]), float(em["width"]))
+
+
+def coiling(g, f, y_floor, s, nozzle=None):
     """V5: lateral offset of the foot of the falling jet after it reaches the floor, and its FFT.
 
     The foot is the lowest 5 % of the still-falling particles (v_y < −0.1 m/s); its offset from the jet's
@@ -238,17 +265,23 @@ def coiling(g, f, y_floor, s):
     those particles must stay within the jet's initial width w (p98 − p2 + s). A jet that heaps up instead has its lowest
     falling particles in strands down both flanks of the heap: their mean swings from side to side, which
     is periodic enough to give a peak, but their spread is the heap's width (the first version of this
-    metric, without the spread test, called such a heap coiling)."""
+    metric, without the spread test, called such a heap coiling). A poured jet (``nozzle`` = (axis x, width) of
+    its emitter) takes the nozzle's axis and width instead of the initial column's."""
     fl = g["particle_type"][:] == 0
     tt = _frame_times(g, f)
-    x0 = g["position"][0][fl]
-    xc = float(np.median(x0[:, 0]))
-    w = float(np.percentile(x0[:, 0], 98) - np.percentile(x0[:, 0], 2)) + s
+    if nozzle is None:
+        x0 = g["position"][0][fl]
+        xc = float(np.median(x0[:, 0]))
+        w = float(np.percentile(x0[:, 0], 98) - np.percentile(x0[:, 0], 2)) + s
+    else:
+        xc, w = float(nozzle[0]), float(nozzle[1])
     sig, spread, ts = [], [], []
     for k in range(min(len(tt), g["position"].shape[0])):
         x = g["position"][k][fl]
         v = g["velocity"][k][fl]
-        if x[:, 1].min() > y_floor + 3 * s and not sig:
+        live = np.isfinite(x[:, 0])
+        x, v = x[live], v[live]
+        if (not len(x) or x[:, 1].min() > y_floor + 3 * s) and not sig:
             continue
         falling = v[:, 1] < -0.1
         if falling.sum() < 10:
@@ -341,7 +374,8 @@ def figure_metric(fig, data, variants, T, spacing):
                       "mechanism itself is tested by the ablation (`benchmarks/paper/fig07_ablation.py`, "
                       "docs/physics_decisions.md §1.4).")
     elif fig == "fig09":
-        for name, d in data.items():
+        jets = [(f"{n} (poured jet)", d) for n, d in variants.get("companion", {}).items() if "coiling" in d]
+        for name, d in list(data.items()) + jets:
             res[name] = d["coiling"]
             c = d["coiling"]
             md.append(f"* V5 {name}: {c['samples']} frames of the falling foot "
@@ -458,7 +492,9 @@ def figure_criteria(fig, data, variants, cfg_path: Path) -> list[dict] | None:
         crit[0]["value"], crit[1]["value"] = b["rise_ratio"], b["lift"]
         return crit
     if fig == "fig09":
-        return fv.fig09_criteria(next(iter(data.values()))["coiling"])
+        # the poured jet at its own size, where there is one (the column at s = 8 cm is 8 particles across)
+        src = variants.get("companion") or data
+        return fv.fig09_criteria(next(iter(src.values()))["coiling"])
     if fig == "fig12":
         d = next(iter(data.values()))
         rows = d["groups"]["all"]
@@ -555,6 +591,10 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
         vinfo["companion"] = run_scene(cp, runs / f"{comp}.h5", None, [], args.threads, args.reuse, args.device, args.no_run)
         with h5py.File(runs / f"{comp}.h5", "r") as f:
             vdata["companion"] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
+            if fig == "fig09":
+                cs = float(f.attrs.get("spacing", 0.01))
+                for n, d in vdata["companion"].items():
+                    d["coiling"] = coiling(f[n], f, d["y_floor"], cs, _nozzle(cp))
     by_body = fig == "fig01"
     with h5py.File(traj, "r") as f:
         spacing = float(f.attrs.get("spacing", 0.01))
@@ -604,7 +644,7 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
             continue
         if color == "companion":
             fdt = float(yaml.safe_load((ROOT / "configs" / "scenes" / f"{comp}.yaml").read_text())["frame_dt"])
-            md += [f"The ball at its own size (`configs/scenes/{comp}.yaml`):", ""]
+            md += [f"{COMPANION_LABEL[comp]} (`configs/scenes/{comp}.yaml`):", ""]
             md.append("| " + " | ".join(f"alpha, t = {k * fdt:.2f} s" for _, k, _ in cells) + " |")
             md.append("|" + "---|" * len(cells))
             md.append("| " + " | ".join(f"![{fig} {comp} {k}]({name})" for _, k, name in cells) + " |")

@@ -159,6 +159,23 @@ def _semi_implicit(doc: dict) -> str:
             "elastic limit is 0.05-0.5 ms; docs/physics_decisions.md §10)")
 
 
+#: figures whose C_f is not the paper's but ours (Fig. 11's mixing paragraph gives only the two viscosities):
+#: a diffusivity in m²/s chosen at the variant's size, so it scales like one, × factor² / time factor (Fig. 11:
+#: 0.015 → 0.96, inside Table 1's [0, 1]). Kept at 0.015 at s = 8 cm, the diffusion time over one spacing, s²/C_f,
+#: is 64× the variant's and the stirred stripes stay unmixed (M(3 s) = 0.44; docs/physics_decisions.md §10).
+#: The figures whose C_f the paper gives (1, 10, 12) keep its number; the others have C_f = 0.
+CHOSEN_DIFFUSIVITY = {"fig11"}
+
+
+def scale_diffusivity(doc: dict, k: float) -> str:
+    """Every scene's ``material.C_f`` × ``k`` (:data:`CHOSEN_DIFFUSIVITY`); the header's line."""
+    for sc in _scenes(doc):
+        m = sc.setdefault("material", {})
+        m["C_f"] = float(f"{float(m.get('C_f', 0.0)) * k:.6g}")
+    return (f"C_f x {k:g} (ours, not the paper's: a diffusivity chosen at the variant's size scales with "
+            "length^2/time; docs/physics_decisions.md §10)")
+
+
 #: figure → an edit after scaling (what it changes, for the header)
 AFTER = {"fig06": _fig06_ball, "fig12": _fig12_semi_implicit, "fig01": _semi_implicit, "fig07": _semi_implicit,
          "fig09": _semi_implicit, "fig10": _semi_implicit, "fig11": _semi_implicit}
@@ -172,7 +189,10 @@ def build(fig: str) -> tuple[Path, str]:
     factor = TARGET_S / s0
     time_factor = math.sqrt(factor) if tf == "froude" else float(tf)
     new = scale_doc(doc, factor, time_factor)
-    edit = AFTER[fig](new) if fig in AFTER else None
+    edits = [AFTER[fig](new)] if fig in AFTER else []
+    if fig in CHOSEN_DIFFUSIVITY:
+        edits.append(scale_diffusivity(new, factor ** 2 / time_factor))
+    edit = "; ".join(edits) or None
     body = yaml.safe_dump(new, sort_keys=False, default_flow_style=None, width=120)
     return ROOT / "configs" / "scenes" / f"{stem}.yaml", header(fig, variant, factor, time_factor, TARGET_S, reason, edit) + body
 

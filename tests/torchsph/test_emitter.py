@@ -66,6 +66,46 @@ def test_config_keys_defaults_and_errors():
     bad["boundaries"].pop(1)
     with pytest.raises(ConfigError, match="fluids"):
         load_config(bad)
+    bad = jet()
+    bad["boundaries"][1]["nozzle_length"] = -0.1
+    with pytest.raises(ConfigError, match="nozzle_length"):
+        load_config(bad)
+
+
+def _nozzle_region(sim, x):
+    sp = sim.emitters.specs[0]
+    xi = (x - torch.as_tensor(sp.position)) @ torch.as_tensor(sp.direction)
+    return (xi >= -0.5 * sim.layout.s) & (xi <= sp.nozzle)
+
+
+def test_the_nozzle_holds_the_jet_at_the_emitter_speed():
+    """A viscous jet hangs from its nozzle: every particle in the nozzle (1.5 support radii ahead of the plane by
+    default) moves at the emitter's velocity after each step. Without the nozzle (``nozzle_length: 0``) the whole
+    jet falls freely: after 0.1 s its first layer moves at v + g t (± 2 %); with it, the viscous jet (ν = 0.05 m²/s)
+    holds its first layer back to under v + 0.6 g t, and the gaps between its layers stay smaller."""
+    out = {}
+    for length in (None, 0.0):
+        raw = jet(t_end=0.1, phases=[{"name": "honey", "density": 1000.0, "viscosity": 50.0}])
+        if length is not None:
+            raw["boundaries"][1]["nozzle_length"] = length
+        sim = Simulator(load_config(raw), dtype=torch.float64)
+        sp = sim.emitters.specs[0]
+        assert sp.nozzle == pytest.approx(1.5 * sim.layout.h if length is None else 0.0)
+        for _ in range(50):
+            sim.step(0.002)
+            f = sim.state.fluid
+            held = f.active & _nozzle_region(sim, f.x)
+            if length is None:
+                v = f.v_phase[held]
+                np.testing.assert_allclose(v[..., 1].numpy(), -1.0, rtol=1e-12)
+                np.testing.assert_allclose(v[..., 0].numpy(), 0.0, atol=1e-12)
+        f = sim.state.fluid
+        y = np.sort(f.x[f.active][:, 1].numpy())[::-1]
+        out[length] = (sim, float(np.diff(-y).max()), float(-f.v_phase[:sp.points, 0, 1].mean()))
+        assert sim.status() == ["ok"]
+    assert out[0.0][2] == pytest.approx(1.0 + 9.81 * 0.1, rel=0.02)  # without the nozzle: free fall
+    assert out[None][2] < 1.0 + 0.6 * 9.81 * 0.1  # measured 1.41 m/s: held back by the jet hanging above it
+    assert out[None][1] < out[0.0][1]  # and the layers stay closer (measured 0.026 against 0.038 m)
 
 
 def test_layer_lattice_and_capacity():

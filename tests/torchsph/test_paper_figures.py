@@ -94,3 +94,24 @@ def test_coiling_rejects_a_narrow_heap_too():
     f, g = _jet(lambda k: [0.3] * 3 if k == 0 else [0.27, 0.27, 0.33] if k % 10 < 5 else [0.27, 0.33, 0.33])
     c = coiling(g, f, y_floor=0.0, s=0.01)
     assert c["foot_spread_m"] > c["jet_width_m"] and not c["coiling"]
+
+
+def test_coiling_of_a_poured_jet_skips_padding_rows_and_takes_the_nozzle():
+    """An emitter's file has NaN rows for its inactive slots; the jet's axis and width are the nozzle's."""
+    import h5py
+
+    from benchmarks.paper.paper_figures import coiling
+
+    f, g = _jet(lambda k: [0.3 + 0.03 * np.sin(2 * np.pi * 5.0 * 0.02 * k)])
+    pos, vel = g["position"][:], g["velocity"][:]
+    pad = np.full((pos.shape[0], 30, 2), np.nan)
+    pos = np.concatenate([pos, pad], 1)
+    pos[0] = np.nan  # nothing emitted in the first frame
+    f2 = h5py.File("coil_pad.h5", "w", driver="core", backing_store=False)
+    f2.attrs["frame_dt"] = 0.02
+    g2 = f2.create_group("jet")
+    g2["position"], g2["velocity"] = pos, np.concatenate([vel, np.zeros_like(pad)], 1)
+    g2["particle_type"] = np.zeros(pos.shape[1], int)
+    c = coiling(g2, f2, y_floor=0.0, s=0.01, nozzle=(0.3, 0.05))
+    assert c["jet_width_m"] == 0.05 and c["coiling"] and c["periodic"]
+    assert abs(c["frequency_hz"] - 5.0) < 1.25 + 1e-9
