@@ -303,6 +303,15 @@ def _load_all(ckpts: list, device) -> list:
     return modules
 
 
+def _progress(items, desc: str, quiet: bool):
+    """A progress bar (stderr, one per stage) over ``items``, none with ``quiet``."""
+    if quiet:
+        return items
+    from tqdm import tqdm
+    return tqdm(items, desc=f"surrogate evaluate: {desc}", unit="traj", dynamic_ncols=True, file=sys.stderr,
+                leave=False)
+
+
 def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="cpu",
              plots: Optional[str] = None, num_steps: Optional[int] = None,
              rollout_out: Optional[str] = None, quiet: bool = False, sweep=None,
@@ -343,11 +352,12 @@ def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="c
     speed = speed_protocol(module, trajs, speed_frames, speed_scenes, B, device, warn, speed_repeats) \
         if speed_scenes else {}
     rows_per_seed, preds0 = [], None
-    for mod in modules:
-        preds = [predict(mod, t, num_steps, device) for t in trajs]
+    for n, mod in enumerate(modules):
+        tag = f" (seed {n + 1}/{len(modules)})" if len(modules) > 1 else ""
+        preds = [predict(mod, t, num_steps, device) for t in _progress(trajs, f"rollout{tag}", quiet)]
         first = rows_per_seed[0] if rows_per_seed else [None] * len(trajs)
         rows_per_seed.append([trajectory_metrics(t, p, sinkhorn_stride, alpha_contrast, reuse=f)
-                              for t, p, f in zip(trajs, preds, first)])
+                              for t, p, f in _progress(list(zip(trajs, preds, first)), f"metrics{tag}", quiet)])
         preds0 = preds if preds0 is None else preds0
     rows = mean_rows(rows_per_seed)
     gidx = groups_of(rows)

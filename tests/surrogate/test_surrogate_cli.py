@@ -233,8 +233,12 @@ def test_evaluate_several_seeds_gives_intervals(fitted, capsys):
     # the group means are the seed means of the per-trajectory metrics
     a, b = (s[0]["surrogate"]["mse_fluid_full"] for s in m["per_seed"])
     assert m["per_trajectory"][0]["surrogate"]["mse_fluid_full"] == pytest.approx((a + b) / 2)
-    text = capsys.readouterr().out
+    cap = capsys.readouterr()
+    text = cap.out
     assert "90 % interval" in text and "held-out scene" in text
+    # one progress bar per stage and seed on stderr (the developer guide: progress on long work)
+    for stage in ("rollout (seed 1/2)", "metrics (seed 1/2)", "rollout (seed 2/2)", "metrics (seed 2/2)"):
+        assert f"surrogate evaluate: {stage}" in cap.err, cap.err[-2000:]
 
 
 def test_removed_alpha_threshold_is_a_one_line_error(tmp_path, capsys):
