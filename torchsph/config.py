@@ -385,6 +385,9 @@ class Material(Model):
     kappa_delta: float = param(0.05, lo=1e-6, hi=1.0, desc="clamp of 1−α2 in eq. 29 (physics.md A13)")
     epsilon: float = param(1e-6, lo=0.0, hi=1.0, desc="ε of eqs. 27, 31")
     dynamic_drag: bool = _batch(True, desc="bonding-effects network (eq. 32); false = constant C_d0")
+    bonded_drag: bool = _batch(False, desc="interphase drag of the bonding network, rate (C_d - C_d0)/((1 - C_d + "
+                                           "1e-3) relaxation_time), implicit, on the drift (not in the paper; "
+                                           "physics.md Step 1.3b; method ours)")
     convected_form: Literal["upper", "paper_literal"] = _batch("upper", desc="physics.md A1")
     stress_time_scale: Union[str, float] = _batch("lambda", desc="'lambda' or a time in seconds (physics.md A2)")
     beta_scaling: Literal["rate", "giesekus"] = _batch("rate", desc="physics.md A4")

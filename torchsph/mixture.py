@@ -27,6 +27,8 @@ __all__ = [
     "distribution_factor",
     "mobility",
     "distribute",
+    "bonded_drag_rate",
+    "bonded_drift_drag",
     "drift_flux_velocity",
     "phase_fluxes",
     "theta_of_outflow",
@@ -146,6 +148,72 @@ def distribute(v_phase: torch.Tensor, accel: torch.Tensor, f: torch.Tensor,
         (N, K, D) new phase velocities.
     """
     return v_phase + _col(dt, accel, 2) * f.unsqueeze(-1) * accel.unsqueeze(-2)
+
+
+#: ε of :func:`bonded_drag_rate`: keeps the rate finite at C_d = 1 (the drift is then damped by
+#: 1/(1 + (1 − C_d0) dt/(ε λ)) per step, 1/176 at C_d0 = 0.3, λ = 4 ms, dt = 1 ms).
+BONDED_DRAG_EPS = 1e-3
+
+
+def bonded_drag_rate(C_d: Scalar, C_d0: Scalar, relaxation_time: Scalar,
+                     eps: float = BONDED_DRAG_EPS) -> torch.Tensor:
+    """Relative (interphase) drag rate of the bonding network, k = (C_d − C_d0) / ((1 − C_d + ε) λ) [1/s]
+    (``material.bonded_drag``; physics.md Step 1.3b).
+
+    **Not in the paper** (an extension; docs/physics_decisions.md section 3, item 7): in [ZLS24] the network enters only
+    through f_k (eq. 11), which scales the drift's drive and the solvent drag alike by (1 − C_d), so the
+    terminal drift does not depend on C_d (physics.md A.4). This rate is zero at C_d = C_d0 (the IMM's
+    eqs. 10/12 unchanged) and grows without bound as C_d → 1 (a fully bonded neighbourhood freezes the
+    drift). Its time scale is the polymer relaxation time λ: no particle size, so no resolution dependence.
+
+    Args:
+        C_d: (N,) drag coefficient (eq. 32), in [C_d0, 1].
+        C_d0: basic drag, float or (N,).
+        relaxation_time: λ [s], float or (N,).
+        eps: keeps k finite at C_d = 1.
+
+    Returns:
+        (N,) k ≥ 0; exactly 0 where C_d = C_d0.
+    """
+    cd = torch.as_tensor(C_d)
+    c0, lam = _t(C_d0, cd), _t(relaxation_time, cd)
+    return torch.clamp(cd - c0, min=0.0) / ((1.0 - cd + eps) * lam)
+
+
+def bonded_drift_drag(alpha: torch.Tensor, v_phase: torch.Tensor, rho0: torch.Tensor, C_d: Scalar,
+                      C_d0: Scalar, relaxation_time: Scalar, dt: Scalar,
+                      eps: float = BONDED_DRAG_EPS) -> torch.Tensor:
+    """Implicit (backward-Euler) interphase drag of the bonding network on every phase velocity
+    (``material.bonded_drag``; physics.md Step 1.3b; not in the paper, see :func:`bonded_drag_rate`):
+
+        v_m = Σ_k α_k ρ_k v_k / ρ̄,   v_k ← v_m + (v_k − v_m) / (1 + k dt),   k = bonded_drag_rate(C_d, …).
+
+    The drift is relaxed about the mass-averaged velocity v_m, so the mass-weighted momentum Σ_k α_k ρ_k v_k
+    is unchanged (the interphase forces M_k = α_k ρ_k Δv_k/dt sum to zero, as eq. 9's, U21) and the kinetic
+    energy only falls (its drift part ½Σ_k α_k ρ_k |v_k − v_m|² is scaled by 1/(1 + k dt)² ≤ 1). The
+    volume-averaged v̄ moves by (1 − 1/(1 + k dt))(v_m − v̄), a drift-sized change that the following
+    incompressibility solve (Step 5) sees and corrects. Unconditionally stable. Where k = 0 (C_d = C_d0: no
+    network) the velocities are returned bit-identical.
+
+    Args:
+        alpha: (N, K) volume fractions.
+        v_phase: (N, K, D) phase velocities.
+        rho0: (K,) or (N, K) phase rest densities.
+        C_d: (N,) drag coefficient (eq. 32).
+        C_d0: basic drag, float or (N,).
+        relaxation_time: λ [s], float or (N,).
+        dt: time step, float or (N,).
+        eps: see :func:`bonded_drag_rate`.
+
+    Returns:
+        (N, K, D) new phase velocities.
+    """
+    k = bonded_drag_rate(_t(C_d, alpha).expand(alpha.shape[:1]), C_d0, relaxation_time, eps)
+    w = alpha * _t(rho0, alpha)  # (N, K) α_k ρ_k
+    vm = torch.einsum("nk,nkd->nd", w, v_phase) / w.sum(-1).unsqueeze(-1)
+    scale = 1.0 / (1.0 + k * _t(dt, alpha))
+    new = vm.unsqueeze(-2) + scale.reshape(-1, 1, 1) * (v_phase - vm.unsqueeze(-2))
+    return torch.where((k > 0).reshape(-1, 1, 1), new, v_phase)
 
 
 # --------------------------------------------------------------------------------------------

@@ -91,6 +91,7 @@ class MaterialSwitches:
     those are the (S,) tensors of :class:`MaterialParams`."""
 
     dynamic_drag: bool
+    bonded_drag: bool
     convected_form: Literal["upper", "paper_literal"]
     stress_time_scale: Union[str, float]
     beta_scaling: Literal["rate", "giesekus"]

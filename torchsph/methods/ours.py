@@ -134,6 +134,8 @@ class Ours(Method):
         3. the IMM-form solvent viscosity η_f (physics.md §3.3b) from the post-Step-2 velocities, then gravity;
         4. velocity gradient, shear rate, η_s (eqs. 29–31), conformation update (eq. 18), polymer
            stress (eqs. 16, 19, 20) from the updated C and its divergence (eq. 25), distributed by eq. 26;
+        4b. with ``material.bonded_drag`` (not in the paper): the network's implicit interphase drag on the
+           drift (physics.md Step 1.3b);
         5. incompressibility solve, distribute by eq. 11;
         6. phase transport (eqs. 13–14); positions move with the Step-5 v̄.
         """
@@ -167,6 +169,9 @@ class Ours(Method):
                         C = repair(C, clamped)
                     v_phase, C, eta_s, clamps, a_max = ph.stress(state, pairs, C, clamped, eta_s, v_phase, v_div,
                                                                  rho, alpha2, fk, dt)
+            if m.bonded_drag:  # the network's interphase drag (not in the paper; physics.md Step 1.3b)
+                with timer("bonded_drag"):
+                    v_phase = ph.bonded_drag(state, pairs, v_phase, rho0, Cd, dt)
             with timer("incompressibility"):  # Step 5
                 v_phase, info_inc, P = pressure_pass(setup, state, pairs, incompressibility_solve, f.alpha, v_phase,
                                                      rho, zeta, fk, A, dt)
@@ -185,6 +190,7 @@ class _Phases(NamedTuple):
     viscosity: Callable
     conformation: Callable
     stress: Callable
+    bonded_drag: Callable
     finish: Callable
 
 
@@ -238,11 +244,17 @@ def _phases(setup: Setup) -> _Phases:
         return v_phase, C, eta_s, scatter_sum(clamped.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S,
                                                                               pairs.active)
 
+    def bonded_drag(state, pairs, v_phase, rho0, Cd, dt):  # before Step 5 (physics.md Step 1.3b)
+        sc = pairs.scene
+        return mixture.bonded_drift_drag(state.fluid.alpha, v_phase, rho0, Cd, p.material.C_d0[sc],
+                                         p.material.relaxation_time[sc], dt)
+
     def finish(state, pairs, alpha, v_phase, C, v5, P, P_div, dt):
         return advance(setup, state.fluid.replace(v_phase=v_phase, alpha=alpha, C=C), v5, dt)
 
     fuse = setup.fuse
-    return _Phases(fuse(precompute), fuse(viscosity), fuse(conformation), fuse(stress), fuse(finish))
+    return _Phases(fuse(precompute), fuse(viscosity), fuse(conformation), fuse(stress), fuse(bonded_drag),
+                   fuse(finish))
 
 
 #: the shear rate (1/s) at which :meth:`Ours.setup_limits` takes the high-shear end of the viscosity law
