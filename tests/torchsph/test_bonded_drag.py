@@ -1,5 +1,5 @@
 """``material.bonded_drag``: the bonding network's implicit interphase drag on the drift (physics.md Step 1.3b;
-not in the paper; docs/physics_decisions.md §3.11, issue 21).
+not in the paper; docs/physics_decisions.md section 3, item 7; issue 21).
 
 (a) a settling column whose neighbourhoods are almost pure polymer (C_d ≈ 0.97 everywhere) keeps its drift
     below the terminal drift of the drag for 2 s, where the paper's model (option off) lets it grow;
