@@ -160,9 +160,9 @@ def bonded_drag_rate(C_d: Scalar, C_d0: Scalar, relaxation_time: Scalar,
     """Relative (interphase) drag rate of the bonding network, k = (C_d − C_d0) / ((1 − C_d + ε) λ) [1/s]
     (``material.bonded_drag``; physics.md Step 1.3b).
 
-    **Not in the paper** (an extension; docs/physics_decisions.md section 3, item 7): in [ZLS24] the network enters only
-    through f_k (eq. 11), which scales the drift's drive and the solvent drag alike by (1 − C_d), so the
-    terminal drift does not depend on C_d (physics.md A.4). This rate is zero at C_d = C_d0 (the IMM's
+    **Not in the paper** (an extension; docs/physics_decisions.md section 3, item 7): in [ZLS24] the network
+    enters only through f_k (eq. 11), which scales the drift's drive and the solvent drag alike by (1 − C_d),
+    so the terminal drift does not depend on C_d (physics.md A.4). This rate is zero at C_d = C_d0 (the IMM's
     eqs. 10/12 unchanged) and grows without bound as C_d → 1 (a fully bonded neighbourhood freezes the
     drift). Its time scale is the polymer relaxation time λ: no particle size, so no resolution dependence.
 
@@ -210,7 +210,9 @@ def bonded_drift_drag(alpha: torch.Tensor, v_phase: torch.Tensor, rho0: torch.Te
     """
     k = bonded_drag_rate(_t(C_d, alpha).expand(alpha.shape[:1]), C_d0, relaxation_time, eps)
     w = alpha * _t(rho0, alpha)  # (N, K) α_k ρ_k
-    vm = torch.einsum("nk,nkd->nd", w, v_phase) / w.sum(-1).unsqueeze(-1)
+    m = w.sum(-1)  # ρ̄; 0 only in an emitter's empty slots, which keep their velocities (k = 0 there)
+    k = torch.where(m > 0, k, torch.zeros_like(k))
+    vm = torch.einsum("nk,nkd->nd", w, v_phase) / torch.where(m > 0, m, torch.ones_like(m)).unsqueeze(-1)
     scale = 1.0 / (1.0 + k * _t(dt, alpha))
     new = vm.unsqueeze(-2) + scale.reshape(-1, 1, 1) * (v_phase - vm.unsqueeze(-2))
     return torch.where((k > 0).reshape(-1, 1, 1), new, v_phase)
