@@ -64,6 +64,8 @@ TITLE = {"fig01": "Fig. 1 — seven non-Newtonian glyphs (V6)", "fig06": "Fig. 6
          "fig09": "Fig. 9 — buckling jet (V5)", "fig10": "Fig. 10 — blocking of phase separation (V2)",
          "fig11": "Fig. 11 — high-viscosity-ratio stirring (V3)", "fig12": "Fig. 12 — mix into cement (V6)"}
 VARIANTS = {"fig10": {"imm": ["method=imm"],
+                      # ours with the network's interphase drag (docs/physics.md Step 1.3b; not in the paper)
+                      "ours_bonded": ["material.bonded_drag=true"],
                       # the IMM at ours' drift drag: phase viscosities η_f for both phases (ours' drift sees
                       # only η_f, physics.md §3.3b; the IMM's μ_polymer = 1 Pa s drags its drift 100× harder)
                       "imm_eta_f": ["method=imm", "phases.1.viscosity=0.01"]},
@@ -407,7 +409,23 @@ def figure_metric(fig, data, variants, T, spacing):
                 res[name]["pass_half_at_2s" + suffix] = (_at(d["groups"]["all"], 2.0)["S"]
                                                          <= 0.5 * _at(v["groups"]["all"], 2.0)["S"]) if T >= 2.0 else None
                 md.append(f"| {name} | {label} | " + " | ".join(f"{x:.3f}" for x in sv) + " |")
+            vb, vi = variants.get("ours_bonded", {}).get(name), variants.get("imm", {}).get(name)
+            if vb is not None:
+                sb = [_at(vb["groups"]["all"], t)["S"] for t in ts]
+                res[name]["S_ours_bonded"] = dict(zip(map(str, ts), sb))
+                md.append(f"| {name} | ours, bonded drag (Step 1.3b) | " + " | ".join(f"{x:.3f}" for x in sb) + " |")
+                if vi is not None and T >= 2.0:
+                    bt = [r["t"] for r in vb["groups"]["all"] if r["t"] > 0.2]
+                    res[name]["bonded_v2"] = {
+                        "below": all(_at(vb["groups"]["all"], t)["S"] < _at(vi["groups"]["all"], t)["S"] for t in bt),
+                        "half_at_2s": _at(vb["groups"]["all"], 2.0)["S"] <= 0.5 * _at(vi["groups"]["all"], 2.0)["S"],
+                        "imm_separates": _at(vi["groups"]["all"], 2.0)["S"] >= 0.3}
         for name in data:
+            if "bonded_v2" in res[name]:
+                b = res[name]["bonded_v2"]
+                md.append(f"* V2 {name}, ours with the bonded drag: S < S_IMM for all t > 0.2 s: **{b['below']}**; "
+                          f"S(2 s) ≤ 0.5 S_IMM(2 s): **{b['half_at_2s']}**; the IMM separates (S_IMM(2 s) ≥ 0.3): "
+                          f"**{b['imm_separates']}**")
             if "pass_below" in res[name]:
                 md.append(f"* V2 {name}: S_ours < S_IMM for all t > 0.2 s: **{res[name]['pass_below']}**; "
                           f"S_ours(2 s) ≤ 0.5 S_IMM(2 s): **{res[name]['pass_half_at_2s']}**"
