@@ -312,6 +312,20 @@ def _progress(items, desc: str, quiet: bool):
                 leave=False)
 
 
+def _seed_rows(modules, trajs, num_steps, device, sinkhorn_stride, alpha_contrast, quiet):
+    """Per checkpoint (seed): roll every trajectory out and score it. Returns (rows per seed, the first seed's
+    predictions); the solver-side numbers of later seeds reuse the first's."""
+    rows_per_seed, preds0 = [], None
+    for n, mod in enumerate(modules):
+        tag = f" (seed {n + 1}/{len(modules)})" if len(modules) > 1 else ""
+        preds = [predict(mod, t, num_steps, device) for t in _progress(trajs, f"rollout{tag}", quiet)]
+        first = rows_per_seed[0] if rows_per_seed else [None] * len(trajs)
+        rows_per_seed.append([trajectory_metrics(t, p, sinkhorn_stride, alpha_contrast, reuse=f)
+                              for t, p, f in _progress(list(zip(trajs, preds, first)), f"metrics{tag}", quiet)])
+        preds0 = preds if preds0 is None else preds0
+    return rows_per_seed, preds0
+
+
 def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="cpu",
              plots: Optional[str] = None, num_steps: Optional[int] = None,
              rollout_out: Optional[str] = None, quiet: bool = False, sweep=None,
@@ -351,14 +365,7 @@ def evaluate(ckpt, data=None, out="metrics.json", split: str = "test", device="c
         dim = int(trajs[0]["position"].shape[-1])
     speed = speed_protocol(module, trajs, speed_frames, speed_scenes, B, device, warn, speed_repeats) \
         if speed_scenes else {}
-    rows_per_seed, preds0 = [], None
-    for n, mod in enumerate(modules):
-        tag = f" (seed {n + 1}/{len(modules)})" if len(modules) > 1 else ""
-        preds = [predict(mod, t, num_steps, device) for t in _progress(trajs, f"rollout{tag}", quiet)]
-        first = rows_per_seed[0] if rows_per_seed else [None] * len(trajs)
-        rows_per_seed.append([trajectory_metrics(t, p, sinkhorn_stride, alpha_contrast, reuse=f)
-                              for t, p, f in _progress(list(zip(trajs, preds, first)), f"metrics{tag}", quiet)])
-        preds0 = preds if preds0 is None else preds0
+    rows_per_seed, preds0 = _seed_rows(modules, trajs, num_steps, device, sinkhorn_stride, alpha_contrast, quiet)
     rows = mean_rows(rows_per_seed)
     gidx = groups_of(rows)
     groups = group_aggregates(rows, gidx)

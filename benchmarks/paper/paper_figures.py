@@ -311,6 +311,54 @@ def coiling(g, f, y_floor, s, nozzle=None):
     return out
 
 
+def _fig10_metric(data, variants, T, res, md):
+    """V2 (Fig. 10): S(t) of ours, its bonded-drag variant and the IMM variants, and the V2 criteria; fills
+    ``res`` and ``md``."""
+    ts = [t for t in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0) if t <= T + 1e-9]
+    md.append("| ρ (water, polymer) | run | " + " | ".join(f"S({t:g} s)" for t in ts) + " |")
+    md.append("|---|---|" + "---|" * len(ts))
+    for name, d in data.items():
+        so = [_at(d["groups"]["all"], t)["S"] for t in ts]
+        res[name] = {"S_ours": dict(zip(map(str, ts), so))}
+        md.append(f"| {name} | ours | " + " | ".join(f"{x:.3f}" for x in so) + " |")
+        all_t = [r["t"] for r in d["groups"]["all"] if r["t"] > 0.2]
+        for vname, suffix, label in (("imm", "", "IMM (C_d = 0.3)"),
+                                     ("imm_eta_f", "_eta_f", "IMM (C_d = 0.3), μ = η_f for both phases")):
+            v = variants.get(vname, {}).get(name)
+            if v is None:
+                continue
+            sv = [_at(v["groups"]["all"], t)["S"] for t in ts]
+            res[name]["S_" + vname] = dict(zip(map(str, ts), sv))
+            res[name]["pass_below" + suffix] = all(
+                _at(d["groups"]["all"], t)["S"] < _at(v["groups"]["all"], t)["S"] for t in all_t) if all_t else None
+            res[name]["pass_half_at_2s" + suffix] = (_at(d["groups"]["all"], 2.0)["S"]
+                                                     <= 0.5 * _at(v["groups"]["all"], 2.0)["S"]) if T >= 2.0 else None
+            md.append(f"| {name} | {label} | " + " | ".join(f"{x:.3f}" for x in sv) + " |")
+        vb, vi = variants.get("ours_bonded", {}).get(name), variants.get("imm", {}).get(name)
+        if vb is not None:
+            sb = [_at(vb["groups"]["all"], t)["S"] for t in ts]
+            res[name]["S_ours_bonded"] = dict(zip(map(str, ts), sb))
+            md.append(f"| {name} | ours, bonded drag (Step 1.3b) | " + " | ".join(f"{x:.3f}" for x in sb) + " |")
+            if vi is not None and T >= 2.0:
+                bt = [r["t"] for r in vb["groups"]["all"] if r["t"] > 0.2]
+                res[name]["bonded_v2"] = {
+                    "below": all(_at(vb["groups"]["all"], t)["S"] < _at(vi["groups"]["all"], t)["S"] for t in bt),
+                    "half_at_2s": _at(vb["groups"]["all"], 2.0)["S"] <= 0.5 * _at(vi["groups"]["all"], 2.0)["S"],
+                    "imm_separates": _at(vi["groups"]["all"], 2.0)["S"] >= 0.3}
+    for name in data:
+        if "bonded_v2" in res[name]:
+            b = res[name]["bonded_v2"]
+            md.append(f"* V2 {name}, ours with the bonded drag: S < S_IMM for all t > 0.2 s: **{b['below']}**; "
+                      f"S(2 s) ≤ 0.5 S_IMM(2 s): **{b['half_at_2s']}**; the IMM separates (S_IMM(2 s) ≥ 0.3): "
+                      f"**{b['imm_separates']}**")
+        if "pass_below" in res[name]:
+            md.append(f"* V2 {name}: S_ours < S_IMM for all t > 0.2 s: **{res[name]['pass_below']}**; "
+                      f"S_ours(2 s) ≤ 0.5 S_IMM(2 s): **{res[name]['pass_half_at_2s']}**"
+                      + (f"; at equal drift drag (IMM μ = η_f), S_ours < S_IMM for all t > 0.2 s: "
+                         f"**{res[name]['pass_below_eta_f']}**, S_ours(2 s) ≤ 0.5 S_IMM(2 s): "
+                         f"**{res[name]['pass_half_at_2s_eta_f']}**" if "pass_below_eta_f" in res[name] else ""))
+
+
 def figure_metric(fig, data, variants, T, spacing):
     """The figure's own physics.md §D.7 metric: a dict and markdown lines."""
     md, res = [], {}
@@ -389,49 +437,7 @@ def figure_metric(fig, data, variants, T, spacing):
                          f"{1e3 * c['foot_spread_m']:.1f} mm against the jet width {1e3 * c['jet_width_m']:.1f} mm")
                       + f" → coiling **{'yes' if c['coiling'] else 'no'}**")
     elif fig == "fig10":
-        ts = [t for t in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0) if t <= T + 1e-9]
-        md.append("| ρ (water, polymer) | run | " + " | ".join(f"S({t:g} s)" for t in ts) + " |")
-        md.append("|---|---|" + "---|" * len(ts))
-        for name, d in data.items():
-            so = [_at(d["groups"]["all"], t)["S"] for t in ts]
-            res[name] = {"S_ours": dict(zip(map(str, ts), so))}
-            md.append(f"| {name} | ours | " + " | ".join(f"{x:.3f}" for x in so) + " |")
-            all_t = [r["t"] for r in d["groups"]["all"] if r["t"] > 0.2]
-            for vname, suffix, label in (("imm", "", "IMM (C_d = 0.3)"),
-                                         ("imm_eta_f", "_eta_f", "IMM (C_d = 0.3), μ = η_f for both phases")):
-                v = variants.get(vname, {}).get(name)
-                if v is None:
-                    continue
-                sv = [_at(v["groups"]["all"], t)["S"] for t in ts]
-                res[name]["S_" + vname] = dict(zip(map(str, ts), sv))
-                res[name]["pass_below" + suffix] = all(
-                    _at(d["groups"]["all"], t)["S"] < _at(v["groups"]["all"], t)["S"] for t in all_t) if all_t else None
-                res[name]["pass_half_at_2s" + suffix] = (_at(d["groups"]["all"], 2.0)["S"]
-                                                         <= 0.5 * _at(v["groups"]["all"], 2.0)["S"]) if T >= 2.0 else None
-                md.append(f"| {name} | {label} | " + " | ".join(f"{x:.3f}" for x in sv) + " |")
-            vb, vi = variants.get("ours_bonded", {}).get(name), variants.get("imm", {}).get(name)
-            if vb is not None:
-                sb = [_at(vb["groups"]["all"], t)["S"] for t in ts]
-                res[name]["S_ours_bonded"] = dict(zip(map(str, ts), sb))
-                md.append(f"| {name} | ours, bonded drag (Step 1.3b) | " + " | ".join(f"{x:.3f}" for x in sb) + " |")
-                if vi is not None and T >= 2.0:
-                    bt = [r["t"] for r in vb["groups"]["all"] if r["t"] > 0.2]
-                    res[name]["bonded_v2"] = {
-                        "below": all(_at(vb["groups"]["all"], t)["S"] < _at(vi["groups"]["all"], t)["S"] for t in bt),
-                        "half_at_2s": _at(vb["groups"]["all"], 2.0)["S"] <= 0.5 * _at(vi["groups"]["all"], 2.0)["S"],
-                        "imm_separates": _at(vi["groups"]["all"], 2.0)["S"] >= 0.3}
-        for name in data:
-            if "bonded_v2" in res[name]:
-                b = res[name]["bonded_v2"]
-                md.append(f"* V2 {name}, ours with the bonded drag: S < S_IMM for all t > 0.2 s: **{b['below']}**; "
-                          f"S(2 s) ≤ 0.5 S_IMM(2 s): **{b['half_at_2s']}**; the IMM separates (S_IMM(2 s) ≥ 0.3): "
-                          f"**{b['imm_separates']}**")
-            if "pass_below" in res[name]:
-                md.append(f"* V2 {name}: S_ours < S_IMM for all t > 0.2 s: **{res[name]['pass_below']}**; "
-                          f"S_ours(2 s) ≤ 0.5 S_IMM(2 s): **{res[name]['pass_half_at_2s']}**"
-                          + (f"; at equal drift drag (IMM μ = η_f), S_ours < S_IMM for all t > 0.2 s: "
-                             f"**{res[name]['pass_below_eta_f']}**, S_ours(2 s) ≤ 0.5 S_IMM(2 s): "
-                             f"**{res[name]['pass_half_at_2s_eta_f']}**" if "pass_below_eta_f" in res[name] else ""))
+        _fig10_metric(data, variants, T, res, md)
     elif fig in ("fig11", "fig12"):
         for name, d in data.items():
             rows = d["groups"]["all"]
@@ -583,6 +589,20 @@ READINGS = {"paper": ("", "the paper's reading: ν in m²/s at s = 8 cm"),
             "pas": ("_pas", "the Pa·s reading at s ≈ 1 cm (variant)")}
 
 
+def _companion(fig: str, comp: str, args, runs: Path) -> tuple[dict, dict]:
+    """A figure's body at its own size (:data:`COMPANION`): its run info and its scenes' series (Fig. 9's with the
+    coiling metric of its poured jet)."""
+    cp = ROOT / "configs" / "scenes" / f"{comp}.yaml"
+    info = run_scene(cp, runs / f"{comp}.h5", None, [], args.threads, args.reuse, args.device, args.no_run)
+    with h5py.File(runs / f"{comp}.h5", "r") as f:
+        data = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
+        if fig == "fig09":
+            cs = float(f.attrs.get("spacing", 0.01))
+            for n, d in data.items():
+                d["coiling"] = coiling(f[n], f, d["y_floor"], cs, _nozzle(cp))
+    return info, data
+
+
 def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
     """One figure at one reading: runs (and variants), metrics, criteria, pictures, size table."""
     from torchsph.render import render
@@ -605,14 +625,7 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
                 vdata[vname] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
     comp = COMPANION.get((fig, reading))
     if comp is not None:
-        cp = ROOT / "configs" / "scenes" / f"{comp}.yaml"
-        vinfo["companion"] = run_scene(cp, runs / f"{comp}.h5", None, [], args.threads, args.reuse, args.device, args.no_run)
-        with h5py.File(runs / f"{comp}.h5", "r") as f:
-            vdata["companion"] = {n: scene_series(f[n], f, SLOPE.get(fig)) for n in _scenes(f)}
-            if fig == "fig09":
-                cs = float(f.attrs.get("spacing", 0.01))
-                for n, d in vdata["companion"].items():
-                    d["coiling"] = coiling(f[n], f, d["y_floor"], cs, _nozzle(cp))
+        vinfo["companion"], vdata["companion"] = _companion(fig, comp, args, runs)
     by_body = fig == "fig01"
     with h5py.File(traj, "r") as f:
         spacing = float(f.attrs.get("spacing", 0.01))
