@@ -726,7 +726,8 @@ def main(argv=None) -> int:
             "    python benchmarks/paper/paper_figures.py " + " ".join(argv if argv is not None else sys.argv[1:]), "",
             "Each figure runs at two readings of the paper's viscosity numbers (docs/physics.md A6): **the paper's** "
             "(`configs/scenes/<fig>_2d.yaml`: every viscosity number is ν in m²/s, at the spacing s = 8 cm its "
-            "time-step statements imply; generated from the variant by `benchmarks/paper/paper_scale.py`) and "
+            "time-step statements imply; generated from the variant by `benchmarks/paper/paper_scale.py`; Fig. 6's ball "
+            "and Fig. 9's poured jet also run at their own sizes, 20 particles across) and "
             "**Pa·s** (`configs/scenes/<fig>_2d_pas.yaml`, s ≈ 1 cm). The verdict is the paper's reading's; the "
             "criteria are defined in `benchmarks/lib/figure_verdicts.py`.", "",
             "Metric columns (`benchmarks/lib/scene_metrics.py`): width = p98 − p2 of x, height = p98 of y above the "

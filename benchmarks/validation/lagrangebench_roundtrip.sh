@@ -191,14 +191,17 @@ if out_dir:  # keep them in plain numpy / JSON, readable without jax
                "metrics_file": files[-1], "per_rollout": {k: plain(v) for k, v in per.items()}},
               open(os.path.join(out_dir, "lb_metrics.json"), "w"), indent=1)
 rows = {"MSE5": [], "MSE20": [], "Sinkhorn": [], "e_kin MSE": []}
-for r in per.values():
+rollouts = [r for r in per.values() if isinstance(r, dict) and "mse5" in r]
+for r in rollouts:  # a metric LagrangeBench did not write for a rollout (e.g. Sinkhorn) reads NaN
     rows["MSE5"].append(float(np.mean(r["mse5"])))
     rows["MSE20"].append(float(np.mean(r["mse"])))
-    rows["Sinkhorn"].append(float(np.mean(r["sinkhorn"])))
-    rows["e_kin MSE"].append(float(np.mean(r["e_kin"]["mse"])))
-print(f"LagrangeBench rollout metrics on the test split ({len(per)} rollouts of 20 steps, {files[-1]}):")
+    rows["Sinkhorn"].append(float(np.mean(r["sinkhorn"])) if "sinkhorn" in r else float("nan"))
+    rows["e_kin MSE"].append(float(np.mean(r["e_kin"]["mse"])) if isinstance(r.get("e_kin"), dict) else float("nan"))
+print(f"LagrangeBench rollout metrics on the test split ({len(rollouts)} rollouts of 20 steps, {files[-1]}; "
+      f"keys of the first: {sorted(rollouts[0]) if rollouts else []}):")
 for k, v in rows.items():
-    print(f"  {k:10s} {np.mean(v):.4e}   (per rollout: {', '.join(f'{x:.3e}' for x in v)})")
+    print(f"  {k:10s} {np.nanmean(v) if np.isfinite(v).any() else float('nan'):.4e}   "
+          f"(per rollout: {', '.join(f'{x:.3e}' for x in v)})")
 PY
 t2=$(date +%s)
 echo "== timings: datagen $((t1 - t0)) s, LagrangeBench $((t2 - t1)) s, total $((t2 - t0)) s"
