@@ -664,7 +664,9 @@ def run_figure(fig: str, reading: str, args, out: Path, runs: Path) -> dict:
           + (f" ({info['seconds']:.0f} s wall)" if info["seconds"] else ""), ""]
     for vname, vi in vinfo.items():
         md += [f"variant {vname}: `{vi['command']}`", ""]
-    md += ["Status: " + ", ".join(f"{n}: {d['status']}" for n, d in data.items()), ""]
+    md += ["Status: " + ", ".join(f"{n}: {d['status']}" for n, d in data.items())
+           + "".join(f"; {COMPANION_LABEL[comp].split(' (')[0].lower()}, {n}: {d['status']}"
+                     for n, d in vdata.get("companion", {}).items()), ""]
     md += ["Sizes and groups (`python benchmarks/paper/figure_scales.py " + f"configs/scenes/{stem}.yaml`):", "",
            size_markdown(scales(cfgp)), ""]
     if comp is not None:
