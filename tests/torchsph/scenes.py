@@ -329,3 +329,15 @@ def momentum_scale(sim) -> float:
     f = fluid(sim)
     rho = sim.params.rho0[f.scene]
     return float((sim.layout.V0 * f.alpha * rho * f.v_phase.norm(dim=-1)).sum())
+
+
+def momentum_drift(sim, steps: int = 3, dt: float = 1e-3, check=None) -> float:
+    """The largest |P(t) − P(0)| / Σ m|v| over ``steps`` steps of ``dt`` (U22); ``check(info)`` after each step."""
+    P0 = momentum(sim)
+    worst = 0.0
+    for _ in range(steps):
+        info = sim.step(dt)
+        if check is not None:
+            check(info)
+        worst = max(worst, float((momentum(sim) - P0).abs().max()) / momentum_scale(sim))
+    return worst

@@ -20,7 +20,7 @@ from torchsph.mixture import BONDED_DRAG_EPS, bonded_drag_rate, bonded_drift_dra
 
 from ..helpers import tank_scene
 from ..measure import report
-from .scenes import fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale, randomise
+from .scenes import fluid, freeze_transport, make_sim, mixture_box, momentum_drift, randomise
 
 DT = torch.float64
 
@@ -124,11 +124,7 @@ def test_u22_with_bonded_drag(monkeypatch, mobility):
                          mobility_correction=mobility)
     sim = make_sim(raw)
     randomise(sim, seed=0)
-    P0 = momentum(sim)
-    worst = 0.0
-    for _ in range(3):
-        sim.step(1e-3)
-        worst = max(worst, float((momentum(sim) - P0).abs().max()) / momentum_scale(sim))
+    worst = momentum_drift(sim)
     report("U22", term="pressure+bonded_drag", mobility=mobility, dP_over_sum_m_v=worst)
     assert worst <= 1e-12
 

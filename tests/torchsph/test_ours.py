@@ -12,7 +12,8 @@ from torchsph.simulate import Simulator, simulate
 
 from ..helpers import dam_scene, resolved, tank_scene
 from ..measure import report
-from .scenes import (DT, NO_STABILITY, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_scale,
+from .scenes import (DT, NO_STABILITY, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_drift,
+                     momentum_scale,
                      oldroyd_shear_wave_scene, randomise, set_velocity)
 
 TWO_PHASES = [{"name": "water", "density": 1000.0, "viscosity": 0.01},
@@ -343,12 +344,11 @@ def test_u22_momentum_semi_implicit(monkeypatch, term):
     raw["solver"].update(ct_tolerance=1e-3)
     sim = make_sim(raw)
     randomise(sim, seed=0)
-    P0 = momentum(sim)
-    worst = 0.0
-    for _ in range(3):
-        info = sim.step(1e-3)
+
+    def iterated(info):
         assert int(info.conformation_iterations[0]) > 0
-        worst = max(worst, float((momentum(sim) - P0).abs().max()) / momentum_scale(sim))
+
+    worst = momentum_drift(sim, check=iterated)
     report("U22", term=term, integrator="semi_implicit", dP_over_sum_m_v=worst)
     assert worst <= 1e-12
     sim2 = make_sim(_u22_box(term, True))
@@ -368,12 +368,7 @@ def test_u22_momentum_with_artificial_stress(monkeypatch, term, mobility):
         raw["material"].update(artificial_stress=on, artificial_stress_epsilon=0.5, artificial_stress_n=4.0)
         sim = make_sim(raw)
         randomise(sim, seed=0)
-        P0 = momentum(sim)
-        worst = 0.0
-        for _ in range(3):
-            sim.step(1e-3)
-            worst = max(worst, float((momentum(sim) - P0).abs().max()) / momentum_scale(sim))
-        runs.append((sim, worst))
+        runs.append((sim, momentum_drift(sim)))
     (sim_on, worst), (sim_off, _) = runs
     dv = float((fluid(sim_on).v_phase - fluid(sim_off).v_phase).abs().max())
     report("U22", term=f"{term}+artificial_stress", mobility=mobility, dP_over_sum_m_v=worst, dv_vs_off=dv)
