@@ -51,8 +51,35 @@ Checks (columns):
 Stability everywhere is the library's verdict (``Simulator.status``): a scene is frozen at its first
 breach, and ``failed`` names that criterion.
 
+**The paper's reading (``--reading paper``).** The checks above read the viscosity numbers in Pa s at
+s ≈ 8 mm–1 cm (``--reading pas``, the default). The project reads the paper's numbers as ν in m²/s at
+s = 8 cm (physics.md A6, docs/physics_decisions.md §10); ``--reading paper`` builds every check's scene as
+``benchmarks/paper/paper_scale.py`` builds the figures: the same numbers with ``material.viscosity_units:
+kinematic`` for every method (ours' phases, η0, η_max; the IMM's μ_k; the DFSPH η and Cross numbers), every length
+(s, blocks, tanks, drop heights, domain) × ``0.08 m / s_check`` (10 for check 1 at ``--hv-s`` 8 mm, 8 for the
+others), wall velocities × the same factor (no check has moving walls), times (dt, T, λ) kept, the speed bounds
+those of the scaled falls, and ``ct_integrator: semi_implicit`` for ours (at ν = 0.5–10 m²/s and λ = 4–6 ms,
+G = ρν/λ reaches 1.7e6 Pa: the explicit conformation update's elastic limit is 0.05–0.5 ms, physics.md §B.3b).
+Every check keeps its particle count. What each becomes:
+
+1. A 1.6 m block dropped 1 m into a 4 m tank, ν = 10 m²/s. The window of s in which the check tests the viscosity
+   scheme moves: the fall now scales with s (drop = 12.5 s), so the impact CFL 0.4 s/sqrt(2 g · 12.5 s) allows
+   1.5 ms for s ≥ 3.4 mm, and the explicit Monaghan bound 0.153 s²/ν forbids it for s < 31 cm. At s = 8 cm: CFL
+   7.2 ms, Monaghan 0.098 ms — explicit viscosity cannot reach 1.5 ms, as the paper says; ours (semi-implicit
+   conformation) and DFSPH_iv have no viscous bound.
+2. A 4.8 × 4 m tank, 1.6 × 2.4 m columns, ν = (0.01, 0.5) m²/s; C_f = 0.015 (our number, kept: at 64× the
+   spacing² the diffusion s²/C_f per spacing is 64× slower, so "α changes" is harder to pass).
+3. 2 × 2 m blocks 0.16 m above the floor of an 8 m tank; ours η0 = 2, η_max = 5 m²/s; the IMM (0.01, 5) m²/s;
+   DFSPH Cross η_0 = 5, η_∞ = 0.5 m²/s, l = 1 s (kept). At ν = 5 m²/s the explicit bound is 0.2 ms < dt = 1 ms.
+4. A 4.8 × 4 m tank of the 50/50 mixture; ours η0 = η_max = 1 m²/s, the IMM μ_k = 0.01 m²/s; T = 2 s.
+
+``--bonded-drag`` turns ``material.bonded_drag`` on for ours (either reading; physics.md Step 1.3b), under
+which ours keeps Fig. 10's mixture mixed. ``--checks`` runs a subset (cells not run print ``·``; check 4 without
+check 2 is judged on its ratios alone and says so).
+
     python benchmarks/paper/table2_capabilities.py [--json out.json] [--threads 1] [--device cpu]
-        [--dtype float32] [--size small|paper]
+        [--dtype float32] [--size small|paper] [--reading pas|paper] [--bonded-drag] [--methods ours,...]
+        [--checks high_viscosity,dynamic_mixing,rheology,separation_blocked]
 """
 from __future__ import annotations
 
@@ -66,6 +93,7 @@ import numpy as np
 import torch
 
 from benchmarks.lib import scenes as S
+from benchmarks.paper.paper_scale import TARGET_S, scale_doc
 from torchsph.methods import get_method
 import torchsph.viscosity as tviscosity
 from torchsph import rheology, viscoelastic
@@ -73,6 +101,8 @@ from torchsph import rheology, viscoelastic
 METHODS = ("ours", "imm", "dfsph_ev", "dfsph_iv")
 LABEL = {"ours": "Ours", "imm": "IMM", "dfsph_ev": "DFSPH_ev", "dfsph_iv": "DFSPH_iv"}
 COLS = ("high_viscosity", "dynamic_mixing", "non_newtonian", "separation_blocked", "multitype")
+#: the runs of --checks (rheology gives the non-Newtonian and multitype columns)
+CHECKS = ("high_viscosity", "dynamic_mixing", "rheology", "separation_blocked")
 COL_LABEL = {"high_viscosity": "High visc. (dt≥1.5ms)", "dynamic_mixing": "Dynamic mixing",
              "non_newtonian": "Non-Newtonian", "separation_blocked": "Mixing, sep. blocked",
              "multitype": "Multitype in one sim"}
@@ -84,24 +114,70 @@ def mark(b):
     return "✓" if b else "✗"
 
 
+#: the readings of the viscosity numbers (module docstring, "The paper's reading")
+READINGS = ("pas", "paper")
+
+
+class Reading:
+    """How one run reads the checks' scenes: ``pas`` (the numbers in Pa s at the checks' own sizes, the raw
+    dicts unchanged) or ``paper`` (the numbers as ν in m²/s at s = :data:`TARGET_S`: lengths and wall velocities
+    × ``TARGET_S / s_check``, times kept, ``viscosity_units: kinematic``; ours with
+    ``ct_integrator: semi_implicit``); ``bonded_drag`` turns ``material.bonded_drag`` on for ours."""
+
+    def __init__(self, name: str = "pas", bonded_drag: bool = False):
+        if name not in READINGS:
+            raise ValueError(f"reading must be one of {', '.join(READINGS)}, got {name!r}")
+        self.name, self.bonded_drag = name, bool(bonded_drag)
+
+    def factor(self, s: float) -> float:
+        """The length factor of a check whose Pa s scene has spacing ``s``."""
+        return TARGET_S / s if self.name == "paper" else 1.0
+
+    def speed(self, h: float, s: float, k: float = 3.0) -> float:
+        """The speed bound k·sqrt(2 g h) + 1 m/s of a fall of ``h`` (a Pa s length) at this reading."""
+        return k * math.sqrt(2 * S.G * h * self.factor(s)) + 1.0
+
+    def apply(self, raw: dict, s: float) -> dict:
+        """``raw`` (a Pa s scene of spacing ``s``) at this reading."""
+        if self.name == "paper":
+            m = raw["method"]
+            raw = scale_doc(raw, self.factor(s), 1.0)
+            if m == "ours":
+                raw["material"]["ct_integrator"] = "semi_implicit"
+        if self.bonded_drag and raw["method"] == "ours":
+            raw.setdefault("material", {})["bonded_drag"] = True
+        return raw
+
+
+PAS = Reading()
+
+
 # ---------------------------------------------------------------------------------------------
 # 1. high viscosity
 # ---------------------------------------------------------------------------------------------
 
-def check_high_viscosity(m, device, dtype, s, seeds=(0, 1)):
+def high_viscosity_scenes(m, s, reading=PAS, seeds=(0, 1)):
+    """Check 1's scenes (one per seed) and the relaxation scenes of their starts, at ``reading``."""
     dt, T, n, drop, eta = 1.5e-3, 0.3, 20, 0.1, 10.0
     geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=2, t_end=T)
-    sb = 3.0 * math.sqrt(2 * S.G * (drop + n * s)) + 1.0
-    raws = [S.drop_block(m, eta, dt=dt, seed=sd, max_speed=10 * sb, speed_bound=sb, **geo) for sd in seeds]
+    sb = reading.speed(drop + n * s, s)
+    raws = [reading.apply(S.drop_block(m, eta, dt=dt, seed=sd, max_speed=10 * sb, speed_bound=sb, **geo), s)
+            for sd in seeds]
+    relax = [scale_doc(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo), reading.factor(s), 1.0)
+             if reading.name == "paper" else S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo) for sd in seeds]
+    return raws, relax, (dt, T, eta)
+
+
+def check_high_viscosity(m, device, dtype, s, seeds=(0, 1), reading=PAS):
+    raws, relax, (dt, T, eta) = high_viscosity_scenes(m, s, reading, seeds)
     sim = S.make_sim(raws, device, dtype)
-    xs = [S.relax_positions(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo), device, dtype, steps=20)[0]
-          for sd in seeds]
+    xs = [S.relax_positions(r, device, dtype, steps=20)[0] for r in relax]
     sim.set_fluid(x=torch.cat(xs).clone())
     verd, info = S.run_batch(sim, dt, T)
     ok = all(v["stable"] for v in verd)
     failed = sorted({f for v in verd for f in v["failed"]})
     return ok, ("stable (both seeds)" if ok else "unstable: " + ", ".join(failed)), \
-        {"verdicts": verd, "seconds": info["seconds"], "eta": eta, "dt": dt, "s": s}
+        {"verdicts": verd, "seconds": info["seconds"], "eta": eta, "dt": dt, "s": 2 * raws[0]["particle_radius"]}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -127,8 +203,13 @@ def columns_scene(m, s=0.01, dt=1e-3, T=0.5, speed_bound=None):
     return raw
 
 
-def check_dynamic_mixing(m, device, dtype):
-    raw = columns_scene(m, speed_bound=2 * math.sqrt(2 * S.G * 0.3) + 1.0)
+def reading_columns(m, reading=PAS):
+    """Check 2's scene at ``reading``."""
+    return reading.apply(columns_scene(m, speed_bound=reading.speed(0.3, 0.01, k=2.0)), 0.01)
+
+
+def check_dynamic_mixing(m, device, dtype, reading=PAS):
+    raw = reading_columns(m, reading)
     sim = S.make_sim([raw], device, dtype)
     a0 = sim.state.fluid.alpha[:, 1].clone()
     vol0 = S.phase_volumes(sim)[0]
@@ -201,8 +282,13 @@ def classify(gam, eta):
     return "other", rho, spread
 
 
-def check_rheology(m, device, dtype):
-    raw = rheology_scene(m, speed_bound=3 * math.sqrt(2 * S.G * 0.35) + 1.0)
+def reading_rheology(m, reading=PAS):
+    """Check 3's (and 5's) scene at ``reading``."""
+    return reading.apply(rheology_scene(m, speed_bound=reading.speed(0.35, 0.01)), 0.01)
+
+
+def check_rheology(m, device, dtype, reading=PAS):
+    raw = reading_rheology(m, reading)
     sim = S.make_sim([raw], device, dtype)
     N = sim.layout.fluid_counts[0]
     nA = N // 2  # two equal blocks, A first
@@ -275,8 +361,9 @@ def check_rheology(m, device, dtype):
 SEP_RHO = ((900.0, 1000.0), (1000.0, 1500.0))
 
 
-def check_separation(m, device, dtype, T=2.0, rho=SEP_RHO[0]):
-    sb = 3 * math.sqrt(2 * S.G * 0.5) + 1.0
+def separation_scene(m, T=2.0, rho=SEP_RHO[0], reading=PAS):
+    """Check 4's scene for one density pair at ``reading``."""
+    sb = reading.speed(0.5, 0.01)
     if m.startswith("dfsph"):
         raw = S.settle_scene("imm", dt=1e-3, t_end=T, s=0.01, rho=rho, alpha=(0.5, 0.5), speed_bound=sb)
         raw.update(method=m, viscosity=1.0)
@@ -290,6 +377,11 @@ def check_separation(m, device, dtype, T=2.0, rho=SEP_RHO[0]):
         raw = S.settle_scene(m, dt=1e-3, t_end=T, s=0.01, rho=rho, alpha=(0.5, 0.5),
                              eta=S.WATER if m == "imm" else 1.0, speed_bound=sb)
     raw["neighbors"] = {"skin": 0.2}
+    return reading.apply(raw, 0.01)
+
+
+def check_separation(m, device, dtype, T=2.0, rho=SEP_RHO[0], reading=PAS):
+    raw = separation_scene(m, T, rho, reading)
     sim = S.make_sim([raw], device, dtype)
     trace = []
 
@@ -310,16 +402,35 @@ def main(argv=None):
     ap.add_argument("--hv-s", type=float, default=0.008,
                     help="particle spacing of the high-viscosity check, m (default 0.008: the impact CFL allows "
                          "1.5 ms and the explicit viscous bound forbids it; see check 1)")
+    ap.add_argument("--reading", choices=READINGS, default="pas",
+                    help="pas: the viscosity numbers in Pa s at the checks' sizes (default); paper: as nu in m^2/s "
+                         "at s = 8 cm (module docstring)")
+    ap.add_argument("--bonded-drag", action="store_true", help="material.bonded_drag on for ours")
+    ap.add_argument("--checks", default=",".join(CHECKS),
+                    help="the checks to run, of " + ",".join(CHECKS) + " (multitype comes with rheology; a check "
+                         "not run is reported as not run)")
     args = ap.parse_args(argv)
+    reading = Reading(args.reading, args.bonded_drag)
+    checks = [c for c in args.checks.split(",") if c]
+    bad = sorted(set(checks) - set(CHECKS))
+    if bad:
+        ap.error(f"unknown check(s) {', '.join(bad)}; choose from {', '.join(CHECKS)}")
     device, dtype = S.setup(args)
     s_hv = args.hv_s
     methods = [x for x in args.methods.split(",") if x]
     print(f"Table 2 (capabilities) — executable checks, 2D, {args.dtype} on {device}, "
-          f"{torch.get_num_threads()} thread(s) ({args.size}; the checks are small either way)")
+          f"{torch.get_num_threads()} thread(s) ({args.size}; the checks are small either way); reading "
+          f"{reading.name}{', bonded drag' if reading.bonded_drag else ''}")
     res = {m: {} for m in methods}
     why = {m: {} for m in methods}
     det = {m: {} for m in methods}
     t0 = time.perf_counter()
+
+    col_run = {"high_viscosity": "high_viscosity", "dynamic_mixing": "dynamic_mixing", "non_newtonian": "rheology",
+               "multitype": "rheology", "separation_blocked": "separation_blocked"}
+
+    def cell(m, c):
+        return mark(res[m].get(c, False)) if col_run[c] in checks else "·"
 
     def guarded(m, col, fn):
         try:
@@ -330,36 +441,50 @@ def main(argv=None):
             return None
 
     sep = {}
+    seconds = {m: {} for m in methods}
+
+    def timed(m, c, fn):
+        tc = time.perf_counter()
+        out = fn()
+        seconds[m][c] = time.perf_counter() - tc
+        return out
+
     for m in methods:
         tm = time.perf_counter()
-        r = guarded(m, "high_viscosity", lambda: check_high_viscosity(m, device, dtype, s_hv))
+        r = "high_viscosity" in checks and timed(m, "high_viscosity", lambda: guarded(
+            m, "high_viscosity", lambda: check_high_viscosity(m, device, dtype, s_hv, reading=reading)))
         if r:
             res[m]["high_viscosity"], why[m]["high_viscosity"], det[m]["high_viscosity"] = r
-        r = guarded(m, "dynamic_mixing", lambda: check_dynamic_mixing(m, device, dtype))
+        r = "dynamic_mixing" in checks and timed(m, "dynamic_mixing", lambda: guarded(
+            m, "dynamic_mixing", lambda: check_dynamic_mixing(m, device, dtype, reading=reading)))
         if r:
             res[m]["dynamic_mixing"], why[m]["dynamic_mixing"], det[m]["dynamic_mixing"] = r
-        r = guarded(m, "non_newtonian", lambda: check_rheology(m, device, dtype))
-        if r:
+        r = "rheology" in checks and timed(m, "rheology", lambda: guarded(
+            m, "non_newtonian", lambda: check_rheology(m, device, dtype, reading=reading)))
+        if r is False:
+            pass
+        elif r:
             nn, multi, desc, d = r
             res[m]["non_newtonian"], why[m]["non_newtonian"], det[m]["non_newtonian"] = nn, desc, d
             res[m]["multitype"], why[m]["multitype"] = multi, desc
         else:
             res[m]["multitype"], why[m]["multitype"] = False, why[m]["non_newtonian"]
-        r = guarded(m, "separation_blocked",
-                    lambda: {rho: check_separation(m, device, dtype, rho=rho) for rho in SEP_RHO})
+        r = "separation_blocked" in checks and timed(m, "separation_blocked", lambda: guarded(
+            m, "separation_blocked",
+            lambda: {rho: check_separation(m, device, dtype, rho=rho, reading=reading) for rho in SEP_RHO}))
         if r:
             sep[m] = r
         print(f"  {m}: {time.perf_counter() - tm:.0f} s  " +
               "  ".join(f"{c}={mark(res[m].get(c, False))}" for c in COLS if c in res[m]), flush=True)
     # separation blocked, relative to IMM
     ref = sep.get("imm")
-    if ref is None and "imm" not in methods:
-        ref = {rho: check_separation("imm", device, dtype, rho=rho) for rho in SEP_RHO}
+    if ref is None and "imm" not in methods and "separation_blocked" in checks:
+        ref = {rho: check_separation("imm", device, dtype, rho=rho, reading=reading) for rho in SEP_RHO}
         sep["imm_reference"] = ref
     for m in methods:
         if m not in sep:
             continue
-        mixing = res[m].get("dynamic_mixing", False)
+        mixing = res[m].get("dynamic_mixing", "dynamic_mixing" not in checks)  # not run: judged on the ratio
         ok, parts, unstable = mixing, [], []
         for rho, d in sep[m].items():
             r0 = ref[rho] if ref else None
@@ -374,6 +499,8 @@ def main(argv=None):
         res[m]["separation_blocked"] = ok
         if not mixing:
             parts.append("no easy mixing (check 2 failed)")
+        elif "dynamic_mixing" not in checks:
+            parts.append("check 2 not run: judged on the ratios alone")
         why[m]["separation_blocked"] = "; ".join(parts + unstable)
         det[m]["separation_blocked"] = {f"{rho[0]:g}/{rho[1]:g}": d for rho, d in sep[m].items()}
     total = time.perf_counter() - t0
@@ -385,20 +512,22 @@ def main(argv=None):
     for m in methods:
         row = f"{LABEL[m]:10s}"
         for ci, c in enumerate(COLS):
-            row += f"{mark(res[m].get(c, False)) + ' [' + mark(PAPER[m][ci]) + ']':>{w}s}"
+            row += f"{cell(m, c) + ' [' + mark(PAPER[m][ci]) + ']':>{w}s}"
         print(row)
     print("\nWhy (measured outcome per cell):")
     for m in methods:
         for c in COLS:
-            print(f"  {LABEL[m]:9s} {COL_LABEL[c]:22s} {mark(res[m].get(c, False))}  {why[m].get(c, '')}")
-    print(f"\ntotal {total:.0f} s")
+            print(f"  {LABEL[m]:9s} {COL_LABEL[c]:22s} {cell(m, c)}  {why[m].get(c, 'not run')}")
+    print(f"\ntotal {total:.0f} s (· = not run)")
     if args.json:
-        out = {m: {c: bool(res[m].get(c, False)) for c in COLS} for m in methods}
+        out = {m: {c: bool(res[m].get(c, False)) if col_run[c] in checks else None for c in COLS} for m in methods}
         out["paper"] = {m: {c: bool(PAPER[m][i]) for i, c in enumerate(COLS)} for m in PAPER}
         out["reasons"] = why
         out["details"] = det
         out["setup"] = {"dtype": args.dtype, "device": str(device), "threads": torch.get_num_threads(),
-                        "seconds": total, "high_viscosity_s": s_hv}
+                        "seconds": total, "high_viscosity_s": s_hv, "reading": reading.name,
+                        "bonded_drag": reading.bonded_drag, "checks": checks, "seconds_per_check": seconds,
+                        "spacing": {"high_viscosity": s_hv * reading.factor(s_hv), "others": 0.01 * reading.factor(0.01)}}
         Path(args.json).write_text(json.dumps(out, indent=1, default=lambda o: float(o) if np.isscalar(o) else str(o)))
         print(f"wrote {args.json}")
 
