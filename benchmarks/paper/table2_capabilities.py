@@ -62,7 +62,9 @@ those of the scaled falls, and ``ct_integrator: semi_implicit`` for ours (at ν 
 G = ρν/λ reaches 1.7e6 Pa: the explicit conformation update's elastic limit is 0.05–0.5 ms, physics.md §B.3b).
 Every check keeps its particle count. What each becomes:
 
-1. A 1.6 m block dropped 1 m into a 4 m tank, ν = 10 m²/s. The window of s in which the check tests the viscosity
+1. A 1.6 m block dropped 1 m into a 4 m tank, ν = 10 m²/s, for T = 0.948 s (the one time not kept: 0.3 s ×
+   sqrt(10), Froude, in whole 1.5 ms steps; the 1 m fall lands at 0.45 s, so 0.3 s would end before the impact —
+   the first run did, max |v| 2.9 m/s). The window of s in which the check tests the viscosity
    scheme moves: the fall now scales with s (drop = 12.5 s), so the impact CFL 0.4 s/sqrt(2 g · 12.5 s) allows
    1.5 ms for s ≥ 3.4 mm, and the explicit Monaghan bound 0.153 s²/ν forbids it for s < 31 cm. At s = 8 cm: CFL
    7.2 ms, Monaghan 0.098 ms — explicit viscosity cannot reach 1.5 ms, as the paper says; ours (semi-implicit
@@ -137,6 +139,14 @@ class Reading:
         """The speed bound k·sqrt(2 g h) + 1 m/s of a fall of ``h`` (a Pa s length) at this reading."""
         return k * math.sqrt(2 * S.G * h * self.factor(s)) + 1.0
 
+    def fall_time(self, T: float, dt: float, s: float) -> float:
+        """Check 1's run time: ``T`` at ``pas``; at ``paper`` T·sqrt(factor) (Froude: the fall is factor× higher),
+        a whole number of ``dt`` steps, so that the block lands (kept at 0.3 s, a 1 m fall would not reach the
+        floor, 0.45 s)."""
+        if self.name != "paper":
+            return T
+        return round(T * math.sqrt(self.factor(s)) / dt) * dt
+
     def apply(self, raw: dict, s: float) -> dict:
         """``raw`` (a Pa s scene of spacing ``s``) at this reading."""
         if self.name == "paper":
@@ -159,6 +169,7 @@ PAS = Reading()
 def high_viscosity_scenes(m, s, reading=PAS, seeds=(0, 1)):
     """Check 1's scenes (one per seed) and the relaxation scenes of their starts, at ``reading``."""
     dt, T, n, drop, eta = 1.5e-3, 0.3, 20, 0.1, 10.0
+    T = reading.fall_time(T, dt, s)
     geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=2, t_end=T)
     sb = reading.speed(drop + n * s, s)
     raws = [reading.apply(S.drop_block(m, eta, dt=dt, seed=sd, max_speed=10 * sb, speed_bound=sb, **geo), s)

@@ -32,7 +32,8 @@ def test_paper_reading_builds_every_check_kinematic_at_8_cm(m):
         assert sc.material.ct_integrator == ("semi_implicit" if m == "ours" else _resolved(r0).material.ct_integrator)
         assert sc.material.bonded_drag is False
         # the numbers are the Pa s reading's, times kept, lengths by one factor per check
-        assert raw["dt"] == r0["dt"] and raw["t_end"] == r0["t_end"]
+        assert raw["dt"] == r0["dt"]
+        assert raw["t_end"] == (pytest.approx(0.948) if "eta10" in raw["name"] else r0["t_end"])
         assert raw["phases"] == r0["phases"] and raw.get("viscosity") == r0.get("viscosity")
         f = 0.08 / (2 * r0["particle_radius"])
         assert math.isclose(raw["boundaries"][0]["max"][0], f * r0["boundaries"][0]["max"][0], rel_tol=1e-9)
