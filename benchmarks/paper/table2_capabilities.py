@@ -412,7 +412,8 @@ def main(argv=None):
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--hv-s", type=float, default=0.008,
                     help="particle spacing of the high-viscosity check, m (default 0.008: the impact CFL allows "
-                         "1.5 ms and the explicit viscous bound forbids it; see check 1)")
+                         "1.5 ms and the explicit viscous bound forbids it; see check 1; with --reading paper, the "
+                         "spacing of the Pa s scene that is scaled to 8 cm)")
     ap.add_argument("--reading", choices=READINGS, default="pas",
                     help="pas: the viscosity numbers in Pa s at the checks' sizes (default); paper: as nu in m^2/s "
                          "at s = 8 cm (module docstring)")
