@@ -405,7 +405,7 @@ def check_separation(m, device, dtype, T=2.0, rho=SEP_RHO[0], reading=PAS):
             "verdict": verd[0]}
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     S.add_common_args(ap)
@@ -421,6 +421,71 @@ def main(argv=None):
     ap.add_argument("--checks", default=",".join(CHECKS),
                     help="the checks to run, of " + ",".join(CHECKS) + " (multitype comes with rheology; a check "
                          "not run is reported as not run)")
+    return ap
+
+
+def _judge_separation(methods, checks, sep, res, why, det, device, dtype, reading) -> None:
+    """Check 4's verdict per method: S(T) against the IMM's (run here if it is not among the methods)."""
+    ref = sep.get("imm")
+    if ref is None and "imm" not in methods and "separation_blocked" in checks:
+        ref = {rho: check_separation("imm", device, dtype, rho=rho, reading=reading) for rho in SEP_RHO}
+        sep["imm_reference"] = ref
+    for m in methods:
+        if m not in sep:
+            continue
+        mixing = res[m].get("dynamic_mixing", "dynamic_mixing" not in checks)  # not run: judged on the ratio
+        ok, parts, unstable = mixing, [], []
+        for rho, d in sep[m].items():
+            r0 = ref[rho] if ref else None
+            d["S_imm_end"] = r0["S_end"] if r0 else None
+            ratio = d["S_end"] / r0["S_end"] if r0 and r0["S_end"] > 0 else float("nan")
+            d["ratio"] = ratio
+            ok = bool(ok and d["verdict"]["stable"] and ratio <= 0.5)
+            parts.append(f"ρ {rho[0]:g}/{rho[1]:g}: S(T) = {d['S_end']:.3f} vs IMM {r0['S_end']:.3f} (ratio {ratio:.2f})"
+                         if r0 else f"ρ {rho[0]:g}/{rho[1]:g}: no IMM reference")
+            if not d["verdict"]["stable"]:
+                unstable.append(f"ρ {rho[0]:g}/{rho[1]:g} unstable: " + ", ".join(d["verdict"]["failed"]))
+        res[m]["separation_blocked"] = ok
+        if not mixing:
+            parts.append("no easy mixing (check 2 failed)")
+        elif "dynamic_mixing" not in checks:
+            parts.append("check 2 not run: judged on the ratios alone")
+        why[m]["separation_blocked"] = "; ".join(parts + unstable)
+        det[m]["separation_blocked"] = {f"{rho[0]:g}/{rho[1]:g}": d for rho, d in sep[m].items()}
+
+
+def _report(args, methods, checks, col_run, res, why, det, cell, total, s_hv, reading, seconds, device) -> None:
+    """The table, the reasons per cell and (``--json``) the JSON."""
+    w = 24
+    print()
+    print("Table 2: capabilities, measured [paper]")
+    print(f"{'solver':10s}" + "".join(f"{COL_LABEL[c]:>{w}s}" for c in COLS))
+    for m in methods:
+        row = f"{LABEL[m]:10s}"
+        for ci, c in enumerate(COLS):
+            row += f"{cell(m, c) + ' [' + mark(PAPER[m][ci]) + ']':>{w}s}"
+        print(row)
+    print("\nWhy (measured outcome per cell):")
+    for m in methods:
+        for c in COLS:
+            print(f"  {LABEL[m]:9s} {COL_LABEL[c]:22s} {cell(m, c)}  {why[m].get(c, 'not run')}")
+    print(f"\ntotal {total:.0f} s (· = not run)")
+    if args.json:
+        out = {m: {c: bool(res[m].get(c, False)) if col_run[c] in checks else None for c in COLS} for m in methods}
+        out["paper"] = {m: {c: bool(PAPER[m][i]) for i, c in enumerate(COLS)} for m in PAPER}
+        out["reasons"] = why
+        out["details"] = det
+        out["setup"] = {"dtype": args.dtype, "device": str(device), "threads": torch.get_num_threads(),
+                        "seconds": total, "high_viscosity_s": s_hv, "reading": reading.name,
+                        "bonded_drag": reading.bonded_drag, "checks": checks, "seconds_per_check": seconds,
+                        "spacing": {"high_viscosity": s_hv * reading.factor(s_hv), "others": 0.01 * reading.factor(0.01)}}
+        Path(args.json).write_text(json.dumps(out, indent=1, default=lambda o: float(o) if np.isscalar(o) else str(o)))
+        print(f"wrote {args.json}")
+
+
+
+def main(argv=None):
+    ap = _parser()
     args = ap.parse_args(argv)
     reading = Reading(args.reading, args.bonded_drag)
     checks = [c for c in args.checks.split(",") if c]
@@ -488,61 +553,10 @@ def main(argv=None):
             sep[m] = r
         print(f"  {m}: {time.perf_counter() - tm:.0f} s  " +
               "  ".join(f"{c}={mark(res[m].get(c, False))}" for c in COLS if c in res[m]), flush=True)
-    # separation blocked, relative to IMM
-    ref = sep.get("imm")
-    if ref is None and "imm" not in methods and "separation_blocked" in checks:
-        ref = {rho: check_separation("imm", device, dtype, rho=rho, reading=reading) for rho in SEP_RHO}
-        sep["imm_reference"] = ref
-    for m in methods:
-        if m not in sep:
-            continue
-        mixing = res[m].get("dynamic_mixing", "dynamic_mixing" not in checks)  # not run: judged on the ratio
-        ok, parts, unstable = mixing, [], []
-        for rho, d in sep[m].items():
-            r0 = ref[rho] if ref else None
-            d["S_imm_end"] = r0["S_end"] if r0 else None
-            ratio = d["S_end"] / r0["S_end"] if r0 and r0["S_end"] > 0 else float("nan")
-            d["ratio"] = ratio
-            ok = bool(ok and d["verdict"]["stable"] and ratio <= 0.5)
-            parts.append(f"ρ {rho[0]:g}/{rho[1]:g}: S(T) = {d['S_end']:.3f} vs IMM {r0['S_end']:.3f} (ratio {ratio:.2f})"
-                         if r0 else f"ρ {rho[0]:g}/{rho[1]:g}: no IMM reference")
-            if not d["verdict"]["stable"]:
-                unstable.append(f"ρ {rho[0]:g}/{rho[1]:g} unstable: " + ", ".join(d["verdict"]["failed"]))
-        res[m]["separation_blocked"] = ok
-        if not mixing:
-            parts.append("no easy mixing (check 2 failed)")
-        elif "dynamic_mixing" not in checks:
-            parts.append("check 2 not run: judged on the ratios alone")
-        why[m]["separation_blocked"] = "; ".join(parts + unstable)
-        det[m]["separation_blocked"] = {f"{rho[0]:g}/{rho[1]:g}": d for rho, d in sep[m].items()}
+    _judge_separation(methods, checks, sep, res, why, det, device, dtype, reading)
     total = time.perf_counter() - t0
 
-    w = 24
-    print()
-    print("Table 2: capabilities, measured [paper]")
-    print(f"{'solver':10s}" + "".join(f"{COL_LABEL[c]:>{w}s}" for c in COLS))
-    for m in methods:
-        row = f"{LABEL[m]:10s}"
-        for ci, c in enumerate(COLS):
-            row += f"{cell(m, c) + ' [' + mark(PAPER[m][ci]) + ']':>{w}s}"
-        print(row)
-    print("\nWhy (measured outcome per cell):")
-    for m in methods:
-        for c in COLS:
-            print(f"  {LABEL[m]:9s} {COL_LABEL[c]:22s} {cell(m, c)}  {why[m].get(c, 'not run')}")
-    print(f"\ntotal {total:.0f} s (· = not run)")
-    if args.json:
-        out = {m: {c: bool(res[m].get(c, False)) if col_run[c] in checks else None for c in COLS} for m in methods}
-        out["paper"] = {m: {c: bool(PAPER[m][i]) for i, c in enumerate(COLS)} for m in PAPER}
-        out["reasons"] = why
-        out["details"] = det
-        out["setup"] = {"dtype": args.dtype, "device": str(device), "threads": torch.get_num_threads(),
-                        "seconds": total, "high_viscosity_s": s_hv, "reading": reading.name,
-                        "bonded_drag": reading.bonded_drag, "checks": checks, "seconds_per_check": seconds,
-                        "spacing": {"high_viscosity": s_hv * reading.factor(s_hv), "others": 0.01 * reading.factor(0.01)}}
-        Path(args.json).write_text(json.dumps(out, indent=1, default=lambda o: float(o) if np.isscalar(o) else str(o)))
-        print(f"wrote {args.json}")
-
+    _report(args, methods, checks, col_run, res, why, det, cell, total, s_hv, reading, seconds, device)
 
 if __name__ == "__main__":
     main()
