@@ -416,7 +416,7 @@ class Simulator:
         if not settling:
             held_fluid, held = self.emitters.nozzle(fluid, state.t, self.alive)
             if held is not None:
-                self.monitor.add_work(fluid, held_fluid, held)
+                self.monitor.add_work(fluid, held_fluid)
                 fluid = held_fluid
             fluid, newly = self.emitters.emit(fluid, state.t, self.alive)
             if newly is not None:

@@ -173,18 +173,16 @@ class StabilityMonitor:
         p = (V0 * (fluid.alpha * rho).unsqueeze(-1) * fluid.v_phase).sum(1).double() * w.unsqueeze(1)
         self.P = self.P + _ssum(p, sc, S)
 
-    def add_work(self, before, after, mask) -> None:
-        """A prescribed change of the phase velocities of the ``mask`` (N,) particles, from ``before`` to
-        ``after`` (an emitter's nozzle, :meth:`torchsph.emitter.Emitters.nozzle`): the kinetic energy and the
-        momentum it adds (or removes) are work done on the system, W_in += ΔE_kin and P += Δp."""
+    def add_work(self, before, after) -> None:
+        """A prescribed change of phase velocities from ``before`` to ``after`` (an emitter's nozzle,
+        :meth:`torchsph.emitter.Emitters.nozzle`; the particles it did not touch are identical in both): the
+        kinetic energy and the momentum it adds (or removes) are work done on the system, W_in += ΔE_kin and
+        P += Δp."""
         S, sc = self.S, after.scene
-        w = mask.double()
-        V0, rho = self.sim.layout.V0, self.sim.params.rho0[sc]
-        dek = (self.phase_kinetic_energy(after) - self.phase_kinetic_energy(before)) * w
+        dek = self.phase_kinetic_energy(after) - self.phase_kinetic_energy(before)
         self.W_in = self.W_in + _ssum(dek, sc, S)
         self.W_in_scale = self.W_in_scale + _ssum(dek.abs(), sc, S)
-        mv = lambda f: (V0 * (f.alpha * rho).unsqueeze(-1) * f.v_phase).sum(1).double()  # noqa: E731
-        self.P = self.P + _ssum((mv(after) - mv(before)) * w.unsqueeze(1), sc, S)
+        self.P = self.P + self._momentum(after) - self._momentum(before)
 
     # ------------------------------------------------------------------ energy and momentum
     def _mass(self, f):
