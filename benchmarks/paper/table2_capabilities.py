@@ -174,8 +174,7 @@ def high_viscosity_scenes(m, s, reading=PAS, seeds=(0, 1)):
     sb = reading.speed(drop + n * s, s)
     raws = [reading.apply(S.drop_block(m, eta, dt=dt, seed=sd, max_speed=10 * sb, speed_bound=sb, **geo), s)
             for sd in seeds]
-    relax = [scale_doc(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo), reading.factor(s), 1.0)
-             if reading.name == "paper" else S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo) for sd in seeds]
+    relax = [reading.apply(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo), s) for sd in seeds]
     return raws, relax, (dt, T, eta)
 
 
@@ -483,7 +482,6 @@ def _report(args, methods, checks, col_run, res, why, det, cell, total, s_hv, re
         print(f"wrote {args.json}")
 
 
-
 def main(argv=None):
     ap = _parser()
     args = ap.parse_args(argv)
@@ -538,14 +536,12 @@ def main(argv=None):
             res[m]["dynamic_mixing"], why[m]["dynamic_mixing"], det[m]["dynamic_mixing"] = r
         r = "rheology" in checks and timed(m, "rheology", lambda: guarded(
             m, "non_newtonian", lambda: check_rheology(m, device, dtype, reading=reading)))
-        if r is False:
-            pass
-        elif r:
+        if r is None:  # not expressible: guarded gave non-Newtonian its reason, multitype shares it
+            res[m]["multitype"], why[m]["multitype"] = False, why[m]["non_newtonian"]
+        elif r:  # (False: not run)
             nn, multi, desc, d = r
             res[m]["non_newtonian"], why[m]["non_newtonian"], det[m]["non_newtonian"] = nn, desc, d
             res[m]["multitype"], why[m]["multitype"] = multi, desc
-        else:
-            res[m]["multitype"], why[m]["multitype"] = False, why[m]["non_newtonian"]
         r = "separation_blocked" in checks and timed(m, "separation_blocked", lambda: guarded(
             m, "separation_blocked",
             lambda: {rho: check_separation(m, device, dtype, rho=rho, reading=reading) for rho in SEP_RHO}))
