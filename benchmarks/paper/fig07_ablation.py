@@ -186,16 +186,15 @@ def summarise(records: dict, times, variants: list[str], ablation_of: dict, seed
                              "c_eta_ablation": float(np.mean([records[f"{abl}|{blk}|{s}"]["c_eta"][k] for s in seeds])),
                              # λγ̇ of the flowing particles of the full runs: p5, p50, p95 (means over seeds)
                              "wi_flowing_full": np.mean([records[f"{var}|{blk}|{s}"]["wi_flowing"][k] for s in seeds],
-                                                        axis=0).tolist()
-                             if "wi_flowing" in records[f"{var}|{blk}|{seeds[0]}"] else None})
+                                                        axis=0).tolist()})
     return rows
 
 
 def verdicts(rows: list[dict], variants, times, blocks=BLOCKS) -> list[dict]:
-    """Per variant and time; with a subset of ``blocks`` the missing blocks' entries are False (0 for the
-    Newtonian control)."""
+    """Per variant and time; with a subset of ``blocks`` the missing blocks' entries are False (None for the
+    Newtonian control: not run is not passed)."""
     out = []
-    nan = {"dx_f_mean": float("nan"), "beyond_spread": False, "paired_consistent": False, "dx_f": [0.0]}
+    nan = {"dx_f_mean": float("nan"), "beyond_spread": False, "paired_consistent": False, "dx_f": None}
     for var in variants:
         for T in times:
             r = {blk: next((x for x in rows if x["variant"] == var and x["block"] == blk and x["t"] == T), nan)
@@ -209,7 +208,8 @@ def verdicts(rows: list[dict], variants, times, blocks=BLOCKS) -> list[dict]:
                         "shown": bool(ok_thin and ok_thick),
                         "thin_ok_paired": bool(p_thin), "thick_ok_paired": bool(p_thick),
                         "shown_paired": bool(p_thin and p_thick),
-                        "newtonian_dx_f_max_abs": float(np.max(np.abs(r["newtonian"]["dx_f"])))})
+                        "newtonian_dx_f_max_abs": None if r["newtonian"]["dx_f"] is None
+                        else float(np.max(np.abs(r["newtonian"]["dx_f"])))})
     return out
 
 
@@ -327,8 +327,9 @@ def print_tables(rows, verd, times, meta) -> None:
         print(f"{var:<40} " + " ".join(f"{c:>17}" for c in cells))
     print("  (thin, thick): + = that block's Δx_f has the expected sign and |mean| exceeds the seed spread of x_f\n"
           "  p(thin, thick): + = expected sign in every seed's paired Δx_f and |mean| > 2 sd of the paired Δx_f")
-    nmax = max(v["newtonian_dx_f_max_abs"] for v in verd)
-    print(f"Newtonian control: max |Δx_f| over all variants and times = {nmax:.3g} m (expected 0)")
+    ctl = [v["newtonian_dx_f_max_abs"] for v in verd if v["newtonian_dx_f_max_abs"] is not None]
+    print(f"Newtonian control: max |Δx_f| over all variants and times = {max(ctl):.3g} m (expected 0)" if ctl
+          else "Newtonian control: not run (--blocks)")
 
 
 def markdown_summary(data: dict) -> str:
@@ -342,11 +343,15 @@ def markdown_summary(data: dict) -> str:
         for T in times:
             g = {r["block"]: r for r in rows if r["variant"] == var and r["t"] == T}
             v = next(x for x in verd if x["variant"] == var and x["t"] == T)
-            th, tk, nw = g["thinning"], g["thickening"], g["newtonian"]
-            lines.append(f"| {var} | {T:g} | {1e3 * th['dx_f_mean']:+.0f} ({1e3 * th['seed_spread']:.0f}) | "
-                         f"{1e3 * tk['dx_f_mean']:+.0f} ({1e3 * tk['seed_spread']:.0f}) | {1e3 * nw['dx_f_mean']:+.0f} | "
-                         f"{tk['c_eta_full']:.1f} / {tk['c_eta_ablation']:.1f} | "
-                         f"{'yes' if v['shown'] else 'no'} / {'yes' if v['shown_paired'] else 'no'} |")
+            def dx(b, spread=True):  # a block not run (--blocks) reads —
+                r = g.get(b)
+                if r is None:
+                    return "—"
+                return f"{1e3 * r['dx_f_mean']:+.0f}" + (f" ({1e3 * r['seed_spread']:.0f})" if spread else "")
+            tk = g.get("thickening")
+            lines.append(f"| {var} | {T:g} | {dx('thinning')} | {dx('thickening')} | {dx('newtonian', False)} | "
+                         + (f"{tk['c_eta_full']:.1f} / {tk['c_eta_ablation']:.1f}" if tk else "—")
+                         + f" | {'yes' if v['shown'] else 'no'} / {'yes' if v['shown_paired'] else 'no'} |")
     return "\n".join(lines)
 
 
