@@ -101,6 +101,30 @@ def test_paper_reading_configs_are_generated_from_their_variants():
         assert scenes[0]["phases"] == paper_scale._scenes(var)[0]["phases"], fig
 
 
+def test_froude_scaling_keeps_a_moving_wall_in_step_with_the_run():
+    """With time factor √f a wall's velocity scales by f/√f and its angular velocity by 1/√f: it sweeps the same
+    fraction of the scene in the same fraction of the run (Froude similarity)."""
+    from benchmarks.paper import paper_scale
+
+    doc = {"particle_radius": 0.005, "t_end": 2.0,
+           "boundaries": [{"shape": "polygon", "vertices": [[0.1, 0.1], [0.2, 0.1], [0.2, 0.2]],
+                           "motion": {"rotate": {"center": [0.15, 0.15], "omega": 6.0, "start": 0.3, "stop": 2.5}}},
+                          {"shape": "box", "min": [0, 0], "max": [1, 1],
+                           "motion": {"translate": {"velocity": [0.5, 0.0], "start": 0.0, "stop": 1.0}}}]}
+    f, tf = 16.0, 4.0
+    out = paper_scale.scale_doc(doc, f, tf)
+    rot, tra = out["boundaries"][0]["motion"]["rotate"], out["boundaries"][1]["motion"]["translate"]
+    assert rot["omega"] == pytest.approx(6.0 / tf) and rot["center"] == [2.4, 2.4]
+    assert (rot["start"], rot["stop"], out["t_end"]) == pytest.approx((0.3 * tf, 2.5 * tf, 2.0 * tf))
+    assert tra["velocity"] == pytest.approx([0.5 * f / tf, 0.0])
+    # the angle turned and the distance moved, in units of the scene, are those of the variant
+    assert rot["omega"] * (rot["stop"] - rot["start"]) == pytest.approx(6.0 * 2.2)
+    assert tra["velocity"][0] * tra["stop"] / f == pytest.approx(0.5 * 1.0)
+    # time factor 1 (every figure but Fig. 9): angular velocities unchanged, velocities × f
+    same = paper_scale.scale_doc(doc, f, 1.0)["boundaries"]
+    assert same[0]["motion"]["rotate"]["omega"] == 6.0 and same[1]["motion"]["translate"]["velocity"][0] == 8.0
+
+
 def test_cross_inversion_recovers_the_shear_rate():
     """benchmarks/experiments/shear_rates_from_trajectory.py inverts eq. 31 exactly in the thickening interval."""
     import torch

@@ -1,0 +1,41 @@
+"""The observed convergence order of benchmarks/paper/convergence.py against hand-computed values (issue 21 item 5)."""
+import math
+
+import pytest
+
+from benchmarks.paper.convergence import observed_order, scalars, study
+
+
+def test_second_order_values_give_order_two_and_the_limit():
+    # f(h) = 3 + 0.4 h^2 at h = 1, 1/sqrt2, 1/2: 3.4, 3.2, 3.1 -> differences 0.2, 0.1 -> p = ln 2 / ln sqrt2 = 2
+    r = observed_order(3.4, 3.2, 3.1)
+    assert r["order"] == pytest.approx(2.0, abs=1e-12)
+    assert r["extrapolated"] == pytest.approx(3.0, abs=1e-12)  # 3.1 - 0.1/(2 - 1)
+
+
+def test_first_order_and_decreasing_values():
+    # f(h) = 1 - h: 0, 1 - 1/sqrt2, 0.5 -> ratio of differences sqrt2 -> p = 1, limit 1
+    r = observed_order(0.0, 1 - 1 / math.sqrt(2), 0.5)
+    assert r["order"] == pytest.approx(1.0, abs=1e-12)
+    assert r["extrapolated"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_oscillating_or_flat_values_have_no_order():
+    assert observed_order(1.0, 2.0, 1.5) == {"order": None, "extrapolated": None}
+    assert observed_order(1.0, 1.0, 1.0) == {"order": None, "extrapolated": None}
+    assert observed_order(1.0, float("nan"), 1.0)["order"] is None
+
+
+def test_scalars_flatten_lists_and_dicts_and_skip_statuses():
+    crit = [{"name": "a", "value": 1.5}, {"name": "steps", "value": [0.2, 0.3]},
+            {"name": "x_f", "value": {"thinning": -1.0}}, {"name": "status", "value": "ok"},
+            {"name": "flag", "value": True}]
+    assert scalars(crit) == {"a": 1.5, "steps[0]": 0.2, "steps[1]": 0.3, "x_f[thinning]": -1.0}
+
+
+def test_a_verdict_that_flips_between_the_two_finest_sizes_is_unresolved():
+    def row(v, ok):
+        return {"criteria": [{"name": "m", "value": v}], "verdict": ok}
+    assert study("f", [row(1.0, False), row(0.9, True), row(0.85, False)])["verdict"] == "unresolved"
+    assert study("f", [row(1.0, False), row(0.9, True), row(0.85, True)])["verdict"] == "reproduced"
+    assert study("f", [row(1.0, True), row(0.9, False), row(0.85, False)])["verdict"] == "not reproduced"
