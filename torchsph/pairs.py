@@ -21,7 +21,7 @@ from .pressure import PairOperator, volume_ratio
 from .sph import Pairs, compact_neighbors, dense_pairs, make_pairs
 from .state import Layout, State
 
-__all__ = ["StepPairs", "PairBuilder", "PairGeometry", "lattice_factor", "dense_neighbors", "assemble", "evaluate",
+__all__ = ["StepPairs", "PairBuilder", "active_counts", "PairGeometry", "lattice_factor", "dense_neighbors", "assemble", "evaluate",
            "LAYOUTS"]
 
 #: pair layouts: ``dense`` (N, K) padded neighbour matrices (default), ``edges`` (E,) lists + CSR.
@@ -105,6 +105,11 @@ def lattice_factor(s: float, h: float, dim: int, V0: float) -> float:
     x = lattice_offsets(s, h, dim)
     gw = cubic_spline_grad(x, torch.linalg.vector_norm(x, dim=1), h, dim)
     return float((V0 * V0 * (gw * gw).sum(1)).sum())
+
+
+def active_counts(active: torch.Tensor, scene: torch.Tensor, num_scenes: int, dtype) -> torch.Tensor:
+    """(S,) active fluid particles per scene, at least 1 (the divisor of the per-scene means with emitters)."""
+    return torch.zeros(num_scenes, dtype=dtype, device=active.device).index_add(0, scene, active.to(dtype)).clamp_min(1)
 
 
 class PairBuilder:
@@ -245,8 +250,7 @@ class PairBuilder:
             self._active = active
             keep = torch.cat([active, torch.ones(num_walls, dtype=torch.bool, device=active.device)])
             self._search = torch.nonzero(keep).squeeze(1)
-            self._counts = torch.zeros(num_scenes, dtype=self.layout.counts.dtype, device=active.device).index_add(
-                0, scene, active.to(self.layout.counts.dtype)).clamp_min(1)
+            self._counts = active_counts(active, scene, num_scenes, self.layout.counts.dtype)
             self.nlist.reset()
             self._cand = None
         return self._counts

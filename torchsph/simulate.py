@@ -159,8 +159,7 @@ class Simulator:
             sv = c0.solver
             forced = sv.compile == "on" or (sv.compile == "auto" and os.environ.get("TORCHSPH_COMPILE") == "1")
             # options the fused passes do not implement take the reference path (auto) or are refused (fused)
-            unsupported = ("material.artificial_stress" if getattr(c0.material, "artificial_stress", False) else
-                           "an inflow emitter" if getattr(self, "emitters", None) is not None else None)
+            unsupported = "material.artificial_stress" if getattr(c0.material, "artificial_stress", False) else None
             self.pair_backend = resolve_pair_backend(sv.pair_backend, self.device, forced, nb.layout, layout.dim,
                                                      unsupported)
             # the fused passes replace the eager path's pair phase; they measured faster than the compiled step too

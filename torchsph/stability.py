@@ -264,14 +264,14 @@ class StabilityMonitor:
         """The per-scene reductions over the particles of a step, (S,) float64 each: ``nonfinite`` (bool),
         ``speed`` (max |v_k|), ``outside`` (the farthest distance outside the domain); with the criteria enabled
         also ``trace`` (max tr C), ``alpha_min``, ``alpha_max``, ``energy`` (E on the unwrapped positions, which it
-        advances) and, with moving walls, ``momentum`` (S, D). One C++ pass on the fused path (torchsph._ext);
-        a batch with an emitter (``f.active``: its inactive slots enter no figure) never runs fused
-        (:func:`torchsph._ext.resolve_pair_backend`), so only the reference code masks."""
+        advances) and, with moving walls, ``momentum`` (S, D). One C++ pass on the fused path (torchsph._ext),
+        which has no mask: a batch with an emitter (``f.active``: its inactive slots enter no figure) takes the
+        masked PyTorch code below on either path."""
         S, f = self.S, new.fluid
         sc = f.scene
         dd = torch.float64
         act = f.active
-        if self._fused:
+        if self._fused and act is None:
             from ._ext.ops import OPS
 
             p, lay = self.sim.params, self.sim.layout

@@ -161,13 +161,14 @@ def test_inactive_slots_pair_with_nothing_and_are_parked():
     assert float(f.v_phase[off].abs().max()) == 0.0
 
 
-def test_batch_with_an_emitter_equals_its_scenes_alone():
+@pytest.mark.parametrize("backend", ["fused", "reference"])
+def test_batch_with_an_emitter_equals_its_scenes_alone(backend):
     """float64, fixed dt: two emitter scenes (different α, speeds) and a plain dam break in one batch equal
-    each scene run alone, bit for bit (on the same pair path: the reference one, which emitter batches take)."""
+    each scene run alone, bit for bit (on the default pair path, the fused one; and on the reference one)."""
     a = jet("ours", dt=0.001, t_end=0.06, name="a", phases=[{"name": "water", "density": 1000.0, "viscosity": 0.02},
                                                           {"name": "polymer", "density": 1000.0, "viscosity": 1.0}])
     a["boundaries"][1]["alpha"] = [0.2, 0.8]
-    a.setdefault("solver", {})["pair_backend"] = "reference"  # as a batch with an emitter runs (c alone: fused)
+    a["solver"] = {"pair_backend": backend}
     b = copy.deepcopy(a)
     b["name"] = "b"
     b["boundaries"][1].update(velocity=0.8, width=0.06, alpha=[0.7, 0.3])
@@ -177,6 +178,7 @@ def test_batch_with_an_emitter_equals_its_scenes_alone():
     c["fluids"] = [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.2]}]
     batch = Simulator(load_config({"scenes": [a, b, c]}), dtype=torch.float64)
     alone = [Simulator(load_config(r), dtype=torch.float64) for r in (a, b, c)]
+    assert {s.pairs.pair_layout for s in [batch, *alone]} == {"edges" if backend == "reference" else "fused"}
     for _ in range(60):
         batch.step(0.001)
         for s in alone:

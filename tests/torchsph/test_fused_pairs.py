@@ -294,11 +294,38 @@ def test_artificial_stress_runs_on_the_reference_path():
         make_sim(_with(raw, solver={"pair_backend": "fused"}))
 
 
-def test_a_batch_with_an_emitter_runs_on_the_reference_path():
-    """The fused passes do not place an emitter's layers: a batch with an emitter takes the reference path."""
+@pytest.mark.parametrize("method", ["ours", "dfsph_ev"])
+def test_a_batch_with_an_emitter_runs_fused_and_equals_the_reference_path(method):
+    """An emitter batch (fixed-capacity slots, an active mask) takes the fused path: its inactive slots are in no
+    pair (``cell_pairs``' active hook), the per-scene means divide by the active counts, and the stability figures
+    are the masked ones. float64, fixed dt, 150 steps with layers placed all along and the nozzle holding them:
+    the same fluid as the reference path to round-off, the same layers and the same verdict."""
     from .test_emitter import jet
 
     from torchsph.config import load_config
     from torchsph.simulate import Simulator
 
-    assert Simulator(load_config(jet("ours", dt=0.001, t_end=0.02))).pairs.pair_layout == "edges"
+    raw = jet(method, dt=0.001, t_end=0.16, phases=[{"name": "water", "density": 1000.0, "viscosity": 0.02},
+                                                   {"name": "polymer", "density": 1000.0, "viscosity": 1.0}]
+              if method == "ours" else None)
+    if raw["phases"] is None:
+        raw.pop("phases")
+    sims = {}
+    for backend in ("fused", "reference"):
+        r = copy.deepcopy(raw)
+        r.setdefault("solver", {})["pair_backend"] = backend
+        sims[backend] = Simulator(load_config(r), dtype=torch.float64)
+        for _ in range(150):
+            sims[backend].step(0.001)
+    fu, ref = sims["fused"], sims["reference"]
+    assert fu.pairs.pair_layout == "fused" and ref.pairs.pair_layout == "edges"
+    assert fu.emitters.layers == ref.emitters.layers and fu.emitters.layers[0] >= 7  # 1 m/s × 0.15 s / s
+    assert torch.equal(fu.state.fluid.active, ref.state.fluid.active)
+    act = ref.state.fluid.active
+    assert int(act.sum()) >= 28 and float(ref.state.fluid.v_phase[act].abs().max()) > 0.5
+    for name in ("x", "v_phase", "alpha", "C"):
+        ta, tb = getattr(fu.state.fluid, name), getattr(ref.state.fluid, name)
+        scale = float(tb.abs().max()) or 1.0
+        err = float((ta - tb).abs().max()) / scale
+        assert err <= TOL, f"{name}: fused vs reference differ by {err:.3g} (relative)"
+    assert fu.status() == ref.status() == ["ok"]

@@ -17,7 +17,7 @@ import torch
 
 from ..kernels import cubic_spline
 from ..neighbors import box_lengths, periodic_wrap
-from ..pairs import PairBuilder, StepPairs, lattice_factor
+from ..pairs import PairBuilder, StepPairs, active_counts, lattice_factor
 from ..sph import Pairs, make_pairs, rowdot
 from ..state import Layout, State
 from . import passes
@@ -174,6 +174,7 @@ class FusedPairBuilder:
         self.A_ref = lattice_factor(layout.s, layout.h, layout.dim, layout.V0)
         self.reallocations = 0
         self._reference = None
+        self._active = self._counts = None  # the emitters' active mask the counts belong to (by identity)
 
     def reference(self) -> PairBuilder:
         """The reference builder (edge layout, skin 0: exact pairs at every call) for inputs that require grad."""
@@ -181,11 +182,12 @@ class FusedPairBuilder:
             self._reference = PairBuilder(self.layout, self.wall_volume, self.wall_scene, "cell", 0.0, "edges")
         return self._reference
 
-    def __call__(self, state: State, active: torch.Tensor | None = None) -> StepPairs:
+    def __call__(self, state: State) -> StepPairs:
         lay = self.layout
         f, bx = state.fluid, state.boundary.x
         if torch.is_grad_enabled() and (f.x.requires_grad or bx.requires_grad):
             return self.reference()(state)
+        active = f.active  # emitters: inactive slots are in no pair (the op skips them), and the counts are active
         walls = bx.shape[0] > 0
         Vb = self.wall_volume.to(f.x.dtype) if walls else f.x.new_zeros((0,))
         ws = self.wall_scene if walls else f.scene.new_zeros((0,))
@@ -197,5 +199,14 @@ class FusedPairBuilder:
         ff = FusedPairSet(fp, fc, fv, f.x, f.x, lay.V0, gF, *geo)
         fb = FusedPairSet(bp, bc, bv, f.x, bx, self.wall_volume, gB, *geo) if walls else None
         op = FusedOperator(ff, fb, lay.V0, self.wall_volume if walls else None)
-        return StepPairs(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, scene=f.scene, counts=lay.counts,
-                         A_ref=self.A_ref)
+        return StepPairs(ff=ff, fb=fb, op=op, phi=phi, n_neighbors=nn, scene=f.scene,
+                         counts=lay.counts if active is None else self._active_counts(active, f.scene),
+                         A_ref=self.A_ref, active=active)
+
+    def _active_counts(self, active: torch.Tensor, scene: torch.Tensor) -> torch.Tensor:
+        """:func:`~torchsph.pairs.active_counts`, recomputed only for a new mask (emitters never change one in place,
+        so identity tells, as in the reference builder)."""
+        if active is not self._active:
+            self._active = active
+            self._counts = active_counts(active, scene, self.layout.num_scenes, self.layout.counts.dtype)
+        return self._counts
