@@ -34,6 +34,11 @@ default, finishes in about 10 minutes on 2 CPU cores):
   cells "timeout" at that rung (the cell keeps the last stable rung, flagged).
 * "—" means even the smallest rung failed (as the paper's "-").
 
+``--reading paper`` reads every viscosity number (the η grid and η_f) as ν in m²/s (physics.md A6:
+``material.viscosity_units: kinematic`` in every scene, ours with ``ct_integrator: semi_implicit`` as the
+paper-reading figures) at s = 8.5 cm by default, the block dropped 5 s (the protocol's 0.1 m at s = 2 cm,
+in spacings); the table's columns are then the paper's ν ranges.
+
 Every cell also reports s, h, λ, ρ, η, ν and the predicted bound of physics.md §B (2: Monaghan explicit
 0.153 s²/ν in 2D, 0.140 in 3D; 3: Oldroyd-B with the Algorithm-1 ordering, and dt ≤ λ for the
 Euler conformation update; 1: CFL 0.4 s/v with v = sqrt(2 g drop), the impact speed).
@@ -41,6 +46,7 @@ Euler conformation update; 1: CFL 0.4 s/v with v = sqrt(2 g drop), the impact sp
     python benchmarks/paper/table3_max_dt.py [--json out.json] [--threads 1] [--device cpu]
         [--dtype float32] [--size small|paper] [--methods ours,imm,dfsph_ev,dfsph_iv]
         [--ladder-ms 0.1,0.2,...] [--seeds 2] [--t-end 0.3] [--budget-s 150] [--lam 0.006] [--s 0.005]
+        [--reading pas|paper] [--drop 0.1] [--descend] [--closed-box]
 """
 from __future__ import annotations
 
@@ -70,8 +76,9 @@ MONAGHAN = {2: 0.153, 3: 0.140}
 
 
 def predicted_bound(method: str, eta: float, s: float, lam: float, rho: float, dim: int, eta_f: float,
-                    v_ref: float) -> dict:
-    """physics.md §B bounds (seconds) for one cell."""
+                    v_ref: float, semi_implicit: bool = False) -> dict:
+    """physics.md §B bounds (seconds) for one cell (η, η_f dynamic, Pa s); ``semi_implicit``: ours' conformation
+    update has no Oldroyd-B or Euler λ bound (physics.md Step 4.3)."""
     cfl = 0.4 * s / v_ref
     out = {"cfl": cfl}
     if method in ("dfsph_ev", "imm"):
@@ -82,11 +89,28 @@ def predicted_bound(method: str, eta: float, s: float, lam: float, rho: float, d
         k2 = KAPPA_S[dim] / s ** 2
         X = lam * nu_p * k2
         ob = (math.sqrt(1 + 4 * X) - 1) / (nu_p * k2) if X > 1e-12 else 2 * lam
-        out["oldroyd_b_alg1"] = min(2 * lam, ob)
-        out["euler_ct_lambda"] = lam
+        if not semi_implicit:
+            out["oldroyd_b_alg1"] = min(2 * lam, ob)
+            out["euler_ct_lambda"] = lam
         out["solvent_monaghan"] = MONAGHAN[dim] * s * s / (eta_f / rho)
     out["predicted"] = min(out.values())
     return out
+
+
+#: the readings of the viscosity numbers (``--reading``), and the spacing the paper's statements imply (physics.md A6)
+READINGS = ("pas", "paper")
+PAPER_READING_S = 0.085
+
+
+def at_reading(raw: dict, reading: str) -> dict:
+    """A drop-block scene at ``reading``: unchanged (``pas``), or its viscosity numbers read as ν in m²/s
+    (``paper``: ``material.viscosity_units: kinematic``; ours with ``ct_integrator: semi_implicit``)."""
+    if reading == "paper":
+        mat = raw.setdefault("material", {})
+        mat["viscosity_units"] = "kinematic"
+        if raw["method"] == "ours":
+            mat["ct_integrator"] = "semi_implicit"
+    return raw
 
 
 def fmt_ms(v) -> str:
@@ -112,7 +136,13 @@ def main(argv=None):
     ap.add_argument("--lam", type=float, default=0.006, help="λ of 'ours', s")
     ap.add_argument("--s", type=float, default=None,
                     help="particle spacing, m (default 0.005 small / 0.02 paper; the tank is 2.5 block widths)")
-    ap.add_argument("--drop", type=float, default=0.1, help="drop height of the block bottom, m")
+    ap.add_argument("--drop", type=float, default=None,
+                    help="drop height of the block bottom, m (default 0.1; --reading paper: 5 s, the protocol's 0.1 m "
+                         "at s = 2 cm in spacings)")
+    ap.add_argument("--reading", default="pas", choices=READINGS,
+                    help="pas: the η numbers in Pa s; paper: every viscosity number (η, η_f) as ν in m²/s "
+                         "(material.viscosity_units: kinematic in every scene; ours with ct_integrator: "
+                         "semi_implicit, as the paper-reading figures), default s = 8.5 cm (physics.md A6)")
     ap.add_argument("--descend", action="store_true",
                     help="search each cell's ladder from the top rung down (seed 0), then run the other seeds at "
                          "its first stable rung: the monotone ladder's value if stability is monotone in dt, "
@@ -149,13 +179,16 @@ def main(argv=None):
     for m in methods:
         if m not in METHODS:
             ap.error(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
-    s = args.s if args.s is not None else (0.02 if paper else 0.005)
-    drop, n, rho, eta_f = args.drop, args.n, 1000.0, S.WATER
+    kin = args.reading == "paper"
+    s = args.s if args.s is not None else (PAPER_READING_S if kin else 0.02 if paper else 0.005)
+    drop = args.drop if args.drop is not None else (5 * s if kin else 0.1)
+    n, rho, eta_f = args.n, 1000.0, S.WATER
+    to_dyn = rho if kin else 1.0  # the bounds' dynamic viscosity per viscosity number (ρ = 1000 everywhere)
     geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=dim, t_end=t_end, closed=args.closed_box)
     H = drop + n * s
     speed_bound = args.speed_factor * math.sqrt(2 * S.G * H) + 1.0
     v_ref = math.sqrt(2 * S.G * drop)
-    print(f"Table 3 (max stable dt) — physics.md §B protocol scaled down ({args.size}): {dim}D block {n}^{dim}, "
+    print(f"Table 3 (max stable dt) — physics.md §B protocol ({args.size}, reading {args.reading}): {dim}D block {n}^{dim}, "
           f"s = {s} m, h = {2 * s} m, drop {drop} m, T = {t_end} s, seeds {seeds}, jitter ±0.05 s (relaxed), "
           f"ρ = {rho:g}, λ = {args.lam * 1e3:g} ms, η_f = {eta_f}; {args.dtype} on {device}, "
           f"{torch.get_num_threads()} thread(s)")
@@ -179,8 +212,9 @@ def main(argv=None):
         """One batch: every (cell, seed) of ``active`` × ``seed_list`` at ``dt_ms`` in one tensor pass.
         Returns per cell (ok, rung record), and whether the batch ran out of budget."""
         dt = dt_ms * 1e-3
-        raws = [S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
-                             speed_bound=speed_bound, **geo) for (_, eta) in active for sd in seed_list]
+        raws = [at_reading(S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
+                                        speed_bound=speed_bound, **geo), args.reading)
+                for (_, eta) in active for sd in seed_list]
         sim = S.make_sim(raws, device, dtype)
         sim.set_fluid(x=torch.cat([relaxed[sd] for _ in active for sd in seed_list]).clone())
         n_steps = int(round(t_end / dt))
@@ -279,10 +313,10 @@ def main(argv=None):
             result[m][r] = val
             details[m][r] = {
                 "max_dt_ms": val, "timeout": timeout, "paper_ms": PAPER[m][r],
-                "cells": [{"eta_Pa_s": c[1], "nu_m2_s": c[1] / rho, "max_dt_ms": state[c]["max_dt_ms"],
+                "cells": [{"eta_Pa_s": c[1] * to_dyn, "nu_m2_s": c[1] * to_dyn / rho, "max_dt_ms": state[c]["max_dt_ms"],
                            "status": state[c]["status"],
                            "predicted_bound_ms": {k: v * 1e3 for k, v in predicted_bound(
-                               m, c[1], s, args.lam, rho, dim, eta_f, v_ref).items()},
+                               m, c[1] * to_dyn, s, args.lam, rho, dim, eta_f * to_dyn, v_ref, kin).items()},
                            "rungs": state[c]["rungs"]} for c in cs],
                 "s_m": s, "h_m": 2 * s, "lambda_s": args.lam if m == "ours" else None, "rho": rho,
                 "eta_f": eta_f if m in ("ours", "imm") else None, "seeds": seeds}
@@ -292,9 +326,11 @@ def main(argv=None):
     # the table
     w = 22
     print()
-    print(f"Table 3: maximum stable dt (ms), measured (paper) — {dim}D, s = {s} m; η in Pa s "
-          f"(the paper's caption says m²/s; here ρ = 1000 so ν = η/1000)")
-    print(f"{'solver':10s}" + "".join(f"{RANGE_LABEL[r]:>{w}s}" for r in RANGES))
+    print(f"Table 3: maximum stable dt (ms), measured (paper) — {dim}D, s = {s} m; "
+          + ("the viscosity numbers as ν in m²/s (material.viscosity_units: kinematic), as the paper's caption reads"
+             if kin else "η in Pa s (the paper's caption says m²/s; here ρ = 1000 so ν = η/1000)"))
+    label = {r: RANGE_LABEL[r].replace("η", "ν") if kin else RANGE_LABEL[r] for r in RANGES}
+    print(f"{'solver':10s}" + "".join(f"{label[r]:>{w}s}" for r in RANGES))
     for m in methods:
         row = f"{LABEL[m]:10s}"
         for r in RANGES:
@@ -314,14 +350,14 @@ def main(argv=None):
             for c in details[m][r]["cells"]:
                 pb = c["predicted_bound_ms"]
                 terms = ", ".join(f"{k}={v:.3g}" for k, v in pb.items() if k != "predicted")
-                print(f"  {LABEL[m]:9s} η={c['eta_Pa_s']:<6g} measured {fmt_ms(c['max_dt_ms']):>5s}  "
+                print(f"  {LABEL[m]:9s} {'ν' if kin else 'η'}={c['nu_m2_s' if kin else 'eta_Pa_s']:<6g} measured {fmt_ms(c['max_dt_ms']):>5s}  "
                       f"predicted {pb['predicted']:.3g} ({terms})  [{c['status']}]")
     print(f"\ntotal {total:.0f} s")
     if args.json:
         out = {m: {r: result[m][r] for r in RANGES} for m in methods}
         out["paper"] = {m: PAPER[m] for m in methods}
         out["details"] = details
-        out["protocol"] = {"size": args.size, "dim": dim, "block": n, "s": s, "h": 2 * s, "drop": drop,
+        out["protocol"] = {"size": args.size, "reading": args.reading, "dim": dim, "block": n, "s": s, "h": 2 * s, "drop": drop,
                            "t_end": t_end, "seeds": seeds, "jitter": 0.05, "relaxed_start": True,
                            "ladder_ms": ladder_ms, "search": "descend" if args.descend else "climb", "closed_box": args.closed_box, "etas": etas, "speed_bound": speed_bound, "lambda": args.lam,
                            "eta_f": eta_f, "rho": rho, "dtype": args.dtype, "device": str(device),
