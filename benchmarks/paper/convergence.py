@@ -21,7 +21,8 @@ threshold 5 % as in ``tests/torchsph/test_dam_break_front.py``) and the figure's
         [--reuse] [--threads 1] [--json docs/data/physics_decisions/convergence.json]
 
 Runs go to ``--runs`` (one trajectory per config and size); ``--reuse`` reads a finished trajectory of the same
-physics again (``paper_figures.run_scene``). The dam break is run in-process at 5, 3.54 and 2.5 mm (its own
+physics again (``paper_figures.run_scene``). ``--json`` is written after each figure; an existing file keeps the
+figures this run does not redo. The dam break is run in-process at 5, 3.54 and 2.5 mm (its own
 config's size is 5 mm).
 """
 from __future__ import annotations
@@ -41,6 +42,7 @@ from benchmarks.lib import figure_verdicts as fv
 
 RATIO = math.sqrt(2.0)
 SIZES = (1.0, 1.0 / RATIO, 0.5)  # particle radius / the config's
+SIZE_LABEL = {SIZES[0]: "s", SIZES[1]: "s/√2", SIZES[2]: "s/2"}
 #: figure → (the config whose verdict it is, companion configs the verdict also reads)
 FIGURES = {"fig06": ("fig06_viscoelastic_2d", ("fig06_ball_2d",)), "fig07": ("fig07_incline_2d", ()),
            "fig12": ("fig12_cement_2d", ())}
@@ -133,6 +135,10 @@ def study(fig: str, rows: list[dict]) -> dict:
                      **observed_order(*(v[n] for v in vals))) for n in names}
     verdicts = [r["verdict"] for r in rows]
     final = "unresolved" if verdicts[1] != verdicts[2] else ("reproduced" if verdicts[2] else "not reproduced")
+    # the criteria say nothing of stability; a verdict at a size where a run ended unstable says so
+    unstable = [f"{SIZE_LABEL[k]}: {n}" for k, r in zip(SIZES, rows) for n, st in r["status"].items() if st != "ok"]
+    if unstable:
+        final += " (unstable runs: " + "; ".join(unstable) + ")"
     return {"figure": fig, "sizes": list(SIZES), "verdicts": verdicts, "verdict": final, "metrics": order,
             "runs": rows}
 
@@ -154,6 +160,19 @@ def markdown(res: dict, s0: float) -> list[str]:
     return md + [""]
 
 
+def _companion_note(fig: str) -> list[str]:
+    """A line naming the companion configs, which run at the same ratios of their own s."""
+    comps = FIGURES.get(fig, (None, ()))[1]
+    if not comps:
+        return []
+    own = []
+    for c in comps:
+        doc = yaml.safe_load((ROOT / "configs" / "scenes" / f"{c}.yaml").read_text())
+        own.append(f"`{c}` at s = {200 * float((doc['scenes'][0] if 'scenes' in doc else doc)['particle_radius']):g} cm")
+    return ["The sizes are those of the verdict's config; its companion runs (" + ", ".join(own)
+            + ") at the same ratios of their own s.", ""]
+
+
 def _spacing(fig: str) -> float:
     if fig == "dam_break":
         return 2.0 * DAM_BREAK_RADIUS
@@ -170,7 +189,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     print(f"threads: {args.threads}; sizes: particle radius x {', '.join(f'{k:.4g}' for k in SIZES)}", flush=True)
-    out = {}
+    # a run of some figures updates theirs in an existing --json file and keeps the others
+    out = json.loads(args.json.read_text()) if args.json and args.json.exists() else {}
     for fig in args.only:
         rows = []
         for k in SIZES:
@@ -179,7 +199,7 @@ def main(argv=None) -> int:
                         else figure_run(fig, k, args.runs, args.threads, args.reuse))
             print("\n".join(fv.markdown(rows[-1]["criteria"])), flush=True)
         out[fig] = study(fig, rows)
-        print("\n".join(markdown(out[fig], _spacing(fig))), flush=True)
+        print("\n".join(markdown(out[fig], _spacing(fig)) + _companion_note(fig)), flush=True)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(out, indent=1, default=str))

@@ -34,8 +34,11 @@ def test_scalars_flatten_lists_and_dicts_and_skip_statuses():
 
 
 def test_a_verdict_that_flips_between_the_two_finest_sizes_is_unresolved():
-    def row(v, ok):
-        return {"criteria": [{"name": "m", "value": v}], "verdict": ok}
+    def row(v, ok, status="ok"):
+        return {"criteria": [{"name": "m", "value": v}], "verdict": ok, "status": {"a": status}}
     assert study("f", [row(1.0, False), row(0.9, True), row(0.85, False)])["verdict"] == "unresolved"
     assert study("f", [row(1.0, False), row(0.9, True), row(0.85, True)])["verdict"] == "reproduced"
     assert study("f", [row(1.0, True), row(0.9, False), row(0.85, False)])["verdict"] == "not reproduced"
+    # a verdict at a size where a run ended unstable names it
+    v = study("f", [row(1.0, True), row(0.9, True, "unstable: speed"), row(0.85, True)])["verdict"]
+    assert v == "reproduced (unstable runs: s/√2: a)"
