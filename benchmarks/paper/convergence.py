@@ -18,7 +18,7 @@ threshold 5 % as in ``tests/torchsph/test_dam_break_front.py``) and the figure's
   finest sizes (s/√2 and s/2).
 
     python benchmarks/paper/convergence.py [--only fig06 fig07 fig12 dam_break] [--runs runs/convergence]
-        [--reuse] [--threads 1] [--json docs/data/physics_decisions/convergence.json]
+        [--reuse] [--threads 1] [--json docs/data/physics_decisions/convergence.json] [--set KEY=VALUE ...]
 
 Runs go to ``--runs`` (one trajectory per config and size); ``--reuse`` reads a finished trajectory of the same
 physics again (``paper_figures.run_scene``). ``--json`` is written after each figure; an existing file keeps the
@@ -28,6 +28,7 @@ config's size is 5 mm).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import sys
@@ -78,8 +79,9 @@ def _nominal_s(data: dict, s: float) -> None:
         d["walls"]["s"] = s
 
 
-def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool) -> dict:
-    """``fig``'s configs at particle radius × ``k``: the criteria (thresholds at the config's s) and statuses."""
+def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool, sets: tuple = ()) -> dict:
+    """``fig``'s configs at particle radius × ``k`` (with the ``sets`` overrides, KEY=VALUE): the criteria
+    (thresholds at the config's s) and statuses."""
     from benchmarks.paper import paper_figures as pf
 
     stem, companions = FIGURES[fig]
@@ -90,8 +92,9 @@ def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool) -> dic
         doc = yaml.safe_load(cp.read_text())
         sc = doc["scenes"][0] if "scenes" in doc else doc
         r0 = float(sc["particle_radius"])
-        out = runs / f"{name}__r{1e3 * r0 * k:.3f}mm.h5"
-        info[name] = pf.run_scene(cp, out, None, [f"particle_radius={r0 * k:.6g}"], threads, reuse, "cpu")
+        tag = "__" + hashlib.sha1(";".join(sets).encode()).hexdigest()[:8] if sets else ""
+        out = runs / f"{name}__r{1e3 * r0 * k:.3f}mm{tag}.h5"
+        info[name] = pf.run_scene(cp, out, None, [f"particle_radius={r0 * k:.6g}", *sets], threads, reuse, "cpu")
         with h5py.File(out, "r") as f:
             series = {n: pf.scene_series(f[n], f, pf.SLOPE.get(fig)) for n in pf._scenes(f)}
         _nominal_s(series, 2.0 * r0)
@@ -187,7 +190,12 @@ def main(argv=None) -> int:
     ap.add_argument("--reuse", action="store_true", help="reuse finished trajectories of the same physics")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an override for every config of the figures (e.g. material.artificial_stress=true); the "
+                         "runs get a tag of the overrides in their names, and the JSON key is FIG[KEY=VALUE,...]")
     args = ap.parse_args(argv)
+    if args.set and "dam_break" in args.only:
+        ap.error("--set applies to the figure configs; run the dam break without it")
     print(f"threads: {args.threads}; sizes: particle radius x {', '.join(f'{k:.4g}' for k in SIZES)}", flush=True)
     # a run of some figures updates theirs in an existing --json file and keeps the others
     out = json.loads(args.json.read_text()) if args.json and args.json.exists() else {}
@@ -196,10 +204,11 @@ def main(argv=None) -> int:
         for k in SIZES:
             print(f"== {fig} at radius x {k:.4g}", flush=True)
             rows.append(dam_break_run(k, args.threads) if fig == "dam_break"
-                        else figure_run(fig, k, args.runs, args.threads, args.reuse))
+                        else figure_run(fig, k, args.runs, args.threads, args.reuse, tuple(args.set)))
             print("\n".join(fv.markdown(rows[-1]["criteria"])), flush=True)
-        out[fig] = study(fig, rows)
-        print("\n".join(markdown(out[fig], _spacing(fig)) + _companion_note(fig)), flush=True)
+        key = fig + (f"[{','.join(args.set)}]" if args.set else "")
+        out[key] = study(key, rows)
+        print("\n".join(markdown(out[key], _spacing(fig)) + _companion_note(fig)), flush=True)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(out, indent=1, default=str))
