@@ -31,6 +31,7 @@ import argparse
 import hashlib
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -69,7 +70,8 @@ def scalars(criteria: list[dict]) -> dict:
         items = list(enumerate(v)) if isinstance(v, list) else list(v.items()) if isinstance(v, dict) else [(None, v)]
         for k, x in items:
             if isinstance(x, (int, float)) and not isinstance(x, bool):
-                out[c["name"] if k is None else f"{c['name']}[{k}]"] = float(x)
+                name = re.sub(r" \([^)]*\d[^)]*\)", "", c["name"])  # a number in the name (a size's ratio) goes
+                out[name if k is None else f"{name}[{k}]"] = float(x)
     return out
 
 
@@ -106,7 +108,8 @@ def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool, sets: 
     status = {f"{n}": d["status"] for n, d in data.items()}
     status.update({f"companion {n}": d["status"] for n, d in variants.get("companion", {}).items()})
     return {"criteria": crit, "verdict": fv.verdict(crit), "status": status,
-            "seconds": sum(i["seconds"] or 0.0 for i in info.values()), "commands": [i["command"] for i in info.values()]}
+            "seconds": None if any(i["reused"] for i in info.values()) else sum(i["seconds"] for i in info.values()),
+            "commands": [i["command"] for i in info.values()]}
 
 
 def dam_break_run(k: float, threads: int) -> dict:
@@ -159,7 +162,8 @@ def markdown(res: dict, s0: float) -> list[str]:
     md.append("| verdict | " + " | ".join("✓" if v else "✗" for v in res["verdicts"]) + " | | | |")
     md.append("| status | " + " | ".join("; ".join(f"{k}: {v}" for k, v in r["status"].items()) for r in res["runs"])
               + " | | | |")
-    md.append("| run [s] | " + " | ".join(f"{r['seconds']:.0f}" for r in res["runs"]) + " | | | |")
+    md.append("| run [s] | " + " | ".join("reused" if r["seconds"] is None else f"{r['seconds']:.0f}"
+                                         for r in res["runs"]) + " | | | |")
     return md + [""]
 
 

@@ -29,8 +29,8 @@ def test_oscillating_or_flat_values_have_no_order():
 def test_scalars_flatten_lists_and_dicts_and_skip_statuses():
     crit = [{"name": "a", "value": 1.5}, {"name": "steps", "value": [0.2, 0.3]},
             {"name": "x_f", "value": {"thinning": -1.0}}, {"name": "status", "value": "ok"},
-            {"name": "flag", "value": True}]
-    assert scalars(crit) == {"a": 1.5, "steps[0]": 0.2, "steps[1]": 0.3, "x_f[thinning]": -1.0}
+            {"name": "flag", "value": True}, {"name": "front (plate / block = 21.2) [m]", "value": -44.8}]
+    assert scalars(crit) == {"a": 1.5, "steps[0]": 0.2, "steps[1]": 0.3, "x_f[thinning]": -1.0, "front [m]": -44.8}
 
 
 def test_a_verdict_that_flips_between_the_two_finest_sizes_is_unresolved():
