@@ -81,6 +81,21 @@ def _nominal_s(data: dict, s: float) -> None:
         d["walls"]["s"] = s
 
 
+def sets_for(config: str, sets) -> list[str]:
+    """The overrides of ``sets`` that apply to ``config`` (a config stem): ``KEY=VALUE`` to every config,
+    ``STEM:KEY=VALUE`` to that one only."""
+    out = []
+    for x in sets:
+        key = x.split("=", 1)[0]
+        if ":" in key:
+            stem, rest = x.split(":", 1)
+            if stem == config:
+                out.append(rest)
+        else:
+            out.append(x)
+    return out
+
+
 def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool, sets: tuple = ()) -> dict:
     """``fig``'s configs at particle radius × ``k`` (with the ``sets`` overrides, KEY=VALUE): the criteria
     (thresholds at the config's s) and statuses."""
@@ -94,9 +109,10 @@ def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool, sets: 
         doc = yaml.safe_load(cp.read_text())
         sc = doc["scenes"][0] if "scenes" in doc else doc
         r0 = float(sc["particle_radius"])
-        tag = "__" + hashlib.sha1(";".join(sets).encode()).hexdigest()[:8] if sets else ""
+        mine = sets_for(name, sets)
+        tag = "__" + hashlib.sha1(";".join(mine).encode()).hexdigest()[:8] if mine else ""
         out = runs / f"{name}__r{1e3 * r0 * k:.3f}mm{tag}.h5"
-        info[name] = pf.run_scene(cp, out, None, [f"particle_radius={r0 * k:.6g}", *sets], threads, reuse, "cpu")
+        info[name] = pf.run_scene(cp, out, None, [f"particle_radius={r0 * k:.6g}", *mine], threads, reuse, "cpu")
         with h5py.File(out, "r") as f:
             series = {n: pf.scene_series(f[n], f, pf.SLOPE.get(fig)) for n in pf._scenes(f)}
         _nominal_s(series, 2.0 * r0)
@@ -195,8 +211,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="an override for every config of the figures (e.g. material.artificial_stress=true); the "
-                         "runs get a tag of the overrides in their names, and the JSON key is FIG[KEY=VALUE,...]")
+                    help="an override for every config of the figures (e.g. material.artificial_stress=true), or with "
+                         "STEM:KEY=VALUE for one config (e.g. fig06_viscoelastic_2d:material.ct_integrator=semi_implicit); "
+                         "the runs get a tag of their overrides in their names, and the JSON key is FIG[KEY=VALUE,...]")
     args = ap.parse_args(argv)
     if args.set and "dam_break" in args.only:
         ap.error("--set applies to the figure configs; run the dam break without it")

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from benchmarks.paper.convergence import observed_order, scalars, study
+from benchmarks.paper.convergence import observed_order, scalars, sets_for, study
 
 
 def test_second_order_values_give_order_two_and_the_limit():
@@ -42,3 +42,11 @@ def test_a_verdict_that_flips_between_the_two_finest_sizes_is_unresolved():
     # a verdict at a size where a run ended unstable names it
     v = study("f", [row(1.0, True), row(0.9, True, "unstable: speed"), row(0.85, True)])["verdict"]
     assert v == "reproduced (unstable runs: s/√2: a)"
+
+
+def test_overrides_apply_to_every_config_or_to_the_one_named():
+    sets = ["material.artificial_stress=true", "fig06_viscoelastic_2d:material.ct_integrator=semi_implicit"]
+    assert sets_for("fig06_viscoelastic_2d", sets) == ["material.artificial_stress=true",
+                                                       "material.ct_integrator=semi_implicit"]
+    assert sets_for("fig06_ball_2d", sets) == ["material.artificial_stress=true"]
+    assert sets_for("fig06_ball_2d", ["fig06_viscoelastic_2d:t_end=1"]) == []
