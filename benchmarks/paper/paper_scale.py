@@ -146,6 +146,17 @@ def _fig06_ball(doc: dict) -> str:
     return "the ball's radius set to 0.8 m (20 particles across; scaled it would have 10)"
 
 
+def _fig06(doc: dict) -> str:
+    """Fig. 6: the ball's size (:func:`_fig06_ball`) and the semi-implicit conformation update for every body. With
+    ``split_exact`` the η = 15 diamond trips the speed criterion at s/√2 and s/2 (at 0.81 and 0.77 s) in the
+    convergence study; semi-implicit keeps every body ``ok`` at the three sizes and its η-row steps converge."""
+    ball = _fig06_ball(doc)
+    for sc in _scenes(doc):
+        sc["material"]["ct_integrator"] = "semi_implicit"
+    return (ball + "; ct_integrator: semi_implicit (with split_exact the eta = 15 diamond trips the speed criterion at "
+            "s/sqrt2 and s/2; docs/physics_decisions.md §11)")
+
+
 def _fig12_semi_implicit(doc: dict) -> str:
     """Fig. 12 at ν = 6–218 m²/s: the pure polymer's modulus G = ρν/λ reaches 3.6e7 Pa, the explicit
     conformation update blows up (speed) 0.09 s after the paddle starts; the semi-implicit one runs."""
@@ -156,7 +167,7 @@ def _fig12_semi_implicit(doc: dict) -> str:
 
 
 def _semi_implicit(doc: dict) -> str:
-    """Every figure but Fig. 6 has λ ≈ 6 ms and ν up to 10–218 m²/s at this reading: G = c ρ ν/λ of 1e6–4e7 Pa,
+    """Every figure but Fig. 6 (:func:`_fig06`) has λ ≈ 6 ms and ν up to 10–218 m²/s at this reading: G = c ρ ν/λ of 1e6–4e7 Pa,
     elastic waves of 30–190 m/s, and the explicit conformation update's elastic limit (physics.md §B.3b) at
     0.05–0.5 ms; the semi-implicit update (physics.md Step 4.3) has none."""
     for sc in _scenes(doc):
@@ -183,7 +194,7 @@ def scale_diffusivity(doc: dict, k: float) -> str:
 
 
 #: figure → an edit after scaling (what it changes, for the header)
-AFTER = {"fig06": _fig06_ball, "fig12": _fig12_semi_implicit, "fig01": _semi_implicit, "fig07": _semi_implicit,
+AFTER = {"fig06": _fig06, "fig12": _fig12_semi_implicit, "fig01": _semi_implicit, "fig07": _semi_implicit,
          "fig09": _semi_implicit, "fig10": _semi_implicit, "fig11": _semi_implicit}
 
 
