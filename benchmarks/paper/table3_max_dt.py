@@ -121,7 +121,7 @@ def fmt_ms(v) -> str:
     return f"{v:g}"
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     S.add_common_args(ap)
@@ -156,215 +156,255 @@ def main(argv=None):
     ap.add_argument("--speed-factor", type=float, default=3.0,
                     help="criterion 2: max |v̄| ≤ F·sqrt(2 g H) + 1 m/s (physics.md §B says F = 1.5; the flat-impact "
                          "splash of a low-viscosity block reaches ≈ 2.8 sqrt(2gH) at small dt, so default 3)")
-    args = ap.parse_args(argv)
-    device, dtype = S.setup(args)
-    paper = args.size == "paper"
-    dim = 3 if paper else 2
-    ladder_ms = [float(x) for x in (args.ladder_ms or ("0.05,0.1,0.2,0.5,1,1.5,2,3,5,10" if paper else
-                                                        "0.1,0.2,0.5,1,1.5,2,3,5,10")).split(",")]
-    seeds = list(range(args.seeds if args.seeds is not None else (3 if paper else 2)))
-    t_end = args.t_end if args.t_end is not None else (2.1 if paper else 0.3)
-    for dt_ms in ladder_ms:  # each run's one frame is at t_end: a whole number of steps of every rung
-        q = t_end / (dt_ms * 1e-3)
-        if abs(q - round(q)) > 1e-6 * q:
-            ap.error(f"--t-end {t_end:g} s is not a whole number of {dt_ms:g} ms steps ({q:.4g}); "
-                     f"use a t_end that every rung divides (e.g. 0.3 small, 2.1 paper)")
-    budget = args.budget_s if args.budget_s is not None else (600.0 if paper else 150.0)
-    etas = PAPER_ETAS if paper else SMALL_ETAS
-    if args.etas:
-        etas = {r: [] for r in RANGES}
-        for e in (float(x) for x in args.etas.split(",")):
-            etas["eta<=0.001" if e <= 0.001 else "0.001-1" if e <= 1 else "1-10" if e <= 10 else "10-20"].append(e)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    for m in methods:
-        if m not in METHODS:
-            ap.error(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
-    kin = args.reading == "paper"
-    s = args.s if args.s is not None else (PAPER_READING_S if kin else 0.02 if paper else 0.005)
-    drop = args.drop if args.drop is not None else (5 * s if kin else 0.1)
-    n, rho, eta_f = args.n, 1000.0, S.WATER
-    to_dyn = rho if kin else 1.0  # the bounds' dynamic viscosity per viscosity number (ρ = 1000 everywhere)
-    geo = dict(n=n, s=s, drop=drop, tank_w=2.5 * n * s, dim=dim, t_end=t_end, closed=args.closed_box)
-    H = drop + n * s
-    speed_bound = args.speed_factor * math.sqrt(2 * S.G * H) + 1.0
-    v_ref = math.sqrt(2 * S.G * drop)
-    print(f"Table 3 (max stable dt) — physics.md §B protocol ({args.size}, reading {args.reading}): {dim}D block {n}^{dim}, "
-          f"s = {s} m, h = {2 * s} m, drop {drop} m, T = {t_end} s, seeds {seeds}, jitter ±0.05 s (relaxed), "
-          f"ρ = {rho:g}, λ = {args.lam * 1e3:g} ms, η_f = {eta_f}; {args.dtype} on {device}, "
-          f"{torch.get_num_threads()} thread(s)")
-    print(f"ladder (ms): {ladder_ms}; η per range: {etas}; speed bound {speed_bound:.2f} m/s; "
-          f"budget {budget:g} s per batch")
+    return ap
 
-    # relaxed initial positions per seed (identical for every method, η and rung)
-    relaxed = {}
-    for sd in seeds:
-        x, e = S.relax_positions(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **geo),
-                                 device, dtype, steps=20)
-        relaxed[sd] = x
-        print(f"  seed {sd}: relaxed block, max φ − 1 = {e:.2e}")
 
-    cells = {m: [(r, eta) for r in RANGES for eta in etas[r]] for m in methods}
-    result = {m: {} for m in methods}
-    details = {m: {} for m in methods}
-    t_all = time.perf_counter()
+class Protocol:
+    """The resolved protocol of one invocation (sizes, ladder, seeds, η grid, scene geometry, bounds), from the
+    command line; ``ap.error`` for an invalid combination."""
 
-    def run_rung(m, active, dt_ms, seed_list):
-        """One batch: every (cell, seed) of ``active`` × ``seed_list`` at ``dt_ms`` in one tensor pass.
-        Returns per cell (ok, rung record), and whether the batch ran out of budget."""
-        dt = dt_ms * 1e-3
-        raws = [at_reading(S.drop_block(m, eta, dt=dt, seed=sd, lam=args.lam, max_speed=10 * speed_bound,
-                                        speed_bound=speed_bound, **geo), args.reading)
-                for (_, eta) in active for sd in seed_list]
-        sim = S.make_sim(raws, device, dtype)
-        sim.set_fluid(x=torch.cat([relaxed[sd] for _ in active for sd in seed_list]).clone())
-        n_steps = int(round(t_end / dt))
-        last = [0.0]
+    def __init__(self, args, ap):
+        self.args = args
+        self.device, self.dtype = S.setup(args)
+        paper = args.size == "paper"
+        self.dim = 3 if paper else 2
+        self.ladder_ms = [float(x) for x in (args.ladder_ms or ("0.05,0.1,0.2,0.5,1,1.5,2,3,5,10" if paper else
+                                                                 "0.1,0.2,0.5,1,1.5,2,3,5,10")).split(",")]
+        self.seeds = list(range(args.seeds if args.seeds is not None else (3 if paper else 2)))
+        self.t_end = t_end = args.t_end if args.t_end is not None else (2.1 if paper else 0.3)
+        for dt_ms in self.ladder_ms:  # each run's one frame is at t_end: a whole number of steps of every rung
+            q = t_end / (dt_ms * 1e-3)
+            if abs(q - round(q)) > 1e-6 * q:
+                ap.error(f"--t-end {t_end:g} s is not a whole number of {dt_ms:g} ms steps ({q:.4g}); "
+                         f"use a t_end that every rung divides (e.g. 0.3 small, 2.1 paper)")
+        self.budget = args.budget_s if args.budget_s is not None else (600.0 if paper else 150.0)
+        self.etas = PAPER_ETAS if paper else SMALL_ETAS
+        if args.etas:
+            self.etas = {r: [] for r in RANGES}
+            for e in (float(x) for x in args.etas.split(",")):
+                self.etas["eta<=0.001" if e <= 0.001 else "0.001-1" if e <= 1 else "1-10" if e <= 10
+                          else "10-20"].append(e)
+        self.methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        for m in self.methods:
+            if m not in METHODS:
+                ap.error(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
+        self.kin = args.reading == "paper"
+        self.s = s = args.s if args.s is not None else (PAPER_READING_S if self.kin else 0.02 if paper else 0.005)
+        self.drop = args.drop if args.drop is not None else (5 * s if self.kin else 0.1)
+        self.n, self.rho, self.eta_f = args.n, 1000.0, S.WATER
+        self.to_dyn = self.rho if self.kin else 1.0  # the bounds' dynamic viscosity per viscosity number (ρ = 1000)
+        self.geo = dict(n=self.n, s=s, drop=self.drop, tank_w=2.5 * self.n * s, dim=self.dim, t_end=t_end,
+                        closed=args.closed_box)
+        H = self.drop + self.n * s
+        self.speed_bound = args.speed_factor * math.sqrt(2 * S.G * H) + 1.0
+        self.v_ref = math.sqrt(2 * S.G * self.drop)
+        self.relaxed = {}
 
-        def progress(k, total, m=m, dt_ms=dt_ms, last=last):
-            now = time.perf_counter()
-            if now - last[0] > 10:
-                last[0] = now
-                print(f"    {m} dt={dt_ms:g} ms seeds {seed_list}: step {k}/{total}", flush=True)
+    def header(self) -> None:
+        a, n, dim = self.args, self.n, self.dim
+        print(f"Table 3 (max stable dt) — physics.md §B protocol ({a.size}, reading {a.reading}): {dim}D block {n}^{dim}, "
+              f"s = {self.s} m, h = {2 * self.s} m, drop {self.drop} m, T = {self.t_end} s, seeds {self.seeds}, "
+              f"jitter ±0.05 s (relaxed), ρ = {self.rho:g}, λ = {a.lam * 1e3:g} ms, η_f = {self.eta_f}; {a.dtype} on "
+              f"{self.device}, {torch.get_num_threads()} thread(s)")
+        print(f"ladder (ms): {self.ladder_ms}; η per range: {self.etas}; speed bound {self.speed_bound:.2f} m/s; "
+              f"budget {self.budget:g} s per batch")
 
-        verd, info = S.run_batch(sim, dt, t_end, budget_s=budget, progress=progress)
-        out, line = [], []
-        for ci, c in enumerate(active):
-            vs = verd[ci * len(seed_list):(ci + 1) * len(seed_list)]
-            ok = all(v["stable"] for v in vs)
-            failed = sorted({f for v in vs for f in v["failed"]})
-            rung = {"dt_ms": dt_ms, "stable": ok, "failed": failed, "seconds": info["seconds"],
-                    "steps": info["steps"], "steps_planned": n_steps, "seed_ids": list(seed_list),
-                    "seeds": [{k: v[k] for k in ("stable", "failed", "status", "max_speed", "mean_volume_error",
-                                                 "max_volume_error", "capped_steps", "capped_fraction",
-                                                 "energy_ratio", "max_trace_C")} for v in vs]}
-            if info["timed_out"] and ok:
-                rung["stable"] = None
-            out.append((ok, rung))
-            line.append(f"η={c[1]:g}:{'ok' if ok and not info['timed_out'] else ('timeout' if ok else 'FAIL ' + ','.join(failed))}")
-        print(f"  {m:8s} dt={dt_ms:5g} ms seeds {seed_list}  {info['steps']}/{n_steps} steps "
-              f"{info['seconds']:6.1f} s  " + "  ".join(line), flush=True)
-        return out, info["timed_out"]
+    def relax(self) -> None:
+        """Relaxed initial positions per seed (identical for every method, η and rung)."""
+        for sd in self.seeds:
+            x, e = S.relax_positions(S.drop_block("dfsph_ev", 0.01, dt=1e-3, seed=sd, **self.geo),
+                                     self.device, self.dtype, steps=20)
+            self.relaxed[sd] = x
+            print(f"  seed {sd}: relaxed block, max φ − 1 = {e:.2e}")
 
-    for m in methods:
-        state = {c: {"max_dt_ms": None, "status": "climbing", "rungs": []} for c in cells[m]}
-        tm = time.perf_counter()
-        if not args.descend:
-            for dt_ms in ladder_ms:
-                active = [c for c in cells[m] if state[c]["status"] == "climbing"]
-                if not active:
-                    break
-                res, timed_out = run_rung(m, active, dt_ms, seeds)
-                for c, (ok, rung) in zip(active, res):
-                    if timed_out and ok:
-                        state[c]["status"] = f"timeout at {dt_ms:g} ms"
-                    elif ok:
-                        state[c]["max_dt_ms"] = dt_ms
-                    else:
-                        state[c]["status"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
-                    state[c]["rungs"].append(rung)
-            for c in cells[m]:
-                if state[c]["status"] == "climbing":
-                    state[c]["status"] = "stable at the top rung"
-        else:
-            # descending search: the top rung first (the cheapest run), seed 0 only; a cell's first
-            # stable rung is then run with the other seeds, and it is the cell's dt_max if they pass too
-            for c in cells[m]:
-                state[c]["status"] = "descending"
-            for dt_ms in sorted(ladder_ms, reverse=True):
-                active = [c for c in cells[m] if state[c]["status"] == "descending"]
-                if not active:
-                    break
-                res, timed_out = run_rung(m, active, dt_ms, seeds[:1])
-                for c, (ok, rung) in zip(active, res):
-                    state[c]["rungs"].append(rung)
-                    if timed_out and ok:
-                        state[c]["status"] = f"timeout at {dt_ms:g} ms (seed {seeds[0]})"
-                    elif not ok:
-                        state[c]["last_failed"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
-                passed = [c for c, (ok, _) in zip(active, res) if ok and not timed_out]
-                if passed and len(seeds) > 1:
-                    res2, timed_out2 = run_rung(m, passed, dt_ms, seeds[1:])
-                    for c, (ok, rung) in zip(passed, res2):
-                        state[c]["rungs"].append(rung)
-                        if timed_out2 and ok:
-                            state[c]["status"] = f"timeout at {dt_ms:g} ms (seeds {seeds[1:]})"
-                        elif ok:
-                            state[c]["max_dt_ms"] = dt_ms
-                        else:
-                            state[c]["last_failed"] = (f"unstable at {dt_ms:g} ms, seeds {seeds[1:]} "
-                                                       f"({', '.join(rung['failed'])})")
+
+def run_rung(P: Protocol, m, active, dt_ms, seed_list):
+    """One batch: every (cell, seed) of ``active`` × ``seed_list`` at ``dt_ms`` in one tensor pass.
+    Returns per cell (ok, rung record), and whether the batch ran out of budget."""
+    dt = dt_ms * 1e-3
+    raws = [at_reading(S.drop_block(m, eta, dt=dt, seed=sd, lam=P.args.lam, max_speed=10 * P.speed_bound,
+                                    speed_bound=P.speed_bound, **P.geo), P.args.reading)
+            for (_, eta) in active for sd in seed_list]
+    sim = S.make_sim(raws, P.device, P.dtype)
+    sim.set_fluid(x=torch.cat([P.relaxed[sd] for _ in active for sd in seed_list]).clone())
+    n_steps = int(round(P.t_end / dt))
+    last = [0.0]
+
+    def progress(k, total):
+        now = time.perf_counter()
+        if now - last[0] > 10:
+            last[0] = now
+            print(f"    {m} dt={dt_ms:g} ms seeds {seed_list}: step {k}/{total}", flush=True)
+
+    verd, info = S.run_batch(sim, dt, P.t_end, budget_s=P.budget, progress=progress)
+    out, line = [], []
+    for ci, c in enumerate(active):
+        vs = verd[ci * len(seed_list):(ci + 1) * len(seed_list)]
+        ok = all(v["stable"] for v in vs)
+        failed = sorted({f for v in vs for f in v["failed"]})
+        rung = {"dt_ms": dt_ms, "stable": ok, "failed": failed, "seconds": info["seconds"],
+                "steps": info["steps"], "steps_planned": n_steps, "seed_ids": list(seed_list),
+                "seeds": [{k: v[k] for k in ("stable", "failed", "status", "max_speed", "mean_volume_error",
+                                             "max_volume_error", "capped_steps", "capped_fraction",
+                                             "energy_ratio", "max_trace_C")} for v in vs]}
+        if info["timed_out"] and ok:
+            rung["stable"] = None
+        out.append((ok, rung))
+        line.append(f"η={c[1]:g}:{'ok' if ok and not info['timed_out'] else ('timeout' if ok else 'FAIL ' + ','.join(failed))}")
+    print(f"  {m:8s} dt={dt_ms:5g} ms seeds {seed_list}  {info['steps']}/{n_steps} steps "
+          f"{info['seconds']:6.1f} s  " + "  ".join(line), flush=True)
+    return out, info["timed_out"]
+
+
+def climb(P: Protocol, m, cells) -> dict:
+    """The monotone ladder from the bottom rung, every seed at each rung; a cell stops at its first unstable rung."""
+    state = {c: {"max_dt_ms": None, "status": "climbing", "rungs": []} for c in cells}
+    for dt_ms in P.ladder_ms:
+        active = [c for c in cells if state[c]["status"] == "climbing"]
+        if not active:
+            break
+        res, timed_out = run_rung(P, m, active, dt_ms, P.seeds)
+        for c, (ok, rung) in zip(active, res):
+            if timed_out and ok:
+                state[c]["status"] = f"timeout at {dt_ms:g} ms"
+            elif ok:
+                state[c]["max_dt_ms"] = dt_ms
+            else:
+                state[c]["status"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
+            state[c]["rungs"].append(rung)
+    for c in cells:
+        if state[c]["status"] == "climbing":
+            state[c]["status"] = "stable at the top rung"
+    return state
+
+
+def descend(P: Protocol, m, cells) -> dict:
+    """The descending search: the top rung first (the cheapest run), seed 0 only; a cell's first stable rung is then
+    run with the other seeds, and it is the cell's dt_max if they pass too."""
+    seeds = P.seeds
+    state = {c: {"max_dt_ms": None, "status": "descending", "rungs": []} for c in cells}
+    for dt_ms in sorted(P.ladder_ms, reverse=True):
+        active = [c for c in cells if state[c]["status"] == "descending"]
+        if not active:
+            break
+        res, timed_out = run_rung(P, m, active, dt_ms, seeds[:1])
+        for c, (ok, rung) in zip(active, res):
+            state[c]["rungs"].append(rung)
+            if timed_out and ok:
+                state[c]["status"] = f"timeout at {dt_ms:g} ms (seed {seeds[0]})"
+            elif not ok:
+                state[c]["last_failed"] = f"unstable at {dt_ms:g} ms ({', '.join(rung['failed'])})"
+        passed = [c for c, (ok, _) in zip(active, res) if ok and not timed_out]
+        if passed and len(seeds) > 1:
+            res2, timed_out2 = run_rung(P, m, passed, dt_ms, seeds[1:])
+            for c, (ok, rung) in zip(passed, res2):
+                state[c]["rungs"].append(rung)
+                if timed_out2 and ok:
+                    state[c]["status"] = f"timeout at {dt_ms:g} ms (seeds {seeds[1:]})"
+                elif ok:
+                    state[c]["max_dt_ms"] = dt_ms
                 else:
-                    for c in passed:
-                        state[c]["max_dt_ms"] = dt_ms
-                for c in active:
-                    if state[c]["max_dt_ms"] is not None:
-                        above = state[c].get("last_failed", "none above it was run")
-                        state[c]["status"] = (f"stable at {dt_ms:g} ms for seeds {seeds} (descending search; "
-                                              f"smaller rungs not run); rung above: {above}")
-            for c in cells[m]:
-                if state[c]["status"] == "descending":
-                    state[c]["status"] = state[c].get("last_failed", "not run")
-        # per range: min over its η values
-        for r in RANGES:
-            cs = [c for c in cells[m] if c[0] == r]
-            vals = [state[c]["max_dt_ms"] for c in cs]
-            val = "not run" if not vals else None if any(v is None for v in vals) else min(vals)
-            timeout = any(state[c]["status"].startswith("timeout") for c in cs)
-            result[m][r] = val
-            details[m][r] = {
-                "max_dt_ms": val, "timeout": timeout, "paper_ms": PAPER[m][r],
-                "cells": [{"eta_Pa_s": c[1] * to_dyn, "nu_m2_s": c[1] * to_dyn / rho, "max_dt_ms": state[c]["max_dt_ms"],
-                           "status": state[c]["status"],
-                           "predicted_bound_ms": {k: v * 1e3 for k, v in predicted_bound(
-                               m, c[1] * to_dyn, s, args.lam, rho, dim, eta_f * to_dyn, v_ref, kin).items()},
-                           "rungs": state[c]["rungs"]} for c in cs],
-                "s_m": s, "h_m": 2 * s, "lambda_s": args.lam if m == "ours" else None, "rho": rho,
-                "eta_f": eta_f if m in ("ours", "imm") else None, "seeds": seeds}
-        print(f"  {m}: {time.perf_counter() - tm:.0f} s", flush=True)
-    total = time.perf_counter() - t_all
+                    state[c]["last_failed"] = (f"unstable at {dt_ms:g} ms, seeds {seeds[1:]} "
+                                               f"({', '.join(rung['failed'])})")
+        else:
+            for c in passed:
+                state[c]["max_dt_ms"] = dt_ms
+        for c in active:
+            if state[c]["max_dt_ms"] is not None:
+                above = state[c].get("last_failed", "none above it was run")
+                state[c]["status"] = (f"stable at {dt_ms:g} ms for seeds {seeds} (descending search; "
+                                      f"smaller rungs not run); rung above: {above}")
+    for c in cells:
+        if state[c]["status"] == "descending":
+            state[c]["status"] = state[c].get("last_failed", "not run")
+    return state
 
-    # the table
-    w = 22
+
+def summarise(P: Protocol, m, cells, state) -> tuple[dict, dict]:
+    """Per range the value (the minimum over its η values; None: a cell has none; "not run") and its details."""
+    a, result, details = P.args, {}, {}
+    for r in RANGES:
+        cs = [c for c in cells if c[0] == r]
+        vals = [state[c]["max_dt_ms"] for c in cs]
+        val = "not run" if not vals else None if any(v is None for v in vals) else min(vals)
+        timeout = any(state[c]["status"].startswith("timeout") for c in cs)
+        result[r] = val
+        details[r] = {
+            "max_dt_ms": val, "timeout": timeout, "paper_ms": PAPER[m][r],
+            "cells": [{"eta_Pa_s": c[1] * P.to_dyn, "nu_m2_s": c[1] * P.to_dyn / P.rho,
+                       "max_dt_ms": state[c]["max_dt_ms"], "status": state[c]["status"],
+                       "predicted_bound_ms": {k: v * 1e3 for k, v in predicted_bound(
+                           m, c[1] * P.to_dyn, P.s, a.lam, P.rho, P.dim, P.eta_f * P.to_dyn, P.v_ref, P.kin).items()},
+                       "rungs": state[c]["rungs"]} for c in cs],
+            "s_m": P.s, "h_m": 2 * P.s, "lambda_s": a.lam if m == "ours" else None, "rho": P.rho,
+            "eta_f": P.eta_f if m in ("ours", "imm") else None, "seeds": P.seeds}
+    return result, details
+
+
+def print_table(P: Protocol, result, details, total: float) -> None:
+    w, kin = 22, P.kin
     print()
-    print(f"Table 3: maximum stable dt (ms), measured (paper) — {dim}D, s = {s} m; "
+    print(f"Table 3: maximum stable dt (ms), measured (paper) — {P.dim}D, s = {P.s} m; "
           + ("the viscosity numbers as ν in m²/s (material.viscosity_units: kinematic), as the paper's caption reads"
              if kin else "η in Pa s (the paper's caption says m²/s; here ρ = 1000 so ν = η/1000)"))
     label = {r: RANGE_LABEL[r].replace("η", "ν") if kin else RANGE_LABEL[r] for r in RANGES}
     print(f"{'solver':10s}" + "".join(f"{label[r]:>{w}s}" for r in RANGES))
-    for m in methods:
+    for m in P.methods:
         row = f"{LABEL[m]:10s}"
         for r in RANGES:
-            d = details[m][r]
-            cell = fmt_ms(result[m][r]) + ("*" if d["timeout"] else "")
+            cell = fmt_ms(result[m][r]) + ("*" if details[m][r]["timeout"] else "")
             row += f"{cell + ' (' + fmt_ms(PAPER[m][r]) + ')':>{w}s}"
         print(row)
-    if args.descend:
+    if P.args.descend:
         print("  descending search: a value is the largest rung found stable for every seed (smaller rungs not run); "
               "— = no rung stable; * = a rung timed out (budget) before any was found stable")
     else:
         print("  * = a later rung timed out (budget), value is the last stable rung; — = smallest rung unstable")
-    print(f"  η used per range: {etas}; ladder top {ladder_ms[-1]:g} ms (a value equal to it means 'at least')")
+    print(f"  η used per range: {P.etas}; ladder top {P.ladder_ms[-1]:g} ms (a value equal to it means 'at least')")
     print("\nPredicted physics.md §B bound (ms) per cell, and why each cell stopped:")
-    for m in methods:
+    for m in P.methods:
         for r in RANGES:
             for c in details[m][r]["cells"]:
                 pb = c["predicted_bound_ms"]
                 terms = ", ".join(f"{k}={v:.3g}" for k, v in pb.items() if k != "predicted")
-                print(f"  {LABEL[m]:9s} {'ν' if kin else 'η'}={c['nu_m2_s' if kin else 'eta_Pa_s']:<6g} measured {fmt_ms(c['max_dt_ms']):>5s}  "
-                      f"predicted {pb['predicted']:.3g} ({terms})  [{c['status']}]")
+                print(f"  {LABEL[m]:9s} {'ν' if kin else 'η'}={c['nu_m2_s' if kin else 'eta_Pa_s']:<6g} measured "
+                      f"{fmt_ms(c['max_dt_ms']):>5s}  predicted {pb['predicted']:.3g} ({terms})  [{c['status']}]")
     print(f"\ntotal {total:.0f} s")
-    if args.json:
-        out = {m: {r: result[m][r] for r in RANGES} for m in methods}
-        out["paper"] = {m: PAPER[m] for m in methods}
-        out["details"] = details
-        out["protocol"] = {"size": args.size, "reading": args.reading, "dim": dim, "block": n, "s": s, "h": 2 * s, "drop": drop,
-                           "t_end": t_end, "seeds": seeds, "jitter": 0.05, "relaxed_start": True,
-                           "ladder_ms": ladder_ms, "search": "descend" if args.descend else "climb", "closed_box": args.closed_box, "etas": etas, "speed_bound": speed_bound, "lambda": args.lam,
-                           "eta_f": eta_f, "rho": rho, "dtype": args.dtype, "device": str(device),
-                           "threads": torch.get_num_threads(), "budget_s": budget, "seconds": total}
-        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
-        print(f"wrote {args.json}")
 
+
+def write_json(P: Protocol, result, details, total: float) -> None:
+    a = P.args
+    out = {m: {r: result[m][r] for r in RANGES} for m in P.methods}
+    out["paper"] = {m: PAPER[m] for m in P.methods}
+    out["details"] = details
+    out["protocol"] = {"size": a.size, "reading": a.reading, "dim": P.dim, "block": P.n, "s": P.s, "h": 2 * P.s,
+                       "drop": P.drop, "t_end": P.t_end, "seeds": P.seeds, "jitter": 0.05, "relaxed_start": True,
+                       "ladder_ms": P.ladder_ms, "search": "descend" if a.descend else "climb",
+                       "closed_box": a.closed_box, "etas": P.etas, "speed_bound": P.speed_bound, "lambda": a.lam,
+                       "eta_f": P.eta_f, "rho": P.rho, "dtype": a.dtype, "device": str(P.device),
+                       "threads": torch.get_num_threads(), "budget_s": P.budget, "seconds": total}
+    Path(a.json).write_text(json.dumps(out, indent=1, default=float))
+    print(f"wrote {a.json}")
+
+
+def main(argv=None):
+    ap = _parser()
+    args = ap.parse_args(argv)
+    P = Protocol(args, ap)
+    P.header()
+    P.relax()
+    cells = {m: [(r, eta) for r in RANGES for eta in P.etas[r]] for m in P.methods}
+    result, details = {}, {}
+    t_all = time.perf_counter()
+    for m in P.methods:
+        tm = time.perf_counter()
+        state = (descend if args.descend else climb)(P, m, cells[m])
+        result[m], details[m] = summarise(P, m, cells[m], state)
+        print(f"  {m}: {time.perf_counter() - tm:.0f} s", flush=True)
+    total = time.perf_counter() - t_all
+    print_table(P, result, details, total)
+    if args.json:
+        write_json(P, result, details, total)
 
 if __name__ == "__main__":
     main()
