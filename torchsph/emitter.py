@@ -18,7 +18,8 @@ scene's initial fluid (:func:`emitter_capacity`: every layer due in [start, min(
 * is *parked*: at its layer point on the plane, at rest, with the emitter's α and C = I, restored after
   every step (:meth:`Emitters.park`), so it never holds a non-finite or out-of-domain value;
 * appears in **no neighbour pair**: :class:`torchsph.pairs.PairBuilder` searches the active particles
-  only and maps the pairs back, so the pair code needs no per-pair mask; a lone particle's volume
+  only and maps the pairs back, and the fused path's ``cell_pairs`` (:mod:`torchsph._ext.pairs`) leaves the
+  inactive slots out of its cell list, so the pair code needs no per-pair mask; a lone particle's volume
   ratio is V0 W(0) < 1, so it has no pressure residual and gets no pressure;
 * enters **no per-scene reduction**: the step's (mean and max volume errors, the largest acceleration,
   the state-dependent dt limits), the stability monitor's (speed, domain, energy, C, α) and the frame

@@ -12,7 +12,7 @@ threshold 5 % as in ``tests/torchsph/test_dam_break_front.py``) and the figure's
   the figure's config at every size, so that a finer run is held to the same physical claim.
 * **Observed order** of a scalar f at h, h/√2, h/2: p = ln(|f₁ − f₂| / |f₂ − f₃|) / ln √2 when the two
   differences have the same sign (monotone convergence), with the Richardson estimate
-  f₃ − (f₂ − f₃)/(√2^p − 1); otherwise "not monotone" (no order). The change between the two finest sizes,
+  f₃ − (f₂ − f₃)/(√2^p − 1) where p > 0 (p ≤ 0: the changes do not shrink); otherwise "not monotone" (no order). The change between the two finest sizes,
   |f₂ − f₃|, is given in every case.
 * **Verdict:** the figure's verdict at the finest size, or **unresolved** where it differs between the two
   finest sizes (s/√2 and s/2).
@@ -83,7 +83,7 @@ def _nominal_s(data: dict, s: float) -> None:
 
 def sets_for(config: str, sets) -> list[str]:
     """The overrides of ``sets`` that apply to ``config`` (a config stem): ``KEY=VALUE`` to every config,
-    ``STEM:KEY=VALUE`` to that one only."""
+    ``STEM:KEY=VALUE`` to that one only; sorted, so that a run's tag does not depend on their order."""
     out = []
     for x in sets:
         key = x.split("=", 1)[0]
@@ -93,7 +93,33 @@ def sets_for(config: str, sets) -> list[str]:
                 out.append(rest)
         else:
             out.append(x)
-    return out
+    return sorted(out)
+
+
+def _stem(x: str) -> str | None:
+    key = x.split("=", 1)[0]
+    return x.split(":", 1)[0] if ":" in key else None
+
+
+def check_sets(figs, sets) -> str | None:
+    """A one-line error for overrides the study cannot take: a size (``particle_radius``, the study's own knob), or
+    a ``STEM:`` that names no config of the figures run; None if they are fine."""
+    stems = {c for f in figs if f in FIGURES for c in (FIGURES[f][0], *FIGURES[f][1])}
+    for x in sets:
+        if "=" not in x:
+            return f"--set {x!r}: expected KEY=VALUE or STEM:KEY=VALUE"
+        if x.split("=", 1)[0].rsplit(":", 1)[-1] == "particle_radius":
+            return f"--set {x!r}: the study sets particle_radius itself (s, s/sqrt2, s/2)"
+        if _stem(x) is not None and _stem(x) not in stems:
+            return f"--set {x!r}: {_stem(x)!r} is no config of {', '.join(figs)} (configs: {', '.join(sorted(stems))})"
+    return None
+
+
+def variant_key(fig: str, sets) -> str:
+    """The JSON key of a figure's study: ``fig``, or ``fig[sets that apply to its configs]``."""
+    stems = (FIGURES[fig][0], *FIGURES[fig][1]) if fig in FIGURES else ()
+    mine = sorted(x for x in sets if _stem(x) is None or _stem(x) in stems)
+    return fig + (f"[{','.join(mine)}]" if mine else "")
 
 
 def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool, sets: tuple = ()) -> dict:
@@ -217,6 +243,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.set and "dam_break" in args.only:
         ap.error("--set applies to the figure configs; run the dam break without it")
+    bad = check_sets(args.only, args.set)
+    if bad:
+        ap.error(bad)
     print(f"threads: {args.threads}; sizes: particle radius x {', '.join(f'{k:.4g}' for k in SIZES)}", flush=True)
     # a run of some figures updates theirs in an existing --json file and keeps the others
     out = json.loads(args.json.read_text()) if args.json and args.json.exists() else {}
@@ -227,7 +256,7 @@ def main(argv=None) -> int:
             rows.append(dam_break_run(k, args.threads) if fig == "dam_break"
                         else figure_run(fig, k, args.runs, args.threads, args.reuse, tuple(args.set)))
             print("\n".join(fv.markdown(rows[-1]["criteria"])), flush=True)
-        key = fig + (f"[{','.join(args.set)}]" if args.set else "")
+        key = variant_key(fig, args.set)
         out[key] = study(key, rows)
         print("\n".join(markdown(out[key], _spacing(fig)) + _companion_note(fig)), flush=True)
         if args.json:

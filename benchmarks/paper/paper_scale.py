@@ -48,7 +48,7 @@ FIGURES = {
 #: boundary, fluid, domain or motion block
 LENGTH_KEYS = {"particle_radius", "min", "max", "center", "radius", "vertices", "size", "origin", "height",
                "width", "length", "thickness", "position", "points", "start_point", "end_point"}
-#: keys whose values are velocities (scaled by the length factor: the same motion per time)
+#: keys whose values are velocities (scaled by length factor / time factor: the same motion per run time)
 VELOCITY_KEYS = {"velocity"}
 #: keys whose values are angular velocities (scaled by 1 / the time factor)
 ANGULAR_KEYS = {"omega"}

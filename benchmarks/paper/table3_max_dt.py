@@ -82,7 +82,7 @@ def predicted_bound(method: str, eta: float, s: float, lam: float, rho: float, d
     cfl = 0.4 * s / v_ref
     out = {"cfl": cfl}
     if method in ("dfsph_ev", "imm"):
-        nu = eta / rho
+        nu = (max(eta, eta_f) if method == "imm" else eta) / rho  # the IMM steps both phases' viscosities
         out["viscous_monaghan"] = MONAGHAN[dim] * s * s / nu if nu > 0 else math.inf
     elif method == "ours":
         nu_p = eta / rho  # G λ/ρ with G = c η_s/λ, c = 1
@@ -129,7 +129,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--ladder-ms", default=None, help="comma-separated dt ladder in ms")
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--etas", default=None,
-                    help="comma-separated η values (Pa s) instead of the size's grid, each put in its range "
+                    help="comma-separated η values (Pa s; with --reading paper ν in m²/s) instead of the size's grid, "
+                         "each put in its range "
                          "(≤ 0.001, ≤ 1, ≤ 10, else 10–20); e.g. 0.001,1,5,15 (issue 11's subset)")
     ap.add_argument("--t-end", type=float, default=None, help="simulated time per run, s")
     ap.add_argument("--n", type=int, default=20, help="block edge in particles")

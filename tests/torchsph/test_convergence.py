@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from benchmarks.paper.convergence import observed_order, scalars, sets_for, study
+from benchmarks.paper.convergence import check_sets, observed_order, scalars, sets_for, study, variant_key
 
 
 def test_second_order_values_give_order_two_and_the_limit():
@@ -50,3 +50,13 @@ def test_overrides_apply_to_every_config_or_to_the_one_named():
                                                        "material.ct_integrator=semi_implicit"]
     assert sets_for("fig06_ball_2d", sets) == ["material.artificial_stress=true"]
     assert sets_for("fig06_ball_2d", ["fig06_viscoelastic_2d:t_end=1"]) == []
+
+
+def test_overrides_that_name_no_config_or_a_size_are_refused_and_keys_name_only_what_applied():
+    assert check_sets(["fig06"], ["fig06_viscoelastic_2d:material.ct_integrator=semi_implicit"]) is None
+    assert "no config" in check_sets(["fig06"], ["fig6_viscoelastic_2d:material.ct_integrator=semi_implicit"])
+    assert "particle_radius" in check_sets(["fig07"], ["particle_radius=0.01"])
+    sets = ["fig06_viscoelastic_2d:material.ct_integrator=semi_implicit"]
+    assert variant_key("fig07", sets) == "fig07"  # the override never touched Fig. 7's config
+    assert variant_key("fig06", sets) == "fig06[fig06_viscoelastic_2d:material.ct_integrator=semi_implicit]"
+    assert variant_key("fig06", ["b=1", "a=2"]) == variant_key("fig06", ["a=2", "b=1"]) == "fig06[a=2,b=1]"

@@ -1,4 +1,5 @@
 """benchmarks/paper/table3_max_dt.py at the paper's reading (issue 21 item 4): the viscosity numbers as ν in m²/s."""
+import copy
 import json
 
 import pytest
@@ -9,10 +10,11 @@ from benchmarks.paper import table3_max_dt as t3
 def test_at_reading_marks_every_scene_kinematic_and_ours_semi_implicit():
     for m in ("ours", "imm", "dfsph_ev", "dfsph_iv"):
         raw = {"method": m, "material": {"C_d0": 1.0}} if m in ("ours", "imm") else {"method": m}
-        out = t3.at_reading(dict(raw), "paper")
+        out = t3.at_reading(copy.deepcopy(raw), "paper")
         assert out["material"]["viscosity_units"] == "kinematic"
         assert ("ct_integrator" in out["material"]) == (m == "ours")
-        assert t3.at_reading(dict(raw), "pas") == raw
+        assert "material" not in raw or "viscosity_units" not in raw["material"]  # the input is the caller's copy
+        assert t3.at_reading(copy.deepcopy(raw), "pas") == raw
 
 
 def test_predicted_explicit_viscous_bound_at_the_paper_size():
@@ -25,10 +27,10 @@ def test_predicted_explicit_viscous_bound_at_the_paper_size():
 
 
 def test_explicit_viscosity_fails_far_above_its_bound_and_implicit_does_not(tmp_path):
-    """2D, 6×6 block at s = 8.5 cm, ν = 5 m²/s, 20 steps of one 10 ms rung (50× the explicit bound 0.153 s²/ν = 0.22 ms):
+    """2D, 6×6 block at s = 8.5 cm, ν = 5 m²/s, 50 steps of one 10 ms rung (through the impact at 0.29 s) (50× the explicit bound 0.153 s²/ν = 0.22 ms):
     DFSPH with explicit viscosity goes unstable, with implicit viscosity it stays stable."""
     out = tmp_path / "t3.json"
-    t3.main(["--reading", "paper", "--n", "6", "--ladder-ms", "10", "--t-end", "0.2", "--seeds", "1",
+    t3.main(["--reading", "paper", "--n", "6", "--ladder-ms", "10", "--t-end", "0.5", "--seeds", "1",
              "--methods", "dfsph_ev,dfsph_iv", "--etas", "5", "--json", str(out)])
     res = json.loads(out.read_text())
     assert res["protocol"]["reading"] == "paper" and res["protocol"]["s"] == pytest.approx(0.085)

@@ -86,7 +86,7 @@ def coupled_step4(setup: Setup, solution_viscosity: Callable):
         L_new = grad(state, pairs, mixture.mixture_velocity(f.alpha, v_phase), False)
         C, flags = semi_implicit.finish_conformation(pred, L_star, L_new, dt, lam, b_rate, theta=th,
                                                      convected_form=cf, eps_C=eps_C)
-        return v_phase, C, scatter_sum(flags.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S)
+        return v_phase, C, scatter_sum(flags.long(), sc, S), accel_max(v_phase, v_div, dt, sc, S, pairs.active)
 
     prepare_f, apply_f, finish_f = setup.fuse(prepare), setup.fuse(apply), setup.fuse(finish)
 
