@@ -41,6 +41,7 @@ import yaml
 
 from benchmarks.lib import ROOT
 from benchmarks.lib import figure_verdicts as fv
+from benchmarks.paper.paper_scale import spacing_of
 
 RATIO = math.sqrt(2.0)
 SIZES = (1.0, 1.0 / RATIO, 0.5)  # particle radius / the config's
@@ -75,30 +76,27 @@ def scalars(criteria: list[dict]) -> dict:
     return out
 
 
+def config_spacing(stem: str) -> float:
+    """The particle spacing 2r of ``configs/scenes/<stem>.yaml`` (:func:`paper_scale.spacing_of`)."""
+    return spacing_of(yaml.safe_load((ROOT / "configs" / "scenes" / f"{stem}.yaml").read_text()))
+
+
 def _nominal_s(data: dict, s: float) -> None:
     """Every scene's walls read the figure's s (the criteria's thresholds and contact distance), in place."""
     for d in data.values():
         d["walls"]["s"] = s
 
 
+def _stem(x: str) -> str | None:
+    """The STEM of a ``STEM:KEY=VALUE`` override, None for ``KEY=VALUE``."""
+    key = x.split("=", 1)[0]
+    return x.split(":", 1)[0] if ":" in key else None
+
+
 def sets_for(config: str, sets) -> list[str]:
     """The overrides of ``sets`` that apply to ``config`` (a config stem): ``KEY=VALUE`` to every config,
     ``STEM:KEY=VALUE`` to that one only; sorted, so that a run's tag does not depend on their order."""
-    out = []
-    for x in sets:
-        key = x.split("=", 1)[0]
-        if ":" in key:
-            stem, rest = x.split(":", 1)
-            if stem == config:
-                out.append(rest)
-        else:
-            out.append(x)
-    return sorted(out)
-
-
-def _stem(x: str) -> str | None:
-    key = x.split("=", 1)[0]
-    return x.split(":", 1)[0] if ":" in key else None
+    return sorted(x if _stem(x) is None else x.split(":", 1)[1] for x in sets if _stem(x) in (None, config))
 
 
 def check_sets(figs, sets) -> str | None:
@@ -132,9 +130,7 @@ def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool, sets: 
     data, variants, info = {}, {}, {}
     for i, name in enumerate((stem,) + companions):
         cp = ROOT / "configs" / "scenes" / f"{name}.yaml"
-        doc = yaml.safe_load(cp.read_text())
-        sc = doc["scenes"][0] if "scenes" in doc else doc
-        r0 = float(sc["particle_radius"])
+        r0 = config_spacing(name) / 2.0
         mine = sets_for(name, sets)
         tag = "__" + hashlib.sha1(";".join(mine).encode()).hexdigest()[:8] if mine else ""
         out = runs / f"{name}__r{1e3 * r0 * k:.3f}mm{tag}.h5"
@@ -147,7 +143,7 @@ def figure_run(fig: str, k: float, runs: Path, threads: int, reuse: bool, sets: 
         else:
             variants["companion"] = series
     crit = pf.figure_criteria(fig, data, variants, cfgp)
-    status = {f"{n}": d["status"] for n, d in data.items()}
+    status = {n: d["status"] for n, d in data.items()}
     status.update({f"companion {n}": d["status"] for n, d in variants.get("companion", {}).items()})
     return {"criteria": crit, "verdict": fv.verdict(crit), "status": status,
             "seconds": None if any(i["reused"] for i in info.values()) else sum(i["seconds"] for i in info.values()),
@@ -214,10 +210,7 @@ def _companion_note(fig: str) -> list[str]:
     comps = FIGURES.get(fig, (None, ()))[1]
     if not comps:
         return []
-    own = []
-    for c in comps:
-        doc = yaml.safe_load((ROOT / "configs" / "scenes" / f"{c}.yaml").read_text())
-        own.append(f"`{c}` at s = {200 * float((doc['scenes'][0] if 'scenes' in doc else doc)['particle_radius']):g} cm")
+    own = [f"`{c}` at s = {100 * config_spacing(c):g} cm" for c in comps]
     return ["The sizes are those of the verdict's config; its companion runs (" + ", ".join(own)
             + ") at the same ratios of their own s.", ""]
 
@@ -225,8 +218,7 @@ def _companion_note(fig: str) -> list[str]:
 def _spacing(fig: str) -> float:
     if fig == "dam_break":
         return 2.0 * DAM_BREAK_RADIUS
-    doc = yaml.safe_load((ROOT / "configs" / "scenes" / f"{FIGURES[fig][0]}.yaml").read_text())
-    return 2.0 * float((doc["scenes"][0] if "scenes" in doc else doc)["particle_radius"])
+    return config_spacing(FIGURES[fig][0])
 
 
 def main(argv=None) -> int:
