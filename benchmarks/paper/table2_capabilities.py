@@ -554,5 +554,6 @@ def main(argv=None):
 
     _report(args, methods, checks, col_run, res, why, det, cell, total, s_hv, reading, seconds, device)
 
+
 if __name__ == "__main__":
     main()

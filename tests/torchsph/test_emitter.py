@@ -2,7 +2,6 @@
 capacity with an active mask that pairs with nothing and enters no per-scene sum, the emitted energy as work,
 padding rows in the file."""
 import copy
-import math
 import warnings
 
 import numpy as np

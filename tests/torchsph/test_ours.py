@@ -13,8 +13,7 @@ from torchsph.simulate import Simulator, simulate
 from ..helpers import dam_scene, resolved, tank_scene
 from ..measure import report
 from .scenes import (DT, NO_STABILITY, fluid, freeze_transport, make_sim, mixture_box, momentum, momentum_drift,
-                     momentum_scale,
-                     oldroyd_shear_wave_scene, randomise, set_velocity)
+                     momentum_scale, oldroyd_shear_wave_scene, randomise, set_velocity)
 
 TWO_PHASES = [{"name": "water", "density": 1000.0, "viscosity": 0.01},
               {"name": "polymer", "density": 2000.0, "viscosity": 0.01}]
