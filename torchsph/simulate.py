@@ -774,10 +774,9 @@ def simulate(configs: list, *, device="cpu", dtype=torch.float32, out=None, prog
     frames = []
     if out is not None:
         hooks.append(TrajectoryOutput(out, sim, config_yaml, restart=True))
-    on_frame = None
-    if keep_frames:
-        def on_frame(k, sim_):
-            frames.append((sim_.frame_arrays(), sim_.frame_diagnostics()))
-    res = run(sim, t_end=t_end, on_frame=on_frame, hooks=hooks, progress=progress)
+    def keep(k, sim_):
+        frames.append((sim_.frame_arrays(), sim_.frame_diagnostics()))
+
+    res = run(sim, t_end=t_end, on_frame=keep if keep_frames else None, hooks=hooks, progress=progress)
     res.frames = frames
     return res
