@@ -22,7 +22,9 @@ from .dataset import (SPLITS, atomic_write_text, compute_metadata, copy_trajecto
 from .events import emit
 from .sweep import Sweep
 
-__all__ = ["assemble", "base_metadata", "frame_scenes", "write_split", "particle_count"]
+__all__ = ["assemble", "base_metadata", "container_frame", "frame_scenes", "write_split", "particle_count"]
+
+_FRAMES: dict = {}
 
 
 def frame_scenes(sweep: Sweep) -> list[dict]:
@@ -42,6 +44,15 @@ def frame_scenes(sweep: Sweep) -> list[dict]:
     return out
 
 
+def container_frame(sweep: Sweep) -> dict:
+    """The dataset's container frame (:func:`datagen.lagrangebench.frame` of :func:`frame_scenes`), once per
+    sweep and process: the jobs check their particles against it while they run, and ``metadata.json``
+    records it."""
+    if sweep.hash not in _FRAMES:
+        _FRAMES[sweep.hash] = lb.frame(frame_scenes(sweep), sweep.connectivity_factor * sweep.particle_radius)
+    return _FRAMES[sweep.hash]
+
+
 def base_metadata(sweep: Sweep, chash: str, build: dict) -> dict:
     R = sweep.connectivity_factor * sweep.particle_radius
     base = {
@@ -56,7 +67,7 @@ def base_metadata(sweep: Sweep, chash: str, build: dict) -> dict:
         "num_phases": sweep.num_phases, "phase_names": sweep.phase_names,
         "param_names": param_names_for(sweep.num_phases),
     }
-    base.update(lb.layout_metadata(lb.frame(frame_scenes(sweep), R), R, sweep.particle_radius))
+    base.update(lb.layout_metadata(container_frame(sweep), R, sweep.particle_radius))
     return base
 
 

@@ -3,7 +3,10 @@
 The job streams every trajectory to a temporary part file through the solver's own writer
 (:class:`torchsph.simulate.TrajectoryOutput`). A scene is unstable when ``res.status`` says so, when
 more than ``unstable.max_capped_steps`` steps hit ``solver.max_iterations`` in the pressure solve, or
-when its run stops short; scenes that fail to build alone are recorded as invalid. When the job holds
+when its run stops short. A scene whose fluid leaves the dataset's container frame (a splash over a tank
+wall: the bounds of ``metadata.json``, which LagrangeBench's neighbour search and ``datagen validate``
+need every particle inside) is left out as well, and redrawn under ``policy: redraw``, like an unstable
+one. Scenes that fail to build alone are recorded as invalid. When the job holds
 a stable trajectory, the part is fsynced and renamed into place; nothing of an interrupted job is kept.
 """
 from __future__ import annotations
@@ -13,11 +16,12 @@ import time
 import warnings
 from pathlib import Path
 
+from .assemble import container_frame
 from .dataset import fsync_dir, fsync_file, sha256_file
 from .errors import DatagenError
 from .sweep import Sweep
 
-__all__ = ["Interrupted", "run_job", "CappedSteps", "scene_verdict"]
+__all__ = ["Interrupted", "run_job", "CappedSteps", "FrameBounds", "scene_verdict"]
 
 _WARNED: set = set()
 
@@ -65,6 +69,42 @@ class CappedSteps:
     def on_step(self, sim, info):
         c = info.inc.capped.long()
         self.count = c if self.count is None else self.count + c
+
+
+class FrameBounds:
+    """Hook: per scene, the first written frame with a fluid particle outside the container frame
+    ``[offset, offset + bounds]`` (:func:`datagen.assemble.container_frame`), as a one-line reason, or None.
+
+    Only the frames are checked (what the dataset stores), one host read per frame. The margin is half of
+    ``datagen validate``'s tolerance (1e-5 of the extent), so everything the validator would flag is
+    flagged here."""
+
+    def __init__(self, frame: dict, num_scenes: int):
+        import torch
+
+        lo = torch.tensor(frame["offset"], dtype=torch.float64)
+        ext = torch.tensor([b[1] for b in frame["bounds"]], dtype=torch.float64)
+        self.lo, self.hi, self.tol = lo, lo + ext, 0.5e-5 * ext
+        self.periodic = torch.tensor(frame["periodic"], dtype=torch.bool)
+        self.left = [None] * num_scenes
+
+    def on_frame(self, sim, k):
+        import torch
+
+        f = sim.state.fluid
+        x = f.x.detach().to("cpu", torch.float64)
+        out = ((x < self.lo - self.tol) | (x > self.hi + self.tol)) & ~self.periodic
+        if f.active is not None:
+            out &= f.active.to("cpu").unsqueeze(1)
+        if not bool(out.any()):
+            return
+        scene = f.scene.to("cpu")
+        for n, a in out.nonzero().tolist():
+            s = int(scene[n])
+            if self.left[s] is None:
+                self.left[s] = (f"a fluid particle left the dataset's bounds at frame {k}: {'xyz'[a]} = "
+                                f"{float(x[n, a]):.4g} m, container frame [{float(self.lo[a]):.4g}, "
+                                f"{float(self.hi[a]):.4g}] m")
 
 
 class _Progress:
@@ -155,9 +195,10 @@ def _simulate(sweep: Sweep, entries, built, device: str, tmp: Path, on_frame):
                                    extra_attrs=[dict(_labels(*built[n]), split=entries[n][0],
                                                      sweep_index=int(entries[n][1])) for n in run_idx])
             capped = CappedSteps()
+            capped.bounds = FrameBounds(container_frame(sweep), len(todo))
             progress = _Progress(on_frame, _n_frames(todo[0].t_end, todo[0].frame_dt))
             out.final_attrs = _final_attrs
-            res = run(sim, hooks=[out, capped, progress])
+            res = run(sim, hooks=[out, capped, capped.bounds, progress])
             break
         except ConfigError as e:
             if attempt:
@@ -179,6 +220,7 @@ def _records(sweep: Sweep, entries, scenes, res, capped, invalid: dict, run_idx:
     status = res.status if res is not None else []
     T = res.num_frames if res is not None else 0
     cap = capped.count.tolist() if capped is not None and capped.count is not None else [0] * len(run_idx)
+    left = capped.bounds.left if capped is not None else [None] * len(run_idx)
     records, kept = [], []
     per_frame = (res.seconds / max(len(run_idx), 1) / max(T - 1, 1)) if res is not None else None
     for n, (sp, g, d) in enumerate(entries):
@@ -188,7 +230,7 @@ def _records(sweep: Sweep, entries, scenes, res, capped, invalid: dict, run_idx:
             records.append(rec)
             continue
         k = run_idx.index(n)
-        st = scene_verdict(sweep, status[k], cap[k], T, _n_frames(scenes[n].t_end, scenes[n].frame_dt))
+        st = scene_verdict(sweep, status[k], cap[k], T, _n_frames(scenes[n].t_end, scenes[n].frame_dt), left[k])
         rec.update(status=st, ok=st == "ok")
         if st == "ok":
             rec["solver_s_per_frame"] = per_frame
@@ -197,12 +239,16 @@ def _records(sweep: Sweep, entries, scenes, res, capped, invalid: dict, run_idx:
     return records, kept
 
 
-def scene_verdict(sweep: Sweep, status: str, capped_steps: int, frames: int, expected: int) -> str:
-    """A scene's status: the solver's, unless too many steps hit solver.max_iterations or it stopped short
-    (datagen's rule; ``surrogate evaluate --sweep`` applies it to its fresh runs too)."""
+def scene_verdict(sweep: Sweep, status: str, capped_steps: int, frames: int, expected: int,
+                  left: str | None = None) -> str:
+    """A scene's status: the solver's, unless too many steps hit solver.max_iterations, it stopped short, or
+    (``left``, :class:`FrameBounds`' reason) its fluid left the container frame (datagen's rule; ``surrogate
+    evaluate --sweep`` applies it to its fresh runs too)."""
     if status == "ok" and capped_steps > sweep.max_capped_steps:
         status = (f"unstable: the pressure solve hit solver.max_iterations in {int(capped_steps)} steps "
                   f"(allowed: unstable.max_capped_steps = {sweep.max_capped_steps})")
     if status == "ok" and frames != expected:
         status = f"unstable: only {frames} of {expected} frames"
+    if status == "ok" and left:
+        status = f"left out: {left}"
     return status

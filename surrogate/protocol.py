@@ -64,7 +64,7 @@ def resolve_scenes(config_yaml_or_scenes, name: str = "") -> list:
 
 def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
                dtype=torch.float32, collect: bool = False, name: str = "",
-               keep_going: bool = False) -> dict:
+               keep_going: bool = False, frame: dict | None = None) -> dict:
     """Run the solver on one batch of resolved scenes for frames 0 … start_frame + num_frames.
 
     Returns ``{"seconds": wall time of frames start_frame+1 … start_frame+num_frames (host copies
@@ -72,7 +72,8 @@ def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
     alpha (N, K)) numpy]] if collect, "particle_type": [per scene (N,)], "fluid_counts": [...],
     "walls": the Simulator's walls, "boundary_counts": [...], "frame_dt": ..., "status": [...],
     "num_frames": frames run, "capped_steps": [per scene: steps whose pressure solve hit
-    solver.max_iterations] (with ``keep_going``)}``.
+    solver.max_iterations] (with ``keep_going``), "left": [per scene: why its fluid left the container
+    ``frame`` (a dataset's, :func:`datagen.assemble.container_frame`), or None] (with ``frame``)}``.
     Raises a one-line SurrogateError if a scene fails before the last frame, unless ``keep_going``:
     then a failed scene is frozen by the solver while the others run on, and the caller judges the
     statuses (:func:`surrogate.truth.sweep_trajectories` applies the sweep's ``unstable`` policy).
@@ -116,20 +117,26 @@ def solver_run(scenes: list, start_frame: int, num_frames: int, device="cpu",
         from datagen.jobs import CappedSteps
 
         hooks.append(CappedSteps())
+    bounds = None
+    if frame is not None:
+        from datagen.jobs import FrameBounds
+
+        bounds = FrameBounds(frame, sim.num_scenes)
+        hooks.append(bounds)
     res = run(sim, t_end=end * frame_dt, frame_dt=frame_dt, on_frame=on_frame, hooks=hooks)
     bad = [st for st in res.status if st != "ok"]
     if not keep_going and (res.num_frames < end + 1 or bad):
         why = bad[0] if bad else f"stopped after {res.num_frames} of {end + 1} frames"
         raise SurrogateError(f"solver run of {name or 'the scene'} failed: {why}")
     lay = sim.layout
-    capped = hooks[0].count if hooks else None
+    capped = hooks[0].count if keep_going else None
     seconds = stamps[end] - stamps[start_frame] - excluded if end in stamps and start_frame in stamps else None
     return {"seconds": seconds, "frames": frames, "num_frames": res.num_frames,
             "capped_steps": capped.tolist() if capped is not None else [0] * sim.num_scenes,
             "particle_type": [np.asarray(p, np.int64) for p in sim.particle_types()],
             "fluid_counts": list(lay.fluid_counts), "boundary_counts": list(lay.boundary_counts),
             "walls": sim.walls, "frame_dt": frame_dt, "status": list(res.status),
-            "num_scenes": sim.num_scenes}
+            "num_scenes": sim.num_scenes, "left": bounds.left if bounds is not None else [None] * sim.num_scenes}
 
 
 def kinematic_positions(walls, boundary_counts, frame_dt: float, num_frames: int) -> list:

@@ -134,7 +134,7 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
 
     The sweep's ``unstable`` policy is applied as ``datagen generate`` applies it
     (:func:`datagen.jobs.scene_verdict`: the solver's status, ``unstable.max_capped_steps``, a run
-    stopped short): a failed scene does not stop its batch; with ``policy: redraw`` it is re-drawn
+    stopped short, fluid outside the dataset's container frame): a failed scene does not stop its batch; with ``policy: redraw`` it is re-drawn
     (draw + 1, the point datagen would have stored) up to ``max_redraws`` times, the re-draws of a
     batch run together; a scene that still fails, or any failed scene with ``policy: drop``, is
     skipped. One failed scene never ends the evaluation (only a split with no scene left does).
@@ -143,6 +143,7 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
     status}], "skipped": [{key, draws, status}]}, batch size); ``warn`` gets one line per event.
     """
     from datagen.errors import DatagenError
+    from datagen.assemble import container_frame
     from datagen.jobs import scene_verdict
     from datagen.sweep import load_sweep
 
@@ -173,9 +174,10 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
             scenes = [p[0] for p in pairs]
             labels = [_label(split, i, p[1]) for (i, _), p in zip(todo, pairs)]
             run = solver_run(scenes, start, frames - 1 - start, device=device, collect=True, keep_going=True,
-                             name=f"{split} scenes {labels[0]['key']}–{labels[-1]['key']} of {sweep_path}")
-            verdicts = [scene_verdict(sw, st, cap, run["num_frames"], frames)
-                        for st, cap in zip(run["status"], run["capped_steps"])]
+                             name=f"{split} scenes {labels[0]['key']}–{labels[-1]['key']} of {sweep_path}",
+                             frame=container_frame(sw))
+            verdicts = [scene_verdict(sw, st, cap, run["num_frames"], frames, left)
+                        for st, cap, left in zip(run["status"], run["capped_steps"], run["left"])]
             ok = [k for k, v in enumerate(verdicts) if v == "ok"]
             for k, t in zip(ok, trajectories_from_solver(run, scenes, info["param_names"], labels, ok)):
                 got[todo[k][0]] = t

@@ -84,3 +84,45 @@ def test_sigterm_stops_generation_and_a_resume_completes_it(tmp_path):
         assert sorted(a) == sorted(b)
         for name in a:
             assert (a[name]["position"][()] == b[name]["position"][()]).all()
+
+
+def test_fluid_outside_the_container_frame_is_left_out_and_the_dataset_validates(tmp_path):
+    """A block placed beside the tank, outside the outer wall extent (the container frame of metadata.json,
+    x ≤ 0.88 m here) but inside the domain: the solver keeps it, but LagrangeBench's neighbour search and
+    ``datagen validate`` need every particle inside the bounds, so datagen leaves such a scene out (redrawn
+    under ``policy: redraw``) with the frame and coordinate in the reason. Before, the dataset was written
+    and failed its own validation ("particle … lies outside bounds")."""
+    from datagen.dataset import validate_dataset
+
+    s = _gen(tmp_path / "o", ONE + ["unstable.max_redraws=1"], ["fluids.1.min=[0.88,0.3]", "fluids.1.max=[0.96,0.42]"])
+    assert s["kept"] == 0 and len(s["left_out"]) == 2
+    for row in s["left_out"]:
+        assert row["status"].startswith("left out: a fluid particle left the dataset's bounds at frame 0: x = 0.9 m"), row
+        assert "container frame [-0.08, 0.88] m" in row["status"], row
+        assert [f["draw"] for f in row["failed_draws"]] == [0, 1]
+    d = tmp_path / "in"
+    splits = ["splits.train=1", "splits.valid=1", "splits.test=1", "held_out.num_test=0", "held_out.alpha=[]"]
+    assert _gen(d, splits)["kept"] == 3
+    assert validate_dataset(d) == []
+
+
+def test_evaluate_runs_apply_the_container_frame_as_datagen_does():
+    """``surrogate evaluate --sweep`` judges its fresh runs by datagen's rule (surrogate.truth.sweep_trajectories
+    passes the frame to solver_run): a scene with fluid outside the frame gets its reason, one inside None."""
+    import copy
+
+    from datagen.assemble import container_frame
+    from datagen.sweep import load_sweep
+    from surrogate.protocol import solver_run
+    import yaml
+
+    from torchsph.config import load_config
+
+    raw = yaml.safe_load(SMOKE.read_text())["scene"]
+    raw["t_end"] = 0.04
+    out = copy.deepcopy(raw)
+    out["fluids"][1].update(min=[0.88, 0.3], max=[0.96, 0.42])
+    scenes = load_config({"scenes": [raw, out]})
+    run = solver_run(scenes, 0, 1, keep_going=True, frame=container_frame(load_sweep(SMOKE)))
+    assert run["left"][0] is None
+    assert run["left"][1].startswith("a fluid particle left the dataset's bounds at frame 0: x = 0.9 m"), run["left"]
