@@ -1,21 +1,41 @@
-"""Inverse rheology (issue 25 item 4): recover η0, λ and C_d0 of `ours` from an observed flow.
+"""Inverse rheology (issue 25 item 4): recover η0, λ and C_d0 of `ours` from observed flows.
 
-An "observed" collapse of a polymer-rich column into a water layer (density contrast 1000/1200 kg/m³ for
-C_d0's drift and mixing, λ of the order of the horizon for an elastic response) is simulated at hidden
-parameters at a FINER particle size than the fit uses, its observables get Gaussian noise, and the fit
-compares observables only, never particles:
+Two canonical experiments in one batch, with the same hidden material, as a rheometer would run them:
 
-* x_f(t): the front position, ∫ sigmoid((h(x) − h_thr)/w) dx of the smoothed height profile;
-* h(x, t): the height profile (fluid area per unit length in smooth bins);
-* a(x, t): the polymer profile (polymer area per unit length in the same bins);
-* M(t): the mixing index, the volume-weighted variance of α_2.
+* **shear wave** (η0, λ): a channel, periodic in x, between two plates, without gravity, starts with the
+  velocity v_x = U sin(π y/H) (U = 5 cm/s, H = 0.1 m). The viscoelastic mixture answers with a damped
+  elastic oscillation: its frequency is set by G = η/λ, its decay by λ;
+* **sedimentation** (C_d0): the same channel at rest under gravity; the polymer phase is heavier
+  (1200 against 1000 kg/m³) and drifts down through the water at a rate set by 1 − C_d, with
+  C_d = C_d0 + (1 − C_d0) B (eq. 32).
 
-The gradient fit is L-BFGS on log-parameters with gradients from :class:`torchsph.diff.Rollout`; the
-baseline is Nelder–Mead (scipy) over the same log-parameters, the same loss and start. Cost is counted
-in forward-step equivalents: a no-grad forward step is 1; a gradient evaluation counts its forward steps,
-the checkpoint recomputation and its backward, each converted by its measured wall time against a
-forward step of the same run. The Gauss–Newton Hessian of the loss at the truth (central differences of
-the observables, one batch of 1 + 2P scenes) gives the condition number.
+Both flows are uniform in x, so the channel is 6 particle spacings wide at every particle size, and the
+plates are placed so that the no-slip walls (the first wall rows) are at y = 0 and y = H at every size.
+The "observed" flows are simulated at the hidden parameters at a FINER particle size than the fit uses
+(with 20 Jacobi iterations per pressure pass against the fit's 4), their observables get Gaussian noise,
+and the fit compares observables only, never particles:
+
+* A1(t), A3(t): the first and third sine modes of the shear wave's velocity profile (least-squares
+  projections of v_x on sin(kπy/H));
+* y_a(t): the polymer centroid of the sedimentation, relative to the mixture centroid;
+* c1(t): the first cosine mode of its α_2 profile.
+
+Noise: 1 % of each group's largest magnitude (the two velocity modes are one group).
+
+The gradient fit is L-BFGS-B on log-parameters with gradients from :class:`torchsph.diff.Rollout`; the
+baseline is Nelder–Mead (scipy) over the same log-parameters, loss, start and bounds. Both optimise
+u = θ / STEP (θ the log-parameters, STEP = 0.25): L-BFGS's first step has unit length in u, and the
+simplex's edges are unit vectors in u, so both start with the same step scale, a factor e^0.25 ≈ 1.28
+in each parameter (scipy's default simplex puts 0.00025 on a zero start, too small to move). Both stop
+at a loss change of 1e-3 (L-BFGS: relative between iterations; Nelder–Mead: the simplex's losses within
+1e-3 of its best at a loss of about 1, the noise level, and its vertices within 0.1 in u) or at their
+evaluation budget. The fit's rollout runs without per-step checkpointing
+(100 steps of 276 particles fit in memory; docs/inverse.md §3 is the long-horizon case). Cost is counted in forward-step equivalents: a no-grad forward step of the fit's batch is 1; a
+gradient evaluation counts its wall time against it (forward with checkpointing, recomputation and
+backward). Besides each fit's end point, the cost at which every parameter first lay within 5 % of the
+truth is reported (the truth is used for that report only, never by the fits). The Gauss–Newton Hessian
+JᵀJ of the noise-normalised observables at the truth (central differences, one batch) gives the
+condition number.
 
     python benchmarks/experiments/inverse_rheology.py --quick --json out.json
 
@@ -26,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import math
 import os
@@ -39,93 +60,123 @@ from torchsph.diff import NonDifferentiableError, Rollout
 
 DT = torch.float64
 NAMES = ("eta0", "relaxation_time", "C_d0")
-TRUTH = {"eta0": 1.0, "relaxation_time": 0.02, "C_d0": 0.5}
-START = {"eta0": 0.6, "relaxation_time": 0.03, "C_d0": 0.7}
+TRUTH = {"eta0": 15.0, "relaxation_time": 0.05, "C_d0": 0.5}
+START = {"eta0": 9.0, "relaxation_time": 0.075, "C_d0": 0.7}
 #: the search box of both fits (C_d0 ≤ 1 by eq. 32; λ above the Euler limit dt ≤ λ)
-BOUNDS = {"eta0": (0.1, 10.0), "relaxation_time": (0.005, 0.2), "C_d0": (0.05, 0.95)}
+BOUNDS = {"eta0": (1.0, 150.0), "relaxation_time": (0.005, 0.5), "C_d0": (0.05, 0.95)}
+H = 0.1  # channel height (m)
+U = 0.05  # shear-wave amplitude (m/s)
+COLUMNS = 6  # channel width in particle spacings (the flows are uniform in x)
+WITHIN = 0.05  # the issue's target: every parameter within 5 % of the truth
+#: the optimisers' variable is u = θ / STEP (θ the log-parameters): unit steps in u are factors e^STEP
+STEP = 0.25
+TOL = 1e-3  # stop when the loss changes by less than this (L-BFGS: relative; Nelder-Mead: absolute, loss ≈ 1)
 
 
-def scene(r: float, dt: float, t_end: float) -> dict:
-    """The 2D collapse of a column in an open box: polymer-rich (α_2 = 0.8, heavier) above polymer-poor
-    (α_2 = 0.3): the column slumps (η0, λ) while the heavier mixture sinks through the lighter (C_d0's drift)."""
-    return {"dim": 2, "method": "ours", "particle_radius": r, "dt": dt, "t_end": t_end, "frame_dt": dt,
-            "gravity": [0.0, -9.81], "domain": {"min": [-0.05, -0.05], "max": [0.35, 0.3]},
+def scene(n: int, dt: float, t_end: float, gravity: float) -> dict:
+    """The channel with n spacings across H: fluid rows at y = (k + ½) s − s/2 for k < n − 1 (the fluid box
+    [0, H − s]), plates whose first rows are at y = −s/2 and H − s/2, so the no-slip walls sit s/2 outside
+    the fluid at every size (the fluid's y + s/2 runs over (0, H))."""
+    s = H / n
+    W = COLUMNS * s
+    return {"dim": 2, "method": "ours", "particle_radius": s / 2, "dt": dt, "t_end": t_end, "frame_dt": dt,
+            "gravity": [0.0, -gravity], "periodic": [True, False],
+            "domain": {"min": [0.0, -3 * s], "max": [W, H + 2 * s]},
             "solver": {"stability": {"enabled": False}},
-            "boundaries": [{"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.2], "open_top": True}],
-            "phases": [{"name": "water", "density": 1000.0, "viscosity": 0.02},
+            "phases": [{"name": "water", "density": 1000.0, "viscosity": 0.01},
                        {"name": "polymer", "density": 1200.0, "viscosity": 0.0}],
-            "material": {**TRUTH, "C_f": 1e-4, "beta0": 0.25, "alpha0": 0.55, "eta_max": 2.0},
-            "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [0.12, 0.06], "alpha": [0.7, 0.3]},
-                       {"shape": "box", "min": [0.0, 0.06], "max": [0.12, 0.12], "alpha": [0.2, 0.8]}]}
+            "material": {**TRUTH, "C_f": 1e-4, "beta0": 0.25, "alpha0": 0.55, "eta_max": 30.0},
+            "boundaries": [{"shape": "plate", "center": [W / 2, -s], "size": [W, 2 * s], "angle_deg": 0.0},
+                           {"shape": "plate", "center": [W / 2, H], "size": [W, 2 * s], "angle_deg": 0.0}],
+            "fluids": [{"shape": "box", "min": [0.0, 0.0], "max": [W, H - s], "alpha": [0.2, 0.8]}]}
 
 
 class Observables:
-    """Smooth, particle-free observables of a state (module docstring); ``bins`` centres over the box."""
+    """Smooth, particle-free observables of a batch of (shear wave, sedimentation) pairs (module docstring)."""
 
-    def __init__(self, bins: int = 12, width: float = 0.3):
-        self.xb = torch.linspace(0.0, width, bins + 2, dtype=DT)[1:-1]
-        self.db = float(self.xb[1] - self.xb[0])
-        self.fine = torch.linspace(0.0, width, 121, dtype=DT)
+    def __init__(self, n: int):
+        self.s = H / n
 
-    def __call__(self, state, V0: float, scene_count: int = 1):
+    def __call__(self, state, pairs: int):
         f = state.fluid
-        x, a2 = f.x[:, 0], f.alpha[:, 1]
         out = []
-        for s in range(scene_count):
-            m = f.scene == s
-            xs, a2s = x[m], a2[m]
-            Kb = torch.exp(-0.5 * ((xs.unsqueeze(0) - self.xb.unsqueeze(1)) / (0.6 * self.db)) ** 2)
-            Kb = Kb / (math.sqrt(2 * math.pi) * 0.6 * self.db)
-            h = V0 * Kb.sum(1)  # fluid area per unit length (m)
-            a = V0 * (Kb * a2s).sum(1)  # polymer area per unit length
-            Kf = torch.exp(-0.5 * ((xs.unsqueeze(0) - self.fine.unsqueeze(1)) / 0.01) ** 2)
-            Kf = Kf / (math.sqrt(2 * math.pi) * 0.01)
-            hf = V0 * Kf.sum(1)
-            xf = torch.sigmoid((hf - 0.01) / 0.002).sum() * float(self.fine[1] - self.fine[0])
-            ys = f.x[m, 1]
-            mean = a2s.mean()
-            mix = ((a2s - mean) ** 2).mean()  # mixing index: variance of α_2
-            y_a = (a2s * ys).sum() / a2s.sum()  # polymer centroid height
-            y_c = ys.mean()  # centroid height
-            out.append(torch.cat([xf.reshape(1), 10 * h, 10 * a, 10 * mix.reshape(1), y_a.reshape(1), y_c.reshape(1)]))
+        for k in range(pairs):
+            a_, b_ = f.scene == 2 * k, f.scene == 2 * k + 1
+            y = f.x[a_, 1] + self.s / 2
+            vx = (f.alpha[a_].unsqueeze(-1) * f.v_phase[a_]).sum(1)[:, 0]
+            z = math.pi * y / H
+            A1 = (vx * torch.sin(z)).sum() / (torch.sin(z) ** 2).sum()
+            A3 = (vx * torch.sin(3 * z)).sum() / (torch.sin(3 * z) ** 2).sum()
+            yb = f.x[b_, 1] + self.s / 2
+            a2 = f.alpha[b_, 1]
+            ya = (a2 * yb).sum() / a2.sum() - yb.mean()
+            c1 = ((a2 - a2.mean()) * torch.cos(math.pi * yb / H)).mean()
+            out.append(torch.stack([A1, A3, 100 * ya, 10 * c1]))
         return torch.stack(out)
 
 
-def make_rollout(r, dt, t_end, jacobi, S=1, **kw):
-    raw = scene(r, dt, t_end)
-    return Rollout({"scenes": [copy.deepcopy(raw) for _ in range(S)]} if S > 1 else raw, jacobi_iterations=jacobi,
-                   **kw)
+#: the noise groups of the observables (columns of Observables): both velocity modes share one level
+GROUPS = (slice(0, 2), slice(2, 3), slice(3, 4))
+
+
+def make_rollout(n, dt, t_end, jacobi, S=1, **kw) -> Rollout:
+    """S (shear wave, sedimentation) pairs at n spacings across the channel; the shear waves start moving."""
+    wave, sed = scene(n, dt, t_end, 0.0), scene(n, dt, t_end, 9.81)
+    ro = Rollout({"scenes": [copy.deepcopy(x) for _ in range(S) for x in (wave, sed)]}, jacobi_iterations=jacobi,
+                 **kw)
+    f = ro.start.fluid
+    vx = U * torch.sin(math.pi * (f.x[:, 1] + H / n / 2) / H) * (f.scene % 2 == 0)
+    v = torch.zeros_like(f.v_phase)
+    v[:, :, 0] = vx.unsqueeze(1)
+    ro.start = dataclasses.replace(ro.start, fluid=f.replace(v_phase=v))
+    return ro
 
 
 def trajectory_observables(ro: Rollout, values: dict, steps: int, every: int, obs: Observables):
-    """(S, T, F) observables every ``every`` steps, as changes from their values at the start (the start's
-    sampling at the rollout's own particle size cancels)."""
-    V0 = ro.sim.layout.V0
-    S = ro.num_scenes
-    o0 = obs(ro.start, V0, S).unsqueeze(1)
-    return torch.stack(ro.run(values, steps, every=every, observe=lambda st: obs(st, V0, S)), 1) - o0
+    """(S, T, F) observables of the S pairs every ``every`` steps, as changes from their values at the start;
+    ``values`` holds one value per pair, given to both of its scenes."""
+    S = ro.num_scenes // 2
+    vals = {k: v.repeat_interleave(2) for k, v in values.items()}
+    o0 = obs(ro.start, S).unsqueeze(1)
+    return torch.stack(ro.run(vals, steps, every=every, observe=lambda st: obs(st, S)), 1) - o0
 
 
 class Problem:
-    """The fit: log-parameters θ (p = p_ref e^θ), loss = mean squared noise-normalised residual."""
+    """The fit: log-parameters θ = STEP u (p = p_start e^θ; the optimisers see u), loss = mean squared
+    noise-normalised residual.
+
+    Every evaluation is logged with its cumulative cost (forward-step equivalents) in ``history``."""
 
     def __init__(self, args, observed, sigma):
         self.args = args
         self.observed, self.sigma = observed, sigma
-        self.obs = Observables()
-        self.ro = make_rollout(args.r_fit, args.dt, args.t_end, args.jacobi)
+        self.obs = Observables(args.n_fit)
+        self.ro = make_rollout(args.n_fit, args.dt, args.t_end, args.jacobi, checkpoint=False)
+        self.t_step = None  # wall time of one no-grad forward step (the unit of cost), set by calibrate()
         self.forward_steps = 0
         self.grad_fwd_steps = 0
         self.grad_recomputed = 0
         self.t_forward = 0.0
         self.t_grad = 0.0
         self.evals = {"forward": 0, "gradient": 0}
+        self.history = {"gradient": [], "baseline": []}
 
-    def values(self, theta):
-        return {n: torch.tensor([START[n] * math.exp(float(t))], dtype=DT) for n, t in zip(NAMES, theta)}
+    def values(self, u):
+        return {n: torch.tensor([START[n] * math.exp(STEP * float(t))], dtype=DT) for n, t in zip(NAMES, u)}
 
     def loss_of(self, pred):
         return (((pred - self.observed) / self.sigma) ** 2).mean()
+
+    def calibrate(self):
+        """The cost unit: one no-grad forward of the fit's rollout at the start, per step."""
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            trajectory_observables(self.ro, self.values(np.zeros(len(NAMES))), self.args.steps, self.args.every,
+                                   self.obs)
+        self.t_step = (time.perf_counter() - t0) / self.args.steps
+
+    def _log(self, kind, u, loss, cost):
+        self.history[kind].append({"theta": [STEP * float(t) for t in u], "loss": float(loss), "cost": float(cost)})
 
     def loss(self, theta) -> float:
         """No-grad forward (the baseline's evaluation)."""
@@ -135,26 +186,29 @@ class Problem:
         self.t_forward += time.perf_counter() - t0
         self.forward_steps += self.args.steps
         self.evals["forward"] += 1
-        return float(self.loss_of(pred))
+        L = float(self.loss_of(pred))
+        self._log("baseline", theta, L, self.forward_steps)
+        return L
 
     def bounds(self):
-        return [(math.log(BOUNDS[n][0] / START[n]), math.log(BOUNDS[n][1] / START[n])) for n in NAMES]
+        return [(math.log(BOUNDS[n][0] / START[n]) / STEP, math.log(BOUNDS[n][1] / START[n]) / STEP) for n in NAMES]
 
     def loss_and_grad(self, theta):
         """Loss and its gradient in θ; a point where the gradient is not finite (the rollout's guard)
         counts as a failed trial (a large loss, which the line search backs off from)."""
         t0 = time.perf_counter()
         try:
-            return self._loss_and_grad(theta)
+            L, g = self._loss_and_grad(theta)
         except NonDifferentiableError:
             self.evals["failed"] = self.evals.get("failed", 0) + 1
-            return 1e12, np.zeros(len(NAMES))
-        finally:
-            self.t_grad += time.perf_counter() - t0
+            L, g = 1e12, np.zeros(len(NAMES))
+        self.t_grad += time.perf_counter() - t0
+        self._log("gradient", theta, L, self.t_grad / self.t_step)
+        return L, g
 
     def _loss_and_grad(self, theta):
         th = torch.tensor(np.asarray(theta, dtype=float), dtype=DT, requires_grad=True)
-        vals = {n: (START[n] * torch.exp(th[k])).reshape(1) for k, n in enumerate(NAMES)}
+        vals = {n: (START[n] * torch.exp(STEP * th[k])).reshape(1) for k, n in enumerate(NAMES)}
         before = (self.ro.steps_run, self.ro.recomputed)
         pred = trajectory_observables(self.ro, vals, self.args.steps, self.args.every, self.obs)[0]
         L = self.loss_of(pred)
@@ -165,10 +219,23 @@ class Problem:
         return float(L.detach()), th.grad.numpy().copy()
 
 
-def gauss_newton_condition(args, observed_shape, sigma, obs) -> float:
-    """cond(JᵀJ) of the noise-normalised observables at the truth in log-parameters (one batch, 1 + 2P scenes)."""
+def rel_errors(theta) -> dict:
+    return {n: abs(START[n] * math.exp(t) - TRUTH[n]) / TRUTH[n] for n, t in zip(NAMES, theta)}
+
+
+def cost_to_target(history: list, within: float = WITHIN):
+    """The cost of the first evaluation at which every parameter lay within ``within`` of the truth (a report
+    of the fit's path; the fits never see the truth), or None."""
+    for h in history:
+        if max(rel_errors(h["theta"]).values()) <= within:
+            return h["cost"]
+    return None
+
+
+def gauss_newton_condition(args, sigma) -> tuple[float, int]:
+    """cond(JᵀJ) of the noise-normalised observables at the truth in log-parameters (one batch, 1 + 2P pairs)."""
     P, h = len(NAMES), 1e-3
-    ro = make_rollout(args.r_fit, args.dt, args.t_end, args.jacobi, S=1 + 2 * P)
+    ro = make_rollout(args.n_fit, args.dt, args.t_end, args.jacobi, S=1 + 2 * P)
     vals = {}
     for k, n in enumerate(NAMES):
         v = torch.full((1 + 2 * P,), TRUTH[n], dtype=DT)
@@ -176,32 +243,26 @@ def gauss_newton_condition(args, observed_shape, sigma, obs) -> float:
         v[2 * k + 2] *= math.exp(-h)
         vals[n] = v
     with torch.no_grad():
-        o = trajectory_observables(ro, vals, args.steps, args.every, obs)
+        o = trajectory_observables(ro, vals, args.steps, args.every, Observables(args.n_fit))
     J = torch.stack([((o[2 * k + 1] - o[2 * k + 2]) / (2 * h) / sigma).flatten() for k in range(P)], 1)
-    H = (J.T @ J).numpy()
-    ev = np.linalg.eigvalsh(H)
+    ev = np.linalg.eigvalsh((J.T @ J).numpy())
     return float(ev.max() / ev.min()), 1 + 2 * P
 
 
 def group_scale(o: torch.Tensor) -> torch.Tensor:
-    """(T, F) the largest magnitude of each observable's group (x_f; the height bins; the polymer bins;
-    the mixing index; the two centroids) over all times: one noise level per group, so that bins where
-    the observable is near 0 do not get huge weights."""
-    nb = (o.shape[-1] - 4) // 2
-    groups = [slice(0, 1), slice(1, 1 + nb), slice(1 + nb, 1 + 2 * nb), slice(1 + 2 * nb, 2 + 2 * nb),
-              slice(2 + 2 * nb, 4 + 2 * nb)]
+    """(T, F) the largest magnitude of each observable group (:data:`GROUPS`) over all times: one noise level
+    per group, so that a small mode (A3 beside A1) does not get a huge weight."""
     out = torch.empty_like(o)
-    for g in groups:
+    for g in GROUPS:
         out[..., g] = o[..., g].abs().max().clamp_min(1e-12)
     return out
 
 
 def observe(args):
-    """The observed flow: finer particles, the hidden parameters, noisy observables."""
-    ro = make_rollout(args.r_obs, args.dt, args.t_end, args.jacobi)
-    obs = Observables()
+    """The observed flows: finer particles, the hidden parameters, 20 Jacobi iterations, noisy observables."""
+    ro = make_rollout(args.n_obs, args.dt, args.t_end, args.jacobi_obs)
     with torch.no_grad():
-        clean = trajectory_observables(ro, {}, args.steps, args.every, obs)[0]
+        clean = trajectory_observables(ro, {}, args.steps, args.every, Observables(args.n_obs))[0]
     g = torch.Generator().manual_seed(args.seed)
     sigma = args.noise * group_scale(clean)
     noisy = clean + sigma * torch.randn(clean.shape, generator=g, dtype=DT)
@@ -212,16 +273,26 @@ def fit_gradient(prob: Problem, max_evals: int):
     from scipy.optimize import minimize
 
     res = minimize(prob.loss_and_grad, np.zeros(len(NAMES)), jac=True, method="L-BFGS-B", bounds=prob.bounds(),
-                   options={"maxfun": max_evals, "ftol": 1e-12, "gtol": 1e-6})
-    return res.x, res
+                   options={"maxfun": max_evals, "ftol": TOL, "gtol": 1e-5})
+    return STEP * res.x, res
 
 
 def fit_baseline(prob: Problem, max_evals: int):
     from scipy.optimize import minimize
 
-    res = minimize(prob.loss, np.zeros(len(NAMES)), method="Nelder-Mead", bounds=prob.bounds(),
-                   options={"maxfev": max_evals, "xatol": 1e-3, "fatol": 1e-6})
-    return res.x, res
+    P = len(NAMES)
+    simplex = np.vstack([np.zeros(P), np.eye(P)])
+    res = minimize(prob.loss, np.zeros(P), method="Nelder-Mead", bounds=prob.bounds(),
+                   options={"maxfev": max_evals, "xatol": 0.1, "fatol": TOL, "initial_simplex": simplex})
+    return STEP * res.x, res
+
+
+#: (n_fit, n_obs, dt, steps, every, Jacobi iterations of the fit, gradient evaluations, Nelder-Mead evaluations)
+SIZES = {"quick": (24, 36, 1e-3, 100, 2, 4, 30, 150), "full": (36, 54, 1e-3, 150, 2, 6, 40, 300)}
+
+
+def _cost(c) -> str:
+    return "never" if c is None else f"{c:.0f}"
 
 
 def main(argv=None):
@@ -235,26 +306,20 @@ def main(argv=None):
                     help="observe at the fit's particle size (the inverse crime: a check of the optimiser only)")
     a = ap.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    # (r_fit, r_obs, dt, steps, every, Jacobi iterations, gradient evaluations, Nelder-Mead evaluations)
-    sizes = (0.005, 0.00375, 2e-3, 60, 10, 4, 15, 60) if a.quick else (0.0025, 0.001875, 1e-3, 150, 15, 8, 40, 300)
-    a.r_fit, a.r_obs, a.dt, a.steps, a.every, a.jacobi, a.max_grad, a.max_nm = sizes
+    a.n_fit, a.n_obs, a.dt, a.steps, a.every, a.jacobi, a.max_grad, a.max_nm = SIZES["quick" if a.quick else "full"]
+    a.jacobi_obs = 20
     if a.same_resolution:
-        a.r_obs = a.r_fit
+        a.n_obs, a.jacobi_obs = a.n_fit, a.jacobi
     a.t_end = a.steps * a.dt
     t_all = time.perf_counter()
     observed, sigma, clean = observe(a)
-    obs = Observables()
-    cond, cond_scenes = gauss_newton_condition(a, observed.shape, sigma, obs)
+    cond, cond_scenes = gauss_newton_condition(a, sigma)
     prob = Problem(a, observed, sigma)
-    # a forward step's wall time (the unit of the cost), measured on the fit's rollout
-    prob.loss(np.log([TRUTH[n] / START[n] for n in NAMES]))
-    t_step = prob.t_forward / prob.forward_steps
-    prob.forward_steps, prob.t_forward, prob.evals["forward"] = 0, 0.0, 0
-
+    prob.calibrate()
     t0 = time.perf_counter()
     th_g, res_g = fit_gradient(prob, a.max_grad)
     wall_g = time.perf_counter() - t0
-    grad_cost = prob.t_grad / t_step  # forward + recomputation + backward, in forward-step equivalents
+    grad_cost = prob.t_grad / prob.t_step  # forward + recomputation + backward, in forward-step equivalents
     grad_counts = {"evaluations": prob.evals["gradient"], "forward_steps": prob.grad_fwd_steps,
                    "recomputed_steps": prob.grad_recomputed,
                    "backward_equivalents": grad_cost - prob.grad_fwd_steps - prob.grad_recomputed}
@@ -262,35 +327,46 @@ def main(argv=None):
     th_b, res_b = fit_baseline(prob, a.max_nm)
     wall_b = time.perf_counter() - t0
     base_cost = float(prob.forward_steps)
+    return report(a, prob, th_g, res_g, th_b, res_b, grad_cost, base_cost, grad_counts, cond, cond_scenes,
+                  {"gradient": wall_g, "baseline": wall_b, "total": time.perf_counter() - t_all})
 
+
+def report(a, prob, th_g, res_g, th_b, res_b, grad_cost, base_cost, grad_counts, cond, cond_scenes, wall):
+    """The JSON figures and the printed table."""
     def table(th):
         return {n: float(START[n] * math.exp(t)) for n, t in zip(NAMES, th)}
 
     rec_g, rec_b = table(th_g), table(th_b)
-    out = {"params": {n: {"true": TRUTH[n], "start": START[n], "recovered": rec_g[n],
-                          "rel_err": abs(rec_g[n] - TRUTH[n]) / TRUTH[n]} for n in NAMES},
-           "baseline": {n: {"recovered": rec_b[n], "rel_err": abs(rec_b[n] - TRUTH[n]) / TRUTH[n]} for n in NAMES},
+    err_g, err_b = rel_errors(th_g), rel_errors(th_b)
+    to_g, to_b = cost_to_target(prob.history["gradient"]), cost_to_target(prob.history["baseline"])
+    out = {"params": {n: {"true": TRUTH[n], "start": START[n], "recovered": rec_g[n], "rel_err": err_g[n]}
+                      for n in NAMES},
+           "baseline": {n: {"recovered": rec_b[n], "rel_err": err_b[n]} for n in NAMES},
            "solver_steps": {"gradient": grad_cost, "baseline": base_cost},
+           "solver_steps_to_within_5pct": {"gradient": to_g, "baseline": to_b},
            "gradient_counts": grad_counts, "baseline_evaluations": prob.evals["forward"],
            "loss": {"gradient": float(res_g.fun), "baseline": float(res_b.fun)},
-           "wall_s": {"gradient": wall_g, "baseline": wall_b, "total": time.perf_counter() - t_all},
-           "hessian_condition_number": cond, "hessian_scenes": cond_scenes,
-           "setup": {"quick": a.quick, "r_fit": a.r_fit, "r_obs": a.r_obs, "dt": a.dt, "steps": a.steps,
-                     "observed_every": a.every, "inverse_crime": a.r_obs == a.r_fit, "jacobi_iterations": a.jacobi,
-                     "noise": a.noise, "seed": a.seed,
-                     "forward_step_s": t_step, "fit_particles": int(prob.ro.sim.state.fluid.x.shape[0])}}
-    crime = " (same particle size: the inverse crime)" if a.r_obs == a.r_fit else ""
-    print(f"inverse rheology ({'quick' if a.quick else 'full'}): fit r = {a.r_fit} m, observed r = {a.r_obs} m{crime}, "
-          f"{a.steps} steps of {a.dt:g} s, noise {a.noise:.0%}, cond(H) at the truth = {cond:.3g}")
+           "wall_s": wall, "hessian_condition_number": cond, "hessian_scenes": cond_scenes,
+           "history": prob.history,
+           "setup": {"quick": a.quick, "n_fit": a.n_fit, "n_obs": a.n_obs, "spacing_fit": H / a.n_fit,
+                     "spacing_obs": H / a.n_obs, "dt": a.dt, "steps": a.steps, "observed_every": a.every,
+                     "inverse_crime": a.n_obs == a.n_fit, "jacobi_iterations": a.jacobi,
+                     "jacobi_iterations_observed": a.jacobi_obs, "noise": a.noise, "seed": a.seed,
+                     "step": STEP, "tol": TOL, "forward_step_s": prob.t_step,
+                     "fit_particles": int(prob.ro.sim.state.fluid.x.shape[0])}}
+    crime = " (same particle size: the inverse crime)" if a.n_obs == a.n_fit else ""
+    print(f"inverse rheology ({'quick' if a.quick else 'full'}): fit s = H/{a.n_fit}, observed s = H/{a.n_obs}{crime}, "
+          f"{a.steps} steps of {a.dt:g} s, noise {a.noise:.0%}, cond(JᵀJ) at the truth = {cond:.3g}")
     print(f"{'param':16s} {'true':>9s} {'start':>9s} {'L-BFGS':>10s} {'err':>7s} {'Nelder-Mead':>12s} {'err':>7s}")
     for n in NAMES:
-        print(f"{n:16s} {TRUTH[n]:9.4g} {START[n]:9.4g} {rec_g[n]:10.5g} {out['params'][n]['rel_err']:7.2%} "
-              f"{rec_b[n]:12.5g} {out['baseline'][n]['rel_err']:7.2%}")
+        print(f"{n:16s} {TRUTH[n]:9.4g} {START[n]:9.4g} {rec_g[n]:10.5g} {err_g[n]:7.2%} {rec_b[n]:12.5g} {err_b[n]:7.2%}")
+    print(f"{'loss':16s} {'':9s} {'':9s} {res_g.fun:10.4g} {'':7s} {res_b.fun:12.4g}")
     print(f"{'cost (fwd steps)':16s} {'':9s} {'':9s} {grad_cost:10.0f} {'':7s} {base_cost:12.0f}")
-    print(f"{'wall (s)':16s} {'':9s} {'':9s} {wall_g:10.1f} {'':7s} {wall_b:12.1f}")
+    print(f"{'cost to all ≤5%':16s} {'':9s} {'':9s} {_cost(to_g):>10s} {'':7s} {_cost(to_b):>12s}")
+    print(f"{'wall (s)':16s} {'':9s} {'':9s} {wall['gradient']:10.1f} {'':7s} {wall['baseline']:12.1f}")
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=2)
+            json.dump(out, fh, indent=1)
     return out
 
 
