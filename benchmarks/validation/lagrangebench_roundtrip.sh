@@ -17,7 +17,7 @@
 #    LagrangeBench's GNS trained with its defaults (default neighbour backend jaxmd_vmap,
 #    input_seq_length 6, noise, pushforward schedule, batch size, optimiser) except the length
 #    of training and how often it logs/evaluates, then its inference on the test split; its
-#    rollout metrics are printed (MSE5, MSE20 = the 20-step rollout loss, Sinkhorn, e_kin).
+#    rollout metrics are printed (MSE5, MSE<n> = the n-step rollout loss, n = 20 by default, Sinkhorn, e_kin).
 #    (With jax-sph 0.0.3, LagrangeBench 0.2.0's case_builder calls jax-md's cell-list
 #    neighbor_list, which swallows the backend name as an unused keyword: that is the path.)
 #
@@ -27,7 +27,7 @@
 # The reference run of issue 22 item 5 (python -m surrogate.study runs it) sets, in the environment:
 #   LB_DATA=DIR          train on this dataset (e.g. the shipped checkpoint's) instead of a fresh smoke one
 #   LB_LATENT, LB_MP_STEPS, LB_MLP_LAYERS   a GNS of a size comparable to ours (default: LagrangeBench's)
-#   LB_ROLLOUT_STEPS=-1  full test rollouts (default 20, LagrangeBench's)
+#   LB_ROLLOUT_STEPS=-1  full test rollouts: every frame after the input window (default 20, LagrangeBench's)
 #   LB_OUT=DIR           keep the results: DIR/lb_metrics.json (its own metrics per test rollout) and
 #                        DIR/rollouts/rollout_<i>.npz (predicted and true positions, (T, N, D), all rows)
 # Its inputs are positions only (and the particle type): no phase fractions, no material parameters.
@@ -149,6 +149,13 @@ for env, key in (("LB_LATENT", "latent_dim"), ("LB_MP_STEPS", "num_mp_steps"), (
     if os.environ.get(env):
         model[key] = int(os.environ[env])
 out_dir = os.environ.get("LB_OUT") or ""
+# LB_ROLLOUT_STEPS=-1: the whole test trajectory after the input window (LagrangeBench 0.2.0 takes the
+# rollout length as the datasets' extra_seq_length, which must be a positive number of frames)
+n_rollout = int(os.environ.get("LB_ROLLOUT_STEPS") or 20)
+if n_rollout < 0:
+    n_rollout = int(meta["sequence_length_test"]) - defaults.model.input_seq_length
+if n_rollout < 1:
+    sys.exit(f"lagrangebench_roundtrip: no frame to roll out after the {defaults.model.input_seq_length}-frame window")
 rollout_dir = os.path.join(out_dir or work, "rollouts")
 cfg = OmegaConf.merge(defaults, OmegaConf.create({
     "mode": "all",
@@ -157,7 +164,7 @@ cfg = OmegaConf.merge(defaults, OmegaConf.create({
     "train": {"step_max": steps},
     "logging": {"log_steps": max(1, steps // 6), "eval_steps": steps, "ckp_dir": os.path.join(work, "ckp")},
     "eval": {"test": True, "train": {"n_trajs": -1}, "infer": {"n_trajs": -1}, "rollout_dir": rollout_dir,
-             "n_rollout_steps": int(os.environ.get("LB_ROLLOUT_STEPS") or 20)},
+             "n_rollout_steps": n_rollout},
 }))
 print("neighbour backend:", cfg.neighbors.backend, "| model:", cfg.model.name, "latent", cfg.model.latent_dim,
       "mp steps", cfg.model.num_mp_steps, "| batch", cfg.train.batch_size, "| noise", cfg.train.noise_std,
@@ -190,14 +197,15 @@ if out_dir:  # keep them in plain numpy / JSON, readable without jax
                "n_rollout_steps": int(cfg.eval.n_rollout_steps), "input_seq_length": int(cfg.model.input_seq_length),
                "metrics_file": files[-1], "per_rollout": {k: plain(v) for k, v in per.items()}},
               open(os.path.join(out_dir, "lb_metrics.json"), "w"), indent=1)
-rows = {"MSE5": [], "MSE20": [], "Sinkhorn": [], "e_kin MSE": []}
+mse_n = f"MSE{cfg.eval.n_rollout_steps}"  # LagrangeBench's rollout mse, over the whole rollout
+rows = {"MSE5": [], mse_n: [], "Sinkhorn": [], "e_kin MSE": []}
 rollouts = [r for r in per.values() if isinstance(r, dict) and "mse5" in r]
 for r in rollouts:  # a metric LagrangeBench did not write for a rollout (e.g. Sinkhorn) reads NaN
     rows["MSE5"].append(float(np.mean(r["mse5"])))
-    rows["MSE20"].append(float(np.mean(r["mse"])))
+    rows[mse_n].append(float(np.mean(r["mse"])))
     rows["Sinkhorn"].append(float(np.mean(r["sinkhorn"])) if "sinkhorn" in r else float("nan"))
     rows["e_kin MSE"].append(float(np.mean(r["e_kin"]["mse"])) if isinstance(r.get("e_kin"), dict) else float("nan"))
-print(f"LagrangeBench rollout metrics on the test split ({len(rollouts)} rollouts of 20 steps, {files[-1]}; "
+print(f"LagrangeBench rollout metrics on the test split ({len(rollouts)} rollouts of {cfg.eval.n_rollout_steps} steps, {files[-1]}; "
       f"keys of the first: {sorted(rollouts[0]) if rollouts else []}):")
 for k, v in rows.items():
     print(f"  {k:10s} {np.nanmean(v) if np.isfinite(v).any() else float('nan'):.4e}   "
