@@ -40,7 +40,8 @@ def test_no_sys_path_edits_in_benchmarks_or_tests():
 
 def test_the_old_paths_forward_to_modules_that_exist():
     old = sorted(p for p in BENCH.glob("*.py") if p.name != "__init__.py")
-    assert len(old) + len(list(BENCH.glob("*.sh"))) == 25  # the files of benchmarks/ before the package
+    # the files of benchmarks/ before the package, and inverse_rheology.py (the path issue 25 names)
+    assert len(old) + len(list(BENCH.glob("*.sh"))) == 26
     for p in old:
         mod = re.search(r'^MOVED_TO = "([\w.]+)"$', p.read_text(), re.M)
         assert mod, p.name
