@@ -8,6 +8,7 @@ with :func:`datagen.merge.merge`.
 """
 from __future__ import annotations
 
+import copy
 import json
 import os
 from pathlib import Path
@@ -50,7 +51,7 @@ def container_frame(sweep: Sweep) -> dict:
     records it."""
     if sweep.hash not in _FRAMES:
         _FRAMES[sweep.hash] = lb.frame(frame_scenes(sweep), sweep.connectivity_factor * sweep.particle_radius)
-    return _FRAMES[sweep.hash]
+    return copy.deepcopy(_FRAMES[sweep.hash])
 
 
 def base_metadata(sweep: Sweep, chash: str, build: dict) -> dict:

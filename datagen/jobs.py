@@ -75,9 +75,10 @@ class FrameBounds:
     """Hook: per scene, the first written frame with a fluid particle outside the container frame
     ``[offset, offset + bounds]`` (:func:`datagen.assemble.container_frame`), as a one-line reason, or None.
 
-    Only the frames are checked (what the dataset stores), one host read per frame. The margin is half of
-    ``datagen validate``'s tolerance (1e-5 of the extent), so everything the validator would flag is
-    flagged here."""
+    Only the frames are checked (what the dataset stores), one host read per frame, on the fluid rows that
+    hold fluid (an emitter's parked rows do not count) and on the axes the frame does not wrap. The margin
+    is half of ``datagen validate``'s tolerance (1e-5 of the extent). Not checked: wall particles (the
+    static boxes make the frame; a moving wall that leaves it still fails ``validate``)."""
 
     def __init__(self, frame: dict, num_scenes: int):
         import torch
@@ -150,13 +151,13 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
     """
     built = [sweep.scene(sp, g, d) for sp, g, d in entries]
     tmp = part_path.with_name(f".{part_path.name}.{os.getpid()}.tmp")
-    res, sim, capped, invalid, run_idx = _simulate(sweep, entries, built, device, tmp, on_frame)
+    res, sim, checks, invalid, run_idx = _simulate(sweep, entries, built, device, tmp, on_frame)
     if res is not None and (res.interrupted or res.error):  # nothing of this job is kept: a resume redoes it
         tmp.unlink(missing_ok=True)
         if res.interrupted:
             raise Interrupted(res.interrupted)
         raise DatagenError(f"solver batch stopped: {res.error}")
-    records, kept = _records(sweep, entries, [s for s, _ in built], res, capped, invalid, run_idx)
+    records, kept = _records(sweep, entries, [s for s, _ in built], res, checks, invalid, run_idx)
     seconds = res.seconds if res is not None else 0.0
     stats = {"seconds": seconds, "steps": res.steps if res is not None else 0,
              "particle_steps": (sum(sim.layout.fluid_counts) * res.steps) if res is not None else 0}
@@ -172,7 +173,8 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
 
 def _simulate(sweep: Sweep, entries, built, device: str, tmp: Path, on_frame):
     """One solver pass over the batch, into ``tmp``; a batch the solver refuses is run again without the
-    scenes that fail to build alone. Returns (result or None, simulator, capped-step hook, {entry: invalid
+    scenes that fail to build alone. Returns (result or None, simulator, (capped-step hook, frame-bounds hook)
+    or (None, None), {entry: invalid
     status}, the entries that ran)."""
     import torch
 
@@ -184,7 +186,7 @@ def _simulate(sweep: Sweep, entries, built, device: str, tmp: Path, on_frame):
     dtype = torch.float64 if sweep.dtype == "float64" else torch.float32
     invalid: dict = {}
     run_idx = list(range(len(scenes)))
-    res = capped = sim = None
+    res = capped = bounds = sim = None
     for attempt in range(2):
         todo = [scenes[n] for n in run_idx]
         if not todo:
@@ -195,10 +197,10 @@ def _simulate(sweep: Sweep, entries, built, device: str, tmp: Path, on_frame):
                                    extra_attrs=[dict(_labels(*built[n]), split=entries[n][0],
                                                      sweep_index=int(entries[n][1])) for n in run_idx])
             capped = CappedSteps()
-            capped.bounds = FrameBounds(container_frame(sweep), len(todo))
+            bounds = FrameBounds(container_frame(sweep), len(todo))
             progress = _Progress(on_frame, _n_frames(todo[0].t_end, todo[0].frame_dt))
             out.final_attrs = _final_attrs
-            res = run(sim, hooks=[out, capped, capped.bounds, progress])
+            res = run(sim, hooks=[out, capped, bounds, progress])
             break
         except ConfigError as e:
             if attempt:
@@ -210,17 +212,18 @@ def _simulate(sweep: Sweep, entries, built, device: str, tmp: Path, on_frame):
         except ValueError as e:
             tmp.unlink(missing_ok=True)
             raise DatagenError(f"solver: {str(e).splitlines()[0]}") from None
-    return res, sim, capped, invalid, run_idx
+    return res, sim, (capped, bounds), invalid, run_idx
 
 
-def _records(sweep: Sweep, entries, scenes, res, capped, invalid: dict, run_idx: list):
+def _records(sweep: Sweep, entries, scenes, res, checks, invalid: dict, run_idx: list):
     """One record per entry (its status: invalid, unstable or ok) and the entries kept (the ok ones)."""
     from torchsph.schema import n_frames as _n_frames
 
     status = res.status if res is not None else []
     T = res.num_frames if res is not None else 0
+    capped, bounds = checks
     cap = capped.count.tolist() if capped is not None and capped.count is not None else [0] * len(run_idx)
-    left = capped.bounds.left if capped is not None else [None] * len(run_idx)
+    left = bounds.left if bounds is not None else [None] * len(run_idx)
     records, kept = [], []
     per_frame = (res.seconds / max(len(run_idx), 1) / max(T - 1, 1)) if res is not None else None
     for n, (sp, g, d) in enumerate(entries):

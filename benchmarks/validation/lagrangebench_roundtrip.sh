@@ -153,7 +153,9 @@ out_dir = os.environ.get("LB_OUT") or ""
 # rollout length as the datasets' extra_seq_length, which must be a positive number of frames)
 n_rollout = int(os.environ.get("LB_ROLLOUT_STEPS") or 20)
 if n_rollout < 0:
-    n_rollout = int(meta["sequence_length_test"]) - defaults.model.input_seq_length
+    # LagrangeBench builds the valid split with the same length: the shorter of the two splits
+    n_rollout = min(int(meta[f"sequence_length_{k}"]) for k in ("valid", "test")
+                    if int(meta.get(f"num_trajs_{k}") or 0) > 0) - defaults.model.input_seq_length
 if n_rollout < 1:
     sys.exit(f"lagrangebench_roundtrip: no frame to roll out after the {defaults.model.input_seq_length}-frame window")
 rollout_dir = os.path.join(out_dir or work, "rollouts")

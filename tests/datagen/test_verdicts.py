@@ -126,3 +126,33 @@ def test_evaluate_runs_apply_the_container_frame_as_datagen_does():
     run = solver_run(scenes, 0, 1, keep_going=True, frame=container_frame(load_sweep(SMOKE)))
     assert run["left"][0] is None
     assert run["left"][1].startswith("a fluid particle left the dataset's bounds at frame 0: x = 0.9 m"), run["left"]
+
+
+def test_frame_bounds_reports_the_first_frame_per_scene_and_skips_parked_rows_and_wrapped_axes():
+    """datagen.jobs.FrameBounds on hand-made states (no solver): frame [0, 1] x [0, 2] with x periodic. Scene 0
+    stays inside until frame 3 (y = 2.5), scene 1's only outside row is a parked emitter slot, scene 2 is
+    outside on the wrapped x axis only (never flagged), scene 3 leaves at frame 1 and again at frame 3
+    (the first one is kept)."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from datagen.jobs import FrameBounds
+
+    fb = FrameBounds({"offset": [0.0, 0.0], "bounds": [[0.0, 1.0], [0.0, 2.0]], "periodic": [True, False]}, 4)
+    scene = torch.tensor([0, 0, 1, 1, 2, 3])
+    active = torch.tensor([True, True, True, False, True, True])
+
+    def step(k, x):
+        fb.on_frame(SimpleNamespace(state=SimpleNamespace(fluid=SimpleNamespace(
+            x=torch.tensor(x, dtype=torch.float32), scene=scene, active=active))), k)
+
+    inside = [[0.5, 1.0], [0.2, 0.1], [0.3, 0.3], [5.0, 9.0], [1.5, 1.0], [0.5, 0.5]]
+    step(0, inside)
+    assert fb.left == [None] * 4
+    step(1, [r if n != 5 else [0.5, -0.25] for n, r in enumerate(inside)])
+    step(2, inside)
+    step(3, [r if n not in (0, 5) else [0.5, 2.5] for n, r in enumerate(inside)])
+    assert fb.left[1] is None and fb.left[2] is None
+    assert fb.left[0].startswith("a fluid particle left the dataset's bounds at frame 3: y = 2.5 m"), fb.left[0]
+    assert fb.left[3].startswith("a fluid particle left the dataset's bounds at frame 1: y = -0.25 m"), fb.left[3]

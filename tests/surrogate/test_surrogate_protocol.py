@@ -255,3 +255,19 @@ def test_counterfactual_swaps_compare_the_surrogate_response_with_the_solvers(tm
     assert sw["surrogate_response"] < 1e-6 * sw["solver_response"] + 1e-9     # the same window: no response
     assert sw["ratio"] < 1e-3 and not sw["met"]
     assert sw["surrogate_response_own_windows"] > 0    # from its own (solver-made) window it would seem to respond
+
+
+def test_fresh_test_scenes_judge_the_container_frame_as_datagen_does(module, tmp_path):
+    """``evaluate --sweep``'s fresh runs apply datagen's container-frame rule (surrogate.truth passes the
+    sweep's frame to solver_run): a block beside the tank (x in [0.9, 0.98] m, the frame ends at 0.88 m) makes
+    every draw fail, so the one scene asked for is skipped after its redraws, with the reason."""
+    from surrogate.errors import SurrogateError
+
+    raw = yaml.safe_load(SWEEP.read_text())
+    fam = raw["families"][0]
+    fam["scene"] = dict(fam["scene"], fluids=list(fam["scene"]["fluids"]) + [
+        {"shape": "box", "min": [0.9, 0.3], "max": [0.98, 0.42], "alpha": [1.0, 0.0]}])
+    p = tmp_path / "outside.yaml"
+    p.write_text(yaml.safe_dump(raw, sort_keys=False))
+    with pytest.raises(SurrogateError, match="left the dataset's bounds"):
+        E.sweep_trajectories(module, p, "test", num_frames=1, indices=[0])

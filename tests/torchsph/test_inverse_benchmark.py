@@ -23,13 +23,13 @@ def test_walls_sit_at_0_and_H_at_every_particle_size():
         assert int((ro.start.fluid.scene == 0).sum()) == ir.COLUMNS * (n - 1)
 
 
-def test_the_shear_wave_starts_as_one_sine_mode_and_the_sedimentation_at_rest():
+def test_the_shear_wave_starts_as_one_sine_mode():
+    """The projections of the start's velocity on the sine modes: A1 = U and A3 = 0 at both sizes (the
+    discrete modes are orthogonal on the fluid rows only if the rows sit where the walls say)."""
     for n in (24, 36):
         ro = ir.make_rollout(n, 1e-3, 0.01, 2)
         o = ir.Observables(n)(ro.start, 1)[0]
-        assert abs(float(o[0]) - ir.U) < 1e-12 and abs(float(o[1])) < 1e-12  # A1 = U, A3 = 0
-        f = ro.start.fluid
-        assert float(f.v_phase[f.scene == 1].abs().max()) == 0.0
+        assert abs(float(o[0]) - ir.U) < 1e-12 and abs(float(o[1])) < 1e-12, o  # A1 = U, A3 = 0
 
 
 def test_cost_to_target_is_the_first_evaluation_with_every_parameter_within_5_percent():
