@@ -28,11 +28,14 @@ u = θ / STEP (θ the log-parameters, STEP = 0.25): L-BFGS's first step has unit
 simplex's edges are unit vectors in u, so both start with the same step scale, a factor e^0.25 ≈ 1.28
 in each parameter (scipy's default simplex puts 0.00025 on a zero start, too small to move). Both stop
 at a loss change of 1e-3 (L-BFGS: relative between iterations; Nelder–Mead: the simplex's losses within
-1e-3 of its best at a loss of about 1, the noise level, and its vertices within 0.1 in u) or at their
-evaluation budget. The fit's rollout runs without per-step checkpointing
-(100 steps of 276 particles fit in memory; docs/inverse.md §3 is the long-horizon case). Cost is counted in forward-step equivalents: a no-grad forward step of the fit's batch is 1; a
-gradient evaluation counts its wall time against it (forward with checkpointing, recomputation and
-backward). Besides each fit's end point, the cost at which every parameter first lay within 5 % of the
+1e-3 of its best, at a loss of about 1, the noise level; neither has a test on the parameters) or at
+their evaluation budget. The fit's rollout runs without per-step checkpointing (100 steps of 276 particles fit
+in memory; docs/inverse.md §3 is the long-horizon case). Cost is counted in forward-step equivalents: a
+no-grad forward step of the fit's batch is 1 (Nelder–Mead's cost is its count of steps); a gradient
+evaluation (the forward with its graph recorded, then the backward) costs the median ratio of gradient to
+forward wall time over 5 interleaved pairs of evaluations at the start, after both fits (so that a change
+of the machine's load between the two fits does not enter the ratio), times its steps. The fits' own wall
+times, and their ratio, are reported beside it. Besides each fit's end point, the cost at which every parameter first lay within 5 % of the
 truth is reported (the truth is used for that report only, never by the fits). The Gauss–Newton Hessian
 JᵀJ of the noise-normalised observables at the truth (central differences, one batch) gives the
 condition number.
@@ -145,14 +148,16 @@ class Problem:
     """The fit: log-parameters θ = STEP u (p = p_start e^θ; the optimisers see u), loss = mean squared
     noise-normalised residual.
 
-    Every evaluation is logged with its cumulative cost (forward-step equivalents) in ``history``."""
+    Every evaluation is logged in ``history`` with its loss and the method's cumulative wall time; the costs
+    are set by :meth:`costs` once both fits have run."""
 
     def __init__(self, args, observed, sigma):
         self.args = args
         self.observed, self.sigma = observed, sigma
         self.obs = Observables(args.n_fit)
         self.ro = make_rollout(args.n_fit, args.dt, args.t_end, args.jacobi, checkpoint=False)
-        self.t_step = None  # wall time of one no-grad forward step (the unit of cost), set by calibrate()
+        self.t_step = None  # wall time of one no-grad forward step, set by costs()
+        self.grad_ratio = None  # a gradient evaluation's cost in no-grad forward evaluations, set by costs()
         self.forward_steps = 0
         self.grad_fwd_steps = 0
         self.grad_recomputed = 0
@@ -167,27 +172,46 @@ class Problem:
     def loss_of(self, pred):
         return (((pred - self.observed) / self.sigma) ** 2).mean()
 
-    def calibrate(self):
-        """The cost unit: one no-grad forward of the fit's rollout at the start, per step."""
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            trajectory_observables(self.ro, self.values(np.zeros(len(NAMES))), self.args.steps, self.args.every,
-                                   self.obs)
-        self.t_step = (time.perf_counter() - t0) / self.args.steps
+    def costs(self, pairs: int = 5) -> float:
+        """The cost of a gradient evaluation in forward steps: the median ratio of its wall time to a no-grad
+        forward's over ``pairs`` interleaved pairs at the start (not logged as fit evaluations); then every
+        logged evaluation's cumulative cost (Nelder–Mead: its count of steps). Returns the gradient fit's total
+        cost."""
+        u0, ratios, fwd = np.zeros(len(NAMES)), [], []
+        for _ in range(pairs):
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                trajectory_observables(self.ro, self.values(u0), self.args.steps, self.args.every, self.obs)
+            t1 = time.perf_counter()
+            self._loss_and_grad(u0)
+            t2 = time.perf_counter()
+            ratios.append((t2 - t1) / (t1 - t0))
+            fwd.append(t1 - t0)
+        self.evals["gradient"] -= pairs
+        self.grad_fwd_steps -= pairs * self.args.steps
+        self.grad_ratio = float(np.median(ratios))
+        self.t_step = float(np.median(fwd)) / self.args.steps
+        for k, h in enumerate(self.history["gradient"]):
+            h["cost"] = (k + 1) * self.grad_ratio * self.args.steps
+        for k, h in enumerate(self.history["baseline"]):
+            h["cost"] = float((k + 1) * self.args.steps)
+        return self.evals["gradient"] * self.grad_ratio * self.args.steps
 
-    def _log(self, kind, u, loss, cost):
-        self.history[kind].append({"theta": [STEP * float(t) for t in u], "loss": float(loss), "cost": float(cost)})
+    def _log(self, kind, u, loss, wall, wall_eval):
+        self.history[kind].append({"theta": [STEP * float(t) for t in u], "loss": float(loss), "wall": wall,
+                                   "wall_eval": wall_eval})
 
     def loss(self, theta) -> float:
         """No-grad forward (the baseline's evaluation)."""
         t0 = time.perf_counter()
         with torch.no_grad():
             pred = trajectory_observables(self.ro, self.values(theta), self.args.steps, self.args.every, self.obs)[0]
-        self.t_forward += time.perf_counter() - t0
+        dt = time.perf_counter() - t0
+        self.t_forward += dt
         self.forward_steps += self.args.steps
         self.evals["forward"] += 1
         L = float(self.loss_of(pred))
-        self._log("baseline", theta, L, self.forward_steps)
+        self._log("baseline", theta, L, self.t_forward, dt)
         return L
 
     def bounds(self):
@@ -202,8 +226,9 @@ class Problem:
         except NonDifferentiableError:
             self.evals["failed"] = self.evals.get("failed", 0) + 1
             L, g = 1e12, np.zeros(len(NAMES))
-        self.t_grad += time.perf_counter() - t0
-        self._log("gradient", theta, L, self.t_grad / self.t_step)
+        dt = time.perf_counter() - t0
+        self.t_grad += dt
+        self._log("gradient", theta, L, self.t_grad, dt)
         return L, g
 
     def _loss_and_grad(self, theta):
@@ -283,7 +308,7 @@ def fit_baseline(prob: Problem, max_evals: int):
     P = len(NAMES)
     simplex = np.vstack([np.zeros(P), np.eye(P)])
     res = minimize(prob.loss, np.zeros(P), method="Nelder-Mead", bounds=prob.bounds(),
-                   options={"maxfev": max_evals, "xatol": 0.1, "fatol": TOL, "initial_simplex": simplex})
+                   options={"maxfev": max_evals, "xatol": math.inf, "fatol": TOL, "initial_simplex": simplex})
     return STEP * res.x, res
 
 
@@ -315,17 +340,16 @@ def main(argv=None):
     observed, sigma, clean = observe(a)
     cond, cond_scenes = gauss_newton_condition(a, sigma)
     prob = Problem(a, observed, sigma)
-    prob.calibrate()
     t0 = time.perf_counter()
     th_g, res_g = fit_gradient(prob, a.max_grad)
     wall_g = time.perf_counter() - t0
-    grad_cost = prob.t_grad / prob.t_step  # forward + recomputation + backward, in forward-step equivalents
-    grad_counts = {"evaluations": prob.evals["gradient"], "forward_steps": prob.grad_fwd_steps,
-                   "recomputed_steps": prob.grad_recomputed,
-                   "backward_equivalents": grad_cost - prob.grad_fwd_steps - prob.grad_recomputed}
     t0 = time.perf_counter()
     th_b, res_b = fit_baseline(prob, a.max_nm)
     wall_b = time.perf_counter() - t0
+    grad_cost = prob.costs()  # forward with its graph + backward, in forward-step equivalents
+    grad_counts = {"evaluations": prob.evals["gradient"], "forward_steps": prob.grad_fwd_steps,
+                   "recomputed_steps": prob.grad_recomputed,
+                   "backward_equivalents": grad_cost - prob.grad_fwd_steps - prob.grad_recomputed}
     base_cost = float(prob.forward_steps)
     return report(a, prob, th_g, res_g, th_b, res_b, grad_cost, base_cost, grad_counts, cond, cond_scenes,
                   {"gradient": wall_g, "baseline": wall_b, "total": time.perf_counter() - t_all})
@@ -346,13 +370,16 @@ def report(a, prob, th_g, res_g, th_b, res_b, grad_cost, base_cost, grad_counts,
            "solver_steps_to_within_5pct": {"gradient": to_g, "baseline": to_b},
            "gradient_counts": grad_counts, "baseline_evaluations": prob.evals["forward"],
            "loss": {"gradient": float(res_g.fun), "baseline": float(res_b.fun)},
-           "wall_s": wall, "hessian_condition_number": cond, "hessian_scenes": cond_scenes,
+           "wall_s": wall, "wall_ratio_gradient_to_baseline": wall["gradient"] / wall["baseline"],
+           "evaluation_wall_s": {"gradient": prob.t_grad, "baseline": prob.t_forward},
+           "hessian_condition_number": cond, "hessian_scenes": cond_scenes,
            "history": prob.history,
            "setup": {"quick": a.quick, "n_fit": a.n_fit, "n_obs": a.n_obs, "spacing_fit": H / a.n_fit,
                      "spacing_obs": H / a.n_obs, "dt": a.dt, "steps": a.steps, "observed_every": a.every,
                      "inverse_crime": a.n_obs == a.n_fit, "jacobi_iterations": a.jacobi,
                      "jacobi_iterations_observed": a.jacobi_obs, "noise": a.noise, "seed": a.seed,
                      "step": STEP, "tol": TOL, "forward_step_s": prob.t_step,
+                     "gradient_to_forward_ratio": prob.grad_ratio,
                      "fit_particles": int(prob.ro.sim.state.fluid.x.shape[0])}}
     crime = " (same particle size: the inverse crime)" if a.n_obs == a.n_fit else ""
     print(f"inverse rheology ({'quick' if a.quick else 'full'}): fit s = H/{a.n_fit}, observed s = H/{a.n_obs}{crime}, "
@@ -363,7 +390,8 @@ def report(a, prob, th_g, res_g, th_b, res_b, grad_cost, base_cost, grad_counts,
     print(f"{'loss':16s} {'':9s} {'':9s} {res_g.fun:10.4g} {'':7s} {res_b.fun:12.4g}")
     print(f"{'cost (fwd steps)':16s} {'':9s} {'':9s} {grad_cost:10.0f} {'':7s} {base_cost:12.0f}")
     print(f"{'cost to all ≤5%':16s} {'':9s} {'':9s} {_cost(to_g):>10s} {'':7s} {_cost(to_b):>12s}")
-    print(f"{'wall (s)':16s} {'':9s} {'':9s} {wall['gradient']:10.1f} {'':7s} {wall['baseline']:12.1f}")
+    print(f"{'wall (s)':16s} {'':9s} {'':9s} {wall['gradient']:10.1f} {'':7s} {wall['baseline']:12.1f}   "
+          f"(ratio {wall['gradient'] / wall['baseline']:.2f})")
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=1)
