@@ -174,16 +174,13 @@ def run_job(sweep: Sweep, entries: list[tuple[str, int, int]], device: str, part
 def _simulate(sweep: Sweep, entries, built, device: str, tmp: Path, on_frame):
     """One solver pass over the batch, into ``tmp``; a batch the solver refuses is run again without the
     scenes that fail to build alone. Returns (result or None, simulator, (capped-step hook, frame-bounds hook)
-    or (None, None), {entry: invalid
-    status}, the entries that ran)."""
-    import torch
-
+    or (None, None), {entry: invalid status}, the entries that ran)."""
     from torchsph.api import ConfigError
     from torchsph.schema import n_frames as _n_frames
     from torchsph.simulate import TrajectoryOutput, run
 
     scenes = [s for s, _ in built]
-    dtype = torch.float64 if sweep.dtype == "float64" else torch.float32
+    dtype = sweep.torch_dtype
     invalid: dict = {}
     run_idx = list(range(len(scenes)))
     res = capped = bounds = sim = None

@@ -348,6 +348,13 @@ class Sweep:
         self.num_phases = len(t0["phases"])
         self.phase_names = [p["name"] for p in t0["phases"]]
 
+    @property
+    def torch_dtype(self):
+        """The solver precision (``dtype``) as a torch dtype."""
+        import torch
+
+        return torch.float64 if self.dtype == "float64" else torch.float32
+
     # ------------------------------------------------------------------ building scenes
     def _extreme(self, fam: Family, pick) -> dict:
         """Values with every variable at its first extreme, or overridden by pick {var index: value}."""

@@ -134,9 +134,9 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
 
     The sweep's ``unstable`` policy is applied as ``datagen generate`` applies it
     (:func:`datagen.jobs.scene_verdict`: the solver's status, ``unstable.max_capped_steps``, a run
-    stopped short, fluid outside the dataset's container frame; in the sweep's precision): a failed scene does not stop its batch; with ``policy: redraw`` it is re-drawn
-    (draw + 1, the point datagen would have stored) up to ``max_redraws`` times, the re-draws of a
-    batch run together; a scene that still fails, or any failed scene with ``policy: drop``, is
+    stopped short, fluid outside the dataset's container frame; in the sweep's precision): a failed
+    scene does not stop its batch; with ``policy: redraw`` it is re-drawn (draw + 1, the point datagen
+    would have stored) up to ``max_redraws`` times, the re-draws of a batch run together; a scene that still fails, or any failed scene with ``policy: drop``, is
     skipped. One failed scene never ends the evaluation (only a split with no scene left does). With
     ``num_frames`` shorter than the trajectories the verdict covers the frames run only, so a scene that
     fails later (datagen would have redrawn it) is kept.
@@ -144,8 +144,8 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
     Returns (trajectories in sweep-index order, {"policy", "max_redraws", "redrawn": [{key, draw,
     status}], "skipped": [{key, draws, status}]}, batch size); ``warn`` gets one line per event.
     """
-    from datagen.errors import DatagenError
     from datagen.assemble import container_frame
+    from datagen.errors import DatagenError
     from datagen.jobs import scene_verdict
     from datagen.sweep import load_sweep
 
@@ -177,7 +177,7 @@ def sweep_trajectories(module, sweep_path, split: str = "test", num_scenes: Opti
             labels = [_label(split, i, p[1]) for (i, _), p in zip(todo, pairs)]
             run = solver_run(scenes, start, frames - 1 - start, device=device, collect=True, keep_going=True,
                              name=f"{split} scenes {labels[0]['key']}–{labels[-1]['key']} of {sweep_path}",
-                             frame=container_frame(sw), dtype=torch.float64 if sw.dtype == "float64" else torch.float32)
+                             frame=container_frame(sw), dtype=sw.torch_dtype)
             verdicts = [scene_verdict(sw, st, cap, run["num_frames"], frames, left)
                         for st, cap, left in zip(run["status"], run["capped_steps"], run["left"])]
             ok = [k for k, v in enumerate(verdicts) if v == "ok"]
