@@ -146,13 +146,18 @@ def _fig06_ball(doc: dict) -> str:
     return "the ball's radius set to 0.8 m (20 particles across; scaled it would have 10)"
 
 
+def _use_semi_implicit(doc: dict) -> None:
+    """Every scene of ``doc`` takes the semi-implicit conformation update (physics.md Step 4.3), in place."""
+    for sc in _scenes(doc):
+        sc["material"]["ct_integrator"] = "semi_implicit"
+
+
 def _fig06(doc: dict) -> str:
     """Fig. 6: the ball's size (:func:`_fig06_ball`) and the semi-implicit conformation update for every body. With
     ``split_exact`` the η = 15 diamond trips the speed criterion at s/√2 and s/2 (at 0.81 and 0.77 s) in the
     convergence study; semi-implicit keeps every body ``ok`` at the three sizes and its η-row steps converge."""
     ball = _fig06_ball(doc)
-    for sc in _scenes(doc):
-        sc["material"]["ct_integrator"] = "semi_implicit"
+    _use_semi_implicit(doc)
     return (ball + "; ct_integrator: semi_implicit (with split_exact the eta = 15 diamond trips the speed criterion at "
             "s/sqrt2 and s/2; docs/physics_decisions.md §11)")
 
@@ -160,8 +165,7 @@ def _fig06(doc: dict) -> str:
 def _fig12_semi_implicit(doc: dict) -> str:
     """Fig. 12 at ν = 6–218 m²/s: the pure polymer's modulus G = ρν/λ reaches 3.6e7 Pa, the explicit
     conformation update blows up (speed) 0.09 s after the paddle starts; the semi-implicit one runs."""
-    for sc in _scenes(doc):
-        sc["material"]["ct_integrator"] = "semi_implicit"
+    _use_semi_implicit(doc)
     return ("ct_integrator: semi_implicit (with split_exact the stiff polymer, G up to 3.6e7 Pa, blows up 0.09 s "
             "after the paddle starts; docs/physics_decisions.md §10)")
 
@@ -170,8 +174,7 @@ def _semi_implicit(doc: dict) -> str:
     """Every figure but Fig. 6 (:func:`_fig06`) has λ ≈ 6 ms and ν up to 10–218 m²/s at this reading: G = c ρ ν/λ of 1e6–4e7 Pa,
     elastic waves of 30–190 m/s, and the explicit conformation update's elastic limit (physics.md §B.3b) at
     0.05–0.5 ms; the semi-implicit update (physics.md Step 4.3) has none."""
-    for sc in _scenes(doc):
-        sc["material"]["ct_integrator"] = "semi_implicit"
+    _use_semi_implicit(doc)
     return ("ct_integrator: semi_implicit (G = c rho nu / lambda reaches 1e6-4e7 Pa here: the explicit update's "
             "elastic limit is 0.05-0.5 ms; docs/physics_decisions.md §10)")
 
