@@ -167,7 +167,9 @@ class Problem:
         self.history = {"gradient": [], "baseline": []}
 
     def values(self, u):
-        return {n: torch.tensor([START[n] * math.exp(STEP * float(t))], dtype=DT) for n, t in zip(NAMES, u)}
+        """The parameters at u, as (1,) tensors (differentiable when u is a tensor that requires grad)."""
+        u = torch.as_tensor(u, dtype=DT)
+        return {n: (START[n] * torch.exp(STEP * u[k])).reshape(1) for k, n in enumerate(NAMES)}
 
     def loss_of(self, pred):
         return (((pred - self.observed) / self.sigma) ** 2).mean()
@@ -187,8 +189,6 @@ class Problem:
             t2 = time.perf_counter()
             ratios.append((t2 - t1) / (t1 - t0))
             fwd.append(t1 - t0)
-        self.evals["gradient"] -= pairs
-        self.grad_fwd_steps -= pairs * self.args.steps
         self.grad_ratio = float(np.median(ratios))
         self.t_step = float(np.median(fwd)) / self.args.steps
         for k, h in enumerate(self.history["gradient"]):
@@ -221,8 +221,12 @@ class Problem:
         """Loss and its gradient in θ; a point where the gradient is not finite (the rollout's guard)
         counts as a failed trial (a large loss, which the line search backs off from)."""
         t0 = time.perf_counter()
+        before = (self.ro.steps_run, self.ro.recomputed)
         try:
             L, g = self._loss_and_grad(theta)
+            self.evals["gradient"] += 1
+            self.grad_fwd_steps += self.ro.steps_run - before[0]
+            self.grad_recomputed += self.ro.recomputed - before[1]
         except NonDifferentiableError:
             self.evals["failed"] = self.evals.get("failed", 0) + 1
             L, g = 1e12, np.zeros(len(NAMES))
@@ -232,15 +236,11 @@ class Problem:
         return L, g
 
     def _loss_and_grad(self, theta):
+        """Loss and gradient at θ, nothing counted (:meth:`loss_and_grad` counts; :meth:`costs` times it)."""
         th = torch.tensor(np.asarray(theta, dtype=float), dtype=DT, requires_grad=True)
-        vals = {n: (START[n] * torch.exp(STEP * th[k])).reshape(1) for k, n in enumerate(NAMES)}
-        before = (self.ro.steps_run, self.ro.recomputed)
-        pred = trajectory_observables(self.ro, vals, self.args.steps, self.args.every, self.obs)[0]
-        L = self.loss_of(pred)
+        L = self.loss_of(trajectory_observables(self.ro, self.values(th), self.args.steps, self.args.every,
+                                                self.obs)[0])
         L.backward()
-        self.grad_fwd_steps += self.ro.steps_run - before[0]
-        self.grad_recomputed += self.ro.recomputed - before[1]
-        self.evals["gradient"] += 1
         return float(L.detach()), th.grad.numpy().copy()
 
 
